@@ -1,0 +1,10 @@
+"""epitool: analysis of epithelial monolayer movies.
+
+Label masks or raw images in; per-cell tables, contact graphs, Moran/LISA maps, tracks,
+glassy-dynamics observables and oscillation spectra out. See README.md for a tour.
+"""
+
+__version__ = "0.1.0"
+
+from .errors import EpitoolWarning, InputError  # noqa: E402
+from .movie import FrameStack, Movie  # noqa: E402

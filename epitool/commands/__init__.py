@@ -1,0 +1,1 @@
+"""Subcommands of the ``epitool`` CLI, one module each (see :mod:`epitool.cli`)."""

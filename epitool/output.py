@@ -1,0 +1,163 @@
+"""Writing results: atomic files, staged output folders and the ``run.json`` record.
+
+Every file is written to a temporary name in the destination folder and renamed into
+place, so an interrupted run never leaves a truncated table. A command writes into a
+staging folder next to ``--out`` and renames it to ``--out`` only when it succeeded: a
+failed run leaves no output behind, and an existing non-empty folder is replaced only
+with ``overwrite=True``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+import platform
+import shutil
+import tempfile
+import time
+from pathlib import Path
+from typing import Iterator
+
+import pandas as pd
+
+from .errors import InputError
+
+
+def _atomic_path(path: Path) -> tuple[int, str]:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+
+
+@contextlib.contextmanager
+def atomic_write(path, mode: str = "wb") -> Iterator:
+    """Open a temporary file next to ``path``; rename it to ``path`` on success."""
+    path = Path(path)
+    fd, tmp = _atomic_path(path)
+    try:
+        with os.fdopen(fd, mode) as fh:
+            yield fh
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def write_table(df: pd.DataFrame, path, fmt: str | None = None) -> Path:
+    """Write ``df`` atomically as parquet (default) or CSV, chosen by ``fmt`` or suffix.
+
+    ``path`` may be given without suffix; the suffix of ``fmt`` is added. Returns the path.
+    """
+    path = Path(path)
+    if fmt is None:
+        fmt = "csv" if path.suffix == ".csv" else "parquet"
+    if fmt not in ("parquet", "csv"):
+        raise InputError(f"table format must be 'parquet' or 'csv', not {fmt!r}")
+    if path.suffix not in (".parquet", ".csv"):
+        path = path.with_name(path.name + "." + fmt)
+    df = df.copy(deep=False)
+    df.attrs = {k: v for k, v in df.attrs.items() if isinstance(v, (str, int, float, bool, type(None)))}
+    with atomic_write(path) as fh:
+        if fmt == "parquet":
+            df.to_parquet(fh, index=False)
+        else:
+            df.to_csv(fh, index=False, lineterminator="\n")
+    return path
+
+
+def write_json(obj, path) -> Path:
+    path = Path(path)
+    with atomic_write(path, "w") as fh:
+        json.dump(obj, fh, indent=2, sort_keys=False, default=str)
+        fh.write("\n")
+    return path
+
+
+def file_checksum(path, algo: str = "sha256", chunk: int = 1 << 22) -> str:
+    """Hex digest of a file, streamed (constant memory)."""
+    h = hashlib.new(algo)
+    with open(path, "rb") as fh:
+        while block := fh.read(chunk):
+            h.update(block)
+    return f"{algo}:{h.hexdigest()}"
+
+
+def input_checksums(path) -> dict[str, str]:
+    """Checksums of an input file, or of every regular file directly inside a folder."""
+    path = Path(path)
+    if path.is_dir():
+        return {p.name: file_checksum(p) for p in sorted(path.iterdir()) if p.is_file()}
+    return {path.name: file_checksum(path)}
+
+
+def check_output_dir(out, overwrite: bool) -> Path:
+    """Refuse an existing non-empty ``out`` unless ``overwrite``; return it as a Path."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"output path {out} exists and is not a folder")
+    if out.is_dir() and any(out.iterdir()) and not overwrite:
+        raise InputError(f"output folder {out} is not empty; pass --overwrite to replace it")
+    return out
+
+
+@contextlib.contextmanager
+def staged_output(out, overwrite: bool = False) -> Iterator[Path]:
+    """Yield a staging folder that becomes ``out`` only if the block succeeds.
+
+    On any exception the staging folder is removed and ``out`` is left as it was.
+    """
+    out = check_output_dir(out, overwrite)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
+    try:
+        yield stage
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        raise
+    if out.exists():
+        old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
+        os.replace(out, old / "x")
+        os.replace(stage, out)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.replace(stage, out)
+
+
+class RunRecord:
+    """Collects what ``run.json`` says: version, arguments, inputs, seed, stage timings."""
+
+    def __init__(self, command: str, arguments: dict, inputs=None, seed=None):
+        from . import __version__
+
+        self.data = {
+            "tool": "epitool",
+            "version": __version__,
+            "command": command,
+            "arguments": arguments,
+            "inputs": {},
+            "seed": seed,
+            "python": platform.python_version(),
+            "platform": platform.platform(),
+            "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            "stages": {},
+        }
+        for p in ([] if inputs is None else [inputs] if isinstance(inputs, (str, os.PathLike)) else inputs):
+            self.data["inputs"][str(p)] = input_checksums(p)
+
+    @contextlib.contextmanager
+    def stage(self, name: str):
+        """Time a named stage (seconds, wall clock)."""
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.data["stages"][name] = round(time.perf_counter() - t0, 6)
+
+    def note(self, key: str, value) -> None:
+        self.data[key] = value
+
+    def write(self, folder) -> Path:
+        self.data["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+        return write_json(self.data, Path(folder) / "run.json")
