@@ -1,0 +1,289 @@
+"""Contact graphs of label images: which cells touch, and along how long a boundary.
+
+The contact table has one row per ordered pair of touching cells and frame,
+``frame, focal, neighbor, length``; it is symmetric (``(a, b)`` and ``(b, a)`` both appear
+with the same length) and sorted by ``frame, focal, neighbor``.
+
+Definitions (kept here, in one place)
+-------------------------------------
+Shared-boundary length
+    The number of 4-connected pixel-edge pairs between the two labels: pixels ``p`` of
+    cell ``a`` and ``q`` of cell ``b`` that are horizontal or vertical neighbours, each
+    such pair counting 1. This is the length of the pixel-edge boundary between the
+    cells (a staircase boundary counts its horizontal and vertical steps).
+Gap tolerance
+    Masks often keep background lines (label 0) between cells. With ``gap = g``, two
+    pixels of different cells that lie on the same row (or column) with only
+    ``1 .. g`` background pixels between them also count as one boundary pair. This is
+    the boundary length the cells would have if the gap were closed by splitting it
+    along its midline (a closing of the gap along rows and columns). Gaps are measured
+    along rows and columns: a background line of perpendicular width ``w`` running at an
+    angle ``θ`` to the axes is ``w / max(|cos θ|, |sin θ|)`` (at most ``w·√2``) pixels
+    wide along the best axis, so use ``gap >= ceil(w·√2)`` to bridge it everywhere.
+    A run of background that is wider than ``gap`` (a hole, the outside of the tissue)
+    is never bridged, and a run with the *same* label on both sides is not a contact.
+Periodic images
+    With ``periodic=True`` the last column touches the first and the last row touches
+    the first (renders of a periodic simulation box); gaps wrap around too.
+Lengths
+    In pixels for arrays; for a :class:`~epitool.movie.Movie` multiplied by
+    ``movie.scale`` (physical units, ``df.attrs["length_unit"]``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+from numba import njit
+
+from . import columns as C
+from .errors import InputError
+from .movie import Movie
+
+__all__ = ["contacts", "to_weights"]
+
+
+@njit(cache=True, nogil=True)
+def _scan_pairs(lab, gap, periodic, out_a, out_b, fill):
+    """Count (``fill=False``) or write (``fill=True``) the boundary pairs of one frame.
+
+    Each pair is found once, scanning right along rows and down along columns from a
+    labelled pixel over at most ``gap`` background pixels. Returns the number of pairs.
+    """
+    ny, nx = lab.shape
+    n = 0
+    lim = gap + 1
+    # along rows
+    for y in range(ny):
+        for x in range(nx):
+            a = lab[y, x]
+            if a == 0:
+                continue
+            for j in range(1, lim + 1):
+                xx = x + j
+                if xx >= nx:
+                    if not periodic:
+                        break
+                    xx -= nx
+                    if xx >= nx:  # image narrower than the gap
+                        break
+                b = lab[y, xx]
+                if b != 0:
+                    if b != a:
+                        if fill:
+                            if a < b:
+                                out_a[n] = a
+                                out_b[n] = b
+                            else:
+                                out_a[n] = b
+                                out_b[n] = a
+                        n += 1
+                    break
+    # along columns (row-major inner loop over x keeps memory access contiguous)
+    for y in range(ny):
+        for x in range(nx):
+            a = lab[y, x]
+            if a == 0:
+                continue
+            for j in range(1, lim + 1):
+                yy = y + j
+                if yy >= ny:
+                    if not periodic:
+                        break
+                    yy -= ny
+                    if yy >= ny:
+                        break
+                b = lab[yy, x]
+                if b != 0:
+                    if b != a:
+                        if fill:
+                            if a < b:
+                                out_a[n] = a
+                                out_b[n] = b
+                            else:
+                                out_a[n] = b
+                                out_b[n] = a
+                        n += 1
+                    break
+    return n
+
+
+def _frame_pairs(lab: np.ndarray, gap: int, periodic: bool):
+    """Unique unordered pairs ``(lo, hi, count)`` of one 2-D frame (lo < hi)."""
+    empty = np.empty(0, dtype=np.int64)
+    dummy = np.empty(0, dtype=lab.dtype)
+    n = _scan_pairs(lab, gap, periodic, dummy, dummy, False)
+    if n == 0:
+        return empty, empty, empty
+    a = np.empty(n, dtype=lab.dtype)
+    b = np.empty(n, dtype=lab.dtype)
+    _scan_pairs(lab, gap, periodic, a, b, True)
+    a = a.astype(np.int64)
+    b = b.astype(np.int64)
+    base = int(b.max()) + 1
+    keys, counts = np.unique(a * base + b, return_counts=True)
+    lo, hi = np.divmod(keys, base)
+    return lo, hi, counts.astype(np.int64)
+
+
+def _as_kernel_labels(frame, where: str) -> np.ndarray:
+    lab = np.asarray(frame)
+    if lab.ndim != 2:
+        raise InputError(f"{where}: a label frame must be 2-D (Y, X); got shape {lab.shape}")
+    if lab.dtype == bool or not np.issubdtype(lab.dtype, np.integer):
+        raise InputError(f"{where}: labels must be integers (0 = background); got dtype "
+                         f"{lab.dtype}. Convert a probability/boolean mask with skimage.measure.label.")
+    if lab.size and lab.min() < 0:
+        raise InputError(f"{where}: labels must be >= 0 (0 = background); found {lab.min()}")
+    if lab.dtype not in (np.int32, np.int64):
+        big = lab.size and int(lab.max()) >= 2**31
+        lab = lab.astype(np.int64 if big else np.int32)
+    return np.ascontiguousarray(lab)
+
+
+def contacts(labels, gap: int = 2, periodic: bool | None = None) -> pd.DataFrame:
+    """Contact table of a label image, stack or movie.
+
+    Parameters
+    ----------
+    labels : ndarray (Y, X) or (T, Y, X) of int, FrameStack, or Movie
+        Cell labels, 0 = background. A 2-D image is frame 0.
+    gap : int, default 2
+        Largest number of background pixels between two cells, along a row or column,
+        that still makes them neighbours (0 = only directly touching cells count).
+        See the module docstring for the exact definition and the boundary length.
+    periodic : bool, optional
+        Wrap contacts around the image borders (renders of a periodic simulation box).
+        Default: ``movie.periodic`` for a Movie, False for arrays.
+
+    Returns
+    -------
+    DataFrame
+        ``frame`` (int64), ``focal``, ``neighbor`` (int64 labels), ``length`` (float64,
+        shared-boundary length in pixels, or in ``movie.length_unit`` for a Movie).
+        Symmetric, sorted by ``frame, focal, neighbor``; a cell without neighbours does
+        not appear. ``attrs``: ``gap``, ``periodic``, ``length_unit``.
+
+    Notes
+    -----
+    One pass over the pixels per frame (a compiled kernel, cached on disk); about
+    0.1 s for a 2048 x 2048 frame with 10,000 cells.
+    """
+    if isinstance(gap, bool) or not isinstance(gap, (int, np.integer)) or gap < 0:
+        raise InputError(f"gap must be an integer number of pixels >= 0; got {gap!r}")
+    scale, unit = 1.0, "px"
+    if isinstance(labels, Movie):
+        movie = labels
+        if movie.labels is None:
+            raise InputError("this movie has no label masks; run epitool.segment first")
+        if periodic is None:
+            periodic = bool(movie.periodic)
+        scale, unit = movie.scale, movie.length_unit
+        n_frames = movie.n_frames
+        get = movie.frame_labels
+        where = str(movie.source.get("path", "movie")) if hasattr(movie.source, "get") else "movie"
+    else:
+        stack = labels
+        ndim = getattr(stack, "ndim", None)
+        if ndim is None:
+            stack = np.asarray(stack)
+            ndim = stack.ndim
+        if ndim == 2:
+            stack = np.asarray(stack)[None]
+        elif ndim != 3:
+            raise InputError(f"labels must be (Y, X) or (T, Y, X); got {ndim} dimensions")
+        n_frames = len(stack)
+        get = stack.__getitem__
+        where = "labels"
+    periodic = bool(periodic) if periodic is not None else False
+
+    parts_f, parts_a, parts_b, parts_l = [], [], [], []
+    for t in range(n_frames):
+        lab = _as_kernel_labels(get(t), f"{where}, frame {t}")
+        lo, hi, cnt = _frame_pairs(lab, int(gap), periodic)
+        if len(lo) == 0:
+            continue
+        # symmetric, ordered by (focal, neighbor): lo-side rows are already sorted by
+        # (lo, hi); the mirrored rows need one lexsort over the unique pairs only
+        foc = np.concatenate([lo, hi])
+        nei = np.concatenate([hi, lo])
+        ln = np.concatenate([cnt, cnt])
+        order = np.lexsort((nei, foc))
+        parts_f.append(np.full(len(foc), t, dtype=np.int64))
+        parts_a.append(foc[order])
+        parts_b.append(nei[order])
+        parts_l.append(ln[order])
+    if parts_f:
+        frame = np.concatenate(parts_f)
+        foc = np.concatenate(parts_a)
+        nei = np.concatenate(parts_b)
+        length = np.concatenate(parts_l).astype(np.float64) * scale
+    else:
+        frame = foc = nei = np.empty(0, dtype=np.int64)
+        length = np.empty(0, dtype=np.float64)
+    df = pd.DataFrame({C.FRAME: frame, C.FOCAL: foc, C.NEIGHBOR: nei, C.LENGTH: length})
+    df.attrs.update(gap=int(gap), periodic=periodic, length_unit=unit)
+    return df
+
+
+def to_weights(contacts: pd.DataFrame, frame: int | None = None, ids=None,
+               transform: str = "b", weighted: bool = False):
+    """libpysal ``W`` of one frame of a contact table, for users of PySAL.
+
+    Parameters
+    ----------
+    contacts : DataFrame
+        A contact table (:func:`contacts`).
+    frame : int, optional
+        Which frame; required when the table holds several frames.
+    ids : sequence of int, optional
+        Cell labels to include, in this order (e.g. every cell of the cell table, so that
+        cells without neighbours appear as islands). Default: the labels with contacts,
+        sorted. Contacts to labels not in ``ids`` are dropped.
+    transform : str, default "b"
+        libpysal transform of the returned object: "b" binary, "r" row-standardised.
+    weighted : bool
+        Use the shared-boundary length as the edge weight instead of 1.
+
+    Returns
+    -------
+    libpysal.weights.W
+        A new object; the contact table is not modified.
+    """
+    from libpysal.weights import W
+
+    df = _one_frame(contacts, frame)
+    foc = df[C.FOCAL].to_numpy()
+    nei = df[C.NEIGHBOR].to_numpy()
+    wts = df[C.LENGTH].to_numpy(dtype=float) if weighted else np.ones(len(df))
+    if ids is None:
+        ids = np.unique(foc)
+    ids = [int(i) for i in ids]
+    keep_ids = set(ids)
+    neighbors = {i: [] for i in ids}
+    weights = {i: [] for i in ids}
+    for a, b, w in zip(foc.tolist(), nei.tolist(), wts.tolist()):
+        if a in keep_ids and b in keep_ids:
+            neighbors[a].append(b)
+            weights[a].append(w)
+    w = W(neighbors, weights, id_order=ids, silence_warnings=True)
+    w.transform = transform
+    return w
+
+
+def _one_frame(contacts: pd.DataFrame, frame):
+    missing = [c for c in (C.FOCAL, C.NEIGHBOR) if c not in contacts.columns]
+    if missing:
+        raise InputError(f"not a contact table: missing column(s) {missing}; use epitool.contacts")
+    if C.FRAME not in contacts.columns:
+        return contacts
+    frames = np.unique(contacts[C.FRAME].to_numpy())
+    if frame is None:
+        if len(frames) > 1:
+            raise InputError(f"the contact table holds {len(frames)} frames; pass frame=")
+        return contacts
+    sel = contacts[contacts[C.FRAME].to_numpy() == frame]
+    if len(sel) == 0:
+        raise InputError(f"frame {frame} has no contacts; frames present: "
+                         f"{frames[:10].tolist()}{' ...' if len(frames) > 10 else ''}")
+    return sel
