@@ -1,0 +1,390 @@
+"""numba kernels of the vertex model: geometry, forces, energy, T1, node switch, upkeep.
+
+All kernels are private, serial, ``cache=True`` and allocation-free (work arrays are
+passed in). Each has a plain NumPy twin in ``tests/naive_model.py``. Public wrappers with
+documented shapes live in :mod:`epimodel.mechanics` and :mod:`epimodel.topology`.
+
+Conventions: the cell on the left of a half-edge owns it (cells are counter-clockwise);
+edge vector ``d_h = pos[origin[next[h]]] + he_off[h] * box - pos[origin[h]]``.
+
+Forces. With ``E_c = K/2 (A - A0)^2 + G/2 (P - P0)^2`` and the shoelace area, each
+half-edge ``h = (a -> b)`` of cell ``c`` contributes ``dA/dr_a = dA/dr_b += (d_y, -d_x)/2``
+and ``dP/dr_a -= d/|d|``, ``dP/dr_b += d/|d|``; ``F = -dE/dr``. A half-edge of exactly zero
+length contributes no perimeter force (the sub-gradient of |d| at 0 taken as 0).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+# status codes returned by the block runner
+OK = 0
+GUARD = 1          # a vertex would move more than the guard distance in one step
+INVARIANT = 2      # area sum / positivity / finiteness violated
+EVENTS_FULL = 3    # event buffer full: flush and continue
+
+T1_EVENT = 1
+NODE_SWITCH_EVENT = 2
+
+
+@njit(cache=True)
+def _geometry(pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen):
+    Lx = box[0]
+    Ly = box[1]
+    for c in range(cell_he.shape[0]):
+        h0 = cell_he[c]
+        h = h0
+        px = 0.0
+        py = 0.0
+        A = 0.0
+        P = 0.0
+        n = 0
+        while True:
+            a = he_origin[h]
+            nh = he_next[h]
+            b = he_origin[nh]
+            dx = pos[b, 0] + he_off[h, 0] * Lx - pos[a, 0]
+            dy = pos[b, 1] + he_off[h, 1] * Ly - pos[a, 1]
+            A += px * dy - py * dx
+            px += dx
+            py += dy
+            ln = math.sqrt(dx * dx + dy * dy)
+            dvec[h, 0] = dx
+            dvec[h, 1] = dy
+            elen[h] = ln
+            P += ln
+            n += 1
+            h = nh
+            if h == h0:
+                break
+        area[c] = 0.5 * A
+        perim[c] = P
+        nsides[c] = n
+
+
+@njit(cache=True)
+def _vm_forces(he_origin, he_next, he_cell, dvec, elen, area, perim, K, A0, G, P0, ka, gp, F):
+    """F = -grad E (overwrites F). ``ka``, ``gp`` (C,) are work arrays."""
+    for c in range(area.shape[0]):
+        ka[c] = 0.5 * K[c] * (area[c] - A0[c])
+        gp[c] = G[c] * (perim[c] - P0[c])
+    F[:, :] = 0.0
+    for h in range(he_origin.shape[0]):
+        c = he_cell[h]
+        k = ka[c]
+        ln = elen[h]
+        g = gp[c] / ln if ln > 0.0 else 0.0
+        dx = dvec[h, 0]
+        dy = dvec[h, 1]
+        a = he_origin[h]
+        b = he_origin[he_next[h]]
+        ax = k * dy
+        ay = -k * dx
+        F[a, 0] -= ax - g * dx
+        F[a, 1] -= ay - g * dy
+        F[b, 0] -= ax + g * dx
+        F[b, 1] -= ay + g * dy
+
+
+@njit(cache=True)
+def _energy(area, perim, K, A0, G, P0):
+    e = 0.0
+    for c in range(area.shape[0]):
+        da = area[c] - A0[c]
+        dp = perim[c] - P0[c]
+        e += 0.5 * K[c] * da * da + 0.5 * G[c] * dp * dp
+    return e
+
+
+@njit(cache=True)
+def _prev(he_next, he_twin, h):
+    return he_twin[he_next[he_twin[he_next[he_twin[h]]]]]
+
+
+@njit(cache=True)
+def _shift_vertex(v, sx, sy, pos, box, he_next, he_twin, he_off, vert_he):
+    """Move the stored position of ``v`` by (sx, sy) box images without changing geometry."""
+    pos[v, 0] += sx * box[0]
+    pos[v, 1] += sy * box[1]
+    h0 = vert_he[v]
+    h = h0
+    while True:
+        he_off[h, 0] += sx
+        he_off[h, 1] += sy
+        t = he_twin[h]
+        he_off[t, 0] -= sx
+        he_off[t, 1] -= sy
+        h = he_next[t]
+        if h == h0:
+            break
+
+
+@njit(cache=True)
+def _t1(h, new_len, pos, box, he_origin, he_twin, he_next, he_cell, he_off, cell_he, vert_he,
+        nsides, dvec, elen):
+    """T1 on the edge of half-edge ``h``; returns False (and changes nothing) if it would
+    leave a cell with fewer than three sides or the four cells are not distinct.
+
+    Before: h = a->b in c1 (left), twin t = b->a in c2; a also touches c3, b touches c4.
+    After: a touches c1, c3, c4; b touches c2, c3, c4; the new edge a-b separates c3
+    from c4, is perpendicular to the old one, centred on its midpoint and ``new_len`` long;
+    a is placed on the c1 side.
+    """
+    t = he_twin[h]
+    c1 = he_cell[h]
+    c2 = he_cell[t]
+    p1 = _prev(he_next, he_twin, h)
+    n1 = he_next[h]
+    p2 = _prev(he_next, he_twin, t)
+    n2 = he_next[t]
+    tp1 = he_twin[p1]
+    tn1 = he_twin[n1]
+    tp2 = he_twin[p2]
+    tn2 = he_twin[n2]
+    c3 = he_cell[tp1]
+    c4 = he_cell[tn1]
+    if nsides[c1] <= 3 or nsides[c2] <= 3:
+        return False
+    if c1 == c2 or c3 == c4 or c3 == c1 or c3 == c2 or c4 == c1 or c4 == c2:
+        return False
+    a = he_origin[h]
+    b = he_origin[t]
+    # direction of the new edge: left normal of the old one (towards c1)
+    dx = dvec[h, 0]
+    dy = dvec[h, 1]
+    ln = elen[h]
+    if ln > 1e-9 * new_len:
+        nx = -dy / ln
+        ny = dx / ln
+    else:
+        # degenerate edge: point from the c2 side (x', y') to the c1 side (x, y)
+        nx = -dvec[p1, 0] + dvec[n1, 0] - dvec[n2, 0] + dvec[p2, 0]
+        ny = -dvec[p1, 1] + dvec[n1, 1] - dvec[n2, 1] + dvec[p2, 1]
+        nn = math.sqrt(nx * nx + ny * ny)
+        if nn > 0.0:
+            nx /= nn
+            ny /= nn
+        else:
+            nx = 0.0
+            ny = 1.0
+    # bring b into a's periodic frame
+    sx = he_off[h, 0]
+    sy = he_off[h, 1]
+    if sx != 0 or sy != 0:
+        _shift_vertex(b, sx, sy, pos, box, he_next, he_twin, he_off, vert_he)
+    mx = pos[a, 0] + 0.5 * dx
+    my = pos[a, 1] + 0.5 * dy
+    # rewire: n1 leaves a, n2 leaves b
+    he_origin[n1] = a
+    he_origin[n2] = b
+    he_next[p1] = n1
+    he_next[p2] = n2
+    he_next[tn2] = t
+    he_next[t] = tp1
+    he_next[tn1] = h
+    he_next[h] = tp2
+    he_cell[t] = c3
+    he_cell[h] = c4
+    cell_he[c1] = p1
+    cell_he[c2] = p2
+    vert_he[a] = h
+    vert_he[b] = t
+    nsides[c1] -= 1
+    nsides[c2] -= 1
+    nsides[c3] += 1
+    nsides[c4] += 1
+    half = 0.5 * new_len
+    pos[a, 0] = mx + half * nx
+    pos[a, 1] = my + half * ny
+    pos[b, 0] = mx - half * nx
+    pos[b, 1] = my - half * ny
+    return True
+
+
+@njit(cache=True)
+def _t1_pass(threshold, new_len, step, pos, box, he_origin, he_twin, he_next, he_cell, he_off,
+             cell_he, vert_he, nsides, dvec, elen, stamp, pass_id, cell_id, events, nev):
+    """All T1s on edges shorter than ``threshold``, at most one per cell per pass.
+
+    ``stamp`` (C,) int64 marks cells already involved in this pass (== pass_id).
+    Events are appended to ``events`` (M, 6): step, kind, c1, c2, c3, c4 (cell ids);
+    ``nev[0]`` is the fill count. Returns the number of T1s done; stops early when the
+    event buffer is full.
+    """
+    count = 0
+    cap = events.shape[0]
+    for h in range(he_origin.shape[0]):
+        if elen[h] >= threshold:
+            continue
+        t = he_twin[h]
+        if t < h:
+            continue
+        if nev[0] >= cap:
+            break
+        c1 = he_cell[h]
+        c2 = he_cell[t]
+        c3 = he_cell[he_twin[_prev(he_next, he_twin, h)]]
+        c4 = he_cell[he_twin[he_next[h]]]
+        if stamp[c1] == pass_id or stamp[c2] == pass_id or stamp[c3] == pass_id or stamp[c4] == pass_id:
+            continue
+        if _t1(h, new_len, pos, box, he_origin, he_twin, he_next, he_cell, he_off, cell_he,
+               vert_he, nsides, dvec, elen):
+            stamp[c1] = pass_id
+            stamp[c2] = pass_id
+            stamp[c3] = pass_id
+            stamp[c4] = pass_id
+            k = nev[0]
+            events[k, 0] = step
+            events[k, 1] = T1_EVENT
+            events[k, 2] = cell_id[c1]
+            events[k, 3] = cell_id[c2]
+            events[k, 4] = cell_id[c3]
+            events[k, 5] = cell_id[c4]
+            nev[0] = k + 1
+            count += 1
+    return count
+
+
+@njit(cache=True)
+def _vertex_folded(h, he_next, he_twin, dvec):
+    """True when the three cell angles at the origin of ``h`` do not add to 2 pi.
+
+    The angle of the cell of ``g`` at its origin is measured counter-clockwise from the
+    outgoing edge ``g`` to the reversed incoming edge ``prev(g)``.
+    """
+    s = 0.0
+    g = h
+    for _ in range(3):
+        ux = dvec[g, 0]
+        uy = dvec[g, 1]
+        p = _prev(he_next, he_twin, g)
+        wx = -dvec[p, 0]
+        wy = -dvec[p, 1]
+        ang = math.atan2(ux * wy - uy * wx, ux * wx + uy * wy)
+        if ang < 0.0:
+            ang += 2.0 * math.pi
+        s += ang
+        g = he_next[he_twin[g]]
+    return abs(s - 2.0 * math.pi) > 1e-6
+
+
+@njit(cache=True)
+def _node_switch_pass(new_len, step, pos, box, he_origin, he_twin, he_next, he_cell, he_off,
+                      cell_he, vert_he, nsides, dvec, elen, stamp, pass_id, cell_id, events, nev):
+    """Repair folded vertices (overlaps) by a forced T1 on their shortest edge.
+
+    A vertex is folded when its three cell angles do not sum to 2 pi -- a vertex has
+    crossed one of the edges of its neighbourhood, so two cells overlap. The repair is the
+    node switch: a T1 on the shortest edge at the vertex regardless of the threshold
+    (still never producing a two-sided cell). Returns the number of repairs.
+    """
+    count = 0
+    cap = events.shape[0]
+    for v in range(pos.shape[0]):
+        h0 = vert_he[v]
+        if not _vertex_folded(h0, he_next, he_twin, dvec):
+            continue
+        if nev[0] >= cap:
+            break
+        best = -1
+        bl = 1e300
+        g = h0
+        for _ in range(3):
+            if elen[g] < bl:
+                bl = elen[g]
+                best = g
+            g = he_next[he_twin[g]]
+        h = best
+        t = he_twin[h]
+        c1 = he_cell[h]
+        c2 = he_cell[t]
+        c3 = he_cell[he_twin[_prev(he_next, he_twin, h)]]
+        c4 = he_cell[he_twin[he_next[h]]]
+        if stamp[c1] == pass_id or stamp[c2] == pass_id or stamp[c3] == pass_id or stamp[c4] == pass_id:
+            continue
+        if _t1(h, new_len, pos, box, he_origin, he_twin, he_next, he_cell, he_off, cell_he,
+               vert_he, nsides, dvec, elen):
+            stamp[c1] = pass_id
+            stamp[c2] = pass_id
+            stamp[c3] = pass_id
+            stamp[c4] = pass_id
+            k = nev[0]
+            events[k, 0] = step
+            events[k, 1] = NODE_SWITCH_EVENT
+            events[k, 2] = cell_id[c1]
+            events[k, 3] = cell_id[c2]
+            events[k, 4] = cell_id[c3]
+            events[k, 5] = cell_id[c4]
+            nev[0] = k + 1
+            count += 1
+    return count
+
+
+@njit(cache=True)
+def _rewrap(pos, box, he_next, he_twin, he_off, vert_he):
+    """Wrap every vertex into the box (adjusting offsets; geometry unchanged)."""
+    for v in range(pos.shape[0]):
+        sx = -math.floor(pos[v, 0] / box[0])
+        sy = -math.floor(pos[v, 1] / box[1])
+        if sx != 0.0 or sy != 0.0:
+            _shift_vertex(v, np.int64(sx), np.int64(sy), pos, box, he_next, he_twin, he_off, vert_he)
+
+
+@njit(cache=True)
+def _centroids(pos, he_origin, he_next, cell_he, dvec, area, box, out):
+    """Polygon centroids (C, 2), wrapped into the box (uses ``dvec`` and ``area``)."""
+    for c in range(cell_he.shape[0]):
+        h0 = cell_he[c]
+        h = h0
+        px = 0.0
+        py = 0.0
+        sx = 0.0
+        sy = 0.0
+        while True:
+            qx = px + dvec[h, 0]
+            qy = py + dvec[h, 1]
+            cr = px * qy - qx * py
+            sx += (px + qx) * cr
+            sy += (py + qy) * cr
+            px = qx
+            py = qy
+            h = he_next[h]
+            if h == h0:
+                break
+        a = he_origin[h0]
+        x = pos[a, 0] + sx / (6.0 * area[c])
+        y = pos[a, 1] + sy / (6.0 * area[c])
+        out[c, 0] = x - math.floor(x / box[0]) * box[0]
+        out[c, 1] = y - math.floor(y / box[1]) * box[1]
+
+
+@njit(cache=True)
+def _track(cen, prev, disp, box):
+    """Accumulate minimum-image centroid displacements into ``disp``; prev <- cen."""
+    for c in range(cen.shape[0]):
+        dx = cen[c, 0] - prev[c, 0]
+        dy = cen[c, 1] - prev[c, 1]
+        dx -= round(dx / box[0]) * box[0]
+        dy -= round(dy / box[1]) * box[1]
+        disp[c, 0] += dx
+        disp[c, 1] += dy
+        prev[c, 0] = cen[c, 0]
+        prev[c, 1] = cen[c, 1]
+
+
+@njit(cache=True)
+def _cheap_invariants(area, box, rtol):
+    """0 if all areas are positive and finite and sum to the box area within rtol."""
+    s = 0.0
+    for c in range(area.shape[0]):
+        a = area[c]
+        if not (a > 0.0):
+            return 1
+        s += a
+    ba = box[0] * box[1]
+    if not (abs(s - ba) <= rtol * ba):
+        return 2
+    return 0

@@ -1,0 +1,426 @@
+"""Periodic half-edge mesh of a confluent 2D tissue.
+
+The mesh is a set of flat NumPy arrays (no Python objects per vertex or edge) so numba
+kernels can walk it directly:
+
+* ``pos`` (V, 2) float64 -- vertex positions ``(x, y)`` in model length units. Positions are
+  *not* wrapped inside the stepping loop; they are re-wrapped into ``[0, Lx) x [0, Ly)``
+  during the periodic maintenance pass, and the per-half-edge image offsets are adjusted so
+  that the geometry never changes.
+* half-edge arrays, length H = 2 E:
+  ``he_origin`` (vertex the half-edge leaves), ``he_twin`` (opposite half-edge),
+  ``he_next`` (next half-edge counter-clockwise around the same cell), ``he_cell``
+  (cell on the left of the half-edge, as an *index* into the cell arrays) and
+  ``he_off`` (H, 2) int64 -- the periodic image of the target vertex as seen from the
+  origin vertex: the edge vector is ``pos[target] + he_off * box - pos[origin]``.
+  ``he_off[twin] == -he_off``.
+* ``cell_he`` (C,) one half-edge of each cell; ``cell_id`` (C,) the stable, never-reused
+  cell id (the index of a cell may change only when cells are added, its id never does);
+  ``vert_he`` (V,) one outgoing half-edge of each vertex.
+
+Every vertex is exactly 3-valent (three outgoing half-edges, in three distinct cells).
+The outgoing half-edges of a vertex are visited with ``h -> he_next[he_twin[h]]``
+(clockwise); the previous half-edge of ``h`` in its cell is
+``he_twin[he_next[he_twin[he_next[he_twin[h]]]]]``.
+
+Construction: :func:`voronoi_mesh` (periodic Voronoi tessellation of random points,
+optional Lloyd relaxation) and :func:`hexagonal_mesh` (the Voronoi tessellation of a
+triangular lattice of generators, displaced by Gaussian noise). Both are built from
+``scipy.spatial.Delaunay`` of 3 x 3 tiled copies of the generators; a Voronoi vertex is
+identified across periodic images by its Delaunay triangle modulo a common lattice shift,
+so no floating-point matching of coordinates is needed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+try:  # the package may be imported without epitool installed alongside
+    from epitool.errors import InputError
+except Exception:  # pragma: no cover
+    class InputError(ValueError):
+        pass
+
+
+@dataclass
+class Mesh:
+    """A periodic, 3-valent half-edge mesh (see the module docstring for the layout)."""
+
+    box: np.ndarray
+    pos: np.ndarray
+    he_origin: np.ndarray
+    he_twin: np.ndarray
+    he_next: np.ndarray
+    he_cell: np.ndarray
+    he_off: np.ndarray
+    cell_he: np.ndarray
+    cell_id: np.ndarray
+    vert_he: np.ndarray
+    next_id: int = 0
+    meta: dict = field(default_factory=dict)
+
+    ARRAYS = ("box", "pos", "he_origin", "he_twin", "he_next", "he_cell", "he_off",
+              "cell_he", "cell_id", "vert_he")
+
+    @property
+    def n_cells(self) -> int:
+        return int(self.cell_he.shape[0])
+
+    @property
+    def n_vertices(self) -> int:
+        return int(self.pos.shape[0])
+
+    @property
+    def n_half_edges(self) -> int:
+        return int(self.he_origin.shape[0])
+
+    def copy(self) -> "Mesh":
+        return Mesh(**{k: getattr(self, k).copy() for k in self.ARRAYS},
+                    next_id=self.next_id, meta=dict(self.meta))
+
+    def to_dict(self) -> dict:
+        d = {k: getattr(self, k) for k in self.ARRAYS}
+        d["next_id"] = np.array(self.next_id)
+        return d
+
+    @classmethod
+    def from_dict(cls, d) -> "Mesh":
+        return cls(**{k: np.array(d[k]) for k in cls.ARRAYS}, next_id=int(d["next_id"]))
+
+    # ---- geometry helpers (NumPy, not for the hot loop) --------------------------------
+    def edge_vectors(self) -> np.ndarray:
+        """(H, 2) edge vector of every half-edge."""
+        tgt = self.he_origin[self.he_twin]
+        return self.pos[tgt] + self.he_off * self.box - self.pos[self.he_origin]
+
+    def cell_polygons(self) -> list[np.ndarray]:
+        """Vertex coordinates of each cell, counter-clockwise, in the frame of its first
+        vertex (``pos[he_origin[cell_he[c]]]``); a list of (n_c, 2) arrays."""
+        d = self.edge_vectors()
+        out = []
+        for c in range(self.n_cells):
+            h0 = h = self.cell_he[c]
+            p = self.pos[self.he_origin[h0]].copy()
+            pts = []
+            while True:
+                pts.append(p.copy())
+                p = p + d[h]
+                h = self.he_next[h]
+                if h == h0:
+                    break
+            out.append(np.array(pts))
+        return out
+
+    def cell_half_edges(self, c: int) -> list[int]:
+        h0 = h = int(self.cell_he[c])
+        out = []
+        while True:
+            out.append(h)
+            h = int(self.he_next[h])
+            if h == h0:
+                return out
+
+
+# ---------------------------------------------------------------------------------------
+# construction
+# ---------------------------------------------------------------------------------------
+
+def box_for(n_cells: int, density: float = 1.0, aspect: float = 1.0) -> np.ndarray:
+    """Box ``[Lx, Ly]`` holding ``n_cells`` at ``density`` cells per unit area with
+    ``Lx / Ly = aspect``."""
+    area = n_cells / density
+    ly = np.sqrt(area / aspect)
+    return np.array([aspect * ly, ly], dtype=np.float64)
+
+
+def _circumcenters(p: np.ndarray) -> np.ndarray:
+    a, b, c = p[:, 0], p[:, 1], p[:, 2]
+    bx, by = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
+    cx, cy = c[:, 0] - a[:, 0], c[:, 1] - a[:, 1]
+    d = 2.0 * (bx * cy - by * cx)
+    b2, c2 = bx * bx + by * by, cx * cx + cy * cy
+    ux = (cy * b2 - by * c2) / d
+    uy = (bx * c2 - cx * b2) / d
+    return np.stack([a[:, 0] + ux, a[:, 1] + uy], axis=1)
+
+
+def _periodic_voronoi(points: np.ndarray, box: np.ndarray):
+    """Half-edge arrays of the periodic Voronoi tessellation of ``points`` (n, 2) in ``box``."""
+    from scipy.spatial import Delaunay
+
+    n = points.shape[0]
+    shifts = np.array([(i, j) for i in (-1, 0, 1) for j in (-1, 0, 1)], dtype=np.int64)
+    order = np.argsort([0 if (s == 0).all() else 1 for s in shifts], kind="stable")
+    shifts = shifts[order]  # central copy first
+    tiled = (points[None, :, :] + shifts[:, None, :] * box).reshape(-1, 2)
+    gen_idx = np.tile(np.arange(n), len(shifts))
+    gen_img = np.repeat(shifts, n, axis=0)
+    tri = Delaunay(tiled).simplices
+    # keep triangles with at least one central generator
+    central = (tri < n).any(axis=1)
+    tri = tri[central]
+    cc = _circumcenters(tiled[tri])
+
+    # canonical key of a triangle modulo a common lattice shift
+    vert_of_key: dict = {}
+    vpos: list = []
+    tri_vert = np.empty(len(tri), dtype=np.int64)
+    tri_img = np.empty((len(tri), 2), dtype=np.int64)  # image of the canonical vertex seen here
+    for t in range(len(tri)):
+        members = [(int(gen_idx[g]), int(gen_img[g, 0]), int(gen_img[g, 1])) for g in tri[t]]
+        best = None
+        for (_, sx, sy) in members:
+            rep = tuple(sorted((i, ix - sx, iy - sy) for (i, ix, iy) in members))
+            if best is None or rep < best[0]:
+                best = (rep, sx, sy)
+        rep, sx, sy = best
+        v = vert_of_key.get(rep)
+        if v is None:
+            v = len(vpos)
+            vert_of_key[rep] = v
+            vpos.append(cc[t] - np.array([sx, sy]) * box)
+        tri_vert[t] = v
+        tri_img[t] = (sx, sy)
+    vpos = np.array(vpos)
+    # wrap canonical vertex positions into the box, remembering the shift
+    wrap = np.floor(vpos / box).astype(np.int64)
+    vpos = vpos - wrap * box
+
+    # per central cell: triangles containing generator (i, image 0), ordered CCW
+    he_origin, he_cell, he_off_l, keys = [], [], [], []
+    cell_he = np.empty(n, dtype=np.int64)
+    members_central = [[] for _ in range(n)]
+    for t in range(len(tri)):
+        for g in tri[t]:
+            if g < n:
+                members_central[int(g)].append(t)
+    for i in range(n):
+        ts = np.array(members_central[i])
+        ang = np.arctan2(cc[ts, 1] - points[i, 1], cc[ts, 0] - points[i, 0])
+        ts = ts[np.argsort(ang)]
+        # image (in the central frame) of each polygon vertex: canonical shift + wrap
+        imgs = tri_img[ts] + wrap[tri_vert[ts]]
+        cell_he[i] = len(he_origin)
+        m = len(ts)
+        for k in range(m):
+            u, w = tri_vert[ts[k]], tri_vert[ts[(k + 1) % m]]
+            off = imgs[(k + 1) % m] - imgs[k]
+            he_origin.append(u)
+            he_cell.append(i)
+            he_off_l.append(off)
+            keys.append((int(u), int(w), int(off[0]), int(off[1])))
+    H = len(he_origin)
+    he_origin = np.array(he_origin, dtype=np.int64)
+    he_cell = np.array(he_cell, dtype=np.int64)
+    he_off = np.array(he_off_l, dtype=np.int64).reshape(H, 2)
+    index = {k: h for h, k in enumerate(keys)}
+    he_twin = np.empty(H, dtype=np.int64)
+    for h, (u, w, ox, oy) in enumerate(keys):
+        he_twin[h] = index[(w, u, -ox, -oy)]
+    he_next = np.empty(H, dtype=np.int64)
+    for i in range(n):
+        h0 = cell_he[i]
+        h1 = cell_he[i + 1] if i + 1 < n else H
+        idx = np.arange(h0, h1)
+        he_next[idx] = np.roll(idx, -1)
+    vert_he = np.empty(len(vpos), dtype=np.int64)
+    vert_he[he_origin] = np.arange(H)
+    return vpos, he_origin, he_twin, he_next, he_cell, he_off, cell_he, vert_he
+
+
+def _mesh_from_points(points: np.ndarray, box: np.ndarray) -> Mesh:
+    pos, ho, ht, hn, hc, hoff, che, vhe = _periodic_voronoi(points, box)
+    n = che.shape[0]
+    m = Mesh(box=box.astype(np.float64), pos=pos, he_origin=ho, he_twin=ht, he_next=hn,
+             he_cell=hc, he_off=hoff, cell_he=che, cell_id=np.arange(n, dtype=np.int64),
+             vert_he=vhe, next_id=n)
+    return m
+
+
+def _lloyd(points: np.ndarray, box: np.ndarray, iterations: int) -> np.ndarray:
+    for _ in range(iterations):
+        m = _mesh_from_points(points, box)
+        cen = cell_centroids(m)
+        # centroid of the polygon in the frame of its first vertex; bring it next to its generator
+        d = cen - points
+        d -= np.round(d / box) * box
+        points = np.mod(points + d, box)
+    return points
+
+
+def _as_rng(seed):
+    return seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+
+
+def voronoi_mesh(n_cells: int, density: float = 1.0, aspect: float = 1.0, seed=0,
+                 lloyd: int = 0) -> Mesh:
+    """Periodic Voronoi tessellation of ``n_cells`` uniformly random points.
+
+    Parameters
+    ----------
+    n_cells : int, >= 4
+    density : float
+        Cells per unit area; the box area is ``n_cells / density``.
+    aspect : float
+        ``Lx / Ly`` of the box.
+    seed : int or numpy.random.Generator
+    lloyd : int
+        Number of Lloyd iterations (generators moved to their cell centroids).
+    """
+    if n_cells < 4:
+        raise InputError(f"a periodic Voronoi tissue needs at least 4 cells, got {n_cells}")
+    if not (density > 0 and aspect > 0):
+        raise InputError(f"density and aspect must be > 0 (got {density}, {aspect})")
+    rng = _as_rng(seed)
+    box = box_for(n_cells, density, aspect)
+    pts = rng.random((n_cells, 2)) * box
+    if lloyd:
+        pts = _lloyd(pts, box, int(lloyd))
+    m = _mesh_from_points(pts, box)
+    m.meta = {"initial": "voronoi", "lloyd": int(lloyd)}
+    return m
+
+
+def hexagonal_mesh(n_cells: int, density: float = 1.0, aspect: float = 1.0, noise: float = 0.0,
+                   seed=0) -> Mesh:
+    """Hexagonal (honeycomb) tissue, optionally disordered.
+
+    The generators form a triangular lattice of ``nx`` columns and ``ny`` (even) rows with
+    ``nx * ny == n_cells``, chosen so the box aspect is closest to ``aspect``; the box is
+    then sized so that hexagons are *regular* and the density is exact (so the realised
+    aspect ``Lx/Ly = nx / (ny sqrt(3)/2)`` is only close to the requested one -- the
+    decision that keeps the zero-noise ground state a regular honeycomb). ``noise`` is
+    the standard deviation of a Gaussian displacement of each generator, in units of the
+    lattice spacing; the tiling is the periodic Voronoi tessellation of those generators.
+    """
+    if n_cells < 4:
+        raise InputError(f"a periodic hexagonal tissue needs at least 4 cells, got {n_cells}")
+    best = None
+    for ny in range(2, n_cells + 1, 2):
+        if n_cells % ny:
+            continue
+        nx = n_cells // ny
+        if nx < 2:
+            continue
+        a = nx / (ny * np.sqrt(3) / 2)
+        score = abs(np.log(a / aspect))
+        if best is None or score < best[0]:
+            best = (score, nx, ny)
+    if best is None:
+        raise InputError(f"n_cells={n_cells} cannot be arranged as nx x ny hexagons with ny even "
+                         "(choose an even cell count such as 100, 400, 1000)")
+    _, nx, ny = best
+    s = np.sqrt(2.0 / (np.sqrt(3) * density))  # generator spacing: hexagon area = 1/density
+    box = np.array([nx * s, ny * s * np.sqrt(3) / 2])
+    jj, ii = np.meshgrid(np.arange(ny), np.arange(nx), indexing="ij")
+    x = (ii + 0.5 * (jj % 2) + 0.25) * s
+    y = (jj + 0.5) * s * np.sqrt(3) / 2
+    pts = np.stack([x.ravel(), y.ravel()], axis=1)
+    if noise:
+        pts = pts + _as_rng(seed).normal(0.0, noise * s, pts.shape)
+        pts = np.mod(pts, box)
+    m = _mesh_from_points(pts, box)
+    m.meta = {"initial": "hexagonal", "noise": float(noise), "nx": nx, "ny": ny}
+    return m
+
+
+# ---------------------------------------------------------------------------------------
+# NumPy geometry and invariants (for construction, tests and per-frame checks)
+# ---------------------------------------------------------------------------------------
+
+def cell_centroids(m: Mesh) -> np.ndarray:
+    """(C, 2) polygon centroids, wrapped into the box."""
+    out = np.empty((m.n_cells, 2))
+    for c, p in enumerate(m.cell_polygons()):
+        q = np.roll(p, -1, axis=0)
+        cr = p[:, 0] * q[:, 1] - q[:, 0] * p[:, 1]
+        a = 0.5 * cr.sum()
+        out[c] = ((p + q) * cr[:, None]).sum(0) / (6 * a)
+    return np.mod(out, m.box)
+
+
+class InvariantError(RuntimeError):
+    """The mesh violates one of its invariants (a bug, or an integration blow-up)."""
+
+
+def check_invariants(m: Mesh, rtol: float = 1e-9) -> dict:
+    """Check every mesh invariant; raise :class:`InvariantError` naming the first failure.
+
+    Checked: twin symmetry (``twin[twin[h]] == h``, ``twin != h``, opposite offsets, twin
+    starts where ``h`` ends), ``next`` is a permutation whose cycles are exactly the cells
+    (``he_cell`` constant along each cycle, ``cell_he`` in its cell), every vertex has
+    exactly three outgoing half-edges in three distinct cells, every cell has >= 3 sides,
+    every polygon closes (offsets sum to zero around the cell), V - E + F = 0 (torus),
+    all areas > 0 and sum of areas = box area to ``rtol``. Returns a summary dict.
+    """
+    H, V, C = m.n_half_edges, m.n_vertices, m.n_cells
+    ho, ht, hn, hc, hoff = m.he_origin, m.he_twin, m.he_next, m.he_cell, m.he_off
+    idx = np.arange(H)
+    if H % 2:
+        raise InvariantError(f"odd number of half-edges ({H})")
+    if (ht[ht] != idx).any() or (ht == idx).any():
+        raise InvariantError("twin is not an involution without fixed points")
+    if (hoff[ht] != -hoff).any():
+        raise InvariantError("twin offsets are not opposite")
+    if (ho[ht] != ho[hn]).any():
+        raise InvariantError("a twin does not start where its half-edge ends")
+    if np.unique(hn).size != H:
+        raise InvariantError("next is not a permutation")
+    if (hc[hn] != hc).any():
+        raise InvariantError("next leaves the cell")
+    if (hc[m.cell_he] != np.arange(C)).any():
+        raise InvariantError("cell_he points to a half-edge of another cell")
+    if (ho[m.vert_he] != np.arange(V)).any():
+        raise InvariantError("vert_he points to a half-edge of another vertex")
+    deg = np.bincount(ho, minlength=V)
+    if (deg != 3).any():
+        v = int(np.flatnonzero(deg != 3)[0])
+        raise InvariantError(f"vertex {v} has {deg[v]} edges (must be 3-valent)")
+    # rotation around each vertex: next[twin[h]] must return to h after 3 steps, 3 cells
+    r1 = hn[ht]
+    r2 = hn[ht[r1]]
+    r3 = hn[ht[r2]]
+    if (r3 != idx).any():
+        raise InvariantError("vertex rotation does not close after three half-edges")
+    if ((hc == hc[r1]) | (hc == hc[r2]) | (hc[r1] == hc[r2])).any():
+        raise InvariantError("a vertex touches the same cell twice")
+    sides = np.bincount(hc, minlength=C)
+    if (sides < 3).any():
+        c = int(np.flatnonzero(sides < 3)[0])
+        raise InvariantError(f"cell index {c} (id {m.cell_id[c]}) has {sides[c]} sides")
+    seen = np.zeros(H, bool)
+    for c in range(C):
+        hs = m.cell_half_edges(c)
+        if len(hs) != sides[c]:
+            raise InvariantError(f"cell index {c}: next cycle has {len(hs)} of {sides[c]} half-edges")
+        seen[hs] = True
+        if hoff[hs].sum(0).any():
+            raise InvariantError(f"cell index {c} (id {m.cell_id[c]}) does not close (winds around the torus)")
+    if not seen.all():
+        raise InvariantError("a half-edge belongs to no cell cycle")
+    E = H // 2
+    if V - E + C != 0:
+        raise InvariantError(f"Euler characteristic V - E + F = {V - E + C} != 0")
+    if np.unique(m.cell_id).size != C:
+        raise InvariantError("cell ids are not unique")
+    area = polygon_areas(m)
+    if not np.isfinite(m.pos).all():
+        raise InvariantError("non-finite vertex position")
+    if (area <= 0).any():
+        c = int(np.argmin(area))
+        raise InvariantError(f"cell id {m.cell_id[c]} has non-positive area {area[c]:.3g}")
+    box_area = float(m.box[0] * m.box[1])
+    if abs(area.sum() - box_area) > rtol * box_area:
+        raise InvariantError(f"sum of areas {area.sum():.15g} != box area {box_area:.15g}")
+    return {"V": V, "E": E, "F": C, "min_area": float(area.min()), "area_sum": float(area.sum())}
+
+
+def polygon_areas(m: Mesh) -> np.ndarray:
+    out = np.empty(m.n_cells)
+    for c, p in enumerate(m.cell_polygons()):
+        q = np.roll(p - p[0], -1, axis=0)
+        r = p - p[0]
+        out[c] = 0.5 * (r[:, 0] * q[:, 1] - q[:, 0] * r[:, 1]).sum()
+    return out
