@@ -45,6 +45,22 @@ def atomic_write(path, mode: str = "wb") -> Iterator:
         raise
 
 
+@contextlib.contextmanager
+def atomic_target(path) -> Iterator[Path]:
+    """Yield a temporary path next to ``path`` for a writer that wants a file name;
+    rename it to ``path`` on success, remove it on failure."""
+    path = Path(path)
+    fd, tmp = _atomic_path(path)
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
 def write_table(df: pd.DataFrame, path, fmt: str | None = None) -> Path:
     """Write ``df`` atomically as parquet (default) or CSV, chosen by ``fmt`` or suffix.
 
