@@ -1,0 +1,463 @@
+"""Overlap (IoU) tracking of label movies, with divisions and gap closing.
+
+The tracker follows TrackMate's overlap tracker: every cell of frame ``t+1`` (a *target*)
+links to the cell of frame ``t`` (a *source*) it overlaps best, when their intersection
+over union exceeds ``min_iou``. A source chosen by two targets has divided. Overlaps come
+from pixel contingency counts of the two label frames (run-length compressed, then one
+``np.unique``), not polygon intersections, so a frame pair of ~1,500 cells costs a few
+milliseconds.
+
+Conventions (decisions where TrackMate and the seed are silent)
+---------------------------------------------------------------
+* A division ends the mother's track; each daughter starts a new track whose
+  ``parent_track_id`` is the mother's and whose ``generation`` is the mother's + 1
+  (the seed's MSD/Q definition: "daughters start new tracks").
+* A source chosen by three or more targets (usually a segmentation error): the two
+  targets overlapping it best are its daughters; the others start unparented tracks.
+* ``parent_track_id`` is -1 for tracks without a mother (first frame, cells entering the
+  field of view, unexplained appearances); ``generation`` is 0 for them.
+* IoU must be strictly greater than ``min_iou`` (as TrackMate). Ties are broken by the
+  lower label, so results are deterministic.
+* Gap closing links a track that ended at frame ``s`` (not by division) to a track that
+  started without a mother at ``t`` with ``2 <= t - s <= max_gap + 1``, when the two
+  cells' IoU (frames ``s`` and ``t`` compared directly) exceeds ``min_iou``; the smallest
+  gap is tried first. The closed track keeps its id.
+* ``min_area`` (pixels for arrays; ``space_unit``² for a :class:`~epitool.movie.Movie`)
+  removes small labels before tracking, like TrackMate's area filter; they are absent
+  from the output.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from scipy.optimize import linear_sum_assignment
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+from . import columns as C
+from .errors import InputError
+from .movie import FrameStack, Movie
+
+_MODES = ("greedy", "global")
+
+
+# --------------------------------------------------------------------------- overlaps
+def pair_counts(a: np.ndarray, b: np.ndarray):
+    """Sparse contingency table of two label frames.
+
+    Parameters
+    ----------
+    a, b : ndarray (Y, X) int
+        Label frames of equal shape (0 = background).
+
+    Returns
+    -------
+    la : ndarray (K,) int64
+        Label in ``a`` of each overlapping pair (0 included).
+    lb : ndarray (K,) int64
+        Label in ``b``.
+    count : ndarray (K,) int64
+        Number of pixels labelled ``la`` in ``a`` and ``lb`` in ``b``.
+
+    Notes
+    -----
+    Pixels are first run-length compressed along raster order (neighbouring pixels
+    almost always carry the same pair), so the sort that merges duplicate pairs handles
+    tens of thousands of runs instead of a million pixels.
+    """
+    a = np.ascontiguousarray(a).ravel()
+    b = np.ascontiguousarray(b).ravel()
+    n = a.size
+    if n == 0:
+        z = np.zeros(0, np.int64)
+        return z, z, z
+    change = np.empty(n, bool)
+    change[0] = True
+    np.not_equal(a[1:], a[:-1], out=change[1:])
+    change[1:] |= b[1:] != b[:-1]
+    starts = np.flatnonzero(change)
+    runs = np.diff(np.append(starts, n))
+    ua, ia = np.unique(a[starts], return_inverse=True)
+    ub, ib = np.unique(b[starts], return_inverse=True)
+    key = ia.astype(np.int64) * len(ub) + ib
+    uk, inv = np.unique(key, return_inverse=True)
+    count = np.bincount(inv, weights=runs).astype(np.int64)
+    return ua[uk // len(ub)].astype(np.int64), ub[uk % len(ub)].astype(np.int64), count
+
+
+class _Pairs:
+    """Candidate links between the kept labels of two frames (index space)."""
+
+    def __init__(self, a, b, min_area_px, want_a=None, want_b=None):
+        la, lb, cnt = pair_counts(a, b)
+        self.ua, ia = np.unique(la, return_inverse=True)
+        self.ub, ib = np.unique(lb, return_inverse=True)
+        self.area_a = np.bincount(ia, weights=cnt).astype(np.int64)
+        self.area_b = np.bincount(ib, weights=cnt).astype(np.int64)
+        self.keep_a = (self.ua > 0) & (self.area_a >= min_area_px)
+        self.keep_b = (self.ub > 0) & (self.area_b >= min_area_px)
+        if want_a is not None:
+            self.keep_a &= np.isin(self.ua, want_a)
+        if want_b is not None:
+            self.keep_b &= np.isin(self.ub, want_b)
+        ok = self.keep_a[ia] & self.keep_b[ib]
+        self.ia, self.ib, cnt = ia[ok], ib[ok], cnt[ok]
+        self.iou = cnt / (self.area_a[self.ia] + self.area_b[self.ib] - cnt)
+
+
+def _best_per_target(ia, ib, iou, la):
+    """For each target, the index of its best pair (highest IoU, then lowest label)."""
+    if len(ib) == 0:
+        return np.zeros(0, np.int64)
+    o = np.lexsort((la[ia], -iou, ib))
+    first = np.ones(len(o), bool)
+    first[1:] = ib[o][1:] != ib[o][:-1]
+    return o[first]
+
+
+def _greedy(p: _Pairs, min_iou):
+    """TrackMate semantics: each target picks its best source above ``min_iou``.
+
+    Returns ``src_of_target`` (-1 = none) and ``iou_of_target`` over ``p.ub``.
+    """
+    nb = len(p.ub)
+    src = np.full(nb, -1, np.int64)
+    val = np.full(nb, np.nan)
+    cand = p.iou > min_iou
+    ia, ib, iou = p.ia[cand], p.ib[cand], p.iou[cand]
+    k = _best_per_target(ia, ib, iou, p.ua)
+    src[ib[k]] = ia[k]
+    val[ib[k]] = iou[k]
+    return src, val
+
+
+def _global(p: _Pairs, min_iou):
+    """One-to-one maximum-IoU assignment, then leftover targets that overlap a matched
+    source best become its second daughter (so divisions are still found).
+
+    The bipartite overlap graph is split into connected components; only components
+    with more than one source or target go through ``linear_sum_assignment``.
+    """
+    na, nb = len(p.ua), len(p.ub)
+    src = np.full(nb, -1, np.int64)
+    val = np.full(nb, np.nan)
+    cand = p.iou > min_iou
+    ia, ib, iou = p.ia[cand], p.ib[cand], p.iou[cand]
+    if len(ia) == 0:
+        return src, val
+    g = coo_matrix((np.ones(len(ia)), (ia, na + ib)), shape=(na + nb, na + nb))
+    _, comp = connected_components(g, directed=False)
+    ce = comp[ia]
+    deg_a = np.bincount(ia, minlength=na)
+    deg_b = np.bincount(ib, minlength=nb)
+    simple = (deg_a[ia] == 1) & (deg_b[ib] == 1)
+    src[ib[simple]] = ia[simple]
+    val[ib[simple]] = iou[simple]
+    hard = np.flatnonzero(~simple)
+    if len(hard):
+        hard = hard[np.argsort(ce[hard], kind="stable")]
+        cuts = np.flatnonzero(np.diff(ce[hard])) + 1
+        for grp in np.split(hard, cuts):
+            ra, ja = np.unique(ia[grp], return_inverse=True)
+            rb, jb = np.unique(ib[grp], return_inverse=True)
+            w = np.zeros((len(ra), len(rb)))
+            w[ja, jb] = iou[grp]
+            r, c = linear_sum_assignment(w, maximize=True)
+            good = w[r, c] > 0
+            src[rb[c[good]]] = ra[r[good]]
+            val[rb[c[good]]] = w[r[good], c[good]]
+    # second daughters: unmatched targets whose best source is matched
+    unmatched = src[ib] < 0
+    k = _best_per_target(ia[unmatched], ib[unmatched], iou[unmatched], p.ua)
+    ia2, ib2, iou2 = ia[unmatched][k], ib[unmatched][k], iou[unmatched][k]
+    # one extra daughter per source: the best-overlapping leftover
+    o = np.lexsort((p.ub[ib2], -iou2, ia2))
+    first = np.ones(len(o), bool)
+    first[1:] = ia2[o][1:] != ia2[o][:-1]
+    o = o[first]
+    src[ib2[o]] = ia2[o]
+    val[ib2[o]] = iou2[o]
+    return src, val
+
+
+# --------------------------------------------------------------------------- tracker
+def _frames_of(labels):
+    """(n_frames, get_frame, scale) for an ndarray, FrameStack or Movie; validated."""
+    scale = 1.0
+    if isinstance(labels, Movie):
+        if labels.labels is None:
+            raise InputError("this movie has no label masks; segment it first")
+        scale = labels.scale
+        labels = labels.labels
+    if not isinstance(labels, FrameStack):
+        labels = np.asarray(labels)
+        if labels.ndim == 2:
+            labels = labels[None]
+        if labels.ndim != 3:
+            raise InputError(f"labels must be a (T, Y, X) movie or a (Y, X) frame; got shape {labels.shape}")
+    if not np.issubdtype(labels.dtype, np.integer):
+        raise InputError(f"labels must be integers (0 = background); got dtype {labels.dtype}")
+    if len(labels) == 0:
+        raise InputError("the label movie has no frames")
+
+    def get(t):
+        f = np.asarray(labels[t])
+        if f.size and f.min() < 0:
+            raise InputError(f"frame {t} has negative labels (min {f.min()}); labels must be >= 0")
+        return f
+
+    return len(labels), get, scale
+
+
+def track(labels, min_iou: float = 0.3, mode: str = "greedy", max_gap: int = 0,
+          min_area: float | None = None) -> pd.DataFrame:
+    """Track cells of a label movie by overlap, with divisions and gap closing.
+
+    Parameters
+    ----------
+    labels : ndarray (T, Y, X) int, FrameStack, or Movie
+        Label movie, 0 = background. Frames are read one at a time (at most
+        ``max_gap + 2`` are held), so lazy stacks larger than memory work.
+    min_iou : float
+        Links need an intersection over union strictly above this (TrackMate's default
+        0.3). A mother and each of its daughters overlap with IoU ~0.5 at best, so values
+        >= 0.5 disable division detection.
+    mode : {"greedy", "global"}
+        ``"greedy"``: TrackMate's rule, each target independently links to its best
+        source. ``"global"``: maximum-total-IoU one-to-one assignment per frame pair,
+        then a leftover target whose best source is already matched becomes that
+        source's second daughter.
+    max_gap : int
+        Close gaps of up to this many missing frames (0 = no gap closing).
+    min_area : float, optional
+        Drop labels smaller than this before tracking (pixels for arrays; physical area,
+        ``space_unit``², for a Movie with a pixel size).
+
+    Returns
+    -------
+    DataFrame
+        One row per kept (frame, label), sorted by frame then label: ``frame, label,
+        track_id, parent_track_id, generation, link_iou`` (IoU with the previous cell of
+        the track, or with the mother for a daughter's first row; NaN at a track start).
+        ``attrs`` records the parameters and ``n_frames``.
+
+    Raises
+    ------
+    InputError
+        Non-integer or negative labels, a bad ``mode``/``min_iou``/``max_gap``.
+    """
+    if mode not in _MODES:
+        raise InputError(f"mode must be one of {_MODES}, not {mode!r}")
+    if not (0.0 <= float(min_iou) < 1.0):
+        raise InputError(f"min_iou must be in [0, 1); got {min_iou!r}")
+    if int(max_gap) != max_gap or max_gap < 0:
+        raise InputError(f"max_gap must be a non-negative integer; got {max_gap!r}")
+    max_gap = int(max_gap)
+    n_frames, get, scale = _frames_of(labels)
+    min_px = 0.0 if min_area is None else float(min_area) / scale**2
+    linker = _greedy if mode == "greedy" else _global
+
+    out_frame, out_label, out_track, out_iou = [], [], [], []
+    parent: list[int] = [-1]   # index = track id; 0 unused
+    gen: list[int] = [0]
+
+    def new_tracks(k, par=None):
+        start = len(parent)
+        ids = np.arange(start, start + k, dtype=np.int64)
+        for j in range(k):
+            p = -1 if par is None else int(par[j])
+            parent.append(p)
+            gen.append(0 if p < 0 else gen[p] + 1)
+        return ids
+
+    cache: dict[int, np.ndarray] = {}
+    lost: dict[int, tuple[np.ndarray, np.ndarray]] = {}   # frame -> (labels, track ids)
+
+    def frame(t):
+        if t not in cache:
+            cache[t] = get(t)
+        return cache[t]
+
+    f0 = frame(0)
+    if n_frames == 1:
+        p = _Pairs(f0, f0, min_px)
+        lab = p.ua[p.keep_a]
+        ids = new_tracks(len(lab))
+        out_frame.append(np.zeros(len(lab), np.int64)); out_label.append(lab)
+        out_track.append(ids); out_iou.append(np.full(len(lab), np.nan))
+    prev_lab = prev_ids = None
+    for t in range(n_frames - 1):
+        a, b = frame(t), frame(t + 1)
+        if a.shape != b.shape:
+            raise InputError(f"frames {t} and {t + 1} differ in shape: {a.shape} vs {b.shape}")
+        p = _Pairs(a, b, min_px)
+        lab_a = p.ua
+        if t == 0:
+            kept = np.flatnonzero(p.keep_a)
+            prev_ids = np.full(len(lab_a), -1, np.int64)
+            prev_ids[kept] = new_tracks(len(kept))
+            out_frame.append(np.zeros(len(kept), np.int64)); out_label.append(lab_a[kept])
+            out_track.append(prev_ids[kept]); out_iou.append(np.full(len(kept), np.nan))
+        elif not np.array_equal(prev_lab, lab_a):  # pragma: no cover - same frame, same labels
+            raise AssertionError("internal: frame labels changed between frame pairs")
+        src, val = linker(p, min_iou)
+        nb = len(p.ub)
+        ids_b = np.full(nb, -1, np.int64)
+        iou_b = np.full(nb, np.nan)
+        tg = np.flatnonzero(p.keep_b)
+        has = tg[src[tg] >= 0]
+        n_child = np.bincount(src[has], minlength=len(lab_a))
+        # continuations
+        cont = has[n_child[src[has]] == 1]
+        ids_b[cont] = prev_ids[src[cont]]
+        iou_b[cont] = val[cont]
+        # divisions: the two best targets of a multiply-chosen source
+        multi = has[n_child[src[has]] >= 2]
+        if len(multi):
+            o = multi[np.lexsort((p.ub[multi], -val[multi], src[multi]))]
+            rank = np.zeros(len(o), np.int64)
+            s = src[o]
+            for j in range(1, len(o)):
+                rank[j] = rank[j - 1] + 1 if s[j] == s[j - 1] else 0
+            dau = o[rank < 2]
+            ids_b[dau] = new_tracks(len(dau), prev_ids[src[dau]])
+            iou_b[dau] = val[dau]
+        # tracks ending at t (not by division) may be gap-closed later
+        ended = np.flatnonzero(p.keep_a & (n_child == 0))
+        if max_gap > 0 and len(ended):
+            lost[t] = (lab_a[ended], prev_ids[ended])
+        starts = tg[ids_b[tg] < 0]
+        if max_gap > 0 and len(starts) and lost:
+            for s_frame in sorted(lost, reverse=True):
+                if s_frame == t or s_frame < t + 1 - (max_gap + 1):
+                    continue
+                if not len(starts):
+                    break
+                l_lab, l_ids = lost[s_frame]
+                q = _Pairs(frame(s_frame), b, min_px, want_a=l_lab, want_b=p.ub[starts])
+                qs, qv = linker(q, min_iou)
+                # one-to-one: no divisions across a gap
+                okq = np.flatnonzero(qs >= 0)
+                okq = okq[np.lexsort((q.ub[okq], -qv[okq], qs[okq]))]
+                firstq = np.ones(len(okq), bool)
+                firstq[1:] = qs[okq][1:] != qs[okq][:-1]
+                okq = okq[firstq]
+                if not len(okq):
+                    continue
+                src_lab = q.ua[qs[okq]]
+                li = np.searchsorted(l_lab, src_lab)  # l_lab is sorted (np.unique order)
+                tgt = np.searchsorted(p.ub, q.ub[okq])
+                ids_b[tgt] = l_ids[li]
+                iou_b[tgt] = qv[okq]
+                keep_l = np.ones(len(l_lab), bool)
+                keep_l[li] = False
+                lost[s_frame] = (l_lab[keep_l], l_ids[keep_l])
+                starts = tg[ids_b[tg] < 0]
+        ids_b[starts] = new_tracks(len(starts))
+        out_frame.append(np.full(len(tg), t + 1, np.int64)); out_label.append(p.ub[tg])
+        out_track.append(ids_b[tg]); out_iou.append(iou_b[tg])
+        prev_lab, prev_ids = p.ub, ids_b
+        # forget frames and lost tracks the next pair can no longer reach
+        oldest = t + 2 - (max_gap + 1)
+        for k in [k for k in lost if k < oldest or not len(lost[k][0])]:
+            lost.pop(k)
+        for k in [k for k in cache if k < t + 1 and k not in lost]:
+            cache.pop(k)
+
+    tid = np.concatenate(out_track)
+    par = np.asarray(parent, np.int64)
+    gn = np.asarray(gen, np.int64)
+    df = pd.DataFrame({
+        C.FRAME: np.concatenate(out_frame), C.LABEL: np.concatenate(out_label),
+        C.TRACK_ID: tid, C.PARENT_TRACK_ID: par[tid], C.GENERATION: gn[tid],
+        C.LINK_IOU: np.concatenate(out_iou),
+    })
+    df.attrs.update({"min_iou": float(min_iou), "mode": mode, "max_gap": max_gap,
+                     "min_area": None if min_area is None else float(min_area),
+                     "n_frames": int(n_frames)})
+    return df
+
+
+# --------------------------------------------------------------------------- outputs
+def lineage(tracks: pd.DataFrame, n_frames: int | None = None) -> pd.DataFrame:
+    """One row per track: who its mother is and how it ends.
+
+    Parameters
+    ----------
+    tracks : DataFrame
+        Output of :func:`track` (needs ``frame, track_id, parent_track_id``;
+        ``generation`` is recomputed from parentage when missing).
+    n_frames : int, optional
+        Length of the movie (default ``tracks.attrs["n_frames"]`` or the last frame + 1),
+        to tell a track that reaches the end from one that is lost.
+
+    Returns
+    -------
+    DataFrame
+        ``track_id, parent_track_id, generation, first_frame, last_frame, n_frames,
+        n_children, fate`` with fate ``"divided"`` (has children), ``"end"`` (reaches the
+        last frame) or ``"lost"``.
+    """
+    need = [C.FRAME, C.TRACK_ID, C.PARENT_TRACK_ID]
+    missing = [c for c in need if c not in tracks.columns]
+    if missing:
+        raise InputError(f"tracks table lacks column(s) {missing}; it has {list(tracks.columns)}")
+    if n_frames is None:
+        n_frames = int(tracks.attrs.get("n_frames", tracks[C.FRAME].max() + 1))
+    g = tracks.groupby(C.TRACK_ID, sort=True)
+    out = pd.DataFrame({
+        C.PARENT_TRACK_ID: g[C.PARENT_TRACK_ID].first(),
+        "first_frame": g[C.FRAME].min(), "last_frame": g[C.FRAME].max(),
+        "n_frames": g[C.FRAME].size(),
+    })
+    if C.GENERATION in tracks.columns:
+        out.insert(1, C.GENERATION, g[C.GENERATION].first())
+    kids = out[out[C.PARENT_TRACK_ID] >= 0].groupby(C.PARENT_TRACK_ID).size()
+    out["n_children"] = kids.reindex(out.index, fill_value=0).astype(np.int64)
+    out["fate"] = np.where(out["n_children"] > 0, "divided",
+                           np.where(out["last_frame"] >= n_frames - 1, "end", "lost"))
+    return out.reset_index()
+
+
+def relabel(labels, tracks: pd.DataFrame, t: int | None = None) -> np.ndarray:
+    """Label movie (or frame ``t``) with labels replaced by track ids.
+
+    Labels absent from ``tracks`` (filtered by ``min_area``) become 0. The output dtype is
+    int32 unless a track id needs int64.
+    """
+    n_frames, get, _ = _frames_of(labels)
+    frames = range(n_frames) if t is None else [t]
+    dtype = np.int32 if tracks[C.TRACK_ID].max(initial=0) < 2**31 else np.int64
+    by_frame = {f: g for f, g in tracks.groupby(C.FRAME)}
+    out = []
+    for f in frames:
+        img = get(f)
+        g = by_frame.get(f)
+        res = np.zeros(img.shape, dtype)
+        if g is not None and len(g):
+            lab = g[C.LABEL].to_numpy()
+            o = np.argsort(lab)
+            lab, tid = lab[o], g[C.TRACK_ID].to_numpy()[o]
+            pos = np.clip(np.searchsorted(lab, img), 0, len(lab) - 1)
+            hit = (lab[pos] == img) & (img > 0)
+            res[hit] = tid[pos[hit]]
+        out.append(res)
+    return out[0] if t is not None else np.stack(out)
+
+
+def write_tracked_labels(path, labels, tracks: pd.DataFrame) -> Path:
+    """Write the tracked-label movie (labels = track ids) as a TIFF stack, atomically,
+    one frame at a time."""
+    import tifffile
+
+    from .output import atomic_write
+
+    path = Path(path)
+    n_frames, _, _ = _frames_of(labels)
+    with atomic_write(path) as fh, tifffile.TiffWriter(fh) as tw:
+        for t in range(n_frames):
+            tw.write(relabel(labels, tracks, t), contiguous=True)
+    return path
