@@ -48,3 +48,20 @@ TIME = "time"
 def mean_column(channel: str) -> str:
     """Name of the mean-intensity column of ``channel`` in the cell table."""
     return f"{MEAN_PREFIX}{channel}"
+
+# --- tracking and dynamics (issue 4) ---
+LINK_IOU = "link_iou"          # IoU of a cell with its predecessor in the track (tracking)
+VY = "vy"                      # velocity components, space unit per time unit
+VX = "vx"
+SPEED = "speed"
+LAG = "lag"                    # lag in frames
+LAG_TIME = "lag_time"          # lag in time units
+MSD = "msd"
+MSD_STD = "msd_std"
+Q = "q"                        # overlap function Q(lag)
+Q_STD = "q_std"
+FS = "fs"                      # self-intermediate scattering function Fs(k, lag)
+FS_STD = "fs_std"
+N_ORIGINS = "n_origins"        # number of time origins averaged
+N_PAIRS = "n_pairs"            # number of (cell, origin) displacements averaged
+T_ORIGIN = "t_origin"          # first frame of an ageing window of time origins
