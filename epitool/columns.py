@@ -65,3 +65,64 @@ FS_STD = "fs_std"
 N_ORIGINS = "n_origins"        # number of time origins averaged
 N_PAIRS = "n_pairs"            # number of (cell, origin) displacements averaged
 T_ORIGIN = "t_origin"          # first frame of an ageing window of time origins
+
+# spatial statistics (contacts -> Moran / LISA / correlogram; epitool.spatial)
+VALUE = "value"                # the analysed per-cell value
+Z = "z"                        # value minus the mean of the valid cells of the frame
+LAG = "lag"                    # spatial lag of z: mean z of the valid neighbours
+N_VALID_NEIGHBORS = "n_valid_neighbors"
+II = "Ii"                      # local Moran I_i (seed's formula, n-1 variance)
+EII = "EIi"                    # analytic E[I_i] (total randomisation, as spdep/esda)
+VII = "VIi"                    # analytic Var[I_i]
+ZII = "ZIi"                    # (I_i - E[I_i]) / sqrt(Var[I_i])
+P_NORM = "p_norm"              # two-sided normal-approximation p
+P_SIM = "p_sim"                # permutation pseudo p (folded or two-sided rule)
+Q_SIM = "q_sim"                # Benjamini-Hochberg adjusted p_sim (fdr=True)
+QUADRANT = "quadrant"          # HH, LH, LL, HL (Moran scatter quadrant)
+CLUSTER = "cluster"            # HH, LL, HL, LH or NS (not significant)
+RIM = "rim"                    # HH / LL / mixed: cell touching an HH / LL core
+STATUS = "status"              # ok, missing (NaN value), island (no valid neighbour)
+MORAN_I = "I"
+MORAN_EI = "EI"
+VI_NORM = "VI_norm"
+VI_RAND = "VI_rand"
+Z_NORM = "z_norm"
+Z_RAND = "z_rand"
+P_RAND = "p_rand"
+N_CELLS = "n"                  # cells entering a statistic
+N_ISLANDS = "n_islands"
+N_MISSING = "n_missing"
+ORDER = "order"                # neighbour order (shortest-path distance) in a correlogram
+
+# --- oscillations (grid signals -> wavelet ridge; epitool.oscillations, issue 5) ---
+TILE = "tile"                  # grid tile id (row-major), or the signal id of a track signal
+TILE_ROW = "tile_row"
+TILE_COL = "tile_col"
+PERIOD = "period"              # instantaneous (ridge) period, time units
+POWER = "power"                # wavelet power normalised by the signal variance
+AMPLITUDE = "amplitude"        # ridge amplitude estimate, signal units
+PHASE = "phase"                # ridge phase in [0, 2*pi)
+IN_COI = "in_coi"              # ridge point inside the cone of influence (edge-affected)
+DOMINANT_PERIOD = "dominant_period"  # peak period of the time-averaged wavelet spectrum
+MEAN_POWER = "mean_power"      # ridge power averaged over the signal length (pyBOAT rhythmicity)
+CONSTANT = "constant"          # the signal has zero variance: powers are NaN
+N_MASKED = "n_masked"          # time points without usable data (long gaps, outside the span)
+
+# --- vertex-model simulations (epimodel, issue 6) ---
+STEP = "step"                  # integration step of a recorded frame
+CELL_ID = "cell_id"            # stable simulation cell id (label = cell_id + 1 in rendered masks)
+X_UNWRAPPED = "x_unwrapped"    # centroid followed across periodic boundaries (for MSD)
+Y_UNWRAPPED = "y_unwrapped"
+PRESSURE = "pressure"          # -tr(force-moment tensor) / (2 A)
+SIGMA_XX = "sigma_xx"          # force-moment tensor sum_i r_i (x) f_i (SI S53-S54)
+SIGMA_XY = "sigma_xy"
+SIGMA_YX = "sigma_yx"
+SIGMA_YY = "sigma_yy"
+PREF_AREA = "A0"               # preferred area of the cell at this frame
+PREF_PERIMETER = "P0"          # preferred perimeter
+ENERGY = "energy"
+MEAN_SHAPE_INDEX = "mean_shape_index"
+PRESSURE_STD = "pressure_std"  # pressure fluctuations: standard deviation over cells
+N_T1 = "n_t1"                  # T1 transitions since the previous recorded frame
+N_NODE_SWITCH = "n_node_switch"
+EVENT_KIND = "kind"
