@@ -9,3 +9,4 @@ __version__ = "0.1.0"
 from .errors import EpitoolWarning, InputError  # noqa: E402
 from .movie import FrameStack, Movie  # noqa: E402
 from .contacts import contacts, to_weights  # noqa: E402
+from .spatial import correlogram, lisa, moran  # noqa: E402

@@ -1,0 +1,724 @@
+"""Spatial autocorrelation on contact graphs: global Moran's I, LISA, correlograms.
+
+Every function takes per-cell ``values`` and a contact table (:func:`epitool.contacts`)
+and works frame by frame when the contacts hold several frames (one compiled kernel,
+reused for every frame).
+
+Conventions (decisions recorded here, in one place)
+---------------------------------------------------
+Weights
+    Binary contacts, row-standardised (spdep style ``"W"``): ``w_ij = 1/k_i`` for each of
+    the ``k_i`` valid neighbours of cell ``i``. The contact table is symmetrised (an
+    edge given one way is used both ways) and is never modified.
+Which cells enter a statistic
+    A cell whose value is not finite (NaN, inf) is *missing*; a cell with no neighbour
+    that has a finite value is an *island*. Both are excluded from every sum (mean,
+    variance, n) and flagged in the ``status`` column; they get no cluster. Excluding a
+    missing cell can make a neighbour an island, never the other way round, so one pass
+    suffices. Contacts to labels absent from ``values`` are ignored (such a cell is
+    treated as not present). Fewer than 3 remaining cells is an :class:`InputError`.
+Local Moran
+    ``I_i = (n-1) z_i Σ_j w_ij z_j / Σ_k z_k²`` with ``z = x - mean(x)`` (the seed's
+    formula; esda's ``Moran_Local.Is``; spdep ``localmoran(mlvar=FALSE)``. spdep's default
+    ``mlvar=TRUE`` divides by ``n`` instead, i.e. its ``Ii`` is ``n/(n-1)`` times ours).
+    ``EIi``, ``VIi``: the analytic moments under total randomisation (Sokal et al. 1998,
+    eqs. A3-A4), exactly esda's ``EI``/``VI`` and spdep's ``E.Ii``/``Var.Ii`` (mlvar=TRUE
+    kurtosis). ``ZIi = (Ii - EIi)/sqrt(VIi)``; ``p_norm`` is two-sided (spdep's
+    ``alternative="two.sided"``; spdep's default is one-sided "greater").
+Permutation p (``p_sim``)
+    Conditional permutation: for cell ``i`` its ``k_i`` neighbour values are replaced by
+    ``k_i`` values drawn without replacement from the other ``n-1`` cells. With ``ge``,
+    ``le`` the numbers of permutations whose ``I_i`` is >= / <= the observed one:
+    ``rule="folded"`` (esda/spdep/GeoDa pseudo p) is ``(min(ge, le) + 1)/(P + 1)``, a
+    one-sided p in the direction the observation lies, so under the null about ``2α`` of
+    the cells have ``p < α`` (see docs/spatial.md for the measured rate);
+    ``rule="two-sided"`` is ``min(1, 2 (min(ge, le) + 1)/(P + 1))`` and flags about ``α``.
+    Ties (within rounding) count on both sides, so a cell at exactly the mean gets
+    ``p = 1`` (esda counts only ``>=``, and reports such a cell as significant).
+Permutation sampler
+    For speed all cells of a frame draw from one pool of ``R`` (a prime >= 8 P, capped
+    by memory) random neighbour sets; cell ``i`` uses ``P`` distinct pool rows chosen by
+    its own random offset and stride modulo ``R``. Each cell's ``P`` draws are therefore
+    independent, uniform conditional permutations (its p is exact in distribution);
+    two cells share on average ``P²/R`` (~1/8 of) their draws, the same kind of
+    cross-cell dependence esda has from its shared permutation matrix.
+Clusters
+    ``quadrant`` from the signs of ``z_i`` and its lag (``z > 0`` is High, as esda):
+    HH, LH, LL, HL; ``cluster`` is the quadrant where the p used (``p_sim``, or its
+    Benjamini-Hochberg adjustment ``q_sim`` with ``fdr=True``; ``p_norm`` when
+    ``permutations=0``) is < ``alpha``, else ``NS``. ``rim``: a cell not in an HH/LL core
+    that touches one is its rim, "HH" or "LL" (or "mixed" if it touches both) — the seed's
+    "darker shades" that show a cluster's full extent.
+Constant values
+    If the valid values of a frame are all equal (to rounding), local I is undefined:
+    every statistic is NaN, every valid cell is NS, and an :class:`EpitoolWarning` says so.
+Randomness
+    ``seed`` (int or Generator) fixes every permutation: the same seed gives
+    bit-identical results, whatever the number of threads.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+from numba import njit, prange
+from scipy.special import ndtr
+
+from . import columns as C
+from .errors import EpitoolWarning, InputError
+
+__all__ = ["moran", "lisa", "correlogram", "CLUSTER_CODES"]
+
+#: integer codes of LISA classes in cluster-map images (0 = background)
+CLUSTER_CODES = {"NS": 1, "HH": 2, "LL": 3, "LH": 4, "HL": 5, "excluded": 6,
+                 "rim HH": 7, "rim LL": 8, "rim mixed": 9}
+
+_STATUS = np.array(["ok", "missing", "island"], dtype=object)
+_QUAD = np.array(["HH", "LH", "LL", "HL"], dtype=object)
+
+# --------------------------------------------------------------------------------------
+# random numbers inside kernels: splitmix64, deterministic from one 63-bit seed
+# --------------------------------------------------------------------------------------
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+_M1 = np.uint64(0xBF58476D1CE4E5B9)
+_M2 = np.uint64(0x94D049BB133111EB)
+_S30 = np.uint64(30)
+_S27 = np.uint64(27)
+_S31 = np.uint64(31)
+_S11 = np.uint64(11)
+_INV53 = 1.0 / 9007199254740992.0
+
+
+@njit(cache=True, inline="always")
+def _next(state):
+    state = state + _GOLDEN
+    x = state
+    x = (x ^ (x >> _S30)) * _M1
+    x = (x ^ (x >> _S27)) * _M2
+    x = x ^ (x >> _S31)
+    return state, x
+
+
+@njit(cache=True, inline="always")
+def _below(x, n):
+    """Uniform integer in [0, n) from 64 random bits (53-bit float; bias < n / 2**53)."""
+    return int(float(x >> _S11) * _INV53 * n)
+
+
+# --------------------------------------------------------------------------------------
+# kernels
+# --------------------------------------------------------------------------------------
+@njit(cache=True)
+def _draw_pool(n, rows, width, seed):
+    """``rows`` x ``width`` distinct uniform indices in [0, n) per row (width <= n)."""
+    ids = np.empty((rows, width), dtype=np.int32)
+    state = np.uint64(seed)
+    for r in range(rows):
+        m = 0
+        while m < width:
+            state, x = _next(state)
+            j = _below(x, n)
+            dup = False
+            for t in range(m):
+                if ids[r, t] == j:
+                    dup = True
+                    break
+            if not dup:
+                ids[r, m] = j
+                m += 1
+    return ids
+
+
+@njit(cache=True, parallel=True)
+def _lisa_counts(z, lagsum, deg, ids, prefix, offsets, strides, perms, tol):
+    """Conditional-permutation counts ``ge``, ``le`` of every cell (see module notes).
+
+    ``prefix[r, m]`` is the sum of ``z`` over the first ``m`` ids of pool row ``r``.
+    Cell ``i`` with ``k`` neighbours uses rows ``(offsets[i] + p strides[i]) mod R``;
+    if ``i`` itself is among the first ``k`` ids of a row, the ``k+1``-th id replaces it.
+    Permuted and observed I_i share the factor ``(n-1) z_i / (k den)``, so the lag sums
+    are compared directly (sign flipped for ``z_i < 0``); ``tol`` absorbs rounding.
+    """
+    n = z.shape[0]
+    rows = ids.shape[0]
+    ge = np.empty(n, dtype=np.int64)
+    le = np.empty(n, dtype=np.int64)
+    for i in prange(n):
+        k = deg[i]
+        zi = z[i]
+        s_obs = lagsum[i]
+        if zi == 0.0:
+            ge[i] = perms
+            le[i] = perms
+            continue
+        t_i = tol * (k + 2)
+        r = offsets[i]
+        st = strides[i]
+        above = 0
+        below = 0
+        for p in range(perms):
+            s = prefix[r, k]
+            for t in range(k):
+                if ids[r, t] == i:
+                    s = prefix[r, k + 1] - zi
+                    break
+            d = s - s_obs
+            if d >= -t_i:
+                above += 1
+            if d <= t_i:
+                below += 1
+            r += st
+            if r >= rows:
+                r -= rows
+        if zi > 0.0:
+            ge[i] = above
+            le[i] = below
+        else:
+            ge[i] = below
+            le[i] = above
+    return ge, le
+
+
+@njit(cache=True)
+def _moran_sims(z, indptr, indices, perms, seed):
+    """Global Moran numerators ``Σ_i z_i lag_i`` of ``perms`` total permutations of z."""
+    n = z.shape[0]
+    zp = z.copy()
+    out = np.empty(perms, dtype=np.float64)
+    state = np.uint64(seed)
+    for p in range(perms):
+        for a in range(n - 1, 0, -1):
+            state, x = _next(state)
+            b = _below(x, a + 1)
+            tmp = zp[a]
+            zp[a] = zp[b]
+            zp[b] = tmp
+        num = 0.0
+        for i in range(n):
+            lo = indptr[i]
+            hi = indptr[i + 1]
+            acc = 0.0
+            for e in range(lo, hi):
+                acc += zp[indices[e]]
+            num += zp[i] * acc / (hi - lo)
+        out[p] = num
+    return out
+
+
+# --------------------------------------------------------------------------------------
+# graph preparation
+# --------------------------------------------------------------------------------------
+@dataclass
+class _Graph:
+    """Valid cells of one frame and their row-standardised CSR adjacency."""
+
+    valid: np.ndarray      # indices (into the frame's cell arrays) of cells in the statistic
+    indptr: np.ndarray     # CSR over compact indices 0..len(valid)-1
+    indices: np.ndarray
+    deg: np.ndarray        # number of valid neighbours of each valid cell
+    status: np.ndarray     # per frame cell: 0 ok, 1 missing, 2 island
+    n_valid_nb: np.ndarray  # per frame cell: number of finite-valued neighbours
+
+
+def _graph(n_cells: int, a: np.ndarray, b: np.ndarray, finite: np.ndarray) -> _Graph:
+    """``a -> b`` directed, symmetric, unique, sorted by (a, b) edges over frame cells."""
+    ok = finite[a] & finite[b]
+    a, b = a[ok], b[ok]
+    nvn = np.bincount(a, minlength=n_cells).astype(np.int64)
+    status = np.zeros(n_cells, dtype=np.int8)
+    status[~finite] = 1
+    status[finite & (nvn == 0)] = 2
+    valid = np.flatnonzero(status == 0)
+    cmap = np.full(n_cells, -1, dtype=np.int64)
+    cmap[valid] = np.arange(len(valid))
+    ca, cb = cmap[a], cmap[b]
+    deg = nvn[valid]
+    indptr = np.zeros(len(valid) + 1, dtype=np.int64)
+    np.cumsum(deg, out=indptr[1:])
+    return _Graph(valid, indptr, cb.astype(np.int64), deg, status, nvn)
+
+
+def _edges(labels: np.ndarray, foc: np.ndarray, nei: np.ndarray):
+    """Map contact labels to positions in sorted ``labels``; symmetric unique edges."""
+    n = len(labels)
+    if n == 0 or len(foc) == 0:
+        e = np.empty(0, dtype=np.int64)
+        return e, e
+    pf = np.searchsorted(labels, foc)
+    pn = np.searchsorted(labels, nei)
+    pf_c = np.minimum(pf, n - 1)
+    pn_c = np.minimum(pn, n - 1)
+    keep = (labels[pf_c] == foc) & (labels[pn_c] == nei) & (foc != nei)
+    i, j = pf_c[keep], pn_c[keep]
+    key = np.unique(np.concatenate([i * n + j, j * n + i]))
+    return key // n, key % n
+
+
+def _frame_values(values, column):
+    """Split ``values`` into ``{frame or None: (labels sorted, x)}``."""
+    if isinstance(values, pd.DataFrame):
+        if column is None:
+            raise InputError("values is a table; pass column= (e.g. 'mean_actin')")
+        if column not in values.columns:
+            raise InputError(f"no column {column!r} in the cell table; columns: {list(values.columns)}")
+        if C.LABEL not in values.columns:
+            raise InputError(f"the cell table needs a {C.LABEL!r} column")
+        idx = [C.FRAME, C.LABEL] if C.FRAME in values.columns else [C.LABEL]
+        values = values.set_index(idx)[column]
+    if not isinstance(values, pd.Series):
+        raise InputError("values must be a pandas Series indexed by cell label (or by "
+                         "(frame, label)), or a cell table with column=")
+    try:
+        x_all = values.to_numpy(dtype=np.float64, na_value=np.nan)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"values must be numeric; got dtype {values.dtype}") from exc
+    index = values.index
+    out = {}
+    if isinstance(index, pd.MultiIndex):
+        if index.nlevels != 2:
+            raise InputError("a MultiIndex of values must be (frame, label)")
+        fr = np.asarray(index.get_level_values(0), dtype=np.int64)
+        lab = np.asarray(index.get_level_values(1), dtype=np.int64)
+        order = np.lexsort((lab, fr))
+        fr, lab, x_all = fr[order], lab[order], x_all[order]
+        bounds = np.flatnonzero(np.diff(fr)) + 1
+        for s, e in zip(np.r_[0, bounds], np.r_[bounds, len(fr)]):
+            out[int(fr[s])] = (lab[s:e], x_all[s:e])
+    else:
+        try:
+            lab = np.asarray(index, dtype=np.int64)
+        except (TypeError, ValueError) as exc:
+            raise InputError("values must be indexed by integer cell labels") from exc
+        order = np.argsort(lab, kind="stable")
+        out[None] = (lab[order], x_all[order])
+    for f, (lab, _) in out.items():
+        dup = lab[1:][np.diff(lab) == 0]
+        if len(dup):
+            where = "" if f is None else f" in frame {f}"
+            raise InputError(f"label {int(dup[0])} appears more than once{where} in values")
+    return out
+
+
+def _contact_frames(contacts):
+    """``{frame: (focal, neighbor)}`` from a contact table or a libpysal W."""
+    if not isinstance(contacts, pd.DataFrame):
+        adj = getattr(contacts, "to_adjlist", None)
+        if adj is None:
+            raise InputError("contacts must be a contact table (epitool.contacts) or a libpysal W")
+        # structure only: weights are re-derived (binary, row-standardised); W is not changed
+        df = adj(remove_symmetric=False, drop_islands=True)
+        foc = np.asarray(df["focal"], dtype=np.int64)
+        nei = np.asarray(df["neighbor"], dtype=np.int64)
+        return {0: (foc, nei)}, True
+    for c in (C.FOCAL, C.NEIGHBOR):
+        if c not in contacts.columns:
+            raise InputError(f"not a contact table: missing column {c!r}; use epitool.contacts")
+    foc = contacts[C.FOCAL].to_numpy(dtype=np.int64)
+    nei = contacts[C.NEIGHBOR].to_numpy(dtype=np.int64)
+    if C.FRAME not in contacts.columns:
+        return {0: (foc, nei)}, True
+    fr = contacts[C.FRAME].to_numpy(dtype=np.int64)
+    order = np.argsort(fr, kind="stable")
+    fr, foc, nei = fr[order], foc[order], nei[order]
+    out = {}
+    bounds = np.flatnonzero(np.diff(fr)) + 1
+    for s, e in zip(np.r_[0, bounds], np.r_[bounds, len(fr)]):
+        if e > s:
+            out[int(fr[s])] = (foc[s:e], nei[s:e])
+    return out, False
+
+
+def _pairs(values, contacts, column):
+    """Yield ``(frame, labels, x, (a, b))`` per frame of ``values``."""
+    vals = _frame_values(values, column)
+    cfr, single = _contact_frames(contacts)
+    empty = (np.empty(0, np.int64), np.empty(0, np.int64))
+    if None in vals or single:
+        if len(vals) > 1:
+            raise InputError("values hold several frames but the contacts have no frame column")
+        if len(cfr) > 1:
+            raise InputError(f"the contacts hold {len(cfr)} frames but values has no frame: "
+                             "index values by (frame, label), or pass one frame of contacts")
+        frame_v, (lab, x) = next(iter(vals.items()))
+        frame = frame_v if frame_v is not None else (next(iter(cfr)) if cfr else 0)
+        pair = next(iter(cfr.values())) if cfr else empty
+        yield frame, lab, x, _edges(lab, *pair)
+        return
+    for frame, (lab, x) in vals.items():
+        yield frame, lab, x, _edges(lab, *cfr.get(frame, empty))
+
+
+def _rng(seed) -> np.random.Generator:
+    if isinstance(seed, np.random.Generator):
+        return seed
+    try:
+        return np.random.default_rng(seed)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"seed must be an int or a numpy Generator; got {seed!r}") from exc
+
+
+def _check_common(permutations, alpha, rule):
+    if isinstance(permutations, bool) or not isinstance(permutations, (int, np.integer)) or permutations < 0:
+        raise InputError(f"permutations must be an integer >= 0; got {permutations!r}")
+    if not (0.0 < float(alpha) < 1.0):
+        raise InputError(f"alpha must be in (0, 1); got {alpha!r}")
+    if rule not in ("folded", "two-sided"):
+        raise InputError(f"rule must be 'folded' or 'two-sided'; got {rule!r}")
+
+
+def _too_few(frame, n):
+    raise InputError(f"frame {frame}: only {n} cell(s) have a finite value and a neighbour "
+                     "with one; Moran/LISA need at least 3 (check the value column, the "
+                     "contacts' gap, or drop this frame)")
+
+
+def _is_constant(x: np.ndarray) -> bool:
+    span = float(np.ptp(x))
+    return span <= 8 * np.finfo(float).eps * max(float(np.max(np.abs(x))), np.finfo(float).tiny)
+
+
+def _p_from_counts(ge, le, perms, rule):
+    m = np.minimum(ge, le).astype(np.float64)
+    p = (m + 1.0) / (perms + 1.0)
+    if rule == "two-sided":
+        p = np.minimum(1.0, 2.0 * p)
+    return p
+
+
+def _pool_rows(perms: int, width: int) -> int:
+    target = max(perms + 1, min(8 * perms, 4_000_000 // max(width, 1)), 64)
+    r = target | 1
+    while True:
+        if r > 2 and all(r % d for d in range(3, int(math.isqrt(r)) + 1, 2)):
+            return r
+        r += 2
+
+
+def _bh(p: np.ndarray) -> np.ndarray:
+    """Benjamini-Hochberg adjusted p-values (NaN-free input)."""
+    n = len(p)
+    order = np.argsort(p, kind="stable")
+    q = p[order] * n / np.arange(1, n + 1)
+    q = np.minimum.accumulate(q[::-1])[::-1]
+    out = np.empty(n)
+    out[order] = np.minimum(q, 1.0)
+    return out
+
+
+# --------------------------------------------------------------------------------------
+# global Moran
+# --------------------------------------------------------------------------------------
+def _global_moran(x: np.ndarray, g: _Graph, permutations: int, rng, rule: str, frame) -> dict:
+    xv = x[g.valid]
+    n = len(xv)
+    if n < 3:
+        _too_few(frame, n)
+    row = {C.FRAME: frame, C.N_CELLS: n, C.N_ISLANDS: int(np.sum(g.status == 2)),
+           C.N_MISSING: int(np.sum(g.status == 1))}
+    ei = -1.0 / (n - 1)
+    if _is_constant(xv):
+        warnings.warn(f"frame {frame}: the values of all {n} cells are equal; Moran's I is "
+                      "undefined (reported as NaN)", EpitoolWarning, stacklevel=3)
+        nan = float("nan")
+        row.update({C.MORAN_I: nan, C.MORAN_EI: ei, C.VI_NORM: nan, C.VI_RAND: nan,
+                    C.Z_NORM: nan, C.Z_RAND: nan, C.P_NORM: nan, C.P_RAND: nan, C.P_SIM: nan})
+        return row
+    z = xv - xv.mean()
+    den = float(z @ z)
+    deg = g.deg.astype(np.float64)
+    src = np.repeat(np.arange(n), g.deg)
+    lag = np.bincount(src, weights=z[g.indices], minlength=n) / deg
+    num = float(z @ lag)
+    s0 = float(n)
+    inv = 1.0 / deg
+    s1 = 0.5 * float(np.sum((inv[src] + inv[g.indices]) ** 2))
+    colsum = np.bincount(g.indices, weights=inv[src], minlength=n)
+    s2 = float(np.sum((1.0 + colsum) ** 2))
+    i_stat = n / s0 * num / den
+    n2, s02 = n * n, s0 * s0
+    vi_norm = (n2 * s1 - n * s2 + 3 * s02) / ((n - 1) * (n + 1) * s02) - ei * ei
+    kurt = (np.sum(z ** 4) / n) / (den / n) ** 2
+    if n > 3:
+        a_ = n * ((n2 - 3 * n + 3) * s1 - n * s2 + 3 * s02)
+        b_ = kurt * ((n2 - n) * s1 - 2 * n * s2 + 6 * s02)
+        vi_rand = (a_ - b_) / ((n - 1) * (n - 2) * (n - 3) * s02) - ei * ei
+    else:
+        vi_rand = float("nan")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        z_norm = (i_stat - ei) / math.sqrt(vi_norm) if vi_norm > 0 else float("nan")
+        z_rand = (i_stat - ei) / math.sqrt(vi_rand) if vi_rand > 0 else float("nan")
+    p_norm = 2.0 * float(ndtr(-abs(z_norm))) if np.isfinite(z_norm) else float("nan")
+    p_rand = 2.0 * float(ndtr(-abs(z_rand))) if np.isfinite(z_rand) else float("nan")
+    p_sim = float("nan")
+    if permutations:
+        seed = int(rng.integers(0, 2**63 - 1))
+        sims = _moran_sims(z, g.indptr, g.indices, int(permutations), seed)
+        tol = 64 * np.finfo(float).eps * (abs(num) + float(np.sum(np.abs(z) * np.abs(lag))) + den)
+        ge = int(np.sum(sims >= num - tol))
+        le = int(np.sum(sims <= num + tol))
+        p_sim = float(_p_from_counts(np.array([ge]), np.array([le]), permutations, rule)[0])
+    row.update({C.MORAN_I: i_stat, C.MORAN_EI: ei, C.VI_NORM: vi_norm, C.VI_RAND: vi_rand,
+                C.Z_NORM: z_norm, C.Z_RAND: z_rand, C.P_NORM: p_norm, C.P_RAND: p_rand,
+                C.P_SIM: p_sim})
+    return row
+
+
+def moran(values, contacts, permutations: int = 999, seed=0, rule: str = "folded",
+          column: str | None = None) -> pd.DataFrame:
+    """Global Moran's I of per-cell values on a contact graph, frame by frame.
+
+    Parameters
+    ----------
+    values : Series or DataFrame
+        Per-cell values indexed by label (one frame) or by ``(frame, label)``; or a
+        cell table with ``frame``/``label`` columns and ``column=``.
+    contacts : DataFrame or libpysal.weights.W
+        Contact table (:func:`epitool.contacts`) or a W (structure only, not modified).
+    permutations : int, default 999
+        Total (free) permutations for ``p_sim``; 0 skips them.
+    seed : int or numpy.random.Generator, default 0
+    rule : {"folded", "two-sided"}
+        Permutation p rule (module notes); esda's is "folded".
+    column : str, optional
+        Value column when ``values`` is a table.
+
+    Returns
+    -------
+    DataFrame, one row per frame
+        ``frame, n, n_islands, n_missing, I, EI, VI_norm, VI_rand, z_norm, z_rand,
+        p_norm, p_rand, p_sim`` (analytic p two-sided, as esda's default).
+    """
+    _check_common(permutations, 0.05, rule)
+    rng = _rng(seed)
+    rows = []
+    for frame, lab, x, (a, b) in _pairs(values, contacts, column):
+        g = _graph(len(lab), a, b, np.isfinite(x))
+        rows.append(_global_moran(x, g, permutations, rng, rule, frame))
+    return pd.DataFrame(rows)
+
+
+# --------------------------------------------------------------------------------------
+# LISA
+# --------------------------------------------------------------------------------------
+def _lisa_frame(frame, lab, x, a, b, permutations, rng, alpha, rule, fdr):
+    ncell = len(lab)
+    finite = np.isfinite(x)
+    g = _graph(ncell, a, b, finite)
+    n = len(g.valid)
+    if n < 3:
+        _too_few(frame, n)
+    nan = np.full(ncell, np.nan)
+    out = {C.FRAME: np.full(ncell, frame, dtype=np.int64), C.LABEL: lab, C.VALUE: x,
+           C.Z: nan.copy(), C.LAG: nan.copy(), C.N_VALID_NEIGHBORS: g.n_valid_nb,
+           C.II: nan.copy(), C.EII: nan.copy(), C.VII: nan.copy(), C.ZII: nan.copy(),
+           C.P_NORM: nan.copy(), C.P_SIM: nan.copy()}
+    if fdr:
+        out[C.Q_SIM] = nan.copy()
+    quadrant = np.full(ncell, None, dtype=object)
+    cluster = np.full(ncell, None, dtype=object)
+    xv = x[g.valid]
+    v = g.valid
+    if _is_constant(xv):
+        warnings.warn(f"frame {frame}: the values of all {n} valid cells are equal; local "
+                      "Moran is undefined, no cell is in a cluster", EpitoolWarning, stacklevel=3)
+        cluster[v] = "NS"
+        out[C.EII][v] = -1.0 / (n - 1)
+    else:
+        z = xv - xv.mean()
+        den = float(z @ z)
+        src = np.repeat(np.arange(n), g.deg)
+        lagsum = np.bincount(src, weights=z[g.indices], minlength=n)
+        deg = g.deg.astype(np.float64)
+        lag = lagsum / deg
+        ii = (n - 1) * z * lag / den
+        m2 = den / n
+        b2 = (np.sum(z ** 4) / n) / (m2 * m2)
+        wi2 = 1.0 / deg
+        n1 = n - 1
+        ei = -1.0 / n1
+        vi = wi2 * (n - b2) / n1 + (1.0 - wi2) * (2 * b2 - n) / (n1 * (n - 2)) - ei * ei
+        with np.errstate(invalid="ignore", divide="ignore"):
+            zi = np.where(vi > 0, (ii - ei) / np.sqrt(np.where(vi > 0, vi, 1.0)), np.nan)
+        p_norm = 2.0 * ndtr(-np.abs(zi))
+        out[C.Z][v] = z
+        out[C.LAG][v] = lag
+        out[C.II][v] = ii
+        out[C.EII][v] = ei
+        out[C.VII][v] = vi
+        out[C.ZII][v] = zi
+        out[C.P_NORM][v] = p_norm
+        q = np.where(z > 0, np.where(lag > 0, 0, 3), np.where(lag > 0, 1, 2))
+        quadrant[v] = _QUAD[q]
+        if permutations:
+            p_sim = _lisa_pvalues(z, lagsum, g.deg, permutations, rng, rule)
+            out[C.P_SIM][v] = p_sim
+            p_use = p_sim
+        else:
+            p_use = p_norm
+        if fdr:
+            p_use = _bh(np.where(np.isfinite(p_use), p_use, 1.0))
+            out[C.Q_SIM][v] = p_use
+        sig = p_use < alpha
+        cluster[v] = np.where(sig, _QUAD[q], "NS")
+    # rim: non-core valid cells touching an HH / LL core
+    rim = np.full(ncell, None, dtype=object)
+    cv = cluster[v]
+    core_hh = (cv == "HH")
+    core_ll = (cv == "LL")
+    if core_hh.any() or core_ll.any():
+        src = np.repeat(np.arange(n), g.deg)
+        t_hh = np.bincount(src, weights=core_hh[g.indices].astype(float), minlength=n) > 0
+        t_ll = np.bincount(src, weights=core_ll[g.indices].astype(float), minlength=n) > 0
+        noncore = ~(core_hh | core_ll)
+        r = np.full(n, None, dtype=object)
+        r[noncore & t_hh & ~t_ll] = "HH"
+        r[noncore & t_ll & ~t_hh] = "LL"
+        r[noncore & t_ll & t_hh] = "mixed"
+        rim[v] = r
+    out[C.QUADRANT] = quadrant
+    out[C.CLUSTER] = cluster
+    out[C.RIM] = rim
+    out[C.STATUS] = _STATUS[g.status]
+    return pd.DataFrame(out)
+
+
+def _lisa_pvalues(z, lagsum, deg, permutations, rng, rule):
+    n = len(z)
+    kmax = int(deg.max())
+    width = kmax + 1  # <= n: ids of a row are distinct; id k+1 replaces i if drawn
+    rows = _pool_rows(int(permutations), width + 1)
+    seed = int(rng.integers(0, 2**63 - 1))
+    offsets = rng.integers(0, rows, size=n).astype(np.int64)
+    strides = rng.integers(1, rows, size=n).astype(np.int64)
+    ids = _draw_pool(n, rows, width, seed)
+    prefix = np.zeros((rows, width + 1), dtype=np.float64)
+    np.cumsum(z[ids], axis=1, out=prefix[:, 1:])
+    tol = 64 * np.finfo(float).eps * float(np.max(np.abs(z)))
+    ge, le = _lisa_counts(z, lagsum, deg.astype(np.int64), ids, prefix, offsets, strides,
+                          int(permutations), tol)
+    return _p_from_counts(ge, le, permutations, rule)
+
+
+def lisa(values, contacts, permutations: int = 999, seed=0, alpha: float = 0.05,
+         rule: str = "folded", fdr: bool = False, column: str | None = None) -> pd.DataFrame:
+    """Local Moran's I (LISA) of every cell, with clusters and their rims, frame by frame.
+
+    Parameters
+    ----------
+    values : Series or DataFrame
+        Per-cell values indexed by label (one frame) or ``(frame, label)``; or a cell
+        table with ``frame``/``label`` columns and ``column=``.
+    contacts : DataFrame or libpysal.weights.W
+        Contact table (:func:`epitool.contacts`), or a W (its structure only; not modified).
+    permutations : int, default 999
+        Conditional permutations per cell for ``p_sim`` (0: clusters from ``p_norm``).
+    seed : int or numpy.random.Generator, default 0
+        Same seed, bit-identical output.
+    alpha : float, default 0.05
+        Significance level for ``cluster``.
+    rule : {"folded", "two-sided"}
+        Permutation p rule; "folded" is esda/spdep's pseudo p (flags ~2α under the null).
+    fdr : bool
+        Decide clusters on Benjamini-Hochberg adjusted ``p_sim`` (column ``q_sim``),
+        per frame.
+    column : str, optional
+        Value column when ``values`` is a table.
+
+    Returns
+    -------
+    DataFrame, one row per cell (every cell of ``values``, in label order per frame)
+        ``frame, label, value, z, lag, n_valid_neighbors, Ii, EIi, VIi, ZIi, p_norm,
+        p_sim[, q_sim], quadrant, cluster, rim, status``. Excluded cells
+        (``status`` "missing" or "island") have NaN statistics and no quadrant/cluster.
+        See the module docstring for every convention.
+    """
+    _check_common(permutations, alpha, rule)
+    rng = _rng(seed)
+    parts = [_lisa_frame(frame, lab, x, a, b, permutations, rng, alpha, rule, fdr)
+             for frame, lab, x, (a, b) in _pairs(values, contacts, column)]
+    if not parts:
+        raise InputError("values are empty")
+    df = pd.concat(parts, ignore_index=True) if len(parts) > 1 else parts[0]
+    df.attrs.update(permutations=int(permutations), alpha=float(alpha), rule=rule, fdr=bool(fdr))
+    return df
+
+
+# --------------------------------------------------------------------------------------
+# correlogram
+# --------------------------------------------------------------------------------------
+def _order_rings(n: int, a: np.ndarray, b: np.ndarray, max_order: int):
+    """Directed edge lists of cell pairs at exact shortest-path distance k = 1..max_order."""
+    from scipy import sparse
+
+    adj = sparse.csr_matrix((np.ones(len(a), dtype=np.int8), (a, b)), shape=(n, n))
+    adj.data[:] = 1
+    seen = (adj + sparse.identity(n, dtype=np.int8, format="csr")).astype(bool).tocsr()
+    ring = adj.astype(bool).tocsr()
+    rings = [ring]
+    for _ in range(2, max_order + 1):
+        nxt = (ring.astype(np.int32) @ adj.astype(np.int32)).astype(bool).tocsr()
+        nxt = (nxt > seen).tocsr()  # reached now, not before
+        nxt.eliminate_zeros()
+        if nxt.nnz == 0:
+            rings.append(nxt)
+            ring = nxt
+            continue
+        seen = (seen + nxt).astype(bool).tocsr()
+        rings.append(nxt)
+        ring = nxt
+    out = []
+    for r in rings:
+        coo = r.tocoo()
+        order = np.lexsort((coo.col, coo.row))
+        out.append((coo.row[order].astype(np.int64), coo.col[order].astype(np.int64)))
+    return out
+
+
+def correlogram(values, contacts, max_order: int = 6, permutations: int = 999, seed=0,
+                rule: str = "folded", column: str | None = None) -> pd.DataFrame:
+    """Global Moran's I at exact neighbour order k = 1..max_order, frame by frame.
+
+    Order ``k`` pairs are cells at shortest-path distance exactly ``k`` in the contact
+    graph of the cells with finite values. Each order is a global Moran's I with binary
+    row-standardised weights over those pairs; cells without an order-``k`` partner are
+    left out of that order (its ``n``). Order 1 equals :func:`moran`.
+
+    Parameters
+    ----------
+    values, contacts, permutations, seed, rule, column
+        As :func:`moran`.
+    max_order : int, default 6
+
+    Returns
+    -------
+    DataFrame
+        ``frame, order, n, n_pairs (unordered pairs), I, EI, VI_norm, VI_rand, z_norm,
+        p_norm, p_sim``. An order with fewer than 3 cells gets NaN statistics.
+    """
+    if isinstance(max_order, bool) or not isinstance(max_order, (int, np.integer)) or max_order < 1:
+        raise InputError(f"max_order must be an integer >= 1; got {max_order!r}")
+    _check_common(permutations, 0.05, rule)
+    rng = _rng(seed)
+    rows = []
+    keys = [C.N_CELLS, C.MORAN_I, C.MORAN_EI, C.VI_NORM, C.VI_RAND, C.Z_NORM, C.P_NORM, C.P_SIM]
+    for frame, lab, x, (a, b) in _pairs(values, contacts, column):
+        finite = np.isfinite(x)
+        g1 = _graph(len(lab), a, b, finite)
+        if len(g1.valid) < 3:
+            _too_few(frame, len(g1.valid))
+        ok = finite[a] & finite[b]
+        for k, (ra, rb) in enumerate(_order_rings(len(lab), a[ok], b[ok], int(max_order)), 1):
+            g = _graph(len(lab), ra, rb, finite)
+            row = {C.FRAME: frame, C.ORDER: k, C.N_PAIRS: len(ra) // 2}
+            if len(g.valid) < 3:
+                row.update({key: float("nan") for key in keys})
+                row[C.N_CELLS] = len(g.valid)
+            else:
+                res = _global_moran(x, g, permutations, rng, rule, frame)
+                row.update({key: res[key] for key in keys})
+            rows.append(row)
+    return pd.DataFrame(rows)
