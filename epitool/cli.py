@@ -48,6 +48,9 @@ def main(argv=None) -> int:
     except InputError as exc:
         print(f"epitool {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except (FileNotFoundError, PermissionError, IsADirectoryError) as exc:
+        print(f"epitool {args.command}: error: {exc}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print(f"epitool {args.command}: interrupted; no output was written", file=sys.stderr)
         return 130

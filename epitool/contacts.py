@@ -121,8 +121,12 @@ def _frame_pairs(lab: np.ndarray, gap: int, periodic: bool):
     a = a.astype(np.int64)
     b = b.astype(np.int64)
     base = int(b.max()) + 1
-    keys, counts = np.unique(a * base + b, return_counts=True)
-    lo, hi = np.divmod(keys, base)
+    if base < 3037000499:  # base**2 < 2**63: pack each pair into one int64 key
+        keys, counts = np.unique(a * base + b, return_counts=True)
+        lo, hi = np.divmod(keys, base)
+    else:  # huge labels (up to 2**63 - 1): unique rows instead of packed keys
+        pairs, counts = np.unique(np.column_stack([a, b]), axis=0, return_counts=True)
+        lo, hi = pairs[:, 0], pairs[:, 1]
     return lo, hi, counts.astype(np.int64)
 
 

@@ -74,8 +74,8 @@ def check_label_frame(frame: np.ndarray, where: str) -> np.ndarray:
         if not np.all(np.isfinite(a)):
             raise InputError(f"{where}: label mask contains NaN or inf; masks must hold integer labels")
         if np.any(a != np.round(a)):
-            bad = a[a != np.round(a)].ravel()[0]
-            raise InputError(f"{where}: float label mask with non-integer value {bad!r}; "
+            bad = float(a[a != np.round(a)].ravel()[0])
+            raise InputError(f"{where}: float label mask with non-integer value {bad:g}; "
                              "masks must hold integer labels (was an intensity image passed as masks?)")
         if a.size and a.max() >= 2.0**53:
             raise InputError(f"{where}: float labels above 2**53 cannot be represented exactly")
@@ -97,7 +97,9 @@ def check_label_frame(frame: np.ndarray, where: str) -> np.ndarray:
 class _CheckedLabels(FrameStack):
     """A label FrameStack that validates every frame it reads."""
 
-    def __init__(self, stack, names):
+    def __init__(self, stack, names=None):
+        if names is None:
+            names = getattr(stack, "names", None) or [f"frame {t}" for t in range(len(stack))]
         base = stack
         dtype = stack.dtype
         if np.issubdtype(dtype, np.floating) or dtype == bool:
@@ -107,6 +109,23 @@ class _CheckedLabels(FrameStack):
             return check_label_frame(base[t], names[t])
 
         super().__init__(len(stack), stack.shape[1:], dtype, read, names)
+
+
+def label_stack(a, names=None) -> FrameStack:
+    """Wrap a ``(T, Y, X)`` or ``(Y, X)`` label array (or FrameStack) so that every frame is
+    validated by :func:`check_label_frame` when read (float masks of whole numbers are
+    converted to int64)."""
+    if isinstance(a, _CheckedLabels):
+        return a
+    if not isinstance(a, FrameStack):
+        a = np.asarray(a)
+        if a.ndim == 2:
+            a = a[None]
+        if a.ndim != 3:
+            raise InputError(f"labels must be (Y, X) or (T, Y, X); got shape {a.shape}")
+        arr = a
+        a = FrameStack(arr.shape[0], arr.shape[1:], arr.dtype, lambda t: arr[t], names)
+    return _CheckedLabels(a, names)
 
 
 # --------------------------------------------------------------------------- TIFF

@@ -49,7 +49,7 @@ import pandas as pd
 
 from . import columns as C
 from .errors import EpitoolWarning, InputError
-from .io import check_label_frame
+from .io import check_label_frame, label_stack
 from .movie import Movie
 
 # corner-count chain length: exact for axis-parallel and diagonal runs; the 45-degree
@@ -235,11 +235,51 @@ def _moments(compact, n):
 
 
 def _border_cells(compact, n):
-    edge = np.concatenate([compact[0], compact[-1], compact[:, 0], compact[:, -1]])
-    out = np.zeros(n + 1, bool)
-    out[edge] = True
-    out[0] = False
-    return out
+    ty, tx = _touching(compact, n)
+    return ty | tx
+
+
+def _geometry(compact, n):
+    """Per compact label: area, centroid, central moments, perimeter, chain-enclosed count."""
+    area, cy, cx, myy, mxx, mxy = _moments(compact, n)
+    perim, enclosed = chain_perimeter_px(compact, n)
+    return {"area": area, "cy": cy, "cx": cx, "myy": myy, "mxx": mxx, "mxy": mxy,
+            "perim": perim, "enclosed": enclosed}
+
+
+def _touching(compact, n):
+    """Cells with a pixel in the first/last row (``ty``) and first/last column (``tx``)."""
+    ty = np.zeros(n + 1, bool)
+    tx = np.zeros(n + 1, bool)
+    ty[np.concatenate([compact[0], compact[-1]])] = True
+    tx[np.concatenate([compact[:, 0], compact[:, -1]])] = True
+    ty[0] = tx[0] = False
+    return ty, tx
+
+
+def _periodic_geometry(compact, n):
+    """Geometry on the torus: a cell that crosses the image border is measured on the image
+    rolled by half its size along the axes it crosses, where it is whole (cells must be
+    smaller than half the box along each axis)."""
+    g = _geometry(compact, n)
+    ty, tx = _touching(compact, n)
+    ny, nx = compact.shape
+    for roll_y, roll_x, which in ((True, False, ty & ~tx), (False, True, tx & ~ty), (True, True, tx & ty)):
+        if not which.any():
+            continue
+        sy, sx = (ny // 2 if roll_y else 0), (nx // 2 if roll_x else 0)
+        rolled = np.roll(compact, (sy, sx), axis=(0, 1))
+        r = _geometry(rolled, n)
+        ry, rx = _touching(rolled, n)
+        bad = which & ((ry & roll_y) | (rx & roll_x))
+        if bad.any():
+            raise InputError(f"periodic frame: {int(bad.sum())} cell(s) span more than half the "
+                             "box and cannot be measured on the torus")
+        for key in g:
+            g[key] = np.where(which, r[key], g[key])
+        g["cy"] = np.where(which, np.mod(r["cy"] - sy, ny), g["cy"])
+        g["cx"] = np.where(which, np.mod(r["cx"] - sx, nx), g["cx"])
+    return g
 
 
 def _frame_table(lab, t, where, movie, channels, min_area_px, gap, periodic, contacts_fn):
@@ -247,21 +287,21 @@ def _frame_table(lab, t, where, movie, channels, min_area_px, gap, periodic, con
     compact, ids = compact_labels(lab)
     n = len(ids) - 1
     if n == 0:
-        return None, lab
-    area, cy, cx, myy, mxx, mxy = _moments(compact, n)
+        return None
     if min_area_px is not None:
+        area = np.bincount(compact.ravel(), minlength=n + 1)
         small = area < min_area_px
         small[0] = False
-        if small[1:].any():
-            keep_lut = np.where(small, 0, np.arange(n + 1))
-            lab = np.where(keep_lut[compact] > 0, lab, 0).astype(lab.dtype, copy=False)
+        if small.any():
+            lab = np.where(small[compact], 0, lab).astype(lab.dtype, copy=False)
             compact, ids = compact_labels(lab)
             n = len(ids) - 1
             if n == 0:
-                return None, lab
-            area, cy, cx, myy, mxx, mxy = _moments(compact, n)
-    perim_px, enclosed = chain_perimeter_px(compact, n)
-    pieces = np.flatnonzero(area[1:] > enclosed[1:] + 0.5) + 1
+                return None
+    g = (_periodic_geometry if periodic else _geometry)(compact, n)
+    area, cy, cx, myy, mxx, mxy = (g[k] for k in ("area", "cy", "cx", "myy", "mxx", "mxy"))
+    perim_px = g["perim"]
+    pieces = np.flatnonzero(area[1:] > g["enclosed"][1:] + 0.5) + 1
     if len(pieces):
         warnings.warn(f"{where}: {len(pieces)} cell(s) in several disconnected pieces "
                       f"(labels {ids[pieces][:10].tolist()}); their perimeter is that of the "
@@ -304,16 +344,13 @@ def _frame_table(lab, t, where, movie, channels, min_area_px, gap, periodic, con
         img = movie.frame_image(ch, t).astype(np.float64, copy=False).ravel()
         tot = np.bincount(flat, weights=img, minlength=n + 1)
         data[C.mean_column(ch)] = tot[sl] / area[sl]
-    return pd.DataFrame(data), lab
+    return pd.DataFrame(data)
 
 
 def _as_movie(obj, pixel_size=None) -> Movie:
     if isinstance(obj, Movie):
         return obj
-    a = obj if hasattr(obj, "shape") and hasattr(obj, "__getitem__") else np.asarray(obj)
-    if a.ndim not in (2, 3):
-        raise InputError(f"labels must be (Y, X) or (T, Y, X); got shape {a.shape}")
-    return Movie(labels=a, pixel_size=pixel_size)
+    return Movie(labels=label_stack(obj), pixel_size=pixel_size)
 
 
 def measure_cells(movie, *, channels=None, min_area: float | None = None, gap: int = 2,
@@ -366,8 +403,8 @@ def measure_cells(movie, *, channels=None, min_area: float | None = None, gap: i
         if not 0 <= t < movie.n_frames:
             raise InputError(f"frame {t} out of range: the movie has {movie.n_frames} frames")
         where = names[t] if names is not None else f"frame {t}"
-        df, lab = _frame_table(movie.labels[t], t, where, movie, channels, min_area_px, gap,
-                               movie.periodic, contacts_fn)
+        df = _frame_table(movie.labels[t], t, where, movie, channels, min_area_px, gap,
+                          movie.periodic, contacts_fn)
         if df is None:
             empty.append(t)
         else:

@@ -159,8 +159,14 @@ class RunRecord:
             "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
             "stages": {},
         }
-        for p in ([] if inputs is None else [inputs] if isinstance(inputs, (str, os.PathLike)) else inputs):
-            self.data["inputs"][str(p)] = input_checksums(p)
+        if inputs is not None:
+            self.add_inputs(inputs)
+
+    def add_inputs(self, inputs) -> None:
+        """Record checksums of input files/folders (call after they were opened successfully)."""
+        for p in [inputs] if isinstance(inputs, (str, os.PathLike)) else inputs:
+            if p is not None and Path(p).exists():
+                self.data["inputs"][str(p)] = input_checksums(p)
 
     @contextlib.contextmanager
     def stage(self, name: str):
