@@ -27,7 +27,7 @@ class Workspace:
         self.F = np.zeros((V, 2))
         self.F2 = np.zeros((V, 2))
         self.pos0 = np.zeros((V, 2))
-        self.stamp = np.full(C, -1, dtype=np.int64)
+        self.stamp = np.full(C, np.iinfo(np.int64).min, dtype=np.int64)
         self.events = np.zeros((events or max(64, 4 * C), 6), dtype=np.int64)
         self.nev = np.zeros(1, dtype=np.int64)
         self.cen = np.zeros((C, 2))

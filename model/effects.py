@@ -1,0 +1,116 @@
+"""Pluggable effects: per-cell state, an update kernel and a force contribution.
+
+An effect is a dataclass whose fields are its (float) parameters, plus class attributes
+that tell the stepper generator (:mod:`epimodel.stepper`) how to call it:
+
+``name``
+    key in the scene's ``[effects]`` table.
+``fields``
+    names of its per-cell float64 state arrays (C,); created by :meth:`Effect.init_fields`,
+    stored in the simulation state, checkpointed and recorded per frame.
+``noise``
+    number of standard normal numbers it consumes per cell per step (drawn by the driver
+    from the run's seeded Generator, so runs and resumed runs are bit-identical).
+``force``
+    name of a numba function in :attr:`module` with signature
+    ``force(F, pos, he_origin, he_cell, dvec, elen, area, perim, *fields, *params)`` that
+    *adds* its vertex forces to ``F`` (V, 2); or ``None``.
+``update``
+    name of a numba function with signature
+    ``update(dt, noise, k0, area, perim, A0, P0, *fields, *params)`` advancing the state
+    one step (``noise`` (C, k_total), its columns ``k0 .. k0 + self.noise``); may change
+    ``A0``/``P0`` (the feedback loops of the next issue do); or ``None``.
+
+The stepper is generated from exactly the listed effects: absent effects cost nothing.
+A topology-changing effect (division) additionally needs a hook between blocks; that is
+the next issue's addition (see docs/model.md).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields as dc_fields
+from typing import ClassVar
+
+import numpy as np
+from numba import njit
+
+try:
+    from epitool.errors import InputError
+except Exception:  # pragma: no cover
+    class InputError(ValueError):
+        pass
+
+
+@dataclass
+class Effect:
+    name: ClassVar[str] = ""
+    fields: ClassVar[tuple] = ()
+    noise: ClassVar[int] = 0
+    module: ClassVar[str] = "epimodel.effects"
+    force: ClassVar[str | None] = None
+    update: ClassVar[str | None] = None
+
+    def params(self) -> tuple:
+        return tuple(float(getattr(self, f.name)) for f in dc_fields(self))
+
+    @classmethod
+    def param_names(cls) -> tuple:
+        return tuple(f.name for f in dc_fields(cls))
+
+    def init_fields(self, n_cells: int, rng: np.random.Generator) -> dict:
+        return {}
+
+    def validate(self) -> None:
+        pass
+
+
+# --- motility -------------------------------------------------------------------------
+
+@njit(cache=True)
+def _motility_force(F, pos, he_origin, he_cell, dvec, elen, area, perim, theta, v0, Dr):
+    # each vertex has exactly three outgoing half-edges, one per cell: the mean of v0 p
+    # over its three cells is the sum over its outgoing half-edges of v0 p_cell / 3
+    s = v0 / 3.0
+    for h in range(he_origin.shape[0]):
+        c = he_cell[h]
+        a = he_origin[h]
+        F[a, 0] += s * math.cos(theta[c])
+        F[a, 1] += s * math.sin(theta[c])
+
+
+@njit(cache=True)
+def _motility_update(dt, noise, k0, area, perim, A0, P0, theta, v0, Dr):
+    amp = math.sqrt(2.0 * Dr * dt)
+    for c in range(theta.shape[0]):
+        theta[c] += amp * noise[c, k0]
+
+
+@dataclass
+class Motility(Effect):
+    """Self-propulsion (SI eq. S47-S48, cellGPU convention).
+
+    Each cell has a polarity angle ``theta`` with ``d theta = sqrt(2 Dr) dW``; vertex i
+    is pushed by the mean of ``v0 (cos theta, sin theta)`` over its three cells.
+    Initial angles are uniform in [0, 2 pi) from the run's seed.
+    """
+
+    v0: float = 0.125
+    Dr: float = 0.5
+
+    name: ClassVar[str] = "motility"
+    fields: ClassVar[tuple] = ("theta",)
+    noise: ClassVar[int] = 1
+    force: ClassVar[str | None] = "_motility_force"
+    update: ClassVar[str | None] = "_motility_update"
+
+    def init_fields(self, n_cells, rng):
+        return {"theta": rng.uniform(0.0, 2.0 * np.pi, n_cells)}
+
+    def validate(self):
+        if not (self.v0 >= 0 and self.Dr >= 0 and math.isfinite(self.v0) and math.isfinite(self.Dr)):
+            raise InputError(f"effects.motility: v0 and Dr must be finite and >= 0 (got {self.v0}, {self.Dr})")
+
+
+#: effect classes by scene name; the next issue registers mcfl1, mcfl2, division here
+EFFECTS: dict[str, type[Effect]] = {"motility": Motility}

@@ -1,0 +1,278 @@
+"""Scenes: everything a synthetic experiment needs, as TOML and as dataclasses.
+
+A scene file has the tables ``[tissue]``, ``[mechanics]``, ``[topology]``, ``[run]``,
+``[record]`` and ``[effects.<name>]`` (one per effect; only the listed effects are
+simulated). Every field has a default (the seed's parameters, DESIGN.md §5), so the
+smallest scene is an empty file. Any field can be overridden with ``"section.key=value"``
+strings (the CLI's ``--set``), the value parsed as a TOML value
+(``--set tissue.cells=1000 --set run.method='"heun"'``; bare words are taken as strings).
+
+Units: model length (``sqrt`` of the mean cell area at density 1) and model time
+(1 unit = 2 min, DESIGN.md §5).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+try:
+    import tomllib
+except ImportError:  # pragma: no cover
+    import tomli as tomllib
+
+from .effects import EFFECTS, Effect
+
+try:
+    from epitool.errors import InputError
+except Exception:  # pragma: no cover
+    class InputError(ValueError):
+        pass
+
+
+@dataclass
+class Tissue:
+    """Initial condition: ``cells`` cells at ``density`` (cells per unit area) in a box of
+    aspect ``Lx/Ly``; ``initial`` is ``"voronoi"`` (random points, ``lloyd`` Lloyd
+    iterations) or ``"hexagonal"`` (honeycomb, generators displaced by ``noise`` lattice
+    spacings). ``seed`` defaults to ``run.seed``."""
+
+    cells: int = 100
+    density: float = 1.0
+    aspect: float = 1.0
+    initial: str = "voronoi"
+    noise: float = 0.0
+    lloyd: int = 2
+    seed: int | None = None
+
+
+@dataclass
+class Mechanics:
+    """Vertex-model energy (S46): ``K``, ``Gamma``, preferred area ``A0`` and preferred
+    shape index ``p0`` (``P0 = p0 sqrt(A0)``), friction ``zeta``. Identical for all cells
+    at start; per-cell arrays in the state."""
+
+    K: float = 1.2
+    Gamma: float = 0.38
+    A0: float = 1.0
+    p0: float = 3.9
+    zeta: float = 1.0
+
+
+@dataclass
+class Topology:
+    """T1 when an edge is shorter than ``t1_threshold``; the new edge is ``t1_length``
+    long (default 1.5 x threshold). ``t1_every``: T1 pass every k steps (0 = never).
+    ``check_every``: node-switch repair, cheap invariants, re-wrapping and centroid
+    tracking every k steps (cells must move less than half a box length in between)."""
+
+    t1_threshold: float = 0.04
+    t1_length: float | None = None
+    t1_every: int = 1
+    check_every: int = 50
+
+
+@dataclass
+class Run:
+    """``steps`` steps of ``dt``; ``method`` ``"euler"`` or ``"heun"``; ``guard``: the run
+    stops with an error naming a safe dt when a vertex would move more than
+    ``guard x t1_threshold`` in one step."""
+
+    steps: int = 1000
+    dt: float = 0.01
+    method: str = "euler"
+    seed: int = 0
+    guard: float = 1.0
+
+
+@dataclass
+class Record:
+    """Record a frame every ``every`` steps (and at step 0); ``chunk`` frames per file;
+    ``polygons``: store cell outlines (needed for rendering); ``checkpoint``: write a
+    checkpoint at every chunk boundary."""
+
+    every: int = 100
+    chunk: int = 50
+    polygons: bool = True
+    checkpoint: bool = True
+
+
+SECTIONS = {"tissue": Tissue, "mechanics": Mechanics, "topology": Topology, "run": Run,
+            "record": Record}
+
+
+@dataclass
+class Scene:
+    tissue: Tissue = field(default_factory=Tissue)
+    mechanics: Mechanics = field(default_factory=Mechanics)
+    topology: Topology = field(default_factory=Topology)
+    run: Run = field(default_factory=Run)
+    record: Record = field(default_factory=Record)
+    effects: dict = field(default_factory=dict)  # name -> Effect instance, in file order
+    source: str = "<scene>"
+
+    # ---- construction ------------------------------------------------------------
+    @classmethod
+    def from_dict(cls, d: dict, source: str = "<scene>", overrides=()) -> "Scene":
+        d = copy.deepcopy(d)
+        for ov in overrides:
+            _apply_override(d, ov, source)
+        unknown = set(d) - set(SECTIONS) - {"effects"}
+        if unknown:
+            raise InputError(f"{source}: unknown scene section(s) {sorted(unknown)}; "
+                             f"expected {sorted(SECTIONS) + ['effects']}")
+        kw = {}
+        for name, klass in SECTIONS.items():
+            kw[name] = _build(klass, d.get(name, {}), f"{source} [{name}]")
+        effects = {}
+        for ename, params in (d.get("effects") or {}).items():
+            if ename not in EFFECTS:
+                raise InputError(f"{source}: unknown effect {ename!r}; available: {sorted(EFFECTS)}")
+            if params is True:
+                params = {}
+            if not isinstance(params, dict):
+                raise InputError(f"{source}: [effects.{ename}] must be a table of parameters")
+            effects[ename] = _build(EFFECTS[ename], params, f"{source} [effects.{ename}]")
+        s = cls(**kw, effects=effects, source=source)
+        s.validate()
+        return s
+
+    @classmethod
+    def from_toml(cls, path, overrides=()) -> "Scene":
+        """Read a scene file; ``overrides`` are ``"section.key=value"`` strings."""
+        path = Path(path)
+        try:
+            d = tomllib.loads(path.read_text())
+        except FileNotFoundError:
+            raise InputError(f"scene file {path} does not exist") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise InputError(f"{path}: not valid TOML ({exc})") from None
+        return cls.from_dict(d, source=str(path), overrides=overrides)
+
+    def to_dict(self) -> dict:
+        d = {name: {k: v for k, v in asdict(getattr(self, name)).items() if v is not None}
+             for name in SECTIONS}
+        d["effects"] = {n: asdict(e) for n, e in self.effects.items()}
+        return d
+
+    def to_toml(self) -> str:
+        lines = []
+        for name, sec in self.to_dict().items():
+            if name == "effects":
+                for en, params in sec.items():
+                    lines.append(f"[effects.{en}]")
+                    lines += [f"{k} = {_toml_value(v)}" for k, v in params.items()]
+                    lines.append("")
+                continue
+            lines.append(f"[{name}]")
+            lines += [f"{k} = {_toml_value(v)}" for k, v in sec.items()]
+            lines.append("")
+        return "\n".join(lines)
+
+    def with_overrides(self, *overrides) -> "Scene":
+        return Scene.from_dict(self.to_dict(), self.source, overrides)
+
+    # ---- derived -----------------------------------------------------------------
+    @property
+    def P0(self) -> float:
+        return self.mechanics.p0 * math.sqrt(self.mechanics.A0)
+
+    @property
+    def t1_length(self) -> float:
+        t = self.topology
+        return t.t1_length if t.t1_length is not None else 1.5 * t.t1_threshold
+
+    @property
+    def tissue_seed(self) -> int:
+        return self.tissue.seed if self.tissue.seed is not None else self.run.seed
+
+    def validate(self) -> None:
+        t, m, top, r, rec = self.tissue, self.mechanics, self.topology, self.run, self.record
+        src = self.source
+        if t.initial not in ("voronoi", "hexagonal"):
+            raise InputError(f"{src}: tissue.initial must be 'voronoi' or 'hexagonal', not {t.initial!r}")
+        if t.cells < 4:
+            raise InputError(f"{src}: tissue.cells must be >= 4 (got {t.cells})")
+        for name, v in (("tissue.density", t.density), ("tissue.aspect", t.aspect),
+                        ("mechanics.zeta", m.zeta), ("run.dt", r.dt), ("run.guard", r.guard),
+                        ("topology.t1_threshold", top.t1_threshold)):
+            if not (math.isfinite(v) and v > 0):
+                raise InputError(f"{src}: {name} must be a finite number > 0 (got {v})")
+        for name, v in (("mechanics.K", m.K), ("mechanics.Gamma", m.Gamma), ("mechanics.A0", m.A0),
+                        ("mechanics.p0", m.p0), ("tissue.noise", t.noise)):
+            if not (math.isfinite(v) and v >= 0):
+                raise InputError(f"{src}: {name} must be a finite number >= 0 (got {v})")
+        if self.t1_length <= top.t1_threshold:
+            raise InputError(f"{src}: topology.t1_length ({self.t1_length}) must exceed "
+                             f"t1_threshold ({top.t1_threshold}) or T1s would repeat")
+        if r.method not in ("euler", "heun"):
+            raise InputError(f"{src}: run.method must be 'euler' or 'heun', not {r.method!r}")
+        for name, v in (("run.steps", r.steps), ("record.every", rec.every), ("record.chunk", rec.chunk)):
+            if v < (0 if name == "run.steps" else 1):
+                raise InputError(f"{src}: {name} must be a positive integer (got {v})")
+        for e in self.effects.values():
+            e.validate()
+
+
+def _build(klass, values: dict, where: str):
+    if not isinstance(values, dict):
+        raise InputError(f"{where}: expected a table, got {values!r}")
+    names = {f.name: f for f in fields(klass)}
+    bad = set(values) - set(names)
+    if bad:
+        raise InputError(f"{where}: unknown key(s) {sorted(bad)}; known: {sorted(names)}")
+    kw = {}
+    for k, v in values.items():
+        default = names[k].default
+        try:
+            if isinstance(default, bool):
+                if not isinstance(v, bool):
+                    raise TypeError
+            elif isinstance(default, int) and not isinstance(default, bool):
+                if isinstance(v, float) and v.is_integer():
+                    v = int(v)
+                if not isinstance(v, int) or isinstance(v, bool):
+                    raise TypeError
+            elif isinstance(default, float) or (default is None and k != "seed"):
+                if isinstance(v, bool):
+                    raise TypeError
+                v = float(v)
+            elif k == "seed" and v is not None:
+                v = int(v)
+        except (TypeError, ValueError):
+            raise InputError(f"{where}: {k} = {v!r} has the wrong type "
+                             f"(expected {type(default).__name__})") from None
+        kw[k] = v
+    return klass(**kw)
+
+
+def _parse_value(text: str):
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def _apply_override(d: dict, ov: str, source: str) -> None:
+    if "=" not in ov:
+        raise InputError(f"--set {ov!r}: expected section.key=value")
+    key, text = ov.split("=", 1)
+    parts = [p.strip() for p in key.strip().split(".") if p.strip()]
+    if len(parts) < 2:
+        raise InputError(f"--set {ov!r}: the key must be section.key (e.g. tissue.cells)")
+    node = d
+    for p in parts[:-1]:
+        node = node.setdefault(p, {})
+        if not isinstance(node, dict):
+            raise InputError(f"--set {ov!r}: {p} is not a table")
+    node[parts[-1]] = _parse_value(text.strip())
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    return repr(v)

@@ -1,0 +1,283 @@
+"""The simulation driver: state, recording, checkpoint/resume.
+
+:func:`simulate` builds the initial tissue, compiles the stepper for exactly the listed
+effects and integration method, advances it in blocks of at most ``record.every`` steps,
+records a frame at step 0 and every ``record.every`` steps, writes ``record.chunk`` frames
+per chunk file and a checkpoint at every chunk boundary.
+
+Randomness: one ``numpy.random.Generator`` (PCG64) seeded by ``run.seed`` draws the
+effects' normals for each block (shape (steps, cells, k)); its state is checkpointed, and
+blocks are aligned to multiples of ``record.every`` from step 0, so a resumed run is
+bit-identical to an uninterrupted one. The tissue is built from ``tissue.seed`` (default:
+``run.seed``), effect fields are initialised from the run generator.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import kernels as _k
+from .mechanics import Workspace
+from .mesh import Mesh, check_invariants, hexagonal_mesh, voronoi_mesh
+from .observables import cell_observables, polygon_distribution
+from .scene import Scene
+from .stepper import get_stepper
+from .store import FrameWriter, Trajectory, _atomic_savez
+
+try:
+    from epitool.errors import InputError
+except Exception:  # pragma: no cover
+    class InputError(ValueError):
+        pass
+
+
+class StepSizeError(InputError):
+    """A vertex would move more than the guard distance in one step."""
+
+
+class SimulationError(RuntimeError):
+    """An invariant of the mesh was violated during a run."""
+
+
+_MAX_NOISE = 4_000_000  # normals drawn per block at most (memory bound)
+
+
+def initial_mesh(scene: Scene) -> Mesh:
+    t = scene.tissue
+    if t.initial == "voronoi":
+        return voronoi_mesh(t.cells, t.density, t.aspect, seed=scene.tissue_seed, lloyd=t.lloyd)
+    return hexagonal_mesh(t.cells, t.density, t.aspect, noise=t.noise, seed=scene.tissue_seed)
+
+
+class State:
+    """Everything that evolves: the mesh, per-cell parameters, effect fields, the RNG,
+    step and trackers. ``save``/``load`` round-trip it exactly."""
+
+    def __init__(self, scene: Scene, mesh: Mesh | None = None):
+        self.scene = scene
+        self.mesh = mesh if mesh is not None else initial_mesh(scene)
+        C = self.mesh.n_cells
+        m = scene.mechanics
+        self.K = np.full(C, float(m.K))
+        self.A0 = np.full(C, float(m.A0))
+        self.G = np.full(C, float(m.Gamma))
+        self.P0 = np.full(C, float(scene.P0))
+        self.rng = np.random.default_rng(scene.run.seed)
+        self.fields = {}
+        for i, (name, eff) in enumerate(scene.effects.items()):
+            for k, v in eff.init_fields(C, self.rng).items():
+                self.fields[f"e{i}_{k}"] = np.ascontiguousarray(v, dtype=np.float64)
+        self.step = 0
+        self.frame = 0
+        self.ws = Workspace(self.mesh, events=max(1024, 4 * C))
+        self.counters = np.zeros(4, dtype=np.int64)
+        self.last_counters = np.zeros(2, dtype=np.int64)
+        from .mechanics import geometry
+
+        geometry(self.mesh, self.ws)
+        self.cen_prev = np.empty((C, 2))
+        _k._centroids(self.mesh.pos, self.mesh.he_origin, self.mesh.he_next, self.mesh.cell_he,
+                      self.ws.dvec, self.ws.area, self.mesh.box, self.cen_prev)
+        self.cen0 = self.cen_prev.copy()
+        self.disp = np.zeros((C, 2))
+
+    def save(self, path: Path, chunk_index: int) -> None:
+        d = {f"mesh:{k}": v for k, v in self.mesh.to_dict().items()}
+        d.update({"K": self.K, "A0": self.A0, "G": self.G, "P0": self.P0, "box": self.mesh.box,
+                  "step": np.array(self.step), "frame": np.array(self.frame),
+                  "counters": self.counters, "last_counters": self.last_counters,
+                  "cen_prev": self.cen_prev, "cen0": self.cen0, "disp": self.disp,
+                  "chunk_index": np.array(chunk_index),
+                  "rng": np.array(json.dumps(self.rng.bit_generator.state))})
+        d.update({f"field:{k}": v for k, v in self.fields.items()})
+        _atomic_savez(path, **d)
+
+    @classmethod
+    def load(cls, scene: Scene, path: Path) -> tuple["State", int]:
+        with np.load(path) as z:
+            mesh = Mesh.from_dict({k[5:]: z[k] for k in z.files if k.startswith("mesh:")})
+            st = cls(scene, mesh)
+            for k in ("K", "A0", "G", "P0", "counters", "last_counters", "cen_prev", "cen0", "disp"):
+                setattr(st, k, z[k].copy())
+            st.step = int(z["step"])
+            st.frame = int(z["frame"])
+            st.fields = {k[6:]: z[k].copy() for k in z.files if k.startswith("field:")}
+            st.rng.bit_generator.state = json.loads(str(z["rng"]))
+            chunk = int(z["chunk_index"])
+        return st, chunk
+
+
+def _record(st: State, scene: Scene) -> dict:
+    """Observables of the current state (geometry recomputed)."""
+    from .mechanics import geometry
+
+    mesh, ws = st.mesh, st.ws
+    geometry(mesh, ws)
+    obs = cell_observables(mesh, ws, st.K, st.A0, st.G, st.P0)
+    area, perim = ws.area.copy(), ws.perim.copy()
+    q = perim / np.sqrt(area)
+    # centroid tracking up to now (the kernel tracks at check steps; refresh here)
+    _k._track(obs["centroid"], st.cen_prev, st.disp, mesh.box)
+    energy = float(_k._energy(area, perim, st.K, st.A0, st.G, st.P0))
+    n_t1 = int(st.counters[0] - st.last_counters[0])
+    n_ns = int(st.counters[1] - st.last_counters[1])
+    st.last_counters[:] = st.counters[:2]
+    fr = {"frame": st.frame, "step": st.step, "time": st.step * scene.run.dt, "energy": energy,
+          "mean_shape_index": float(q.mean()), "pressure_std": float(obs["pressure"].std()),
+          "n_cells": mesh.n_cells, "n_t1": n_t1, "n_node_switch": n_ns,
+          "polygon_distribution": polygon_distribution(ws.nsides)}
+    cen = obs["centroid"]
+    un = st.cen0 + st.disp
+    cells = {"cell_id": mesh.cell_id.copy(), "x": cen[:, 0], "y": cen[:, 1],
+             "x_unwrapped": un[:, 0], "y_unwrapped": un[:, 1], "area": area, "perimeter": perim,
+             "shape_index": q, "asphericity": obs["asphericity"],
+             "n_neighbors": ws.nsides.copy(), "pressure": obs["pressure"],
+             "sigma_xx": obs["sigma"][:, 0], "sigma_xy": obs["sigma"][:, 1],
+             "sigma_yx": obs["sigma"][:, 2], "sigma_yy": obs["sigma"][:, 3],
+             "A0": st.A0.copy(), "P0": st.P0.copy()}
+    for i, (name, eff) in enumerate(scene.effects.items()):
+        for f in eff.fields:
+            cells[f] = st.fields[f"e{i}_{f}"].copy()
+    fr.update({f"cell:{k}": np.asarray(v) for k, v in cells.items()})
+    if scene.record.polygons:
+        fr["poly_xy"] = obs["poly_xy"]
+        fr["poly_ptr"] = obs["poly_ptr"]
+    return fr
+
+
+def _run_args(st: State, scene: Scene, step0: int, nsteps: int, noise):
+    m, ws = st.mesh, st.ws
+    top, run = scene.topology, scene.run
+    args = [m.pos, m.box, m.he_origin, m.he_twin, m.he_next, m.he_cell, m.he_off, m.cell_he,
+            m.vert_he, m.cell_id, st.K, st.A0, st.G, st.P0, 1.0 / scene.mechanics.zeta,
+            float(run.dt), np.int64(step0), np.int64(nsteps), noise,
+            ws.area, ws.perim, ws.nsides, ws.dvec, ws.elen, ws.ka, ws.gp, ws.F, ws.F2, ws.pos0,
+            ws.stamp, ws.events, ws.nev, float(top.t1_threshold), float(scene.t1_length),
+            np.int64(top.t1_every), np.int64(top.check_every), 1e-9,
+            float(run.guard * top.t1_threshold), ws.cen, st.cen_prev, st.disp, st.counters]
+    for i, (name, eff) in enumerate(scene.effects.items()):
+        args += [st.fields[f"e{i}_{f}"] for f in eff.fields]
+        args += list(eff.params())
+    return args
+
+
+def advance(st: State, scene: Scene, nsteps: int, stepper=None) -> np.ndarray:
+    """Advance ``st`` by ``nsteps`` steps in one block; returns the logged events (n, 6).
+
+    Raises :class:`StepSizeError` (naming a safe dt) or :class:`SimulationError`.
+    """
+    stepper = stepper or get_stepper(scene.run.method, list(scene.effects.values()))
+    C = st.mesh.n_cells
+    k = sum(e.noise for e in scene.effects.values())
+    noise = st.rng.standard_normal((nsteps, C, k)) if k else np.zeros((nsteps, C, 0))
+    events = []
+    done = 0
+    while done < nsteps:
+        st.ws.nev[0] = 0
+        status, n = stepper.run_block(*_run_args(st, scene, st.step, nsteps - done, noise[done:]))
+        st.step += n
+        done += n
+        if st.ws.nev[0]:
+            events.append(st.ws.events[: st.ws.nev[0]].copy())
+        if status == _k.GUARD:
+            F = st.ws.F
+            fmax = float(np.sqrt((F ** 2).sum(1).max()))
+            run, top = scene.run, scene.topology
+            guard = run.guard * top.t1_threshold
+            move = fmax * run.dt / scene.mechanics.zeta
+            safe = 0.5 * guard * scene.mechanics.zeta / fmax if fmax > 0 and math.isfinite(fmax) else 0.0
+            raise StepSizeError(
+                f"{scene.source}: at step {st.step} a vertex would move {move:.3g} in one step, "
+                f"more than run.guard x topology.t1_threshold = {guard:.3g}; use run.dt <= "
+                f"{safe:.3g} (now {run.dt}) or raise run.guard")
+        if status == _k.INVARIANT:
+            what = "a cell area became non-positive or NaN" if st.counters[3] == 1 else \
+                "the sum of cell areas no longer equals the box area"
+            raise SimulationError(f"{scene.source}: mesh invariant violated at step {st.step}: {what}")
+    return np.concatenate(events) if events else np.zeros((0, 6), np.int64)
+
+
+def simulate(scene: Scene, out=None, resume: bool = False, overwrite: bool = False,
+             progress=None, stop_after: int | None = None) -> Trajectory:
+    """Run ``scene`` and record it to the folder ``out``.
+
+    Parameters
+    ----------
+    scene : Scene
+    out : path, optional
+        Run folder (created). Default: a new temporary folder.
+    resume : bool
+        Continue from ``out/checkpoint.npz`` (frames after the checkpoint are discarded and
+        recomputed); the result is bit-identical to an uninterrupted run.
+    overwrite : bool
+        Replace a non-empty ``out`` (otherwise an existing run is an error unless ``resume``).
+    progress : callable, optional
+        Called as ``progress(step, total_steps, n_cells, steps_per_second)`` after each block.
+    stop_after : int, optional
+        Stop after this many steps (at a chunk boundary, leaving a checkpoint) -- for tests
+        of resume.
+
+    Returns
+    -------
+    Trajectory
+    """
+    import tempfile
+
+    if out is None:
+        out = Path(tempfile.mkdtemp(prefix="epimodel-"))
+    out = Path(out)
+    rec, run = scene.record, scene.run
+    if resume:
+        if not (out / "checkpoint.npz").exists():
+            raise InputError(f"cannot resume: {out}/checkpoint.npz does not exist")
+        st, chunk = State.load(scene, out / "checkpoint.npz")
+        for kind in ("frames", "events"):
+            for p in sorted((out / kind).glob("chunk_*.npz")):
+                if int(p.stem.split("_")[1]) >= chunk:
+                    p.unlink()
+    else:
+        if out.exists() and any(out.iterdir()):
+            if not overwrite:
+                raise InputError(f"output folder {out} is not empty; pass overwrite=True (--overwrite)")
+            shutil.rmtree(out)
+        out.mkdir(parents=True, exist_ok=True)
+        st, chunk = State(scene), 0
+    (out / "scene.toml").write_text(scene.to_toml())
+    writer = FrameWriter(out, rec.chunk, start_chunk=chunk)
+    stepper = get_stepper(run.method, list(scene.effects.values()))
+    if not resume:
+        check_invariants(st.mesh)
+        writer.add(_record(st, scene), np.zeros((0, 6), np.int64))
+        st.frame += 1
+    pending = []
+    t0 = time.perf_counter()
+    s0 = st.step
+    limit = run.steps if stop_after is None else min(run.steps, stop_after)
+    max_block = max(1, _MAX_NOISE // max(1, st.mesh.n_cells))
+    while st.step < limit:
+        nxt = min((st.step // rec.every + 1) * rec.every, run.steps)
+        while st.step < nxt:
+            n = min(nxt - st.step, max_block)
+            ev = advance(st, scene, n, stepper)
+            if len(ev):
+                pending.append(ev)
+        if st.step % rec.every == 0 or st.step == run.steps:
+            ev = np.concatenate(pending) if pending else np.zeros((0, 6), np.int64)
+            pending = []
+            wrote = writer.add(_record(st, scene), ev)
+            st.frame += 1
+            if wrote and rec.checkpoint:
+                st.save(out / "checkpoint.npz", writer.index)
+        if progress is not None:
+            el = time.perf_counter() - t0
+            progress(st.step, run.steps, st.mesh.n_cells, (st.step - s0) / el if el > 0 else 0.0)
+    if st.step >= run.steps:
+        writer.flush()
+        st.save(out / "checkpoint.npz", writer.index)
+    return Trajectory(out)

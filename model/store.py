@@ -1,0 +1,178 @@
+"""Chunked on-disk trajectory store and the :class:`Trajectory` reader.
+
+Layout of a run folder::
+
+    scene.toml                 the scene as run (after overrides)
+    frames/chunk_000000.npz    ``chunk`` recorded frames each (per-frame, per-cell, outlines)
+    events/chunk_000000.npz    topological events logged while those frames were recorded
+    checkpoint.npz             full state at the last chunk boundary (for resume)
+    run.json                   provenance (written by the CLI)
+
+Frames are buffered in memory and written one chunk at a time (atomic rename), so the
+cost per recorded frame does not depend on how long the run already is.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from epitool import columns as col
+
+FRAME_KEYS = ("frame", "step", "time", "energy", "mean_shape_index", "pressure_std", "n_cells",
+              "n_t1", "n_node_switch", "polygon_distribution")
+
+
+def _atomic_savez(path: Path, **arrays) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            np.savez(fh, **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+class FrameWriter:
+    """Buffers recorded frames and writes a chunk file every ``chunk`` frames."""
+
+    def __init__(self, folder, chunk: int, start_chunk: int = 0):
+        self.folder = Path(folder)
+        self.chunk = int(chunk)
+        self.index = int(start_chunk)
+        self.frames: list[dict] = []
+        self.events: list[np.ndarray] = []
+
+    def add(self, frame: dict, events: np.ndarray) -> bool:
+        """Buffer one frame (and the events since the last one); True when a chunk was written."""
+        self.frames.append(frame)
+        if len(events):
+            self.events.append(events)
+        if len(self.frames) >= self.chunk:
+            self.flush()
+            return True
+        return False
+
+    def flush(self) -> None:
+        if not self.frames:
+            return
+        fr = self.frames
+        out = {k: np.array([f[k] for f in fr]) for k in FRAME_KEYS}
+        cell_keys = [k for k in fr[0] if k.startswith("cell:")]
+        for k in cell_keys:
+            out[k] = np.concatenate([f[k] for f in fr])
+        out["cell_ptr"] = np.concatenate([[0], np.cumsum([len(f["cell:cell_id"]) for f in fr])])
+        if "poly_xy" in fr[0]:
+            out["poly_xy"] = np.concatenate([f["poly_xy"] for f in fr])
+            sizes = [len(f["poly_xy"]) for f in fr]
+            base = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+            out["poly_ptr"] = np.concatenate([f["poly_ptr"][:-1] + b for f, b in zip(fr, base)]
+                                             + [[sum(sizes)]])
+        _atomic_savez(self.folder / "frames" / f"chunk_{self.index:06d}.npz", **out)
+        ev = np.concatenate(self.events) if self.events else np.zeros((0, 6), np.int64)
+        _atomic_savez(self.folder / "events" / f"chunk_{self.index:06d}.npz", events=ev)
+        self.index += 1
+        self.frames = []
+        self.events = []
+
+
+class Trajectory:
+    """A recorded run, read lazily from its folder.
+
+    Attributes
+    ----------
+    path : Path
+    frames : DataFrame
+        One row per recorded frame: frame, step, time, energy, mean_shape_index,
+        pressure_std, n_cells, n_t1, n_node_switch, and p3 ... p12 (polygon fractions).
+    cells : DataFrame
+        One row per (frame, cell): frame, cell_id, label (= cell_id + 1), x, y,
+        x_unwrapped, y_unwrapped, area, perimeter, shape_index, asphericity, n_neighbors,
+        pressure, sigma_xx/xy/yx/yy, A0, P0 and every effect field (e.g. theta).
+    events : DataFrame
+        step, kind ("t1" or "node_switch"), cells (the four cell ids; the first two lost
+        the edge).
+    """
+
+    def __init__(self, path):
+        self.path = Path(path)
+        from .scene import Scene
+
+        self.scene = Scene.from_toml(self.path / "scene.toml")
+        self._frames = self._cells = self._events = None
+
+    def _chunks(self, kind):
+        return sorted((self.path / kind).glob("chunk_*.npz"))
+
+    @property
+    def frames(self) -> pd.DataFrame:
+        if self._frames is None:
+            parts = []
+            for p in self._chunks("frames"):
+                with np.load(p) as z:
+                    d = {k: z[k] for k in FRAME_KEYS if k != "polygon_distribution"}
+                    pd_ = z["polygon_distribution"]
+                    for i in range(pd_.shape[1]):
+                        d[f"p{i + 3}"] = pd_[:, i]
+                    parts.append(pd.DataFrame(d))
+            self._frames = pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
+        return self._frames
+
+    @property
+    def cells(self) -> pd.DataFrame:
+        if self._cells is None:
+            parts = []
+            for p in self._chunks("frames"):
+                with np.load(p) as z:
+                    ptr = z["cell_ptr"]
+                    d = {col.FRAME: np.repeat(z["frame"], np.diff(ptr))}
+                    for k in z.files:
+                        if k.startswith("cell:"):
+                            d[k[5:]] = z[k]
+                    parts.append(pd.DataFrame(d))
+            df = pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
+            if len(df):
+                df.insert(2, col.LABEL, df[col.CELL_ID] + 1)
+            df.attrs["space_unit"] = "model length"
+            self._cells = df
+        return self._cells
+
+    @property
+    def events(self) -> pd.DataFrame:
+        if self._events is None:
+            ev = [np.load(p)["events"] for p in self._chunks("events")]
+            ev = np.concatenate(ev) if ev else np.zeros((0, 6), np.int64)
+            kinds = np.array(["", "t1", "node_switch"])
+            self._events = pd.DataFrame({col.STEP: ev[:, 0], col.EVENT_KIND: kinds[ev[:, 1]],
+                                         "cell_1": ev[:, 2], "cell_2": ev[:, 3],
+                                         "cell_3": ev[:, 4], "cell_4": ev[:, 5]})
+        return self._events
+
+    @property
+    def box(self) -> np.ndarray:
+        with np.load(self.path / "checkpoint.npz") as z:
+            return z["box"].copy()
+
+    def polygons(self, frame: int) -> tuple[np.ndarray, list[np.ndarray]]:
+        """(cell_ids, outlines) of recorded frame number ``frame``."""
+        for p in self._chunks("frames"):
+            with np.load(p) as z:
+                fr = z["frame"]
+                if fr[0] <= frame <= fr[-1]:
+                    i = int(np.searchsorted(fr, frame))
+                    cp = z["cell_ptr"]
+                    ids = z["cell:cell_id"][cp[i]:cp[i + 1]]
+                    pp = z["poly_ptr"]
+                    xy = z["poly_xy"]
+                    return ids, [xy[pp[j]:pp[j + 1]] for j in range(cp[i], cp[i + 1])]
+        raise KeyError(f"frame {frame} is not in {self.path}")
+
+    def __len__(self) -> int:
+        return len(self.frames)
