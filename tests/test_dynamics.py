@@ -1,0 +1,237 @@
+"""Glassy-dynamics observables against analytic values and a NumPy twin."""
+
+import numpy as np
+import pandas as pd
+import pytest
+from scipy.special import j0
+
+from epitool import dynamics as D
+from epitool.errors import InputError
+
+from naive_dynamics import naive_lag_kernel, naive_msd_table
+
+
+def table(pos, frames=None, ids=None):
+    """Tracks table from a dense (T, N, 2) array; NaN rows dropped."""
+    T, N, _ = pos.shape
+    f, i = np.meshgrid(np.arange(T) if frames is None else frames,
+                       np.arange(N) if ids is None else ids, indexing="ij")
+    df = pd.DataFrame({"frame": f.ravel(), "track_id": i.ravel(),
+                       "y": pos[..., 0].ravel(), "x": pos[..., 1].ravel()})
+    return df[np.isfinite(df["y"])].reset_index(drop=True)
+
+
+def brownian(n, T, Dc, seed, dt=1.0):
+    rng = np.random.default_rng(seed)
+    return np.cumsum(rng.normal(0, np.sqrt(2 * Dc * dt), (T, n, 2)), axis=0)
+
+
+# ----------------------------------------------------------------- kernel vs NumPy twin
+def test_j0_matches_scipy():
+    x = np.linspace(0, 80, 20001)
+    assert np.abs(D._j0_array(x) - j0(x)).max() < 2e-7
+
+
+@pytest.mark.parametrize("drift", [True, False])
+def test_lag_kernel_matches_naive_twin(drift):
+    rng = np.random.default_rng(3)
+    pos = brownian(40, 30, 0.3, 4) + rng.normal(0, 5, (1, 40, 2))
+    pos[rng.random((30, 40)) < 0.2] = np.nan   # gaps and short tracks
+    pos[7] = np.nan                             # a frame with no cells
+    lags = np.array([1, 2, 5, 9, 29])
+    out = np.zeros((4, len(lags), 30))
+    D._lag_kernel(pos, lags, 2, 25, 0.8, 1.3, drift, out)
+    ref = naive_lag_kernel(pos, lags, 2, 25, 0.8, 1.3, drift)
+    np.testing.assert_allclose(out, ref, rtol=1e-10, atol=2e-7)
+
+
+def test_msd_table_matches_merge_reference_on_unsorted_gappy_table():
+    rng = np.random.default_rng(5)
+    pos = brownian(30, 25, 0.5, 6)
+    pos[rng.random((25, 30)) < 0.25] = np.nan
+    df = table(pos)
+    shuffled = df.sample(frac=1.0, random_state=1)
+    lags = [1, 3, 7]
+    got = D.msd(shuffled, lags=lags)
+    ref = naive_msd_table(df, lags)
+    np.testing.assert_allclose(got["msd"], ref[:, 1], rtol=1e-12)
+    pd.testing.assert_frame_equal(got, D.msd(df, lags=lags))
+
+
+# ----------------------------------------------------------------- analytic references
+def test_brownian_msd_is_4Dt_within_2_percent():
+    Dc, dt = 0.35, 2.5
+    pos = brownian(2000, 200, Dc, 11, dt)
+    df = table(pos)
+    df.attrs["frame_interval"] = dt
+    r = D.msd(df, lags=np.arange(1, 11))
+    ratio = r["msd"] / (4 * Dc * r["lag_time"])
+    assert np.all(np.abs(ratio - 1) < 0.02), ratio.tolist()
+    assert np.allclose(r["lag_time"], r["lag"] * dt)
+
+
+def test_persistent_random_walk_matches_exact_discrete_msd():
+    rng = np.random.default_rng(8)
+    n, T, v, Dr = 1500, 120, 0.7, 0.1
+    theta = rng.uniform(0, 2 * np.pi, n) + np.cumsum(rng.normal(0, np.sqrt(2 * Dr), (T, n)), axis=0)
+    steps = v * np.stack([np.sin(theta), np.cos(theta)], axis=-1)
+    pos = np.concatenate([np.zeros((1, n, 2)), np.cumsum(steps[:-1], axis=0)])
+    r = D.msd(table(pos), lags=[1, 2, 5, 10, 20, 40])
+    rho = np.exp(-Dr)
+    exact = [v**2 * (m + 2 * sum((m - k) * rho**k for k in range(1, m))) for m in r["lag"]]
+    # drift removal over N independent walkers scales the MSD by (1 - 1/N)
+    np.testing.assert_allclose(r["msd"], np.array(exact) * (1 - 1 / n), rtol=0.03)
+    # ballistic at short lags, diffusive (slope ~1) at long lags
+    assert r["msd"].iloc[1] / r["msd"].iloc[0] > 3.8
+
+
+def test_translating_tissue_has_zero_msd_after_drift_removal():
+    rng = np.random.default_rng(2)
+    base = rng.uniform(0, 100, (1, 50, 2))
+    pos = base + np.arange(40)[:, None, None] * np.array([0.3, -0.7])
+    df = table(pos)
+    r = D.lag_statistics(df, a=0.1, k=2.0)
+    assert np.abs(r["msd"]).max() < 1e-20
+    assert np.all(r["q"] == 1.0) and np.allclose(r["fs"], 1.0, atol=1e-7)
+    raw = D.msd(df, remove_drift=False)
+    np.testing.assert_allclose(raw["msd"], (0.3**2 + 0.7**2) * raw["lag"] ** 2, rtol=1e-9)
+
+
+def test_frozen_tissue_has_q_one_for_all_lags():
+    pos = np.repeat(np.random.default_rng(0).uniform(0, 50, (1, 30, 2)), 25, axis=0)
+    r = D.overlap(table(pos), a=1e-6)
+    assert len(r) == 24 and np.all(r["q"] == 1.0) and np.all(r["q_std"] == 0.0)
+    assert np.all(r["msd"] == 0.0)
+
+
+def test_fs_matches_gaussian_form_for_brownian_tracks():
+    Dc, k = 0.2, 1.5
+    r = D.self_intermediate(table(brownian(1500, 150, Dc, 21)), k=k, lags=np.arange(1, 16))
+    expected = np.exp(-k**2 * Dc * r["lag"])
+    assert np.abs(r["fs"] - expected).max() < 0.01
+    # and the consistency relation Fs = exp(-k^2 MSD / 4) of a Gaussian process
+    assert np.abs(r["fs"] - np.exp(-k**2 * r["msd"] / 4)).max() < 0.01
+
+
+def test_structure_factor_peaks_at_cell_spacing():
+    from epitool.synthetic import random_points
+
+    frames = []
+    for t in range(3):
+        p = random_points((400, 400), 400, seed=t)
+        frames.append(pd.DataFrame({"frame": t, "y": p[:, 0], "x": p[:, 1]}))
+    s = D.structure_factor(pd.concat(frames), box=(400, 400))
+    # jittered square grid of spacing 20: first Bragg peak at 2 pi / 20
+    assert abs(s.attrs["k_peak"] / (2 * np.pi / 20) - 1) < 0.05
+    assert s["s"].max() > 2
+
+
+def test_ageing_windows_equal_origin_restricted_statistics():
+    pos = brownian(200, 60, 0.3, 9)
+    df = table(pos)
+    ag = D.ageing(df, windows=3, a=0.5, k=1.0, lags=[1, 4])
+    assert sorted(ag["t_origin"].unique()) == [0, 20, 40]
+    for lo, hi in [(0, 20), (20, 40), (40, 60)]:
+        ref = naive_lag_kernel(pos, np.array([1, 4]), lo, hi, 0.5, 1.0, True)
+        n = (ref[3] > 0).sum(axis=1)
+        got = ag[ag["t_origin"] == lo]
+        np.testing.assert_allclose(got["q"], (ref[1] * (ref[3] > 0)).sum(axis=1) / n, rtol=1e-12)
+
+
+def test_ageing_slowing_tissue_shows_rising_q():
+    rng = np.random.default_rng(4)
+    T, n = 90, 300
+    sig = np.linspace(1.0, 0.2, T)[:, None, None]     # mobility decays: the tissue ages
+    pos = np.cumsum(rng.normal(0, 1, (T, n, 2)) * sig, axis=0)
+    ag = D.ageing(table(pos), windows=3, a=1.0, k=None, lags=[5])
+    q = ag.sort_values("t_origin")["q"].to_numpy()
+    assert q[0] < q[1] < q[2]
+
+
+def test_periodic_box_unwrapping():
+    L = 30.0
+    pos = brownian(50, 40, 1.0, 12) + 15
+    df = table(pos)
+    wrapped = df.assign(y=np.mod(df["y"], L), x=np.mod(df["x"], L))
+    np.testing.assert_allclose(D.msd(wrapped, box=(L, L))["msd"], D.msd(df)["msd"], rtol=1e-9)
+
+
+def test_daughters_start_new_tracks_only_overlapping_pairs_count():
+    # mother 1 in frames 0-4, daughters 2, 3 from frame 5; all still
+    rows = [(f, 1, 0.0, 0.0) for f in range(5)] + [(f, d, 5.0 * d, 0.0) for f in range(5, 10) for d in (2, 3)]
+    df = pd.DataFrame(rows, columns=["frame", "track_id", "y", "x"]).assign(parent_track_id=lambda d: np.where(d.track_id > 1, 1, -1))
+    r = D.msd(df)
+    got = dict(zip(r["lag"], r["n_pairs"]))
+    assert got[1] == 4 + 2 * 4   # mother 4 pairs, each daughter 4 pairs; no pair crosses the division
+    assert 5 not in got or got[5] == 0
+    assert np.all(r["msd"] == 0)
+
+
+# ----------------------------------------------------------------- velocities and DH size
+def test_velocities_physical_units_with_gaps():
+    df = pd.DataFrame({"frame": [0, 1, 3, 4, 0, 1], "track_id": [1, 1, 1, 1, 2, 2],
+                       "y": [0.0, 2.0, 6.0, 8.0, 5.0, 5.0], "x": [0.0, -1.0, -3.0, -4.0, 0, 3.0]})
+    v = D.velocities(df.iloc[::-1], frame_interval=2.0)
+    t1 = v[v.track_id == 1]
+    np.testing.assert_allclose(t1["vy"], 1.0)
+    np.testing.assert_allclose(t1["vx"], -0.5)
+    np.testing.assert_allclose(v[v.track_id == 2]["vx"], 1.5)
+    d = D.velocities(df, frame_interval=2.0, remove_drift=True)
+    np.testing.assert_allclose(d[d.frame == 0]["vx"].sum(), 0.0, atol=1e-12)
+    single = pd.DataFrame({"frame": [0, 1], "track_id": [1, 2], "y": [0.0, 1.0], "x": [0.0, 0.0]})
+    assert D.velocities(single)["speed"].isna().all()
+
+
+def _grid_velocities(fast_boxes, grid=5, size=50.0):
+    """One cell per box at its centre; unit speed in ``fast_boxes``, slow (0.1) elsewhere."""
+    h = size / grid
+    rows = []
+    for gy in range(grid):
+        for gx in range(grid):
+            s = 1.0 if (gy, gx) in fast_boxes else 0.1 * (1 + 0.01 * (gy * grid + gx))
+            rows.append((0, gy * grid + gx, (gy + 0.5) * h, (gx + 0.5) * h, s, 0.0))
+    return pd.DataFrame(rows, columns=["frame", "track_id", "y", "x", "vy", "vx"])
+
+
+def test_heterogeneity_size_largest_region_and_periodic_wrap():
+    # top 20 % of 25 boxes = 5 boxes; 3 on the left edge + 2 on the right edge, same row
+    fast = {(2, 0), (2, 1), (1, 0), (2, 4), (3, 4)}
+    v = _grid_velocities(fast)
+    flat = D.heterogeneity_size(v, grid=5, extent=(0, 50, 0, 50))
+    wrap = D.heterogeneity_size(v, grid=5, extent=(0, 50, 0, 50), periodic=True)
+    assert flat["n_boxes"].iloc[0] == 3 and wrap["n_boxes"].iloc[0] == 5
+    assert wrap["n_cells"].iloc[0] == 5 and wrap["area"].iloc[0] == pytest.approx(5 * 100.0)
+    f = D.velocity_field(v, grid=5, extent=(0, 50, 0, 50))
+    assert len(f) == 25 and f["n"].eq(1).all()
+
+
+# ----------------------------------------------------------------- bad input
+def test_single_frame_is_a_clear_error():
+    df = pd.DataFrame({"frame": [0, 0], "track_id": [1, 2], "y": [0.0, 1.0], "x": [0.0, 1.0]})
+    with pytest.raises(InputError, match="at least 2 frames"):
+        D.msd(df)
+
+
+def test_missing_columns_named():
+    with pytest.raises(InputError, match=r"lacks column\(s\) \['track_id'\]"):
+        D.msd(pd.DataFrame({"frame": [0, 1], "y": [0.0, 1.0], "x": [0.0, 0.0]}))
+
+
+def test_duplicate_rows_and_nan_positions_rejected():
+    dup = pd.DataFrame({"frame": [0, 0, 1], "track_id": [1, 1, 1], "y": [0.0, 1, 2], "x": [0.0, 0, 0]})
+    with pytest.raises(InputError, match="two rows in frame 0"):
+        D.msd(dup)
+    nan = pd.DataFrame({"frame": [0, 1], "track_id": [1, 1], "y": [0.0, np.nan], "x": [0.0, 0]})
+    with pytest.raises(InputError, match="not finite in row 1"):
+        D.msd(nan)
+    with pytest.raises(InputError, match="integers"):
+        D.msd(pd.DataFrame({"frame": [0, 0.5], "track_id": [1, 1], "y": [0.0, 1], "x": [0.0, 0]}))
+
+
+def test_frames_without_cells_are_skipped_not_errors():
+    pos = brownian(20, 12, 0.5, 3)
+    pos[4:6] = np.nan
+    r = D.msd(table(pos))
+    ref = naive_msd_table(table(pos), list(r["lag"]))
+    np.testing.assert_allclose(r["msd"], ref[:, 1], rtol=1e-12)
+    assert r.loc[r.lag == 1, "n_origins"].item() == 11 - 3   # origins 3, 4, 5 have no pair
