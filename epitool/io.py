@@ -24,8 +24,8 @@ Decisions recorded here (DESIGN.md leaves them to the reader):
 
 from __future__ import annotations
 
-import os
 import re
+import weakref
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -194,6 +194,29 @@ def _normalise_axes(axes: str, shape: tuple, path, explicit: bool) -> str:
     return axes
 
 
+def _check_complete(tf, shape, path) -> None:
+    """Refuse a TIFF whose metadata promises more planes than the file holds (truncated)."""
+    planes = int(np.prod(shape[:-2])) if len(shape) > 2 else 1
+    expected = None
+    try:
+        if tf.is_imagej and tf.imagej_metadata and "images" in tf.imagej_metadata:
+            expected = int(tf.imagej_metadata["images"])
+            if tf.pages[0].samplesperpixel > 1:
+                expected = None  # RGB planes are samples, not pages
+        elif tf.is_shaped and tf.shaped_metadata:
+            meta_shape = tf.shaped_metadata[0].get("shape")
+            if meta_shape is not None and tuple(meta_shape) != tuple(shape):
+                raise InputError(f"{path}: the file's metadata describes shape {tuple(meta_shape)} "
+                                 f"but only {tuple(shape)} could be read; the file is truncated or damaged")
+    except InputError:
+        raise
+    except Exception:
+        expected = None
+    if expected is not None and expected > planes:
+        raise InputError(f"{path}: the metadata promises {expected} image planes but the file "
+                         f"holds {planes}; the file is truncated or damaged")
+
+
 class _TiffReader:
     """Frame-wise access to a TIFF series as ``(T, C, Y, X)``."""
 
@@ -211,6 +234,8 @@ class _TiffReader:
             raise
         except Exception as exc:  # tifffile raises many types for broken files
             raise InputError(f"{self.path}: not a readable TIFF ({type(exc).__name__}: {exc})") from None
+        weakref.finalize(self, self.tf.close)
+        _check_complete(self.tf, shape, self.path)
         self.calibration = _tiff_calibration(self.tf)
         explicit = axes is not None
         raw_axes = axes if explicit else file_axes
@@ -372,7 +397,15 @@ def _file_shape(path: Path, trust_pickle: bool) -> tuple:
             with tifffile.TiffFile(path) as tf:
                 return tuple(tf.series[0].shape)
         if suffix == ".npy" and not _CELLPOSE_SEG.match(path.stem):
-            return tuple(np.load(path, mmap_mode="r", allow_pickle=False).shape)
+            with open(path, "rb") as fh:
+                version = np.lib.format.read_magic(fh)
+                read_header = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+                               else np.lib.format.read_array_header_2_0)
+                shape, _, dtype = read_header(fh)
+            if dtype.hasobject:
+                raise InputError(f"{path}: .npy holds Python objects (a pickle) and is not loaded; "
+                                 "save a plain integer array instead")
+            return tuple(shape)
         if suffix == ".png":
             from PIL import Image
 
