@@ -12,16 +12,18 @@ Shared-boundary length
     such pair counting 1. This is the length of the pixel-edge boundary between the
     cells (a staircase boundary counts its horizontal and vertical steps).
 Gap tolerance
-    Masks often keep background lines (label 0) between cells. With ``gap = g``, two
-    pixels of different cells that lie on the same row (or column) with only
-    ``1 .. g`` background pixels between them also count as one boundary pair. This is
-    the boundary length the cells would have if the gap were closed by splitting it
-    along its midline (a closing of the gap along rows and columns). Gaps are measured
-    along rows and columns: a background line of perpendicular width ``w`` running at an
-    angle ``θ`` to the axes is ``w / max(|cos θ|, |sin θ|)`` (at most ``w·√2``) pixels
-    wide along the best axis, so use ``gap >= ceil(w·√2)`` to bridge it everywhere.
-    A run of background that is wider than ``gap`` (a hole, the outside of the tissue)
-    is never bridged, and a run with the *same* label on both sides is not a contact.
+    Masks often keep background lines (label 0) between cells. ``gap = g`` closes them:
+    first ``g // 2`` rounds of dilation of the labels into background pixels (a
+    background pixel takes the label most common among its labelled 4-neighbours, else
+    among its labelled diagonal neighbours; ties go to the smaller label), then, for an
+    odd ``g``, a remaining single background pixel between two cells on a row or column
+    is bridged. Lengths are then counted on the closed image as above. So a background
+    line of 8-connected width up to ``g`` pixels is bridged at any orientation (one
+    round closes a line whose pixel centres lie within 1 px of its midline, e.g. a
+    2-px line, or the 1-px watershed lines of skimage at gap 1); a background region
+    wider than ``g`` (a hole, the outside of the tissue) is never bridged, and cells
+    only grow into background for the contact count (the labels are not modified).
+    With ``gap=0`` only directly touching cells count.
 Periodic images
     With ``periodic=True`` the last column touches the first and the last row touches
     the first (renders of a periodic simulation box); gaps wrap around too.
@@ -41,6 +43,52 @@ from .errors import InputError
 from .movie import Movie
 
 __all__ = ["contacts", "to_weights"]
+
+
+@njit(cache=True, nogil=True)
+def _close_once(src, dst, periodic):
+    """One round of dilation of labels into background (rule in the module docstring)."""
+    ny, nx = src.shape
+    nb = np.empty(4, dtype=src.dtype)
+    for y in range(ny):
+        for x in range(nx):
+            v = src[y, x]
+            if v != 0:
+                dst[y, x] = v
+                continue
+            best = src.dtype.type(0)
+            for ring in range(2):
+                m = 0
+                for q in range(4):
+                    if ring == 0:
+                        dy = (-1, 1, 0, 0)[q]
+                        dx = (0, 0, -1, 1)[q]
+                    else:
+                        dy = (-1, -1, 1, 1)[q]
+                        dx = (-1, 1, -1, 1)[q]
+                    yy = y + dy
+                    xx = x + dx
+                    if periodic:
+                        yy = yy % ny
+                        xx = xx % nx
+                    elif yy < 0 or yy >= ny or xx < 0 or xx >= nx:
+                        continue
+                    w = src[yy, xx]
+                    if w != 0:
+                        nb[m] = w
+                        m += 1
+                if m:
+                    bestc = 0
+                    for u in range(m):
+                        c = 0
+                        for t in range(m):
+                            if nb[t] == nb[u]:
+                                c += 1
+                        if c > bestc or (c == bestc and nb[u] < best):
+                            bestc = c
+                            best = nb[u]
+                    break
+            dst[y, x] = best
 
 
 @njit(cache=True, nogil=True)
@@ -112,6 +160,14 @@ def _frame_pairs(lab: np.ndarray, gap: int, periodic: bool):
     """Unique unordered pairs ``(lo, hi, count)`` of one 2-D frame (lo < hi)."""
     empty = np.empty(0, dtype=np.int64)
     dummy = np.empty(0, dtype=lab.dtype)
+    rounds, gap = divmod(gap, 2)
+    if rounds:
+        src = lab.copy()
+        dst = np.empty_like(lab)
+        for _ in range(rounds):
+            _close_once(src, dst, periodic)
+            src, dst = dst, src
+        lab = src
     n = _scan_pairs(lab, gap, periodic, dummy, dummy, False)
     if n == 0:
         return empty, empty, empty
@@ -170,8 +226,8 @@ def contacts(labels, gap: int = 2, periodic: bool | None = None) -> pd.DataFrame
 
     Notes
     -----
-    One pass over the pixels per frame (a compiled kernel, cached on disk); about
-    0.1 s for a 2048 x 2048 frame with 10,000 cells.
+    Compiled kernels (cached on disk): ``gap // 2`` closing passes and one counting
+    pass over the pixels per frame; about 0.1 s for a 2048 x 2048 frame with 10,000 cells.
     """
     if isinstance(gap, bool) or not isinstance(gap, (int, np.integer)) or gap < 0:
         raise InputError(f"gap must be an integer number of pixels >= 0; got {gap!r}")
