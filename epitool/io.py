@@ -576,11 +576,16 @@ def read_movie(path, *, kind: str = "auto", axes: str | None = None, pixel_size:
         source = {"path": str(path), "reader": "folder", "files": [f.name for f in mask_files],
                   "kind": "labels", "metadata": found}
     elif path.suffix.lower() in TIFF_SUFFIXES:
-        labels, imgs, px, fi, source = _read_tiff(path, axes, kind, z_project, channel_names)
+        labels, imgs, px, fi, source = _read_tiff(path, axes, kind, z_project,
+                                                  None if images is not None else channel_names)
         if images is not None:
             if labels is None:
                 raise InputError(f"{path}: holds images; pass the masks as INPUT and the images with images=")
             imgs = _pair_images([path] * labels.shape[0], images, {}, trust_pickle)
+            if channel_names is not None:
+                if len(channel_names) != len(imgs):
+                    raise InputError(f"{len(channel_names)} channel names for {len(imgs)} image channels")
+                imgs = dict(zip(channel_names, imgs.values()))
     elif path.suffix.lower() in (".png", ".npy"):
         a = _load_plain(path, trust_pickle)
         if kind == "images" or (kind == "auto" and not _LABEL_NAME.search(path.stem)):
