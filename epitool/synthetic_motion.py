@@ -284,7 +284,7 @@ def score_tracking(tracks: pd.DataFrame, truth: pd.DataFrame, min_area: float = 
 
     Returns
     -------
-    dict with ``links_true``, ``links_found``, ``link_recall``, ``link_precision``,
+    dict with ``links_true``, ``links_found``, ``links_predicted``, ``link_recall``, ``link_precision``,
     ``divisions_true``, ``divisions_right``, ``division_recall``,
     ``divisions_predicted``, ``division_precision``.
     """
@@ -325,7 +325,7 @@ def score_tracking(tracks: pd.DataFrame, truth: pd.DataFrame, min_area: float = 
     n_pred = int((kids == 2).sum())
     del cell
     return {
-        "links_true": len(true_set), "links_found": hit,
+        "links_true": len(true_set), "links_found": hit, "links_predicted": len(pred_set),
         "link_recall": hit / len(true_set) if true_set else 1.0,
         "link_precision": hit / len(pred_set) if pred_set else 1.0,
         "divisions_true": len(events), "divisions_right": right,

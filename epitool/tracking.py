@@ -430,7 +430,7 @@ def relabel(labels, tracks: pd.DataFrame, t: int | None = None) -> np.ndarray:
     """
     n_frames, get, _ = _frames_of(labels)
     frames = range(n_frames) if t is None else [t]
-    dtype = np.int32 if tracks[C.TRACK_ID].max(initial=0) < 2**31 else np.int64
+    dtype = np.int32 if tracks[C.TRACK_ID].to_numpy().max(initial=0) < 2**31 else np.int64
     by_frame = {f: g for f, g in tracks.groupby(C.FRAME)}
     out = []
     for f in frames:
@@ -449,15 +449,13 @@ def relabel(labels, tracks: pd.DataFrame, t: int | None = None) -> np.ndarray:
 
 
 def write_tracked_labels(path, labels, tracks: pd.DataFrame) -> Path:
-    """Write the tracked-label movie (labels = track ids) as a TIFF stack, atomically,
-    one frame at a time."""
-    import tifffile
+    """Write the tracked-label movie (labels = track ids) as an ImageJ TIFF, atomically,
+    through :func:`epitool.io.write_tiff` (``kind="labels"``, so :func:`read_movie` reads
+    it back as masks; the calibration of a Movie is kept)."""
+    from .io import write_tiff
 
-    from .output import atomic_write
-
-    path = Path(path)
-    n_frames, _, _ = _frames_of(labels)
-    with atomic_write(path) as fh, tifffile.TiffWriter(fh) as tw:
-        for t in range(n_frames):
-            tw.write(relabel(labels, tracks, t), contiguous=True)
-    return path
+    px = fi = None
+    if isinstance(labels, Movie):
+        px, fi = labels.pixel_size, labels.frame_interval
+    return write_tiff(path, relabel(labels, tracks), pixel_size=px, frame_interval=fi,
+                      kind="labels")

@@ -1,0 +1,196 @@
+"""Overlap tracking against synthetic truth, hand-built cases and a contingency reference."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from epitool.errors import InputError
+from epitool.movie import FrameStack, Movie
+from epitool.synthetic_motion import moving_tissue, score_tracking
+from epitool.tracking import lineage, pair_counts, relabel, track, write_tracked_labels
+
+MOTION = dict(noise=0.03, flow=0.03, drift=(0.01, 0.02), division_rate=0.01)
+
+
+@pytest.fixture(scope="module")
+def windowed_movies():
+    return [moving_tissue((320, 320), 160, 30, seed=s, **MOTION) for s in (1, 2, 3)]
+
+
+@pytest.fixture(scope="module")
+def periodic_movies():
+    return [moving_tissue((320, 320), 160, 30, seed=s, periodic=True, noise=0.04, flow=0.03,
+                          division_rate=0.01) for s in (1, 2, 3)]
+
+
+def pooled(movies, **kw):
+    tot = np.zeros(6)
+    for mt in movies:
+        s = score_tracking(track(mt.labels, min_area=30, **kw), mt.truth, min_area=30)
+        tot += [s["links_found"], s["links_true"], s["divisions_right"], s["divisions_true"],
+                s["links_predicted"], s["divisions_predicted"]]
+    return tot[0] / tot[1], tot[2] / tot[3], tot[0] / tot[4], tot[2] / max(tot[5], 1)
+
+
+def test_pair_counts_matches_unique_of_pixel_pairs():
+    rng = np.random.default_rng(0)
+    a = rng.integers(0, 7, (40, 50)) * 1000003          # large, sparse label values
+    b = np.repeat(rng.integers(0, 5, (40, 10)), 5, axis=1)
+    la, lb, n = pair_counts(a, b)
+    keys, counts = np.unique(np.stack([a.ravel(), b.ravel()]), axis=1, return_counts=True)
+    np.testing.assert_array_equal(la, keys[0])
+    np.testing.assert_array_equal(lb, keys[1])
+    np.testing.assert_array_equal(n, counts)
+    assert n.sum() == a.size
+
+
+@pytest.mark.parametrize("mode", ["greedy", "global"])
+def test_accuracy_on_windowed_movies(windowed_movies, mode):
+    link_recall, div_recall, link_precision, div_precision = pooled(windowed_movies, mode=mode)
+    assert link_recall >= 0.995 and link_precision >= 0.995
+    assert div_recall >= 0.95 and div_precision >= 0.95
+
+
+@pytest.mark.parametrize("mode", ["greedy", "global"])
+def test_accuracy_on_periodic_movies(periodic_movies, mode):
+    link_recall, div_recall, link_precision, div_precision = pooled(periodic_movies, mode=mode)
+    assert link_recall >= 0.999 and link_precision >= 0.999
+    assert div_recall >= 0.95 and div_precision >= 0.95
+
+
+def _two_cells():
+    """Frame 0: A (cols 0-9) and B (cols 10-19). Frame 1: A' inside A, X straddling A|B
+    and overlapping A slightly better than B (IoU 0.294 vs 0.257)."""
+    f0 = np.zeros((10, 20), np.int32)
+    f0[:, :10] = 1
+    f0[:, 10:] = 2
+    f1 = np.zeros_like(f0)
+    f1[:, :6] = 5
+    f1[:, 6:10] = 7
+    f1[:9, 10:14] = 7
+    return np.stack([f0, f1])
+
+
+def test_greedy_follows_trackmate_and_global_assigns_one_to_one():
+    mov = _two_cells()
+    g = track(mov, min_iou=0.2, mode="greedy").set_index(["frame", "label"])
+    # TrackMate rule: both targets pick A -> A divided; B is lost
+    assert g.loc[(1, 5), "parent_track_id"] == g.loc[(0, 1), "track_id"]
+    assert g.loc[(1, 7), "parent_track_id"] == g.loc[(0, 1), "track_id"]
+    assert g.loc[(1, 7), "generation"] == 1
+    o = track(mov, min_iou=0.2, mode="global").set_index(["frame", "label"])
+    assert o.loc[(1, 5), "track_id"] == o.loc[(0, 1), "track_id"]
+    assert o.loc[(1, 7), "track_id"] == o.loc[(0, 2), "track_id"]
+    assert (o["parent_track_id"] == -1).all()
+    np.testing.assert_allclose(o.loc[(1, 7), "link_iou"], 36 / 140)
+
+
+@pytest.mark.parametrize("mode", ["greedy", "global"])
+def test_division_parentage_generation_and_lineage(mode):
+    f = np.zeros((4, 20, 20), np.int32)
+    f[0, 2:18, 2:18] = 3
+    f[1, 2:18, 2:18] = 4
+    f[2, 2:18, 2:10] = 8          # the cell splits into two halves
+    f[2, 2:18, 10:18] = 9
+    f[3] = f[2]
+    t = track(f, mode=mode)
+    t0 = t.loc[t.frame == 0, "track_id"].item()
+    assert t.loc[t.frame == 1, "track_id"].item() == t0
+    d = t[t.frame == 2]
+    assert (d["parent_track_id"] == t0).all() and (d["generation"] == 1).all()
+    assert d["track_id"].nunique() == 2 and t0 not in set(d["track_id"])
+    np.testing.assert_allclose(d["link_iou"], 0.5)
+    lin = lineage(t).set_index("track_id")
+    assert lin.loc[t0, "fate"] == "divided" and lin.loc[t0, "n_children"] == 2
+    assert set(lin.loc[list(d["track_id"]), "fate"]) == {"end"}
+
+
+def test_three_way_split_keeps_two_best_daughters():
+    f = np.zeros((2, 10, 30), np.int32)
+    f[0, :, :] = 1
+    f[1, :, :12] = 2
+    f[1, :, 12:23] = 3
+    f[1, :, 23:] = 4
+    t = track(f, min_iou=0.2).set_index(["frame", "label"])
+    mother = t.loc[(0, 1), "track_id"]
+    assert t.loc[(1, 2), "parent_track_id"] == mother == t.loc[(1, 3), "parent_track_id"]
+    assert t.loc[(1, 4), "parent_track_id"] == -1
+
+
+def test_gap_closing_across_an_empty_frame():
+    mt = moving_tissue((128, 128), 30, 6, seed=4, periodic=True, noise=0.02)
+    mov = mt.labels.copy()
+    mov[3] = 0                     # a frame with no cells at all
+    without = track(mov)
+    assert without[without.frame == 4]["track_id"].min() > without[without.frame == 2]["track_id"].max()
+    closed = track(mov, max_gap=1)
+    assert 3 not in set(closed["frame"])
+    ids2 = set(closed.loc[closed.frame == 2, "track_id"])
+    ids4 = set(closed.loc[closed.frame == 4, "track_id"])
+    assert ids4 == ids2
+    s = score_tracking(closed, mt.truth[mt.truth.frame != 3])
+    assert s["link_recall"] == 1.0 and s["link_precision"] == 1.0
+
+
+def test_gap_closing_single_missing_cell_keeps_the_id_and_respects_max_gap():
+    f = np.zeros((6, 20, 20), np.int32)
+    for t in range(6):
+        f[t, 2:10, 2:10] = 1 + t          # moves nowhere, new label every frame
+    f[2] = 0
+    f[3] = 0
+    assert track(f, max_gap=2)["track_id"].nunique() == 1
+    assert track(f, max_gap=1)["track_id"].nunique() == 2
+
+
+def test_min_area_filter_drops_small_labels():
+    f = np.zeros((2, 20, 20), np.int32)
+    f[:, 2:12, 2:12] = 1
+    f[:, 15:17, 15:17] = 2            # 4 px debris
+    t = track(f, min_area=5)
+    assert set(t["label"]) == {1} and t["track_id"].nunique() == 1
+    mov = Movie(labels=f, pixel_size=0.5)       # physical area: debris is 1 µm²
+    assert set(track(mov, min_area=1.5)["label"]) == {1}
+    assert set(track(mov, min_area=0.5)["label"]) == {1, 2}
+
+
+def test_lazy_stack_and_single_frame():
+    mt = moving_tissue((96, 96), 20, 5, seed=2)
+    lazy = FrameStack(5, (96, 96), np.int32, lambda t: mt.labels[t])
+    pd.testing.assert_frame_equal(track(lazy), track(mt.labels))
+    one = track(mt.labels[0])
+    assert len(one) == len(np.unique(mt.labels[0])) and one["track_id"].is_unique
+
+
+def test_relabel_and_tiff_writer_are_consistent(tmp_path):
+    import tifffile
+
+    mt = moving_tissue((96, 96), 20, 6, seed=7, periodic=True)
+    t = track(mt.labels)
+    rl = relabel(mt.labels, t)
+    m = mt.truth.merge(t, on=["frame", "label"])
+    # a track id maps to exactly one true cell in this easy movie, and back
+    assert m.groupby("track_id")["cell_id"].nunique().max() == 1
+    assert m.groupby("cell_id")["track_id"].nunique().max() == 1
+    for f in (0, 5):
+        g = m[m.frame == f]
+        lut = dict(zip(g["label"], g["track_id"]))
+        np.testing.assert_array_equal(rl[f], np.vectorize(lut.get)(mt.labels[f]))
+    p = write_tracked_labels(tmp_path / "tracked.tif", mt.labels, t)
+    np.testing.assert_array_equal(tifffile.imread(p), rl)
+
+
+def test_bad_input():
+    with pytest.raises(InputError, match="integers"):
+        track(np.zeros((2, 5, 5), float))
+    bad = np.zeros((2, 5, 5), np.int32)
+    bad[1, 0, 0] = -3
+    with pytest.raises(InputError, match="frame 1 has negative labels"):
+        track(bad)
+    with pytest.raises(InputError, match="mode"):
+        track(np.zeros((2, 5, 5), np.int32), mode="hungarian")
+    with pytest.raises(InputError, match="min_iou"):
+        track(np.zeros((2, 5, 5), np.int32), min_iou=1.5)
+    with pytest.raises(InputError, match="max_gap"):
+        track(np.zeros((2, 5, 5), np.int32), max_gap=-1)
+    empty = track(np.zeros((3, 5, 5), np.int32))
+    assert empty.empty and list(empty.columns)[:5] == ["frame", "label", "track_id", "parent_track_id", "generation"]
