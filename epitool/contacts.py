@@ -287,7 +287,7 @@ def contacts(labels, gap: int = 2, periodic: bool | None = None) -> pd.DataFrame
 
 
 def to_weights(contacts: pd.DataFrame, frame: int | None = None, ids=None,
-               transform: str = "b", weighted: bool = False):
+               transform: str | None = None, weighted: bool = False):
     """libpysal ``W`` of one frame of a contact table, for users of PySAL.
 
     Parameters
@@ -300,8 +300,9 @@ def to_weights(contacts: pd.DataFrame, frame: int | None = None, ids=None,
         Cell labels to include, in this order (e.g. every cell of the cell table, so that
         cells without neighbours appear as islands). Default: the labels with contacts,
         sorted. Contacts to labels not in ``ids`` are dropped.
-    transform : str, default "b"
-        libpysal transform of the returned object: "b" binary, "r" row-standardised.
+    transform : str, optional
+        libpysal transform to apply ("b" binary, "r" row-standardised, ...); default:
+        none, i.e. weights 1 (or the lengths with ``weighted=True``).
     weighted : bool
         Use the shared-boundary length as the edge weight instead of 1.
 
@@ -327,7 +328,8 @@ def to_weights(contacts: pd.DataFrame, frame: int | None = None, ids=None,
             neighbors[a].append(b)
             weights[a].append(w)
     w = W(neighbors, weights, id_order=ids, silence_warnings=True)
-    w.transform = transform
+    if transform is not None:
+        w.transform = transform
     return w
 
 
