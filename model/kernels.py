@@ -152,21 +152,26 @@ def _t1(h, new_len, pos, box, he_origin, he_twin, he_next, he_cell, he_off, cell
         return False
     a = he_origin[h]
     b = he_origin[t]
-    # direction of the new edge: left normal of the old one (towards c1)
+    # direction of the new edge: the left normal of the old one (towards c1), oriented by
+    # the neighbours: (x + y) - (x' + y') points from the c2 side to the c1 side whatever
+    # the positions of a and b (they cancel), so a folded edge (a and b swapped, as in an
+    # overlap) is still resolved onto the correct sides
     dx = dvec[h, 0]
     dy = dvec[h, 1]
     ln = elen[h]
+    bx = -dvec[p1, 0] + dvec[n1, 0] - dvec[n2, 0] + dvec[p2, 0]
+    by = -dvec[p1, 1] + dvec[n1, 1] - dvec[n2, 1] + dvec[p2, 1]
     if ln > 1e-9 * new_len:
         nx = -dy / ln
         ny = dx / ln
+        if nx * bx + ny * by < 0.0:
+            nx = -nx
+            ny = -ny
     else:
-        # degenerate edge: point from the c2 side (x', y') to the c1 side (x, y)
-        nx = -dvec[p1, 0] + dvec[n1, 0] - dvec[n2, 0] + dvec[p2, 0]
-        ny = -dvec[p1, 1] + dvec[n1, 1] - dvec[n2, 1] + dvec[p2, 1]
-        nn = math.sqrt(nx * nx + ny * ny)
+        nn = math.sqrt(bx * bx + by * by)
         if nn > 0.0:
-            nx /= nn
-            ny /= nn
+            nx = bx / nn
+            ny = by / nn
         else:
             nx = 0.0
             ny = 1.0
@@ -388,3 +393,21 @@ def _cheap_invariants(area, box, rtol):
     if not (abs(s - ba) <= rtol * ba):
         return 2
     return 0
+
+
+@njit(cache=True)
+def _repair(new_len, step, pos, box, he_origin, he_twin, he_next, he_cell, he_off, cell_he,
+            vert_he, area, perim, nsides, dvec, elen, stamp, pass_base, cell_id, events, nev,
+            max_passes):
+    """Node-switch passes (geometry refreshed before each) until no vertex is folded or
+    ``max_passes`` passes were made; geometry is current on return. Returns the count."""
+    total = 0
+    for k in range(max_passes):
+        n = _node_switch_pass(new_len, step, pos, box, he_origin, he_twin, he_next, he_cell,
+                              he_off, cell_he, vert_he, nsides, dvec, elen, stamp,
+                              pass_base - k, cell_id, events, nev)
+        if n == 0:
+            break
+        total += n
+        _geometry(pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen)
+    return total

@@ -64,13 +64,16 @@ def forces(mesh: Mesh, K, A0, G, P0, ws: Workspace | None = None) -> np.ndarray:
 
 
 def t1_transitions(mesh: Mesh, threshold: float, new_length: float | None = None,
-                   step: int = 0, ws: Workspace | None = None) -> np.ndarray:
+                   step: int = 0, ws: Workspace | None = None, repair: bool = True) -> np.ndarray:
     """One T1 pass in place: every edge shorter than ``threshold`` is flipped, at most one
     T1 per cell per pass, never producing a cell with fewer than 3 sides.
 
     The new edge is perpendicular to the old one, centred on its midpoint, and
     ``new_length`` long (default ``1.5 * threshold``). Returns the events (n, 6) int64:
     step, kind (1 = T1), and the ids of the four cells (the two that lost the edge first).
+    With ``repair`` (as in runs), vertices folded by the new edges (possible when
+    neighbouring edges are shorter than the new one) are then repaired by node switches
+    (kind 2 events).
     """
     if new_length is None:
         new_length = 1.5 * threshold
@@ -80,6 +83,12 @@ def t1_transitions(mesh: Mesh, threshold: float, new_length: float | None = None
     _k._t1_pass(threshold, new_length, step, mesh.pos, mesh.box, mesh.he_origin, mesh.he_twin,
                 mesh.he_next, mesh.he_cell, mesh.he_off, mesh.cell_he, mesh.vert_he,
                 ws.nsides, ws.dvec, ws.elen, ws.stamp, step, mesh.cell_id, ws.events, ws.nev)
+    if repair and ws.nev[0]:
+        geometry(mesh, ws)
+        _k._repair(new_length, step, mesh.pos, mesh.box, mesh.he_origin, mesh.he_twin,
+                   mesh.he_next, mesh.he_cell, mesh.he_off, mesh.cell_he, mesh.vert_he, ws.area,
+                   ws.perim, ws.nsides, ws.dvec, ws.elen, ws.stamp, -8 * step - 1,
+                   mesh.cell_id, ws.events, ws.nev, 4)
     return ws.events[: ws.nev[0]].copy()
 
 
@@ -101,17 +110,19 @@ def folded_vertices(mesh: Mesh) -> np.ndarray:
                     dtype=np.int64)
 
 
-def node_switch(mesh: Mesh, new_length: float, step: int = 0) -> np.ndarray:
-    """Repair every folded vertex by a node switch (forced T1 on its shortest edge).
+def node_switch(mesh: Mesh, new_length: float, step: int = 0, max_passes: int = 4) -> np.ndarray:
+    """Repair folded vertices (overlaps) in place by node switches: a forced T1 on the
+    shortest edge of each folded vertex (at most one per cell per pass, never making a
+    two-sided cell), repeated for up to ``max_passes`` passes.
 
     Returns the events (n, 6) int64 with kind 2."""
     ws = Workspace(mesh)
     geometry(mesh, ws)
     ws.nev[0] = 0
-    _k._node_switch_pass(new_length, step, mesh.pos, mesh.box, mesh.he_origin, mesh.he_twin,
-                         mesh.he_next, mesh.he_cell, mesh.he_off, mesh.cell_he, mesh.vert_he,
-                         ws.nsides, ws.dvec, ws.elen, ws.stamp, step, mesh.cell_id, ws.events,
-                         ws.nev)
+    _k._repair(new_length, step, mesh.pos, mesh.box, mesh.he_origin, mesh.he_twin,
+               mesh.he_next, mesh.he_cell, mesh.he_off, mesh.cell_he, mesh.vert_he, ws.area,
+               ws.perim, ws.nsides, ws.dvec, ws.elen, ws.stamp, -8 * step - 5, mesh.cell_id,
+               ws.events, ws.nev, max_passes)
     return ws.events[: ws.nev[0]].copy()
 
 

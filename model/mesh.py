@@ -233,6 +233,12 @@ def _periodic_voronoi(points: np.ndarray, box: np.ndarray):
 def _mesh_from_points(points: np.ndarray, box: np.ndarray) -> Mesh:
     pos, ho, ht, hn, hc, hoff, che, vhe = _periodic_voronoi(points, box)
     n = che.shape[0]
+    r1 = hn[ht]
+    r2 = hn[ht[r1]]
+    if ((hc == hc[r1]) | (hc == hc[r2]) | (hc[r1] == hc[r2])).any():
+        raise InputError(
+            f"box {box[0]:.3g} x {box[1]:.3g} is too narrow for {n} cells: a cell touches its own "
+            "periodic image; use more cells or an aspect ratio closer to 1")
     m = Mesh(box=box.astype(np.float64), pos=pos, he_origin=ho, he_twin=ht, he_next=hn,
              he_cell=hc, he_off=hoff, cell_he=che, cell_id=np.arange(n, dtype=np.int64),
              vert_he=vhe, next_id=n)

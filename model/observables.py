@@ -109,8 +109,8 @@ def _cell_observables(pos, he_origin, he_next, cell_he, dvec, area, perim, K, A0
         cen[c, 0] = x - math.floor(x / box[0]) * box[0]
         cen[c, 1] = y - math.floor(y / box[1]) * box[1]
         tr = m00 + m11
-        det = m00 * m11 - m01 * m01
-        disc = math.sqrt(max(0.25 * tr * tr - det, 0.0))
+        hd = 0.5 * (m00 - m11)
+        disc = math.sqrt(hd * hd + m01 * m01)  # (l1 - l2) / 2 without cancellation
         asph[c] = (2.0 * disc) / tr if tr > 0.0 else 0.0
         sigma[c, 0] = s00
         sigma[c, 1] = s01

@@ -106,7 +106,7 @@ def stepper_source(method: str, effects) -> str:
 import numpy as np
 from numba import njit
 from epimodel.kernels import (_geometry, _vm_forces, _t1_pass, _node_switch_pass, _rewrap,
-                              _centroids, _track, _cheap_invariants, OK, GUARD, INVARIANT,
+                              _centroids, _track, _cheap_invariants, _repair, OK, GUARD, INVARIANT,
                               EVENTS_FULL)
 {chr(10).join(imports)}
 
@@ -133,13 +133,14 @@ def run_block({_FIXED}{extra}):
             if n > 0:
                 counters[0] += n
                 _geometry(pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen)
+                # a new edge longer than a neighbouring edge can fold a vertex: repair now
+                counters[1] += _repair(t1_len, step, pos, box, he_origin, he_twin, he_next, he_cell,
+                                       he_off, cell_he, vert_he, area, perim, nsides, dvec, elen,
+                                       stamp, -8 * step - 1, cell_id, events, nev, 4)
         if check_every > 0 and step % check_every == 0:
-            n = _node_switch_pass(t1_len, step, pos, box, he_origin, he_twin, he_next, he_cell,
-                                  he_off, cell_he, vert_he, nsides, dvec, elen, stamp, -step - 1,
-                                  cell_id, events, nev)
-            if n > 0:
-                counters[1] += n
-                _geometry(pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen)
+            counters[1] += _repair(t1_len, step, pos, box, he_origin, he_twin, he_next, he_cell,
+                                   he_off, cell_he, vert_he, area, perim, nsides, dvec, elen,
+                                   stamp, -8 * step - 5, cell_id, events, nev, 4)
             bad = _cheap_invariants(area, box, rtol)
             if bad != 0:
                 counters[2] = step

@@ -1,0 +1,299 @@
+"""epimodel mesh, geometry, forces, T1 and node switch against NumPy twins and analytics."""
+
+import numpy as np
+import pytest
+
+import epimodel as em
+from epimodel import kernels as K_
+from epimodel.mechanics import Workspace
+from epimodel.observables import cell_observables
+
+import naive_model as nm
+
+PARAMS = dict(K=1.2, A0=1.0, G=0.38, P0=3.9)
+
+
+def _random_params(m, seed=0):
+    r = np.random.default_rng(seed)
+    C = m.n_cells
+    return r.uniform(0.5, 2, C), r.uniform(0.7, 1.3, C), r.uniform(0.1, 0.6, C), r.uniform(3.0, 4.4, C)
+
+
+@pytest.mark.parametrize("n,aspect,lloyd", [(6, 1.0, 0), (40, 3.0, 1), (57, 0.4, 0), (200, 1.0, 2)])
+def test_voronoi_invariants(n, aspect, lloyd):
+    m = em.voronoi_mesh(n, density=2.0, aspect=aspect, seed=n, lloyd=lloyd)
+    s = em.check_invariants(m)
+    assert s["V"] - s["E"] + s["F"] == 0
+    assert s["F"] == n and s["V"] == 2 * n
+    assert np.isclose(m.box[0] / m.box[1], aspect) and np.isclose(m.box.prod(), n / 2.0)
+
+
+@pytest.mark.parametrize("n,aspect", [(16, 1.0), (100, 1.0), (400, 2.0), (24, 0.5)])
+def test_hexagonal_regular_shape_index(n, aspect):
+    m = em.hexagonal_mesh(n, aspect=aspect)
+    em.check_invariants(m)
+    A, P, ns = em.geometry(m)
+    assert (ns == 6).all()
+    np.testing.assert_allclose(A, 1.0, rtol=1e-12)
+    q = P / np.sqrt(A)
+    # regular hexagon: q = sqrt(8 sqrt(3)) = 3.7224
+    np.testing.assert_allclose(q, np.sqrt(8 * np.sqrt(3)), rtol=1e-12)
+    assert round(float(q[0]), 4) == 3.7224
+
+
+def test_too_narrow_box_is_an_input_error():
+    with pytest.raises(em.mesh.InputError, match="too narrow"):
+        em.voronoi_mesh(10, aspect=8.0, seed=1)
+
+
+def test_hexagonal_odd_cell_count_is_an_input_error():
+    with pytest.raises(em.mesh.InputError, match="even cell count"):
+        em.hexagonal_mesh(7)
+
+
+def test_geometry_and_energy_match_naive():
+    m = em.voronoi_mesh(40, seed=5)
+    assert (m.he_off != 0).any(), "the test mesh must have edges across the boundary"
+    A, P, _ = em.geometry(m)
+    An, Pn = nm.areas_perimeters(m)
+    np.testing.assert_allclose(A, An, rtol=1e-12)
+    np.testing.assert_allclose(P, Pn, rtol=1e-12)
+    p = _random_params(m)
+    assert em.energy(m, *p) == pytest.approx(nm.energy(m, *p), rel=1e-12)
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_forces_match_naive_and_finite_differences(seed):
+    m = em.voronoi_mesh(30, seed=seed)
+    # move every vertex to a random periodic image: geometry must not change
+    r = np.random.default_rng(seed)
+    for v in range(m.n_vertices):
+        s = r.integers(-1, 2, 2)
+        K_._shift_vertex(v, s[0], s[1], m.pos, m.box, m.he_next, m.he_twin, m.he_off, m.vert_he)
+    em.check_invariants(m)
+    assert (m.he_off != 0).sum() > 10
+    p = _random_params(m, seed)
+    F = em.forces(m, *p)
+    np.testing.assert_allclose(F, nm.forces(m, *p), rtol=0, atol=1e-12 * np.abs(F).max())
+    h = 1e-6
+    fd = np.zeros_like(F)
+    for v in range(m.n_vertices):
+        for d in range(2):
+            m2 = m.copy()
+            m2.pos[v, d] += h
+            ep = nm.energy(m2, *p)
+            m2.pos[v, d] -= 2 * h
+            fd[v, d] = -(ep - nm.energy(m2, *p)) / (2 * h)
+    err = np.abs(F - fd).max() / np.abs(F).max()
+    assert err < 1e-7, err
+
+
+def test_motility_force_matches_naive():
+    m = em.voronoi_mesh(25, seed=4)
+    theta = np.random.default_rng(0).uniform(0, 2 * np.pi, m.n_cells)
+    ws = Workspace(m)
+    em.geometry(m, ws)
+    F = np.zeros((m.n_vertices, 2))
+    em.effects._motility_force(F, m.pos, m.he_origin, m.he_cell, ws.dvec, ws.elen, ws.area,
+                               ws.perim, theta, 0.7, 0.5)
+    np.testing.assert_allclose(F, nm.motility_forces(m, theta, 0.7), atol=1e-14)
+
+
+def test_cell_observables_match_naive():
+    m = em.voronoi_mesh(30, seed=8)
+    p = _random_params(m, 3)
+    ws = Workspace(m)
+    em.geometry(m, ws)
+    obs = cell_observables(m, ws, *p)
+    cen = nm.centroids(m)
+    d = obs["centroid"] - cen
+    d -= np.round(d / m.box) * m.box
+    assert np.abs(d).max() < 1e-12
+    np.testing.assert_allclose(obs["asphericity"], nm.shape_tensor_asphericity(m), atol=1e-12)
+    np.testing.assert_allclose(obs["sigma"].reshape(-1, 2, 2), nm.force_moment(m, *p), atol=1e-12)
+    # Euler's theorem: -tr(Sigma)/(2A) = K (A - A0) + G P (P - P0) / (2A)
+    A, P = ws.area, ws.perim
+    Kc, A0, G, P0 = p
+    np.testing.assert_allclose(obs["pressure"], Kc * (A - A0) + G * P * (P - P0) / (2 * A), rtol=1e-10)
+    # regular hexagon: asphericity 0
+    h = em.hexagonal_mesh(16)
+    wsh = Workspace(h)
+    em.geometry(h, wsh)
+    o = cell_observables(h, wsh, *[np.full(16, v) for v in (1.2, 1.0, 0.38, 3.9)])
+    assert np.abs(o["asphericity"]).max() < 1e-12
+
+
+def _edge_of(m, h):
+    d = m.edge_vectors()[h]
+    return d, np.linalg.norm(d)
+
+
+def _neighbours(m):
+    """Set of frozenset({id_i, id_j}) of adjacent cells."""
+    return {frozenset((int(m.cell_id[m.he_cell[h]]), int(m.cell_id[m.he_cell[m.he_twin[h]]])))
+            for h in range(m.n_half_edges)}
+
+
+def test_t1_single_geometry_and_topology():
+    m = em.voronoi_mesh(60, seed=11, lloyd=2)
+    # pick an edge across the periodic boundary
+    h = int(np.flatnonzero((m.he_off != 0).any(1))[0])
+    d_old, l_old = _edge_of(m, h)
+    A_before = np.sort(em.geometry(m)[0])
+    ws = Workspace(m)
+    em.geometry(m, ws)
+    c1, c2 = m.he_cell[h], m.he_cell[m.he_twin[h]]
+    c3 = m.he_cell[m.he_twin[K_._prev(m.he_next, m.he_twin, h)]]
+    c4 = m.he_cell[m.he_twin[m.he_next[h]]]
+    ns = ws.nsides.copy()
+    before = _neighbours(m)
+    assert em.force_t1(m, h, 0.3)
+    em.check_invariants(m)
+    d_new, l_new = _edge_of(m, h)
+    assert l_new == pytest.approx(0.3, rel=1e-12)
+    assert abs(np.dot(d_new, d_old)) < 1e-12 * l_old
+    ns2 = em.geometry(m)[2]
+    assert ns2[c1] == ns[c1] - 1 and ns2[c2] == ns[c2] - 1
+    assert ns2[c3] == ns[c3] + 1 and ns2[c4] == ns[c4] + 1
+    after = _neighbours(m)
+    ids = m.cell_id
+    assert before - after == {frozenset((int(ids[c1]), int(ids[c2])))}
+    assert after - before == {frozenset((int(ids[c3]), int(ids[c4])))}
+    assert np.sum(em.geometry(m)[0]) == pytest.approx(A_before.sum(), rel=1e-12)
+    # the reverse T1 restores the neighbour relations
+    assert em.force_t1(m, h, l_old)
+    em.check_invariants(m)
+    assert _neighbours(m) == before
+
+
+def test_t1_never_makes_two_sided_cells():
+    m = em.voronoi_mesh(80, seed=2)
+    for _ in range(10):
+        ns = em.geometry(m)[2]
+        c = int(np.argmin(ns))
+        if ns[c] == 3:
+            break
+        hs = m.cell_half_edges(c)
+        assert any(em.force_t1(m, h, 0.1) for h in hs)
+        em.check_invariants(m)
+    ns = em.geometry(m)[2]
+    c = int(np.argmin(ns))
+    assert ns[c] == 3
+    snapshot = m.copy()
+    for h in m.cell_half_edges(c):
+        assert not em.force_t1(m, h, 0.1)
+        assert not em.force_t1(m, m.he_twin[h], 0.1)
+    for k in em.Mesh.ARRAYS:
+        np.testing.assert_array_equal(getattr(m, k), getattr(snapshot, k))
+    em.check_invariants(m)
+
+
+def test_t1_pass_threshold_one_per_cell_and_invariants():
+    m = em.voronoi_mesh(300, seed=3)  # raw Voronoi: many short edges
+    L = np.linalg.norm(m.edge_vectors(), axis=1)
+    thr = 0.08
+    n_short = int((L < thr).sum() // 2)
+    assert n_short > 10
+    total = 0
+    for it in range(20):
+        ev = em.t1_transitions(m, thr, 0.12, step=it)
+        em.check_invariants(m)
+        cells = ev[:, 2:].ravel()
+        assert len(np.unique(cells)) == len(cells)  # at most one T1 per cell per pass
+        total += len(ev)
+        if len(ev) == 0:
+            break
+    L = np.linalg.norm(m.edge_vectors(), axis=1)
+    # every remaining short edge is blocked by a triangle (a T1 would make a 2-sided cell)
+    A, P, ns = em.geometry(m)
+    for h in np.flatnonzero(L < thr):
+        assert min(ns[m.he_cell[h]], ns[m.he_cell[m.he_twin[h]]]) <= 3
+    assert total >= n_short * 0.8
+
+
+def test_tiny_edge_1e_12():
+    m = em.hexagonal_mesh(36, noise=0.05, seed=1)
+    h = 7
+    a, b = m.he_origin[h], m.he_origin[m.he_twin[h]]
+    d, _ = _edge_of(m, h)
+    # shrink the edge to 1e-12 symmetrically
+    mid = m.pos[a] + 0.5 * d
+    u = d / np.linalg.norm(d)
+    m.pos[a] = mid - 0.5e-12 * u
+    m.pos[b] = mid + 0.5e-12 * u - m.he_off[h] * m.box
+    em.check_invariants(m)
+    assert _edge_of(m, h)[1] == pytest.approx(1e-12, rel=1e-3)
+    F = em.forces(m, **PARAMS)
+    assert np.isfinite(F).all()
+    np.testing.assert_allclose(F, nm.forces(m, 1.2, 1.0, 0.38, 3.9), atol=1e-9)
+    ev = em.t1_transitions(m, 0.04, 0.06)
+    assert len(ev) == 1
+    em.check_invariants(m)
+    assert _edge_of(m, h)[1] == pytest.approx(0.06, rel=1e-9)
+    assert len(em.folded_vertices(m)) == 0
+
+
+def test_exactly_zero_edge_takes_fallback_direction():
+    m = em.hexagonal_mesh(36)
+    h = 3
+    a, b = m.he_origin[h], m.he_origin[m.he_twin[h]]
+    m.pos[b] = m.pos[a] - m.he_off[h] * m.box
+    assert _edge_of(m, h)[1] == 0.0
+    F = em.forces(m, **PARAMS)
+    assert np.isfinite(F).all()
+    assert len(em.t1_transitions(m, 0.04, 0.06)) == 1
+    em.check_invariants(m)
+    assert len(em.folded_vertices(m)) == 0
+
+
+def test_t1_cascade_around_one_vertex():
+    m = em.hexagonal_mesh(64, noise=0.02, seed=4)
+    v = 10
+    # pull the three neighbours of v close to it: three short edges at one vertex
+    h0 = m.vert_he[v]
+    hs = [h0, m.he_next[m.he_twin[h0]]]
+    hs.append(m.he_next[m.he_twin[hs[1]]])
+    for h in hs:
+        w = m.he_origin[m.he_twin[h]]
+        d, ln = _edge_of(m, h)
+        m.pos[w] -= d * (1 - 0.01 / ln)
+    em.check_invariants(m)
+    L = np.linalg.norm(m.edge_vectors(), axis=1)
+    assert (L[hs] < 0.02).all()
+    n_ev = []
+    for it in range(6):
+        ev = em.t1_transitions(m, 0.04, 0.06, step=it)
+        em.check_invariants(m)
+        assert len(em.folded_vertices(m)) == 0
+        assert ((ev[:, 1] == 1).sum() <= 1)
+        n_ev.append(len(ev))
+        if len(ev) == 0:
+            break
+    # all three share cells, so one T1 per pass: a cascade over several passes
+    assert sum(n_ev) >= 2
+
+
+def test_node_switch_repairs_overlap():
+    m = em.hexagonal_mesh(36, noise=0.03, seed=6)
+    h = 5
+    a, b = m.he_origin[h], m.he_origin[m.he_twin[h]]
+    d, _ = _edge_of(m, h)
+    # swap the two endpoints: both vertices fold, two cells overlap
+    pa = m.pos[a].copy()
+    m.pos[a] = m.pos[b] + m.he_off[h] * m.box
+    m.pos[b] = pa - m.he_off[h] * m.box
+    folded = set(em.folded_vertices(m).tolist())
+    assert {int(a), int(b)} <= folded
+    ev = em.node_switch(m, 0.06)
+    assert len(ev) >= 1 and (ev[:, 1] == 2).all()
+    em.check_invariants(m)
+    assert len(em.folded_vertices(m)) == 0
+
+
+def test_rewrap_preserves_geometry():
+    m = em.voronoi_mesh(50, seed=9)
+    m.pos += np.random.default_rng(1).normal(0, 20, m.pos.shape)  # geometry changes; fine
+    e0 = m.edge_vectors().copy()
+    em.rewrap(m)
+    assert (m.pos >= 0).all() and (m.pos < m.box).all()
+    np.testing.assert_allclose(m.edge_vectors(), e0, atol=1e-12)
