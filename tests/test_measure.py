@@ -242,3 +242,35 @@ def test_periodic_cells_measured_whole():
         np.testing.assert_allclose(a[col], b[col], rtol=1e-12, atol=1e-12, err_msg=col)
     np.testing.assert_allclose(np.mod(a[C.Y] + 40, 96), b[C.Y], atol=1e-9)
     np.testing.assert_allclose(np.mod(a[C.X] + 17, 96), b[C.X], atol=1e-9)
+
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), k=st.integers(0, 3), flip=st.booleans())
+def test_dihedral_invariance(seed, k, flip):
+    """Rotating a label image by 90° or mirroring it maps the 8-chain of every cell onto an
+    equivalent chain: areas, perimeters and axes are invariant exactly."""
+    rng = np.random.default_rng(seed)
+    lab = random_blobs(rng, shape=(40, 56), n=8)
+    t = np.rot90(lab, k)
+    if flip:
+        t = t.T
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", EpitoolWarning)  # split cells: traced piece may differ
+        a = measure_cells(lab, neighbors=False).set_index(C.LABEL)
+        b = measure_cells(np.ascontiguousarray(t), neighbors=False).set_index(C.LABEL).loc[a.index]
+    whole = a[C.PERIMETER].index[_single_piece(lab, a.index)]
+    np.testing.assert_allclose(a.loc[whole, C.PERIMETER], b.loc[whole, C.PERIMETER], rtol=1e-12)
+    for col in (C.AREA, C.MAJOR_AXIS, C.MINOR_AXIS):
+        np.testing.assert_allclose(a[col], b[col], rtol=1e-10)
+
+
+def _single_piece(lab, ids):
+    out = []
+    for k in ids:
+        n = ndimage.label(lab == k, structure=np.ones((3, 3)))[1]
+        out.append(n == 1)
+    return np.array(out, bool)

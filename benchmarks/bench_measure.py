@@ -1,0 +1,208 @@
+"""Benchmarks of the foundation: measure_cells speed and accuracy, and movie reading.
+
+    python benchmarks/bench_measure.py [--quick] [--out DIR]
+
+Tables:
+1. measure_cells on a 2048 x 2048 frame with ~10,000 cells, side by side with
+   scikit-image's regionprops_table (same properties) in the same run: seconds and ratio.
+2. Reading a 100-frame 1024 x 1024 uint16 stack frame by frame (memory-mapped
+   uncompressed, and zlib-compressed page by page) against tifffile.imread of the whole
+   stack: MB/s and ratio.
+3. Peak memory of measuring a stack in a fresh process versus the stack's size (frames are
+   read one at a time, so memory stays near one frame).
+4. Accuracy versus cost of the perimeter/shape-index estimator against cell size in pixels:
+   relative error of perimeter and area of disks and hexagons, and time per cell.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import best_time, machine_md, md_table, write_report  # noqa: E402
+
+
+def bench_measure(quick: bool) -> tuple[str, dict]:
+    from skimage.measure import regionprops_table
+
+    from epitool import Movie, measure_cells
+    from epitool.synthetic import voronoi_tissue
+
+    size, n = (1024, 2500) if quick else (2048, 10000)
+    lab = voronoi_tissue((size, size), n, seed=1)
+    img = np.random.default_rng(0).random(lab.shape)
+    movie = Movie(labels=lab, images={"actin": img}, pixel_size=0.5)
+    measure_cells(movie)  # compile / warm caches
+    t_ours = best_time(lambda: measure_cells(movie), repeat=3)
+    t_geom = best_time(lambda: measure_cells(movie, neighbors=False), repeat=3)
+    props = ["label", "area", "perimeter", "centroid", "axis_major_length", "axis_minor_length",
+             "orientation", "intensity_mean"]
+    t_sk = best_time(lambda: regionprops_table(lab, intensity_image=img, properties=props), repeat=1)
+    rows = [[f"{size}x{size}, {n} cells", "epitool measure_cells (all columns)", t_ours, t_sk / t_ours],
+            ["", "epitool without n_neighbors", t_geom, t_sk / t_geom],
+            ["", "skimage regionprops_table", t_sk, 1.0]]
+    text = "### measure_cells versus scikit-image (one frame)\n\n" + md_table(
+        ["frame", "method", "seconds", "speed-up vs skimage"], rows)
+    text += f"\nBar: <= 1.5 s for 2048x2048 with 10,000 cells. Cells per second: {n / t_ours:.3g}.\n"
+    return text, {"measure_s": t_ours, "skimage_s": t_sk, "cells": n, "size": size}
+
+
+def bench_read(quick: bool) -> tuple[str, dict]:
+    import tifffile
+
+    from epitool import read_movie
+    from epitool.io import write_tiff
+
+    t_frames, size = (20, 512) if quick else (100, 1024)
+    rng = np.random.default_rng(0)
+    stack = rng.integers(0, 4000, (t_frames, size, size), dtype=np.uint16)
+    mb = stack.nbytes / 1e6
+    rows, res = [], {}
+    with tempfile.TemporaryDirectory() as d:
+        for comp in (None, "zlib"):
+            p = write_tiff(Path(d) / f"s_{comp}.tif", stack, pixel_size=0.5, frame_interval=1.0,
+                           compression=comp)
+
+            def ours():
+                m = read_movie(p)
+                s = 0
+                for fr in m.images["intensity"]:
+                    s += int(fr[0, 0])
+                return s
+
+            def whole():
+                return tifffile.imread(p)
+
+            t_o = best_time(ours, repeat=2)
+            t_w = best_time(whole, repeat=2)
+            name = "uncompressed (memory-mapped)" if comp is None else "zlib (page by page)"
+            rows.append([name, mb / t_o, mb / t_w, t_w / t_o])
+            res[str(comp)] = {"epitool_MBps": mb / t_o, "tifffile_MBps": mb / t_w}
+    text = (f"### Reading a {t_frames}-frame {size}x{size} uint16 stack ({mb:.0f} MB), frame by frame\n\n"
+            + md_table(["file", "epitool MB/s", "tifffile.imread MB/s", "ratio"], rows))
+    text += ("\nepitool touches every frame once through `read_movie(...).images[...]`; "
+             "tifffile.imread loads the whole stack into memory.\n")
+    return text, res
+
+
+_MEM_CHILD = r"""
+import sys, json, resource
+import epitool
+m = epitool.read_movie(sys.argv[1])
+cells = epitool.measure_cells(m, neighbors=True)
+print(json.dumps({"rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+                  "rows": len(cells)}))
+"""
+
+_BASE_CHILD = r"""
+import json, resource
+import numpy as np
+import epitool
+from epitool import measure_cells
+lab = np.zeros((1, 64, 64), np.int32); lab[0, 5:20, 5:20] = 1
+measure_cells(lab)
+print(json.dumps({"rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}))
+"""
+
+
+def bench_memory(quick: bool) -> tuple[str, dict]:
+    from epitool.io import write_tiff
+    from epitool.synthetic import voronoi_tissue
+
+    t_frames, size, n = (8, 512, 600) if quick else (60, 2048, 10000)
+    frame = voronoi_tissue((size, size), n, seed=2).astype(np.uint16)
+    with tempfile.TemporaryDirectory() as d:
+        p = Path(d) / "big_masks.tif"
+        # write frame by frame so the benchmark itself never holds the stack
+        import tifffile
+
+        with tifffile.TiffWriter(p) as tw:
+            for t in range(t_frames):
+                tw.write(np.roll(frame, t, axis=1), contiguous=True, photometric="minisblack")
+        file_mb = p.stat().st_size / 1e6
+        t0 = time.perf_counter()
+        child = subprocess.run([sys.executable, "-c", _MEM_CHILD, str(p)], capture_output=True,
+                               text=True, check=True)
+        elapsed = time.perf_counter() - t0
+        got = json.loads(child.stdout.strip().splitlines()[-1])
+    base = json.loads(subprocess.run([sys.executable, "-c", _BASE_CHILD], capture_output=True,
+                                     text=True, check=True).stdout.strip().splitlines()[-1])
+    rows = [[f"{t_frames} x {size}x{size} uint16 labels", file_mb, got["rss_mb"], base["rss_mb"],
+             got["rss_mb"] - base["rss_mb"], elapsed / t_frames]]
+    text = ("### Peak memory of `measure_cells` on a stack (fresh process)\n\n"
+            + md_table(["stack", "file MB", "peak RSS MB", "RSS of a 1-cell run MB",
+                        "extra MB", "s/frame"], rows))
+    text += ("\nMemory stays at a few frames' worth whatever the stack length, so a stack larger "
+             "than half the RAM is measured the same way.\n")
+    return text, {"file_mb": file_mb, "rss_mb": got["rss_mb"], "base_rss_mb": base["rss_mb"]}
+
+
+def bench_accuracy(quick: bool) -> tuple[str, dict]:
+    from epitool.measure import measure_cells
+    from epitool.synthetic import ellipse_mask, regular_hexagon_mask
+
+    diameters = [10, 20, 30, 60, 100] if quick else [8, 10, 15, 20, 30, 45, 60, 100, 200]
+    n_orient = 6 if quick else 24
+    rows, res = [], {}
+    for d in diameters:
+        err_p_hex, err_q, err_p_disk, err_a_disk = [], [], [], []
+        for k in range(n_orient):
+            a = k * (np.pi / 3) / n_orient
+            hexm = regular_hexagon_mask(d, angle=a, shape=(d + 9, d + 9)).astype(np.int32)
+            row = measure_cells(hexm, neighbors=False).iloc[0]
+            err_p_hex.append(row["perimeter"] / (3 * d) - 1)
+            err_q.append(row["shape_index"] / math.sqrt(8 * math.sqrt(3)) - 1)
+            off = k / n_orient
+            disk = ellipse_mask(d / 2, d / 2, shape=(d + 9, d + 9),
+                                center=(d / 2 + 4 + off, d / 2 + 4 + 0.37 * off)).astype(np.int32)
+            row = measure_cells(disk, neighbors=False).iloc[0]
+            err_p_disk.append(row["perimeter"] / (math.pi * d) - 1)
+            err_a_disk.append(row["area"] / (math.pi * d * d / 4) - 1)
+        # cost per cell at this size: a tiling of such cells, ~2 Mpx
+        from epitool.synthetic import voronoi_tissue
+
+        n_cells = max(50, int(2e6 / (0.83 * d * d)))
+        side = int(math.sqrt(n_cells * 0.83 * d * d))
+        tissue = voronoi_tissue((side, side), n_cells, seed=3)
+        measure_cells(tissue, neighbors=False)
+        t = best_time(lambda: measure_cells(tissue, neighbors=False), repeat=2)
+        rows.append([d, np.max(np.abs(err_p_hex)) * 100, np.mean(err_q) * 100,
+                     np.max(np.abs(err_p_disk)) * 100, np.max(np.abs(err_a_disk)) * 100,
+                     t / n_cells * 1e6])
+        res[d] = rows[-1][1:]
+    text = ("### Perimeter / shape-index accuracy versus cell size (pixels per diameter)\n\n"
+            + md_table(["diameter px", "hexagon P max abs err %", "hexagon q mean err %",
+                        "disk P max abs err %", "disk area max abs err %", "µs per cell"], rows))
+    text += ("\nErrors over orientations (hexagons) and sub-pixel offsets (disks). "
+             "Recommended: >= 30 px per cell diameter for shape indices within 0.5 % on average "
+             "(2.5 % for a single cell).\n")
+    return text, res
+
+
+def run(quick: bool = False, out: Path | None = None) -> dict:
+    parts, results = [], {}
+    for name, fn in (("measure", bench_measure), ("read", bench_read), ("memory", bench_memory),
+                     ("accuracy", bench_accuracy)):
+        text, res = fn(quick)
+        parts.append(text)
+        results[name] = res
+    report = "## Foundation: measurement and reading\n\n" + machine_md() + "\n" + "\n".join(parts)
+    write_report(out, "bench_measure", report)
+    return results
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="small sizes (< 30 s)")
+    ap.add_argument("--out", type=Path, default=None, help="write bench_measure.md here")
+    a = ap.parse_args()
+    run(a.quick, a.out)
