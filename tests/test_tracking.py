@@ -194,3 +194,120 @@ def test_bad_input():
         track(np.zeros((2, 5, 5), np.int32), max_gap=-1)
     empty = track(np.zeros((3, 5, 5), np.int32))
     assert empty.empty and list(empty.columns)[:5] == ["frame", "label", "track_id", "parent_track_id", "generation"]
+
+
+# ----------------------------------------------------------------- import of foreign tracks
+TRACKMATE_XML = """<?xml version="1.0" encoding="UTF-8"?>
+<TrackMate version="7.11.1">
+  <Model spatialunits="micron" timeunits="min">
+    <AllSpots nspots="10">
+      <SpotsInFrame frame="0">
+        <Spot ID="1" FRAME="0" POSITION_X="10.0" POSITION_Y="20.0" AREA="50.0" RADIUS="4.0" />
+        <Spot ID="10" FRAME="0" POSITION_X="40.0" POSITION_Y="5.0" AREA="51.0" RADIUS="4.0" />
+        <Spot ID="99" FRAME="0" POSITION_X="80.0" POSITION_Y="80.0" AREA="9.0" RADIUS="1.0" />
+      </SpotsInFrame>
+      <SpotsInFrame frame="1">
+        <Spot ID="2" FRAME="1" POSITION_X="11.0" POSITION_Y="20.5" AREA="52.0" RADIUS="4.0" />
+        <Spot ID="11" FRAME="1" POSITION_X="41.0" POSITION_Y="5.0" AREA="50.0" RADIUS="4.0" />
+      </SpotsInFrame>
+      <SpotsInFrame frame="2">
+        <Spot ID="3" FRAME="2" POSITION_X="9.0" POSITION_Y="18.0" AREA="26.0" RADIUS="3.0" />
+        <Spot ID="4" FRAME="2" POSITION_X="13.0" POSITION_Y="23.0" AREA="25.0" RADIUS="3.0" />
+      </SpotsInFrame>
+      <SpotsInFrame frame="3">
+        <Spot ID="5" FRAME="3" POSITION_X="8.5" POSITION_Y="17.0" AREA="27.0" RADIUS="3.0" />
+        <Spot ID="6" FRAME="3" POSITION_X="14.0" POSITION_Y="24.0" AREA="27.0" RADIUS="3.0" />
+        <Spot ID="12" FRAME="3" POSITION_X="43.0" POSITION_Y="5.0" AREA="50.0" RADIUS="4.0" />
+      </SpotsInFrame>
+    </AllSpots>
+    <AllTracks>
+      <Track name="Track_0" TRACK_ID="0">
+        <Edge SPOT_SOURCE_ID="1" SPOT_TARGET_ID="2" />
+        <Edge SPOT_SOURCE_ID="2" SPOT_TARGET_ID="3" />
+        <Edge SPOT_SOURCE_ID="4" SPOT_TARGET_ID="2" />
+        <Edge SPOT_SOURCE_ID="3" SPOT_TARGET_ID="5" />
+        <Edge SPOT_SOURCE_ID="4" SPOT_TARGET_ID="6" />
+      </Track>
+      <Track name="Track_1" TRACK_ID="1">
+        <Edge SPOT_SOURCE_ID="10" SPOT_TARGET_ID="11" />
+        <Edge SPOT_SOURCE_ID="11" SPOT_TARGET_ID="12" />
+      </Track>
+    </AllTracks>
+    <FilteredTracks><TrackID TRACK_ID="0" /><TrackID TRACK_ID="1" /></FilteredTracks>
+  </Model>
+  <Settings><ImageData filename="x.tif" pixelwidth="0.5" pixelheight="0.5" timeinterval="2.5" /></Settings>
+</TrackMate>
+"""
+
+
+def test_read_trackmate_xml_splits_lineage_into_segments(tmp_path):
+    from epitool.trackio import read_trackmate_xml
+
+    p = tmp_path / "tm.xml"
+    p.write_text(TRACKMATE_XML)
+    t = read_trackmate_xml(p)
+    assert 99 not in set(t["spot_id"])
+    by = t.set_index("spot_id")
+    mother = by.loc[1, "track_id"]
+    assert by.loc[2, "track_id"] == mother and by.loc[1, "parent_track_id"] == -1
+    d3, d4 = by.loc[3], by.loc[4]       # the edge 4 -> 2 points backwards in the file
+    assert d3["track_id"] != d4["track_id"] and {d3["parent_track_id"], d4["parent_track_id"]} == {mother}
+    assert by.loc[5, "track_id"] == d3["track_id"] and by.loc[6, "track_id"] == d4["track_id"]
+    assert (by.loc[[3, 4, 5, 6], "generation"] == 1).all()
+    assert by.loc[12, "track_id"] == by.loc[10, "track_id"]      # gap kept in one track
+    assert by.loc[4, "y"] == 23.0 and by.loc[4, "x"] == 13.0 and by.loc[4, "area"] == 25.0
+    assert t.attrs["frame_interval"] == 2.5 and t.attrs["space_unit"] == "micron"
+    assert len(read_trackmate_xml(p, include_untracked=True)) == len(t) + 1
+    from epitool import dynamics as D
+    r = D.msd(t, lags=[1])
+    assert r["n_pairs"].item() == 1 + 1 + 2      # 1->2, 10->11, 3->5, 4->6 (no pair over the split)
+
+
+def test_read_trackmate_xml_bad_files(tmp_path):
+    from epitool.trackio import read_trackmate_xml
+
+    p = tmp_path / "x.xml"
+    p.write_text("<Other/>")
+    with pytest.raises(InputError, match="not a TrackMate XML"):
+        read_trackmate_xml(p)
+    p.write_text("<TrackMate")
+    with pytest.raises(InputError, match="cannot read as XML"):
+        read_trackmate_xml(p)
+
+
+def test_read_tracks_csv_aliases_trackmate_rows_and_missing_columns(tmp_path):
+    from epitool.trackio import read_tracks_csv
+
+    p = tmp_path / "tp.csv"
+    pd.DataFrame({"frame": [1, 0, 1, 0], "particle": [7, 7, 8, 8], "y": [1.0, 0, 5, 5],
+                  "x": [0.0, 0, 1, 0], "mass": [1, 2, 3, 4]}).to_csv(p, index=False)
+    t = read_tracks_csv(p, frame_interval=3.0)
+    assert list(t["track_id"]) == [7, 8, 7, 8] and "mass" in t.columns
+    assert (t["parent_track_id"] == -1).all() and t.attrs["frame_interval"] == 3.0
+    tm = tmp_path / "spots.csv"
+    tm.write_text("LABEL,ID,TRACK_ID,POSITION_X,POSITION_Y,FRAME\n"
+                  "Label,Spot ID,Track ID,X,Y,Frame\nLabel,Spot ID,Track ID,X,Y,Frame\n"
+                  ",,,(micron),(micron),\n"
+                  "ID1,1,0,3.0,4.0,0\nID2,2,0,3.5,4.0,1\nID3,3,,9.0,9.0,1\n")
+    t = read_tracks_csv(tm)
+    assert len(t) == 2 and list(t["x"]) == [3.0, 3.5] and list(t["y"]) == [4.0, 4.0]
+    bad = tmp_path / "bad.csv"
+    pd.DataFrame({"frame": [0], "y": [0.0], "x": [0.0], "Nucleus": [4]}).to_csv(bad, index=False)
+    with pytest.raises(InputError, match=r"no column for \['track_id'\]"):
+        read_tracks_csv(bad)
+    assert read_tracks_csv(bad, columns={"track_id": "Nucleus"})["track_id"].tolist() == [4]
+    with pytest.raises(InputError, match="'Cell' .* not found"):
+        read_tracks_csv(bad, columns={"track_id": "Cell"})
+
+
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")
+@pytest.mark.filterwarnings("ignore::FutureWarning")
+def test_laptrack_centroid_linking_on_truth_centroids():
+    from epitool.trackio import link_centroids
+
+    mt = moving_tissue((160, 160), 40, 8, seed=5, periodic=False, noise=0.03)
+    cells = mt.truth[mt.truth["area"] >= 30]
+    t = link_centroids(cells, max_distance=0.4 * mt.spacing, divisions=False)
+    s = score_tracking(t, mt.truth, min_area=30)
+    o = score_tracking(track(mt.labels, min_area=30), mt.truth, min_area=30)
+    assert s["link_recall"] >= 0.97 and o["link_recall"] >= s["link_recall"] - 1e-12
