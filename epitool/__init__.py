@@ -12,3 +12,7 @@ from .io import read_movie, write_tiff  # noqa: E402
 from .measure import measure_cells  # noqa: E402
 from .contacts import contacts, to_weights  # noqa: E402
 from .spatial import correlogram, lisa, moran  # noqa: E402
+from .tracking import lineage, relabel, track, write_tracked_labels  # noqa: E402
+from .dynamics import (ageing, heterogeneity_size, lag_statistics, msd, overlap,  # noqa: E402
+                       self_intermediate, structure_factor, velocities, velocity_field)
+from .trackio import link_centroids, read_trackmate_xml, read_tracks_csv  # noqa: E402
