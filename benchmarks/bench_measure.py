@@ -76,11 +76,12 @@ def bench_read(quick: bool) -> tuple[str, dict]:
                 m = read_movie(p)
                 s = 0
                 for fr in m.images["intensity"]:
-                    s += int(fr[0, 0])
+                    s += int(fr.max())  # touch every pixel
                 return s
 
             def whole():
-                return tifffile.imread(p)
+                a = tifffile.imread(p)
+                return sum(int(fr.max()) for fr in a)
 
             t_o = best_time(ours, repeat=2)
             t_w = best_time(whole, repeat=2)
@@ -89,28 +90,30 @@ def bench_read(quick: bool) -> tuple[str, dict]:
             res[str(comp)] = {"epitool_MBps": mb / t_o, "tifffile_MBps": mb / t_w}
     text = (f"### Reading a {t_frames}-frame {size}x{size} uint16 stack ({mb:.0f} MB), frame by frame\n\n"
             + md_table(["file", "epitool MB/s", "tifffile.imread MB/s", "ratio"], rows))
-    text += ("\nepitool touches every frame once through `read_movie(...).images[...]`; "
-             "tifffile.imread loads the whole stack into memory.\n")
+    text += ("\nBoth read every pixel of every frame (max per frame); epitool reads one frame at a "
+             "time through `read_movie(...).images[...]`, tifffile.imread loads the whole stack "
+             "first. The file is in the page cache (warm read).\n")
     return text, res
 
 
 _MEM_CHILD = r"""
-import sys, json, resource
+import sys, json
 import epitool
 m = epitool.read_movie(sys.argv[1])
 cells = epitool.measure_cells(m, neighbors=True)
-print(json.dumps({"rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
-                  "rows": len(cells)}))
+hwm = [l for l in open("/proc/self/status") if l.startswith("VmHWM")][0].split()[1]
+print(json.dumps({"rss_mb": int(hwm) / 1024.0, "rows": len(cells)}))
 """
 
 _BASE_CHILD = r"""
-import json, resource
+import json
 import numpy as np
 import epitool
 from epitool import measure_cells
 lab = np.zeros((1, 64, 64), np.int32); lab[0, 5:20, 5:20] = 1
 measure_cells(lab)
-print(json.dumps({"rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}))
+hwm = [l for l in open("/proc/self/status") if l.startswith("VmHWM")][0].split()[1]
+print(json.dumps({"rss_mb": int(hwm) / 1024.0}))
 """
 
 
@@ -141,8 +144,9 @@ def bench_memory(quick: bool) -> tuple[str, dict]:
     text = ("### Peak memory of `measure_cells` on a stack (fresh process)\n\n"
             + md_table(["stack", "file MB", "peak RSS MB", "RSS of a 1-cell run MB",
                         "extra MB", "s/frame"], rows))
-    text += ("\nMemory stays at a few frames' worth whatever the stack length, so a stack larger "
-             "than half the RAM is measured the same way.\n")
+    text += ("\nPeak RSS is the child's VmHWM (high-water mark since exec). The extra memory is a "
+             "few frames' worth of per-pixel work arrays whatever the stack length, so a stack "
+             "larger than half the RAM is measured the same way.\n")
     return text, {"file_mb": file_mb, "rss_mb": got["rss_mb"], "base_rss_mb": base["rss_mb"]}
 
 

@@ -69,6 +69,11 @@ def write_report(out, name: str, text: str) -> None:
 
 
 def peak_rss_mb() -> float:
-    import resource
+    """Peak resident memory of this process since exec (VmHWM), in MB.
 
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    ``getrusage().ru_maxrss`` would include the parent's memory at fork time."""
+    with open("/proc/self/status") as fh:
+        for line in fh:
+            if line.startswith("VmHWM"):
+                return int(line.split()[1]) / 1024.0
+    raise RuntimeError("no VmHWM in /proc/self/status")
