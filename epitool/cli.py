@@ -18,6 +18,8 @@ from .errors import InputError
 COMMANDS = (
     "measure",
     "simulate",
+    "track",
+    "dynamics",
 )
 
 

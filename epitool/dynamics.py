@@ -601,3 +601,93 @@ def heterogeneity_size(vel: pd.DataFrame, grid=25, top: float = 0.2, periodic: b
         nb = int(region.sum())
         rows.append((int(f), nb, ncell, nb * box_area, k, n_ne))
     return pd.DataFrame(rows, columns=[C.FRAME, "n_boxes", "n_cells", "area", "n_marked", "n_nonempty"])
+
+
+# --------------------------------------------------------------------------- LISA of speed
+def speed_clusters(vel: pd.DataFrame, contacts: pd.DataFrame, permutations: int = 999,
+                   seed=0, alpha: float = 0.05, **kwargs) -> pd.DataFrame:
+    """Fast (HH) and slow (LL) clusters: local Moran (LISA) of cell speed, per frame.
+
+    A thin call to :func:`epitool.spatial.lisa` with ``column="speed"`` (the seed's
+    "Dynamic heterogeneity domains": HH = fast, LL = slow regions). ``vel`` needs
+    ``frame, label, speed`` (:func:`velocities` of a tracks table that has labels);
+    ``contacts`` is :func:`epitool.contacts` of the same movie. Cells without a speed
+    (a track seen once) are excluded by ``lisa`` as missing values.
+    """
+    try:
+        from .spatial import lisa
+    except ImportError:  # pragma: no cover - spatial is part of epitool
+        raise InputError("speed clusters need epitool.spatial.lisa, which is not available") from None
+    need = [C.FRAME, C.LABEL, C.SPEED]
+    if any(c not in vel.columns for c in need):
+        raise InputError(f"speed_clusters needs columns {need} (velocities of a tracks table "
+                         f"with labels); got {list(vel.columns)}")
+    return lisa(vel[need], contacts, permutations=permutations, seed=seed, alpha=alpha,
+                column=C.SPEED, **kwargs)
+
+
+# --------------------------------------------------------------------------- plots
+def _quiet_minor_ticks(ax):
+    """Log axes labelled at 1, 2, 5 x 10^n in plain numbers (short ranges stay readable)."""
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+
+    for axis in (ax.xaxis, ax.yaxis):
+        axis.set_major_locator(LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
+        axis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+        axis.set_minor_formatter(NullFormatter())
+
+
+def plot_msd(stats: pd.DataFrame, path, space_unit: str = "", time_unit: str = ""):
+    """Log-log MSD with reference slopes 1 (diffusive) and 2 (ballistic); saves ``path``."""
+    from matplotlib.figure import Figure   # no pyplot: no GUI backend, no global state
+
+    s = stats[(stats[C.MSD] > 0) & (stats[C.LAG_TIME] > 0)]
+    fig = Figure(figsize=(4.5, 3.6), layout="constrained")
+    ax = fig.subplots()
+    if len(s):
+        t, m = s[C.LAG_TIME].to_numpy(), s[C.MSD].to_numpy()
+        ax.fill_between(t, np.maximum(m - s[C.MSD_STD], m * 1e-3), m + s[C.MSD_STD], alpha=0.25, lw=0)
+        ax.plot(t, m, "k-", lw=1.5, label="MSD")
+        for slope, style in ((1, "--"), (2, ":")):
+            ax.plot(t, m[0] * (t / t[0]) ** slope, "C1" + style, lw=1, label=f"slope {slope}")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_ylim(m.min() / 3, m.max() * 3)
+    ax.set_xlabel(f"lag Δt ({time_unit})" if time_unit else "lag Δt")
+    ax.set_ylabel(f"MSD ({space_unit}²)" if space_unit else "MSD")
+    _quiet_minor_ticks(ax)
+    ax.legend(frameon=False, fontsize=8)
+    fig.savefig(path, dpi=150)
+    return path
+
+
+def plot_q(stats: pd.DataFrame, path, ageing_table: pd.DataFrame | None = None,
+           time_unit: str = ""):
+    """Log-log overlap function Q(Δt) (and one curve per ageing window), with the 1/e
+    level and a slope -1 reference; saves ``path``."""
+    from matplotlib.figure import Figure   # no pyplot: no GUI backend, no global state
+
+    fig = Figure(figsize=(4.5, 3.6), layout="constrained")
+    ax = fig.subplots()
+    s = stats[(stats[C.Q] > 0) & (stats[C.LAG_TIME] > 0)]
+    if len(s):
+        t, q = s[C.LAG_TIME].to_numpy(), s[C.Q].to_numpy()
+        ax.fill_between(t, np.maximum(q - s[C.Q_STD], 1e-3), np.minimum(q + s[C.Q_STD], 1), alpha=0.25, lw=0)
+        ax.plot(t, q, "k-", lw=1.5, label="Q, all origins")
+        # slope -1 guide through the point where Q crosses 1/e (the relaxation time)
+        j = int(np.argmin(np.abs(np.log(q) + 1.0)))
+        late = t >= t[j] / 3
+        ax.plot(t[late], np.exp(-1) * (t[late] / t[j]) ** -1.0, "C1--", lw=1, label="slope -1")
+    if ageing_table is not None and C.Q in ageing_table.columns:
+        for j, (t0, g) in enumerate(ageing_table.groupby(C.T_ORIGIN)):
+            g = g[g[C.Q] > 0]
+            ax.plot(g[C.LAG_TIME], g[C.Q], f"C{j + 2}-", lw=1, label=f"origins from frame {t0}")
+    ax.axhline(np.exp(-1), color="0.6", lw=0.8, ls=":")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel(f"lag Δt ({time_unit})" if time_unit else "lag Δt")
+    ax.set_ylabel("Q(Δt)")
+    _quiet_minor_ticks(ax)
+    ax.legend(frameon=False, fontsize=7)
+    fig.savefig(path, dpi=150)
+    return path

@@ -459,3 +459,35 @@ def write_tracked_labels(path, labels, tracks: pd.DataFrame) -> Path:
         px, fi = labels.pixel_size, labels.frame_interval
     return write_tiff(path, relabel(labels, tracks), pixel_size=px, frame_interval=fi,
                       kind="labels")
+
+
+def track_cells(movie, min_iou: float = 0.3, mode: str = "greedy", max_gap: int = 0,
+                min_area: float | None = None, cells: pd.DataFrame | None = None) -> pd.DataFrame:
+    """Track a movie and attach each cell's measurements: the tracks table for dynamics.
+
+    :func:`track` joined on (frame, label) to :func:`epitool.measure_cells` (``y, x``
+    and shape columns in physical units). ``cells`` may be given when the movie was
+    measured already; otherwise it is measured here without neighbour counts.
+
+    Returns
+    -------
+    DataFrame ``frame, label, track_id, parent_track_id, generation, link_iou, y, x,
+    area, ...`` sorted by frame and label; ``attrs`` carry the units, ``pixel_size``,
+    ``frame_interval`` and the tracking parameters.
+    """
+    from .measure import measure_cells
+
+    if not isinstance(movie, Movie):
+        movie = Movie(labels=movie)
+    tr = track(movie, min_iou=min_iou, mode=mode, max_gap=max_gap, min_area=min_area)
+    if cells is None:
+        cells = measure_cells(movie, min_area=min_area, neighbors=False)
+    extra = [c for c in cells.columns if c not in tr.columns or c in (C.FRAME, C.LABEL)]
+    out = tr.merge(cells[extra], on=[C.FRAME, C.LABEL], how="inner", validate="one_to_one")
+    out.attrs.update(cells.attrs)
+    out.attrs.update(tr.attrs)
+    out.attrs["periodic"] = bool(movie.periodic)
+    if movie.periodic:
+        out.attrs["box_y"] = movie.shape[1] * movie.scale
+        out.attrs["box_x"] = movie.shape[2] * movie.scale
+    return out

@@ -1,0 +1,147 @@
+"""``epitool dynamics INPUT --out DIR``: MSD, Q, Fs, ageing, velocities, DH size."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from ._common import add_input_arguments, add_output_arguments, read_movie_from_args, table_format
+
+NAME = "dynamics"
+HELP = ("glassy dynamics from a label movie or a tracks table (CSV/parquet/TrackMate XML): "
+        "MSD, overlap Q, Fs at the S(k) peak, ageing, velocity field, heterogeneity size")
+
+TABLE_SUFFIXES = (".csv", ".parquet", ".xml")
+
+
+def add_arguments(p) -> None:
+    from .track import add_tracking_arguments
+
+    add_input_arguments(p)
+    add_output_arguments(p)
+    add_tracking_arguments(p)
+    g = p.add_argument_group("dynamics")
+    g.add_argument("--a", type=float, default=None, metavar="LENGTH",
+                   help="overlap length for Q in the tracks' length unit (seed: 3.25 or 10 µm; "
+                        "default 0.3 x the mean cell spacing)")
+    g.add_argument("--k", type=float, default=None,
+                   help="wavenumber for Fs, rad per length unit (default: peak of S(k))")
+    g.add_argument("--max-lag", type=int, default=None, metavar="FRAMES",
+                   help="largest lag (default: every lag up to the movie length - 1)")
+    g.add_argument("--ageing-windows", type=int, default=3, metavar="N",
+                   help="number of time-origin windows for ageing (default 3; 0 = skip)")
+    g.add_argument("--grid", type=int, default=25, help="boxes per side for the velocity field (25)")
+    g.add_argument("--top", type=float, default=0.2,
+                   help="fraction of fastest boxes for the heterogeneity size (0.2)")
+    g.add_argument("--periodic", action="store_true",
+                   help="periodic field: heterogeneity regions wrap (set for periodic movies)")
+    g.add_argument("--box", default=None, metavar="LY,LX",
+                   help="periodic box size (length unit) to unwrap tracks crossing the edges")
+    g.add_argument("--no-drift-removal", action="store_true",
+                   help="keep the centre-of-mass drift in MSD, Q and Fs")
+    g.add_argument("--columns", default=None, metavar="NAME=COL,...",
+                   help="column names of a tracks CSV, e.g. frame=t,track_id=particle")
+    g.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+
+
+def _read_tracks(args, rec):
+    from ..trackio import read_tracks_csv, read_trackmate_xml
+    from ..tracking import track_cells
+
+    path = Path(args.input)
+    if path.suffix.lower() in TABLE_SUFFIXES and path.is_file():
+        if path.suffix.lower() == ".xml":
+            tracks = read_trackmate_xml(path)
+        else:
+            cols = None
+            if args.columns:
+                try:
+                    cols = dict(kv.split("=", 1) for kv in args.columns.split(",") if kv)
+                except ValueError:
+                    raise InputError(f"--columns must be NAME=COL pairs; got {args.columns!r}") from None
+            tracks = read_tracks_csv(path, columns=cols)
+        if args.frame_interval is not None:
+            tracks.attrs["frame_interval"] = args.frame_interval
+        if args.pixel_size is not None:      # a table in pixels, calibrated here
+            for c in ("y", "x"):
+                tracks[c] = tracks[c] * args.pixel_size
+            tracks.attrs["space_unit"] = "µm"
+        return tracks, None
+    movie = read_movie_from_args(args)
+    rec.note("movie", {"shape": list(movie.shape), "pixel_size": movie.pixel_size,
+                       "frame_interval": movie.frame_interval, "space_unit": movie.length_unit,
+                       "time_unit": movie.duration_unit, "source": dict(movie.source)})
+    if movie.n_frames < 2:
+        raise InputError(f"{path}: the movie has a single frame; dynamics need at least 2 frames")
+    with rec.stage("track"):
+        tracks = track_cells(movie, min_iou=args.min_iou, mode=args.mode,
+                             max_gap=args.max_gap, min_area=args.min_area)
+    return tracks, movie
+
+
+def run(args) -> int:
+    from .. import dynamics as D
+    from ..output import RunRecord, check_output_dir, staged_output, write_table
+
+    check_output_dir(args.out, args.overwrite)
+    rec = RunRecord("dynamics", {k: v for k, v in vars(args).items() if not k.startswith("_")})
+    with rec.stage("read"):
+        tracks, movie = _read_tracks(args, rec)
+    rec.add_inputs([args.input, args.images])
+    tracks = D.validate_tracks(tracks, what=str(args.input))
+    su = tracks.attrs.get("space_unit", "")
+    tu = tracks.attrs.get("time_unit", "")
+    box = None
+    if args.box:
+        try:
+            box = tuple(float(v) for v in args.box.split(","))
+        except ValueError:
+            raise InputError(f"--box must be LY,LX; got {args.box!r}") from None
+    elif movie is not None and movie.periodic:
+        box = (tracks.attrs["box_y"], tracks.attrs["box_x"])
+    periodic = args.periodic or (movie is not None and movie.periodic)
+    T = int(tracks["frame"].max() - tracks["frame"].min() + 1)
+    lags = None if args.max_lag is None else np.arange(1, min(args.max_lag, T - 1) + 1)
+    with rec.stage("structure_factor"):
+        sk = D.structure_factor(tracks, box=box)
+    k = args.k if args.k is not None else sk.attrs["k_peak"]
+    a = args.a if args.a is not None else 0.3 * sk.attrs["spacing"]
+    if not np.isfinite(k):
+        k = None
+    drift = not args.no_drift_removal
+    with rec.stage("lag_statistics"):
+        stats = D.lag_statistics(tracks, a=a, k=k, lags=lags, remove_drift=drift, box=box)
+    ag = None
+    if args.ageing_windows > 0:
+        with rec.stage("ageing"):
+            ag = D.ageing(tracks, windows=args.ageing_windows, a=a, k=k, lags=lags,
+                          remove_drift=drift, box=box)
+    with rec.stage("velocities"):
+        vel = D.velocities(tracks, remove_drift=True, box=box)
+        fld = D.velocity_field(vel, grid=args.grid)
+        dh = D.heterogeneity_size(vel, grid=args.grid, top=args.top, periodic=periodic)
+    rec.note("parameters", {"a": a, "k": k, "k_source": "argument" if args.k else "S(k) peak",
+                            "a_source": "argument" if args.a else "0.3 x mean cell spacing",
+                            "mean_cell_spacing": sk.attrs["spacing"], "box": box,
+                            "drift_removed": drift, "space_unit": su, "time_unit": tu})
+    with staged_output(args.out, args.overwrite) as stage:
+        fmt = table_format(args)
+        write_table(stats, stage / "lag_statistics", fmt)
+        write_table(sk, stage / "structure_factor", fmt)
+        if ag is not None:
+            write_table(ag, stage / "ageing", fmt)
+        write_table(vel, stage / "velocities", fmt)
+        write_table(fld, stage / "velocity_field", fmt)
+        write_table(dh, stage / "heterogeneity", fmt)
+        if movie is not None:
+            write_table(tracks, stage / "tracks", fmt)
+        if not args.no_plots:
+            with rec.stage("plots"):
+                D.plot_msd(stats, stage / "msd.png", su, tu)
+                D.plot_q(stats, stage / "q.png", ag, tu)
+        rec.write(stage)
+    print(f"epitool dynamics: {tracks['track_id'].nunique()} tracks, {len(stats)} lags, "
+          f"a = {a:.4g} {su}, k = {k if k is None else round(k, 4)} -> {args.out}")
+    return 0
