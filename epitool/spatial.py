@@ -587,6 +587,12 @@ def _lisa_frame(frame, lab, x, a, b, permutations, rng, alpha, rule, fdr):
 
 
 def _lisa_pvalues(z, lagsum, deg, permutations, rng, rule):
+    ge, le = _lisa_tail_counts(z, lagsum, deg, permutations, rng)
+    return _p_from_counts(ge, le, permutations, rule)
+
+
+def _lisa_tail_counts(z, lagsum, deg, permutations, rng):
+    """Numbers of conditional permutations with I_i >= / <= the observed I_i, per cell."""
     n = len(z)
     kmax = int(deg.max())
     width = kmax + 1  # <= n: ids of a row are distinct; id k+1 replaces i if drawn
@@ -598,9 +604,8 @@ def _lisa_pvalues(z, lagsum, deg, permutations, rng, rule):
     prefix = np.zeros((rows, width + 1), dtype=np.float64)
     np.cumsum(z[ids], axis=1, out=prefix[:, 1:])
     tol = 64 * np.finfo(float).eps * float(np.max(np.abs(z)))
-    ge, le = _lisa_counts(z, lagsum, deg.astype(np.int64), ids, prefix, offsets, strides,
-                          int(permutations), tol)
-    return _p_from_counts(ge, le, permutations, rule)
+    return _lisa_counts(z, lagsum, deg.astype(np.int64), ids, prefix, offsets, strides,
+                        int(permutations), tol)
 
 
 def lisa(values, contacts, permutations: int = 999, seed=0, alpha: float = 0.05,

@@ -1,0 +1,397 @@
+"""epitool.spatial: Moran, LISA and correlogram against esda, NumPy twins and exact nulls.
+
+Every graph is a real contact graph of a Voronoi label image (epitool.synthetic).
+"""
+
+import warnings
+
+import numpy as np
+import pandas as pd
+import pytest
+from scipy import ndimage, stats
+
+from epitool import EpitoolWarning, InputError, contacts, correlogram, lisa, moran, to_weights
+from epitool import spatial
+from epitool.synthetic import random_points, voronoi_labels, voronoi_tissue
+
+import naive_spatial as naive
+
+esda = pytest.importorskip("esda")  # a declared test dependency: never actually skipped
+
+
+def _tissue(shape=(240, 240), n=150, seed=3, smooth=15.0, noise=0.2, gap=0, periodic=False):
+    lab = voronoi_tissue(shape, n, seed=seed, gap=gap, periodic=periodic)
+    ct = contacts(lab, gap=2 if gap else 0, periodic=periodic)
+    labels = np.unique(lab[lab > 0])
+    rng = np.random.default_rng(seed)
+    field = ndimage.gaussian_filter(rng.normal(size=lab.shape), smooth, mode="wrap")
+    x = ndimage.mean(field, lab, labels) / field.std() + noise * rng.normal(size=len(labels))
+    return lab, ct, pd.Series(x, index=labels)
+
+
+def _dense(ct, labels):
+    return naive.dense_weights(labels, ct.focal, ct.neighbor)
+
+
+# ---------------------------------------------------------------------------- analytic
+@pytest.mark.parametrize("gap,periodic", [(0, False), (2, False), (0, True)])
+def test_analytic_statistics_match_esda(gap, periodic):
+    _, ct, vals = _tissue(gap=gap, periodic=periodic)
+    w = to_weights(ct, ids=vals.index, transform="r")
+    y = vals.to_numpy()
+    mi = esda.Moran(y, w, permutations=0)
+    m = moran(vals, ct, permutations=0).iloc[0]
+    for ours, theirs in [("I", "I"), ("EI", "EI"), ("VI_norm", "VI_norm"),
+                         ("VI_rand", "VI_rand"), ("z_norm", "z_norm"), ("z_rand", "z_rand"),
+                         ("p_norm", "p_norm"), ("p_rand", "p_rand")]:
+        np.testing.assert_allclose(m[ours], getattr(mi, theirs), rtol=1e-10, atol=1e-14,
+                                   err_msg=ours)
+    ml = esda.Moran_Local(y, w, permutations=0)
+    lo = lisa(vals, ct, permutations=0)
+    np.testing.assert_allclose(lo.Ii, ml.Is, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(lo.EIi, ml.EI, rtol=1e-10, atol=1e-14)
+    np.testing.assert_allclose(lo.VIi, ml.VI, rtol=1e-10, atol=1e-14)
+    np.testing.assert_allclose(lo.ZIi, (ml.Is - ml.EI) / np.sqrt(ml.VI), rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(lo.p_norm, 2 * stats.norm.sf(np.abs(lo.ZIi)), rtol=1e-10)
+    # esda quadrants: 1 HH, 2 LH, 3 LL, 4 HL
+    assert (lo.quadrant.map({"HH": 1, "LH": 2, "LL": 3, "HL": 4}).to_numpy() == ml.q).all()
+    # spdep's default mlvar=TRUE divides by n instead of n - 1 (docs/spatial.md)
+    n = len(y)
+    z = y - y.mean()
+    spdep_ii = z / (z @ z / n) * (_dense(ct, vals.index) @ z / _dense(ct, vals.index).sum(1))
+    np.testing.assert_allclose(spdep_ii, lo.Ii * n / (n - 1), rtol=1e-10, atol=1e-12)
+
+
+def test_analytic_statistics_match_numpy_twin():
+    _, ct, vals = _tissue(n=80, seed=7)
+    a = _dense(ct, vals.index)
+    w = naive.row_standardise(a)
+    g = naive.naive_global_moran(vals.to_numpy(), w)
+    m = moran(vals, ct, permutations=0).iloc[0]
+    for key in g:
+        np.testing.assert_allclose(m[key], g[key], rtol=1e-10)
+    loc = naive.naive_local_moran(vals.to_numpy(), w)
+    lo = lisa(vals, ct, permutations=0)
+    for key in loc:
+        np.testing.assert_allclose(lo[key], loc[key], rtol=1e-10, atol=1e-12)
+
+
+# ---------------------------------------------------------------------- permutations
+def _small_graph():
+    lab = voronoi_tissue((70, 70), 20, seed=11)
+    ct = contacts(lab)
+    labels = np.unique(lab[lab > 0])
+    rng = np.random.default_rng(4)
+    x = rng.normal(size=len(labels)) + 0.8 * np.linspace(-1, 1, len(labels))
+    return ct, pd.Series(x, index=labels)
+
+
+def test_conditional_permutation_tails_match_exact_enumeration():
+    """The kernel's tail counts are Binomial(P, exact tail probability), seed after seed.
+
+    Exact conditional-permutation tails come from enumerating every k-subset of the other
+    n - 1 values (tests/naive_spatial.py). For each cell and tail, the z-scores of 20 runs
+    (seeds 0..19, P = 20,000) must have |mean| * sqrt(20) < 4.5 and sum of squares < 55
+    (chi2 with 20 dof; Bonferroni over 40 tails, family error < 3e-3). Power > 0.9 against
+    a tail-probability bias of 0.0045 at q = 0.5 (0.002 at q = 0.05); a 3-fold variance
+    inflation (dependent draws) is caught per tail with probability 0.57, so in at least
+    one of the 40 with near certainty.
+    """
+    ct, vals = _small_graph()
+    adj = _dense(ct, vals.index)
+    x = vals.to_numpy()
+    z = x - x.mean()
+    deg = adj.sum(1).astype(np.int64)
+    P, runs = 20_000, 20
+    exact = np.array([naive.exact_conditional_tails(x, adj, i) for i in range(len(x))])
+    zs = []
+    for seed in range(runs):
+        ge, le = spatial._lisa_tail_counts(z, adj @ z, deg, P, np.random.default_rng(seed))
+        zs.append((np.c_[ge, le] / P - exact) / np.sqrt(exact * (1 - exact) / P))
+    zs = np.array(zs)
+    assert np.all(np.abs(zs.mean(0)) * np.sqrt(runs) < 4.5)
+    assert np.all((zs ** 2).sum(0) < 55.0)
+
+
+def test_kernel_pvalues_match_naive_permutation():
+    """Same check against the slow explicit sampler (different randomness, same law)."""
+    ct, vals = _small_graph()
+    adj = _dense(ct, vals.index)
+    P = 2000
+    ref = naive.naive_conditional_p(vals.to_numpy(), adj, P, np.random.default_rng(2))
+    ours = lisa(vals, ct, permutations=P, seed=3).p_sim.to_numpy()
+    sd = np.sqrt(2 * ref * (1 - ref) / P) + 1e-4
+    assert np.all(np.abs(ours - ref) < 4.5 * sd + 2 / (P + 1))
+
+
+@pytest.mark.filterwarnings("ignore::scipy.sparse.SparseEfficiencyWarning")
+def test_permutation_pvalues_agree_with_esda_in_distribution():
+    """ours - esda per cell has mean 0 and sd <= sqrt(2 q (1-q) / P) (q: exact tail).
+
+    Both samplers are exact conditional permutations with the same folded rule, so each
+    cell's p has the same distribution. A per-cell |difference| > 4.5 sd (Bonferroni over
+    20 cells) fails; a shift of 0.02 at q = 0.5 (0.009 at q = 0.05) in either sampler is
+    detected with power > 0.9 at P = 9,999.
+    """
+    ct, vals = _small_graph()
+    adj = _dense(ct, vals.index)
+    x = vals.to_numpy()
+    P = 9999
+    w = to_weights(ct, ids=vals.index, transform="r")
+    ml = esda.Moran_Local(x, w, permutations=P, seed=12345, n_jobs=1)
+    ours = lisa(vals, ct, permutations=P, seed=5).p_sim.to_numpy()
+    for i in range(len(x)):
+        q_ge, _ = naive.exact_conditional_tails(x, adj, i)
+        sd = np.sqrt(2 * q_ge * (1 - q_ge) / P) + 1e-6
+        assert abs(ours[i] - ml.p_sim[i]) < 4.5 * sd + 2 / (P + 1), (i, ours[i], ml.p_sim[i])
+
+
+def test_global_permutation_distribution_has_randomisation_moments():
+    """Free permutations of z: mean of I = E[I], variance = Var_rand[I] (exact moments)."""
+    _, ct, vals = _tissue(n=100, seed=9)
+    a = _dense(ct, vals.index)
+    x = vals.to_numpy()
+    z = x - x.mean()
+    deg = a.sum(1).astype(np.int64)
+    indptr = np.r_[0, np.cumsum(deg)]
+    indices = np.concatenate([np.flatnonzero(r) for r in a]).astype(np.int64)
+    P = 20_000
+    sims = spatial._moran_sims(z, indptr, indices, P, 42) / (z @ z)
+    m = moran(vals, ct, permutations=0).iloc[0]
+    assert abs(sims.mean() - m.EI) < 4.5 * np.sqrt(m.VI_rand / P)
+    kurt = stats.kurtosis(sims, fisher=False)
+    assert abs(sims.var() / m.VI_rand - 1) < 4.5 * np.sqrt((kurt - 1) / P)
+
+
+def test_null_false_positive_rates():
+    """Random values on a real graph: folded flags ~2α, two-sided ~α (docs/spatial.md).
+
+    Expected with P = 999: folded P(min + 1 <= 49) = 2·49/1000 = 0.098, two-sided
+    2·24/1000 = 0.048. 6,000 cell tests: binomial sd 0.004 / 0.003 (x2 allowed for the
+    dependence between neighbouring cells' statistics).
+    """
+    lab = voronoi_tissue((400, 400), 1500, seed=21)
+    ct = contacts(lab)
+    labels = np.unique(lab[lab > 0])
+    rng = np.random.default_rng(8)
+    flag_f, flag_t = [], []
+    for rep in range(4):
+        vals = pd.Series(rng.normal(size=len(labels)), index=labels)
+        f = lisa(vals, ct, seed=rep)
+        t = lisa(vals, ct, seed=rep, rule="two-sided")
+        np.testing.assert_array_equal(t.p_sim, np.minimum(1, 2 * f.p_sim))
+        flag_f.append(f.cluster != "NS")
+        flag_t.append(t.cluster != "NS")
+    fpr_f = np.mean(np.concatenate(flag_f))
+    fpr_t = np.mean(np.concatenate(flag_t))
+    assert abs(fpr_f - 0.098) < 2 * 2.6 * 0.0038
+    assert abs(fpr_t - 0.048) < 2 * 2.6 * 0.0028
+
+
+def test_seed_gives_bit_identical_results():
+    _, ct, vals = _tissue(n=60)
+    a = lisa(vals, ct, seed=7)
+    b = lisa(vals, ct, seed=np.random.default_rng(7))
+    pd.testing.assert_frame_equal(a, b)
+    pd.testing.assert_frame_equal(moran(vals, ct, seed=3), moran(vals, ct, seed=3))
+    assert not np.array_equal(lisa(vals, ct, seed=8).p_sim, a.p_sim)
+
+
+def test_clusters_rims_and_fdr():
+    _, ct, vals = _tissue(n=200, smooth=20, noise=0.05)
+    lo = lisa(vals, ct, seed=1)
+    sig = lo.p_sim < 0.05
+    assert (lo.cluster[sig] == lo.quadrant[sig]).all() and (lo.cluster[~sig] == "NS").all()
+    assert (lo.cluster == "HH").sum() > 10 and (lo.cluster == "LL").sum() > 10
+    # rim: a non-core cell touching an HH / LL core, by a plain loop over contacts
+    cl = dict(zip(lo.label, lo.cluster))
+    touch = {lab: set() for lab in lo.label}
+    for f, g in zip(ct.focal, ct.neighbor):
+        if cl[g] in ("HH", "LL"):
+            touch[f].add(cl[g])
+    for lab, c, r in zip(lo.label, lo.cluster, lo.rim):
+        want = None
+        if c not in ("HH", "LL") and touch[lab]:
+            want = "mixed" if len(touch[lab]) == 2 else next(iter(touch[lab]))
+        assert (None if pd.isna(r) else r) == want, lab
+    fd = lisa(vals, ct, seed=1, fdr=True)
+    np.testing.assert_allclose(fd.q_sim, stats.false_discovery_control(fd.p_sim, method="bh"))
+    assert ((fd.cluster != "NS") == (fd.q_sim < 0.05)).all()
+    assert (fd.cluster != "NS").sum() <= (lo.cluster != "NS").sum()
+    # without permutations clusters come from the normal approximation
+    an = lisa(vals, ct, permutations=0)
+    assert an.p_sim.isna().all() and ((an.cluster != "NS") == (an.p_norm < 0.05)).all()
+
+
+# ---------------------------------------------------------------------------- guards
+def test_island_and_nan_cells_are_excluded_and_flagged():
+    _, ct, vals = _tissue(n=80, seed=5)
+    vals = vals.copy()
+    nan_label = int(vals.index[10])
+    vals.loc[nan_label] = np.nan
+    vals.loc[10_000] = 5.0  # a cell without any contact: an island
+    lo = lisa(vals, ct, permutations=0)
+    st = lo.set_index("label").status
+    assert st[nan_label] == "missing" and st[10_000] == "island"
+    bad = lo.status != "ok"
+    assert lo.loc[bad, ["Ii", "EIi", "VIi", "ZIi", "p_norm", "z"]].isna().all().all()
+    assert lo.loc[bad, "cluster"].isna().all() and lo.loc[bad, "quadrant"].isna().all()
+    # the others equal esda on the graph without the excluded cells
+    keep = lo.label[~bad].to_numpy()
+    w = to_weights(ct, ids=keep, transform="r")
+    ml = esda.Moran_Local(vals.loc[keep].to_numpy(), w, permutations=0)
+    np.testing.assert_allclose(lo.Ii[~bad], ml.Is, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(lo.VIi[~bad], ml.VI, rtol=1e-10, atol=1e-14)
+    m = moran(vals, ct, permutations=0).iloc[0]
+    assert (m.n, m.n_islands, m.n_missing) == (len(keep), 1, 1)
+    np.testing.assert_allclose(m.I, esda.Moran(vals.loc[keep].to_numpy(), w, permutations=0).I,
+                               rtol=1e-10)
+
+
+def test_nan_neighbour_makes_an_island():
+    # a 5-cycle, and cell 8 whose only neighbour 9 has no value
+    edges = [(1, 2), (2, 3), (3, 4), (4, 5), (5, 1), (8, 9)]
+    ct = pd.DataFrame({"frame": 0, "focal": [a for a, b in edges] + [b for a, b in edges],
+                       "neighbor": [b for a, b in edges] + [a for a, b in edges], "length": 1.0})
+    vals = pd.Series([1.0, 2.0, 4.0, 3.0, 0.5, 7.0, np.nan], index=[1, 2, 3, 4, 5, 8, 9])
+    lo = lisa(vals, ct, permutations=99)
+    assert lo.set_index("label").status.to_dict() == {1: "ok", 2: "ok", 3: "ok", 4: "ok",
+                                                      5: "ok", 8: "island", 9: "missing"}
+    assert lo.set_index("label").n_valid_neighbors[8] == 0
+
+
+def test_constant_values_give_no_clusters_and_warn():
+    _, ct, vals = _tissue(n=50)
+    const = pd.Series(3.25, index=vals.index)
+    with pytest.warns(EpitoolWarning, match="equal"):
+        lo = lisa(const, ct)
+    assert (lo.cluster == "NS").all() and lo.Ii.isna().all() and lo.p_sim.isna().all()
+    with pytest.warns(EpitoolWarning, match="equal"):
+        m = moran(const, ct)
+    assert np.isnan(m.I[0])
+
+
+def test_cell_at_the_mean_is_never_significant():
+    """z_i = 0 ties every permutation: p = 1 (esda's ">=" count reports p = 1/(P+1))."""
+    ct, vals = _small_graph()
+    x = np.r_[np.arange(-9.0, 10.0), 0.0]  # mean exactly 0; two cells at the mean
+    vals = pd.Series(np.random.default_rng(0).permutation(x), index=vals.index)
+    lo = lisa(vals, ct, permutations=999)
+    at_mean = lo.z == 0.0
+    assert at_mean.sum() == 2
+    assert (lo.p_sim[at_mean] == 1.0).all() and (lo.cluster[at_mean] == "NS").all()
+
+
+@pytest.mark.parametrize("n", [1, 2])
+def test_fewer_than_three_cells_is_an_input_error(n):
+    ct = pd.DataFrame({"frame": [0, 0], "focal": [1, 2], "neighbor": [2, 1], "length": [3.0, 3.0]})
+    vals = pd.Series([1.0, 2.0][:n], index=[1, 2][:n])
+    with pytest.raises(InputError, match="at least 3"):
+        lisa(vals, ct)
+    with pytest.raises(InputError, match="at least 3"):
+        moran(vals, ct)
+
+
+def test_disconnected_components_match_esda():
+    lab1 = voronoi_tissue((120, 120), 40, seed=1)
+    lab2 = voronoi_tissue((120, 120), 30, seed=2)
+    lab2 = np.where(lab2 > 0, lab2 + 100, 0)
+    ct = pd.concat([contacts(lab1), contacts(lab2)], ignore_index=True)
+    labels = np.r_[np.arange(1, 41), np.arange(101, 131)]
+    vals = pd.Series(np.random.default_rng(3).normal(size=70), index=labels)
+    w = to_weights(ct, ids=labels, transform="r")
+    ml = esda.Moran_Local(vals.to_numpy(), w, permutations=0)
+    lo = lisa(vals, ct, permutations=0)
+    np.testing.assert_allclose(lo.Ii, ml.Is, rtol=1e-10, atol=1e-12)
+    mi = esda.Moran(vals.to_numpy(), w, permutations=0)
+    np.testing.assert_allclose(moran(vals, ct, permutations=0).VI_rand[0], mi.VI_rand, rtol=1e-10)
+
+
+def test_weights_and_contacts_are_never_mutated():
+    _, ct, vals = _tissue(n=50)
+    before = ct.copy()
+    w = to_weights(ct, ids=vals.index)
+    w.transform = "b"
+    wts = {k: list(v) for k, v in w.weights.items()}
+    lo_w = lisa(vals, w, seed=2)
+    lo_c = lisa(vals, ct, seed=2)
+    pd.testing.assert_frame_equal(lo_w, lo_c)
+    moran(vals, w)
+    correlogram(vals, w, max_order=2, permutations=9)
+    assert w.transform == "B" and {k: list(v) for k, v in w.weights.items()} == wts
+    pd.testing.assert_frame_equal(ct, before)
+
+
+# ---------------------------------------------------------------------------- movies
+def test_movie_frames_match_single_frame_calls():
+    frames = [voronoi_tissue((120, 120), 40, seed=s) for s in range(3)]
+    ct = contacts(np.stack(frames))
+    rng = np.random.default_rng(0)
+    cells = pd.concat([pd.DataFrame({"frame": t, "label": np.arange(1, 41),
+                                     "mean_actin": rng.normal(size=40)}) for t in range(3)])
+    lo = lisa(cells, ct, column="mean_actin", seed=1)
+    mo = moran(cells, ct, column="mean_actin", permutations=0)
+    assert lo.frame.tolist() == [0] * 40 + [1] * 40 + [2] * 40 and len(mo) == 3
+    for t in range(3):
+        one = cells[cells.frame == t].set_index("label").mean_actin
+        ct1 = contacts(frames[t])
+        single = lisa(one, ct1, permutations=0)
+        part = lo[lo.frame == t].reset_index(drop=True)
+        for col in ("Ii", "EIi", "VIi", "ZIi", "p_norm", "quadrant"):
+            pd.testing.assert_series_equal(part[col], single[col])
+        assert mo.I[t] == moran(one, ct1, permutations=0).I[0]
+    series = cells.set_index(["frame", "label"]).mean_actin
+    pd.testing.assert_frame_equal(lisa(series, ct, seed=1), lo)
+
+
+# ----------------------------------------------------------------------- correlogram
+def test_correlogram_matches_shortest_path_twin_and_esda():
+    _, ct, vals = _tissue(n=120, seed=4)
+    cg = correlogram(vals, ct, max_order=4, permutations=0)
+    a = _dense(ct, vals.index)
+    x = vals.to_numpy()
+    for k in range(1, 5):
+        wk = naive.exact_order_adjacency(a, k)
+        keep = wk.sum(1) > 0
+        wk = wk[np.ix_(keep, keep)]
+        ref = naive.naive_global_moran(x[keep], naive.row_standardise(wk))
+        row = cg[cg.order == k].iloc[0]
+        assert row.n_pairs == wk.sum() / 2 and row.n == keep.sum()
+        for key in ("I", "EI", "VI_norm", "VI_rand"):
+            np.testing.assert_allclose(row[key], ref[key], rtol=1e-10)
+    m = moran(vals, ct, permutations=0).iloc[0]
+    np.testing.assert_allclose(cg.I[0], m.I, rtol=1e-12)
+    # esda at order 2, through libpysal's own higher-order weights
+    from libpysal.weights import higher_order
+
+    w2 = higher_order(to_weights(ct, ids=vals.index), 2, silence_warnings=True)
+    w2.transform = "r"
+    np.testing.assert_allclose(cg.I[1], esda.Moran(x, w2, permutations=0).I, rtol=1e-10)
+    pe = correlogram(vals, ct, max_order=2, permutations=99, seed=1)
+    assert pe.p_sim[0] == 0.01  # strong order-1 autocorrelation: no permutation beats it
+
+
+# --------------------------------------------------------------------------- inputs
+def test_bad_inputs():
+    _, ct, vals = _tissue(n=30)
+    with pytest.raises(InputError, match="Series"):
+        lisa(vals.to_numpy(), ct)
+    with pytest.raises(InputError, match="more than once"):
+        lisa(pd.concat([vals, vals.iloc[:1]]), ct)
+    with pytest.raises(InputError, match="numeric"):
+        lisa(pd.Series(["a"] * len(vals), index=vals.index), ct)
+    with pytest.raises(InputError, match="alpha"):
+        lisa(vals, ct, alpha=1.5)
+    with pytest.raises(InputError, match="rule"):
+        lisa(vals, ct, rule="greater")
+    with pytest.raises(InputError, match="permutations"):
+        moran(vals, ct, permutations=-1)
+    with pytest.raises(InputError, match="contact table"):
+        lisa(vals, ct.drop(columns="neighbor"))
+    with pytest.raises(InputError, match="column="):
+        lisa(vals.to_frame("v").reset_index(names="label"), ct)
+    two = pd.concat([ct, ct.assign(frame=1)], ignore_index=True)
+    with pytest.raises(InputError, match="frames"):
+        lisa(vals, two)
+    with pytest.raises(InputError, match="max_order"):
+        correlogram(vals, ct, max_order=0)
