@@ -16,3 +16,5 @@ from .tracking import lineage, relabel, track, write_tracked_labels  # noqa: E40
 from .dynamics import (ageing, heterogeneity_size, lag_statistics, msd, overlap,  # noqa: E402
                        self_intermediate, structure_factor, velocities, velocity_field)
 from .trackio import link_centroids, read_trackmate_xml, read_tracks_csv  # noqa: E402
+from .oscillations import (compare_classes, ensemble_dynamics, fourier_power, grid_signals,  # noqa: E402
+                           sinc_detrend, summarize, track_signals, wavelet)

@@ -20,6 +20,7 @@ COMMANDS = (
     "simulate",
     "track",
     "dynamics",
+    "oscillations",
 )
 
 

@@ -1,0 +1,497 @@
+"""Oscillation analysis of movies: grid / track signals -> wavelet ridge -> periods and power.
+
+The seed's pipeline (Methods "Actin signals" and "Pyboat", SI IV.E): the field of view is
+tiled into a grid (20 x 20, or tiles of about one cell, ~30 µm), the mean intensity (or a
+per-cell value such as 1/A painted on the cell's pixels) of every tile is followed over
+time, sinc-detrended with a cut-off at the imaging duration, and Morlet-analysed as pyBOAT
+does. Per tile: dominant period and mean ridge power; over time: distributions of ridge
+period and power; per class (LISA hotspot / coldspot / not significant): comparison with
+Welch's t-test.
+
+The numerics live in :mod:`epitool.wavelets`; this module turns movies and tables into
+signals and results into tables and figures.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from itertools import combinations
+
+import numpy as np
+import pandas as pd
+
+from . import columns as C
+from .errors import InputError
+from .wavelets import (  # noqa: F401  (re-exported)
+    Ridge, WaveletResult, amplitude_envelope, ar1_spectrum, cone_of_influence, fill_gaps,
+    fourier_peak_ratio, fourier_power, normalize_amplitude, parse_periods, sinc_detrend,
+    sinc_trend, wavelet,
+)
+
+INV_AREA = "inv_area"
+
+
+# --------------------------------------------------------------------------- signals
+
+@dataclass(frozen=True)
+class Signals:
+    """Equally sampled signals with their identity.
+
+    Attributes
+    ----------
+    values : ndarray (n_signals, n_frames) float
+        NaN where there is no data (an empty tile in a frame, a track not yet born).
+    ids : ndarray (n_signals,)
+        Tile ids (row-major) or track ids.
+    info : DataFrame
+        One row per signal: for tiles ``tile, tile_row, tile_col, y, x`` (tile centre,
+        physical units) and the pixel bounds ``y0, y1, x0, x1``; for tracks ``track_id,
+        n_frames``.
+    dt : float
+        Time between frames (``movie.dt``).
+    name : str
+        What the values are (``mean_<channel>`` or the per-cell value column).
+    time_unit, space_unit : str
+    grid_shape : tuple of int or None
+        ``(n_rows, n_cols)`` of a tile grid.
+    """
+
+    values: np.ndarray
+    ids: np.ndarray
+    info: pd.DataFrame
+    dt: float
+    name: str
+    time_unit: str = "frame"
+    space_unit: str = "px"
+    grid_shape: tuple | None = None
+    id_column: str = C.TILE
+    attrs: dict = field(default_factory=dict)
+
+    @property
+    def n_frames(self) -> int:
+        return self.values.shape[1]
+
+    @property
+    def time(self) -> np.ndarray:
+        return np.arange(self.n_frames) * self.dt
+
+    def to_frame(self) -> pd.DataFrame:
+        """Tidy table ``<id>, frame, time, value``."""
+        ns, nt = self.values.shape
+        return pd.DataFrame({
+            self.id_column: np.repeat(self.ids, nt),
+            C.FRAME: np.tile(np.arange(nt), ns),
+            C.TIME: np.tile(self.time, ns),
+            C.VALUE: self.values.ravel(),
+        })
+
+
+def _tile_edges(extent: int, n: int | None, tile_px: float | None, axis: str) -> np.ndarray:
+    if tile_px is not None:
+        n = int(np.floor(extent / tile_px + 1e-9))
+        if n < 1:
+            raise InputError(f"tile size ({tile_px:g} px) is larger than the image {axis} extent "
+                             f"({extent} px); choose a smaller tile_size")
+        return np.round(np.arange(n + 1) * tile_px).astype(int)
+    if not (1 <= n <= extent):
+        raise InputError(f"grid of {n} tiles along {axis} does not fit {extent} px; "
+                         f"use between 1 and {extent}")
+    return np.round(np.linspace(0, extent, n + 1)).astype(int)
+
+
+def _tile_sums(img: np.ndarray, ey: np.ndarray, ex: np.ndarray):
+    sub = img[:ey[-1], :ex[-1]]
+    good = np.isfinite(sub)
+    s = np.add.reduceat(np.add.reduceat(np.where(good, sub, 0.0), ey[:-1], axis=0), ex[:-1], axis=1)
+    c = np.add.reduceat(np.add.reduceat(good.astype(np.int64), ey[:-1], axis=0), ex[:-1], axis=1)
+    return s, c
+
+
+def grid_signals(movie, grid=(20, 20), tile_size: float | None = None, channel: str | None = None,
+                 value: str | None = None, cells: pd.DataFrame | None = None,
+                 min_coverage: float = 0.0) -> Signals:
+    """Mean of an image channel or a per-cell value per tile per frame.
+
+    Parameters
+    ----------
+    movie : Movie
+    grid : int or (int, int)
+        Number of tiles ``(rows, cols)`` (ignored when ``tile_size`` is given). Tile edges
+        are ``round(linspace(0, extent, n + 1))``: tiles differ by at most one pixel.
+    tile_size : float, optional
+        Tile side in physical units (``movie.pixel_size`` units; pixels if unknown), e.g.
+        30 µm ~ one cell. Tiles of exactly this size start at the top-left corner; the
+        remainder strip at the bottom/right (< one tile) is not used.
+    channel : str, optional
+        Image channel whose pixel mean is taken (default: the only channel).
+    value : str, optional
+        Instead of an image: a per-cell value painted on each cell's pixels and averaged
+        over the cell pixels of the tile (background excluded), as the seed averages the
+        rendered 1/A images of its simulations. ``"inv_area"`` without ``cells`` uses
+        1 / (pixel count x pixel_size²) from the label masks; otherwise the column
+        ``value`` of ``cells`` (a cell table with ``frame, label``).
+    cells : DataFrame, optional
+        Cell table (:func:`epitool.measure_cells`) providing ``value``.
+    min_coverage : float in [0, 1]
+        A tile-frame whose valid pixels (finite image / cell pixels) cover less than this
+        fraction of the tile is NaN (missing; gaps are handled by :func:`wavelet`).
+
+    Returns
+    -------
+    Signals
+        ``values`` (n_rows * n_cols, n_frames), tiles in row-major order.
+    """
+    T, Y, X = movie.shape
+    if isinstance(grid, (int, np.integer)):
+        grid = (int(grid), int(grid))
+    if tile_size is not None:
+        tile_size = float(tile_size)
+        if not (np.isfinite(tile_size) and tile_size > 0):
+            raise InputError(f"tile_size must be a positive length; got {tile_size!r}")
+        tpx = tile_size / movie.scale
+        ey = _tile_edges(Y, None, tpx, "y")
+        ex = _tile_edges(X, None, tpx, "x")
+    else:
+        if len(grid) != 2:
+            raise InputError(f"grid must be an int or (rows, cols); got {grid!r}")
+        ey = _tile_edges(Y, int(grid[0]), None, "y")
+        ex = _tile_edges(X, int(grid[1]), None, "x")
+    ny, nx = ey.size - 1, ex.size - 1
+    area = np.diff(ey)[:, None] * np.diff(ex)[None, :]
+    out = np.full((ny * nx, T), np.nan)
+
+    if value is None:
+        if channel is None:
+            if len(movie.images) != 1:
+                raise InputError(f"choose an image channel (channel=...) among {sorted(movie.images)}"
+                                 if movie.images else "this movie has no image channel; "
+                                 "pass value='inv_area' (or a cell-table column) instead")
+            channel = next(iter(movie.images))
+        name = C.mean_column(channel)
+        for t in range(T):
+            s, c = _tile_sums(np.asarray(movie.frame_image(channel, t), dtype=float), ey, ex)
+            out[:, t] = _ratio(s, c, area, min_coverage).ravel()
+    else:
+        if movie.labels is None:
+            raise InputError("per-cell values need label masks; this movie has none")
+        name = value
+        if cells is None and value != INV_AREA:
+            raise InputError(f"value {value!r} needs a cell table (cells=...) with that column; "
+                             f"only {INV_AREA!r} is computed from the masks alone")
+        if cells is not None:
+            for col in (C.FRAME, C.LABEL, value):
+                if col not in cells.columns:
+                    raise InputError(f"cell table has no column {col!r}")
+            by_frame = {int(f): g for f, g in cells.groupby(C.FRAME)}
+        for t in range(T):
+            lab = movie.frame_labels(t)
+            top = int(lab.max()) if lab.size else 0
+            if cells is None:
+                cnt = np.bincount(lab.ravel(), minlength=top + 1).astype(float)
+                with np.errstate(divide="ignore"):
+                    lut = np.where(cnt > 0, 1.0 / (cnt * movie.scale ** 2), np.nan)
+            else:
+                g = by_frame.get(t)
+                lut = np.full(top + 1, np.nan)
+                if g is not None:
+                    lb = g[C.LABEL].to_numpy(dtype=np.int64)
+                    ok = (lb >= 0) & (lb <= top)
+                    lut[lb[ok]] = g[value].to_numpy(dtype=float)[ok]
+            lut[0] = np.nan
+            s, c = _tile_sums(lut[lab], ey, ex)
+            out[:, t] = _ratio(s, c, area, min_coverage).ravel()
+
+    rows, cols = np.divmod(np.arange(ny * nx), nx)
+    info = pd.DataFrame({
+        C.TILE: np.arange(ny * nx),
+        C.TILE_ROW: rows,
+        C.TILE_COL: cols,
+        C.Y: (ey[rows] + ey[rows + 1]) / 2 * movie.scale,
+        C.X: (ex[cols] + ex[cols + 1]) / 2 * movie.scale,
+        "y0": ey[rows], "y1": ey[rows + 1], "x0": ex[cols], "x1": ex[cols + 1],
+    })
+    return Signals(out, np.arange(ny * nx), info, movie.dt, name, movie.duration_unit,
+                   movie.length_unit, (ny, nx), C.TILE)
+
+
+def _ratio(s, c, area, min_coverage):
+    with np.errstate(invalid="ignore", divide="ignore"):
+        m = np.where(c > 0, s / np.maximum(c, 1), np.nan)
+    if min_coverage > 0:
+        m = np.where(c >= min_coverage * area, m, np.nan)
+    return m
+
+
+def track_signals(cells: pd.DataFrame, value: str, dt: float = 1.0,
+                  track_column: str = C.TRACK_ID, min_frames: int = 4,
+                  time_unit: str = "frame") -> Signals:
+    """One signal per track: ``value`` of the tracked cell in every frame (NaN if absent).
+
+    Parameters
+    ----------
+    cells : DataFrame
+        Cell table with ``frame``, ``track_column`` and ``value`` (e.g. ``mean_actin`` or
+        ``area``; add ``1/area`` as a column for the seed's inverse area).
+    value : str
+    dt : float
+        Time between frames.
+    min_frames : int
+        Tracks present in fewer frames are dropped.
+
+    Returns
+    -------
+    Signals
+        ``values`` (n_tracks, n_frames) over all frames of the table; a track's signal is
+        NaN before its first and after its last frame (so :func:`wavelet` analyses it on
+        its own span, as pyBOAT analyses each trimmed signal).
+    """
+    for col in (C.FRAME, track_column, value):
+        if col not in cells.columns:
+            raise InputError(f"cell table has no column {col!r}")
+    df = cells[[C.FRAME, track_column, value]].dropna(subset=[track_column])
+    if df.duplicated([C.FRAME, track_column]).any():
+        bad = df[df.duplicated([C.FRAME, track_column], keep=False)].iloc[0]
+        raise InputError(f"track {bad[track_column]} has two cells in frame {int(bad[C.FRAME])}")
+    if df.empty:
+        raise InputError("the cell table has no tracked cells")
+    n_frames = int(cells[C.FRAME].max()) + 1
+    counts = df.groupby(track_column)[C.FRAME].count()
+    keep = counts.index[counts >= min_frames]
+    df = df[df[track_column].isin(keep)]
+    ids = np.sort(keep.to_numpy())
+    out = np.full((ids.size, n_frames), np.nan)
+    r = np.searchsorted(ids, df[track_column].to_numpy())
+    out[r, df[C.FRAME].to_numpy(dtype=np.int64)] = df[value].to_numpy(dtype=float)
+    info = pd.DataFrame({C.TRACK_ID: ids, "n_frames": counts.loc[ids].to_numpy()})
+    return Signals(out, ids, info, float(dt), value, time_unit, "px", None, C.TRACK_ID)
+
+
+# --------------------------------------------------------------------------- summaries
+
+def summarize(result: WaveletResult, info: pd.DataFrame | None = None, *,
+              interpolate: bool = True, exclude_coi: bool = False,
+              id_column: str = C.TILE) -> pd.DataFrame:
+    """One row per signal: dominant period, mean ridge power, median ridge period, flags.
+
+    ``dominant_period`` is the peak of the time-averaged wavelet spectrum (pyBOAT's
+    "Fourier estimate"; parabolic refinement with ``interpolate``); ``mean_power`` the
+    ridge power averaged over the signal length (pyBOAT's rhythmicity). With
+    ``exclude_coi`` both use only points outside the cone of influence.
+    """
+    ridge = result.ridge(interpolate=interpolate)
+    per = ridge.period
+    if exclude_coi:
+        per = np.where(ridge.in_coi, np.nan, per)
+    ok = np.isfinite(per).any(axis=1)
+    med = np.full(result.n_signals, np.nan)
+    if ok.any():
+        med[ok] = np.nanmedian(per[ok], axis=1)
+    df = pd.DataFrame({
+        id_column: result._ids(),
+        C.DOMINANT_PERIOD: result.dominant_period(exclude_coi=exclude_coi, interpolate=interpolate),
+        C.MEAN_POWER: result.mean_power(exclude_coi=exclude_coi),
+        "median_period": med,
+        C.CONSTANT: result.constant,
+        C.N_MASKED: result.masked.sum(axis=1),
+    })
+    if info is not None:
+        extra = info.drop(columns=[c for c in info.columns if c == id_column]).reset_index(drop=True)
+        df = pd.concat([df.iloc[:, :1], extra, df.iloc[:, 1:]], axis=1)
+    return df
+
+
+def _q(a, q):
+    out = np.full(a.shape[0], np.nan)
+    ok = np.isfinite(a).any(axis=1)
+    if ok.any():
+        out[ok] = np.nanquantile(a[ok], q, axis=1)
+    return out
+
+
+def ensemble_dynamics(result: WaveletResult, window: int = 1, interpolate: bool = False,
+                      exclude_coi: bool = False) -> pd.DataFrame:
+    """Distributions of ridge period, power and amplitude over time windows.
+
+    For each window of ``window`` frames, the median and quartiles (linear interpolation,
+    as pandas/pyBOAT) over all signals and frames of the window, and the phase coherence
+    ``R = |mean exp(i phase)|``. ``window=1`` reproduces pyBOAT's
+    ``ensemble_measures.get_ensemble_dynamics`` (period, amplitude, power, phase R).
+
+    Returns
+    -------
+    DataFrame with ``frame`` (first frame of the window), ``time`` (window centre),
+    ``n``, and ``period_median, period_q1, period_q3`` (same for ``power``,
+    ``amplitude``), ``phase_coherence``.
+    """
+    window = int(window)
+    if window < 1:
+        raise InputError(f"window must be >= 1 frame; got {window}")
+    r = result.ridge(interpolate=interpolate)
+    nt = result.n_times
+    starts = np.arange(0, nt, window)
+    data = {}
+    mask = r.in_coi if exclude_coi else np.zeros_like(r.in_coi)
+    for key, arr in ((C.PERIOD, r.period), (C.POWER, r.power), (C.AMPLITUDE, r.amplitude)):
+        arr = np.where(mask, np.nan, arr)
+        pooled = np.stack([np.pad(arr[:, s:s + window].ravel(),
+                                  (0, window * arr.shape[0] - arr[:, s:s + window].size),
+                                  constant_values=np.nan) for s in starts])
+        data[f"{key}_median"] = _q(pooled, 0.5)
+        data[f"{key}_q1"] = _q(pooled, 0.25)
+        data[f"{key}_q3"] = _q(pooled, 0.75)
+    ph = np.where(mask, np.nan, r.phase)
+    coh, n = [], []
+    for s in starts:
+        v = ph[:, s:s + window].ravel()
+        v = v[np.isfinite(v)]
+        n.append(v.size)
+        coh.append(np.abs(np.exp(1j * v).mean()) if v.size else np.nan)
+    df = pd.DataFrame({C.FRAME: starts,
+                       C.TIME: (starts + (np.minimum(starts + window, nt) - starts - 1) / 2) * result.dt,
+                       "n": n, **data, "phase_coherence": coh})
+    return df
+
+
+def welch_ttest(a, b) -> tuple[float, float, float]:
+    """Welch's unequal-variance t-test: ``(t, dof, two-sided p)``; NaN with < 2 values."""
+    from scipy import stats
+
+    a = np.asarray(a, float)
+    b = np.asarray(b, float)
+    a = a[np.isfinite(a)]
+    b = b[np.isfinite(b)]
+    if a.size < 2 or b.size < 2:
+        return np.nan, np.nan, np.nan
+    va, vb = a.var(ddof=1) / a.size, b.var(ddof=1) / b.size
+    if va + vb == 0:
+        return np.nan, np.nan, np.nan
+    t = (a.mean() - b.mean()) / np.sqrt(va + vb)
+    dof = (va + vb) ** 2 / (va ** 2 / (a.size - 1) + vb ** 2 / (b.size - 1))
+    p = 2 * stats.t.sf(abs(t), dof)
+    return float(t), float(dof), float(p)
+
+
+def compare_classes(values, classes, order=None, pairs=None):
+    """Per-class summary of a per-signal value and pairwise Welch t-tests (seed's statistic).
+
+    Parameters
+    ----------
+    values : array_like (n,) or Series
+        E.g. ``dominant_period`` or ``mean_power`` per tile.
+    classes : array_like (n,) or Series
+        Class of each signal, e.g. the LISA cluster of each tile (``HH`` hotspot, ``LL``
+        coldspot, ``NS``); missing classes (None/NaN) are dropped, as are NaN values.
+    order : sequence, optional
+        Class order in the outputs (default: sorted).
+    pairs : sequence of (a, b), optional
+        Pairs to test (default: all pairs in ``order``).
+
+    Returns
+    -------
+    summary : DataFrame ``class, n, mean, std, median, q1, q3``
+    tests : DataFrame ``class_a, class_b, n_a, n_b, mean_diff, t, dof, p`` (Welch)
+    """
+    v = np.asarray(values, dtype=float).ravel()
+    cl = pd.Series(np.asarray(classes, dtype=object).ravel())
+    if v.size != cl.size:
+        raise InputError(f"values ({v.size}) and classes ({cl.size}) differ in length")
+    ok = np.isfinite(v) & cl.notna().to_numpy()
+    v, cl = v[ok], cl[ok].astype(str).to_numpy()
+    if order is None:
+        order = sorted(set(cl.tolist()))
+    rows = []
+    for k in order:
+        x = v[cl == k]
+        rows.append({"class": k, "n": x.size,
+                     "mean": x.mean() if x.size else np.nan,
+                     "std": x.std(ddof=1) if x.size > 1 else np.nan,
+                     "median": np.median(x) if x.size else np.nan,
+                     "q1": np.quantile(x, 0.25) if x.size else np.nan,
+                     "q3": np.quantile(x, 0.75) if x.size else np.nan})
+    if pairs is None:
+        pairs = list(combinations(order, 2))
+    tests = []
+    for a, b in pairs:
+        xa, xb = v[cl == a], v[cl == b]
+        t, dof, p = welch_ttest(xa, xb)
+        tests.append({"class_a": a, "class_b": b, "n_a": xa.size, "n_b": xb.size,
+                      "mean_diff": (xa.mean() - xb.mean()) if xa.size and xb.size else np.nan,
+                      "t": t, "dof": dof, "p": p})
+    return pd.DataFrame(rows), pd.DataFrame(tests, columns=["class_a", "class_b", "n_a", "n_b",
+                                                            "mean_diff", "t", "dof", "p"])
+
+
+# --------------------------------------------------------------------------- figures
+
+def plot_wavelet(result: WaveletResult, i: int, ax=None, interpolate: bool = False, title=None):
+    """Wavelet power heat map of signal ``i`` with its ridge and cone of influence."""
+    import matplotlib.pyplot as plt
+
+    if result.modulus is None:
+        raise InputError("plot_wavelet needs the modulus; use wavelet(..., keep_modulus=True)")
+    if ax is None:
+        _, ax = plt.subplots(figsize=(6, 3.2))
+    t = result.time
+    im = ax.pcolormesh(t, result.periods, result.modulus[i], shading="auto", cmap="viridis")
+    ax.figure.colorbar(im, ax=ax, label="power")
+    ax.fill_between(t, result.coi, result.periods[-1], color="white", alpha=0.35, lw=0)
+    r = result.ridge(interpolate=interpolate)
+    ax.plot(t, r.period[i], color="orangered", lw=1.2)
+    ax.set_ylim(result.periods[0], result.periods[-1])
+    ax.set_xlabel("time")
+    ax.set_ylabel("period")
+    if title:
+        ax.set_title(title)
+    return ax
+
+
+def plot_period_map(tiles: pd.DataFrame, grid_shape, column: str = C.DOMINANT_PERIOD, ax=None):
+    """Map of a per-tile column (e.g. dominant period) on the tile grid."""
+    import matplotlib.pyplot as plt
+
+    if ax is None:
+        _, ax = plt.subplots(figsize=(4.5, 4))
+    img = np.full(grid_shape, np.nan)
+    img[tiles[C.TILE_ROW].to_numpy(), tiles[C.TILE_COL].to_numpy()] = tiles[column].to_numpy()
+    im = ax.imshow(img, cmap="magma", origin="upper")
+    ax.figure.colorbar(im, ax=ax, label=column)
+    ax.set_xlabel("tile column")
+    ax.set_ylabel("tile row")
+    return ax
+
+
+def plot_dynamics(dynamics: pd.DataFrame, ax=None):
+    """Median and quartiles of ridge power and period over time (two stacked panels)."""
+    import matplotlib.pyplot as plt
+
+    if ax is None:
+        _, ax = plt.subplots(2, 1, figsize=(6, 4.5), sharex=True)
+    for a, key in zip(ax, (C.POWER, C.PERIOD)):
+        t = dynamics[C.TIME]
+        a.plot(t, dynamics[f"{key}_median"], color="k")
+        a.fill_between(t, dynamics[f"{key}_q1"], dynamics[f"{key}_q3"], color="0.7", alpha=0.6)
+        a.set_ylabel(key)
+    ax[-1].set_xlabel("time")
+    return ax
+
+
+def plot_class_violins(values, classes, order=None, ax=None, label: str = C.DOMINANT_PERIOD):
+    """Violin plot of a per-tile value by class with median and quartile lines."""
+    import matplotlib.pyplot as plt
+
+    summary, _ = compare_classes(values, classes, order=order)
+    v = np.asarray(values, float)
+    cl = np.asarray(classes, dtype=object)
+    data, names = [], []
+    for k in summary["class"]:
+        x = v[(cl.astype(str) == k) & np.isfinite(v)]
+        if x.size:
+            data.append(x)
+            names.append(k)
+    if ax is None:
+        _, ax = plt.subplots(figsize=(4, 3.2))
+    if data:
+        ax.violinplot(data, showextrema=False, quantiles=[[0.25, 0.5, 0.75]] * len(data))
+        ax.set_xticks(np.arange(1, len(data) + 1), names)
+    ax.set_ylabel(label)
+    return ax
