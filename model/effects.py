@@ -13,7 +13,8 @@ that tell the stepper generator (:mod:`epimodel.stepper`) how to call it:
     from the run's seeded Generator, so runs and resumed runs are bit-identical).
 ``force``
     name of a numba function in :attr:`module` with signature
-    ``force(F, pos, he_origin, he_cell, dvec, elen, area, perim, *fields, *params)`` that
+    ``force(F, pos, he_origin, he_next, he_cell, cell_he, dvec, elen, area, perim, *fields,
+    *params)`` that
     *adds* its vertex forces to ``F`` (V, 2); or ``None``.
 ``update``
     name of a numba function with signature
@@ -68,15 +69,23 @@ class Effect:
 # --- motility -------------------------------------------------------------------------
 
 @njit(cache=True)
-def _motility_force(F, pos, he_origin, he_cell, dvec, elen, area, perim, theta, v0, Dr):
-    # each vertex has exactly three outgoing half-edges, one per cell: the mean of v0 p
-    # over its three cells is the sum over its outgoing half-edges of v0 p_cell / 3
+def _motility_force(F, pos, he_origin, he_next, he_cell, cell_he, dvec, elen, area, perim,
+                    theta, v0, Dr):
+    # each vertex belongs to exactly three cells: the mean of v0 p over them is the sum of
+    # v0 p_c / 3 over the cells c it belongs to (one sincos per cell, then a walk)
     s = v0 / 3.0
-    for h in range(he_origin.shape[0]):
-        c = he_cell[h]
-        a = he_origin[h]
-        F[a, 0] += s * math.cos(theta[c])
-        F[a, 1] += s * math.sin(theta[c])
+    for c in range(cell_he.shape[0]):
+        fx = s * math.cos(theta[c])
+        fy = s * math.sin(theta[c])
+        h0 = cell_he[c]
+        h = h0
+        while True:
+            a = he_origin[h]
+            F[a, 0] += fx
+            F[a, 1] += fy
+            h = he_next[h]
+            if h == h0:
+                break
 
 
 @njit(cache=True)

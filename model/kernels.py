@@ -123,15 +123,49 @@ def _shift_vertex(v, sx, sy, pos, box, he_next, he_twin, he_off, vert_he):
 
 
 @njit(cache=True)
+def _cell_geometry(c, pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen):
+    """Geometry of one cell (its half-edges' vectors and lengths, area, perimeter, sides)."""
+    h0 = cell_he[c]
+    h = h0
+    px = 0.0
+    py = 0.0
+    A = 0.0
+    P = 0.0
+    n = 0
+    while True:
+        a = he_origin[h]
+        nh = he_next[h]
+        b = he_origin[nh]
+        dx = pos[b, 0] + he_off[h, 0] * box[0] - pos[a, 0]
+        dy = pos[b, 1] + he_off[h, 1] * box[1] - pos[a, 1]
+        A += px * dy - py * dx
+        px += dx
+        py += dy
+        ln = math.sqrt(dx * dx + dy * dy)
+        dvec[h, 0] = dx
+        dvec[h, 1] = dy
+        elen[h] = ln
+        P += ln
+        n += 1
+        h = nh
+        if h == h0:
+            break
+    area[c] = 0.5 * A
+    perim[c] = P
+    nsides[c] = n
+
+
+@njit(cache=True)
 def _t1(h, new_len, pos, box, he_origin, he_twin, he_next, he_cell, he_off, cell_he, vert_he,
-        nsides, dvec, elen):
+        area, perim, nsides, dvec, elen):
     """T1 on the edge of half-edge ``h``; returns False (and changes nothing) if it would
     leave a cell with fewer than three sides or the four cells are not distinct.
 
     Before: h = a->b in c1 (left), twin t = b->a in c2; a also touches c3, b touches c4.
     After: a touches c1, c3, c4; b touches c2, c3, c4; the new edge a-b separates c3
     from c4, is perpendicular to the old one, centred on its midpoint and ``new_len`` long;
-    a is placed on the c1 side.
+    a is placed on the c1 side. The geometry arrays of the four cells are updated (no other
+    cell changes), so no global geometry pass is needed after a T1.
     """
     t = he_twin[h]
     c1 = he_cell[h]
@@ -197,38 +231,107 @@ def _t1(h, new_len, pos, box, he_origin, he_twin, he_next, he_cell, he_off, cell
     cell_he[c2] = p2
     vert_he[a] = h
     vert_he[b] = t
-    nsides[c1] -= 1
-    nsides[c2] -= 1
-    nsides[c3] += 1
-    nsides[c4] += 1
     half = 0.5 * new_len
     pos[a, 0] = mx + half * nx
     pos[a, 1] = my + half * ny
     pos[b, 0] = mx - half * nx
     pos[b, 1] = my - half * ny
+    _cell_geometry(c1, pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen)
+    _cell_geometry(c2, pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen)
+    _cell_geometry(c3, pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen)
+    _cell_geometry(c4, pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen)
     return True
 
 
 @njit(cache=True)
+def _vertex_folded(h, he_next, he_twin, dvec):
+    """True when the vertex at the origin of ``h`` is folded (two of its cells overlap).
+
+    Around a properly embedded vertex the three outgoing edges are in counter-clockwise
+    order g -> twin[prev[g]] (the cell of g lies between them), so at most one of the three
+    gaps exceeds pi: at least two of the cross products cross(g_k, g_k+1) are positive.
+    When a vertex has crossed an edge of its neighbourhood the order is reversed and at
+    most one is positive. (Equivalent to the three cell angles summing to 4 pi instead of
+    2 pi; no trigonometry.)
+    """
+    pos_count = 0
+    g = h
+    for _ in range(3):
+        p = _prev(he_next, he_twin, g)
+        w = he_twin[p]
+        if dvec[g, 0] * dvec[w, 1] - dvec[g, 1] * dvec[w, 0] > 0.0:
+            pos_count += 1
+        g = w
+    return pos_count <= 1
+
+
+@njit(cache=True)
+def _log(events, nev, step, kind, cell_id, c1, c2, c3, c4):
+    k = nev[0]
+    if k < events.shape[0]:
+        events[k, 0] = step
+        events[k, 1] = kind
+        events[k, 2] = cell_id[c1]
+        events[k, 3] = cell_id[c2]
+        events[k, 4] = cell_id[c3]
+        events[k, 5] = cell_id[c4]
+        nev[0] = k + 1
+
+
+@njit(cache=True)
+def _switch_vertex(v, new_len, step, pos, box, he_origin, he_twin, he_next, he_cell, he_off,
+                   cell_he, vert_he, area, perim, nsides, dvec, elen, stamp, pass_id, cell_id,
+                   events, nev, use_stamp):
+    """Node switch at vertex ``v``: forced T1 on its shortest edge. Returns 1 if done."""
+    h0 = vert_he[v]
+    best = -1
+    bl = 1e300
+    g = h0
+    for _ in range(3):
+        if elen[g] < bl:
+            bl = elen[g]
+            best = g
+        g = he_next[he_twin[g]]
+    h = best
+    t = he_twin[h]
+    c1 = he_cell[h]
+    c2 = he_cell[t]
+    c3 = he_cell[he_twin[_prev(he_next, he_twin, h)]]
+    c4 = he_cell[he_twin[he_next[h]]]
+    if use_stamp and (stamp[c1] == pass_id or stamp[c2] == pass_id or stamp[c3] == pass_id
+                      or stamp[c4] == pass_id):
+        return 0
+    if _t1(h, new_len, pos, box, he_origin, he_twin, he_next, he_cell, he_off, cell_he,
+           vert_he, area, perim, nsides, dvec, elen):
+        stamp[c1] = pass_id
+        stamp[c2] = pass_id
+        stamp[c3] = pass_id
+        stamp[c4] = pass_id
+        _log(events, nev, step, NODE_SWITCH_EVENT, cell_id, c1, c2, c3, c4)
+        return 1
+    return 0
+
+
+@njit(cache=True)
 def _t1_pass(threshold, new_len, step, pos, box, he_origin, he_twin, he_next, he_cell, he_off,
-             cell_he, vert_he, nsides, dvec, elen, stamp, pass_id, cell_id, events, nev):
+             cell_he, vert_he, area, perim, nsides, dvec, elen, stamp, pass_id, cell_id, events,
+             nev, counts):
     """All T1s on edges shorter than ``threshold``, at most one per cell per pass.
 
     ``stamp`` (C,) int64 marks cells already involved in this pass (== pass_id).
     Events are appended to ``events`` (M, 6): step, kind, c1, c2, c3, c4 (cell ids);
-    ``nev[0]`` is the fill count. Returns the number of T1s done; stops early when the
-    event buffer is full.
+    ``nev[0]`` is the fill count (the caller keeps room for one pass). After each T1 the
+    two moved vertices and their four neighbours are checked for folding (a new edge longer
+    than a neighbouring edge can fold a vertex) and repaired by a node switch on the spot.
+    ``counts[0] += T1s``, ``counts[1] += node switches``; returns the number of T1s.
     """
     count = 0
-    cap = events.shape[0]
     for h in range(he_origin.shape[0]):
         if elen[h] >= threshold:
             continue
         t = he_twin[h]
         if t < h:
             continue
-        if nev[0] >= cap:
-            break
         c1 = he_cell[h]
         c2 = he_cell[t]
         c3 = he_cell[he_twin[_prev(he_next, he_twin, h)]]
@@ -236,95 +339,44 @@ def _t1_pass(threshold, new_len, step, pos, box, he_origin, he_twin, he_next, he
         if stamp[c1] == pass_id or stamp[c2] == pass_id or stamp[c3] == pass_id or stamp[c4] == pass_id:
             continue
         if _t1(h, new_len, pos, box, he_origin, he_twin, he_next, he_cell, he_off, cell_he,
-               vert_he, nsides, dvec, elen):
+               vert_he, area, perim, nsides, dvec, elen):
             stamp[c1] = pass_id
             stamp[c2] = pass_id
             stamp[c3] = pass_id
             stamp[c4] = pass_id
-            k = nev[0]
-            events[k, 0] = step
-            events[k, 1] = T1_EVENT
-            events[k, 2] = cell_id[c1]
-            events[k, 3] = cell_id[c2]
-            events[k, 4] = cell_id[c3]
-            events[k, 5] = cell_id[c4]
-            nev[0] = k + 1
+            _log(events, nev, step, T1_EVENT, cell_id, c1, c2, c3, c4)
             count += 1
+            # local fold check: a, b and their neighbours
+            a = he_origin[h]
+            b = he_origin[t]
+            for v0 in (a, b):
+                g = vert_he[v0]
+                for _ in range(3):
+                    for v in (v0, he_origin[he_twin[g]]):
+                        if _vertex_folded(vert_he[v], he_next, he_twin, dvec):
+                            counts[1] += _switch_vertex(v, new_len, step, pos, box, he_origin,
+                                                        he_twin, he_next, he_cell, he_off,
+                                                        cell_he, vert_he, area, perim, nsides,
+                                                        dvec, elen, stamp, pass_id, cell_id,
+                                                        events, nev, False)
+                    g = he_next[he_twin[g]]
+    counts[0] += count
     return count
 
 
 @njit(cache=True)
-def _vertex_folded(h, he_next, he_twin, dvec):
-    """True when the three cell angles at the origin of ``h`` do not add to 2 pi.
-
-    The angle of the cell of ``g`` at its origin is measured counter-clockwise from the
-    outgoing edge ``g`` to the reversed incoming edge ``prev(g)``.
-    """
-    s = 0.0
-    g = h
-    for _ in range(3):
-        ux = dvec[g, 0]
-        uy = dvec[g, 1]
-        p = _prev(he_next, he_twin, g)
-        wx = -dvec[p, 0]
-        wy = -dvec[p, 1]
-        ang = math.atan2(ux * wy - uy * wx, ux * wx + uy * wy)
-        if ang < 0.0:
-            ang += 2.0 * math.pi
-        s += ang
-        g = he_next[he_twin[g]]
-    return abs(s - 2.0 * math.pi) > 1e-6
-
-
-@njit(cache=True)
 def _node_switch_pass(new_len, step, pos, box, he_origin, he_twin, he_next, he_cell, he_off,
-                      cell_he, vert_he, nsides, dvec, elen, stamp, pass_id, cell_id, events, nev):
-    """Repair folded vertices (overlaps) by a forced T1 on their shortest edge.
-
-    A vertex is folded when its three cell angles do not sum to 2 pi -- a vertex has
-    crossed one of the edges of its neighbourhood, so two cells overlap. The repair is the
-    node switch: a T1 on the shortest edge at the vertex regardless of the threshold
-    (still never producing a two-sided cell). Returns the number of repairs.
-    """
+                      cell_he, vert_he, area, perim, nsides, dvec, elen, stamp, pass_id, cell_id,
+                      events, nev):
+    """Repair folded vertices (overlaps) by a node switch: a forced T1 on the shortest edge
+    at the vertex regardless of the threshold (still never producing a two-sided cell), at
+    most one per cell per pass. Returns the number of repairs."""
     count = 0
-    cap = events.shape[0]
     for v in range(pos.shape[0]):
-        h0 = vert_he[v]
-        if not _vertex_folded(h0, he_next, he_twin, dvec):
-            continue
-        if nev[0] >= cap:
-            break
-        best = -1
-        bl = 1e300
-        g = h0
-        for _ in range(3):
-            if elen[g] < bl:
-                bl = elen[g]
-                best = g
-            g = he_next[he_twin[g]]
-        h = best
-        t = he_twin[h]
-        c1 = he_cell[h]
-        c2 = he_cell[t]
-        c3 = he_cell[he_twin[_prev(he_next, he_twin, h)]]
-        c4 = he_cell[he_twin[he_next[h]]]
-        if stamp[c1] == pass_id or stamp[c2] == pass_id or stamp[c3] == pass_id or stamp[c4] == pass_id:
-            continue
-        if _t1(h, new_len, pos, box, he_origin, he_twin, he_next, he_cell, he_off, cell_he,
-               vert_he, nsides, dvec, elen):
-            stamp[c1] = pass_id
-            stamp[c2] = pass_id
-            stamp[c3] = pass_id
-            stamp[c4] = pass_id
-            k = nev[0]
-            events[k, 0] = step
-            events[k, 1] = NODE_SWITCH_EVENT
-            events[k, 2] = cell_id[c1]
-            events[k, 3] = cell_id[c2]
-            events[k, 4] = cell_id[c3]
-            events[k, 5] = cell_id[c4]
-            nev[0] = k + 1
-            count += 1
+        if _vertex_folded(vert_he[v], he_next, he_twin, dvec):
+            count += _switch_vertex(v, new_len, step, pos, box, he_origin, he_twin, he_next,
+                                    he_cell, he_off, cell_he, vert_he, area, perim, nsides,
+                                    dvec, elen, stamp, pass_id, cell_id, events, nev, True)
     return count
 
 
@@ -399,15 +451,14 @@ def _cheap_invariants(area, box, rtol):
 def _repair(new_len, step, pos, box, he_origin, he_twin, he_next, he_cell, he_off, cell_he,
             vert_he, area, perim, nsides, dvec, elen, stamp, pass_base, cell_id, events, nev,
             max_passes):
-    """Node-switch passes (geometry refreshed before each) until no vertex is folded or
-    ``max_passes`` passes were made; geometry is current on return. Returns the count."""
+    """Node-switch passes until no vertex is folded or ``max_passes`` passes were made
+    (geometry must be current; it stays current). Returns the number of repairs."""
     total = 0
     for k in range(max_passes):
         n = _node_switch_pass(new_len, step, pos, box, he_origin, he_twin, he_next, he_cell,
-                              he_off, cell_he, vert_he, nsides, dvec, elen, stamp,
+                              he_off, cell_he, vert_he, area, perim, nsides, dvec, elen, stamp,
                               pass_base - k, cell_id, events, nev)
         if n == 0:
             break
         total += n
-        _geometry(pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen)
     return total

@@ -28,7 +28,7 @@ class Workspace:
         self.F2 = np.zeros((V, 2))
         self.pos0 = np.zeros((V, 2))
         self.stamp = np.full(C, np.iinfo(np.int64).min, dtype=np.int64)
-        self.events = np.zeros((events or max(64, 4 * C), 6), dtype=np.int64)
+        self.events = np.zeros((events or 4 * C + 1024, 6), dtype=np.int64)
         self.nev = np.zeros(1, dtype=np.int64)
         self.cen = np.zeros((C, 2))
 
@@ -71,20 +71,21 @@ def t1_transitions(mesh: Mesh, threshold: float, new_length: float | None = None
     The new edge is perpendicular to the old one, centred on its midpoint, and
     ``new_length`` long (default ``1.5 * threshold``). Returns the events (n, 6) int64:
     step, kind (1 = T1), and the ids of the four cells (the two that lost the edge first).
-    With ``repair`` (as in runs), vertices folded by the new edges (possible when
-    neighbouring edges are shorter than the new one) are then repaired by node switches
-    (kind 2 events).
+    Vertices folded by a new edge (possible when a neighbouring edge is shorter than the new
+    one) are repaired on the spot by node switches (kind 2 events); with ``repair`` a full
+    node-switch pass follows (as at the periodic checks of a run).
     """
     if new_length is None:
         new_length = 1.5 * threshold
     ws = ws or Workspace(mesh)
     geometry(mesh, ws)
     ws.nev[0] = 0
+    counts = np.zeros(2, dtype=np.int64)
     _k._t1_pass(threshold, new_length, step, mesh.pos, mesh.box, mesh.he_origin, mesh.he_twin,
-                mesh.he_next, mesh.he_cell, mesh.he_off, mesh.cell_he, mesh.vert_he,
-                ws.nsides, ws.dvec, ws.elen, ws.stamp, step, mesh.cell_id, ws.events, ws.nev)
+                mesh.he_next, mesh.he_cell, mesh.he_off, mesh.cell_he, mesh.vert_he, ws.area,
+                ws.perim, ws.nsides, ws.dvec, ws.elen, ws.stamp, step, mesh.cell_id, ws.events,
+                ws.nev, counts)
     if repair and ws.nev[0]:
-        geometry(mesh, ws)
         _k._repair(new_length, step, mesh.pos, mesh.box, mesh.he_origin, mesh.he_twin,
                    mesh.he_next, mesh.he_cell, mesh.he_off, mesh.cell_he, mesh.vert_he, ws.area,
                    ws.perim, ws.nsides, ws.dvec, ws.elen, ws.stamp, -8 * step - 1,
@@ -98,7 +99,7 @@ def force_t1(mesh: Mesh, h: int, new_length: float) -> bool:
     geometry(mesh, ws)
     return bool(_k._t1(h, new_length, mesh.pos, mesh.box, mesh.he_origin, mesh.he_twin,
                        mesh.he_next, mesh.he_cell, mesh.he_off, mesh.cell_he, mesh.vert_he,
-                       ws.nsides, ws.dvec, ws.elen))
+                       ws.area, ws.perim, ws.nsides, ws.dvec, ws.elen))
 
 
 def folded_vertices(mesh: Mesh) -> np.ndarray:

@@ -75,7 +75,7 @@ class State:
                 self.fields[f"e{i}_{k}"] = np.ascontiguousarray(v, dtype=np.float64)
         self.step = 0
         self.frame = 0
-        self.ws = Workspace(self.mesh, events=max(1024, 4 * C))
+        self.ws = Workspace(self.mesh)
         self.counters = np.zeros(4, dtype=np.int64)
         self.last_counters = np.zeros(2, dtype=np.int64)
         from .mechanics import geometry

@@ -8,8 +8,9 @@ imported, so numba's ``cache=True`` keeps the compiled code between processes.
 One call ``run_block(...)`` advances up to ``nsteps`` steps. Per step, in order:
 
 1. geometry (areas, perimeters, edge vectors and lengths);
-2. every ``t1_every`` steps: a T1 pass (geometry recomputed if anything changed);
-3. every ``check_every`` steps: node-switch repair of folded vertices, the cheap invariants
+2. every ``t1_every`` steps: a T1 pass (geometry of the four cells of each T1 updated
+   locally; a vertex folded by a new edge is repaired at once by a node switch);
+3. every ``check_every`` steps: node-switch repair of all folded vertices, the cheap invariants
    (all areas > 0 and finite, sum of areas = box area to ``rtol``), re-wrapping of vertex
    positions into the box, and the centroid tracking of the unwrapped displacement;
 4. forces: vertex model plus each effect's force;
@@ -53,7 +54,7 @@ def stepper_source(method: str, effects) -> str:
         eargs.extend(names)
         if eff.force:
             imports.append(f"from {eff.module} import {eff.force} as _e{i}_force")
-            eforce.append(f"    _e{i}_force(F, pos, he_origin, he_cell, dvec, elen, area, perim, "
+            eforce.append(f"    _e{i}_force(F, pos, he_origin, he_next, he_cell, cell_he, dvec, elen, area, perim, "
                           f"{', '.join(names)})")
         if eff.update:
             imports.append(f"from {eff.module} import {eff.update} as _e{i}_update")
@@ -95,7 +96,7 @@ def stepper_source(method: str, effects) -> str:
             pos[v, 0] += c * F[v, 0]
             pos[v, 1] += c * F[v, 1]
         _geometry(pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen)
-        _forces(pos, he_origin, he_next, he_cell, dvec, elen, area, perim, K, A0, G, P0, ka, gp, F__EXTRA__)
+        _forces(pos, he_origin, he_next, he_cell, cell_he, dvec, elen, area, perim, K, A0, G, P0, ka, gp, F__EXTRA__)
         h = 0.5 * c
         for v in range(nv):
             pos[v, 0] = pos0[v, 0] + h * (F[v, 0] + F2[v, 0])
@@ -112,7 +113,7 @@ from epimodel.kernels import (_geometry, _vm_forces, _t1_pass, _node_switch_pass
 
 
 @njit(cache=True)
-def _forces(pos, he_origin, he_next, he_cell, dvec, elen, area, perim, K, A0, G, P0, ka, gp, F{extra}):
+def _forces(pos, he_origin, he_next, he_cell, cell_he, dvec, elen, area, perim, K, A0, G, P0, ka, gp, F{extra}):
     _vm_forces(he_origin, he_next, he_cell, dvec, elen, area, perim, K, A0, G, P0, ka, gp, F)
 {force_body}
 
@@ -124,19 +125,15 @@ def run_block({_FIXED}{extra}):
     ncell = area.shape[0]
     for s in range(nsteps):
         step = step0 + s
-        if nev[0] + ncell > cap:
+        if nev[0] + 2 * ncell + 16 > cap:
             return EVENTS_FULL, s
         _geometry(pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen)
         if t1_every > 0 and step % t1_every == 0:
-            n = _t1_pass(t1_threshold, t1_len, step, pos, box, he_origin, he_twin, he_next, he_cell,
-                         he_off, cell_he, vert_he, nsides, dvec, elen, stamp, step, cell_id, events, nev)
-            if n > 0:
-                counters[0] += n
-                _geometry(pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen)
-                # a new edge longer than a neighbouring edge can fold a vertex: repair now
-                counters[1] += _repair(t1_len, step, pos, box, he_origin, he_twin, he_next, he_cell,
-                                       he_off, cell_he, vert_he, area, perim, nsides, dvec, elen,
-                                       stamp, -8 * step - 1, cell_id, events, nev, 4)
+            # geometry of the touched cells is updated locally; folds made by a T1 are
+            # repaired at once (node switch), other folds at the periodic check
+            _t1_pass(t1_threshold, t1_len, step, pos, box, he_origin, he_twin, he_next, he_cell,
+                     he_off, cell_he, vert_he, area, perim, nsides, dvec, elen, stamp, step,
+                     cell_id, events, nev, counters)
         if check_every > 0 and step % check_every == 0:
             counters[1] += _repair(t1_len, step, pos, box, he_origin, he_twin, he_next, he_cell,
                                    he_off, cell_he, vert_he, area, perim, nsides, dvec, elen,
@@ -149,7 +146,7 @@ def run_block({_FIXED}{extra}):
             _rewrap(pos, box, he_next, he_twin, he_off, vert_he)
             _centroids(pos, he_origin, he_next, cell_he, dvec, area, box, cen)
             _track(cen, cen_prev, disp, box)
-        _forces(pos, he_origin, he_next, he_cell, dvec, elen, area, perim, K, A0, G, P0, ka, gp, F{extra})
+        _forces(pos, he_origin, he_next, he_cell, cell_he, dvec, elen, area, perim, K, A0, G, P0, ka, gp, F{extra})
 {move}
 {update_body}
     return OK, nsteps

@@ -94,8 +94,8 @@ def test_motility_force_matches_naive():
     ws = Workspace(m)
     em.geometry(m, ws)
     F = np.zeros((m.n_vertices, 2))
-    em.effects._motility_force(F, m.pos, m.he_origin, m.he_cell, ws.dvec, ws.elen, ws.area,
-                               ws.perim, theta, 0.7, 0.5)
+    em.effects._motility_force(F, m.pos, m.he_origin, m.he_next, m.he_cell, m.cell_he, ws.dvec,
+                               ws.elen, ws.area, ws.perim, theta, 0.7, 0.5)
     np.testing.assert_allclose(F, nm.motility_forces(m, theta, 0.7), atol=1e-14)
 
 
