@@ -235,3 +235,69 @@ def test_frames_without_cells_are_skipped_not_errors():
     ref = naive_msd_table(table(pos), list(r["lag"]))
     np.testing.assert_allclose(r["msd"], ref[:, 1], rtol=1e-12)
     assert r.loc[r.lag == 1, "n_origins"].item() == 11 - 3   # origins 3, 4, 5 have no pair
+
+
+# ----------------------------------------------------------------- CLI and LISA of speed
+def test_cli_dynamics_from_movie_and_from_tracks_table(tmp_path, capsys):
+    from epitool.cli import main
+    from epitool.io import write_tiff
+    from epitool.synthetic_motion import moving_tissue
+
+    mt = moving_tissue((128, 128), 30, 8, seed=2, noise=0.04)
+    src = write_tiff(tmp_path / "m.tif", mt.labels, pixel_size=0.5, frame_interval=2.0, kind="labels")
+    out = tmp_path / "dyn"
+    assert main(["dynamics", str(src), "--out", str(out), "--a", "1.0", "--ageing-windows", "2"]) == 0
+    for name in ("lag_statistics.parquet", "ageing.parquet", "velocities.parquet", "heterogeneity.parquet",
+                 "velocity_field.parquet", "structure_factor.parquet", "msd.png", "q.png", "run.json"):
+        assert (out / name).is_file(), name
+    stats = pd.read_parquet(out / "lag_statistics.parquet")
+    tracks = pd.read_parquet(out / "tracks.parquet")
+    tracks.attrs["frame_interval"] = 2.0
+    import json
+
+    k = json.loads((out / "run.json").read_text())["parameters"]["k"]
+    assert k == pytest.approx(D.structure_factor(tracks).attrs["k_peak"])
+    ref = D.lag_statistics(tracks, a=1.0, k=k)
+    np.testing.assert_allclose(stats["msd"], ref["msd"], rtol=1e-12)
+    np.testing.assert_allclose(stats["fs"], ref["fs"], rtol=1e-12)
+    np.testing.assert_allclose(stats["q"], ref["q"], rtol=1e-12)
+    assert np.allclose(stats["lag_time"], 2.0 * stats["lag"])
+    # the same from the written tracks table (CSV), calibrated on the command line
+    csv = tmp_path / "tracks.csv"
+    tracks.to_csv(csv, index=False)
+    out2 = tmp_path / "dyn2"
+    assert main(["dynamics", str(csv), "--out", str(out2), "--a", "1.0", "--frame-interval", "2.0",
+                 "--no-plots", "--ageing-windows", "0"]) == 0
+    np.testing.assert_allclose(pd.read_parquet(out2 / "lag_statistics.parquet")["msd"], stats["msd"], rtol=1e-9)
+    capsys.readouterr()
+
+
+def test_cli_dynamics_bad_inputs(tmp_path, capsys):
+    from epitool.cli import main
+    from epitool.io import write_tiff
+    from epitool.synthetic import voronoi_tissue
+
+    one = write_tiff(tmp_path / "one.tif", voronoi_tissue((64, 64), 10)[None], kind="labels")
+    assert main(["dynamics", str(one), "--out", str(tmp_path / "o1")]) == 2
+    assert "single frame" in capsys.readouterr().err
+    bad = tmp_path / "bad.csv"
+    pd.DataFrame({"frame": [0, 1], "y": [0.0, 1.0], "x": [0.0, 0.0]}).to_csv(bad, index=False)
+    assert main(["dynamics", str(bad), "--out", str(tmp_path / "o2")]) == 2
+    assert "no column for ['track_id']" in capsys.readouterr().err
+    assert not (tmp_path / "o1").exists() and not (tmp_path / "o2").exists()
+
+
+def test_speed_clusters_find_a_fast_patch():
+    from epitool.contacts import contacts
+    from epitool.synthetic import voronoi_labels, random_points
+
+    pts = random_points((160, 160), 64, seed=1)
+    lab = voronoi_labels((160, 160), pts)
+    con = contacts(lab[None])
+    fast = (pts[:, 0] < 60) & (pts[:, 1] < 60)
+    rng = np.random.default_rng(0)
+    speed = np.where(fast, 5.0, 1.0) + rng.normal(0, 0.1, len(pts))
+    vel = pd.DataFrame({"frame": 0, "label": np.arange(1, 65), "speed": speed})
+    res = D.speed_clusters(vel, con, permutations=199, seed=1)
+    hh = set(res.loc[res["cluster"] == "HH", "label"])
+    assert hh and hh <= set(np.flatnonzero(fast) + 1)

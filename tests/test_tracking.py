@@ -311,3 +311,36 @@ def test_laptrack_centroid_linking_on_truth_centroids():
     s = score_tracking(t, mt.truth, min_area=30)
     o = score_tracking(track(mt.labels, min_area=30), mt.truth, min_area=30)
     assert s["link_recall"] >= 0.97 and o["link_recall"] >= s["link_recall"] - 1e-12
+
+
+# ----------------------------------------------------------------- measure join and CLI
+def test_track_cells_centroids_match_truth_in_physical_units():
+    from epitool.tracking import track_cells
+
+    mt = moving_tissue((128, 128), 30, 4, seed=1, periodic=True)
+    t = track_cells(mt.to_movie(pixel_size=0.5, frame_interval=2.0))
+    m = t.merge(mt.truth, on=["frame", "label"], suffixes=("", "_true"))
+    assert len(m) == len(mt.truth)
+    d = np.abs(m["y"] / 0.5 - m["y_true"])
+    assert np.minimum(d, 128 - d).max() < 0.1          # circular centroids of wrapping cells
+    assert t.attrs["frame_interval"] == 2.0 and t.attrs["box_y"] == 64.0
+
+
+def test_cli_track_writes_tables_and_tracked_movie(tmp_path, capsys):
+    import tifffile
+
+    from epitool.cli import main
+    from epitool.io import write_tiff
+
+    mt = moving_tissue((128, 128), 30, 6, seed=3, division_rate=0.02)
+    src = write_tiff(tmp_path / "m.tif", mt.labels, pixel_size=0.5, frame_interval=2.0, kind="labels")
+    out = tmp_path / "out"
+    assert main(["track", str(src), "--out", str(out), "--min-area", "5"]) == 0
+    t = pd.read_parquet(out / "tracks.parquet")
+    np.testing.assert_array_equal(t[["frame", "label", "track_id"]],
+                                  track(mt.labels, min_area=20)[["frame", "label", "track_id"]])
+    lin = pd.read_parquet(out / "lineage.parquet")
+    assert set(lin["track_id"]) == set(t["track_id"])
+    np.testing.assert_array_equal(tifffile.imread(out / "tracked_labels.tif"), relabel(mt.labels, t))
+    assert "tracks" in capsys.readouterr().out
+    assert main(["track", str(src), "--out", str(out)]) == 2       # not empty, no --overwrite
