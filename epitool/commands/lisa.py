@@ -1,0 +1,146 @@
+"""``epitool lisa INPUT --value mean_actin --out DIR``: contact graph, Moran, LISA, correlogram.
+
+Writes ``cells``, ``contacts``, ``lisa``, ``moran`` and ``correlogram`` tables, a LISA cluster
+map per frame (``maps/cluster_map_tNNNN.png``), the class codes of every pixel
+(``cluster_codes.tif``, uint8 (T, Y, X), codes in ``run.json``) to overlay in Fiji/napari,
+a Moran scatter plot (``moran_scatter.png``) and ``run.json``.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+from ._common import add_input_arguments, add_output_arguments, read_movie_from_args, table_format
+
+NAME = "lisa"
+HELP = "contact graph, global/local Moran's I (LISA clusters and rims), correlogram, cluster maps"
+
+
+def add_arguments(p) -> None:
+    add_input_arguments(p)
+    add_output_arguments(p)
+    p.add_argument("--value", required=True, metavar="COLUMN",
+                   help="per-cell value: a cell-table column (e.g. mean_actin, area, "
+                        "shape_index), a channel name (actin -> mean_actin), or inv_area (1/area)")
+    p.add_argument("--permutations", type=int, default=999, metavar="N",
+                   help="conditional permutations per cell (default 999; 0 = normal approximation)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--alpha", type=float, default=0.05, help="significance level (default 0.05)")
+    p.add_argument("--rule", choices=("folded", "two-sided"), default="folded",
+                   help="permutation p rule: folded pseudo p as esda/spdep (flags ~2 alpha "
+                        "under the null) or two-sided (default folded)")
+    p.add_argument("--fdr", action="store_true", help="Benjamini-Hochberg correction per frame")
+    p.add_argument("--gap", type=int, default=2, metavar="PX",
+                   help="background gap (px) still counted as contact (default 2)")
+    p.add_argument("--min-area", type=float, default=None, metavar="AREA",
+                   help="drop cells smaller than AREA before the analysis")
+    p.add_argument("--max-order", type=int, default=6, metavar="K",
+                   help="largest neighbour order of the correlogram (default 6)")
+    p.add_argument("--correlogram-permutations", type=int, default=199, metavar="N",
+                   help="permutations per order of the correlogram (default 199)")
+    p.add_argument("--no-maps", action="store_true", help="skip the PNG cluster maps")
+
+
+def _value_series(cells, value: str):
+    from .. import columns as C
+    from ..errors import InputError
+
+    if value == "inv_area":
+        area = cells[C.AREA].to_numpy(dtype=float)
+        with __import__("numpy").errstate(divide="ignore"):
+            v = 1.0 / area
+        v[~(area > 0)] = float("nan")
+        series = cells.assign(inv_area=v).set_index([C.FRAME, C.LABEL])["inv_area"]
+        return series, "inv_area"
+    for name in (value, C.mean_column(value)):
+        if name in cells.columns:
+            if name in (C.FRAME, C.LABEL):
+                break
+            return cells.set_index([C.FRAME, C.LABEL])[name], name
+    numeric = [c for c in cells.columns if c not in (C.FRAME, C.LABEL)
+               and cells[c].dtype.kind in "fiub"]
+    raise InputError(f"--value {value!r}: no such column in the cell table; use inv_area or "
+                     f"one of {numeric}")
+
+
+def run(args) -> int:
+    import numpy as np
+
+    from .. import columns as C
+    from ..contacts import contacts
+    from ..errors import InputError
+    from ..measure import measure_cells
+    from ..output import RunRecord, check_output_dir, staged_output, write_table
+    from ..spatial import CLUSTER_CODES, correlogram, lisa, moran
+
+    check_output_dir(args.out, args.overwrite)
+    for name in ("permutations", "correlogram_permutations"):
+        if getattr(args, name) < 0:
+            raise InputError(f"--{name.replace('_', '-')} must be >= 0")
+    rec = RunRecord("lisa", {k: v for k, v in vars(args).items() if not k.startswith("_")},
+                    seed=args.seed)
+    with rec.stage("read"):
+        movie = read_movie_from_args(args)
+    rec.add_inputs([args.input, args.images])
+    fmt = table_format(args)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        with rec.stage("measure"):
+            cells = measure_cells(movie, min_area=args.min_area, gap=args.gap)
+        if len(cells) == 0:
+            raise InputError(f"{args.input}: no cells found in any frame")
+        values, column = _value_series(cells, args.value)
+        with rec.stage("contacts"):
+            con = contacts(movie, gap=args.gap)
+        rng = np.random.default_rng(args.seed)
+        with rec.stage("lisa"):
+            lt = lisa(values, con, permutations=args.permutations, seed=rng, alpha=args.alpha,
+                      rule=args.rule, fdr=args.fdr)
+        with rec.stage("moran"):
+            mt = moran(values, con, permutations=args.permutations, seed=rng, rule=args.rule)
+        with rec.stage("correlogram"):
+            ct = correlogram(values, con, max_order=args.max_order,
+                             permutations=args.correlogram_permutations, seed=rng, rule=args.rule)
+    for w in caught:
+        print(f"epitool lisa: warning: {w.message}")
+    rec.note("value", column)
+    rec.note("cluster_codes", CLUSTER_CODES)
+    rec.note("movie", {"shape": list(movie.shape), "pixel_size": movie.pixel_size,
+                       "space_unit": movie.length_unit, "source": dict(movie.source)})
+    rec.note("warnings", [str(w.message) for w in caught])
+    with staged_output(args.out, args.overwrite) as stage:
+        import tifffile
+
+        from ..plots_spatial import cluster_code_image, plot_cluster_map, plot_moran_scatter
+
+        write_table(cells, stage / "cells", fmt)
+        write_table(con, stage / "contacts", fmt)
+        write_table(lt, stage / "lisa", fmt)
+        write_table(mt, stage / "moran", fmt)
+        write_table(ct, stage / "correlogram", fmt)
+        with rec.stage("maps"):
+            frames = lt[C.FRAME].to_numpy()
+            codes = np.zeros(movie.shape, dtype=np.uint8)
+            if not args.no_maps:
+                (stage / "maps").mkdir()
+            for t in np.unique(frames):
+                part = lt[frames == t]
+                lab = movie.frame_labels(int(t))
+                codes[int(t)] = cluster_code_image(lab, part)
+                if not args.no_maps:
+                    row = mt[mt[C.FRAME] == t].iloc[0]
+                    plot_cluster_map(lab, part, stage / "maps" / f"cluster_map_t{int(t):04d}.png",
+                                     title=f"LISA {column}, frame {int(t)}: Moran's I = "
+                                           f"{row[C.MORAN_I]:.3f} (p_sim = {row[C.P_SIM]:.3g})",
+                                     scale=movie.scale, unit=movie.length_unit)
+            tifffile.imwrite(stage / "cluster_codes.tif", codes, imagej=True,
+                             metadata={"axes": "TYX"})
+            plot_moran_scatter(lt, stage / "moran_scatter.png",
+                               title=f"Moran scatter of {column}"
+                                     + (f" ({movie.n_frames} frames pooled)" if movie.n_frames > 1 else ""))
+        rec.write(stage)
+    counts = lt[C.CLUSTER].value_counts().to_dict()
+    print(f"epitool lisa: {len(lt)} cells in {movie.n_frames} frame(s), value {column}: "
+          + ", ".join(f"{k} {counts.get(k, 0)}" for k in ("HH", "LL", "HL", "LH", "NS"))
+          + f"; mean Moran's I {mt[C.MORAN_I].mean():.3f} -> {args.out}")
+    return 0
