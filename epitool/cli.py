@@ -17,6 +17,7 @@ from .errors import InputError
 #: subcommand modules, in the order ``epitool --help`` lists them
 COMMANDS = (
     "measure",
+    "segment",
     "lisa",
     "simulate",
     "track",

@@ -129,3 +129,36 @@ def ellipse_mask(a: float, b: float, shape=None, center=None, angle: float = 0.0
     u = x * np.cos(angle) + y * np.sin(angle)
     v = -x * np.sin(angle) + y * np.cos(angle)
     return (u / a) ** 2 + (v / b) ** 2 <= 1.0
+
+
+def membrane_image(labels: np.ndarray, width: float = 1.0, blur: float = 1.0, noise: float = 0.0,
+                   background: float = 0.1, seed=0, periodic: bool = False) -> np.ndarray:
+    """A membrane-stain-like image of a label frame: bright outlines, dark interiors.
+
+    Pixels on a cell boundary (a pixel whose 4-neighbour has another label) get intensity 1,
+    interiors ``background``; the outline is thickened to ``width`` px, blurred with a
+    Gaussian PSF of sigma ``blur`` px and Gaussian noise of sd ``noise`` is added. Returns
+    float64 (Y, X).
+    """
+    from scipy import ndimage
+
+    lab = np.asarray(labels)
+    mode = "wrap" if periodic else "nearest"
+    edge = np.zeros(lab.shape, bool)
+    for axis in (0, 1):
+        sh = np.roll(lab, -1, axis=axis)
+        d = sh != lab
+        if not periodic:
+            if axis == 0:
+                d[-1, :] = False
+            else:
+                d[:, -1] = False
+        edge |= d
+    if width > 1:
+        edge = ndimage.distance_transform_edt(~edge) <= (width - 1) / 2.0
+    img = np.where(edge, 1.0, background)
+    if blur > 0:
+        img = ndimage.gaussian_filter(img, blur, mode=mode)
+    if noise > 0:
+        img = img + _rng(seed).normal(0.0, noise, img.shape)
+    return img
