@@ -395,3 +395,40 @@ def test_bad_inputs():
         lisa(vals, two)
     with pytest.raises(InputError, match="max_order"):
         correlogram(vals, ct, max_order=0)
+
+
+# ------------------------------------------------------------------------------- CLI
+def test_cli_lisa_end_to_end(tmp_path, capsys):
+    import tifffile
+
+    from epitool.cli import main
+    from epitool.measure import measure_cells
+    from epitool.plots_spatial import cluster_code_image
+
+    labs = np.stack([voronoi_tissue((160, 160), 60, seed=s) for s in range(2)]).astype(np.uint16)
+    rng = np.random.default_rng(0)
+    img = ndimage.gaussian_filter(rng.normal(size=(2, 160, 160)), (0, 15, 15)) * 1e4 + 500
+    tifffile.imwrite(tmp_path / "masks.tif", labs, imagej=True, metadata={"axes": "TYX"})
+    tifffile.imwrite(tmp_path / "actin.tif", img.astype(np.float32), imagej=True,
+                     metadata={"axes": "TYX"})
+    out = tmp_path / "out"
+    rc = main(["lisa", str(tmp_path / "masks.tif"), "--images", str(tmp_path / "actin.tif"),
+               "--channel-names", "actin", "--value", "inv_area", "--out", str(out),
+               "--permutations", "99", "--max-order", "3", "--correlogram-permutations", "9"])
+    assert rc == 0
+    for name in ("cells", "contacts", "lisa", "moran", "correlogram"):
+        assert (out / f"{name}.parquet").is_file()
+    assert (out / "maps" / "cluster_map_t0001.png").is_file() and (out / "moran_scatter.png").is_file()
+    lt = pd.read_parquet(out / "lisa.parquet")
+    cells = measure_cells(labs)
+    vals = pd.Series(1.0 / cells.area.to_numpy(),
+                     index=pd.MultiIndex.from_frame(cells[["frame", "label"]]))
+    ref = lisa(vals, contacts(labs), permutations=0)
+    np.testing.assert_allclose(lt.Ii, ref.Ii, rtol=1e-12)
+    codes = tifffile.imread(out / "cluster_codes.tif")
+    assert codes.shape == labs.shape and codes.dtype == np.uint8
+    np.testing.assert_array_equal(codes[1], cluster_code_image(labs[1], lt[lt.frame == 1]))
+    assert len(pd.read_parquet(out / "correlogram.parquet")) == 6
+    rc = main(["lisa", str(tmp_path / "masks.tif"), "--value", "nope", "--out", str(tmp_path / "o2")])
+    assert rc == 2 and "inv_area" in capsys.readouterr().err
+    assert not (tmp_path / "o2").exists()
