@@ -1,0 +1,170 @@
+"""Benchmark: overlap tracking speed vs laptrack's OverLapTrack, and accuracy vs time.
+
+    python benchmarks/bench_tracking.py [--quick] [--out DIR]
+
+Tables (Markdown, printed and written to ``DIR/bench_tracking.md``):
+
+1. Speed on a synthetic tissue movie of ~1,500 cells per frame (quick: ~400): epitool's
+   ``track`` (greedy and global) against laptrack's ``OverLapTrack`` configured to the same
+   rule (cost 1 - IoU, cutoff 1 - min_iou, splitting allowed), on the same frames, in the
+   same run; ratio and absolute ms per frame pair. laptrack is measured on fewer frames
+   because it takes seconds per pair.
+2. Accuracy vs time: link recall/precision and division recall against the synthetic truth
+   for greedy vs global and ``min_iou`` in 0.1..0.5, at two motion levels.
+3. laptrack's accuracy on the same small movie, for reference.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from epitool.synthetic_motion import moving_tissue, score_tracking
+from epitool.tracking import track
+
+MOTION = {"moderate": dict(noise=0.03, flow=0.03, drift=(0.01, 0.02), division_rate=0.01),
+          "fast": dict(noise=0.06, flow=0.06, drift=(0.02, 0.04), division_rate=0.01),
+          "very fast": dict(noise=0.10, flow=0.10, drift=(0.03, 0.06), division_rate=0.01)}
+
+
+def _laptrack(labels, min_iou=0.3):
+    """laptrack's overlap tracker set to TrackMate-like IoU linking; our table format."""
+    from laptrack import OverLapTrack
+
+    coefs = (1.0, 0.0, -1.0, 0.0, 0.0)            # distance = 1 - IoU
+    lt = OverLapTrack(metric_coefs=coefs, cutoff=1 - min_iou, splitting_metric_coefs=coefs,
+                      splitting_cutoff=1 - min_iou, gap_closing_cutoff=False, merging_cutoff=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        tdf, sdf, _ = lt.predict_overlap_dataframe(np.asarray(labels))
+    tdf = tdf.reset_index()
+    par = dict(zip(sdf["child_track_id"], sdf["parent_track_id"])) if len(sdf) else {}
+    tdf["parent_track_id"] = tdf["track_id"].map(lambda t: par.get(t, -1))
+    return tdf[tdf["label"] > 0][["frame", "label", "track_id", "parent_track_id"]]
+
+
+def _time(fn, repeat=1):
+    best = np.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        res = fn()
+        best = min(best, time.perf_counter() - t0)
+    return best, res
+
+
+def speed_table(quick: bool):
+    n_cells, shape = (400, (512, 512)) if quick else (1500, (992, 992))
+    n_frames, n_lt = (4, 2) if quick else (8, 3)
+    t0 = time.perf_counter()
+    mt = moving_tissue(shape, n_cells, n_frames, seed=1, **MOTION["moderate"])
+    gen = time.perf_counter() - t0
+    cells = mt.truth.groupby("frame").size().mean()
+    rows = []
+    res = {}
+    for mode in ("greedy", "global"):
+        dt, tr = _time(lambda: track(mt.labels, mode=mode), repeat=2 if quick else 3)
+        per = dt / (n_frames - 1)
+        res[mode] = per
+        rows.append((f"epitool track ({mode})", n_frames - 1, per * 1e3))
+    try:
+        dt_lt, _ = _time(lambda: _laptrack(mt.labels[:n_lt]))
+        per_lt = dt_lt / (n_lt - 1)
+        # our time on exactly the laptrack frames, for a same-frames ratio
+        dt_same, _ = _time(lambda: track(mt.labels[:n_lt]), repeat=3)
+        rows.append(("laptrack OverLapTrack", n_lt - 1, per_lt * 1e3))
+        res["laptrack"] = per_lt
+        res["ratio_same_frames"] = per_lt / (dt_same / (n_lt - 1))
+    except ImportError:
+        per_lt = None
+    lines = [f"### Tracking speed: {cells:.0f} cells/frame, {shape[0]}x{shape[1]} px "
+             f"(movie generated in {gen:.1f} s)", "",
+             "| tracker | frame pairs | ms per pair | laptrack / this |", "|---|---:|---:|---:|"]
+    for name, npairs, ms in rows:
+        ratio = "" if per_lt is None else f"{per_lt * 1e3 / ms:.0f}x"
+        lines.append(f"| {name} | {npairs} | {ms:.1f} | {ratio} |")
+    if "ratio_same_frames" in res:
+        lines.append("")
+        lines.append(f"Same-frames ratio (laptrack / epitool greedy on the laptrack frames): "
+                     f"{res['ratio_same_frames']:.0f}x. Bar: <= 50 ms per pair at ~1,500 cells.")
+    res["cells_per_frame"] = float(cells)
+    return "\n".join(lines), res
+
+
+def accuracy_table(quick: bool):
+    seeds = (1,) if quick else (1, 2, 3)
+    shape, n, T = ((256, 256), 100, 15) if quick else ((320, 320), 160, 30)
+    movies = {lvl: [moving_tissue(shape, n, T, seed=s, **kw) for s in seeds] for lvl, kw in MOTION.items()}
+    lines = [f"### Accuracy vs time ({len(seeds)} movie(s) x {T} frames, ~{n} cells, windowed, "
+             f"min_area 30 px; pooled)", "",
+             "| motion | mode | min_iou | link recall | link precision | division recall | "
+             "division precision | ms per pair |", "|---|---|---:|---:|---:|---:|---:|---:|"]
+    out = []
+    for lvl, mts in movies.items():
+        for mode in ("greedy", "global"):
+            for mi in (0.1, 0.2, 0.3, 0.4, 0.5):
+                tot = np.zeros(6)
+                el = 0.0
+                for mt in mts:
+                    dt, tr = _time(lambda: track(mt.labels, min_iou=mi, mode=mode, min_area=30))
+                    el += dt / (T - 1)
+                    s = score_tracking(tr, mt.truth, min_area=30)
+                    tot += [s["links_found"], s["links_true"], s["links_predicted"],
+                            s["divisions_right"], s["divisions_true"], s["divisions_predicted"]]
+                r = dict(motion=lvl, mode=mode, min_iou=mi, link_recall=tot[0] / tot[1],
+                         link_precision=tot[0] / max(tot[2], 1), division_recall=tot[3] / max(tot[4], 1),
+                         division_precision=tot[3] / max(tot[5], 1), ms_per_pair=1e3 * el / len(mts))
+                out.append(r)
+                lines.append(f"| {lvl} | {mode} | {mi:.1f} | {r['link_recall']:.4f} | "
+                             f"{r['link_precision']:.4f} | {r['division_recall']:.3f} | "
+                             f"{r['division_precision']:.3f} | {r['ms_per_pair']:.1f} |")
+    # laptrack accuracy on the first moderate movie, same rule at min_iou 0.3
+    try:
+        mt = movies["moderate"][0]
+        keep = mt.truth["area"] >= 30
+        lab = mt.labels.copy()
+        small = mt.truth[~keep]
+        for f, g in small.groupby("frame"):
+            lab[f][np.isin(lab[f], g["label"].to_numpy())] = 0
+        dt, lt = _time(lambda: _laptrack(lab))
+        s = score_tracking(lt, mt.truth, min_area=30)
+        lines += ["", f"laptrack OverLapTrack (1 - IoU <= 0.7, splitting on) on moderate movie 1: "
+                      f"link recall {s['link_recall']:.4f}, precision {s['link_precision']:.4f}, "
+                      f"division recall {s['division_recall']:.3f}, {1e3 * dt / (T - 1):.0f} ms per pair."]
+        out.append(dict(motion="moderate", mode="laptrack", min_iou=0.3, link_recall=s["link_recall"],
+                        link_precision=s["link_precision"], division_recall=s["division_recall"],
+                        division_precision=s["division_precision"], ms_per_pair=1e3 * dt / (T - 1)))
+    except ImportError:
+        pass
+    return "\n".join(lines), out
+
+
+def run(quick: bool = False, out: Path | None = None) -> dict:
+    t_speed, speed = speed_table(quick)
+    print(t_speed, "\n", flush=True)
+    t_acc, acc = accuracy_table(quick)
+    print(t_acc, flush=True)
+    if out is not None:
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "bench_tracking.md").write_text(t_speed + "\n\n" + t_acc + "\n")
+        pd.DataFrame(acc).to_csv(out / "bench_tracking_accuracy.csv", index=False)
+    return {"speed": speed, "accuracy": acc}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="small sizes, < 30 s")
+    ap.add_argument("--out", type=Path, default=None, help="folder for the Markdown/CSV tables")
+    a = ap.parse_args(argv)
+    run(a.quick, a.out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
