@@ -5,7 +5,7 @@
 Synthetic membrane images (epitool.synthetic.membrane_image: 2-px outlines of a Voronoi
 tissue, Gaussian PSF sigma 1.5 px, Gaussian noise of sd ``noise`` relative to the outline
 brightness 1) are segmented by the built-in watershed; F1 against the true labels at
-IoU 0.5 (epitool.segment.match_scores).
+IoU 0.5 (epitool.match_scores).
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ def _case(seed, size, n):
 
 
 def run(quick: bool = False, out: Path | None = None) -> dict:
-    import epitool.segment as sg
+    import epitool.segmentation as sg
     from epitool.synthetic import membrane_image
 
     size, n = (256, 100) if quick else (768, 900)

@@ -10,7 +10,7 @@ from .errors import EpitoolWarning, InputError  # noqa: E402
 from .movie import FrameStack, Movie  # noqa: E402
 from .io import read_movie, write_tiff  # noqa: E402
 from .measure import measure_cells  # noqa: E402
-from .segment import match_scores, segment  # noqa: E402
+from .segmentation import match_scores, segment  # noqa: E402
 from .contacts import contacts, to_weights  # noqa: E402
 from .spatial import correlogram, lisa, moran  # noqa: E402
 from .tracking import lineage, relabel, track, write_tracked_labels  # noqa: E402

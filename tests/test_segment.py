@@ -4,7 +4,7 @@ import pytest
 from epitool import InputError, Movie
 from epitool.cli import main
 from epitool.io import read_movie, write_tiff
-from epitool.segment import match_scores, segment, watershed_frame
+from epitool.segmentation import match_scores, segment, watershed_frame
 from epitool.synthetic import membrane_image, voronoi_tissue
 
 

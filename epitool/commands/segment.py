@@ -27,7 +27,7 @@ def add_arguments(p) -> None:
 def run(args) -> int:
     from ..io import write_tiff
     from ..output import RunRecord, check_output_dir, staged_output
-    from ..segment import segment
+    from ..segmentation import segment
 
     check_output_dir(args.out, args.overwrite)
     rec = RunRecord("segment", {k: v for k, v in vars(args).items() if not k.startswith("_")})
