@@ -295,31 +295,34 @@ class _KernelGroup:
 def _morlet_kernels(periods: np.ndarray, dt: float, n: int) -> list[_KernelGroup]:
     """Sampled, clipped Morlet wavelets on pyBOAT's grid, FFT'd in groups of equal size."""
     scales = scales_from_periods(periods, dt)
-    rows = []
-    for s in scales:
+    lengths = np.empty(scales.size, dtype=np.int64)
+    for k, s in enumerate(scales):
         # same floating-point operations as pyBOAT so the clipping length is identical
         y0 = 1 / np.sqrt(s) * np.pi ** (-0.25) * np.exp(-0.5 * (0 / s) ** 2)
         a = np.pi ** (-0.25) * 1 / np.sqrt(s)
         x_max = int(s * np.sqrt(-2 * np.log((y0 / _PEAK_FRACTION) / a)))
-        vec = np.arange(-n / 2, n / 2) if 2 * x_max > n else np.arange(-x_max, x_max)
-        w = 1 / np.sqrt(s) * (np.pi ** (-0.25) * np.exp(OMEGA0 * 1j * vec / s)
-                              * np.exp(-0.5 * (vec / s) ** 2))
-        L = w.size
-        off = (L - 1) // 2                    # numpy 'same' mode keeps full[off:off + n]
-        nfft = sfft.next_fast_len(n + L - 1 - off)
-        rows.append((w, off, nfft))
+        lengths[k] = n if 2 * x_max > n else 2 * x_max
+    offs = (lengths - 1) // 2                 # numpy 'same' mode keeps full[off:off + n]
+    nffts = np.array([sfft.next_fast_len(int(v)) for v in n + lengths - 1 - offs])
     groups = []
     i = 0
-    while i < len(rows):
+    while i < scales.size:
         j = i
-        nfft = rows[i][2]
         # periods sharing an FFT size form one batch (sizes grow with the period)
-        while j + 1 < len(rows) and rows[j + 1][2] == nfft:
+        while j + 1 < scales.size and nffts[j + 1] == nffts[i]:
             j += 1
+        nfft = int(nffts[i])
         spectra = np.zeros((j - i + 1, nfft), dtype=complex)
-        for r, (w, off, _) in enumerate(rows[i:j + 1]):
-            pos = (np.arange(w.size) - off) % nfft
-            spectra[r, pos] = w
+        for L in np.unique(lengths[i:j + 1]):
+            rr = np.flatnonzero(lengths[i:j + 1] == L)
+            s = scales[i + rr][:, None]
+            # pyBOAT: full support arange(-n/2, n/2) (half-integers for odd n), else
+            # arange(-x_max, x_max); both coincide when 2 * x_max == n
+            vec = (np.arange(-n / 2, n / 2) if L == n else np.arange(-(L // 2), L // 2))[None, :]
+            w = 1 / np.sqrt(s) * (np.pi ** (-0.25) * np.exp(OMEGA0 * 1j * vec / s)
+                                  * np.exp(-0.5 * (vec / s) ** 2))
+            pos = (np.arange(L) - (L - 1) // 2) % nfft
+            spectra[rr[:, None], pos[None, :]] = w
         groups.append(_KernelGroup(np.arange(i, j + 1), nfft, sfft.fft(spectra, axis=1)))
         i = j + 1
     return groups
@@ -349,42 +352,63 @@ def _ridge_kernel(y, n, inv_var, p0, masked, t_lo, t_hi, keep, mod,
     With ``keep`` the power is also stored in ``mod[:, p0 + j]`` (NaN where masked).
     """
     c, g, _ = y.shape
+    pw = np.empty(n)
     for s in range(c):
         iv = inv_var[s]
+        any_mask = False
+        for t in range(n):
+            if masked[s, t]:
+                any_mask = True
         for j in range(g):
             p = p0 + j
-            acc = 0.0
-            cnt = 0
-            acc_o = 0.0
-            cnt_o = 0
+            for t in range(n):
+                w = y[s, j, t]
+                pw[t] = (w.real * w.real + w.imag * w.imag) * iv
+            if any_mask:
+                for t in range(n):
+                    if masked[s, t]:
+                        pw[t] = np.nan
+            if keep:
+                for t in range(n):
+                    mod[s, p, t] = pw[t]
             lo = t_lo[p]
             hi = t_hi[p]
+            if any_mask:
+                acc = 0.0
+                cnt = 0
+                acc_o = 0.0
+                cnt_o = 0
+                for t in range(n):
+                    v = pw[t]
+                    if v == v:
+                        acc += v
+                        cnt += 1
+                        if t >= lo and t < hi:
+                            acc_o += v
+                            cnt_o += 1
+            else:
+                acc = 0.0
+                for t in range(n):
+                    acc += pw[t]
+                acc_o = 0.0
+                for t in range(lo, hi):
+                    acc_o += pw[t]
+                cnt = n
+                cnt_o = hi - lo
+            spec[s, p] = acc / cnt if cnt > 0 else np.nan
+            spec_out[s, p] = acc_o / cnt_o if cnt_o > 0 else np.nan
             for t in range(n):
-                if masked[s, t]:
-                    if keep:
-                        mod[s, p, t] = np.nan
-                    continue
-                w = y[s, j, t]
-                v = (w.real * w.real + w.imag * w.imag) * iv
-                if keep:
-                    mod[s, p, t] = v
-                acc += v
-                cnt += 1
-                if t >= lo and t < hi:
-                    acc_o += v
-                    cnt_o += 1
+                v = pw[t]
                 if idx[s, t] == p - 1:
                     nb[s, 2, t] = v
                 if v > best[s, t]:
                     best[s, t] = v
                     idx[s, t] = p
-                    z[s, t] = w
+                    z[s, t] = y[s, j, t]
                     nb[s, 0, t] = prev[s, t] if p > 0 else v
                     nb[s, 1, t] = v
                     nb[s, 2, t] = v
                 prev[s, t] = v
-            spec[s, p] = acc / cnt if cnt > 0 else np.nan
-            spec_out[s, p] = acc_o / cnt_o if cnt_o > 0 else np.nan
 
 
 def _coi_intervals(periods: np.ndarray, n: int, dt: float):

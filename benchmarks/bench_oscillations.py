@@ -1,0 +1,195 @@
+"""Benchmark: epitool.wavelet against pyBOAT's per-signal loop, and accuracy versus time.
+
+Run ``python benchmarks/bench_oscillations.py [--quick] [--out DIR]``.
+
+Speed: the same analysis both ways in the same run -- sinc detrending (cut-off = the
+duration), Morlet spectrum, maximum ridge readout (period, power, amplitude, phase) and
+the time-averaged spectrum -- for 400 signals x 60 points x 200 periods and 1000 x 600 x 200.
+pyBOAT runs its documented per-signal loop (``WAnalyzer.compute_spectrum`` +
+``get_maxRidge`` + ``get_averaged_spectrum``); epitool runs ``wavelet(...)`` once over the
+batch and builds the ridge table. Both are single threaded. Timings are the best of
+repeated runs after a warm-up (numba compilation and first-touch of memory excluded);
+``--quick`` times pyBOAT on a subset and scales per signal (its loop is linear).
+
+Accuracy: sines of random period (and noisy sines with a linear trend, sigma = 0.5 of the
+amplitude) at N = 60 and 600 samples; period grids of 25 / 50 / 200 / 1000 periods;
+argmax versus parabolic sub-grid interpolation; error of the dominant period (time-averaged
+spectrum outside the cone of influence) and of the ridge in the central half of the signal.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+
+def _best(f, repeat):
+    best = np.inf
+    out = None
+    for _ in range(repeat):
+        t = time.perf_counter()
+        out = f()
+        best = min(best, time.perf_counter() - t)
+    return best, out
+
+
+def _pyboat_loop(X, dt, periods, T_c):
+    import pyboat
+
+    out = []
+    for x in X:
+        wa = pyboat.WAnalyzer(periods.copy(), dt)
+        mod, _ = wa.compute_spectrum(x, T_c=T_c, do_plot=False)
+        rd = wa.get_maxRidge()
+        out.append((mod, rd, wa.get_averaged_spectrum(), wa.ana_signal))
+    return out
+
+
+def _ours(X, dt, periods, T_c, keep_modulus):
+    from epitool.wavelets import wavelet
+
+    r = wavelet(X, dt, periods, T_c=T_c, keep_modulus=keep_modulus)
+    table = r.to_frame()
+    return r, table
+
+
+def speed(quick: bool) -> list[dict]:
+    logging.getLogger("pyboat").setLevel(logging.ERROR)
+    logging.disable(logging.WARNING)
+    rng = np.random.default_rng(0)
+    rows = []
+    for n, N in ((400, 60), (1000, 600)):
+        periods = np.linspace(2, 30, 200)
+        t = np.arange(N)
+        X = (rng.standard_normal((n, N)) + np.sin(2 * np.pi * t / rng.uniform(4, 25, (n, 1)))
+             + 0.01 * t)
+        n_pb = n if not quick else min(n, 100 if N == 60 else 40)
+        rep_pb = 1 if (N == 600 and not quick) else 3
+        _ours(X[:8], 1.0, periods, N, False)                      # compile + warm up
+        _ours(X, 1.0, periods, N, True)                           # touch the big arrays once
+        # interleave the two so that load spikes of the shared machine hit both alike;
+        # keep the best of each (the least disturbed run)
+        t_pb, t_lean, t_mod = np.inf, np.inf, np.inf
+        for _ in range(rep_pb):
+            tp, pb = _best(lambda: _pyboat_loop(X[:n_pb], 1.0, periods, N), 1)
+            tl, _ = _best(lambda: _ours(X, 1.0, periods, N, False), 3)
+            tm, (r, _) = _best(lambda: _ours(X, 1.0, periods, N, True), 1)
+            t_pb, t_lean, t_mod = min(t_pb, tp), min(t_lean, tl), min(t_mod, tm)
+        t_pb_full = t_pb * n / n_pb
+        # agreement on the signals pyBOAT analysed
+        e_mod = max(np.abs(r.modulus[i] - pb[i][0]).max() / pb[i][0].max() for i in range(n_pb))
+        rid = r.ridge()
+        e_per = max(np.abs(rid.period[i] - pb[i][1]["periods"].to_numpy()).max() for i in range(n_pb))
+        e_pow = max((np.abs(rid.power[i] - pb[i][1]["power"].to_numpy())
+                     / pb[i][1]["power"].to_numpy()).max() for i in range(n_pb))
+        e_det = max(np.abs(r.signal[i] - pb[i][3]).max() / np.abs(pb[i][3]).max() for i in range(n_pb))
+        rows.append(dict(case=f"{n} x {N} x {periods.size}", pyboat_s=t_pb_full,
+                         pyboat_signals_timed=n_pb, epitool_s=t_lean, epitool_modulus_s=t_mod,
+                         speedup=t_pb_full / t_lean, speedup_modulus=t_pb_full / t_mod,
+                         max_rel_modulus=e_mod, max_abs_ridge_period=e_per,
+                         max_rel_ridge_power=e_pow, max_rel_detrended=e_det))
+    return rows
+
+
+def _sines(rng, n, N, noisy):
+    t = np.arange(N, dtype=float)
+    T = rng.uniform(4, 15, n) if N == 60 else rng.uniform(4, 25, n)
+    x = np.sin(2 * np.pi * t[None] / T[:, None] + rng.uniform(0, 2 * np.pi, (n, 1)))
+    if noisy:
+        x = x + 0.5 * rng.standard_normal(x.shape) + rng.uniform(0.5, 2, (n, 1)) * t[None] / N
+    return T, x
+
+
+def accuracy(quick: bool) -> list[dict]:
+    from epitool.wavelets import wavelet
+
+    rng = np.random.default_rng(1)
+    n = 100 if quick else 300
+    rows = []
+    for N in (60, 600):
+        for noisy in (False, True):
+            T, X = _sines(rng, n, N, noisy)
+            for n_p in (25, 50, 200, 1000):
+                if quick and n_p == 1000 and N == 600:
+                    continue
+                periods = np.linspace(2, 30, n_p)
+                step = periods[1] - periods[0]
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    wavelet(X[:4], 1.0, periods, T_c=N if noisy else None, keep_modulus=False)
+                    t0 = time.perf_counter()
+                    r = wavelet(X, 1.0, periods, T_c=N if noisy else None, keep_modulus=False)
+                    el = time.perf_counter() - t0
+                c = slice(N // 4, 3 * N // 4)
+                for interp in (False, True):
+                    t1 = time.perf_counter()
+                    dom = r.dominant_period(exclude_coi=True, interpolate=interp)
+                    rp = r.ridge(interpolate=interp).period[:, c]
+                    el2 = time.perf_counter() - t1
+                    e_dom = np.abs(dom - T) / T
+                    e_rid = np.abs(rp - T[:, None]) / T[:, None]
+                    rows.append(dict(
+                        N=N, signal="noisy+trend" if noisy else "pure", n_periods=n_p,
+                        ridge="interpolated" if interp else "argmax",
+                        dom_median_rel=float(np.median(e_dom)), dom_max_rel=float(np.max(e_dom)),
+                        dom_frac_within_2pct=float(np.mean(e_dom < 0.02)),
+                        ridge_max_err_steps=float(np.nanmax(np.abs(rp - T[:, None])) / step),
+                        ridge_median_rel=float(np.nanmedian(e_rid)),
+                        ridge_max_rel=float(np.nanmax(e_rid)),
+                        time_s=el + el2))
+    return rows
+
+
+def _md(rows, fmt=None) -> str:
+    if not rows:
+        return ""
+    keys = list(rows[0])
+    fmt = fmt or {}
+    lines = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
+    for r in rows:
+        cells = []
+        for k in keys:
+            v = r[k]
+            if isinstance(v, float):
+                cells.append(fmt.get(k, "{:.3g}").format(v))
+            else:
+                cells.append(str(v))
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def run(quick: bool = False, out: Path | None = None) -> dict:
+    t0 = time.perf_counter()
+    sp = speed(quick)
+    acc = accuracy(quick)
+    text = ("## Oscillations: epitool.wavelet vs pyBOAT per-signal loop (same run)\n\n"
+            + _md(sp, {"pyboat_s": "{:.3f}", "epitool_s": "{:.3f}", "epitool_modulus_s": "{:.3f}",
+                       "speedup": "{:.1f}", "speedup_modulus": "{:.1f}"})
+            + "\n\n## Accuracy versus time (period grid 2..30, dt = 1)\n\n"
+            + _md(acc, {"time_s": "{:.3f}"})
+            + f"\n\n(total {time.perf_counter() - t0:.1f} s, quick={quick})\n")
+    print(text)
+    if out is not None:
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "bench_oscillations.md").write_text(text)
+    return {"speed": sp, "accuracy": acc, "markdown": text}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--quick", action="store_true")
+    p.add_argument("--out", type=Path, default=None)
+    a = p.parse_args(argv)
+    run(a.quick, a.out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
