@@ -1,0 +1,321 @@
+"""Benchmarks of epitool.contacts and epitool.spatial, side by side with esda / NumPy.
+
+    python benchmarks/bench_spatial.py [--quick] [--out DIR]
+
+Tables (Markdown, printed and written to DIR/bench_spatial.md, raw numbers to
+DIR/bench_spatial.json):
+
+1. contacts of a 2048 x 2048 frame with ~10,000 cells (touching cells, and 2-px lines with
+   gap=2), against a vectorised NumPy implementation of the same definition;
+2. LISA (999 conditional permutations) and global Moran (999 permutations) at 10,000 cells,
+   warm, against esda in the same process;
+3. cold start: a fresh Python process that imports epitool, builds the contacts of a
+   1,000-cell label image and computes LISA (kernels cached), and the same with esda;
+4. accuracy versus time: 99 / 999 / 9,999 permutations against a 99,999 reference;
+5. null false-positive rates (random values on a real contact graph) of the folded and
+   two-sided rules, with and without FDR, and of esda's p_sim.
+
+Timings on a shared machine are noisy: each is the best of a few repeats, and speed is
+always stated as a ratio to the peer measured in the same run. ``--quick`` (< 30 s) uses
+smaller sizes and skips the esda cold start.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import textwrap
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+
+def _best(fn, repeats=3):
+    best = np.inf
+    out = None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t0)
+    return best, out
+
+
+def _table(headers, rows) -> str:
+    lines = ["| " + " | ".join(headers) + " |", "|" + "|".join("---" for _ in headers) + "|"]
+    for r in rows:
+        lines.append("| " + " | ".join(str(c) for c in r) + " |")
+    return "\n".join(lines)
+
+
+def numpy_contacts(lab: np.ndarray) -> pd.DataFrame:
+    """Peer for gap=0: vectorised NumPy over horizontal and vertical pixel pairs."""
+    a = np.concatenate([lab[:, :-1].ravel(), lab[:-1, :].ravel()]).astype(np.int64)
+    b = np.concatenate([lab[:, 1:].ravel(), lab[1:, :].ravel()]).astype(np.int64)
+    m = (a != b) & (a > 0) & (b > 0)
+    a, b = a[m], b[m]
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    base = int(hi.max()) + 1
+    keys, cnt = np.unique(lo * base + hi, return_counts=True)
+    lo, hi = np.divmod(keys, base)
+    return pd.DataFrame({"focal": np.r_[lo, hi], "neighbor": np.r_[hi, lo], "length": np.r_[cnt, cnt]})
+
+
+def numpy_contacts_gap2(lab: np.ndarray) -> pd.DataFrame:
+    """Peer for gap=2: one dilation round with scipy.ndimage (max filter), then pairs.
+
+    (Max-label dilation, not epitool's majority rule, so the lengths differ slightly; it
+    is a timing peer only.)
+    """
+    from scipy import ndimage
+
+    grown = np.where(lab > 0, lab, ndimage.maximum_filter(lab, size=3))
+    return numpy_contacts(grown)
+
+
+def _structured_values(lab, seed=0, smooth=25.0, noise=0.3):
+    from scipy import ndimage
+
+    labels = np.unique(lab[lab > 0])
+    rng = np.random.default_rng(seed)
+    field = ndimage.gaussian_filter(rng.normal(size=lab.shape), smooth)
+    x = ndimage.mean(field, lab, labels) / field.std() + noise * rng.normal(size=len(labels))
+    return pd.Series(x, index=labels)
+
+
+# ----------------------------------------------------------------------------- sections
+def bench_contacts(quick: bool) -> tuple[str, dict]:
+    from epitool import contacts
+    from epitool.synthetic import random_points, voronoi_labels
+
+    shape, n = ((1024, 1024), 2500) if quick else ((2048, 2048), 10_000)
+    pts = random_points(shape, n, seed=1)
+    rows, raw = [], {}
+    for line, gap, peer in ((0, 0, numpy_contacts), (2, 2, numpy_contacts_gap2)):
+        lab = voronoi_labels(shape, pts, gap=line)
+        contacts(lab[:64, :64], gap=gap)  # load the cached kernels
+        t_ours, df = _best(lambda: contacts(lab, gap=gap))
+        t_peer, dp = _best(lambda: peer(lab))
+        pairs = len(df) // 2
+        rows.append([f"{shape[0]}x{shape[1]}, {n} cells, lines {line} px", gap, pairs,
+                     f"{t_ours:.3f}", f"{t_peer:.3f}", f"{t_peer / t_ours:.1f}x"])
+        raw[f"line{line}_gap{gap}"] = {"epitool_s": t_ours, "numpy_s": t_peer, "pairs": pairs,
+                                       "peer_pairs": len(dp) // 2}
+    md = "### Contacts (bar: <= 0.3 s at 2048x2048, 10,000 cells)\n\n" + _table(
+        ["image", "gap", "contact pairs", "epitool (s)", "NumPy peer (s)", "speed-up"], rows)
+    return md, raw
+
+
+def bench_lisa(quick: bool) -> tuple[str, dict]:
+    from epitool import contacts, lisa, moran, to_weights
+    from epitool.synthetic import voronoi_tissue
+
+    shape, n = ((700, 700), 3000) if quick else ((1200, 1200), 10_000)
+    lab = voronoi_tissue(shape, n, seed=3)
+    ct = contacts(lab)
+    vals = _structured_values(lab)
+    w = to_weights(ct, ids=vals.index, transform="r")
+    y = vals.to_numpy()
+    lisa(vals.iloc[:50], ct)  # warm our kernels
+    t_ours, lo = _best(lambda: lisa(vals, ct, permutations=999, seed=1))
+    t_moran, _ = _best(lambda: moran(vals, ct, permutations=999, seed=1))
+    if quick:  # esda's ~20 s JIT alone would exceed the quick budget
+        rows = [[f"LISA, {n} cells, 999 perm.", f"{t_ours:.3f}", "(full run only)", "-"],
+                [f"global Moran, {n} cells, 999 perm.", f"{t_moran:.3f}", "(full run only)", "-"]]
+        md = ("### LISA and Moran, warm\n\n"
+              + _table(["task", "epitool (s)", "esda 2.9 (s, n_jobs=1)", "speed-up"], rows))
+        return md, {"n": n, "lisa_s": t_ours, "moran_s": t_moran}
+    import esda
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        t0 = time.perf_counter()
+        esda.Moran_Local(y[:200], to_weights(ct, ids=vals.index[:200], transform="r"),
+                         permutations=99, seed=1)
+        t_jit = time.perf_counter() - t0
+        reps = 1 if quick else 2
+        t_esda, ml = _best(lambda: esda.Moran_Local(y, w, permutations=999, seed=1, n_jobs=1),
+                           reps)
+        t_esda_m, _ = _best(lambda: esda.Moran(y, w, permutations=999), reps)
+    agree = float(np.mean((lo.p_sim.to_numpy() < 0.05) == (ml.p_sim < 0.05)))
+    rows = [[f"LISA, {n} cells, 999 perm.", f"{t_ours:.3f}", f"{t_esda:.3f}",
+             f"{t_esda / t_ours:.1f}x"],
+            [f"global Moran, {n} cells, 999 perm.", f"{t_moran:.3f}", f"{t_esda_m:.3f}",
+             f"{t_esda_m / t_moran:.1f}x"]]
+    md = ("### LISA and Moran, warm (bar: LISA <= 0.15 s at 10,000 cells and faster than esda)\n\n"
+          + _table(["task", "epitool (s)", "esda 2.9 (s, n_jobs=1)", "speed-up"], rows)
+          + f"\n\nesda first call in this process (JIT, 200 cells): {t_jit:.1f} s. "
+          f"Cells on the same side of p = 0.05 in both: {agree:.3f}.")
+    return md, {"n": n, "lisa_s": t_ours, "esda_lisa_s": t_esda, "moran_s": t_moran,
+                "esda_moran_s": t_esda_m, "esda_jit_s": t_jit, "same_side_0.05": agree}
+
+
+_COLD = textwrap.dedent("""
+    import sys, time
+    t0 = time.perf_counter()
+    import numpy as np, pandas as pd
+    {imports}
+    lab = np.load(sys.argv[1])
+    x = np.load(sys.argv[2])
+    {body}
+    print(time.perf_counter() - t0)
+""")
+
+
+def bench_cold(quick: bool) -> tuple[str, dict]:
+    from epitool.synthetic import voronoi_tissue
+
+    lab = voronoi_tissue((320, 320), 1000, seed=5)
+    labels = np.unique(lab[lab > 0])
+    x = np.random.default_rng(0).normal(size=len(labels))
+    ours = _COLD.format(imports="import epitool",
+                        body="ct = epitool.contacts(lab)\n"
+                             "lo = epitool.lisa(pd.Series(x, index=np.arange(1, len(x) + 1)), ct)")
+    theirs = _COLD.format(
+        imports="import esda\nfrom epitool.contacts import contacts, to_weights",
+        body="ct = contacts(lab)\nw = to_weights(ct, ids=np.arange(1, len(x) + 1), transform='r')\n"
+             "ml = esda.Moran_Local(x, w, permutations=999, seed=1)")
+    rows, raw = [], {}
+    with tempfile.TemporaryDirectory() as tmp:
+        lp, xp = Path(tmp) / "lab.npy", Path(tmp) / "x.npy"
+        np.save(lp, lab)
+        np.save(xp, x)
+        env = dict(os.environ, PYTHONWARNINGS="ignore")
+        cases = [("epitool (kernels cached)", ours)]
+        if not quick:
+            cases.append(("esda 2.9", theirs))
+        for name, code in cases:
+            times = []
+            for _ in range(2 if name.startswith("epitool") and not quick else 1):
+                t0 = time.perf_counter()
+                res = subprocess.run([sys.executable, "-c", code, str(lp), str(xp)], env=env,
+                                     capture_output=True, text=True, check=True)
+                times.append(time.perf_counter() - t0)
+                inner = float(res.stdout.strip().splitlines()[-1])
+            total = times[-1]
+            raw[name] = {"wall_s": total, "after_start_s": inner, "all_runs_s": times}
+            rows.append([name, f"{total:.2f}", f"{inner:.2f}"])
+    md = ("### Cold start: fresh process, import + contacts + LISA (999 perm.) on 1,000 cells "
+          "(bar: <= 3 s)\n\n" + _table(["library", "wall time incl. interpreter (s)",
+                                         "after interpreter start (s)"], rows)
+          + ("\n\n(epitool: kernels in numba's on-disk cache, filled by this process or the "
+             "first of two runs; esda has no cache and compiles on every start.)"))
+    return md, raw
+
+
+def bench_accuracy(quick: bool) -> tuple[str, dict]:
+    from epitool import contacts, lisa
+    from epitool.synthetic import voronoi_tissue
+
+    n = 300 if quick else 2000
+    ref_p = 99_999
+    lab = voronoi_tissue((int(20 * np.sqrt(n)),) * 2, n, seed=9)
+    ct = contacts(lab)
+    vals = _structured_values(lab, seed=2, smooth=18.0, noise=0.8)
+    lisa(vals.iloc[:50], ct)
+    t_ref, ref = _best(lambda: lisa(vals, ct, permutations=ref_p, seed=123), 1)
+    rows, raw = [], {}
+    for perms in (99, 999, 9999):
+        t, lo = _best(lambda: lisa(vals, ct, permutations=perms, seed=perms), 3 if perms < 9999 else 1)
+        err = lo.p_sim.to_numpy() - ref.p_sim.to_numpy()
+        rms = float(np.sqrt(np.mean(err ** 2)))
+        agree = float(np.mean(lo.cluster.to_numpy() == ref.cluster.to_numpy()))
+        sig_ref = ref.cluster != "NS"
+        recall = float(np.mean((lo.cluster == ref.cluster)[sig_ref]))
+        rows.append([perms, f"{t:.3f}", f"{rms:.4f}", f"{np.abs(err).max():.4f}",
+                     f"{agree:.4f}", f"{recall:.3f}", int((lo.cluster != "NS").sum())])
+        raw[perms] = {"time_s": t, "rms_p_error": rms, "max_p_error": float(np.abs(err).max()),
+                      "cluster_agreement": agree, "ref_clusters_recovered": recall}
+    rows.append([f"{ref_p} (reference)", f"{t_ref:.3f}", "-", "-", "1", "1",
+                 int((ref.cluster != "NS").sum())])
+    md = (f"### Accuracy versus time: LISA permutations on {n} cells (structured values)\n\n"
+          + _table(["permutations", "time (s)", "RMS error of p_sim", "max |error|",
+                    "cluster agreement (all cells)", "reference clusters recovered",
+                    "significant cells"], rows)
+          + "\n\nError and agreement against a 99,999-permutation reference (different seed).")
+    return md, raw
+
+
+def bench_null(quick: bool) -> tuple[str, dict]:
+    from epitool import contacts, lisa, to_weights
+    from epitool.synthetic import voronoi_tissue
+
+    n, reps = (1500, 2) if quick else (10_000, 5)
+    lab = voronoi_tissue((int(12 * np.sqrt(n)),) * 2, n, seed=31)
+    ct = contacts(lab)
+    labels = np.unique(lab[lab > 0])
+    rng = np.random.default_rng(77)
+    flags = {k: [] for k in ("folded", "two-sided", "folded+FDR", "two-sided+FDR",
+                             "folded a=0.01", "two-sided a=0.01", "esda p_sim (folded)")}
+    w = None if quick else to_weights(ct, ids=labels, transform="r")
+    for rep in range(reps):
+        vals = pd.Series(rng.normal(size=len(labels)), index=labels)
+        f = lisa(vals, ct, seed=rep)
+        t = lisa(vals, ct, seed=rep, rule="two-sided")
+        flags["folded"].append(f.p_sim < 0.05)
+        flags["two-sided"].append(t.p_sim < 0.05)
+        flags["folded a=0.01"].append(f.p_sim < 0.01)
+        flags["two-sided a=0.01"].append(t.p_sim < 0.01)
+        flags["folded+FDR"].append(lisa(vals, ct, seed=rep, fdr=True).cluster != "NS")
+        flags["two-sided+FDR"].append(lisa(vals, ct, seed=rep, fdr=True, rule="two-sided").cluster != "NS")
+        if w is not None and rep < 2:
+            import esda
+
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                ml = esda.Moran_Local(vals.to_numpy(), w, permutations=999, seed=rep)
+            flags["esda p_sim (folded)"].append(pd.Series(ml.p_sim < 0.05))
+    rows, raw = [], {}
+    for k, v in flags.items():
+        if not v:
+            continue
+        allf = np.concatenate([np.asarray(s) for s in v])
+        rate = float(np.mean(allf))
+        rows.append([k, len(allf), f"{rate:.4f}"])
+        raw[k] = rate
+    md = (f"### Null false-positive rate: random normal values on a real contact graph "
+          f"({n} cells, 999 permutations)\n\n"
+          + _table(["rule (alpha = 0.05 unless stated)", "cell tests", "fraction flagged"], rows)
+          + "\n\nExpected with 999 permutations: folded 2*49/1000 = 0.098 at 0.05 "
+            "(0.018 at 0.01), two-sided 0.048 (0.008).")
+    return md, raw
+
+
+def run(quick: bool = False, out: Path | None = None) -> dict:
+    """Run every section; print and (with ``out``) write the Markdown and JSON results."""
+    sections = [("contacts", bench_contacts), ("lisa", bench_lisa), ("cold_start", bench_cold),
+                ("accuracy", bench_accuracy), ("null", bench_null)]
+    results, parts = {}, []
+    t0 = time.perf_counter()
+    for name, fn in sections:
+        md, raw = fn(quick)
+        print(md + "\n", flush=True)
+        parts.append(md)
+        results[name] = raw
+    results["total_s"] = time.perf_counter() - t0
+    results["quick"] = quick
+    if out is not None:
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "bench_spatial.md").write_text("\n\n".join(parts) + "\n")
+        (out / "bench_spatial.json").write_text(json.dumps(results, indent=2, default=str) + "\n")
+    return results
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--quick", action="store_true", help="small sizes (< 30 s)")
+    p.add_argument("--out", type=Path, default=None, help="folder for the Markdown/JSON tables")
+    a = p.parse_args(argv)
+    run(a.quick, a.out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
