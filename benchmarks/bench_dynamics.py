@@ -59,7 +59,7 @@ def run(quick: bool = False, out: Path | None = None) -> dict:
     lags = np.arange(1, T)
     t_ref, ref = _best(lambda: naive_lag_kernel(pos_d, lags, 0, T, a, 0.0, True), 1)
     outk = np.zeros((4, len(lags), T))
-    t_kern, _ = _best(lambda: D._lag_kernel(pos_d, lags, 0, T, a, 0.0, True, outk), rep)
+    t_kern, _ = _best(lambda: D._lag_kernel(pos_d, lags, 0, T, a, 0.0, True, outk, D._j0_table()), rep)
     same = bool(np.allclose(outk[:2], ref[:2], rtol=1e-10, atol=1e-12))
     lines = [f"### MSD + Q speed: {n} tracks x {T} frames, 5 % positions missing, every lag "
              f"(1..{T - 1})", "",

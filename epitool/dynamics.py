@@ -159,12 +159,36 @@ def _j0_array(x):
     return out
 
 
+#: J0 is tabulated on [0, _J0_XMAX] with step 1/_J0_INV and interpolated linearly
+#: (error < 1e-7 on top of the polynomial's); beyond, the polynomial is evaluated.
+_J0_INV = 2048.0
+_J0_XMAX = 64.0
+_J0_TABLE = None
+
+
+def _j0_table():
+    global _J0_TABLE
+    if _J0_TABLE is None:
+        _J0_TABLE = _j0_array(np.arange(0.0, _J0_XMAX + 2.0 / _J0_INV, 1.0 / _J0_INV))
+    return _J0_TABLE
+
+
+@numba.njit(cache=True, inline="always")
+def _j0_lookup(x, tab):
+    if x < _J0_XMAX:
+        u = x * _J0_INV
+        i = int(u)
+        f = u - i
+        return tab[i] + f * (tab[i + 1] - tab[i])
+    return _j0(x)
+
+
 @numba.njit(parallel=True, cache=True)
-def _lag_kernel(pos, lags, t_lo, t_hi, a, k, drift, out):
+def _lag_kernel(pos, lags, t_lo, t_hi, a, k, drift, out, tab):
     """Per (lag, origin) statistics. ``out`` (4, n_lags, T): msd, q, fs, count.
 
     Each (lag, origin) is one prange iteration writing its own slots: no shared scatter.
-    ``a <= 0`` skips Q, ``k <= 0`` skips Fs.
+    ``a <= 0`` skips Q, ``k <= 0`` skips Fs; ``tab`` is :func:`_j0_table`.
     """
     T, N = pos.shape[0], pos.shape[1]
     nl = lags.shape[0]
@@ -205,7 +229,7 @@ def _lag_kernel(pos, lags, t_lo, t_hi, a, k, drift, out):
                 if a > 0.0 and r2 <= a2:
                     sq += 1.0
                 if k > 0.0:
-                    sf += _j0(k * math.sqrt(r2))
+                    sf += _j0_lookup(k * math.sqrt(r2), tab)
         out[0, li, t] = s2 / cnt
         out[1, li, t] = sq / cnt
         out[2, li, t] = sf / cnt
@@ -272,7 +296,7 @@ def lag_statistics(tracks: pd.DataFrame, a: float | None = None, k: float | str 
         t_lo, t_hi = int(origins[0]) - f0, int(origins[1]) - f0
     out = np.zeros((4, len(lg), T))
     _lag_kernel(pos, lg, max(t_lo, 0), min(t_hi, T), 0.0 if a is None else float(a),
-                0.0 if k is None else float(k), bool(remove_drift), out)
+                0.0 if k is None else float(k), bool(remove_drift), out, _j0_table())
     return _aggregate(out, lg, dt, a, k)
 
 

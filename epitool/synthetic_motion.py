@@ -302,9 +302,9 @@ def score_tracking(tracks: pd.DataFrame, truth: pd.DataFrame, min_area: float = 
     hit = len(true_set & pred_set)
 
     # divisions: mother's last row, daughters' first rows
-    cell = m[CELL_ID].to_numpy()
     first = m.drop_duplicates(CELL_ID, keep="first")
-    last_row = dict(zip(m.drop_duplicates(CELL_ID, keep="last")[CELL_ID], m.drop_duplicates(CELL_ID, keep="last").index))
+    last = m.drop_duplicates(CELL_ID, keep="last")
+    last_row = dict(zip(last[CELL_ID], last.index))
     daughters = first[first[PARENT_ID] >= 0]
     events = {}
     for r, p in zip(daughters.index, daughters[PARENT_ID]):
@@ -323,7 +323,6 @@ def score_tracking(tracks: pd.DataFrame, truth: pd.DataFrame, min_area: float = 
     trk = tracks.drop_duplicates(C.TRACK_ID)
     kids = trk[trk[C.PARENT_TRACK_ID] >= 0].groupby(C.PARENT_TRACK_ID).size()
     n_pred = int((kids == 2).sum())
-    del cell
     return {
         "links_true": len(true_set), "links_found": hit, "links_predicted": len(pred_set),
         "link_recall": hit / len(true_set) if true_set else 1.0,

@@ -28,8 +28,11 @@ def brownian(n, T, Dc, seed, dt=1.0):
 
 # ----------------------------------------------------------------- kernel vs NumPy twin
 def test_j0_matches_scipy():
-    x = np.linspace(0, 80, 20001)
+    x = np.linspace(0, 80, 200001)
     assert np.abs(D._j0_array(x) - j0(x)).max() < 2e-7
+    tab = D._j0_table()
+    looked = np.array([D._j0_lookup(v, tab) for v in x[::37]])
+    assert np.abs(looked - j0(x[::37])).max() < 2e-7
 
 
 @pytest.mark.parametrize("drift", [True, False])
@@ -40,7 +43,7 @@ def test_lag_kernel_matches_naive_twin(drift):
     pos[7] = np.nan                             # a frame with no cells
     lags = np.array([1, 2, 5, 9, 29])
     out = np.zeros((4, len(lags), 30))
-    D._lag_kernel(pos, lags, 2, 25, 0.8, 1.3, drift, out)
+    D._lag_kernel(pos, lags, 2, 25, 0.8, 1.3, drift, out, D._j0_table())
     ref = naive_lag_kernel(pos, lags, 2, 25, 0.8, 1.3, drift)
     np.testing.assert_allclose(out, ref, rtol=1e-10, atol=2e-7)
 
