@@ -1,0 +1,256 @@
+"""Render vertex-model frames to label images and intensity channels (an epitool Movie).
+
+Conventions (decided here):
+
+* **Pixels**: pixel ``(row, col)`` has its centre at model coordinates
+  ``(x, y) = (col, row) * pixel_size`` — the convention epitool's measurements use — so
+  the measured centroid of a rendered cell is its true centroid up to pixelisation. The
+  image covers the periodic box exactly: ``X = Lx / pixel_size`` and ``Y = Ly / pixel_size``
+  must both be whole numbers (``pixels_per_unit`` is adjusted to make ``X`` whole and an
+  error names a workable value when ``Y`` is then not whole).
+* **Labels** are the stable cell ids plus one (``label = cell_id + 1``; 0 is never used in
+  a confluent render). A pixel belongs to the cell whose polygon contains its centre; the
+  scanline rule is half-open (a centre exactly on a left/top edge belongs to the cell on its
+  right/below), so neighbouring polygons tile the image without gaps or double counting.
+  Cells wrap across the periodic boundary. A cell smaller than a pixel may own no pixel;
+  :func:`rasterize` reports how many.
+* **Channels** (only the ones asked for are computed):
+  ``inv_area`` — 1/A of the cell's exact polygon area (the seed's actin proxy, model units);
+  ``membrane`` — outlines of the labels (1 on boundary pixels, ``background`` inside),
+  see :func:`epitool.synthetic.membrane_image`.
+* **Imaging effects** (opt-in, applied in this order, each only when listed):
+  ``bleaching`` (intensity × exp(−rate · frame)), ``background`` (additive offset),
+  ``blur`` (Gaussian PSF, sigma in px, periodic), ``poisson`` (photon counts with the given
+  photons per unit intensity, divided back), ``gaussian`` (additive noise sd), ``drift``
+  (stage drift: the whole field, labels included, shifted by (dy, dx) px per frame,
+  periodically, rounded to whole pixels).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+try:
+    from epitool.errors import InputError
+except Exception:  # pragma: no cover
+    class InputError(ValueError):
+        pass
+
+
+@nb.njit(cache=True, nogil=True)
+def _scanline_fill(ptr, uv, labels_of, ny, nx, out, writes):
+    """Fill polygons (pixel units; pixel centres at integer coordinates) into ``out``.
+
+    ``ptr`` (P + 1,) offsets into ``uv`` (N, 2) = (u, v) = (x, y) / pixel_size. Rows and
+    columns wrap modulo (ny, nx). ``writes`` counts how often each pixel was written.
+    """
+    xs = np.empty(64, np.float64)
+    for p in range(len(ptr) - 1):
+        a = ptr[p]
+        b = ptr[p + 1]
+        m = b - a
+        if m < 3:
+            continue
+        if m > 64:
+            xs = np.empty(m, np.float64)
+        vmin = uv[a, 1]
+        vmax = uv[a, 1]
+        for i in range(a, b):
+            vmin = min(vmin, uv[i, 1])
+            vmax = max(vmax, uv[i, 1])
+        r0 = int(math.ceil(vmin))
+        r1 = int(math.ceil(vmax))
+        lab = labels_of[p]
+        for r in range(r0, r1):
+            k = 0
+            for i in range(m):
+                pu = uv[a + i, 0]
+                pv = uv[a + i, 1]
+                j = a + (i + 1) % m
+                qu = uv[j, 0]
+                qv = uv[j, 1]
+                # canonical endpoint order: the shared edge of two cells gives identical floats
+                if (qv < pv) or (qv == pv and qu < pu):
+                    pu, qu = qu, pu
+                    pv, qv = qv, pv
+                if pv <= r < qv:
+                    xs[k] = pu + (r - pv) * (qu - pu) / (qv - pv)
+                    k += 1
+            if k < 2:
+                continue
+            xs[:k].sort()
+            rr = r % ny
+            for q in range(0, k - 1, 2):
+                c0 = int(math.ceil(xs[q]))
+                c1 = int(math.ceil(xs[q + 1]))
+                for c in range(c0, c1):
+                    cc = c % nx
+                    out[rr, cc] = lab
+                    writes[rr, cc] += 1
+
+
+def image_shape(box, pixels_per_unit: float) -> tuple[tuple[int, int], float]:
+    """``((Y, X), pixel_size)`` of a render of ``box`` = (Lx, Ly) at about ``pixels_per_unit``."""
+    lx, ly = float(box[0]), float(box[1])
+    if not (pixels_per_unit > 0):
+        raise InputError(f"pixels_per_unit must be positive; got {pixels_per_unit!r}")
+    nx = max(1, int(round(lx * pixels_per_unit)))
+    ps = lx / nx
+    ny_f = ly / ps
+    ny = int(round(ny_f))
+    if abs(ny - ny_f) > 1e-6 * max(1.0, ny_f):
+        raise InputError(f"box {lx:g} x {ly:g} cannot be rendered with square pixels at "
+                         f"{pixels_per_unit:g} px/unit (Y would be {ny_f:.4f} px); choose a "
+                         "pixels_per_unit for which Lx*ppu and Ly*ppu are both whole numbers")
+    return (ny, nx), ps
+
+
+def rasterize(polygons, labels, box, pixels_per_unit: float):
+    """Label image of one frame of polygons on the periodic box.
+
+    Parameters
+    ----------
+    polygons : list of ndarray (n_i, 2)
+        Cell outlines ``(x, y)`` in model units (any periodic image; wrapped here).
+    labels : ndarray (P,) int
+        Label of each polygon (e.g. ``cell_id + 1``).
+    box : (Lx, Ly)
+    pixels_per_unit : float
+
+    Returns
+    -------
+    image : ndarray (Y, X) int32
+    pixel_size : float
+    stats : dict
+        ``gaps`` (pixels no polygon covered, filled from a neighbour), ``overlaps`` (pixels
+        covered twice), ``empty_cells`` (labels without any pixel).
+    """
+    (ny, nx), ps = image_shape(box, pixels_per_unit)
+    n = len(polygons)
+    labels = np.asarray(labels, dtype=np.int32)
+    if len(labels) != n:
+        raise InputError(f"{n} polygons but {len(labels)} labels")
+    sizes = np.array([len(p) for p in polygons], dtype=np.int64)
+    ptr = np.zeros(n + 1, np.int64)
+    np.cumsum(sizes, out=ptr[1:])
+    uv = np.concatenate([np.asarray(p, dtype=np.float64) for p in polygons]) / ps if n else np.zeros((0, 2))
+    # shift each polygon by whole boxes so that its first vertex lies in the box
+    first = uv[ptr[:-1]] if n else np.zeros((0, 2))
+    shift = np.floor(first / [nx, ny]) * [nx, ny]
+    uv = uv - np.repeat(shift, sizes, axis=0)
+    out = np.zeros((ny, nx), np.int32)
+    writes = np.zeros((ny, nx), np.int16)
+    _scanline_fill(ptr, np.ascontiguousarray(uv), labels, ny, nx, out, writes)
+    gaps = int(np.count_nonzero(writes == 0))
+    overlaps = int(np.count_nonzero(writes > 1))
+    if gaps:
+        out = _fill_gaps(out, writes == 0)
+    present = np.zeros(int(labels.max(initial=0)) + 1, bool)
+    present[out.ravel()] = True
+    empty = int(np.count_nonzero(~present[labels]))
+    return out, ps, {"gaps": gaps, "overlaps": overlaps, "empty_cells": empty}
+
+
+def _fill_gaps(img, hole):
+    """Give uncovered pixels (rounding on shared edges; measure-zero) a neighbour's label."""
+    from scipy import ndimage
+
+    idx = ndimage.distance_transform_edt(hole, return_distances=False, return_indices=True)
+    return img[tuple(idx)]
+
+
+def _imaging(img: np.ndarray, t: int, effects: dict, rng: np.random.Generator) -> np.ndarray:
+    from scipy import ndimage
+
+    out = img.astype(np.float64, copy=True)
+    if "bleaching" in effects:
+        out *= math.exp(-float(effects["bleaching"]) * t)
+    if "background" in effects:
+        out += float(effects["background"])
+    if "blur" in effects:
+        out = ndimage.gaussian_filter(out, float(effects["blur"]), mode="wrap")
+    if "poisson" in effects:
+        lam = float(effects["poisson"])
+        out = rng.poisson(np.clip(out, 0, None) * lam) / lam
+    if "gaussian" in effects:
+        out = out + rng.normal(0.0, float(effects["gaussian"]), out.shape)
+    return out
+
+
+_EFFECTS = ("bleaching", "background", "blur", "poisson", "gaussian", "drift")
+_CHANNELS = ("inv_area", "membrane")
+
+
+def render_frames(frames, box, pixels_per_unit: float = 8.0, channels=("inv_area",),
+                  effects=None, seed=0, membrane_width: float = 1.0, frame_interval=None,
+                  time_unit: str = "model time"):
+    """Render a sequence of frames ``[(cell_ids, polygons, areas), ...]`` to a Movie.
+
+    ``areas`` are the exact polygon areas (used by ``inv_area``). Returns
+    ``(movie, truth, stats)``: ``truth`` is a DataFrame (frame, label, cell_id, area) of the
+    rendered cells, ``stats`` a list of :func:`rasterize` stats per frame. See the module
+    docstring for channels and effects.
+    """
+    import pandas as pd
+
+    from epitool import Movie
+    from epitool.synthetic import membrane_image
+
+    effects = dict(effects or {})
+    bad = set(effects) - set(_EFFECTS)
+    if bad:
+        raise InputError(f"unknown imaging effect(s) {sorted(bad)}; known: {list(_EFFECTS)}")
+    bad = set(channels) - set(_CHANNELS)
+    if bad:
+        raise InputError(f"unknown channel(s) {sorted(bad)}; known: {list(_CHANNELS)}")
+    rng = np.random.default_rng(seed)
+    labs, imgs, truth, stats = [], {c: [] for c in channels}, [], []
+    ps = None
+    for t, (ids, polys, areas) in enumerate(frames):
+        ids = np.asarray(ids, dtype=np.int64)
+        lab, ps, st = rasterize(polys, ids + 1, box, pixels_per_unit)
+        stats.append(st)
+        if "drift" in effects:
+            dy, dx = effects["drift"]
+            lab = np.roll(lab, (int(round(dy * t)), int(round(dx * t))), axis=(0, 1))
+        labs.append(lab)
+        truth.append(pd.DataFrame({"frame": t, "label": ids + 1, "cell_id": ids,
+                                   "area": np.asarray(areas, dtype=np.float64)}))
+        lut = np.zeros(int(ids.max(initial=0)) + 2)
+        if "inv_area" in channels:
+            lut[ids + 1] = 1.0 / np.asarray(areas, dtype=np.float64)
+            imgs["inv_area"].append(_imaging(lut[lab], t, effects, rng))
+        if "membrane" in channels:
+            mem = membrane_image(lab, width=membrane_width, blur=0.0, noise=0.0, periodic=True)
+            imgs["membrane"].append(_imaging(mem, t, effects, rng))
+    movie = Movie(labels=np.stack(labs), images={c: np.stack(v) for c, v in imgs.items()},
+                  pixel_size=ps, frame_interval=frame_interval, space_unit="model length",
+                  time_unit=time_unit, periodic=True,
+                  source={"reader": "epimodel.render", "pixels_per_unit": 1.0 / ps,
+                          "channels": list(channels), "effects": effects})
+    return movie, pd.concat(truth, ignore_index=True), stats
+
+
+def render(trajectory, pixels_per_unit: float = 8.0, channels=("inv_area",), effects=None,
+           frames=None, seed=0, membrane_width: float = 1.0):
+    """Render a recorded :class:`epimodel.store.Trajectory` to an :class:`epitool.Movie`.
+
+    Returns ``(movie, truth, stats)`` as :func:`render_frames`; the frame interval is the
+    trajectory's recording interval in model time units.
+    """
+    cells = trajectory.cells
+    fr = trajectory.frames
+    idx = range(len(fr)) if frames is None else list(frames)
+    dt = float(np.diff(fr["time"]).mean()) if len(fr) > 1 else None
+
+    def gen():
+        for f in idx:
+            ids, polys = trajectory.polygons(int(fr["frame"].iloc[f]))
+            area = cells[cells["frame"] == fr["frame"].iloc[f]].set_index("cell_id")["area"]
+            yield ids, polys, area.reindex(ids).to_numpy()
+
+    return render_frames(gen(), trajectory.box, pixels_per_unit, channels, effects, seed,
+                         membrane_width, frame_interval=dt)
