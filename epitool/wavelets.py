@@ -858,7 +858,7 @@ def wavelet(signals, dt: float, periods, T_c: float | None = None, *,
     for s in np.flatnonzero(has):
         spans.setdefault((int(first[s]), int(last[s])), []).append(s)
 
-    short = []
+    short = np.flatnonzero(~has).tolist()
     for (lo, hi), members in spans.items():
         members = np.asarray(members)
         n = hi - lo + 1
