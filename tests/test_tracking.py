@@ -344,3 +344,44 @@ def test_cli_track_writes_tables_and_tracked_movie(tmp_path, capsys):
     np.testing.assert_array_equal(tifffile.imread(out / "tracked_labels.tif"), relabel(mt.labels, t))
     assert "tracks" in capsys.readouterr().out
     assert main(["track", str(src), "--out", str(out)]) == 2       # not empty, no --overwrite
+
+
+def test_generator_is_bit_identical_for_a_seed():
+    a = moving_tissue((96, 96), 20, 4, seed=11, division_rate=0.05, flow=0.05)
+    b = moving_tissue((96, 96), 20, 4, seed=np.random.default_rng(11), division_rate=0.05, flow=0.05)
+    np.testing.assert_array_equal(a.labels, b.labels)
+    pd.testing.assert_frame_equal(a.truth, b.truth)
+
+
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")
+@pytest.mark.filterwarnings("ignore::FutureWarning")
+def test_same_links_and_divisions_as_laptrack_overlap_tracker():
+    from laptrack import OverLapTrack
+
+    mt = moving_tissue((160, 160), 40, 8, seed=6, periodic=True, noise=0.04, division_rate=0.03)
+    coefs = (1.0, 0.0, -1.0, 0.0, 0.0)            # cost 1 - IoU, as TrackMate's IoU rule
+    lt = OverLapTrack(metric_coefs=coefs, cutoff=0.7, splitting_metric_coefs=coefs,
+                      splitting_cutoff=0.7, gap_closing_cutoff=False, merging_cutoff=False)
+    tdf, sdf, _ = lt.predict_overlap_dataframe(mt.labels)
+    tdf = tdf.reset_index()
+    par = dict(zip(sdf["child_track_id"], sdf["parent_track_id"]))
+    tdf["parent_track_id"] = tdf["track_id"].map(lambda t: par.get(t, -1))
+    peer_t = tdf[tdf["label"] > 0]
+    ours_t = track(mt.labels)
+    peer = score_tracking(peer_t, mt.truth)
+    assert peer["divisions_true"] >= 5 and peer["divisions_right"] >= 5
+    assert _edges(ours_t) == _edges(peer_t)
+
+
+def _edges(t):
+    """Every link and mother->daughter edge as ((frame, label), (frame, label))."""
+    t = t.sort_values(["track_id", "frame"])
+    key = list(zip(t["frame"], t["label"]))
+    tid = t["track_id"].to_numpy()
+    edges = {(key[i], key[i + 1]) for i in range(len(t) - 1) if tid[i] == tid[i + 1]}
+    first = t.drop_duplicates("track_id", keep="first")
+    last = t.drop_duplicates("track_id", keep="last").set_index("track_id")
+    for _, r in first[first["parent_track_id"] >= 0].iterrows():
+        m = last.loc[r["parent_track_id"]]
+        edges.add(((m["frame"], m["label"]), (r["frame"], r["label"])))
+    return edges
