@@ -304,3 +304,37 @@ def test_speed_clusters_find_a_fast_patch():
     res = D.speed_clusters(vel, con, permutations=199, seed=1)
     hh = set(res.loc[res["cluster"] == "HH", "label"])
     assert hh and hh <= set(np.flatnonzero(fast) + 1)
+
+
+def test_velocities_from_a_translating_movie_in_physical_units():
+    from epitool.synthetic_motion import moving_tissue
+    from epitool.tracking import track_cells
+
+    mt = moving_tissue((128, 128), 30, 6, seed=1, periodic=True, drift=(0.1, -0.05),
+                       noise=0.0, relax=0.0)
+    tr = track_cells(mt.to_movie(pixel_size=0.5, frame_interval=2.0))
+    v = D.velocities(tr, box=(tr.attrs["box_y"], tr.attrs["box_x"]))
+    step_px = np.array([0.1, -0.05]) * mt.spacing
+    # centroids of a rigidly translated Voronoi cell move with it (up to pixel rounding)
+    np.testing.assert_allclose(v["vy"].median(), step_px[0] * 0.5 / 2.0, rtol=0.02)
+    np.testing.assert_allclose(v["vx"].median(), step_px[1] * 0.5 / 2.0, rtol=0.02)
+    r = D.msd(tr, box=(tr.attrs["box_y"], tr.attrs["box_x"]))
+    assert r["msd"].max() < 0.05 * (np.hypot(*step_px) * 0.5) ** 2    # drift removed
+
+
+def test_cli_speed_clusters(tmp_path, capsys):
+    from epitool.cli import main
+    from epitool.io import write_tiff
+    from epitool.synthetic_motion import moving_tissue
+
+    mt = moving_tissue((128, 128), 30, 5, seed=2, noise=0.04)
+    src = write_tiff(tmp_path / "m.tif", mt.labels, kind="labels")
+    out = tmp_path / "d"
+    assert main(["dynamics", str(src), "--out", str(out), "--speed-clusters", "--permutations", "99",
+                 "--no-plots", "--ageing-windows", "0"]) == 0
+    c = pd.read_parquet(out / "speed_clusters.parquet")
+    v = pd.read_parquet(out / "velocities.parquet")
+    assert len(c) == len(v) and set(c["cluster"].dropna()) <= {"HH", "LL", "HL", "LH", "NS"}
+    np.testing.assert_allclose(c.sort_values(["frame", "label"])["value"].to_numpy(),
+                               v.sort_values(["frame", "label"])["speed"].to_numpy())
+    capsys.readouterr()

@@ -44,6 +44,12 @@ def add_arguments(p) -> None:
     g.add_argument("--columns", default=None, metavar="NAME=COL,...",
                    help="column names of a tracks CSV, e.g. frame=t,track_id=particle")
     g.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    g.add_argument("--speed-clusters", action="store_true",
+                   help="fast (HH) / slow (LL) clusters: LISA of cell speed over the contact "
+                        "graph (movie input only)")
+    g.add_argument("--permutations", type=int, default=999,
+                   help="LISA permutations for --speed-clusters (default 999)")
+    g.add_argument("--seed", type=int, default=0, help="seed of the LISA permutations (0)")
 
 
 def _read_tracks(args, rec):
@@ -122,6 +128,17 @@ def run(args) -> int:
         vel = D.velocities(tracks, remove_drift=True, box=box)
         fld = D.velocity_field(vel, grid=args.grid)
         dh = D.heterogeneity_size(vel, grid=args.grid, top=args.top, periodic=periodic)
+    clusters = None
+    if args.speed_clusters:
+        if movie is None:
+            raise InputError("--speed-clusters needs a label movie as INPUT (contacts come "
+                             "from the masks), not a tracks table")
+        from ..contacts import contacts
+
+        with rec.stage("speed_clusters"):
+            con = contacts(movie)
+            clusters = D.speed_clusters(vel, con, permutations=args.permutations, seed=args.seed)
+        rec.data["seed"] = args.seed
     rec.note("parameters", {"a": a, "k": k, "k_source": "argument" if args.k else "S(k) peak",
                             "a_source": "argument" if args.a else "0.3 x mean cell spacing",
                             "mean_cell_spacing": sk.attrs["spacing"], "box": box,
@@ -135,6 +152,8 @@ def run(args) -> int:
         write_table(vel, stage / "velocities", fmt)
         write_table(fld, stage / "velocity_field", fmt)
         write_table(dh, stage / "heterogeneity", fmt)
+        if clusters is not None:
+            write_table(clusters, stage / "speed_clusters", fmt)
         if movie is not None:
             write_table(tracks, stage / "tracks", fmt)
         if not args.no_plots:
