@@ -23,6 +23,7 @@ COMMANDS = (
     "track",
     "dynamics",
     "oscillations",
+    "analyze",
 )
 
 

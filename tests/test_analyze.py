@@ -1,0 +1,83 @@
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from epitool import InputError
+from epitool.cli import main
+from epitool.io import write_tiff
+from epitool.pipeline import analyze, load_config
+from epitool.synthetic import membrane_image, voronoi_tissue
+
+SAMPLE = Path(__file__).resolve().parents[1] / "sample_data"
+
+
+def test_analyze_sample_and_cache(tmp_path):
+    out = tmp_path / "rep"
+    args = ["analyze", str(SAMPLE / "tissue_masks.tif"), "--images", str(SAMPLE / "tissue_actin.tif"),
+            "--channel-names", "actin", "--out", str(out)]
+    cfg = tmp_path / "cfg.toml"
+    cfg.write_text("[lisa]\npermutations = 99\n[oscillations]\ngrid = [8]\n")
+    assert main(args + ["--config", str(cfg)]) == 0
+    st = json.loads((out / "analyze.json").read_text())["stages"]
+    assert {k: v["status"] for k, v in st.items()} == {
+        "measure": "computed", "lisa": "computed", "dynamics": "computed", "oscillations": "computed"}
+    html = (out / "index.html").read_text()
+    for ref in ("lisa/moran_scatter.png", "dynamics/msd.png", "dynamics/q.png", "lisa/maps/cluster_map_t0000.png"):
+        assert ref in html and (out / ref).is_file()
+    moran = pd.read_parquet(out / "lisa" / "moran.parquet")
+    assert len(moran) == 12
+    tiles = pd.read_parquet(out / "oscillations" / "tiles.parquet")
+    assert len(tiles) == 64
+    # unchanged settings: nothing recomputed; a changed stage recomputes only itself
+    assert main(args + ["--config", str(cfg)]) == 0
+    st = json.loads((out / "analyze.json").read_text())["stages"]
+    assert {v["status"] for v in st.values()} == {"cached"}
+    cfg.write_text("[lisa]\npermutations = 199\n[oscillations]\ngrid = [8]\n")
+    assert main(args + ["--config", str(cfg)]) == 0
+    st = json.loads((out / "analyze.json").read_text())["stages"]
+    assert {k: v["status"] for k, v in st.items()} == {
+        "measure": "cached", "lisa": "computed", "dynamics": "cached", "oscillations": "cached"}
+
+
+def test_single_frame_skips_time_stages(tmp_path):
+    lab = voronoi_tissue((80, 80), 20, seed=1)
+    p = write_tiff(tmp_path / "one_masks.tif", lab[None], kind="labels")
+    s = analyze(p, tmp_path / "o", config={"lisa": {"permutations": 99}}, quiet=True)
+    assert s["stages"]["dynamics"]["status"] == "skipped"
+    assert "at least 2 frames" in s["stages"]["dynamics"]["reason"]
+    assert s["stages"]["lisa"]["status"] == "computed"
+
+
+def test_images_only_input_is_segmented(tmp_path):
+    lab = voronoi_tissue((160, 160), 40, seed=2)
+    img = membrane_image(lab, width=2, blur=1.2, noise=0.02, seed=1)
+    p = write_tiff(tmp_path / "membrane.tif", np.stack([img, img]).astype(np.float32), pixel_size=1.0)
+    with pytest.raises(InputError, match="cell_diameter"):
+        analyze(p, tmp_path / "o1", quiet=True)
+    d = float(np.sqrt(160 * 160 / 40) * 1.1)
+    s = analyze(p, tmp_path / "o2", config={"segment": {"cell_diameter": d}, "lisa": {"permutations": 99}},
+                quiet=True)
+    assert s["stages"]["segment"]["status"] == "computed"
+    cells = pd.read_parquet(tmp_path / "o2" / "measure" / "cells.parquet")
+    assert 35 <= cells.groupby("frame").size().iloc[0] <= 45
+
+
+def test_refuses_foreign_folder_and_bad_config(tmp_path):
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "thesis.docx").write_text("precious")
+    lab = voronoi_tissue((40, 40), 6, seed=1)
+    p = write_tiff(tmp_path / "m_masks.tif", lab[None], kind="labels")
+    with pytest.raises(InputError, match="not empty"):
+        analyze(p, other, quiet=True)
+    assert (other / "thesis.docx").read_text() == "precious"
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[lsia]\nvalue = 1\n")
+    with pytest.raises(InputError, match=r"unknown section \[lsia\]"):
+        load_config(bad)
+    bad.write_text("[lisa]\npermutatons = 9\n")
+    with pytest.raises(InputError, match=r"\[lisa\]"):
+        analyze(p, tmp_path / "o", config=load_config(bad), quiet=True)
