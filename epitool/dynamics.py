@@ -485,9 +485,11 @@ def velocities(tracks: pd.DataFrame, frame_interval=None, remove_drift: bool = F
     Returns
     -------
     DataFrame
-        The tracks table (sorted by track_id, frame) plus ``vy, vx, speed``.
+        The tracks table (sorted by track_id, frame; positions as given, i.e. still
+        wrapped in a periodic ``box``) plus ``vy, vx, speed``.
     """
-    df = _unwrap(validate_tracks(tracks), box)
+    raw = validate_tracks(tracks)
+    df = _unwrap(raw, box)
     dt = _dt(tracks, frame_interval)
     tid = df[C.TRACK_ID].to_numpy()
     f = df[C.FRAME].to_numpy().astype(float)
@@ -498,7 +500,7 @@ def velocities(tracks: pd.DataFrame, frame_interval=None, remove_drift: bool = F
     ip = np.where(has_prev, i - 1, i)
     inext = np.where(has_next, np.minimum(i + 1, n - 1), i)
     span = (f[inext] - f[ip]) * dt
-    out = df.copy()
+    out = raw.copy()          # positions as given (wrapped), velocities from unwrapped steps
     for c, vc in ((C.Y, C.VY), (C.X, C.VX)):
         v = df[c].to_numpy()
         with np.errstate(invalid="ignore", divide="ignore"):

@@ -338,3 +338,11 @@ def test_cli_speed_clusters(tmp_path, capsys):
     np.testing.assert_allclose(c.sort_values(["frame", "label"])["value"].to_numpy(),
                                v.sort_values(["frame", "label"])["speed"].to_numpy())
     capsys.readouterr()
+
+
+def test_velocities_keep_wrapped_positions_in_a_periodic_box():
+    L = 20.0
+    df = pd.DataFrame({"frame": [0, 1, 2], "track_id": 1, "y": [19.0, 0.5, 2.0], "x": [5.0, 5.0, 5.0]})
+    v = D.velocities(df, box=(L, L))
+    np.testing.assert_allclose(v["vy"], [1.5, 1.5, 1.5])
+    np.testing.assert_allclose(v["y"], df["y"])           # still inside the box for gridding

@@ -126,8 +126,15 @@ def run(args) -> int:
                           remove_drift=drift, box=box)
     with rec.stage("velocities"):
         vel = D.velocities(tracks, remove_drift=True, box=box)
-        fld = D.velocity_field(vel, grid=args.grid)
-        dh = D.heterogeneity_size(vel, grid=args.grid, top=args.top, periodic=periodic)
+        # the grid covers the field of view (movie) or periodic box, else the centroids
+        extent = None
+        if box is not None:
+            extent = (0.0, box[0], 0.0, box[1])
+        elif movie is not None:
+            extent = (0.0, movie.shape[1] * movie.scale, 0.0, movie.shape[2] * movie.scale)
+        fld = D.velocity_field(vel, grid=args.grid, extent=extent)
+        dh = D.heterogeneity_size(vel, grid=args.grid, top=args.top, periodic=periodic,
+                                  extent=extent)
     clusters = None
     if args.speed_clusters:
         if movie is None:
@@ -142,7 +149,11 @@ def run(args) -> int:
     rec.note("parameters", {"a": a, "k": k, "k_source": "argument" if args.k else "S(k) peak",
                             "a_source": "argument" if args.a else "0.3 x mean cell spacing",
                             "mean_cell_spacing": sk.attrs["spacing"], "box": box,
-                            "drift_removed": drift, "space_unit": su, "time_unit": tu})
+                            "drift_removed": drift, "space_unit": su, "time_unit": tu,
+                            "grid_extent": extent})
+    rec.note("summary", {"tracks": int(tracks["track_id"].nunique()),
+                         "mean_heterogeneity_boxes": float(dh["n_boxes"].mean()) if len(dh) else None,
+                         "mean_heterogeneity_cells": float(dh["n_cells"].mean()) if len(dh) else None})
     with staged_output(args.out, args.overwrite) as stage:
         fmt = table_format(args)
         write_table(stats, stage / "lag_statistics", fmt)
