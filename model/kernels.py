@@ -26,6 +26,11 @@ GUARD = 1          # a vertex would move more than the guard distance in one ste
 INVARIANT = 2      # area sum / positivity / finiteness violated
 EVENTS_FULL = 3    # event buffer full: flush and continue
 
+#: a folded vertex is switched only when the edge to flip is at most this many new-edge
+#: lengths long. Measured (N = 400, 10^4 steps): limiting it to 1 cuts node switches ~10x
+#: but leaves a few folds in place; unlimited repairs every fold. Unlimited is the default.
+MAX_SWITCH = 1e300
+
 T1_EVENT = 1
 NODE_SWITCH_EVENT = 2
 
@@ -282,17 +287,33 @@ def _log(events, nev, step, kind, cell_id, c1, c2, c3, c4):
 def _switch_vertex(v, new_len, step, pos, box, he_origin, he_twin, he_next, he_cell, he_off,
                    cell_he, vert_he, area, perim, nsides, dvec, elen, stamp, pass_id, cell_id,
                    events, nev, use_stamp):
-    """Node switch at vertex ``v``: forced T1 on its shortest edge. Returns 1 if done."""
+    """Node switch at folded vertex ``v``: a forced T1 on one of its edges. Returns 1 if done.
+
+    The edge is the shorter of the two that bound the cell angle that turned inside out
+    (the largest counter-clockwise gap between consecutive outgoing edges, close to 2 pi
+    when a cell angle has closed through zero); when a short edge has been inverted (its
+    ends crossed), it is that edge.
+    """
     h0 = vert_he[v]
     best = -1
-    bl = 1e300
+    big = -1.0
     g = h0
     for _ in range(3):
-        if elen[g] < bl:
-            bl = elen[g]
-            best = g
-        g = he_next[he_twin[g]]
+        w = he_twin[_prev(he_next, he_twin, g)]
+        ux = dvec[g, 0]
+        uy = dvec[g, 1]
+        wx = dvec[w, 0]
+        wy = dvec[w, 1]
+        ang = math.atan2(ux * wy - uy * wx, ux * wx + uy * wy)
+        if ang < 0.0:
+            ang += 2.0 * math.pi
+        if ang > big:
+            big = ang
+            best = g if elen[g] <= elen[w] else w
+        g = w
     h = best
+    if elen[h] > MAX_SWITCH * new_len:
+        return 0
     t = he_twin[h]
     c1 = he_cell[h]
     c2 = he_cell[t]

@@ -197,8 +197,17 @@ def advance(st: State, scene: Scene, nsteps: int, stepper=None) -> np.ndarray:
                 f"more than run.guard x topology.t1_threshold = {guard:.3g}; use run.dt <= "
                 f"{safe:.3g} (now {run.dt}) or raise run.guard")
         if status == _k.INVARIANT:
-            what = "a cell area became non-positive or NaN" if st.counters[3] == 1 else \
-                "the sum of cell areas no longer equals the box area"
+            area = st.ws.area
+            if st.counters[3] == 1:
+                bad = np.flatnonzero(~(area > 0))
+                c = int(bad[0])
+                what = (f"cell id {int(st.mesh.cell_id[c])} has area {area[c]:.3g} ({len(bad)} cell(s) "
+                        "with area <= 0 or NaN). A cell crushed to zero area means the active forces "
+                        "beat the area elasticity (this model has no T2 extrusion): raise "
+                        "mechanics.K, lower the activity, or lower run.dt")
+            else:
+                what = (f"the sum of cell areas {area.sum():.15g} differs from the box area "
+                        f"{st.mesh.box.prod():.15g} (overlapping cells)")
             raise SimulationError(f"{scene.source}: mesh invariant violated at step {st.step}: {what}")
     return np.concatenate(events) if events else np.zeros((0, 6), np.int64)
 
