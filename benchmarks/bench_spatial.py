@@ -79,6 +79,19 @@ def numpy_contacts_gap2(lab: np.ndarray) -> pd.DataFrame:
     return numpy_contacts(grown)
 
 
+def _warm():
+    """Load (or compile) epitool's kernels on a tiny tissue."""
+    from epitool import contacts, correlogram, lisa, moran
+    from epitool.synthetic import voronoi_tissue
+
+    lab = voronoi_tissue((100, 100), 40, seed=0)
+    ct = contacts(lab)
+    v = pd.Series(np.random.default_rng(0).normal(size=40), index=np.arange(1, 41))
+    lisa(v, ct, permutations=9)
+    moran(v, ct, permutations=9)
+    correlogram(v, ct, max_order=2, permutations=9)
+
+
 def _structured_values(lab, seed=0, smooth=25.0, noise=0.3):
     from scipy import ndimage
 
@@ -122,7 +135,7 @@ def bench_lisa(quick: bool) -> tuple[str, dict]:
     vals = _structured_values(lab)
     w = to_weights(ct, ids=vals.index, transform="r")
     y = vals.to_numpy()
-    lisa(vals.iloc[:50], ct)  # warm our kernels
+    _warm()
     t_ours, lo = _best(lambda: lisa(vals, ct, permutations=999, seed=1))
     t_moran, _ = _best(lambda: moran(vals, ct, permutations=999, seed=1))
     if quick:  # esda's ~20 s JIT alone would exceed the quick budget
@@ -218,7 +231,7 @@ def bench_accuracy(quick: bool) -> tuple[str, dict]:
     lab = voronoi_tissue((int(20 * np.sqrt(n)),) * 2, n, seed=9)
     ct = contacts(lab)
     vals = _structured_values(lab, seed=2, smooth=18.0, noise=0.8)
-    lisa(vals.iloc[:50], ct)
+    _warm()
     t_ref, ref = _best(lambda: lisa(vals, ct, permutations=ref_p, seed=123), 1)
     rows, raw = [], {}
     for perms in (99, 999, 9999):
