@@ -39,6 +39,9 @@ def add_arguments(p) -> None:
     p.add_argument("--correlogram-permutations", type=int, default=199, metavar="N",
                    help="permutations per order of the correlogram (default 199)")
     p.add_argument("--no-maps", action="store_true", help="skip the PNG cluster maps")
+    p.add_argument("--map-frames", type=int, default=12, metavar="N",
+                   help="draw PNG cluster maps for at most N evenly spaced frames (default 12; "
+                        "0 = every frame); cluster_codes.tif always has every frame")
 
 
 def _value_series(cells, value: str):
@@ -123,11 +126,15 @@ def run(args) -> int:
             codes = np.zeros(movie.shape, dtype=np.uint8)
             if not args.no_maps:
                 (stage / "maps").mkdir()
-            for t in np.unique(frames):
+            all_t = np.unique(frames)
+            drawn = all_t
+            if args.map_frames > 0 and len(all_t) > args.map_frames:
+                drawn = all_t[np.unique(np.linspace(0, len(all_t) - 1, args.map_frames).round().astype(int))]
+            for t in all_t:
                 part = lt[frames == t]
                 lab = movie.frame_labels(int(t))
                 codes[int(t)] = cluster_code_image(lab, part)
-                if not args.no_maps:
+                if not args.no_maps and t in drawn:
                     row = mt[mt[C.FRAME] == t].iloc[0]
                     plot_cluster_map(lab, part, stage / "maps" / f"cluster_map_t{int(t):04d}.png",
                                      title=f"LISA {column}, frame {int(t)}: Moran's I = "
