@@ -128,7 +128,8 @@ def _centroids(img: np.ndarray, periodic: bool):
 
 def moving_tissue(shape=(256, 256), n_cells: int = 100, n_frames: int = 20, *, seed=0,
                   noise: float = 0.04, drift=(0.0, 0.0), flow: float = 0.0,
-                  division_rate: float = 0.0, relax: float = 0.3, periodic: bool = False,
+                  division_rate: float = 0.0, min_cycle: int = 10, relax: float = 0.3,
+                  periodic: bool = False,
                   margin: float = 3.0, gap: int = 0, shuffle_labels: bool = True
                   ) -> MovingTissue:
     """Render a moving, deforming, dividing Voronoi tissue with known truth.
@@ -158,6 +159,9 @@ def moving_tissue(shape=(256, 256), n_cells: int = 100, n_frames: int = 20, *, s
         record the mother as ``parent_id``. In the frame of the division the daughters
         are the mother's Voronoi cell cut in two through its centroid, perpendicular to
         the daughters' axis (as in cytokinesis: they tile the mother exactly); afterwards they are ordinary cells.
+    min_cycle : int
+        A cell divides only once it is at least this many frames old (a cell cycle: no
+        daughter divides again right after its birth). Cells of frame 0 have random ages.
     relax : float
         Strength (0..1) of the soft repulsion between seeds closer than ``l``; keeps cells
         roughly isotropic and separates daughters over a few frames.
@@ -189,6 +193,7 @@ def moving_tissue(shape=(256, 256), n_cells: int = 100, n_frames: int = 20, *, s
     n_dom = int(round(n_cells * dom[0] * dom[1] / (ny * nx)))
     pts = random_points(tuple(dom), n_dom, rng)
     ids = np.arange(1, n_dom + 1)
+    age = rng.integers(0, max(int(min_cycle), 1) * 2, n_dom)
     next_id = n_dom + 1
     parent_of: dict[int, int] = {}
     drift = np.asarray(drift, float) * ell
@@ -215,8 +220,9 @@ def moving_tissue(shape=(256, 256), n_cells: int = 100, n_frames: int = 20, *, s
                     ids[wrapped] = np.arange(next_id, next_id + k)
                     next_id += k
             pts = _wrap(new, dom)
+            age = age + 1
             if division_rate > 0:
-                div = rng.random(len(pts)) < division_rate
+                div = (rng.random(len(pts)) < division_rate) & (age >= min_cycle)
                 if div.any():
                     k = int(div.sum())
                     ang = rng.uniform(0, np.pi, k)
@@ -230,12 +236,19 @@ def moving_tissue(shape=(256, 256), n_cells: int = 100, n_frames: int = 20, *, s
                     keep = ~div
                     pts = _wrap(np.concatenate([pts[keep], pts[div] + off, pts[div] - off]), dom)
                     ids = np.concatenate([ids[keep], d_ids[0::2], d_ids[1::2]])
+                    age = np.concatenate([age[keep], np.zeros(2 * k, age.dtype)])
                     nk = int(keep.sum())
                     pairs_div = np.column_stack([nk + np.arange(k), nk + k + np.arange(k)])
 
             if relax > 0:
                 tree = cKDTree(pts, boxsize=dom)
                 pairs = tree.query_pairs(ell, output_type="ndarray")
+                if len(pairs) and len(pairs_div):
+                    # newborn daughters do not push yet: in their first frame they tile the
+                    # mother's cell, whose neighbours have not been displaced by the division
+                    born = np.zeros(len(pts), bool)
+                    born[pairs_div.ravel()] = True
+                    pairs = pairs[~(born[pairs[:, 0]] | born[pairs[:, 1]])]
                 if len(pairs):
                     d = pts[pairs[:, 0]] - pts[pairs[:, 1]]
                     d -= np.round(d / dom) * dom

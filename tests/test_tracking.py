@@ -358,7 +358,7 @@ def test_generator_is_bit_identical_for_a_seed():
 def test_same_links_and_divisions_as_laptrack_overlap_tracker():
     from laptrack import OverLapTrack
 
-    mt = moving_tissue((160, 160), 40, 8, seed=6, periodic=True, noise=0.04, division_rate=0.03)
+    mt = moving_tissue((160, 160), 40, 8, seed=6, periodic=True, noise=0.04, division_rate=0.06)
     coefs = (1.0, 0.0, -1.0, 0.0, 0.0)            # cost 1 - IoU, as TrackMate's IoU rule
     lt = OverLapTrack(metric_coefs=coefs, cutoff=0.7, splitting_metric_coefs=coefs,
                       splitting_cutoff=0.7, gap_closing_cutoff=False, merging_cutoff=False)
