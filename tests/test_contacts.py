@@ -166,3 +166,18 @@ def test_to_weights_matches_table_and_keeps_islands():
     with pytest.raises(InputError, match="frame"):
         to_weights(stack)
     assert to_weights(stack, frame=1).n == 30
+
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+from hypothesis.extra.numpy import arrays  # noqa: E402
+
+
+@settings(max_examples=60, deadline=None)
+@given(lab=arrays(np.int32, st.tuples(st.integers(1, 9), st.integers(1, 9)),
+                  elements=st.integers(0, 4)),
+       gap=st.integers(0, 4), periodic=st.booleans())
+def test_random_label_images_match_numpy_twin(lab, gap, periodic):
+    """Noisy images (many background pixels, split cells, 1-px images) vs the twin."""
+    got = _as_dict(contacts(lab, gap=gap, periodic=periodic))
+    assert got == {k: float(v) for k, v in naive_contacts(lab, gap, periodic).items()}

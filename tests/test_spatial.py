@@ -195,6 +195,14 @@ def test_seed_gives_bit_identical_results():
     pd.testing.assert_frame_equal(a, b)
     pd.testing.assert_frame_equal(moran(vals, ct, seed=3), moran(vals, ct, seed=3))
     assert not np.array_equal(lisa(vals, ct, seed=8).p_sim, a.p_sim)
+    import numba
+
+    old = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        pd.testing.assert_frame_equal(lisa(vals, ct, seed=7), a)
+    finally:
+        numba.set_num_threads(old)
 
 
 def test_clusters_rims_and_fdr():
