@@ -107,3 +107,67 @@ def force_moment(m, K, A0, G, P0):
         d = r - r.mean(0)
         out.append(d.T @ f)
     return np.array(out)
+
+
+# ---- the peer library: tyssue 1.1 ------------------------------------------------------
+
+def _install_quantities_stub():
+    """tyssue.dynamics imports ``quantities`` only for unit metadata; it is not a
+    dependency of this project. When it is missing, register a metadata-only stand-in so
+    tyssue's effectors import (numbers are unaffected)."""
+    import sys
+    import types
+
+    try:
+        import quantities  # noqa: F401
+        return
+    except ImportError:
+        pass
+
+    class _Q:
+        def __init__(self, *a, **k):
+            pass
+
+        def __mul__(self, other):
+            return self
+
+        __rmul__ = __truediv__ = __rtruediv__ = __pow__ = __mul__
+
+    mod = types.ModuleType("quantities")
+    mod.UnitQuantity = _Q
+    mod.Quantity = _Q
+    mod.constants = types.SimpleNamespace(k=_Q())
+    mod.__getattr__ = lambda name: _Q()
+    sys.modules["quantities"] = mod
+
+
+def tyssue_sheet(m, K=1.2, A0=1.0, G=0.38, P0=3.9):
+    """The same periodic mesh as a tyssue 1.1 planar periodic Sheet (same half-edges,
+    same faces, positions wrapped into the box) with the same energy parameters.
+
+    Returns (sheet, geometry class, model). tyssue's ``update_all`` computes the unit edge
+    vectors before the lengths, so it is called twice here (otherwise the first perimeter
+    gradient uses stale lengths)."""
+    import pandas as pd
+
+    _install_quantities_stub()
+    from tyssue import PlanarGeometry, Sheet
+    from tyssue.config.geometry import planar_periodic_sheet
+    from tyssue.dynamics import effectors, model_factory
+
+    specs = planar_periodic_sheet()
+    specs["settings"]["boundaries"] = {"x": [0.0, float(m.box[0])], "y": [0.0, float(m.box[1])]}
+    pos = np.mod(m.pos, m.box)
+    vert = pd.DataFrame({"x": pos[:, 0], "y": pos[:, 1]})
+    edge = pd.DataFrame({"srce": m.he_origin, "trgt": m.he_origin[m.he_twin], "face": m.he_cell})
+    face = pd.DataFrame({"x": np.zeros(m.n_cells), "y": np.zeros(m.n_cells)})
+    sheet = Sheet("epimodel", {"vert": vert, "edge": edge, "face": face}, specs)
+    sheet.face_df["area_elasticity"] = K
+    sheet.face_df["prefered_area"] = A0
+    sheet.face_df["perimeter_elasticity"] = G
+    sheet.face_df["prefered_perimeter"] = P0
+    sheet.vert_df["viscosity"] = 1.0
+    PlanarGeometry.update_all(sheet)
+    PlanarGeometry.update_all(sheet)
+    model = model_factory([effectors.FaceAreaElasticity, effectors.PerimeterElasticity])
+    return sheet, PlanarGeometry, model

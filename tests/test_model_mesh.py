@@ -297,3 +297,18 @@ def test_rewrap_preserves_geometry():
     em.rewrap(m)
     assert (m.pos >= 0).all() and (m.pos < m.box).all()
     np.testing.assert_allclose(m.edge_vectors(), e0, atol=1e-12)
+
+
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")
+@pytest.mark.filterwarnings("ignore::FutureWarning")
+def test_geometry_energy_forces_match_tyssue():
+    m = em.voronoi_mesh(60, seed=12, lloyd=1)
+    em.rewrap(m)
+    assert (m.he_off != 0).any()
+    sheet, geom, model = nm.tyssue_sheet(m, 1.2, 1.0, 0.38, 3.9)
+    A, P, _ = em.geometry(m)
+    np.testing.assert_allclose(sheet.face_df["area"].to_numpy(), A, atol=1e-13)
+    np.testing.assert_allclose(sheet.face_df["perimeter"].to_numpy(), P, atol=1e-13)
+    assert float(model.compute_energy(sheet)) == pytest.approx(em.energy(m, **PARAMS), rel=1e-13)
+    F = em.forces(m, **PARAMS)
+    np.testing.assert_allclose(-model.compute_gradient(sheet).to_numpy(), F, atol=1e-13)
