@@ -259,7 +259,7 @@ def test_cli_dynamics_from_movie_and_from_tracks_table(tmp_path, capsys):
     import json
 
     k = json.loads((out / "run.json").read_text())["parameters"]["k"]
-    assert k == pytest.approx(D.structure_factor(tracks).attrs["k_peak"])
+    assert k == pytest.approx(D.structure_factor(tracks, box=(64.0, 64.0)).attrs["k_peak"])
     ref = D.lag_statistics(tracks, a=1.0, k=k)
     np.testing.assert_allclose(stats["msd"], ref["msd"], rtol=1e-12)
     np.testing.assert_allclose(stats["fs"], ref["fs"], rtol=1e-12)

@@ -110,8 +110,11 @@ def run(args) -> int:
     periodic = args.periodic or (movie is not None and movie.periodic)
     T = int(tracks["frame"].max() - tracks["frame"].min() + 1)
     lags = None if args.max_lag is None else np.arange(1, min(args.max_lag, T - 1) + 1)
+    sk_box = box
+    if sk_box is None and movie is not None:     # the field of view: k on its grid
+        sk_box = (movie.shape[1] * movie.scale, movie.shape[2] * movie.scale)
     with rec.stage("structure_factor"):
-        sk = D.structure_factor(tracks, box=box)
+        sk = D.structure_factor(tracks, box=sk_box)
     k = args.k if args.k is not None else sk.attrs["k_peak"]
     a = args.a if args.a is not None else 0.3 * sk.attrs["spacing"]
     if not np.isfinite(k):
