@@ -13,9 +13,10 @@ from .measure import measure_cells  # noqa: E402
 from .segmentation import match_scores, segment  # noqa: E402
 from .contacts import contacts, to_weights  # noqa: E402
 from .spatial import correlogram, lisa, moran  # noqa: E402
-from .tracking import lineage, relabel, track, write_tracked_labels  # noqa: E402
+from .tracking import lineage, relabel, track, track_cells, write_tracked_labels  # noqa: E402
 from .dynamics import (ageing, heterogeneity_size, lag_statistics, msd, overlap,  # noqa: E402
                        self_intermediate, structure_factor, velocities, velocity_field)
 from .trackio import link_centroids, read_trackmate_xml, read_tracks_csv  # noqa: E402
 from .oscillations import (compare_classes, ensemble_dynamics, fourier_power, grid_signals,  # noqa: E402
                            sinc_detrend, summarize, track_signals, wavelet)
+from .pipeline import analyze  # noqa: E402

@@ -24,6 +24,7 @@ COMMANDS = (
     "dynamics",
     "oscillations",
     "analyze",
+    "demo",
 )
 
 

@@ -153,19 +153,32 @@ def _tiff_calibration(tf) -> tuple[float | None, float | None, dict]:
     ij = tf.imagej_metadata if tf.is_imagej else None
     if ij:
         page = tf.pages[0]
-        unit = str(ij.get("unit", "")).strip().lower().replace("\\u00b5", "µ")
+        raw_unit = str(ij.get("unit", "")).strip().replace("\\u00b5", "µ")
+        unit = raw_unit.lower()
         xres = page.tags.get("XResolution")
         if xres is not None and pixel_size is None:
             num, den = xres.value
-            found["imagej_unit"] = unit or None
+            found["imagej_unit"] = raw_unit or None
             if num > 0 and unit in _LENGTH_TO_UM:
                 pixel_size = den / num * _LENGTH_TO_UM[unit]
+            elif num > 0 and unit not in ("", "pixel", "pixels", "inch", "cm") and ij.get("epitool"):
+                # a non-physical unit written by epitool (e.g. "model length" of a simulation)
+                pixel_size = den / num
+                found["space_unit"] = raw_unit
         fi = ij.get("finterval")
         if fi is not None and frame_interval is None:
-            tunit = str(ij.get("tunit", "sec")).strip().lower()
-            found["imagej_finterval"] = f"{fi} {tunit}"
+            raw_t = str(ij.get("tunit", "sec")).strip()
+            tunit = raw_t.lower()
+            found["imagej_finterval"] = f"{fi} {raw_t}"
             if tunit in _TIME_TO_MIN and float(fi) > 0:
                 frame_interval = float(fi) * _TIME_TO_MIN[tunit]
+            elif float(fi) > 0 and ij.get("epitool"):
+                frame_interval = float(fi)
+                found["time_unit"] = raw_t
+        if str(ij.get("epitool_periodic", "")).lower() == "true":
+            found["periodic"] = True
+        if ij.get("epitool_channels"):
+            found["channels"] = str(ij["epitool_channels"]).split(",")
     return pixel_size, frame_interval, found
 
 
@@ -342,6 +355,9 @@ def _channel_names(r: _TiffReader, channel_names, path) -> list[str]:
         if len(channel_names) != r.n_c:
             raise InputError(f"{path}: {len(channel_names)} channel names for {r.n_c} channels")
         return list(channel_names)
+    meta = r.calibration[2].get("channels")
+    if meta and len(meta) == r.n_c:
+        return list(meta)
     if r.n_c == 1:
         return ["intensity"]
     return [f"ch{c}" for c in range(r.n_c)]
@@ -506,7 +522,8 @@ def _images_from_path(path: Path, mask_files, trust_pickle):
 def read_movie(path, *, kind: str = "auto", axes: str | None = None, pixel_size: float | None = None,
                frame_interval: float | None = None, images=None, channel_names=None,
                trust_pickle: bool = False, z_project: str | None = None,
-               space_unit: str = "µm", time_unit: str = "min", periodic: bool = False) -> Movie:
+               space_unit: str | None = None, time_unit: str | None = None,
+               periodic: bool | None = None) -> Movie:
     """Open a TIFF stack, image, or mask folder as a :class:`~epitool.Movie` (lazily).
 
     Parameters
@@ -534,6 +551,12 @@ def read_movie(path, *, kind: str = "auto", axes: str | None = None, pixel_size:
         Allow loading Cellpose ``*_seg.npy`` pickles.
     z_project : {"max", "mean"}, optional
         Projection of a Z stack.
+    space_unit, time_unit : str, optional
+        Units of the pixel size and frame interval when given as arguments (µm, min);
+        by default those found in an epitool-written file (e.g. "model length"), else µm/min.
+    periodic : bool, optional
+        The movie is a render of a periodic box (default: as recorded by
+        :func:`write_tiff`, else False).
 
     Returns
     -------
@@ -600,6 +623,13 @@ def read_movie(path, *, kind: str = "auto", axes: str | None = None, pixel_size:
     source["pixel_size_from"] = "argument" if pixel_size is not None else ("metadata" if px is not None else "unknown")
     source["frame_interval_from"] = ("argument" if frame_interval is not None
                                      else ("metadata" if fi is not None else "unknown"))
+    meta = source.get("metadata", {}) or {}
+    if space_unit is None:
+        space_unit = meta.get("space_unit", "µm") if pixel_size is None else "µm"
+    if time_unit is None:
+        time_unit = meta.get("time_unit", "min") if frame_interval is None else "min"
+    if periodic is None:
+        periodic = bool(meta.get("periodic", False))
     return Movie(labels=labels, images=imgs,
                  pixel_size=pixel_size if pixel_size is not None else px,
                  frame_interval=frame_interval if frame_interval is not None else fi,
@@ -607,13 +637,17 @@ def read_movie(path, *, kind: str = "auto", axes: str | None = None, pixel_size:
 
 
 def write_tiff(path, stack, *, pixel_size: float | None = None, frame_interval: float | None = None,
-               kind: str = "images", axes: str | None = None, compression=None) -> Path:
+               kind: str = "images", axes: str | None = None, compression=None,
+               space_unit: str = "µm", time_unit: str = "min", periodic: bool = False,
+               channel_names=None) -> Path:
     """Write a ``(T, Y, X)`` or ``(T, C, Y, X)`` stack as an ImageJ-compatible TIFF, atomically.
 
     Pixel size (µm) and frame interval (minutes) are stored the ImageJ way (``XResolution``
     with ``unit=um``; ``finterval`` with ``tunit=min``); ``kind`` ("labels"/"images") is
     recorded so :func:`read_movie` knows what the file holds. Labels above uint16 are
-    written as int32 (ImageJ cannot show int64; larger labels are refused).
+    written as int32 (ImageJ cannot show int64; larger labels are refused). Other units
+    (``space_unit="model length"``, ``time_unit="model time"``), ``periodic`` and the channel
+    names travel in the ImageJ description and are read back by :func:`read_movie`.
     """
     import tifffile
 
@@ -637,11 +671,18 @@ def write_tiff(path, stack, *, pixel_size: float | None = None, frame_interval: 
     meta = {"axes": axes, "epitool": kind}
     res = None
     if pixel_size is not None:
-        meta["unit"] = "um"
+        meta["unit"] = "um" if space_unit in ("µm", "um", "micron") else space_unit
         res = (1.0 / pixel_size, 1.0 / pixel_size)
     if frame_interval is not None:
         meta["finterval"] = float(frame_interval)
-        meta["tunit"] = "min"
+        meta["tunit"] = time_unit
+    if periodic:
+        meta["epitool_periodic"] = "true"
+    if channel_names is not None:
+        names = [str(c) for c in channel_names]
+        if a.ndim != 4 or len(names) != a.shape[1] or any("," in c for c in names):
+            raise InputError(f"write_tiff: {len(names)} channel names (no commas) for shape {a.shape}")
+        meta["epitool_channels"] = ",".join(names)
     path = Path(path)
     with atomic_target(path) as tmp:
         tifffile.imwrite(tmp, a, imagej=True, resolution=res, metadata=meta, compression=compression)

@@ -124,11 +124,13 @@ def _osc_source(movie) -> list[str]:
 
 
 def analyze(input_path, out, *, config=None, overwrite: bool = False, calibration=None,
-            quiet: bool = False) -> dict:
+            quiet: bool = False, adopt: bool = False) -> dict:
     """Run the pipeline on ``input_path`` into folder ``out``; returns the stage summary.
 
     ``calibration`` holds the shared input options (``pixel_size``, ``frame_interval``,
     ``axes``, ``images``, ``channel_names``, ``trust_pickle``) as on the command line.
+    ``adopt=True`` writes into a non-empty folder that is not (yet) an analyze folder
+    (``epitool demo`` puts its simulation and movie there first).
     """
     from .io import read_movie
 
@@ -137,9 +139,9 @@ def analyze(input_path, out, *, config=None, overwrite: bool = False, calibratio
     calibration = {k: v for k, v in (calibration or {}).items() if v not in (None, False)}
     state_path = out / _STATE
     if out.exists() and any(out.iterdir()):
-        if overwrite:
+        if overwrite and not adopt:
             shutil.rmtree(out)
-        elif not state_path.is_file():
+        elif not state_path.is_file() and not adopt:
             check_output_dir(out, overwrite)  # raises: not an analyze folder
     out.mkdir(parents=True, exist_ok=True)
     state = json.loads(state_path.read_text()) if state_path.is_file() else {}

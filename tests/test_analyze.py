@@ -81,3 +81,26 @@ def test_refuses_foreign_folder_and_bad_config(tmp_path):
     bad.write_text("[lisa]\npermutatons = 9\n")
     with pytest.raises(InputError, match=r"\[lisa\]"):
         analyze(p, tmp_path / "o", config=load_config(bad), quiet=True)
+
+
+def test_demo_quick_closed_loop(tmp_path):
+    from epitool.demo import run_demo
+
+    out = tmp_path / "demo"
+    s = run_demo(out, quick=True, quiet=True)
+    assert {v["status"] for v in s["stages"].values()} == {"computed"}
+    assert (out / "index.html").is_file() and (out / "movie" / "labels.tif").is_file()
+    # rendered labels are the true ids: the cell table matches the ground truth exactly in count
+    truth = pd.read_parquet(out / "movie" / "truth.parquet")
+    cells = pd.read_parquet(out / "measure" / "cells.parquet")
+    assert len(cells) == len(truth)
+    merged = cells.merge(truth, on=["frame", "label"], suffixes=("", "_true"))
+    # pixel areas against exact polygon areas at 10 px per unit
+    assert np.median(np.abs(merged["area"] / merged["area_true"] - 1)) < 0.03
+    # a second demo run replaces the first
+    run_demo(out, quick=True, quiet=True)
+    other = tmp_path / "mine"
+    other.mkdir()
+    (other / "x.txt").write_text("keep")
+    with pytest.raises(InputError, match="not an epitool demo folder"):
+        run_demo(other, quick=True, quiet=True)

@@ -203,3 +203,19 @@ def test_movie_validation():
         Movie(labels=np.zeros((4, 4), int), pixel_size=-1)
     m = Movie(labels=np.zeros((4, 5), int))
     assert m.shape == (1, 4, 5) and "unknown" in repr(m)
+
+
+def test_model_units_periodic_and_channel_names_round_trip(tmp_path):
+    a = np.random.default_rng(0).random((3, 2, 10, 12)).astype(np.float32)
+    p = write_tiff(tmp_path / "render.tif", a, pixel_size=0.125, frame_interval=2.0,
+                   space_unit="model length", time_unit="model time", periodic=True,
+                   channel_names=["inv_area", "membrane"])
+    m = read_movie(p)
+    assert (m.pixel_size, m.frame_interval) == (0.125, 2.0)
+    assert (m.space_unit, m.time_unit, m.periodic) == ("model length", "model time", True)
+    assert sorted(m.images) == ["inv_area", "membrane"]
+    np.testing.assert_array_equal(m.images["membrane"][2], a[2, 1])
+    # a foreign file with an unknown unit stays uncalibrated rather than guessed
+    q = tmp_path / "foreign.tif"
+    tifffile.imwrite(q, a[:, 0], imagej=True, resolution=(8, 8), metadata={"axes": "TYX", "unit": "furlong"})
+    assert read_movie(q).pixel_size is None
