@@ -43,6 +43,8 @@ M_MAX = 2000
 #: a signal whose analysed standard deviation is below this fraction of its largest
 #: absolute raw value is treated as constant (its power would be round-off / round-off)
 CONSTANT_RTOL = 1e-12
+#: reassociation lets the power sums vectorise; NaN/inf semantics are kept (masked samples)
+_FASTMATH = {"reassoc", "contract", "nsz", "arcp"}
 #: the transform runs in blocks of at most this many periods x this many bytes of scratch
 _BLOCK_PERIODS = 32
 _BLOCK_BYTES = 2 * 2**20
@@ -156,10 +158,9 @@ def _smoothing_matrix(w: np.ndarray, n: int) -> np.ndarray:
     p = nn + h + L - 1 - k                      # index into the reflected, padded signal
     src = np.where(p < L - 1, L - 1 - p,
                    np.where(p < L - 1 + n, p - (L - 1), n - 1 - (p - (L - 1 + n))))
-    A = np.zeros((n, n))
-    np.add.at(A, (src.ravel(), np.broadcast_to(nn, p.shape).ravel()),
-              np.broadcast_to(w[None, :], p.shape).ravel())
-    return A
+    flat = (src * n + nn).ravel()
+    return np.bincount(flat, weights=np.broadcast_to(w[None, :], p.shape).ravel(),
+                       minlength=n * n).reshape(n, n)
 
 
 def sinc_trend(signals, dt: float, T_c: float, M: int | None = None) -> np.ndarray:
@@ -292,6 +293,23 @@ class _KernelGroup:
     spectra: np.ndarray    # (n_group, nfft) complex: FFT of the circularly shifted kernels
 
 
+def _fft_size(m: int) -> int:
+    """Smallest 2^a 3^b 5^c >= m with c <= 1: the lengths pocketfft is fastest at (and few
+    distinct sizes, so few batches)."""
+    best = 1 << max(0, int(np.ceil(np.log2(max(m, 1)))))
+    p5 = 1
+    while p5 <= 5:
+        p3 = p5
+        while p3 < best:
+            v = p3
+            while v < m:
+                v *= 2
+            best = min(best, v)
+            p3 *= 3
+        p5 *= 5
+    return best
+
+
 def _morlet_kernels(periods: np.ndarray, dt: float, n: int) -> list[_KernelGroup]:
     """Sampled, clipped Morlet wavelets on pyBOAT's grid, FFT'd in groups of equal size."""
     scales = scales_from_periods(periods, dt)
@@ -303,7 +321,7 @@ def _morlet_kernels(periods: np.ndarray, dt: float, n: int) -> list[_KernelGroup
         x_max = int(s * np.sqrt(-2 * np.log((y0 / _PEAK_FRACTION) / a)))
         lengths[k] = n if 2 * x_max > n else 2 * x_max
     offs = (lengths - 1) // 2                 # numpy 'same' mode keeps full[off:off + n]
-    nffts = np.array([sfft.next_fast_len(int(v)) for v in n + lengths - 1 - offs])
+    nffts = np.array([_fft_size(int(v)) for v in n + lengths - 1 - offs])
     groups = []
     i = 0
     while i < scales.size:
@@ -338,7 +356,7 @@ def _product_kernel(xf, sp, out):  # pragma: no cover - compiled
                 out[s, j, k] = xf[s, k] * sp[j, k]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, fastmath=_FASTMATH)
 def _ridge_kernel(y, n, inv_var, p0, masked, t_lo, t_hi, keep, mod,
                   best, idx, z, nb, prev, spec, spec_out):  # pragma: no cover - compiled
     """Fold one block of period rows into the running ridge and spectra.
@@ -399,8 +417,8 @@ def _ridge_kernel(y, n, inv_var, p0, masked, t_lo, t_hi, keep, mod,
             spec_out[s, p] = acc_o / cnt_o if cnt_o > 0 else np.nan
             for t in range(n):
                 v = pw[t]
-                if idx[s, t] == p - 1:
-                    nb[s, 2, t] = v
+                # the row after the current maximum is its upper neighbour
+                nb[s, 2, t] = v if idx[s, t] == p - 1 else nb[s, 2, t]
                 if v > best[s, t]:
                     best[s, t] = v
                     idx[s, t] = p
