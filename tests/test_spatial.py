@@ -3,8 +3,7 @@
 Every graph is a real contact graph of a Voronoi label image (epitool.synthetic).
 """
 
-import warnings
-
+import esda  # test dependency (pyproject [test]); the peer every number is checked against
 import numpy as np
 import pandas as pd
 import pytest
@@ -12,11 +11,9 @@ from scipy import ndimage, stats
 
 from epitool import EpitoolWarning, InputError, contacts, correlogram, lisa, moran, to_weights
 from epitool import spatial
-from epitool.synthetic import random_points, voronoi_labels, voronoi_tissue
+from epitool.synthetic import voronoi_tissue
 
 import naive_spatial as naive
-
-esda = pytest.importorskip("esda")  # a declared test dependency: never actually skipped
 
 
 def _tissue(shape=(240, 240), n=150, seed=3, smooth=15.0, noise=0.2, gap=0, periodic=False):

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import warnings
 
+import numpy as np
+
 from ._common import add_input_arguments, add_output_arguments, read_movie_from_args, table_format
 
 NAME = "lisa"
@@ -50,7 +52,7 @@ def _value_series(cells, value: str):
 
     if value == "inv_area":
         area = cells[C.AREA].to_numpy(dtype=float)
-        with __import__("numpy").errstate(divide="ignore"):
+        with np.errstate(divide="ignore"):
             v = 1.0 / area
         v[~(area > 0)] = float("nan")
         series = cells.assign(inv_area=v).set_index([C.FRAME, C.LABEL])["inv_area"]
@@ -67,8 +69,6 @@ def _value_series(cells, value: str):
 
 
 def run(args) -> int:
-    import numpy as np
-
     from .. import columns as C
     from ..contacts import contacts
     from ..errors import InputError
