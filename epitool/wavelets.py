@@ -535,6 +535,7 @@ class WaveletResult:
     T_c: float | None = None
     window_size: float | None = None
     signal_ids: np.ndarray | None = None
+    span: np.ndarray | None = field(default=None, repr=False)   # (n_signals, 2) first, last valid
 
     @property
     def n_signals(self) -> int:
@@ -553,9 +554,25 @@ class WaveletResult:
         """Largest edge-unaffected period per time point ``(n_times,)``."""
         return cone_of_influence(self.n_times, self.dt)
 
+    def signal_coi(self) -> np.ndarray:
+        """Cone of influence of each signal on its own valid span, ``(n_signals, n_times)``
+        (NaN outside the span): signals with leading/trailing NaN have their own edges."""
+        out = np.tile(self.coi, (self.n_signals, 1))
+        if self.span is None:
+            return out
+        for (lo, hi) in {tuple(v) for v in self.span.tolist()}:
+            rows = np.flatnonzero((self.span[:, 0] == lo) & (self.span[:, 1] == hi))
+            if lo < 0:
+                out[rows] = np.nan
+                continue
+            out[rows] = np.nan
+            out[rows, lo:hi + 1] = cone_of_influence(hi - lo + 1, self.dt)
+        return out
+
     @property
     def coi_mask(self) -> np.ndarray:
-        """``(n_periods, n_times)`` bool, True inside the cone of influence (edge effects)."""
+        """``(n_periods, n_times)`` bool, True inside the cone of influence (edge effects),
+        for signals covering every time point (see :meth:`signal_coi` otherwise)."""
         return self.periods[:, None] >= self.coi[None, :]
 
     def ridge(self, interpolate: bool = False, power_thresh: float = 0.0) -> Ridge:
@@ -589,7 +606,8 @@ class WaveletResult:
             amplitude = np.where(keep, np.sqrt(np.where(keep, power, 0.0)) * (
                 1 / np.sqrt(scales) * np.pi ** -0.25 * std * np.sqrt(2)), np.nan)
         phase = np.where(keep, np.angle(self.ridge_z) % (2 * np.pi), np.nan)
-        in_coi = keep & (period >= self.coi[None, :])
+        with np.errstate(invalid="ignore"):
+            in_coi = keep & ~(period < self.signal_coi())
         return Ridge(self.time, period, power, amplitude, phase,
                      np.where(keep, idx, -1), in_coi, self._ids())
 
@@ -928,7 +946,8 @@ def wavelet(signals, dt: float, periods, T_c: float | None = None, *,
     signal[masked] = np.nan
     return WaveletResult(p, dt, signal, trend, modulus, transform, variance, constant, masked,
                          filled, spectrum, ridge_index, ridge_z, ridge_nb, spectrum_out,
-                         T_c, window_size, None if signal_ids is None else np.asarray(signal_ids))
+                         T_c, window_size, None if signal_ids is None else np.asarray(signal_ids),
+                         np.stack([first, last], axis=1))
 
 
 def _transform_group(xm, var, p, dt, workers, live, lo, hi, nt, modulus, transform,

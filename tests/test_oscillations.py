@@ -327,6 +327,10 @@ def test_nan_gaps_interpolated_up_to_the_limit_masked_beyond(rng):
     _, mod, _, _ = _pb(x[7:-5], 1.0, periods, T_c=N)
     np.testing.assert_allclose(r.modulus[1][:, 7:-5], mod, rtol=RTOL, atol=RTOL * mod.max())
     assert np.isnan(r.modulus[1][:, :7]).all() and r.masked[1, -5:].all()
+    rd = r.ridge()
+    coi_span = cone_of_influence(N - 12, 1.0)
+    np.testing.assert_array_equal(rd.in_coi[1, 7:-5], rd.period[1, 7:-5] >= coi_span)
+    assert not rd.in_coi[1, :7].any()
     # all-NaN row
     with pytest.warns(EpitoolWarning, match="fewer than 4"):
         r = wavelet(np.vstack([x, np.full(N, np.nan)]), 1.0, periods)
