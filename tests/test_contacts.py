@@ -120,6 +120,14 @@ def test_stack_and_movie_match_frames_and_scale():
     assert contacts(per, periodic=False).attrs["periodic"] is False
 
 
+def test_huge_label_values():
+    lab = np.zeros((4, 6), np.int64)
+    lab[:, :3] = 2**40
+    lab[:, 3:] = 2**40 + 7
+    df = contacts(lab)
+    assert df.focal.tolist() == [2**40, 2**40 + 7] and df.length.tolist() == [4.0, 4.0]
+
+
 def test_empty_frame_and_single_cell():
     assert len(contacts(np.zeros((10, 10), np.int32))) == 0
     assert len(contacts(np.ones((10, 10), np.int32))) == 0
