@@ -285,7 +285,7 @@ def lag_statistics(tracks: pd.DataFrame, a: float | None = None, k: float | str 
     if isinstance(k, str):
         if k != "peak":
             raise InputError(f"k must be a number, 'peak' or None; got {k!r}")
-        k = structure_factor(df).attrs["k_peak"]
+        k = structure_factor(df, box=box).attrs["k_peak"]   # box-grid k: unwrapping is harmless
     if k is not None and not (np.isfinite(k) and k > 0):
         raise InputError(f"wavenumber k must be positive; got {k!r}")
     pos, f0 = _dense(df)
@@ -378,7 +378,9 @@ def ageing(tracks: pd.DataFrame, windows=3, a: float | None = None, k="peak", la
         edges = np.linspace(f0, f1, int(windows) + 1).round().astype(int)
         windows = list(zip(edges[:-1], edges[1:]))
     if isinstance(k, str):
-        k = structure_factor(_unwrap(df, box)).attrs["k_peak"] if k == "peak" else k
+        if k != "peak":
+            raise InputError(f"k must be a number, 'peak' or None; got {k!r}")
+        k = structure_factor(df, box=box).attrs["k_peak"]
     parts = []
     for lo, hi in windows:
         r = lag_statistics(df, a=a, k=k, lags=lags, frame_interval=frame_interval,

@@ -346,3 +346,15 @@ def test_velocities_keep_wrapped_positions_in_a_periodic_box():
     v = D.velocities(df, box=(L, L))
     np.testing.assert_allclose(v["vy"], [1.5, 1.5, 1.5])
     np.testing.assert_allclose(v["y"], df["y"])           # still inside the box for gridding
+
+
+def test_no_floating_point_errors_on_hard_tables(strict_numpy):
+    # gaps, a one-row track, an empty origin, a frozen cell: nothing may divide by zero
+    df = pd.DataFrame({"frame": [0, 1, 3, 0, 5, 2, 3], "track_id": [1, 1, 1, 2, 3, 4, 4],
+                       "y": [0.0, 1, 2, 5, 5, 7, 7], "x": [0.0, 0, 1, 5, 5, 1, 1]})
+    r = D.lag_statistics(df, a=0.5, k=1.0)
+    assert np.isfinite(r[["msd", "q", "fs", "msd_std"]].to_numpy()).all()
+    v = D.velocities(df, remove_drift=True)
+    D.heterogeneity_size(v, grid=3)
+    D.ageing(df, windows=2, a=0.5, k=1.0)
+    D.structure_factor(df)

@@ -385,3 +385,44 @@ def _edges(t):
         m = last.loc[r["parent_track_id"]]
         edges.add(((m["frame"], m["label"]), (r["frame"], r["label"])))
     return edges
+
+
+# ----------------------------------------------------------------- invariants (hypothesis)
+from hypothesis import given, settings, strategies as st  # noqa: E402
+from hypothesis.extra.numpy import arrays  # noqa: E402
+
+
+@settings(max_examples=60, deadline=None)
+@given(mov=arrays(np.int32, st.tuples(st.integers(1, 5), st.integers(2, 7), st.integers(2, 7)),
+                  elements=st.integers(0, 5)),
+       mode=st.sampled_from(["greedy", "global"]), max_gap=st.integers(0, 2),
+       min_iou=st.sampled_from([0.0, 0.1, 0.3]))
+def test_tracking_invariants(mov, mode, max_gap, min_iou):
+    t = track(mov, min_iou=min_iou, mode=mode, max_gap=max_gap)
+    expect = {(f, int(l)) for f in range(len(mov)) for l in np.unique(mov[f]) if l > 0}
+    assert set(zip(t["frame"], t["label"])) == expect and len(t) == len(expect)
+    assert not t.duplicated(["frame", "track_id"]).any()
+    assert (t["link_iou"].dropna() > min_iou).all()
+    g = t.groupby("track_id")
+    first, last = g["frame"].min(), g["frame"].max()
+    par = g["parent_track_id"].first()
+    assert (g["parent_track_id"].nunique() == 1).all() and (g["generation"].nunique() == 1).all()
+    kids = par[par >= 0]
+    assert (kids.value_counts() <= 2).all()
+    for child, mother in kids.items():
+        assert last[mother] + 1 == first[child]
+        assert t.loc[t.track_id == child, "generation"].iloc[0] == t.loc[t.track_id == mother, "generation"].iloc[0] + 1
+    # a track never skips more than max_gap frames
+    gaps = g["frame"].apply(lambda f: np.diff(np.sort(f.to_numpy())).max(initial=1))
+    assert (gaps <= max_gap + 1).all()
+
+
+@settings(max_examples=50, deadline=None)
+@given(a=arrays(np.int64, st.tuples(st.integers(1, 9), st.integers(1, 9)), elements=st.integers(0, 2**40)),
+       seed=st.integers(0, 100))
+def test_pair_counts_property(a, seed):
+    b = np.random.default_rng(seed).permutation(a.ravel()).reshape(a.shape)
+    la, lb, n = pair_counts(a, b)
+    keys, counts = np.unique(np.stack([a.ravel(), b.ravel()]), axis=1, return_counts=True)
+    np.testing.assert_array_equal(np.stack([la, lb]), keys)
+    np.testing.assert_array_equal(n, counts)
