@@ -82,6 +82,9 @@ def speed(quick: bool) -> list[dict]:
             tm, (r, _) = _best(lambda: _ours(X, 1.0, periods, N, True), 1)
             t_pb, t_lean, t_mod = min(t_pb, tp), min(t_lean, tl), min(t_mod, tm)
         t_pb_full = t_pb * n / n_pb
+        # what storing the modulus costs by itself on this machine: writing a fresh array of
+        # its size (page faults of a VM's first touch dominate the stored-modulus timings)
+        t_touch = _best(lambda: np.empty((n, periods.size, N)).fill(0.0), 2)[0]
         # agreement on the signals pyBOAT analysed
         e_mod = max(np.abs(r.modulus[i] - pb[i][0]).max() / pb[i][0].max() for i in range(n_pb))
         rid = r.ridge()
@@ -92,6 +95,7 @@ def speed(quick: bool) -> list[dict]:
         rows.append(dict(case=f"{n} x {N} x {periods.size}", pyboat_s=t_pb_full,
                          pyboat_signals_timed=n_pb, epitool_s=t_lean, epitool_modulus_s=t_mod,
                          speedup=t_pb_full / t_lean, speedup_modulus=t_pb_full / t_mod,
+                         touch_modulus_array_s=t_touch,
                          max_rel_modulus=e_mod, max_abs_ridge_period=e_per,
                          max_rel_ridge_power=e_pow, max_rel_detrended=e_det))
     return rows

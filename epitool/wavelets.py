@@ -898,7 +898,7 @@ def wavelet(signals, dt: float, periods, T_c: float | None = None, *,
     for (lo, hi), members in spans.items():
         members = np.asarray(members)
         n = hi - lo + 1
-        if n < 4 or p[0] < 2 * dt:
+        if n < 4:
             short.extend(members.tolist())
             masked[members, lo:hi + 1] = True
             continue
@@ -999,7 +999,8 @@ def _transform_group(xm, var, p, dt, workers, live, lo, hi, nt, modulus, transfo
                 xf, xf_n = sfft.fft(xc, n=g.nfft, axis=1, workers=workers), g.nfft
             y = scratch[:c * sp.size].reshape(c, sp.shape[0], sp.shape[1])
             _product_kernel(xf, sp, y)
-            sfft.ifft(y, axis=2, overwrite_x=True, workers=workers)
+            # in place for contiguous complex input; use the returned array regardless
+            y = sfft.ifft(y, axis=2, overwrite_x=True, workers=workers)
             _ridge_kernel(y, n, iv, p0, m_rows, t_lo, t_hi, keep_modulus, mod,
                           best, idx, z, nb, prev, spec, spec_o)
             if transform is not None:
@@ -1011,10 +1012,6 @@ def _transform_group(xm, var, p, dt, workers, live, lo, hi, nt, modulus, transfo
         ridge_nb[rows, :, lo:hi + 1] = nb
         if keep_modulus and not contiguous:
             modulus[rows, :, lo:hi + 1] = mod
-
-
-def _contiguous(rows) -> bool:
-    return rows.size > 0 and rows[-1] - rows[0] + 1 == rows.size and (np.diff(rows) == 1).all()
 
 
 # --------------------------------------------------------------------------- Fourier
