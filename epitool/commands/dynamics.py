@@ -22,6 +22,10 @@ def add_arguments(p) -> None:
     add_input_arguments(p)
     add_output_arguments(p)
     add_tracking_arguments(p)
+    p.epilog = ("INPUT may also be a tracks table (.csv, .parquet: frame, track_id, y, x; or a "
+                "TrackMate .xml). For a table, --pixel-size converts pixel coordinates to µm "
+                "and --frame-interval sets the time per frame; the tracking options apply to "
+                "movies only.")
     g = p.add_argument_group("dynamics")
     g.add_argument("--a", type=float, default=None, metavar="LENGTH",
                    help="overlap length for Q in the tracks' length unit (seed: 3.25 or 10 µm; "
