@@ -1,0 +1,351 @@
+"""Mechanochemical feedback loops (seed SI III.B, DESIGN.md §5) as composable effects.
+
+``mcfl1`` (:class:`Mcfl1`)
+    per-cell preferred area and perimeter relax to area-dependent targets (SI S49-S50)::
+
+        tau_A dA0/dt = -(A0 - 2 a0 p_b(A))
+        tau_P dP0/dt = -(P0 - 2 q0hat sqrt(a0) (1 - p_b(A))),   p_b = 1 / (1 + (A / Ahat)^2)
+
+``mcfl2`` (:class:`Mcfl2`)
+    a Brusselator ERK oscillator with a degrader, coupled to the cell area (SI S51)::
+
+        dM/dt = a - (b + 1) M + c M^2 E
+        dE/dt = b M - c M^2 E - D E
+        tau_D dD/dt = -(D - D0) - beta D (A - 1)
+
+    and back to the mechanics: the A0 and P0 equations of ``mcfl1`` gain
+    ``-alpha (E - E0)`` and ``-alpha (E - E0) / (2 sqrt(A0))`` (the SI's form; the main text
+    prints ``sqrt(A0)`` without the 2 -- we follow the SI). Requires ``mcfl1`` listed before it.
+
+``motility_mcfl1`` (:class:`FeedbackMotility`)
+    self-propulsion whose speed is ``v(A) = 2 v0 (1 - p_b(A))`` (main text, eq. after S50):
+    the motility of :class:`epimodel.effects.Motility` coupled to MCFL-I. Use it instead of
+    ``motility`` when the cell speed follows the stress-fibre fraction.
+
+Integrators (stable for any ``tau / dt``, including ``tau ~ dt`` and ``tau >> dt``):
+
+* the A0, P0 and D equations are linear at frozen area and ERK; each step applies their
+  *exact* solution over ``dt`` (exponential relaxation ``x <- x* + (x - x*) exp(-dt/tau)``).
+  The ``mcfl2`` forcing of A0, P0 is added as ``-alpha (E - E0) (1 - exp(-dt/tau))``, which
+  together with the ``mcfl1`` step is the exact solution of the combined linear equation
+  (superposition), with E taken at the midpoint of the step;
+* M, E: classical fourth-order Runge-Kutta with D and A frozen within the step, inside a
+  Strang splitting (half step of D, RK4 of M and E, half step of D): second order overall
+  (the error-versus-dt table is in ``benchmarks/bench_effects.py``).
+
+Defaults. ``Ahat = 1.5`` (the seed's main-text value), ``a0 = 1``, ``q0hat = 3.9``,
+``tau_A = tau_P = tau_D = 120``, ``alpha = 2.25``, ``beta = 2.88``. The seed gives no
+Brusselator constants: ``a, b, c, D0`` are calibrated so that an isolated cell at A = 1 has a
+limit cycle of period 9 time units (18 min at 2 min per unit) and a sustained compression to
+A <= 0.85 kills the oscillation (``benchmarks/calibrate_mcfl2.py``, docs/model_effects.md).
+``E0`` defaults to NaN, meaning the fixed point of E at D = D0 (computed by
+:func:`brusselator_fixed_point`). Initial ``M, E`` are the fixed point plus a uniform random
+perturbation of relative size ``init_spread`` per cell (so cells start out of phase),
+``D = D0``. A0 and P0 start at the scene's mechanics values.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+from numba import njit
+
+from .effects import Effect, Motility
+
+try:
+    from epitool.errors import InputError
+except Exception:  # pragma: no cover
+    class InputError(ValueError):
+        pass
+
+
+def _decay(dt, tau):
+    """exp(-dt/tau); tau = 0 means instantaneous relaxation."""
+    return math.exp(-dt / tau) if tau > 0 else 0.0
+
+
+# --- MCFL-I ----------------------------------------------------------------------------
+
+@njit(cache=True)
+def _mcfl1_update(dt, noise, k0, area, perim, A0, P0, Ahat, a0, q0hat, tau_A, tau_P):
+    eA = math.exp(-dt / tau_A) if tau_A > 0.0 else 0.0
+    eP = math.exp(-dt / tau_P) if tau_P > 0.0 else 0.0
+    sa = 2.0 * q0hat * math.sqrt(a0)
+    ih = 1.0 / Ahat
+    for c in range(A0.shape[0]):
+        x = area[c] * ih
+        pb = 1.0 / (1.0 + x * x)
+        ta = 2.0 * a0 * pb
+        tp = sa * (1.0 - pb)
+        A0[c] = ta + (A0[c] - ta) * eA
+        P0[c] = tp + (P0[c] - tp) * eP
+
+
+def bound_fraction(area, Ahat: float):
+    """p_b(A) = 1 / (1 + (A / Ahat)^2) (SI S43), elementwise."""
+    x = np.asarray(area, dtype=np.float64) / Ahat
+    return 1.0 / (1.0 + x * x)
+
+
+def mcfl1_targets(area, Ahat: float, a0: float = 1.0, q0hat: float = 3.9):
+    """Constitutive targets ``(A0*, P0*)`` of MCFL-I at cell area(s) ``area`` (SI S50)."""
+    pb = bound_fraction(area, Ahat)
+    return 2.0 * a0 * pb, 2.0 * q0hat * math.sqrt(a0) * (1.0 - pb)
+
+
+def jamming_density(Ahat: float, a0: float = 1.0, q0hat: float = 3.9, q_c: float = 3.722) -> float:
+    """Density ``n_J`` at which ``q0 = P0*/sqrt(A0*)`` equals ``q_c`` for a uniform tissue
+    (A = 1/n). With ``x = A/Ahat``: ``q0 = sqrt(2) q0hat x^2 / sqrt(1 + x^2)``, solved in
+    closed form for ``x^2``; ``n_J = 1 / (x Ahat)`` (= 1.0315 / Ahat for the defaults)."""
+    # q0^2 = 2 q0hat^2 x^4 / (1 + x^2)  ->  2 q0hat^2 y^2 - q^2 y - q^2 = 0 with y = x^2
+    k = q_c * q_c / (2.0 * q0hat * q0hat)
+    y = 0.5 * (k + math.sqrt(k * k + 4.0 * k))
+    if a0 != 1.0:  # q0 is independent of a0: sqrt(a0) cancels
+        pass
+    return 1.0 / (math.sqrt(y) * Ahat)
+
+
+@dataclass
+class Mcfl1(Effect):
+    """MCFL-I: A0, P0 relax to ``2 a0 p_b(A)`` and ``2 q0hat sqrt(a0) (1 - p_b(A))``.
+
+    Parameters: ``Ahat`` (feedback strength), ``a0``, ``q0hat``, ``tau_A``, ``tau_P`` (time
+    units; 0 = follow the targets instantaneously). No fields of its own: it evolves the
+    simulation's per-cell ``A0`` and ``P0``.
+    """
+
+    Ahat: float = 1.5
+    a0: float = 1.0
+    q0hat: float = 3.9
+    tau_A: float = 120.0
+    tau_P: float = 120.0
+
+    name: ClassVar[str] = "mcfl1"
+    module: ClassVar[str] = "epimodel.feedback"
+    update: ClassVar[str | None] = "_mcfl1_update"
+
+    def validate(self):
+        for k in ("Ahat", "a0", "q0hat"):
+            v = getattr(self, k)
+            if not (math.isfinite(v) and v > 0):
+                raise InputError(f"effects.mcfl1: {k} must be a finite number > 0 (got {v})")
+        for k in ("tau_A", "tau_P"):
+            v = getattr(self, k)
+            if not (math.isfinite(v) and v >= 0):
+                raise InputError(f"effects.mcfl1: {k} must be a finite number >= 0 (got {v})")
+
+
+# --- motility coupled to MCFL-I --------------------------------------------------------
+
+@njit(cache=True)
+def _fmotility_force(F, pos, he_origin, he_next, he_cell, cell_he, dvec, elen, area, perim,
+                     theta, v0, Dr, Ahat):
+    # v(A) = 2 v0 (1 - p_b) = 2 v0 x^2 / (1 + x^2), x = A / Ahat; mean over a vertex's 3 cells
+    ih = 1.0 / Ahat
+    for c in range(cell_he.shape[0]):
+        x = area[c] * ih
+        x2 = x * x
+        s = 2.0 * v0 * x2 / (1.0 + x2) / 3.0
+        fx = s * math.cos(theta[c])
+        fy = s * math.sin(theta[c])
+        h0 = cell_he[c]
+        h = h0
+        while True:
+            a = he_origin[h]
+            F[a, 0] += fx
+            F[a, 1] += fy
+            h = he_next[h]
+            if h == h0:
+                break
+
+
+@njit(cache=True)
+def _fmotility_update(dt, noise, k0, area, perim, A0, P0, theta, v0, Dr, Ahat):
+    amp = math.sqrt(2.0 * Dr * dt)
+    for c in range(theta.shape[0]):
+        theta[c] += amp * noise[c, k0]
+
+
+@dataclass
+class FeedbackMotility(Motility):
+    """Self-propulsion with speed ``v(A) = 2 v0 (1 - p_b(A))`` (motility coupled to MCFL-I).
+
+    ``Ahat`` defaults to NaN = the ``Ahat`` of the scene's ``mcfl1`` effect (filled in when the
+    scene is validated); an explicit value different from mcfl1's is an error.
+    """
+
+    Ahat: float = float("nan")
+
+    name: ClassVar[str] = "motility_mcfl1"
+    module: ClassVar[str] = "epimodel.feedback"
+    force: ClassVar[str | None] = "_fmotility_force"
+    update: ClassVar[str | None] = "_fmotility_update"
+
+    def validate(self):
+        super().validate()
+        if not (math.isnan(self.Ahat) or (math.isfinite(self.Ahat) and self.Ahat > 0)):
+            raise InputError(f"effects.motility_mcfl1: Ahat must be > 0 (got {self.Ahat})")
+
+    def validate_scene(self, scene):
+        if "motility" in scene.effects:
+            raise InputError(f"{scene.source}: list either [effects.motility] or "
+                             "[effects.motility_mcfl1], not both")
+        m1 = scene.effects.get("mcfl1")
+        if math.isnan(self.Ahat):
+            if m1 is None:
+                raise InputError(f"{scene.source}: [effects.motility_mcfl1] takes Ahat from "
+                                 "[effects.mcfl1]; add mcfl1 or set motility_mcfl1.Ahat")
+            self.Ahat = float(m1.Ahat)
+        elif m1 is not None and self.Ahat != m1.Ahat:
+            raise InputError(f"{scene.source}: motility_mcfl1.Ahat = {self.Ahat} differs from "
+                             f"mcfl1.Ahat = {m1.Ahat}; leave it out to inherit it")
+
+
+# --- MCFL-II ---------------------------------------------------------------------------
+
+@njit(cache=True)
+def _bruss_rhs(M, E, D, a, b, c):
+    cme = c * M * M * E
+    return a - (b + 1.0) * M + cme, b * M - cme - D * E
+
+
+@njit(cache=True)
+def _d_half(D, A, dt2, tau_D, beta, D0):
+    # tau_D dD/dt = D0 - k D with k = 1 + beta (A - 1): exact over dt2 at frozen A
+    k = 1.0 + beta * (A - 1.0)
+    if tau_D <= 0.0:
+        return D0 / k if k > 0.0 else D  # instantaneous (k <= 0: no fixed point, keep D)
+    lam = k / tau_D
+    if abs(lam * dt2) < 1e-8:  # k ~ 0: D grows linearly
+        return D + dt2 * (D0 - k * D) / tau_D
+    ds = D0 / k
+    return ds + (D - ds) * math.exp(-lam * dt2)
+
+
+@njit(cache=True)
+def _mcfl2_update(dt, noise, k0, area, perim, A0, P0, M, E, D, alpha, beta, tau_D, a, b, c,
+                  D0, E0, init_spread, tau_A, tau_P):
+    fA = 1.0 - math.exp(-dt / tau_A) if tau_A > 0.0 else 1.0
+    fP = 1.0 - math.exp(-dt / tau_P) if tau_P > 0.0 else 1.0
+    h = 0.5 * dt
+    for i in range(M.shape[0]):
+        A = area[i]
+        d = _d_half(D[i], A, h, tau_D, beta, D0)
+        m = M[i]
+        e = E[i]
+        k1m, k1e = _bruss_rhs(m, e, d, a, b, c)
+        k2m, k2e = _bruss_rhs(m + h * k1m, e + h * k1e, d, a, b, c)
+        k3m, k3e = _bruss_rhs(m + h * k2m, e + h * k2e, d, a, b, c)
+        k4m, k4e = _bruss_rhs(m + dt * k3m, e + dt * k3e, d, a, b, c)
+        m1 = m + dt / 6.0 * (k1m + 2.0 * k2m + 2.0 * k3m + k4m)
+        e1 = e + dt / 6.0 * (k1e + 2.0 * k2e + 2.0 * k3e + k4e)
+        M[i] = m1
+        E[i] = e1
+        D[i] = _d_half(d, A, h, tau_D, beta, D0)
+        # forcing of the (already relaxed, mcfl1) A0, P0: exact for E frozen at the midpoint
+        de = alpha * (0.5 * (e + e1) - E0)
+        a0 = A0[i]
+        A0[i] = a0 - de * fA
+        P0[i] -= de / (2.0 * math.sqrt(a0)) * fP if a0 > 0.0 else 0.0
+
+
+def brusselator_fixed_point(a: float, b: float, c: float, D: float) -> tuple[float, float]:
+    """Fixed point ``(M*, E*)`` of the Brusselator with degrader level ``D``.
+
+    From ``dM + dE = 0``: ``M = a - D E``; substituting into ``dE = 0`` gives the cubic
+    ``c D^2 E^3 - 2 a c D E^2 + (a^2 c + D(b+1)) E - a b = 0`` with a unique root in
+    ``0 < E < a / D`` (``E = b / (a c)`` when D = 0).
+    """
+    if D == 0:
+        return a, b / (a * c)
+    roots = np.roots([c * D * D, -2 * a * c * D, a * a * c + D * (b + 1), -a * b])
+    ok = [r.real for r in roots if abs(r.imag) < 1e-9 * max(1, abs(r)) and 0 < r.real < a / D]
+    if not ok:
+        raise InputError(f"Brusselator a={a}, b={b}, c={c}, D={D} has no positive fixed point")
+    E = min(ok)
+    return a - D * E, E
+
+
+def brusselator_jacobian(a, b, c, D):
+    """Jacobian of (dM/dt, dE/dt) at the fixed point (2, 2)."""
+    M, E = brusselator_fixed_point(a, b, c, D)
+    return np.array([[-(b + 1) + 2 * c * M * E, c * M * M],
+                     [b - 2 * c * M * E, -c * M * M - D]])
+
+
+@dataclass
+class Mcfl2(Effect):
+    """MCFL-II: Brusselator ERK (M, E) with degrader D, coupled to the cell area and to A0, P0.
+
+    Parameters: ``alpha``, ``beta``, ``tau_D`` (seed values), Brusselator ``a, b, c, D0``
+    (calibrated, see the module docstring), ``E0`` (NaN = fixed point of E at D0),
+    ``init_spread`` (relative random perturbation of the initial M, E), and ``tau_A``,
+    ``tau_P`` (NaN = those of the scene's ``mcfl1``, which is required and must be listed
+    first).
+    """
+
+    alpha: float = 2.25
+    beta: float = 2.88
+    tau_D: float = 120.0
+    a: float = 0.93
+    b: float = 2.4
+    c: float = 1.0
+    D0: float = 0.25
+    E0: float = float("nan")
+    init_spread: float = 0.2
+    tau_A: float = float("nan")
+    tau_P: float = float("nan")
+
+    name: ClassVar[str] = "mcfl2"
+    module: ClassVar[str] = "epimodel.feedback"
+    fields: ClassVar[tuple] = ("M", "E", "D")
+    update: ClassVar[str | None] = "_mcfl2_update"
+
+    def fixed_point(self) -> tuple[float, float]:
+        return brusselator_fixed_point(self.a, self.b, self.c, self.D0)
+
+    def params(self) -> tuple:
+        p = super().params()
+        if math.isnan(self.E0):
+            names = self.param_names()
+            p = list(p)
+            p[names.index("E0")] = self.fixed_point()[1]
+            p = tuple(p)
+        return p
+
+    def init_fields(self, n_cells, rng):
+        m, e = self.fixed_point()
+        s = self.init_spread
+        return {"M": m * (1 + s * rng.uniform(-1, 1, n_cells)),
+                "E": e * (1 + s * rng.uniform(-1, 1, n_cells)),
+                "D": np.full(n_cells, float(self.D0))}
+
+    def validate(self):
+        for k in ("alpha", "beta", "tau_D", "init_spread"):
+            v = getattr(self, k)
+            if not (math.isfinite(v) and v >= 0):
+                raise InputError(f"effects.mcfl2: {k} must be a finite number >= 0 (got {v})")
+        for k in ("a", "b", "c"):
+            v = getattr(self, k)
+            if not (math.isfinite(v) and v > 0):
+                raise InputError(f"effects.mcfl2: {k} must be a finite number > 0 (got {v})")
+        if not (math.isfinite(self.D0) and self.D0 >= 0):
+            raise InputError(f"effects.mcfl2: D0 must be a finite number >= 0 (got {self.D0})")
+        self.fixed_point()
+
+    def validate_scene(self, scene):
+        names = list(scene.effects)
+        if "mcfl1" not in names or names.index("mcfl1") > names.index("mcfl2"):
+            raise InputError(f"{scene.source}: [effects.mcfl2] couples ERK into the MCFL-I "
+                             "equations: list [effects.mcfl1] before [effects.mcfl2]")
+        m1 = scene.effects["mcfl1"]
+        for k in ("tau_A", "tau_P"):
+            mine, theirs = getattr(self, k), getattr(m1, k)
+            if math.isnan(mine):
+                setattr(self, k, float(theirs))
+            elif mine != theirs:
+                raise InputError(f"{scene.source}: mcfl2.{k} = {mine} differs from mcfl1.{k} = "
+                                 f"{theirs}; leave it out to inherit it")
