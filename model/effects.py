@@ -123,3 +123,9 @@ class Motility(Effect):
 
 #: effect classes by scene name; the next issue registers mcfl1, mcfl2, division here
 EFFECTS: dict[str, type[Effect]] = {"motility": Motility}
+
+from .feedback import FeedbackMotility, Mcfl1, Mcfl2  # noqa: E402
+from .division import Division  # noqa: E402
+
+EFFECTS.update({"motility_mcfl1": FeedbackMotility, "mcfl1": Mcfl1, "mcfl2": Mcfl2,
+                "division": Division})

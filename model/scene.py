@@ -214,6 +214,9 @@ class Scene:
                 raise InputError(f"{src}: {name} must be a positive integer (got {v})")
         for e in self.effects.values():
             e.validate()
+        for e in self.effects.values():  # cross-effect checks and inherited parameters
+            if hasattr(e, "validate_scene"):
+                e.validate_scene(self)
 
 
 def _build(klass, values: dict, where: str):

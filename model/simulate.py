@@ -167,6 +167,28 @@ def _run_args(st: State, scene: Scene, step0: int, nsteps: int, noise):
     return args
 
 
+def _hook_limit(scene: Scene, step: int, n: int) -> int:
+    """Shorten a block so it ends at the next multiple of every topology hook's ``every``
+    (blocks stay aligned to absolute steps, so resumed runs are bit-identical)."""
+    for eff in scene.effects.values():
+        if hasattr(eff, "topology_hook"):
+            k = int(eff.every)
+            n = min(n, k - step % k)
+    return n
+
+
+def _topology_hooks(st: State, scene: Scene) -> np.ndarray:
+    """Run the topology-changing effects (division) due at this step, between blocks;
+    each may replace ``st.mesh``/``st.ws`` and resize the per-cell arrays. Returns events."""
+    out = []
+    for i, eff in enumerate(scene.effects.values()):
+        if hasattr(eff, "topology_hook") and st.step % int(eff.every) == 0:
+            ev = eff.topology_hook(st, i)
+            if len(ev):
+                out.append(ev)
+    return np.concatenate(out) if out else np.zeros((0, 6), np.int64)
+
+
 def advance(st: State, scene: Scene, nsteps: int, stepper=None) -> np.ndarray:
     """Advance ``st`` by ``nsteps`` steps in one block; returns the logged events (n, 6).
 
@@ -273,7 +295,11 @@ def simulate(scene: Scene, out=None, resume: bool = False, overwrite: bool = Fal
         nxt = min((st.step // rec.every + 1) * rec.every, run.steps)
         while st.step < nxt:
             n = min(nxt - st.step, max_block)
+            n = _hook_limit(scene, st.step, n)
             ev = advance(st, scene, n, stepper)
+            if len(ev):
+                pending.append(ev)
+            ev = _topology_hooks(st, scene)
             if len(ev):
                 pending.append(ev)
         if st.step % rec.every == 0 or st.step == run.steps:

@@ -149,7 +149,7 @@ class Trajectory:
         if self._events is None:
             ev = [np.load(p)["events"] for p in self._chunks("events")]
             ev = np.concatenate(ev) if ev else np.zeros((0, 6), np.int64)
-            kinds = np.array(["", "t1", "node_switch"])
+            kinds = np.array(["", "t1", "node_switch", "division"])
             self._events = pd.DataFrame({col.STEP: ev[:, 0], col.EVENT_KIND: kinds[ev[:, 1]],
                                          "cell_1": ev[:, 2], "cell_2": ev[:, 3],
                                          "cell_3": ev[:, 4], "cell_4": ev[:, 5]})
