@@ -123,25 +123,34 @@ def run(args) -> int:
         write_table(ct, stage / "correlogram", fmt)
         with rec.stage("maps"):
             frames = lt[C.FRAME].to_numpy()
-            codes = np.zeros(movie.shape, dtype=np.uint8)
             if not args.no_maps:
                 (stage / "maps").mkdir()
             all_t = np.unique(frames)
             drawn = all_t
             if args.map_frames > 0 and len(all_t) > args.map_frames:
                 drawn = all_t[np.unique(np.linspace(0, len(all_t) - 1, args.map_frames).round().astype(int))]
-            for t in all_t:
-                part = lt[frames == t]
-                lab = movie.frame_labels(int(t))
-                codes[int(t)] = cluster_code_image(lab, part)
-                if not args.no_maps and t in drawn:
-                    row = mt[mt[C.FRAME] == t].iloc[0]
-                    plot_cluster_map(lab, part, stage / "maps" / f"cluster_map_t{int(t):04d}.png",
-                                     title=f"LISA {column}, frame {int(t)}: Moran's I = "
-                                           f"{row[C.MORAN_I]:.3f} (p_sim = {row[C.P_SIM]:.3g})",
-                                     scale=movie.scale, unit=movie.length_unit)
-            tifffile.imwrite(stage / "cluster_codes.tif", codes, imagej=True,
-                             metadata={"axes": "TYX"})
+            bounds = dict(zip(all_t.tolist(), zip(np.searchsorted(frames, all_t),
+                                                  np.searchsorted(frames, all_t, side="right"))))
+
+            def code_frames():
+                # one frame at a time: the class-code stack never sits in memory whole
+                for t in range(movie.n_frames):
+                    if t not in bounds:
+                        yield np.zeros(movie.shape[1:], dtype=np.uint8)
+                        continue
+                    s, e = bounds[t]
+                    part = lt.iloc[s:e]
+                    lab = movie.frame_labels(t)
+                    if not args.no_maps and t in drawn:
+                        row = mt[mt[C.FRAME] == t].iloc[0]
+                        plot_cluster_map(lab, part, stage / "maps" / f"cluster_map_t{t:04d}.png",
+                                         title=f"LISA {column}, frame {t}: Moran's I = "
+                                               f"{row[C.MORAN_I]:.3f} (p_sim = {row[C.P_SIM]:.3g})",
+                                         scale=movie.scale, unit=movie.length_unit)
+                    yield cluster_code_image(lab, part)
+
+            tifffile.imwrite(stage / "cluster_codes.tif", code_frames(), shape=movie.shape,
+                             dtype=np.uint8, imagej=True, metadata={"axes": "TYX"})
             plot_moran_scatter(lt, stage / "moran_scatter.png",
                                title=f"Moran scatter of {column}"
                                      + (f" ({movie.n_frames} frames pooled)" if movie.n_frames > 1 else ""))
