@@ -6,8 +6,9 @@ Conventions (decided here):
   ``(x, y) = (col, row) * pixel_size`` — the convention epitool's measurements use — so
   the measured centroid of a rendered cell is its true centroid up to pixelisation. The
   image covers the periodic box exactly: ``X = Lx / pixel_size`` and ``Y = Ly / pixel_size``
-  must both be whole numbers (``pixels_per_unit`` is adjusted to make ``X`` whole and an
-  error names a workable value when ``Y`` is then not whole).
+  must both be whole numbers (``pixels_per_unit`` is adjusted by up to 5 % to make them so,
+  error names a workable value when ``Y`` is then not whole; boxes whose side ratio forbids
+  square pixels, like a hexagonal lattice's, get pixels square to within 0.1 %).
 * **Labels** are the stable cell ids plus one (``label = cell_id + 1``; 0 is never used in
   a confluent render). A pixel belongs to the cell whose polygon contains its centre; the
   scanline rule is half-open (a centre exactly on a left/top edge belongs to the cell on its
@@ -92,20 +93,33 @@ def _scanline_fill(ptr, uv, labels_of, ny, nx, out, writes):
                     writes[rr, cc] += 1
 
 
-def image_shape(box, pixels_per_unit: float) -> tuple[tuple[int, int], float]:
-    """``((Y, X), pixel_size)`` of a render of ``box`` = (Lx, Ly) at about ``pixels_per_unit``."""
+def image_shape(box, pixels_per_unit: float, max_aspect_error: float = 1e-3):
+    """``((Y, X), (pixel_y, pixel_x))`` of a render of ``box`` = (Lx, Ly) near ``pixels_per_unit``.
+
+    The image tiles the periodic box exactly, so ``X = Lx / pixel_x`` and ``Y = Ly / pixel_y``
+    are whole numbers. Square pixels are used when the box allows them near the requested
+    resolution (within ±5 %); otherwise (e.g. a hexagonal lattice, whose box ratio is
+    irrational) the X that makes pixels most nearly square is chosen, and the pixel aspect
+    ratio may differ from 1 by at most ``max_aspect_error`` (default 0.1 %).
+    """
     lx, ly = float(box[0]), float(box[1])
-    if not (pixels_per_unit > 0):
+    if not (pixels_per_unit > 0 and np.isfinite(pixels_per_unit)):
         raise InputError(f"pixels_per_unit must be positive; got {pixels_per_unit!r}")
-    nx = max(1, int(round(lx * pixels_per_unit)))
-    ps = lx / nx
-    ny_f = ly / ps
-    ny = int(round(ny_f))
-    if abs(ny - ny_f) > 1e-6 * max(1.0, ny_f):
-        raise InputError(f"box {lx:g} x {ly:g} cannot be rendered with square pixels at "
-                         f"{pixels_per_unit:g} px/unit (Y would be {ny_f:.4f} px); choose a "
-                         "pixels_per_unit for which Lx*ppu and Ly*ppu are both whole numbers")
-    return (ny, nx), ps
+    want = lx * pixels_per_unit
+    lo, hi = max(1, int(math.floor(0.95 * want))), max(1, int(math.ceil(1.05 * want)))
+    best = None
+    for nx in range(lo, hi + 1):
+        ny = max(1, int(round(ly * nx / lx)))
+        aspect = abs((ly / ny) / (lx / nx) - 1.0)
+        score = (aspect > 1e-12, aspect if aspect > max_aspect_error else 0.0, abs(nx - want))
+        if best is None or score < best[0]:
+            best = (score, nx, ny, aspect)
+    _, nx, ny, aspect = best
+    if aspect > max_aspect_error:
+        raise InputError(f"box {lx:g} x {ly:g} cannot be rendered with (nearly) square pixels "
+                         f"near {pixels_per_unit:g} px/unit (best pixel aspect error {aspect:.2%}); "
+                         "choose another pixels_per_unit")
+    return (ny, nx), (ly / ny, lx / nx)
 
 
 def rasterize(polygons, labels, box, pixels_per_unit: float):
@@ -124,11 +138,13 @@ def rasterize(polygons, labels, box, pixels_per_unit: float):
     -------
     image : ndarray (Y, X) int32
     pixel_size : float
+        Pixel width (x); the pixel height differs by at most 0.1 % (see :func:`image_shape`).
     stats : dict
         ``gaps`` (pixels no polygon covered, filled from a neighbour), ``overlaps`` (pixels
-        covered twice), ``empty_cells`` (labels without any pixel).
+        covered twice), ``empty_cells`` (labels without any pixel), ``pixel_aspect``
+        (height / width of a pixel).
     """
-    (ny, nx), ps = image_shape(box, pixels_per_unit)
+    (ny, nx), (psy, ps) = image_shape(box, pixels_per_unit)
     n = len(polygons)
     labels = np.asarray(labels, dtype=np.int32)
     if len(labels) != n:
@@ -136,7 +152,8 @@ def rasterize(polygons, labels, box, pixels_per_unit: float):
     sizes = np.array([len(p) for p in polygons], dtype=np.int64)
     ptr = np.zeros(n + 1, np.int64)
     np.cumsum(sizes, out=ptr[1:])
-    uv = np.concatenate([np.asarray(p, dtype=np.float64) for p in polygons]) / ps if n else np.zeros((0, 2))
+    uv = (np.concatenate([np.asarray(p, dtype=np.float64) for p in polygons]) / [ps, psy]
+          if n else np.zeros((0, 2)))
     # shift each polygon by whole boxes so that its first vertex lies in the box
     first = uv[ptr[:-1]] if n else np.zeros((0, 2))
     shift = np.floor(first / [nx, ny]) * [nx, ny]
@@ -151,7 +168,8 @@ def rasterize(polygons, labels, box, pixels_per_unit: float):
     present = np.zeros(int(labels.max(initial=0)) + 1, bool)
     present[out.ravel()] = True
     empty = int(np.count_nonzero(~present[labels]))
-    return out, ps, {"gaps": gaps, "overlaps": overlaps, "empty_cells": empty}
+    return out, ps, {"gaps": gaps, "overlaps": overlaps, "empty_cells": empty,
+                     "pixel_aspect": psy / ps}
 
 
 def _fill_gaps(img, hole):

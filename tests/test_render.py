@@ -15,9 +15,9 @@ def mesh():
 
 def rasterize_numpy(polygons, labels, box, ppu):
     """Reference twin: every pixel centre tested against every periodic image of every polygon."""
-    (ny, nx), ps = image_shape(box, ppu)
+    (ny, nx), (psy, psx) = image_shape(box, ppu)
     yy, xx = np.mgrid[0:ny, 0:nx]
-    pts = np.column_stack([xx.ravel() * ps, yy.ravel() * ps])
+    pts = np.column_stack([xx.ravel() * psx, yy.ravel() * psy])
     out = np.zeros(ny * nx, np.int64)
     for poly, lab in zip(polygons, labels):
         for sx in (-1, 0, 1):
@@ -34,7 +34,7 @@ def test_scanline_matches_point_in_polygon_twin(mesh):
     ref = rasterize_numpy(polys, mesh.cell_id + 1, mesh.box, 6)
     # pixel centres exactly on an edge are a measure-zero set for a random mesh
     assert np.count_nonzero(lab != ref) == 0
-    assert st == {"gaps": 0, "overlaps": 0, "empty_cells": 0}
+    assert st == {"gaps": 0, "overlaps": 0, "empty_cells": 0, "pixel_aspect": 1.0}
 
 
 def test_tiling_and_area_convergence(mesh):
@@ -103,6 +103,12 @@ def test_render_frames_channels_and_effects(mesh):
         render_frames(frames, mesh.box, 8, effects={"sparkle": 1})
 
 
-def test_non_square_pixels_refused():
+def test_pixel_grid_fits_the_box():
+    assert image_shape((10.0, 10.0), 8) == ((80, 80), (0.125, 0.125))
+    (ny, nx), (py, px) = image_shape((10.0, 10.0 * np.sqrt(3) / 2), 8)  # hexagonal box
+    assert ny * py == pytest.approx(10.0 * np.sqrt(3) / 2) and nx * px == pytest.approx(10.0)
+    assert abs(py / px - 1) <= 1e-3 and abs(nx - 80) <= 4
     with pytest.raises(InputError, match="square pixels"):
-        image_shape((10.0, 7.77777), 8)
+        image_shape((10.0, 0.31), 1.0)
+    with pytest.raises(InputError, match="positive"):
+        image_shape((10.0, 10.0), 0)
