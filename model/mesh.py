@@ -147,91 +147,119 @@ def _circumcenters(p: np.ndarray) -> np.ndarray:
 
 
 def _periodic_voronoi(points: np.ndarray, box: np.ndarray):
-    """Half-edge arrays of the periodic Voronoi tessellation of ``points`` (n, 2) in ``box``."""
+    """Half-edge arrays of the periodic Voronoi tessellation of ``points`` (n, 2) in ``box``.
+
+    The generators plus their periodic images within a margin of the box are triangulated
+    (Delaunay); a Voronoi vertex is a Delaunay triangle, identified across images by its
+    three (generator, image) members modulo a common shift (integer arithmetic, no
+    coordinate matching). Vectorised: ~1 s per 10^4 cells.
+    """
     from scipy.spatial import Delaunay
 
     n = points.shape[0]
-    shifts = np.array([(i, j) for i in (-1, 0, 1) for j in (-1, 0, 1)], dtype=np.int64)
-    order = np.argsort([0 if (s == 0).all() else 1 for s in shifts], kind="stable")
-    shifts = shifts[order]  # central copy first
-    tiled = (points[None, :, :] + shifts[:, None, :] * box).reshape(-1, 2)
-    gen_idx = np.tile(np.arange(n), len(shifts))
-    gen_img = np.repeat(shifts, n, axis=0)
+    spacing = np.sqrt(box[0] * box[1] / n)
+    margin = np.minimum(6.0 * spacing, box)
+    parts_p, parts_i, parts_s = [points], [np.arange(n)], [np.zeros((n, 2), np.int64)]
+    for sx in (-1, 0, 1):
+        for sy in (-1, 0, 1):
+            if sx == 0 and sy == 0:
+                continue
+            q = points + np.array([sx, sy]) * box
+            keep = ((q[:, 0] > -margin[0]) & (q[:, 0] < box[0] + margin[0])
+                    & (q[:, 1] > -margin[1]) & (q[:, 1] < box[1] + margin[1]))
+            parts_p.append(q[keep])
+            parts_i.append(np.flatnonzero(keep))
+            parts_s.append(np.tile(np.array([sx, sy], np.int64), (int(keep.sum()), 1)))
+    tiled = np.concatenate(parts_p)
+    gen_idx = np.concatenate(parts_i)
+    gen_img = np.concatenate(parts_s)
     tri = Delaunay(tiled).simplices
-    # keep triangles with at least one central generator
-    central = (tri < n).any(axis=1)
-    tri = tri[central]
+    tri = tri[(tri < n).any(axis=1)]
     cc = _circumcenters(tiled[tri])
+    T = tri.shape[0]
+    idx = gen_idx[tri]            # (T, 3)
+    img = gen_img[tri]            # (T, 3, 2)
 
-    # canonical key of a triangle modulo a common lattice shift
-    vert_of_key: dict = {}
-    vpos: list = []
-    tri_vert = np.empty(len(tri), dtype=np.int64)
-    tri_img = np.empty((len(tri), 2), dtype=np.int64)  # image of the canonical vertex seen here
-    for t in range(len(tri)):
-        members = [(int(gen_idx[g]), int(gen_img[g, 0]), int(gen_img[g, 1])) for g in tri[t]]
-        best = None
-        for (_, sx, sy) in members:
-            rep = tuple(sorted((i, ix - sx, iy - sy) for (i, ix, iy) in members))
-            if best is None or rep < best[0]:
-                best = (rep, sx, sy)
-        rep, sx, sy = best
-        v = vert_of_key.get(rep)
-        if v is None:
-            v = len(vpos)
-            vert_of_key[rep] = v
-            vpos.append(cc[t] - np.array([sx, sy]) * box)
-        tri_vert[t] = v
-        tri_img[t] = (sx, sy)
-    vpos = np.array(vpos)
-    # wrap canonical vertex positions into the box, remembering the shift
-    wrap = np.floor(vpos / box).astype(np.int64)
-    vpos = vpos - wrap * box
+    # canonical representative: anchor each member at image 0, sort, take the smallest
+    best = None
+    anchor = np.zeros(T, np.int64)
+    for k in range(3):
+        rel = img - img[:, k:k + 1, :] + 2
+        if (rel < 0).any() or (rel > 4).any():
+            raise InputError("periodic Voronoi construction failed: box too small for the cell count")
+        rep = np.sort(idx * 25 + rel[:, :, 0] * 5 + rel[:, :, 1], axis=1)
+        if best is None:
+            best = rep
+            continue
+        better = ((rep[:, 0] < best[:, 0])
+                  | ((rep[:, 0] == best[:, 0]) & (rep[:, 1] < best[:, 1]))
+                  | ((rep[:, 0] == best[:, 0]) & (rep[:, 1] == best[:, 1]) & (rep[:, 2] < best[:, 2])))
+        best = np.where(better[:, None], rep, best)
+        anchor = np.where(better, k, anchor)
+    shift = img[np.arange(T), anchor]                          # (T, 2)
+    _, first, tri_vert = np.unique(best, axis=0, return_index=True, return_inverse=True)
+    tri_vert = tri_vert.ravel()
+    vpos = cc[first] - shift[first] * box
+    vpos = vpos - np.floor(vpos / box) * box
+    V = vpos.shape[0]
 
-    # per central cell: triangles containing generator (i, image 0), ordered CCW
-    he_origin, he_cell, he_off_l, keys = [], [], [], []
-    cell_he = np.empty(n, dtype=np.int64)
-    members_central = [[] for _ in range(n)]
-    for t in range(len(tri)):
-        for g in tri[t]:
-            if g < n:
-                members_central[int(g)].append(t)
-    for i in range(n):
-        ts = np.array(members_central[i])
-        ang = np.arctan2(cc[ts, 1] - points[i, 1], cc[ts, 0] - points[i, 0])
-        ts = ts[np.argsort(ang)]
-        # image (in the central frame) of each polygon vertex: canonical shift + wrap
-        imgs = tri_img[ts] + wrap[tri_vert[ts]]
-        cell_he[i] = len(he_origin)
-        m = len(ts)
-        for k in range(m):
-            u, w = tri_vert[ts[k]], tri_vert[ts[(k + 1) % m]]
-            off = imgs[(k + 1) % m] - imgs[k]
-            he_origin.append(u)
-            he_cell.append(i)
-            he_off_l.append(off)
-            keys.append((int(u), int(w), int(off[0]), int(off[1])))
-    H = len(he_origin)
-    he_origin = np.array(he_origin, dtype=np.int64)
-    he_cell = np.array(he_cell, dtype=np.int64)
-    he_off = np.array(he_off_l, dtype=np.int64).reshape(H, 2)
-    index = {k: h for h, k in enumerate(keys)}
-    he_twin = np.empty(H, dtype=np.int64)
-    for h, (u, w, ox, oy) in enumerate(keys):
-        he_twin[h] = index[(w, u, -ox, -oy)]
-    he_next = np.empty(H, dtype=np.int64)
-    for i in range(n):
-        h0 = cell_he[i]
-        h1 = cell_he[i + 1] if i + 1 < n else H
-        idx = np.arange(h0, h1)
-        he_next[idx] = np.roll(idx, -1)
-    vert_he = np.empty(len(vpos), dtype=np.int64)
+    # per central cell: its triangles sorted by angle around the generator
+    t_of, j_of = np.nonzero(tri < n)
+    cell = tri[t_of, j_of]
+    ang = np.arctan2(cc[t_of, 1] - points[cell, 1], cc[t_of, 0] - points[cell, 0])
+    order = np.lexsort((ang, cell))
+    t_of, cell = t_of[order], cell[order]
+    counts = np.bincount(cell, minlength=n)
+    ptr = np.concatenate([[0], np.cumsum(counts)])
+    verts = tri_vert[t_of]
+    imgs = np.rint((cc[t_of] - vpos[verts]) / box).astype(np.int64)   # vertex image in the cell frame
+    H = verts.shape[0]
+    pos_in_cell = np.arange(H) - ptr[cell]
+    nxt = np.where(pos_in_cell + 1 == counts[cell], ptr[cell], np.arange(H) + 1)
+    he_origin = verts.astype(np.int64)
+    he_cell = cell.astype(np.int64)
+    he_next = nxt.astype(np.int64)
+    he_off = imgs[nxt] - imgs
+    tgt = verts[nxt]
+    if np.abs(he_off).max(initial=0) > 2:
+        raise InputError("periodic Voronoi construction failed: box too small for the cell count")
+    code = ((he_origin * V + tgt) * 5 + he_off[:, 0] + 2) * 5 + he_off[:, 1] + 2
+    tcode = ((tgt * V + he_origin) * 5 - he_off[:, 0] + 2) * 5 - he_off[:, 1] + 2
+    srt = np.argsort(code, kind="stable")
+    k = np.searchsorted(code[srt], tcode)
+    k = np.minimum(k, H - 1)
+    he_twin = srt[k]
+    if (code[he_twin] != tcode).any() or np.unique(code).size != H:
+        raise InputError("periodic Voronoi construction failed (degenerate generators: "
+                         "add noise, or use more cells)")
+    cell_he = ptr[:-1].astype(np.int64)
+    vert_he = np.empty(V, dtype=np.int64)
     vert_he[he_origin] = np.arange(H)
     return vpos, he_origin, he_twin, he_next, he_cell, he_off, cell_he, vert_he
 
 
+def _spatial_order(points: np.ndarray, box: np.ndarray) -> np.ndarray:
+    """Boustrophedon order over rows one cell high: neighbouring cells get nearby indices,
+    so the kernels' memory accesses stay local (cache) at large N."""
+    n = points.shape[0]
+    rows = max(1, int(round(np.sqrt(n * box[1] / box[0]))))
+    r = np.minimum((points[:, 1] / box[1] * rows).astype(np.int64), rows - 1)
+    x = np.where(r % 2 == 0, points[:, 0], -points[:, 0])
+    return np.lexsort((x, r))
+
+
 def _mesh_from_points(points: np.ndarray, box: np.ndarray) -> Mesh:
+    points = points[_spatial_order(points, box)]
     pos, ho, ht, hn, hc, hoff, che, vhe = _periodic_voronoi(points, box)
+    # number vertices in order of first use by the (spatially ordered) cells
+    _, first = np.unique(ho, return_index=True)
+    perm = np.argsort(first, kind="stable")
+    inv = np.empty_like(perm)
+    inv[perm] = np.arange(perm.size)
+    pos = pos[perm]
+    ho = inv[ho]
+    vhe = np.empty(pos.shape[0], dtype=np.int64)
+    vhe[ho] = np.arange(ho.size)
     n = che.shape[0]
     r1 = hn[ht]
     r2 = hn[ht[r1]]

@@ -1,0 +1,265 @@
+"""epimodel benchmarks: speed against tyssue 1.1, scaling, accuracy versus time.
+
+Run ``python benchmarks/bench_model.py [--quick] [--out DIR]``. Prints Markdown tables
+and writes them (plus ``bench_model.json``) to ``--out``.
+
+Tables
+------
+1. Speed, mechanics + T1 (Euler, dt = 0.01, T1 threshold 0.04, new edge 1.5 x threshold,
+   no triangle removal), same initial mesh and energy for both codes: cell-steps per
+   second at N = 100, 1,000 for epimodel and tyssue side by side (same process), and
+   N = 10,000, 100,000 for epimodel alone; fitted exponent of cost per step versus N.
+2. Overhead of the scene machinery: the generated mechanics-only stepper (T1 every step,
+   checks every 50 steps) against a bare geometry + force + Euler loop.
+3. Motility (the pluggable-effect example) cost.
+4. Accuracy versus time: Euler and Heun at several dt against a Heun reference at
+   dt_min / 16, after a fixed time (T1 off so trajectories are comparable): max vertex
+   position error and relative energy error.
+5. T1 threshold versus T1 rate in a motile tissue.
+6. Long motile run (N = 400, 10^5 steps; 10^4 with --quick): invariants and NaN check.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+import epimodel as em
+from epimodel import kernels as K_
+from epimodel.simulate import State, advance
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
+DT, THR = 0.01, 0.04
+
+
+def _scene(n, p0=3.8, effects=None, **extra):
+    d = {"tissue": {"cells": n, "lloyd": 2}, "mechanics": {"p0": p0},
+         "topology": {"t1_threshold": THR}, "run": {"dt": DT, "seed": 1}}
+    for k, v in extra.items():
+        d.setdefault(k, {}).update(v)
+    if effects:
+        d["effects"] = effects
+    return em.Scene.from_dict(d)
+
+
+def _time_epimodel(n, steps, mesh=None, effects=None, warm=20, **extra):
+    sc = _scene(n, effects=effects, **extra)
+    st = State(sc, mesh.copy() if mesh is not None else None)
+    advance(st, sc, warm)  # compile / cache load outside the timing
+    t0 = time.perf_counter()
+    advance(st, sc, steps)
+    dt = time.perf_counter() - t0
+    return steps * st.mesh.n_cells / dt, dt / steps, st
+
+
+def _time_tyssue(mesh, steps):
+    """tyssue 1.1: explicit Euler on FaceAreaElasticity + PerimeterElasticity, T1 by
+    ``type1_transition`` (multiplier 1.5, no triangle removal) on every edge shorter than
+    the threshold after each step -- the same rule as epimodel."""
+    import naive_model as nm
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        from tyssue.topology.sheet_topology import type1_transition
+
+        sheet, geom, model = nm.tyssue_sheet(mesh, 1.2, 1.0, 0.38, 3.8 * 1.0)
+        sheet.settings["threshold_length"] = THR
+        coords = ["x", "y"]
+        n_t1 = 0
+
+        def step():
+            nonlocal n_t1
+            grad = model.compute_gradient(sheet).to_numpy()
+            sheet.vert_df[coords] = sheet.vert_df[coords].to_numpy() - DT * grad
+            geom.update_all(sheet)
+            for _ in range(50):
+                short = sheet.edge_df.index[sheet.edge_df["length"] < THR]
+                if len(short) == 0:
+                    break
+                type1_transition(sheet, short[0], remove_tri_faces=False, multiplier=1.5)
+                geom.update_all(sheet)
+                n_t1 += 1
+
+        for _ in range(3):
+            step()
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            step()
+        dt = time.perf_counter() - t0
+    return steps * mesh.n_cells / dt, dt / steps, n_t1
+
+
+def _bare_loop_rate(n, steps):
+    """geometry + vertex-model forces + Euler, nothing else (the floor for table 2)."""
+    from numba import njit
+
+    @njit(cache=False)
+    def loop(pos, ho, hn, hc, hoff, che, box, K, A0, G, P0, area, perim, ns, dvec, elen, ka, gp, F, dt, nsteps):
+        for s in range(nsteps):
+            K_._geometry(pos, ho, hn, hoff, che, box, area, perim, ns, dvec, elen)
+            K_._vm_forces(ho, hn, hc, dvec, elen, area, perim, K, A0, G, P0, ka, gp, F)
+            for v in range(pos.shape[0]):
+                pos[v, 0] += dt * F[v, 0]
+                pos[v, 1] += dt * F[v, 1]
+
+    sc = _scene(n)
+    st = State(sc)
+    m, ws = st.mesh, st.ws
+    args = (m.pos, m.he_origin, m.he_next, m.he_cell, m.he_off, m.cell_he, m.box, st.K, st.A0,
+            st.G, st.P0, ws.area, ws.perim, ws.nsides, ws.dvec, ws.elen, ws.ka, ws.gp, ws.F, DT)
+    loop(*args, 20)
+    t0 = time.perf_counter()
+    loop(*args, steps)
+    return steps * n / (time.perf_counter() - t0)
+
+
+def speed_table(quick):
+    rows = []
+    sizes = [100, 1000, 10000] + ([] if quick else [100000])
+    ep_steps = {100: 20000, 1000: 3000, 10000: 300, 100000: 30}
+    ty_steps = {100: 20 if quick else 60, 1000: 5 if quick else 15}
+    if quick:
+        ep_steps = {100: 5000, 1000: 1000, 10000: 100}
+    costs = []
+    for n in sizes:
+        sc = _scene(n)
+        st0 = State(sc)
+        mesh = st0.mesh.copy()
+        rate, per_step, st = _time_epimodel(n, ep_steps[n], mesh=mesh)
+        costs.append((n, per_step))
+        row = {"N": n, "epimodel cell-steps/s": rate, "epimodel T1s": int(st.counters[0])}
+        if n in ty_steps:
+            trate, tper, nt1 = _time_tyssue(mesh, ty_steps[n])
+            row.update({"tyssue cell-steps/s": trate, "ratio epimodel/tyssue": rate / trate,
+                        "tyssue T1s": nt1})
+        rows.append(row)
+    ns = np.array([c[0] for c in costs], float)
+    ts = np.array([c[1] for c in costs])
+    slope = float(np.polyfit(np.log(ns[1:]), np.log(ts[1:]), 1)[0]) if len(ns) > 2 else float("nan")
+    return rows, slope
+
+
+def overhead_table(quick):
+    n, steps = 1000, 1000 if quick else 4000
+    bare = _bare_loop_rate(n, steps)
+    scene_rate, _, st = _time_epimodel(n, steps)
+    mot_rate, _, _ = _time_epimodel(n, steps, effects={"motility": {"v0": 0.125, "Dr": 0.5}})
+    return {"N": n, "bare force+Euler loop": bare, "scene (mechanics + T1 + checks)": scene_rate,
+            "overhead %": 100 * (bare / scene_rate - 1), "with motility": mot_rate,
+            "motility cost %": 100 * (scene_rate / mot_rate - 1)}
+
+
+def accuracy_table(quick):
+    n, T = 100, 2.0
+    dts = [0.04, 0.02, 0.01, 0.005] if not quick else [0.02, 0.01, 0.005]
+    base = _scene(n, p0=3.8, topology={"t1_every": 0, "check_every": 0}, run={"guard": 100.0})
+    mesh = State(base).mesh
+
+    def run(method, dt):
+        sc = base.with_overrides(f"run.dt={dt}", f'run.method="{method}"')
+        st = State(sc, mesh.copy())
+        advance(st, sc, int(round(T / dt)))
+        return st.mesh.pos.copy(), em.energy(st.mesh, st.K, st.A0, st.G, st.P0)
+
+    ref_pos, ref_e = run("heun", min(dts) / 16)
+    rows = []
+    for method in ("euler", "heun"):
+        for dt in dts:
+            pos, e = run(method, dt)
+            rows.append({"method": method, "dt": dt, "max |dr|": float(np.abs(pos - ref_pos).max()),
+                         "rel. energy error": abs(e - ref_e) / ref_e})
+    return rows, {"T": T, "reference": f"heun dt={min(dts) / 16}", "E_ref": ref_e}
+
+
+def t1_rate_table(quick):
+    n, steps = 400, 2000 if quick else 10000
+    rows = []
+    for thr in (0.01, 0.02, 0.04, 0.08):
+        sc = _scene(n, p0=3.8, effects={"motility": {"v0": 0.3, "Dr": 0.5}},
+                    topology={"t1_threshold": thr}, run={"dt": 0.005, "guard": 4.0})
+        st = State(sc)
+        advance(st, sc, steps)
+        t = steps * sc.run.dt
+        rows.append({"t1_threshold": thr, "T1 per cell per time": st.counters[0] / n / t,
+                     "node switches per cell per time": st.counters[1] / n / t})
+    return rows
+
+
+def long_run(quick):
+    steps = 10000 if quick else 100000
+    sc = _scene(400, p0=3.9, effects={"motility": {"v0": 0.125, "Dr": 0.5}},
+                topology={"check_every": 10})
+    st = State(sc)
+    t0 = time.perf_counter()
+    advance(st, sc, steps)
+    el = time.perf_counter() - t0
+    inv = em.check_invariants(st.mesh)
+    return {"steps": steps, "N": 400, "seconds": el, "T1s": int(st.counters[0]),
+            "node switches": int(st.counters[1]), "finite": bool(np.isfinite(st.mesh.pos).all()),
+            "min area": inv["min_area"], "area sum - box": inv["area_sum"] - float(st.mesh.box.prod())}
+
+
+def _md(rows, fmt="{:.3g}"):
+    if isinstance(rows, dict):
+        rows = [rows]
+    keys = list(dict.fromkeys(k for r in rows for k in r))
+    out = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
+    for r in rows:
+        out.append("| " + " | ".join(fmt.format(r[k]) if isinstance(r.get(k), float) else str(r.get(k, ""))
+                                     for k in keys) + " |")
+    return "\n".join(out)
+
+
+def run(quick: bool = False, out: Path | None = None) -> dict:
+    res = {}
+    text = []
+    t0 = time.perf_counter()
+
+    def lap(name):
+        print(f"[{name}: {time.perf_counter() - t0:.1f} s]", file=sys.stderr)
+
+    rows, slope = speed_table(quick)
+    lap("speed")
+    res["speed"], res["cost_exponent"] = rows, slope
+    text += ["## Speed: mechanics + T1, Euler dt=0.01 (single thread)", _md(rows),
+             f"\nfitted exponent of cost per step vs N (N >= 1000): **{slope:.3f}**", ""]
+    oh = overhead_table(quick)
+    lap("overhead")
+    res["overhead"] = oh
+    text += ["## Scene overhead and motility cost (N = 1000)", _md(oh), ""]
+    acc, meta = accuracy_table(quick)
+    lap("accuracy")
+    res["accuracy"], res["accuracy_meta"] = acc, meta
+    text += [f"## Accuracy vs dt after t = {meta['T']} (reference {meta['reference']}, T1 off)",
+             _md(acc), ""]
+    t1 = t1_rate_table(quick)
+    lap("t1 rate")
+    res["t1_rate"] = t1
+    text += ["## T1 threshold vs T1 rate (N = 400, v0 = 0.3, p0 = 3.8, dt = 0.005)", _md(t1), ""]
+    lr = long_run(quick)
+    lap("long run")
+    res["long_run"] = lr
+    text += ["## Long motile run (N = 400, v0 = 0.125, p0 = 3.9)", _md(lr), ""]
+    md = "\n".join(text)
+    print(md)
+    if out is not None:
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "bench_model.md").write_text(md + "\n")
+        (out / "bench_model.json").write_text(json.dumps(res, indent=2, default=float) + "\n")
+    return res
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--out", type=Path, default=None)
+    a = ap.parse_args()
+    run(a.quick, a.out)
