@@ -49,14 +49,17 @@ def _scene(n, p0=3.8, effects=None, **extra):
     return em.Scene.from_dict(d)
 
 
-def _time_epimodel(n, steps, mesh=None, effects=None, warm=20, **extra):
+def _time_epimodel(n, steps, mesh=None, effects=None, warm=20, repeats=3, **extra):
+    """Best of ``repeats`` consecutive timings of ``steps`` steps (the machine is shared)."""
     sc = _scene(n, effects=effects, **extra)
     st = State(sc, mesh.copy() if mesh is not None else None)
     advance(st, sc, warm)  # compile / cache load outside the timing
-    t0 = time.perf_counter()
-    advance(st, sc, steps)
-    dt = time.perf_counter() - t0
-    return steps * st.mesh.n_cells / dt, dt / steps, st
+    best = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        advance(st, sc, steps)
+        best = min(best, time.perf_counter() - t0)
+    return steps * st.mesh.n_cells / best, best / steps, st
 
 
 def _time_tyssue(mesh, steps):
@@ -115,9 +118,12 @@ def _bare_loop_rate(n, steps):
     args = (m.pos, m.he_origin, m.he_next, m.he_cell, m.he_off, m.cell_he, m.box, st.K, st.A0,
             st.G, st.P0, ws.area, ws.perim, ws.nsides, ws.dvec, ws.elen, ws.ka, ws.gp, ws.F, DT)
     loop(*args, 20)
-    t0 = time.perf_counter()
-    loop(*args, steps)
-    return steps * n / (time.perf_counter() - t0)
+    best = np.inf
+    for _ in range(3):
+        t0 = time.perf_counter()
+        loop(*args, steps)
+        best = min(best, time.perf_counter() - t0)
+    return steps * n / best
 
 
 def speed_table(quick):
@@ -126,7 +132,7 @@ def speed_table(quick):
     ep_steps = {100: 20000, 1000: 3000, 10000: 300, 100000: 30}
     ty_steps = {100: 20 if quick else 60, 1000: 5 if quick else 15}
     if quick:
-        ep_steps = {100: 5000, 1000: 1000, 10000: 100}
+        ep_steps = {100: 3000, 1000: 500, 10000: 50}
     costs = []
     for n in sizes:
         sc = _scene(n)
@@ -142,6 +148,7 @@ def speed_table(quick):
         rows.append(row)
     ns = np.array([c[0] for c in costs], float)
     ts = np.array([c[1] for c in costs])
+    # fit over N >= 1000 (at N = 100 fixed per-call costs dominate)
     slope = float(np.polyfit(np.log(ns[1:]), np.log(ts[1:]), 1)[0]) if len(ns) > 2 else float("nan")
     return rows, slope
 
@@ -157,24 +164,29 @@ def overhead_table(quick):
 
 
 def accuracy_table(quick):
+    # a smooth trajectory: a disordered honeycomb relaxing at p0 = 3.6 (no edge collapses
+    # through zero length, where |d| is not differentiable and every scheme drops to first
+    # order -- measured: Heun on a raw Voronoi start at p0 = 3.8 converges only as dt^1)
     n, T = 100, 2.0
     dts = [0.04, 0.02, 0.01, 0.005] if not quick else [0.02, 0.01, 0.005]
-    base = _scene(n, p0=3.8, topology={"t1_every": 0, "check_every": 0}, run={"guard": 100.0})
+    base = _scene(n, p0=3.6, topology={"t1_every": 0, "check_every": 0},
+                  run={"guard": 100.0, "seed": 0}, tissue={"initial": "hexagonal", "noise": 0.15})
     mesh = State(base).mesh
 
     def run(method, dt):
         sc = base.with_overrides(f"run.dt={dt}", f'run.method="{method}"')
         st = State(sc, mesh.copy())
         advance(st, sc, int(round(T / dt)))
-        return st.mesh.pos.copy(), em.energy(st.mesh, st.K, st.A0, st.G, st.P0)
+        lmin = float(np.linalg.norm(st.mesh.edge_vectors(), axis=1).min())
+        return st.mesh.pos.copy(), em.energy(st.mesh, st.K, st.A0, st.G, st.P0), lmin
 
-    ref_pos, ref_e = run("heun", min(dts) / 16)
+    ref_pos, ref_e, _ = run("heun", min(dts) / 16)
     rows = []
     for method in ("euler", "heun"):
         for dt in dts:
-            pos, e = run(method, dt)
+            pos, e, lmin = run(method, dt)
             rows.append({"method": method, "dt": dt, "max |dr|": float(np.abs(pos - ref_pos).max()),
-                         "rel. energy error": abs(e - ref_e) / ref_e})
+                         "rel. energy error": abs(e - ref_e) / ref_e, "shortest edge": lmin})
     return rows, {"T": T, "reference": f"heun dt={min(dts) / 16}", "E_ref": ref_e}
 
 
@@ -237,7 +249,8 @@ def run(quick: bool = False, out: Path | None = None) -> dict:
     acc, meta = accuracy_table(quick)
     lap("accuracy")
     res["accuracy"], res["accuracy_meta"] = acc, meta
-    text += [f"## Accuracy vs dt after t = {meta['T']} (reference {meta['reference']}, T1 off)",
+    text += [f"## Accuracy vs dt after t = {meta['T']} (N = 100 disordered honeycomb, p0 = 3.6; "
+             f"reference {meta['reference']}, T1 off)",
              _md(acc), ""]
     t1 = t1_rate_table(quick)
     lap("t1 rate")
