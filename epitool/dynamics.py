@@ -681,10 +681,14 @@ def plot_msd(stats: pd.DataFrame, path, space_unit: str = "", time_unit: str = "
         ax.set_xscale("log")
         ax.set_yscale("log")
         ax.set_ylim(m.min() / 3, m.max() * 3)
+    else:  # a frozen tissue: MSD is 0 at every lag, nothing to draw on log axes
+        ax.text(0.5, 0.5, "MSD = 0 at every lag (no motion)", ha="center", va="center",
+                transform=ax.transAxes)
     ax.set_xlabel(f"lag Δt ({time_unit})" if time_unit else "lag Δt")
     ax.set_ylabel(f"MSD ({space_unit}²)" if space_unit else "MSD")
-    _quiet_minor_ticks(ax)
-    ax.legend(frameon=False, fontsize=8)
+    if len(s):
+        _quiet_minor_ticks(ax)
+        ax.legend(frameon=False, fontsize=8)
     fig.savefig(path, dpi=150)
     return path
 

@@ -358,3 +358,16 @@ def test_no_floating_point_errors_on_hard_tables(strict_numpy):
     D.heterogeneity_size(v, grid=3)
     D.ageing(df, windows=2, a=0.5, k=1.0)
     D.structure_factor(df)
+
+
+def test_plots_of_a_frozen_tissue(tmp_path):
+    """A tissue that does not move has MSD 0 and Q 1: the plots still render, without warnings."""
+    from epitool.dynamics import lag_statistics, plot_msd, plot_q
+
+    tr = pd.DataFrame({"frame": np.repeat([0, 1, 2], 4), "track_id": np.tile(np.arange(4), 3),
+                       "y": np.tile([0.0, 1.0, 2.0, 3.0], 3), "x": np.tile([1.0, 0.0, 2.0, 5.0], 3)})
+    st = lag_statistics(tr, a=0.3)
+    assert (st["msd"] == 0).all() and (st["q"] == 1).all()
+    plot_msd(st, tmp_path / "msd.png")
+    plot_q(st, tmp_path / "q.png")
+    assert (tmp_path / "msd.png").stat().st_size > 0 and (tmp_path / "q.png").stat().st_size > 0
