@@ -483,6 +483,7 @@ def test_cli_oscillations(tmp_path):
               "run.json", "figures/period_map.png", "figures/power_over_time.png",
               "figures/period_by_class.png"):
         assert (out / f).exists(), f
+    assert len(list((out / "figures").glob("wavelet_tile*.png"))) == 4
     truth = np.where(tiles[C.TILE_COL] < 2, 6.0, 12.0)
     assert np.max(np.abs(tiles[C.DOMINANT_PERIOD] - truth) / truth) < 0.03
     assert list(ridge.columns[:8]) == [C.TILE, C.FRAME, C.TIME, C.PERIOD, C.POWER, C.AMPLITUDE,

@@ -91,8 +91,10 @@ def run(args) -> int:
         periods = args.periods if args.periods else f"{2 * dt}:{n * dt / 2}:200"
         T_c = None if args.no_detrend else (args.T_c if args.T_c is not None else n * dt)
         with rec.stage("wavelet"):
-            res = wavelet(sig.values, dt, periods, T_c=T_c, window_size=args.window_size,
-                          max_gap=args.max_gap, signal_ids=sig.ids)
+            # the (tiles x periods x frames) power is not kept: ridge and spectra are folded
+            # in while transforming; figures recompute the few example tiles
+            params = dict(T_c=T_c, window_size=args.window_size, max_gap=args.max_gap)
+            res = wavelet(sig.values, dt, periods, keep_modulus=False, signal_ids=sig.ids, **params)
         interp = not args.no_interpolate
         with rec.stage("summaries"):
             tiles = summarize(res, sig.info, interpolate=interp, exclude_coi=args.exclude_coi)
@@ -132,29 +134,32 @@ def run(args) -> int:
             write_table(comparison, stage / "class_comparison", fmt)
         if not args.no_figures:
             with rec.stage("figures"):
-                _figures(stage / "figures", res, tiles, dyn, sig, args.example_tiles)
+                _figures(stage / "figures", res, tiles, dyn, sig, args.example_tiles, params)
         rec.write(stage)
     print(f"epitool oscillations: {len(tiles)} tiles x {n} frames, periods "
           f"{res.periods[0]:g}-{res.periods[-1]:g} {movie.duration_unit} -> {args.out}")
     return 0
 
 
-def _figures(folder, res, tiles, dyn, sig, n_examples):
+def _figures(folder, res, tiles, dyn, sig, n_examples, params):
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from .. import columns as C
-    from ..oscillations import plot_class_violins, plot_dynamics, plot_period_map, plot_wavelet
+    from ..oscillations import (plot_class_violins, plot_dynamics, plot_period_map, plot_wavelet,
+                                wavelet)
 
     folder.mkdir(parents=True, exist_ok=True)
     power = tiles[C.MEAN_POWER].to_numpy()
     order = np.argsort(np.where(np.isfinite(power), -power, np.inf))
-    for k, i in enumerate(order[:max(0, n_examples)]):
-        if not np.isfinite(power[i]):
-            break
-        ax = plot_wavelet(res, int(i), title=f"tile {int(sig.ids[i])}")
+    chosen = [int(i) for i in order[:max(0, n_examples)] if np.isfinite(power[i])]
+    if chosen:
+        # each signal is transformed independently: the same numbers as in the batch
+        ex = wavelet(sig.values[chosen], res.dt, res.periods, signal_ids=sig.ids[chosen], **params)
+    for k, i in enumerate(chosen):
+        ax = plot_wavelet(ex, k, title=f"tile {int(sig.ids[i])}")
         ax.figure.tight_layout()
         ax.figure.savefig(folder / f"wavelet_tile{int(sig.ids[i])}.png", dpi=120)
         plt.close(ax.figure)
