@@ -36,8 +36,9 @@ Integrators (stable for any ``tau / dt``, including ``tau ~ dt`` and ``tau >> dt
 Defaults. ``Ahat = 1.5`` (the seed's main-text value), ``a0 = 1``, ``q0hat = 3.9``,
 ``tau_A = tau_P = tau_D = 120``, ``alpha = 2.25``, ``beta = 2.88``. The seed gives no
 Brusselator constants: ``a, b, c, D0`` are calibrated so that an isolated cell at A = 1 has a
-limit cycle of period 9 time units (18 min at 2 min per unit) and a sustained compression to
-A <= 0.85 kills the oscillation (``benchmarks/calibrate_mcfl2.py``, docs/model_effects.md).
+limit cycle of period 9 time units (18 min at 2 min per unit): ``a = 1.12088, b = 3,
+c = 1, D0 = 0.1``; a sustained compression below A = 0.9116 (the Hopf point, with
+beta = 2.88) kills the oscillation (``benchmarks/calibrate_mcfl2.py``, docs/model_effects.md).
 ``E0`` defaults to NaN, meaning the fixed point of E at D = D0 (computed by
 :func:`brusselator_fixed_point`). Initial ``M, E`` are the fixed point plus a uniform random
 perturbation of relative size ``init_spread`` per cell (so cells start out of phase),
@@ -60,11 +61,6 @@ try:
 except Exception:  # pragma: no cover
     class InputError(ValueError):
         pass
-
-
-def _decay(dt, tau):
-    """exp(-dt/tau); tau = 0 means instantaneous relaxation."""
-    return math.exp(-dt / tau) if tau > 0 else 0.0
 
 
 # --- MCFL-I ----------------------------------------------------------------------------
@@ -102,9 +98,7 @@ def jamming_density(Ahat: float, a0: float = 1.0, q0hat: float = 3.9, q_c: float
     closed form for ``x^2``; ``n_J = 1 / (x Ahat)`` (= 1.0315 / Ahat for the defaults)."""
     # q0^2 = 2 q0hat^2 x^4 / (1 + x^2)  ->  2 q0hat^2 y^2 - q^2 y - q^2 = 0 with y = x^2
     k = q_c * q_c / (2.0 * q0hat * q0hat)
-    y = 0.5 * (k + math.sqrt(k * k + 4.0 * k))
-    if a0 != 1.0:  # q0 is independent of a0: sqrt(a0) cancels
-        pass
+    y = 0.5 * (k + math.sqrt(k * k + 4.0 * k))  # q0 does not depend on a0 (sqrt(a0) cancels)
     return 1.0 / (math.sqrt(y) * Ahat)
 
 
@@ -290,10 +284,10 @@ class Mcfl2(Effect):
     alpha: float = 2.25
     beta: float = 2.88
     tau_D: float = 120.0
-    a: float = 0.93
-    b: float = 2.4
+    a: float = 1.12088
+    b: float = 3.0
     c: float = 1.0
-    D0: float = 0.25
+    D0: float = 0.1
     E0: float = float("nan")
     init_spread: float = 0.2
     tau_A: float = float("nan")

@@ -424,22 +424,30 @@ def check_invariants(m: Mesh, rtol: float = 1e-9) -> dict:
     if (sides < 3).any():
         c = int(np.flatnonzero(sides < 3)[0])
         raise InvariantError(f"cell index {c} (id {m.cell_id[c]}) has {sides[c]} sides")
-    seen = np.zeros(H, bool)
-    for c in range(C):
-        hs = m.cell_half_edges(c)
-        if len(hs) != sides[c]:
-            raise InvariantError(f"cell index {c}: next cycle has {len(hs)} of {sides[c]} half-edges")
-        seen[hs] = True
-        if hoff[hs].sum(0).any():
-            raise InvariantError(f"cell index {c} (id {m.cell_id[c]}) does not close (winds around the torus)")
-    if not seen.all():
-        raise InvariantError("a half-edge belongs to no cell cycle")
+    # walk every cell's next-cycle at once from cell_he: it must return after exactly
+    # `sides` steps (so the cycles are the cells), and the image offsets must sum to zero
+    cur = m.cell_he.copy()
+    length = np.zeros(C, dtype=np.int64)
+    open_ = np.ones(C, dtype=bool)
+    for _ in range(int(sides.max())):
+        cur = hn[cur]
+        length += open_
+        open_ &= cur != m.cell_he
+    if open_.any() or (length != sides).any():
+        c = int(np.flatnonzero(open_ | (length != sides))[0])
+        raise InvariantError(f"cell index {c}: its next cycle does not have its {sides[c]} half-edges")
+    wind = np.stack([np.bincount(hc, weights=hoff[:, k], minlength=C) for k in range(2)], axis=1)
+    if wind.any():
+        c = int(np.flatnonzero(wind.any(1))[0])
+        raise InvariantError(f"cell index {c} (id {m.cell_id[c]}) does not close (winds around the torus)")
     E = H // 2
     if V - E + C != 0:
         raise InvariantError(f"Euler characteristic V - E + F = {V - E + C} != 0")
     if np.unique(m.cell_id).size != C:
         raise InvariantError("cell ids are not unique")
-    area = polygon_areas(m)
+    from .mechanics import geometry
+
+    area = geometry(m)[0].copy()
     if not np.isfinite(m.pos).all():
         raise InvariantError("non-finite vertex position")
     if (area <= 0).any():

@@ -234,6 +234,17 @@ def advance(st: State, scene: Scene, nsteps: int, stepper=None) -> np.ndarray:
     return np.concatenate(events) if events else np.zeros((0, 6), np.int64)
 
 
+def _full_check(st: State, scene: Scene) -> None:
+    """All mesh invariants (half-edge consistency, 3-valence, Euler characteristic, areas),
+    checked at every checkpoint; the kernels check the cheap ones every check_every steps."""
+    from .mesh import InvariantError
+
+    try:
+        check_invariants(st.mesh)
+    except InvariantError as exc:
+        raise SimulationError(f"{scene.source}: mesh invariant violated at step {st.step}: {exc}") from None
+
+
 def simulate(scene: Scene, out=None, resume: bool = False, overwrite: bool = False,
              progress=None, stop_after: int | None = None) -> Trajectory:
     """Run ``scene`` and record it to the folder ``out``.
@@ -308,11 +319,13 @@ def simulate(scene: Scene, out=None, resume: bool = False, overwrite: bool = Fal
             wrote = writer.add(_record(st, scene), ev)
             st.frame += 1
             if wrote and rec.checkpoint:
+                _full_check(st, scene)
                 st.save(out / "checkpoint.npz", writer.index)
         if progress is not None:
             el = time.perf_counter() - t0
             progress(st.step, run.steps, st.mesh.n_cells, (st.step - s0) / el if el > 0 else 0.0)
     if st.step >= run.steps:
         writer.flush()
+        _full_check(st, scene)
         st.save(out / "checkpoint.npz", writer.index)
     return Trajectory(out)
