@@ -171,3 +171,21 @@ def tyssue_sheet(m, K=1.2, A0=1.0, G=0.38, P0=3.9):
     PlanarGeometry.update_all(sheet)
     model = model_factory([effectors.FaceAreaElasticity, effectors.PerimeterElasticity])
     return sheet, PlanarGeometry, model
+
+
+def folded_vertices(m):
+    """Vertices whose three cell angles (counter-clockwise from the outgoing edge to the
+    reversed incoming edge of each cell) do not sum to 2 pi."""
+    d = m.edge_vectors()
+    out = []
+    for v in range(m.n_vertices):
+        hs = np.flatnonzero(m.he_origin == v)
+        total = 0.0
+        for h in hs:
+            # previous half-edge of h in its cell: the one whose next is h
+            p = int(np.flatnonzero(m.he_next == h)[0])
+            u, w = d[h], -d[p]
+            total += np.arctan2(u[0] * w[1] - u[1] * w[0], u @ w) % (2 * np.pi)
+        if abs(total - 2 * np.pi) > 1e-6:
+            out.append(v)
+    return np.array(out, dtype=np.int64)

@@ -312,3 +312,47 @@ def test_geometry_energy_forces_match_tyssue():
     assert float(model.compute_energy(sheet)) == pytest.approx(em.energy(m, **PARAMS), rel=1e-13)
     F = em.forces(m, **PARAMS)
     np.testing.assert_allclose(-model.compute_gradient(sheet).to_numpy(), F, atol=1e-13)
+
+
+def test_fold_detection_matches_naive_angle_sum():
+    m = em.hexagonal_mesh(36, noise=0.2, seed=2)
+    assert len(em.folded_vertices(m)) == 0 and len(nm.folded_vertices(m)) == 0
+    # fold some vertices: swap edge ends, push vertices across neighbours
+    r = np.random.default_rng(3)
+    for h in (2, 40, 77):
+        a, b = m.he_origin[h], m.he_origin[m.he_twin[h]]
+        pa = m.pos[a].copy()
+        m.pos[a] = m.pos[b] + m.he_off[h] * m.box
+        m.pos[b] = pa - m.he_off[h] * m.box
+    m.pos[5] += r.normal(0, 0.5, 2)
+    f = em.folded_vertices(m)
+    assert len(f) >= 4
+    np.testing.assert_array_equal(f, nm.folded_vertices(m))
+
+
+def test_local_geometry_after_t1_equals_full_recompute():
+    m = em.voronoi_mesh(50, seed=21, lloyd=1)
+    ws = Workspace(m)
+    em.geometry(m, ws)
+    for h in (0, 17, 33, 80):
+        K_._t1(h, 0.2, m.pos, m.box, m.he_origin, m.he_twin, m.he_next, m.he_cell, m.he_off,
+               m.cell_he, m.vert_he, ws.area, ws.perim, ws.nsides, ws.dvec, ws.elen)
+    A, P, ns = (x.copy() for x in (ws.area, ws.perim, ws.nsides))
+    d = ws.dvec.copy()
+    em.geometry(m, ws)
+    np.testing.assert_allclose(A, ws.area, atol=1e-14)
+    np.testing.assert_allclose(P, ws.perim, atol=1e-14)
+    np.testing.assert_array_equal(ns, ws.nsides)
+    np.testing.assert_allclose(d, ws.dvec, atol=1e-14)
+    em.check_invariants(m)
+
+
+def test_tracking_centroid_kernel_matches_naive():
+    m = em.voronoi_mesh(40, seed=4)
+    ws = Workspace(m)
+    em.geometry(m, ws)
+    out = np.empty((m.n_cells, 2))
+    K_._centroids(m.pos, m.he_origin, m.he_next, m.cell_he, ws.dvec, ws.area, m.box, out)
+    d = out - nm.centroids(m)
+    d -= np.round(d / m.box) * m.box
+    assert np.abs(d).max() < 1e-12
