@@ -642,10 +642,13 @@ def write_tiff(path, stack, *, pixel_size: float | None = None, frame_interval: 
                channel_names=None) -> Path:
     """Write a ``(T, Y, X)`` or ``(T, C, Y, X)`` stack as an ImageJ-compatible TIFF, atomically.
 
-    Pixel size (µm) and frame interval (minutes) are stored the ImageJ way (``XResolution``
+    ``stack`` may be an array or a :class:`FrameStack` (written frame by frame, so a movie
+    larger than memory can be written). Pixel size (µm) and frame interval (minutes) are
+    stored the ImageJ way (``XResolution``
     with ``unit=um``; ``finterval`` with ``tunit=min``); ``kind`` ("labels"/"images") is
-    recorded so :func:`read_movie` knows what the file holds. Labels above uint16 are
-    written as int32 (ImageJ cannot show int64; larger labels are refused). Other units
+    recorded so :func:`read_movie` knows what the file holds. Labels are uint16 when they fit,
+    else float32 (exact below 2**24; ImageJ has no 32-bit integer type); larger labels are
+    refused. Other units
     (``space_unit="model length"``, ``time_unit="model time"``), ``periodic`` and the channel
     names travel in the ImageJ description and are read back by :func:`read_movie`.
     """
@@ -653,21 +656,42 @@ def write_tiff(path, stack, *, pixel_size: float | None = None, frame_interval: 
 
     from .output import atomic_target
 
-    a = np.asarray(stack)
-    if a.ndim == 2:
-        a = a[None]
+    lazy = isinstance(stack, FrameStack)
+    if lazy:
+        shape, src_dtype = tuple(stack.shape), np.dtype(stack.dtype)
+    else:
+        a = np.asarray(stack)
+        if a.ndim == 2:
+            a = a[None]
+        shape, src_dtype = a.shape, a.dtype
     if axes is None:
-        axes = {3: "TYX", 4: "TCYX"}.get(a.ndim)
+        axes = {3: "TYX", 4: "TCYX"}.get(len(shape))
         if axes is None:
-            raise InputError(f"write_tiff: expected (T, Y, X) or (T, C, Y, X); got shape {a.shape}")
+            raise InputError(f"write_tiff: expected (T, Y, X) or (T, C, Y, X); got shape {shape}")
     if kind == "labels":
-        if a.size and (a.min() < 0 or a.max() >= 2**31):
-            raise InputError("write_tiff: labels must be in [0, 2**31) for an ImageJ TIFF")
-        a = a.astype(np.uint16 if a.max(initial=0) < 2**16 else np.int32, copy=False)
-    elif a.dtype == np.float64:
-        a = a.astype(np.float32)
-    elif a.dtype == np.int64:
-        a = a.astype(np.int32)
+        # ImageJ stores uint8/uint16/float32 only: uint16 when the labels fit, else float32,
+        # which holds whole numbers exactly up to 2**24 (a lazy stack costs one extra pass)
+        if lazy:
+            ranges = [(int(np.min(f, initial=0)), int(np.max(f, initial=0))) for f in stack]
+            lo, top = min(r[0] for r in ranges), max(r[1] for r in ranges)
+        else:
+            lo, top = int(a.min(initial=0)), int(a.max(initial=0))
+        if lo < 0 or top >= 2**24:
+            raise InputError(f"write_tiff: labels must be in [0, 2**24) for an ImageJ TIFF (found "
+                             f"{lo if lo < 0 else top}); relabel them, e.g. "
+                             "skimage.segmentation.relabel_sequential")
+        out_dtype = np.dtype(np.uint16 if top < 2**16 else np.float32)
+    elif src_dtype == np.float64:
+        out_dtype = np.dtype(np.float32)
+    elif src_dtype == np.int64:
+        out_dtype = np.dtype(np.int32)
+    else:
+        out_dtype = src_dtype
+
+    def convert(frame):
+        return np.asarray(frame).astype(out_dtype, copy=False)
+
+    data = (convert(frame) for frame in stack) if lazy else convert(a)
     meta = {"axes": axes, "epitool": kind}
     res = None
     if pixel_size is not None:
@@ -680,10 +704,15 @@ def write_tiff(path, stack, *, pixel_size: float | None = None, frame_interval: 
         meta["epitool_periodic"] = "true"
     if channel_names is not None:
         names = [str(c) for c in channel_names]
-        if a.ndim != 4 or len(names) != a.shape[1] or any("," in c for c in names):
-            raise InputError(f"write_tiff: {len(names)} channel names (no commas) for shape {a.shape}")
+        if len(shape) != 4 or len(names) != shape[1] or any("," in c for c in names):
+            raise InputError(f"write_tiff: {len(names)} channel names (no commas) for shape {shape}")
         meta["epitool_channels"] = ",".join(names)
     path = Path(path)
     with atomic_target(path) as tmp:
-        tifffile.imwrite(tmp, a, imagej=True, resolution=res, metadata=meta, compression=compression)
+        if lazy:  # frame by frame: memory stays at one frame
+            tifffile.imwrite(tmp, data, shape=shape, dtype=out_dtype, imagej=True, resolution=res,
+                             metadata=meta, compression=compression)
+        else:
+            tifffile.imwrite(tmp, data, imagej=True, resolution=res, metadata=meta,
+                             compression=compression)
     return path

@@ -191,7 +191,7 @@ def test_huge_labels_read(tmp_path):
 
 
 def test_write_tiff_rejects_huge_labels(tmp_path):
-    with pytest.raises(InputError, match=r"\[0, 2\*\*31\)"):
+    with pytest.raises(InputError, match=r"\[0, 2\*\*24\)"):
         write_tiff(tmp_path / "x.tif", np.full((1, 4, 4), 2**40), kind="labels")
     assert list(tmp_path.iterdir()) == []
 
@@ -219,3 +219,32 @@ def test_model_units_periodic_and_channel_names_round_trip(tmp_path):
     q = tmp_path / "foreign.tif"
     tifffile.imwrite(q, a[:, 0], imagej=True, resolution=(8, 8), metadata={"axes": "TYX", "unit": "furlong"})
     assert read_movie(q).pixel_size is None
+
+
+def test_write_tiff_frame_by_frame(tmp_path, stack):
+    reads = []
+
+    def read(t):
+        reads.append(t)
+        return stack[t]
+
+    fs = FrameStack(len(stack), stack.shape[1:], stack.dtype, read)
+    p = write_tiff(tmp_path / "lazy_masks.tif", fs, pixel_size=0.5, kind="labels")
+    assert reads == [0, 1, 2, 3] * 2  # the label-range pass and the write pass
+    m = read_movie(p)
+    np.testing.assert_array_equal(np.asarray(m.labels), stack)
+    bad = FrameStack(2, (4, 4), np.int64, lambda t: np.full((4, 4), 2**40 if t else 1))
+    with pytest.raises(InputError, match=r"\[0, 2\*\*24\)"):
+        write_tiff(tmp_path / "bad.tif", bad, kind="labels")
+    assert not (tmp_path / "bad.tif").exists()
+    assert not [q for q in tmp_path.iterdir() if q.name.startswith(".bad.tif")]
+
+
+def test_large_labels_round_trip_as_float32(tmp_path):
+    a = np.zeros((2, 6, 6), np.int64)
+    a[:, :3] = 70000
+    a[:, 3:] = 2**24 - 1
+    p = write_tiff(tmp_path / "big_masks.tif", a, kind="labels")
+    back = read_movie(p).labels
+    assert back.dtype == np.int64
+    np.testing.assert_array_equal(back[1], a[1])
