@@ -28,10 +28,15 @@ Integrators (stable for any ``tau / dt``, including ``tau ~ dt`` and ``tau >> dt
   *exact* solution over ``dt`` (exponential relaxation ``x <- x* + (x - x*) exp(-dt/tau)``).
   The ``mcfl2`` forcing of A0, P0 is added as ``-alpha (E - E0) (1 - exp(-dt/tau))``, which
   together with the ``mcfl1`` step is the exact solution of the combined linear equation
-  (superposition), with E taken at the midpoint of the step;
+  (superposition), with E taken at the midpoint of the step; the P0 forcing coefficient
+  ``1/(2 sqrt(A0))`` uses A0 at the end of the step (first order in dt, with an error
+  coefficient proportional to dA0/dt: ~3e-6 at dt = 0.01 for tau = 120; exact in the
+  limit tau << dt where P0 follows A0 instantly). If a strong, fast ERK forcing drives A0
+  to <= 0 (possible only for tau_A of the order of the ERK period or less, since
+  alpha (E - E0) can exceed A0*), the P0 forcing is skipped for that cell and step;
 * M, E: classical fourth-order Runge-Kutta with D and A frozen within the step, inside a
-  Strang splitting (half step of D, RK4 of M and E, half step of D): second order overall
-  (the error-versus-dt table is in ``benchmarks/bench_effects.py``).
+  Strang splitting (half step of D, RK4 of M and E, half step of D): second order for M, E,
+  D and A0 (the error-versus-dt table is in ``benchmarks/bench_effects.py``).
 
 Defaults. ``Ahat = 1.5`` (the seed's main-text value), ``a0 = 1``, ``q0hat = 3.9``,
 ``tau_A = tau_P = tau_D = 120``, ``alpha = 2.25``, ``beta = 2.88``. The seed gives no
@@ -241,9 +246,10 @@ def _mcfl2_update(dt, noise, k0, area, perim, A0, P0, M, E, D, alpha, beta, tau_
         D[i] = _d_half(d, A, h, tau_D, beta, D0)
         # forcing of the (already relaxed, mcfl1) A0, P0: exact for E frozen at the midpoint
         de = alpha * (0.5 * (e + e1) - E0)
-        a0 = A0[i]
-        A0[i] = a0 - de * fA
-        P0[i] -= de / (2.0 * math.sqrt(a0)) * fP if a0 > 0.0 else 0.0
+        a0 = A0[i] - de * fA
+        A0[i] = a0
+        if a0 > 0.0:
+            P0[i] -= de / (2.0 * math.sqrt(a0)) * fP
 
 
 def brusselator_fixed_point(a: float, b: float, c: float, D: float) -> tuple[float, float]:

@@ -1,0 +1,67 @@
+"""Plain NumPy twins of the feedback/division numba kernels (epimodel.feedback, .division).
+
+Written from the equations (DESIGN.md §5), vectorised over cells, independent of the kernels'
+loops: the MCFL-I step is the closed-form solution of the linear relaxation, the MCFL-II
+step the same Strang splitting spelled out with arrays, the coupled-motility force is
+assembled per vertex as the mean over its three cells (vertex -> cells from the half-edges).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def p_bound(A, Ahat):
+    return 1.0 / (1.0 + (np.asarray(A) / Ahat) ** 2)
+
+
+def mcfl1_step(dt, area, A0, P0, Ahat, a0, q0hat, tau_A, tau_P):
+    pb = p_bound(area, Ahat)
+    tA, tP = 2 * a0 * pb, 2 * q0hat * np.sqrt(a0) * (1 - pb)
+    eA = np.exp(-dt / tau_A) if tau_A > 0 else 0.0
+    eP = np.exp(-dt / tau_P) if tau_P > 0 else 0.0
+    return tA + (A0 - tA) * eA, tP + (P0 - tP) * eP
+
+
+def _d_exact(D, A, t, tau_D, beta, D0):
+    k = 1 + beta * (A - 1)
+    lam = k / tau_D
+    small = np.abs(lam * t) < 1e-8
+    ks = np.where(small, 1.0, k)
+    ds = D0 / ks
+    return np.where(small, D + t * (D0 - k * D) / tau_D, ds + (D - ds) * np.exp(-lam * t))
+
+
+def _rhs(M, E, D, a, b, c):
+    return a - (b + 1) * M + c * M * M * E, b * M - c * M * M * E - D * E
+
+
+def mcfl2_step(dt, area, A0, P0, M, E, D, alpha, beta, tau_D, a, b, c, D0, E0, tau_A, tau_P):
+    d = _d_exact(D, area, dt / 2, tau_D, beta, D0)
+    k1 = _rhs(M, E, d, a, b, c)
+    k2 = _rhs(M + dt / 2 * k1[0], E + dt / 2 * k1[1], d, a, b, c)
+    k3 = _rhs(M + dt / 2 * k2[0], E + dt / 2 * k2[1], d, a, b, c)
+    k4 = _rhs(M + dt * k3[0], E + dt * k3[1], d, a, b, c)
+    M1 = M + dt / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
+    E1 = E + dt / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
+    D1 = _d_exact(d, area, dt / 2, tau_D, beta, D0)
+    de = alpha * ((E + E1) / 2 - E0)
+    fA = 1 - np.exp(-dt / tau_A)
+    fP = 1 - np.exp(-dt / tau_P)
+    A1 = A0 - de * fA
+    return A1, P0 - np.where(A1 > 0, de / (2 * np.sqrt(np.abs(A1))) * fP, 0.0), M1, E1, D1
+
+
+def coupled_motility_force(mesh, area, theta, v0, Ahat):
+    """(V, 2): each vertex gets the mean of v(A_c) p_c over its three cells."""
+    V = mesh.n_vertices
+    F = np.zeros((V, 2))
+    v = 2 * v0 * (1 - p_bound(area, Ahat))
+    p = np.stack([np.cos(theta), np.sin(theta)], axis=1) * v[:, None]
+    cells_of_vertex = [[] for _ in range(V)]
+    for h in range(mesh.n_half_edges):
+        cells_of_vertex[mesh.he_origin[h]].append(mesh.he_cell[h])
+    for i, cs in enumerate(cells_of_vertex):
+        assert len(cs) == 3
+        F[i] = p[cs].mean(0)
+    return F
