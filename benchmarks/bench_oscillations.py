@@ -69,18 +69,26 @@ def speed(quick: bool) -> list[dict]:
         t = np.arange(N)
         X = (rng.standard_normal((n, N)) + np.sin(2 * np.pi * t / rng.uniform(4, 25, (n, 1)))
              + 0.01 * t)
-        n_pb = n if not quick else min(n, 100 if N == 60 else 40)
-        rep_pb = 1 if (N == 600 and not quick) else 3
+        n_pb = n if not quick else min(n, 100 if N == 60 else 20)
+        time_modulus = not (quick and N == 600)
+        rep_pb = 1 if N == 600 else (2 if quick else 3)
+        rep_lean = 2 if quick else 3
         _ours(X[:8], 1.0, periods, N, False)                      # compile + warm up
-        _ours(X, 1.0, periods, N, True)                           # touch the big arrays once
+        if not quick:
+            _ours(X, 1.0, periods, N, True)                       # touch the big arrays once
         # interleave the two so that load spikes of the shared machine hit both alike;
         # keep the best of each (the least disturbed run)
         t_pb, t_lean, t_mod = np.inf, np.inf, np.inf
         for _ in range(rep_pb):
             tp, pb = _best(lambda: _pyboat_loop(X[:n_pb], 1.0, periods, N), 1)
-            tl, _ = _best(lambda: _ours(X, 1.0, periods, N, False), 3)
-            tm, (r, _) = _best(lambda: _ours(X, 1.0, periods, N, True), 1)
-            t_pb, t_lean, t_mod = min(t_pb, tp), min(t_lean, tl), min(t_mod, tm)
+            tl, _ = _best(lambda: _ours(X, 1.0, periods, N, False), rep_lean)
+            if time_modulus:
+                tm, _ = _best(lambda: _ours(X, 1.0, periods, N, True), 1)
+                t_mod = min(t_mod, tm)
+            t_pb, t_lean = min(t_pb, tp), min(t_lean, tl)
+        r, _ = _ours(X[:n_pb], 1.0, periods, N, True)              # for the agreement check
+        if not time_modulus:
+            t_mod = float("nan")                                  # not timed with --quick
         t_pb_full = t_pb * n / n_pb
         # what storing the modulus costs by itself on this machine: writing a fresh array of
         # its size (page faults of a VM's first touch dominate the stored-modulus timings)
@@ -114,13 +122,13 @@ def accuracy(quick: bool) -> list[dict]:
     from epitool.wavelets import wavelet
 
     rng = np.random.default_rng(1)
-    n = 100 if quick else 300
+    n = 60 if quick else 300
     rows = []
     for N in (60, 600):
         for noisy in (False, True):
             T, X = _sines(rng, n, N, noisy)
             for n_p in (25, 50, 200, 1000):
-                if quick and n_p == 1000 and N == 600:
+                if quick and n_p == 1000:
                     continue
                 periods = np.linspace(2, 30, n_p)
                 step = periods[1] - periods[0]

@@ -14,7 +14,7 @@ signals and results into tables and figures.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from itertools import combinations
 
 import numpy as np
@@ -65,7 +65,6 @@ class Signals:
     space_unit: str = "px"
     grid_shape: tuple | None = None
     id_column: str = C.TILE
-    attrs: dict = field(default_factory=dict)
 
     @property
     def n_frames(self) -> int:
