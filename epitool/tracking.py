@@ -451,14 +451,19 @@ def relabel(labels, tracks: pd.DataFrame, t: int | None = None) -> np.ndarray:
 def write_tracked_labels(path, labels, tracks: pd.DataFrame) -> Path:
     """Write the tracked-label movie (labels = track ids) as an ImageJ TIFF, atomically,
     through :func:`epitool.io.write_tiff` (``kind="labels"``, so :func:`read_movie` reads
-    it back as masks; the calibration of a Movie is kept)."""
+    it back as masks; the calibration of a Movie is kept). Frames are relabelled and
+    written one at a time, so memory stays at a frame."""
     from .io import write_tiff
 
-    px = fi = None
+    px, fi, kw = None, None, {}
     if isinstance(labels, Movie):
         px, fi = labels.pixel_size, labels.frame_interval
-    return write_tiff(path, relabel(labels, tracks), pixel_size=px, frame_interval=fi,
-                      kind="labels")
+        kw = {"space_unit": labels.space_unit, "time_unit": labels.time_unit, "periodic": labels.periodic}
+    n_frames, get, _ = _frames_of(labels)
+    first = relabel(labels, tracks, t=0)
+    lazy = FrameStack(n_frames, first.shape, first.dtype,
+                      lambda t: first if t == 0 else relabel(labels, tracks, t=t))
+    return write_tiff(path, lazy, pixel_size=px, frame_interval=fi, kind="labels", **kw)
 
 
 def track_cells(movie, min_iou: float = 0.3, mode: str = "greedy", max_gap: int = 0,
