@@ -7,11 +7,11 @@ kernels can walk it directly:
   *not* wrapped inside the stepping loop; they are re-wrapped into ``[0, Lx) x [0, Ly)``
   during the periodic maintenance pass, and the per-half-edge image offsets are adjusted so
   that the geometry never changes.
-* half-edge arrays, length H = 2 E:
+* half-edge arrays (int32; compact index arrays keep large meshes in cache), length H = 2 E:
   ``he_origin`` (vertex the half-edge leaves), ``he_twin`` (opposite half-edge),
   ``he_next`` (next half-edge counter-clockwise around the same cell), ``he_cell``
   (cell on the left of the half-edge, as an *index* into the cell arrays) and
-  ``he_off`` (H, 2) int64 -- the periodic image of the target vertex as seen from the
+  ``he_off`` (H, 2) int8 -- the periodic image of the target vertex as seen from the
   origin vertex: the edge vector is ``pos[target] + he_off * box - pos[origin]``.
   ``he_off[twin] == -he_off``.
 * ``cell_he`` (C,) one half-edge of each cell; ``cell_id`` (C,) the stable, never-reused
@@ -267,9 +267,11 @@ def _mesh_from_points(points: np.ndarray, box: np.ndarray) -> Mesh:
         raise InputError(
             f"box {box[0]:.3g} x {box[1]:.3g} is too narrow for {n} cells: a cell touches its own "
             "periodic image; use more cells or an aspect ratio closer to 1")
-    m = Mesh(box=box.astype(np.float64), pos=pos, he_origin=ho, he_twin=ht, he_next=hn,
-             he_cell=hc, he_off=hoff, cell_he=che, cell_id=np.arange(n, dtype=np.int64),
-             vert_he=vhe, next_id=n)
+    i32 = np.int32
+    m = Mesh(box=box.astype(np.float64), pos=np.ascontiguousarray(pos, dtype=np.float64),
+             he_origin=ho.astype(i32), he_twin=ht.astype(i32), he_next=hn.astype(i32),
+             he_cell=hc.astype(i32), he_off=hoff.astype(np.int8), cell_he=che.astype(i32),
+             cell_id=np.arange(n, dtype=np.int64), vert_he=vhe.astype(i32), next_id=n)
     return m
 
 
