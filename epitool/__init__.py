@@ -18,5 +18,6 @@ from .dynamics import (ageing, heterogeneity_size, lag_statistics, msd, overlap,
                        self_intermediate, structure_factor, velocities, velocity_field)
 from .trackio import link_centroids, read_trackmate_xml, read_tracks_csv  # noqa: E402
 from .oscillations import (compare_classes, ensemble_dynamics, fourier_power, grid_signals,  # noqa: E402
-                           sinc_detrend, summarize, track_signals, wavelet)
+                           sinc_detrend, summarize, tile_contacts, tile_values, track_signals,
+                           wavelet)
 from .pipeline import analyze  # noqa: E402

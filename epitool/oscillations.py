@@ -265,6 +265,70 @@ def track_signals(cells: pd.DataFrame, value: str, dt: float = 1.0,
     return Signals(out, ids, info, float(dt), value, time_unit, "px", None, C.TRACK_ID)
 
 
+def tile_values(signals: Signals, frame: int | None = None) -> pd.DataFrame:
+    """Per-tile values as a one-frame "cell table" for spatial statistics on the grid.
+
+    ``frame=None`` takes each tile's time mean (NaN ignored), the stable pattern whose
+    hot- and coldspots the seed compares; otherwise the values of that frame. Returns
+    ``frame`` (0), ``label`` (= tile id), ``y``, ``x``, ``value`` so that, with
+    :func:`tile_contacts`, ``epitool.lisa(tile_values(s), tile_contacts(s), column="value")``
+    classifies the tiles.
+    """
+    if frame is None:
+        v = signals.values
+        with np.errstate(invalid="ignore"):
+            cnt = np.isfinite(v).sum(axis=1)
+            vals = np.where(cnt > 0, np.nansum(v, axis=1) / np.maximum(cnt, 1), np.nan)
+    else:
+        if not 0 <= int(frame) < signals.n_frames:
+            raise InputError(f"frame {frame} outside 0..{signals.n_frames - 1}")
+        vals = signals.values[:, int(frame)]
+    df = pd.DataFrame({C.FRAME: 0, C.LABEL: signals.ids, C.VALUE: vals})
+    for col in (C.Y, C.X):
+        if col in signals.info.columns:
+            df.insert(len(df.columns) - 1, col, signals.info[col].to_numpy())
+    return df
+
+
+def tile_contacts(signals: Signals, diagonal: bool = False) -> pd.DataFrame:
+    """Contact table of the tile grid: rook neighbours (queen with ``diagonal``).
+
+    Same layout as :func:`epitool.contacts` (``frame, focal, neighbor, length``, symmetric,
+    sorted; frame 0), labels = tile ids, ``length`` = the shared tile edge in pixels
+    (0 for diagonal neighbours).
+    """
+    if signals.grid_shape is None:
+        raise InputError("tile_contacts needs grid signals (epitool.grid_signals)")
+    ny, nx = signals.grid_shape
+    info = signals.info
+    rows = info[C.TILE_ROW].to_numpy()
+    cols = info[C.TILE_COL].to_numpy()
+    ids = signals.ids
+    where = -np.ones((ny, nx), dtype=np.int64)
+    where[rows, cols] = np.arange(ids.size)
+    steps = [(0, 1), (1, 0), (0, -1), (-1, 0)]
+    if diagonal:
+        steps += [(1, 1), (1, -1), (-1, 1), (-1, -1)]
+    f, nb, ln = [], [], []
+    h = (info["y1"] - info["y0"]).to_numpy()
+    w = (info["x1"] - info["x0"]).to_numpy()
+    for dy, dx in steps:
+        r2, c2 = rows + dy, cols + dx
+        ok = (r2 >= 0) & (r2 < ny) & (c2 >= 0) & (c2 < nx)
+        j = where[r2[ok], c2[ok]]
+        i = np.flatnonzero(ok)
+        f.append(ids[i])
+        nb.append(ids[j])
+        ln.append(np.where(dy == 0, h[i], w[i]) if dy == 0 or dx == 0 else np.zeros(i.size))
+    df = pd.DataFrame({C.FRAME: np.zeros(sum(map(len, f)), dtype=np.int64),
+                       C.FOCAL: np.concatenate(f).astype(np.int64),
+                       C.NEIGHBOR: np.concatenate(nb).astype(np.int64),
+                       C.LENGTH: np.concatenate(ln).astype(float)})
+    df = df.sort_values([C.FRAME, C.FOCAL, C.NEIGHBOR], ignore_index=True)
+    df.attrs.update(gap=0, periodic=False, length_unit="px")
+    return df
+
+
 # --------------------------------------------------------------------------- summaries
 
 def summarize(result: WaveletResult, info: pd.DataFrame | None = None, *,

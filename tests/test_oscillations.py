@@ -494,3 +494,24 @@ def test_cli_oscillations(tmp_path):
     rc = main(["oscillations", str(path), "--frame-interval", "1", "--periods", "1:20:10",
                "--out", str(tmp_path / "bad"), "--no-figures"])
     assert rc == 2 and not (tmp_path / "bad").exists()
+
+
+def test_tile_values_and_contacts_for_grid_lisa(rng):
+    from epitool.oscillations import tile_contacts, tile_values
+
+    imgs = rng.random((3, 30, 40))
+    s = grid_signals(Movie(images={"a": imgs}), grid=(3, 4))
+    tv = tile_values(s)
+    np.testing.assert_allclose(tv[C.VALUE], s.values.mean(axis=1))
+    assert tv[C.LABEL].tolist() == list(range(12)) and (tv[C.FRAME] == 0).all()
+    np.testing.assert_allclose(tile_values(s, frame=2)[C.VALUE], s.values[:, 2])
+    tc = tile_contacts(s)
+    # rook grid 3 x 4: 2 * (3*3 + 2*4) = 34 directed edges; symmetric; tile 5 has 4 neighbours
+    assert len(tc) == 34
+    pairs = set(zip(tc[C.FOCAL], tc[C.NEIGHBOR]))
+    assert all((b, a) in pairs for a, b in pairs)
+    assert sorted(tc.loc[tc[C.FOCAL] == 5, C.NEIGHBOR]) == [1, 4, 6, 9]
+    assert tc.loc[(tc[C.FOCAL] == 5) & (tc[C.NEIGHBOR] == 6), C.LENGTH].item() == 10.0
+    assert len(tile_contacts(s, diagonal=True)) == 34 + 4 * 6
+    with pytest.raises(InputError, match="frame"):
+        tile_values(s, frame=5)

@@ -49,6 +49,11 @@ def add_arguments(p) -> None:
     c = p.add_argument_group("comparison")
     c.add_argument("--classes", default=None, metavar="TABLE",
                    help="parquet/CSV with columns tile, class (e.g. LISA HH/LL/NS per tile)")
+    c.add_argument("--lisa", action="store_true",
+                   help="classify tiles by LISA of their time-mean value on the tile grid "
+                        "(rook neighbours, 999 permutations, seed 0) and compare the classes")
+    c.add_argument("--lisa-frame", type=int, default=None, metavar="F",
+                   help="with --lisa: use the tile values of frame F instead of the time mean")
     c.add_argument("--no-figures", action="store_true", help="write tables only")
     c.add_argument("--example-tiles", type=int, default=4, metavar="N",
                    help="number of example tiles with a wavelet heat map (default 4)")
@@ -80,12 +85,22 @@ def run(args) -> int:
     with rec.stage("read"):
         movie = read_movie_from_args(args)
     rec.add_inputs([args.input, args.images])
+    if args.classes and args.lisa:
+        raise InputError("give either --classes or --lisa, not both")
     classes = _read_classes(args.classes) if args.classes else None
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         with rec.stage("signals"):
             sig = grid_signals(movie, grid=grid, tile_size=args.tile_size, channel=args.channel,
                                value=args.value)
+        if args.lisa:
+            from ..oscillations import tile_contacts, tile_values
+            from ..spatial import lisa
+
+            with rec.stage("lisa"):
+                lz = lisa(tile_values(sig, args.lisa_frame), tile_contacts(sig), column=C.VALUE,
+                          permutations=999, seed=0)
+            classes = lz[[C.LABEL, C.CLUSTER]].rename(columns={C.LABEL: C.TILE, C.CLUSTER: "class"})
         dt = sig.dt
         n = sig.n_frames
         periods = args.periods if args.periods else f"{2 * dt}:{n * dt / 2}:200"
