@@ -14,7 +14,8 @@ numbers come from the run's generator, so runs and resumed runs stay bit-identic
 
 The cut. The dividing line passes through the polygon's area centroid, perpendicular to
 the long axis of its shape tensor ``sum_i d_i (x) d_i`` (``d_i`` vertex positions relative to
-the vertex mean, as :mod:`epimodel.observables`). It meets the boundary at the nearest
+the vertex mean, SI S55, as :mod:`epimodel.observables`; note that it changes when a
+neighbour's division inserts a vertex on a shared edge). It meets the boundary at the nearest
 crossing on each side of the centroid, so the chord lies inside the cell even for a
 non-convex polygon; a crossing closer than 0.1 % of an edge length to a vertex is moved to
 that distance (the cut then deviates from perpendicular by well under a degree). A cell

@@ -37,8 +37,11 @@ NODE_SWITCH_EVENT = 2
 
 @njit(cache=True)
 def _geometry(pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen):
+    """Per-cell area, perimeter, sides and per-half-edge vectors/lengths; returns the
+    shortest edge length (so callers can skip the T1 scan when nothing is short)."""
     Lx = box[0]
     Ly = box[1]
+    lmin = np.inf
     for c in range(cell_he.shape[0]):
         h0 = cell_he[c]
         h = h0
@@ -60,6 +63,8 @@ def _geometry(pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides
             dvec[h, 0] = dx
             dvec[h, 1] = dy
             elen[h] = ln
+            if ln < lmin:
+                lmin = ln
             P += ln
             n += 1
             h = nh
@@ -68,6 +73,7 @@ def _geometry(pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides
         area[c] = 0.5 * A
         perim[c] = P
         nsides[c] = n
+    return lmin
 
 
 @njit(cache=True)

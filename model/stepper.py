@@ -140,8 +140,8 @@ def run_block({_FIXED}{extra}):
         step = step0 + s
         if nev[0] + 2 * ncell + 16 > cap:
             return EVENTS_FULL, s
-        _geometry(pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen)
-        if t1_every > 0 and step % t1_every == 0:
+        lmin = _geometry(pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen)
+        if t1_every > 0 and lmin < t1_threshold and step % t1_every == 0:
             # geometry of the touched cells is updated locally; folds made by a T1 are
             # repaired at once (node switch), other folds at the periodic check
             _t1_pass(t1_threshold, t1_len, step, pos, box, he_origin, he_twin, he_next, he_cell,
