@@ -23,8 +23,9 @@ def add_arguments(p) -> None:
 
 
 class _Progress:
-    def __init__(self, stream=sys.stderr, every: float = 0.5):
-        self.stream, self.every, self.last = stream, every, 0.0
+    def __init__(self, stream=None, every: float = 0.5):
+        # sys.stderr looked up at run time, not import time (redirections, pytest capture)
+        self.stream, self.every, self.last = stream or sys.stderr, every, 0.0
 
     def __call__(self, step, total, cells, rate):
         now = time.monotonic()
