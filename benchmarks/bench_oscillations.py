@@ -64,7 +64,8 @@ def speed(quick: bool) -> list[dict]:
     logging.disable(logging.WARNING)
     rng = np.random.default_rng(0)
     rows = []
-    for n, N in ((400, 60), (1000, 600)):
+    # --quick: the same two cases, fewer signals (keeps the suite's quick run short)
+    for n, N in (((100, 60), (200, 600)) if quick else ((400, 60), (1000, 600))):
         periods = np.linspace(2, 30, 200)
         t = np.arange(N)
         X = (rng.standard_normal((n, N)) + np.sin(2 * np.pi * t / rng.uniform(4, 25, (n, 1)))
@@ -83,7 +84,8 @@ def speed(quick: bool) -> list[dict]:
             tp, pb = _best(lambda: _pyboat_loop(X[:n_pb], 1.0, periods, N), 1)
             tl, _ = _best(lambda: _ours(X, 1.0, periods, N, False), rep_lean)
             if time_modulus:
-                tm, _ = _best(lambda: _ours(X, 1.0, periods, N, True), 1)
+                # back to back: the first run may pay the VM's first touch of ~1 GB
+                tm, _ = _best(lambda: _ours(X, 1.0, periods, N, True), 1 if quick else 2)
                 t_mod = min(t_mod, tm)
             t_pb, t_lean = min(t_pb, tp), min(t_lean, tl)
         r, _ = _ours(X[:n_pb], 1.0, periods, N, True)              # for the agreement check
@@ -122,7 +124,7 @@ def accuracy(quick: bool) -> list[dict]:
     from epitool.wavelets import wavelet
 
     rng = np.random.default_rng(1)
-    n = 60 if quick else 300
+    n = 30 if quick else 300
     rows = []
     for N in (60, 600):
         for noisy in (False, True):
