@@ -10,7 +10,7 @@ Tables
    second at N = 100, 1,000 for epimodel and tyssue side by side (same process), and
    N = 10,000, 100,000 for epimodel alone; fitted exponent of cost per step versus N.
 2. Overhead of the scene machinery: the generated mechanics-only stepper (T1 every step,
-   checks every 50 steps) against a bare geometry + force + Euler loop.
+   checks every 50 steps) against a bare geometry + force + Euler loop; 2 threads vs 1.
 3. Motility (the pluggable-effect example) cost.
 4. Accuracy versus time: Euler and Heun at several dt against a Heun reference at
    dt_min / 16, after a fixed time (T1 off so trajectories are comparable): max vertex
@@ -34,7 +34,12 @@ import epimodel as em
 from epimodel import kernels as K_
 from epimodel.simulate import State, advance
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+try:  # the NumPy reference twins (tests/naive_*.py) on sys.path, script or package
+    from .common import use_reference_twins
+except ImportError:
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from common import use_reference_twins  # noqa: E402
+use_reference_twins()
 
 DT, THR = 0.01, 0.04
 
@@ -158,9 +163,16 @@ def overhead_table(quick):
     bare = _bare_loop_rate(n, steps)
     scene_rate, _, st = _time_epimodel(n, steps)
     mot_rate, _, _ = _time_epimodel(n, steps, effects={"motility": {"v0": 0.125, "Dr": 0.5}})
+    thr_rate, _, _ = _time_epimodel(n, steps, run={"threads": 2})
+    n2 = 10000
+    s2 = steps // 10
+    ser2, _, _ = _time_epimodel(n2, s2)
+    thr2, _, _ = _time_epimodel(n2, s2, run={"threads": 2})
     return {"N": n, "bare force+Euler loop": bare, "scene (mechanics + T1 + checks)": scene_rate,
             "overhead %": 100 * (bare / scene_rate - 1), "with motility": mot_rate,
-            "motility cost %": 100 * (scene_rate / mot_rate - 1)}
+            "motility cost %": 100 * (scene_rate / mot_rate - 1),
+            "2 threads": thr_rate, "2 threads / 1": thr_rate / scene_rate,
+            "2 threads / 1 at N=10^4": thr2 / ser2}
 
 
 def accuracy_table(quick):

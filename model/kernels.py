@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 # status codes returned by the block runner
 OK = 0
@@ -489,3 +489,90 @@ def _repair(new_len, step, pos, box, he_origin, he_twin, he_next, he_cell, he_of
             break
         total += n
     return total
+
+
+# --- threaded variants (run.threads > 1) -------------------------------------------------
+
+@njit(cache=True, parallel=True)
+def _geometry_par(pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec,
+                  elen, cell_lmin):
+    """Threaded twin of :func:`_geometry` (cells are independent: each writes only its own
+    half-edges). ``cell_lmin`` (C,) is a work array; returns the shortest edge."""
+    for c in prange(cell_he.shape[0]):
+        h0 = cell_he[c]
+        h = h0
+        px = 0.0
+        py = 0.0
+        A = 0.0
+        P = 0.0
+        n = 0
+        lm = np.inf
+        while True:
+            a = he_origin[h]
+            nh = he_next[h]
+            b = he_origin[nh]
+            dx = pos[b, 0] + he_off[h, 0] * box[0] - pos[a, 0]
+            dy = pos[b, 1] + he_off[h, 1] * box[1] - pos[a, 1]
+            A += px * dy - py * dx
+            px += dx
+            py += dy
+            ln = math.sqrt(dx * dx + dy * dy)
+            dvec[h, 0] = dx
+            dvec[h, 1] = dy
+            elen[h] = ln
+            if ln < lm:
+                lm = ln
+            P += ln
+            n += 1
+            h = nh
+            if h == h0:
+                break
+        area[c] = 0.5 * A
+        perim[c] = P
+        nsides[c] = n
+        cell_lmin[c] = lm
+    return cell_lmin.min()
+
+
+@njit(cache=True, parallel=True)
+def _vm_forces_par(he_origin, he_next, he_twin, he_cell, vert_he, dvec, elen, area, perim, K,
+                   A0, G, P0, ka, gp, F):
+    """Threaded twin of :func:`_vm_forces` in gather form: each vertex sums the terms of
+    its three outgoing half-edges (as their origin) and of their twins (as their target),
+    so no two threads write the same vertex (no races, no per-thread buffers, and the
+    result does not depend on the thread count)."""
+    for c in prange(area.shape[0]):
+        ka[c] = 0.5 * K[c] * (area[c] - A0[c])
+        gp[c] = G[c] * (perim[c] - P0[c])
+    for v in prange(vert_he.shape[0]):
+        fx = 0.0
+        fy = 0.0
+        g = vert_he[v]
+        for _ in range(3):
+            c = he_cell[g]
+            k = ka[c]
+            ln = elen[g]
+            s = gp[c] / ln if ln > 0.0 else 0.0
+            dx = dvec[g, 0]
+            dy = dvec[g, 1]
+            fx -= k * dy - s * dx
+            fy -= -k * dx - s * dy
+            t = he_twin[g]
+            c2 = he_cell[t]
+            k2 = ka[c2]
+            ln2 = elen[t]
+            s2 = gp[c2] / ln2 if ln2 > 0.0 else 0.0
+            dx2 = dvec[t, 0]
+            dy2 = dvec[t, 1]
+            fx -= k2 * dy2 + s2 * dx2
+            fy -= -k2 * dx2 + s2 * dy2
+            g = he_next[t]
+        F[v, 0] = fx
+        F[v, 1] = fy
+
+
+@njit(cache=True, parallel=True)
+def _euler_move_par(pos, F, c):
+    for v in prange(pos.shape[0]):
+        pos[v, 0] += c * F[v, 0]
+        pos[v, 1] += c * F[v, 1]

@@ -31,6 +31,7 @@ class Workspace:
         self.events = np.zeros((events or 4 * C + 1024, 6), dtype=np.int64)
         self.nev = np.zeros(1, dtype=np.int64)
         self.cen = np.zeros((C, 2))
+        self.cell_lmin = np.zeros(C)
 
 
 def geometry(mesh: Mesh, ws: Workspace | None = None):

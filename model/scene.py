@@ -78,13 +78,18 @@ class Topology:
 class Run:
     """``steps`` steps of ``dt``; ``method`` ``"euler"`` or ``"heun"``; ``guard``: the run
     stops with an error naming a safe dt when a vertex would move more than
-    ``guard x t1_threshold`` in one step."""
+    ``guard x t1_threshold`` in one step. ``threads`` > 1 runs geometry, forces and the
+    Euler move threaded (forces in gather form: results are identical for any thread
+    count > 1, and differ from the serial scatter only by summation order, ~1e-16 per
+    step); T1s, checks and effects stay serial. Measured slower than serial on the shared
+    2-core test machine (see benchmarks/bench_model.py)."""
 
     steps: int = 1000
     dt: float = 0.01
     method: str = "euler"
     seed: int = 0
     guard: float = 1.0
+    threads: int = 1
 
 
 @dataclass
@@ -209,6 +214,8 @@ class Scene:
                              f"t1_threshold ({top.t1_threshold}) or T1s would repeat")
         if r.method not in ("euler", "heun"):
             raise InputError(f"{src}: run.method must be 'euler' or 'heun', not {r.method!r}")
+        if r.threads < 1:
+            raise InputError(f"{src}: run.threads must be >= 1 (got {r.threads})")
         for name, v in (("run.steps", r.steps), ("record.every", rec.every), ("record.chunk", rec.chunk)):
             if v < (0 if name == "run.steps" else 1):
                 raise InputError(f"{src}: {name} must be a positive integer (got {v})")

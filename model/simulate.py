@@ -160,7 +160,8 @@ def _run_args(st: State, scene: Scene, step0: int, nsteps: int, noise):
             ws.area, ws.perim, ws.nsides, ws.dvec, ws.elen, ws.ka, ws.gp, ws.F, ws.F2, ws.pos0,
             ws.stamp, ws.events, ws.nev, float(top.t1_threshold), float(scene.t1_length),
             np.int64(top.t1_every), np.int64(top.check_every), 1e-9,
-            float(run.guard * top.t1_threshold), ws.cen, st.cen_prev, st.disp, st.counters]
+            float(run.guard * top.t1_threshold), ws.cen, st.cen_prev, st.disp, st.counters,
+            ws.cell_lmin]
     for i, (name, eff) in enumerate(scene.effects.items()):
         args += [st.fields[f"e{i}_{f}"] for f in eff.fields]
         args += list(eff.params())
@@ -194,7 +195,11 @@ def advance(st: State, scene: Scene, nsteps: int, stepper=None) -> np.ndarray:
 
     Raises :class:`StepSizeError` (naming a safe dt) or :class:`SimulationError`.
     """
-    stepper = stepper or get_stepper(scene.run.method, list(scene.effects.values()))
+    stepper = stepper or get_stepper(scene.run.method, list(scene.effects.values()), scene.run.threads)
+    if scene.run.threads > 1:
+        import numba
+
+        numba.set_num_threads(min(scene.run.threads, numba.config.NUMBA_NUM_THREADS))
     C = st.mesh.n_cells
     k = sum(e.noise for e in scene.effects.values())
     noise = st.rng.standard_normal((nsteps, C, k)) if k else np.zeros((nsteps, C, 0))
@@ -292,7 +297,7 @@ def simulate(scene: Scene, out=None, resume: bool = False, overwrite: bool = Fal
         st, chunk = State(scene), 0
     (out / "scene.toml").write_text(scene.to_toml())
     writer = FrameWriter(out, rec.chunk, start_chunk=chunk)
-    stepper = get_stepper(run.method, list(scene.effects.values()))
+    stepper = get_stepper(run.method, list(scene.effects.values()), run.threads)
     if not resume:
         check_invariants(st.mesh)
         writer.add(_record(st, scene), np.zeros((0, 6), np.int64))

@@ -356,3 +356,21 @@ def test_tracking_centroid_kernel_matches_naive():
     d = out - nm.centroids(m)
     d -= np.round(d / m.box) * m.box
     assert np.abs(d).max() < 1e-12
+
+
+def test_threaded_kernels_match_serial():
+    m = em.voronoi_mesh(80, seed=14)
+    p = _random_params(m, 5)
+    ws = Workspace(m)
+    lmin = K_._geometry(m.pos, m.he_origin, m.he_next, m.he_off, m.cell_he, m.box, ws.area,
+                        ws.perim, ws.nsides, ws.dvec, ws.elen)
+    F = em.forces(m, *p)
+    ws2 = Workspace(m)
+    lmin2 = K_._geometry_par(m.pos, m.he_origin, m.he_next, m.he_off, m.cell_he, m.box, ws2.area,
+                             ws2.perim, ws2.nsides, ws2.dvec, ws2.elen, ws2.cell_lmin)
+    assert lmin2 == lmin
+    np.testing.assert_array_equal(ws2.area, ws.area)
+    np.testing.assert_array_equal(ws2.dvec, ws.dvec)
+    K_._vm_forces_par(m.he_origin, m.he_next, m.he_twin, m.he_cell, m.vert_he, ws2.dvec, ws2.elen,
+                      ws2.area, ws2.perim, *p, ws2.ka, ws2.gp, ws2.F)
+    np.testing.assert_allclose(ws2.F, F, rtol=0, atol=1e-13 * np.abs(F).max())

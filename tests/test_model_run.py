@@ -286,3 +286,14 @@ def test_cell_crushed_by_negative_tension_stops_with_a_clear_error():
     sc, st, c = _squeeze(3.9)
     with pytest.raises(em.SimulationError, match=f"cell id {c} has area"):
         advance(st, sc, 4000)
+
+
+def test_threaded_run_keeps_invariants():
+    sc = _scene(run={"threads": 2, "steps": 300}, effects={"motility": {"v0": 0.3}})
+    st = State(sc)
+    advance(st, sc, 300)
+    em.check_invariants(st.mesh)
+    st1 = State(sc.with_overrides("run.threads=1"))
+    advance(st1, st1.scene, 300)
+    # same scene: only the force summation order differs (gather vs scatter)
+    assert np.abs(st1.mesh.pos - st.mesh.pos).max() < 1e-6
