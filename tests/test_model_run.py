@@ -297,3 +297,14 @@ def test_threaded_run_keeps_invariants():
     advance(st1, st1.scene, 300)
     # same scene: only the force summation order differs (gather vs scatter)
     assert np.abs(st1.mesh.pos - st.mesh.pos).max() < 1e-6
+
+
+def test_motile_n400_short_version_of_the_1e5_step_run():
+    # benchmarks/bench_model.py runs the full 10^5 steps; here 10^4 with full checks
+    sc = _scene(tissue={"cells": 400}, effects={"motility": {"v0": 0.125, "Dr": 0.5}},
+                mechanics={"p0": 3.9}, topology={"check_every": 10}, run={"seed": 11})
+    st = State(sc)
+    for _ in range(10):
+        advance(st, sc, 1000)
+        em.check_invariants(st.mesh)
+    assert np.isfinite(st.mesh.pos).all() and st.counters[0] > 0
