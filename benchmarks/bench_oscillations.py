@@ -7,9 +7,11 @@ duration), Morlet spectrum, maximum ridge readout (period, power, amplitude, pha
 the time-averaged spectrum -- for 400 signals x 60 points x 200 periods and 1000 x 600 x 200.
 pyBOAT runs its documented per-signal loop (``WAnalyzer.compute_spectrum`` +
 ``get_maxRidge`` + ``get_averaged_spectrum``); epitool runs ``wavelet(...)`` once over the
-batch and builds the ridge table. Both are single threaded. Timings are the best of
-repeated runs after a warm-up (numba compilation and first-touch of memory excluded);
-``--quick`` times pyBOAT on a subset and scales per signal (its loop is linear).
+batch and builds the ridge table. Both are single threaded. pyBOAT is timed in short
+slices of signals (best of repeats per slice, summed), epitool's batch between the slices
+(best of the runs), after a warm-up (numba compilation and first touch of memory
+excluded); ``--quick`` uses fewer signals and times pyBOAT on a subset, scaled per signal
+(its loop is linear).
 
 Accuracy: sines of random period (and noisy sines with a linear trend, sigma = 0.5 of the
 amplitude) at N = 60 and 600 samples; period grids of 25 / 50 / 200 / 1000 periods;
@@ -72,22 +74,32 @@ def speed(quick: bool) -> list[dict]:
              + 0.01 * t)
         n_pb = n if not quick else min(n, 100 if N == 60 else 20)
         time_modulus = not (quick and N == 600)
-        rep_pb = 1 if N == 600 else (2 if quick else 3)
-        rep_lean = 2 if quick else 3
+        rep_pb = 2 if (quick or N == 600) else 3
         _ours(X[:8], 1.0, periods, N, False)                      # compile + warm up
         if not quick:
             _ours(X, 1.0, periods, N, True)                       # touch the big arrays once
-        # interleave the two so that load spikes of the shared machine hit both alike;
-        # keep the best of each (the least disturbed run)
-        t_pb, t_lean, t_mod = np.inf, np.inf, np.inf
+        # The machine is shared: load comes and goes within a second. pyBOAT's loop is timed
+        # in slices of ~0.1-0.2 s, each the best of `rep_pb` repeats, and summed; epitool's
+        # whole batch (~0.1-1 s) is timed between slices, best of all runs. Both thus get
+        # the same chance of a quiet window.
+        slice_n = 25 if N == 60 else 10
+        starts = list(range(0, n_pb, slice_n))
+        every = max(1, len(starts) // 3)
+        best_slice = [np.inf] * len(starts)
+        pb = [None] * n_pb
+        t_lean, t_mod = np.inf, np.inf
         for _ in range(rep_pb):
-            tp, pb = _best(lambda: _pyboat_loop(X[:n_pb], 1.0, periods, N), 1)
-            tl, _ = _best(lambda: _ours(X, 1.0, periods, N, False), rep_lean)
+            for k, a in enumerate(starts):
+                tp, res = _best(lambda: _pyboat_loop(X[a:a + slice_n], 1.0, periods, N), 1)
+                best_slice[k] = min(best_slice[k], tp)
+                pb[a:a + slice_n] = res
+                if k % every == 0:
+                    t_lean = min(t_lean, _best(lambda: _ours(X, 1.0, periods, N, False), 1)[0])
             if time_modulus:
                 # back to back: the first run may pay the VM's first touch of ~1 GB
                 tm, _ = _best(lambda: _ours(X, 1.0, periods, N, True), 1 if quick else 2)
                 t_mod = min(t_mod, tm)
-            t_pb, t_lean = min(t_pb, tp), min(t_lean, tl)
+        t_pb = float(np.sum(best_slice))
         r, _ = _ours(X[:n_pb], 1.0, periods, N, True)              # for the agreement check
         if not time_modulus:
             t_mod = float("nan")                                  # not timed with --quick
