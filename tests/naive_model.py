@@ -137,7 +137,12 @@ def _install_quantities_stub():
     mod.UnitQuantity = _Q
     mod.Quantity = _Q
     mod.constants = types.SimpleNamespace(k=_Q())
-    mod.__getattr__ = lambda name: _Q()
+    def _attr(name):
+        if name.startswith("__"):  # module dunders (__file__, __path__) must stay absent
+            raise AttributeError(name)
+        return _Q()
+
+    mod.__getattr__ = _attr
     sys.modules["quantities"] = mod
 
 
