@@ -9,7 +9,14 @@ written as ImageJ TIFFs:
   actin proxy) times a smooth spatial modulation, blurred (PSF sigma 1.2 px) with Poisson
   and Gaussian noise, uint16.
 
-Deterministic: the same script gives the same bytes. Total size well under 1 MB.
+and a rendered vertex-model simulation in ``model/`` (the demo's scene, smaller):
+
+* ``model/scene.toml``  the epimodel scene that was run;
+* ``model/labels.tif``  the rendered labels (true cell id + 1), periodic, model units;
+* ``model/images.tif``  channels ``inv_area`` (1/A) and ``membrane``;
+* ``model/truth.parquet``  true ids and exact polygon areas per frame.
+
+Deterministic: the same script gives the same bytes. Total size about 1 MB.
 """
 
 from __future__ import annotations
@@ -50,6 +57,30 @@ def make(out: Path = HERE, seed: int = 7) -> tuple[Path, Path]:
     return m, a
 
 
+def make_model(out: Path = HERE / "model") -> list[Path]:
+    import epimodel
+    from epimodel.render import render
+
+    from epitool.demo import DEMO_SCENE
+    from epitool.output import write_table
+
+    scene = epimodel.Scene.from_dict(DEMO_SCENE, source="sample_data",
+                                     overrides=("tissue.cells=100", "run.steps=8000", "record.every=200"))
+    out.mkdir(parents=True, exist_ok=True)
+    traj = epimodel.simulate(scene)
+    movie, truth, _ = render(traj, pixels_per_unit=10, channels=("inv_area", "membrane"))
+    kw = dict(pixel_size=movie.pixel_size, frame_interval=movie.frame_interval,
+              space_unit=movie.space_unit, time_unit=movie.time_unit, periodic=True,
+              compression="zlib")
+    paths = [write_tiff(out / "labels.tif", movie.labels, kind="labels", **kw),
+             write_tiff(out / "images.tif",
+                        np.stack([movie.images["inv_area"], movie.images["membrane"]], axis=1),
+                        kind="images", channel_names=["inv_area", "membrane"], **kw),
+             write_table(truth, out / "truth.parquet")]
+    (out / "scene.toml").write_text(scene.to_toml())
+    return paths + [out / "scene.toml"]
+
+
 if __name__ == "__main__":
-    for p in make():
+    for p in list(make()) + make_model():
         print(p, p.stat().st_size, "bytes")
