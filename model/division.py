@@ -153,6 +153,8 @@ class Division(Effect):
         # tracks: unwrapped daughter = unwrapped mother + (daughter - mother centroid)
         ws = Workspace(new_mesh)
         geometry(new_mesh, ws)
+        if hasattr(ws, "short"):  # the stepper's T1 candidate list, rebuilt for the new mesh
+            _k._collect_short(ws.elen, float(st.scene.topology.t1_threshold), ws.short, ws.nshort)
         ncen = np.empty((new_mesh.n_cells, 2))
         _k._centroids(new_mesh.pos, new_mesh.he_origin, new_mesh.he_next, new_mesh.cell_he,
                       ws.dvec, ws.area, new_mesh.box, ncen)

@@ -1,0 +1,394 @@
+"""epimodel effects benchmark: cost per cell-step, ODE accuracy versus dt, polarity
+autocorrelation, the quasistatic floppy-to-rigid jump, N(t) growth fit, Figure 1 MSD.
+
+Run ``python benchmarks/bench_effects.py [--quick] [--out DIR]``; prints Markdown tables and
+writes ``bench_effects.md`` / ``bench_effects.json`` to ``--out``.
+
+Tables
+------
+1. Cost of each effect: (a) the effect kernel alone on N = 1,000 cells against its NumPy
+   twin (tests/naive_model_effects.py) in the same process (ns per cell-step, ratio);
+   (b) the whole generated stepper (mechanics + T1 every step, checks every 50) with each
+   effect set, N = 1,000, single thread: cell-steps per second and the extra ns per
+   cell-step over the mechanics-only stepper (an absent effect generates no code).
+2. ODE accuracy versus dt at fixed area: MCFL-I (exact step) and MCFL-I + II against scipy
+   ``solve_ivp`` (DOP853, rtol 1e-12), max error per variable and observed order.
+3. Polarity autocorrelation <cos(theta(t) - theta(0))> against exp(-D_r t).
+4. Quasistatic ground states with MCFL-I (no motility, no division, disordered hexagonal
+   initial condition, tau = 1): pressure fluctuations, perimeter energy and shape indices
+   versus density for two values of Ahat, with n_J = 1.0315 / Ahat (q0 = P0/sqrt(A0) = 3.722)
+   and n_R (P0(A)/sqrt(A) = 3.722, the hexagon's own shape index at the actual area).
+5. N(t) of the division scene (MCFL-I, r = 5e-5, c_th = 25, A_th = 0.3, Ahat = 1.5),
+   fitted by N(t) = A (1 - exp(-k t)) + N0 (SI Fig. T17-T18).
+6. Figure 1 (seed): late-time MSD exponent with division and no feedback (fig1_a) and
+   with MCFL-I and division (fig1_c), MSD by ``epitool.msd`` on the cells table
+   (frame, track_id = cell_id, unwrapped y, x).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+import epimodel as em
+from epimodel import effects as eff_mod
+from epimodel import feedback as fb
+from epimodel.simulate import State, advance
+
+try:
+    from .common import machine_md, md_table, use_reference_twins
+except ImportError:
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from common import machine_md, md_table, use_reference_twins  # noqa: E402
+use_reference_twins()
+import naive_model_effects as naive  # noqa: E402
+
+SCENES = Path(__file__).resolve().parents[1] / "sample_data" / "scenes"
+
+
+def _best(fn, repeat=5):
+    best = np.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+# ---- 1. cost --------------------------------------------------------------------------
+
+def kernel_costs(quick):
+    C = 1000
+    rng = np.random.default_rng(0)
+    area = rng.uniform(0.5, 1.5, C)
+    A0, P0 = np.ones(C), np.full(C, 3.9)
+    M, E, D = rng.uniform(0.5, 1, C), rng.uniform(2, 4, C), np.full(C, 0.1)
+    theta = rng.uniform(0, 6.28, C)
+    noise = rng.standard_normal((C, 1))
+    p2 = fb.Mcfl2().params()
+    p2 = p2[:-2] + (120.0, 120.0)
+    reps = 200 if quick else 2000
+    m = em.voronoi_mesh(C, seed=1)
+    ws = em.Workspace(m)
+    em.geometry(m, ws)
+    F = np.zeros((m.n_vertices, 2))
+    z = np.zeros((C, 0))
+
+    def loop(f, *a):
+        def run():
+            for _ in range(reps):
+                f(*a)
+        return run
+
+    cases = [
+        ("mcfl1 update", loop(fb._mcfl1_update, 0.01, z, 0, area, area, A0, P0, 1.5, 1.0, 3.9, 120.0, 120.0),
+         lambda: naive.mcfl1_step(0.01, area, A0, P0, 1.5, 1.0, 3.9, 120.0, 120.0)),
+        ("mcfl2 update (RK4 + exact D)", loop(fb._mcfl2_update, 0.01, z, 0, area, area, A0, P0, M, E, D, *p2),
+         lambda: naive.mcfl2_step(0.01, area, A0, P0, M, E, D, *p2[:8], 120.0, 120.0)),
+        ("motility_mcfl1 force", loop(fb._fmotility_force, F, m.pos, m.box, m.he_origin, m.he_next,
+                                      m.he_off, m.he_cell, m.cell_he, area, ws.perim, theta, 0.125,
+                                      0.5, 1.5),
+         None),
+        ("motility (constant v0) force", loop(eff_mod._motility_force, F, m.pos, m.box, m.he_origin,
+                                             m.he_next, m.he_off, m.he_cell, m.cell_he, area,
+                                             ws.perim, theta, 0.125, 0.5), None),
+        ("polarity update", loop(fb._fmotility_update, 0.01, noise, 0, area, area, A0, P0, theta,
+                                 0.125, 0.5, 1.5), None),
+    ]
+    from epimodel import division as dv
+    cyc = np.zeros(C)
+    cases.append(("division cyclin update", loop(dv._division_update, 0.01, z, 0, area, area, A0, P0,
+                                                 cyc, cyc, cyc, 5e-5, 25.0, 0.3, 10.0), None))
+    rows, res = [], {}
+    for name, fn, twin in cases:
+        fn()  # compile
+        t = _best(fn) / reps / C * 1e9
+        tn = None
+        if twin is not None:
+            twin()
+            tn = _best(lambda: [twin() for _ in range(max(1, reps // 10))]) / max(1, reps // 10) / C * 1e9
+        rows.append((name, t, tn if tn is not None else "-", (tn / t) if tn else "-"))
+        res[name] = t
+    text = "## 1a. Effect kernels alone, N = 1,000 cells (ns per cell-step)\n\n"
+    text += md_table(["kernel", "numba ns/cell-step", "NumPy twin ns/cell-step", "twin / numba"], rows)
+    return text, res
+
+
+def stepper_costs(quick):
+    n = 1000
+    steps = 300 if quick else 2000
+    sets = [("mechanics + T1 only", {}),
+            ("+ motility", {"motility": {}}),
+            ("+ mcfl1", {"mcfl1": {}}),
+            ("+ mcfl1 + motility_mcfl1", {"mcfl1": {}, "motility_mcfl1": {}}),
+            ("+ mcfl1 + mcfl2 + motility_mcfl1", {"mcfl1": {}, "mcfl2": {}, "motility_mcfl1": {}}),
+            ("+ mcfl1 + mcfl2 + motility_mcfl1 + division (cyclin only)",
+             {"mcfl1": {}, "mcfl2": {}, "motility_mcfl1": {}, "division": {}})]
+    rows, res = [], {}
+    base = None
+    for name, effects in sets:
+        sc = em.Scene.from_dict({"tissue": {"cells": n, "lloyd": 2}, "run": {"seed": 1},
+                                 "effects": effects})
+        st = State(sc)
+        advance(st, sc, 20)
+        best = _best(lambda: advance(st, sc, steps), repeat=3)
+        rate = steps * n / best
+        ns = best / steps / n * 1e9
+        if base is None:
+            base = ns
+        rows.append((name, rate, ns, ns - base))
+        res[name] = rate
+    # the division hook itself (selection + cuts), amortised per cell-step at the seed's rate
+    sc = em.Scene.from_dict({"tissue": {"cells": n, "lloyd": 2}, "run": {"seed": 1},
+                             "effects": {"motility": {}, "division": {"c_th": 0.0}}})
+    st = State(sc)
+    from epimodel.simulate import _topology_hooks
+    reps = 20 if quick else 100
+    t0 = time.perf_counter()
+    nd = 0
+    for i in range(reps):
+        st.step = 10 * (i + 1)
+        nd += len(_topology_hooks(st, sc))
+    hook = (time.perf_counter() - t0) / reps
+    rows.append((f"division hook every 10 steps ({nd / reps:.2f} divisions per call)", "-",
+                 hook / 10 / st.mesh.n_cells * 1e9, "-"))
+    text = (f"## 1b. Whole stepper, N = {n}, Euler, T1 every step, single thread ({steps} steps)\n\n")
+    text += md_table(["effects", "cell-steps/s", "ns per cell-step", "extra ns over mechanics"], rows)
+    return text, res
+
+
+# ---- 2. ODE accuracy -------------------------------------------------------------------
+
+def ode_accuracy(quick):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from test_model_effects import M2, _reference, _run_cell
+
+    rows = []
+    m0, e0 = M2.fixed_point()
+    y0 = [m0 * 1.1, e0, M2.D0, 1.0, 3.9]
+    t_end = 20.0
+    dts = (0.04, 0.02, 0.01) if quick else (0.08, 0.04, 0.02, 0.01, 0.005)
+    res = {}
+    for tau in (120.0, 0.5, 0.01):
+        ref = _reference(0.9, t_end, y0, tau=tau)
+        prev = None
+        for dt in dts:
+            t0 = time.perf_counter()
+            _, st = _run_cell([0.9], int(round(t_end / dt)), dt=dt, tau=tau)
+            el = time.perf_counter() - t0
+            got = np.array([st[2][0], st[3][0], st[4][0], st[0][0], st[1][0]])
+            err = np.abs(got - ref)
+            order = [math.log2(p / e) if prev is not None and e > 0 else float("nan")
+                     for p, e in zip(prev if prev is not None else err, err)]
+            rows.append((tau, dt, *err, *(order[i] for i in (1, 3, 4)), el))
+            prev = err
+            res[f"tau{tau}_dt{dt}"] = float(err.max())
+    text = ("## 2. MCFL-I + II at fixed A = 0.9 against solve_ivp (DOP853, rtol 1e-12), t = 20\n\n"
+            "MCFL-I alone is exact (closed-form step; relative error < 1e-12 for tau = 120, 1, "
+            "0.01, 0.001 -- tests/test_model_effects.py).\n\n")
+    text += md_table(["tau_A = tau_P", "dt", "err M", "err E", "err D", "err A0", "err P0",
+                      "order E", "order A0", "order P0", "wall s (1 cell, Python loop)"], rows)
+    return text, res
+
+
+# ---- 3. polarity ------------------------------------------------------------------------
+
+def polarity(quick):
+    rng = np.random.default_rng(1)
+    C, dt, Dr = (5000 if quick else 50000), 0.01, 0.5
+    theta = rng.uniform(0, 2 * np.pi, C)
+    th0 = theta.copy()
+    rows = []
+    for s in range(1, 401):
+        fb._fmotility_update(dt, rng.standard_normal((C, 1)), 0, None, None, None, None, theta,
+                             0.125, Dr, 1.5)
+        if s % 50 == 0:
+            t = s * dt
+            rows.append((t, float(np.cos(theta - th0).mean()), math.exp(-Dr * t)))
+    text = f"## 3. Polarity autocorrelation, {C} cells, D_r = {Dr}, dt = {dt}\n\n"
+    text += md_table(["t", "<cos(theta(t)-theta(0))>", "exp(-D_r t)"], rows)
+    return text, {"max_dev": max(abs(a - b) for _, a, b in rows)}
+
+
+# ---- 4. quasistatic ----------------------------------------------------------------------
+
+def rigidity_density(Ahat, q0hat=3.9, q_c=3.722):
+    """Density where P0(A)/sqrt(A) = q_c for a uniform tissue (A = 1/n), or NaN."""
+    from scipy.optimize import brentq
+
+    def g(A):
+        _, p = fb.mcfl1_targets(A, Ahat, 1.0, q0hat)
+        return p / math.sqrt(A) - q_c
+    As = np.linspace(0.05, 10, 2000)
+    v = np.array([g(a) for a in As])
+    idx = np.flatnonzero(np.sign(v[:-1]) != np.sign(v[1:]))
+    if not idx.size:
+        return float("nan")
+    A = brentq(g, As[idx[0]], As[idx[0] + 1])  # smallest area crossing = highest density
+    return 1.0 / A
+
+
+def quasistatic(quick):
+    rows, res = [], {}
+    Ahats = (0.9, 0.7)
+    fs = (0.8, 1.0, 1.1, 1.2, 1.4) if quick else (0.7, 0.8, 0.9, 1.0, 1.05, 1.1, 1.15, 1.2, 1.3, 1.5)
+    steps = 8000 if quick else 20000
+    base = em.Scene.from_toml(SCENES / "quasistatic_mcfl1.toml")
+    for Ahat in Ahats:
+        nJ = fb.jamming_density(Ahat)
+        nR = rigidity_density(Ahat)
+        for f in fs:
+            sc = base.with_overrides(f"tissue.density={f * nJ}", f"effects.mcfl1.Ahat={Ahat}",
+                                     f"run.steps={steps}", f"record.every={steps}",
+                                     "record.polygons=false")
+            tr = em.simulate(sc)
+            fr = tr.frames
+            c = tr.cells
+            last = c[c.frame == c.frame.max()]
+            eper = 0.5 * 0.38 * float(((last.perimeter - last.P0) ** 2).mean())
+            q0 = float((last.P0 / np.sqrt(last.A0)).mean())
+            qa = float((last.P0 / np.sqrt(last.area)).mean())
+            rows.append((Ahat, round(f * nJ, 4), f, float(fr.pressure_std.iloc[-1]),
+                         float(fr.energy.iloc[-1]) / len(last), eper,
+                         float(fr.mean_shape_index.iloc[-1]), q0, qa))
+            res[f"{Ahat}_{f}"] = float(fr.pressure_std.iloc[-1])
+        rows.append((Ahat, "n_J = %.4f" % nJ, "n_R = %.4f (%.3f n_J)" % (nR, nR / nJ), "", "", "", "", "", ""))
+    text = ("## 4. Quasistatic MCFL-I ground states (100 cells, hex IC noise 0.15, tau = 1, "
+            f"{steps} steps)\n\n")
+    text += md_table(["Ahat", "n", "n / n_J", "pressure std", "energy / cell",
+                      "perimeter energy / cell", "<q>", "<P0/sqrt(A0)>", "<P0/sqrt(A)>"], rows)
+    return text, res
+
+
+# ---- 5. N(t) ------------------------------------------------------------------------------
+
+def growth(quick):
+    from scipy.optimize import curve_fit
+
+    cells = 100
+    steps = 30000 if quick else 200000
+    sc = em.Scene.from_toml(SCENES / "fig1_c_mcfl1_division.toml").with_overrides(
+        f"tissue.cells={cells}", f"run.steps={steps}", "record.every=1000", "record.polygons=false")
+    t0 = time.perf_counter()
+    tr = em.simulate(sc)
+    el = time.perf_counter() - t0
+    fr = tr.frames
+    t, N = fr.time.to_numpy(), fr.n_cells.to_numpy().astype(float)
+
+    def model(t, A, k, N0):
+        return A * (1 - np.exp(-k * t)) + N0
+
+    try:
+        (A, k, N0), _ = curve_fit(model, t, N, p0=(max(1.0, N[-1] - N[0]), 0.002, N[0]), maxfev=50000)
+        rms = float(np.sqrt(np.mean((N - model(t, A, k, N0)) ** 2)))
+    except RuntimeError:
+        A = k = N0 = rms = float("nan")
+    text = (f"## 5. N(t) with MCFL-I + coupled motility + division (r = 5e-5, c_th = 25, A_th = 0.3, "
+            f"Ahat = 1.5), {cells} cells, {steps} steps ({el:.0f} s)\n\n")
+    text += md_table(["A", "k (1/time unit)", "N0", "rms residual", "N(end)", "dN/dt(0) = A k"],
+                     [(A, k, N0, rms, int(N[-1]), A * k)])
+    pick = np.linspace(0, len(t) - 1, 9).astype(int)
+    text += "\n" + md_table(["t"] + [f"{t[i]:.0f}" for i in pick], [["N"] + [int(N[i]) for i in pick]])
+    return text, {"A": A, "k": k, "N0": N0, "rms": rms}
+
+
+# ---- 6. Figure 1 MSD -----------------------------------------------------------------------
+
+def _msd_exponent(tr, lag_lo, lag_hi):
+    import epitool
+
+    c = tr.cells
+    tracks = c[["frame", "cell_id", "y_unwrapped", "x_unwrapped"]].rename(
+        columns={"cell_id": "track_id", "y_unwrapped": "y", "x_unwrapped": "x"})
+    dt = tr.scene.run.dt * tr.scene.record.every
+    m = epitool.msd(tracks, frame_interval=dt)
+    sel = m[(m.lag_time >= lag_lo) & (m.lag_time <= lag_hi) & (m.msd > 0)]
+    slope = float(np.polyfit(np.log(sel.lag_time), np.log(sel.msd), 1)[0])
+    return slope, m
+
+
+#: the quick Figure 1 comparison: faster divisions than the seed (r = 2e-4, c_th = 10) so
+#: crowding happens within 300 time units; A_th = 0.5 bounds the no-feedback compression
+QUICK_FIG1 = ("effects.division.r=2e-4", "effects.division.c_th=10", "effects.division.A_th=0.5")
+
+
+def figure1(quick, seeds=(1, 2)):
+    """Late-time MSD exponents of fig1_a (division, no feedback), fig1_c (MCFL-I + division)
+    and fig1_b (MCFL-I, no division). Quick: 100 cells, 30,000 steps, QUICK_FIG1 division
+    parameters; full: 400 cells, 60,000 steps, the seed's r = 5e-5, c_th = 25, A_th = 0.3.
+    The late window is lag 10-60 time units (quick) or 20-120 (full), fixed in advance."""
+    cells = 100 if quick else 400
+    steps = 30000 if quick else 60000
+    lo, hi = (10.0, 60.0) if quick else (20.0, 120.0)
+    over = QUICK_FIG1 if quick else ()
+    rows, res = [], {}
+    for name in ("fig1_a_division", "fig1_c_mcfl1_division", "fig1_b_mcfl1"):
+        for seed in seeds:
+            sc = em.Scene.from_toml(SCENES / f"{name}.toml").with_overrides(
+                f"tissue.cells={cells}", f"run.steps={steps}", f"run.seed={seed}",
+                "record.polygons=false", *(over if "division" in name else ()))
+            t0 = time.perf_counter()
+            try:
+                tr = em.simulate(sc)
+            except Exception as exc:  # report, do not hide
+                rows.append((name, seed, cells, steps, "failed: " + str(exc)[:80], "", ""))
+                continue
+            el = time.perf_counter() - t0
+            a_late, _ = _msd_exponent(tr, lo, hi)
+            a_early, _ = _msd_exponent(tr, 1.0, 5.0)
+            fr = tr.frames
+            rows.append((name, seed, f"{cells} -> {int(fr.n_cells.iloc[-1])}", steps, a_late, a_early,
+                         f"{el:.0f}"))
+            res[f"{name}_seed{seed}"] = a_late
+    text = (f"## 6. Figure 1: MSD exponent (epitool.msd on unwrapped centroid tracks), {steps} steps, "
+            f"late window lag {lo:g}-{hi:g}; division overrides: {', '.join(over) or 'seed values'}\n\n")
+    text += md_table(["scene", "seed", "cells (start -> end)", "steps", "late exponent",
+                      "exponent at lag 1-5", "wall s"], rows)
+    return text, res
+
+
+def run(quick: bool = False, out: Path | None = None) -> dict:
+    parts, res = [machine_md()], {}
+    for name, fn in (("kernels", kernel_costs), ("stepper", stepper_costs),
+                     ("ode", ode_accuracy), ("polarity", polarity)) + \
+            ((("quasistatic", quasistatic), ("growth", growth), ("figure1", figure1))):
+        if quick and name in ("growth", "figure1", "quasistatic") and _QUICK_SKIP:
+            continue
+        t0 = time.perf_counter()
+        text, r = fn(quick)
+        parts.append(text)
+        res[name] = r
+        print(text, flush=True)
+        print(f"({name}: {time.perf_counter() - t0:.1f} s)\n", flush=True)
+    if out is not None:
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "bench_effects.md").write_text("\n".join(parts))
+        (out / "bench_effects.json").write_text(json.dumps(res, indent=1, default=float))
+    return res
+
+
+#: --quick must finish in < 30 s: the simulation tables (4-6) run only without --quick
+_QUICK_SKIP = True
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--out", type=Path)
+    ap.add_argument("--only", nargs="*", help="run only these tables (kernels, stepper, ode, "
+                    "polarity, quasistatic, growth, figure1)")
+    a = ap.parse_args()
+    if a.only:
+        for n in a.only:
+            fn = {"kernels": kernel_costs, "stepper": stepper_costs, "ode": ode_accuracy,
+                  "polarity": polarity, "quasistatic": quasistatic, "growth": growth,
+                  "figure1": figure1}[n]
+            print(fn(a.quick)[0])
+    else:
+        run(a.quick, a.out)
