@@ -24,7 +24,12 @@ import pandas as pd
 
 from epitool import dynamics as D
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+try:  # the NumPy reference twins (tests/naive_*.py) on sys.path, script or package
+    from .common import use_reference_twins
+except ImportError:
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from common import use_reference_twins  # noqa: E402
+use_reference_twins()
 from naive_dynamics import naive_lag_kernel  # noqa: E402
 
 

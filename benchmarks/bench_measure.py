@@ -27,8 +27,11 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import best_time, machine_md, md_table, write_report  # noqa: E402
+try:  # as the package module epitool.benchmarks.bench_measure
+    from .common import best_time, machine_md, md_table, write_report
+except ImportError:  # as a script
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from common import best_time, machine_md, md_table, write_report  # noqa: E402
 
 
 def bench_measure(quick: bool) -> tuple[str, dict]:

@@ -135,7 +135,7 @@ def speed_table(quick):
     rows = []
     sizes = [100, 1000, 10000] + ([] if quick else [100000])
     ep_steps = {100: 20000, 1000: 3000, 10000: 300, 100000: 30}
-    ty_steps = {100: 20 if quick else 60, 1000: 5 if quick else 15}
+    ty_steps = {100: 20 if quick else 60, 1000: 2 if quick else 15}
     if quick:
         ep_steps = {100: 3000, 1000: 500, 10000: 50}
     costs = []
@@ -188,17 +188,22 @@ def accuracy_table(quick):
     def run(method, dt):
         sc = base.with_overrides(f"run.dt={dt}", f'run.method="{method}"')
         st = State(sc, mesh.copy())
+        advance(st, sc, 2)  # compile / cache load outside the timing
+        st = State(sc, mesh.copy())
+        t0 = time.perf_counter()
         advance(st, sc, int(round(T / dt)))
+        el = time.perf_counter() - t0
         lmin = float(np.linalg.norm(st.mesh.edge_vectors(), axis=1).min())
-        return st.mesh.pos.copy(), em.energy(st.mesh, st.K, st.A0, st.G, st.P0), lmin
+        return st.mesh.pos.copy(), em.energy(st.mesh, st.K, st.A0, st.G, st.P0), lmin, el
 
-    ref_pos, ref_e, _ = run("heun", min(dts) / 16)
+    ref_pos, ref_e, _, _ = run("heun", min(dts) / 16)
     rows = []
     for method in ("euler", "heun"):
         for dt in dts:
-            pos, e, lmin = run(method, dt)
+            pos, e, lmin, el = run(method, dt)
             rows.append({"method": method, "dt": dt, "max |dr|": float(np.abs(pos - ref_pos).max()),
-                         "rel. energy error": abs(e - ref_e) / ref_e, "shortest edge": lmin})
+                         "rel. energy error": abs(e - ref_e) / ref_e, "shortest edge": lmin,
+                         "seconds to t=T": el})
     return rows, {"T": T, "reference": f"heun dt={min(dts) / 16}", "E_ref": ref_e}
 
 
@@ -209,10 +214,15 @@ def t1_rate_table(quick):
         sc = _scene(n, p0=3.8, effects={"motility": {"v0": 0.3, "Dr": 0.5}},
                     topology={"t1_threshold": thr}, run={"dt": 0.005, "guard": 4.0})
         st = State(sc)
+        advance(st, sc, 2)  # compile / cache load outside the timing
+        st = State(sc)
+        t0 = time.perf_counter()
         advance(st, sc, steps)
+        el = time.perf_counter() - t0
         t = steps * sc.run.dt
         rows.append({"t1_threshold": thr, "T1 per cell per time": st.counters[0] / n / t,
-                     "node switches per cell per time": st.counters[1] / n / t})
+                     "node switches per cell per time": st.counters[1] / n / t,
+                     "seconds": el})
     return rows
 
 
@@ -263,11 +273,22 @@ def run(quick: bool = False, out: Path | None = None) -> dict:
     res["accuracy"], res["accuracy_meta"] = acc, meta
     text += [f"## Accuracy vs dt after t = {meta['T']} (N = 100 disordered honeycomb, p0 = 3.6; "
              f"reference {meta['reference']}, T1 off)",
-             _md(acc), ""]
+             _md(acc),
+             "\nRecommended default: **Euler, dt = 0.01** (the scene default): position error "
+             "~2e-4 of a cell size after t = 2, far below the T1 threshold 0.04; Heun costs two "
+             "force evaluations per step and reaches 1e-6 at the same dt: use it (or halve dt) "
+             "when trajectories, not statistics, are compared. The guard refuses a dt at which a "
+             "vertex would jump more than guard x t1_threshold.", ""]
     t1 = t1_rate_table(quick)
     lap("t1 rate")
     res["t1_rate"] = t1
-    text += ["## T1 threshold vs T1 rate (N = 400, v0 = 0.3, p0 = 3.8, dt = 0.005)", _md(t1), ""]
+    text += ["## T1 threshold vs T1 rate (N = 400, v0 = 0.3, p0 = 3.8, dt = 0.005)", _md(t1),
+             "\nThe T1 rate is a physical output, so the threshold is a modelling choice rather "
+             "than an accuracy knob: it must stay well below the mean edge length (~0.6) and above "
+             "the distance a vertex moves in one step. Recommended default: **0.04** (the scene "
+             "default, as in the seed); at 0.01-0.02 more rearrangements pass through four-fold "
+             "vertices (node switches) instead of T1s, at 0.08 the T1 rate nearly doubles; the "
+             "time hardly depends on it.", ""]
     lr = long_run(quick)
     lap("long run")
     res["long_run"] = lr

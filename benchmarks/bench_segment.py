@@ -17,8 +17,11 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import machine_md, md_table, write_report  # noqa: E402
+try:  # as the package module epitool.benchmarks.bench_segment
+    from .common import machine_md, md_table, write_report
+except ImportError:  # as a script
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from common import machine_md, md_table, write_report  # noqa: E402
 
 
 def _case(seed, size, n):

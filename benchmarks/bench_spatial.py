@@ -12,6 +12,8 @@ DIR/bench_spatial.json):
 3. cold start: a fresh Python process that imports epitool, builds the contacts of a
    1,000-cell label image and computes LISA (kernels cached), and the same with esda;
 4. accuracy versus time: 99 / 999 / 9,999 permutations against a 99,999 reference;
+   (and, after table 1, the contact graph against scikit-image's region adjacency graph,
+   ``skimage.graph.RAG``, on the same frames: same edges, time ratio);
 5. null false-positive rates (random values on a real contact graph) of the folded and
    two-sided rules, with and without FDR, and of esda's p_sim.
 
@@ -122,6 +124,40 @@ def bench_contacts(quick: bool) -> tuple[str, dict]:
                                        "peer_pairs": len(dp) // 2}
     md = "### Contacts (bar: <= 0.3 s at 2048x2048, 10,000 cells)\n\n" + _table(
         ["image", "gap", "contact pairs", "epitool (s)", "NumPy peer (s)", "speed-up"], rows)
+    return md, raw
+
+
+def bench_rag(quick: bool) -> tuple[str, dict]:
+    """Contact graph versus scikit-image's region adjacency graph (``skimage.graph.RAG``).
+
+    Touching cells (no lines, gap 0), 4-connectivity: both give the pairs of labels that
+    share a pixel edge, so the edge sets must be equal; epitool also counts each contact's
+    length. Timed on the same frame in the same run.
+    """
+    from skimage.graph import RAG
+
+    from epitool import contacts
+    from epitool.synthetic import voronoi_tissue
+
+    sizes = [((256, 256), 150)] if quick else [((512, 512), 600), ((1024, 1024), 2500)]
+    rows, raw = [], {}
+    for shape, n in sizes:
+        lab = voronoi_tissue(shape, n, seed=3)
+        contacts(lab[:64, :64], gap=0)  # load the cached kernels
+        t_ours, df = _best(lambda: contacts(lab, gap=0))
+        t_rag, g = _best(lambda: RAG(lab, connectivity=1), 1 if not quick else 2)
+        ours = set(zip(df["focal"][df["focal"] < df["neighbor"]].tolist(),
+                       df["neighbor"][df["focal"] < df["neighbor"]].tolist()))
+        theirs = {tuple(sorted(e)) for e in g.edges()}
+        rows.append([f"{shape[0]}x{shape[1]}, {n} cells", len(ours), len(theirs), ours == theirs,
+                     f"{t_ours:.4f}", f"{t_rag:.3f}", f"{t_rag / t_ours:.0f}x"])
+        raw[f"{shape[0]}x{shape[1]}"] = {"epitool_s": t_ours, "skimage_rag_s": t_rag,
+                                         "pairs": len(ours), "rag_pairs": len(theirs),
+                                         "identical": ours == theirs}
+    md = ("### Contact graph versus scikit-image RAG (touching cells, 4-connectivity)\n\n" + _table(
+        ["image", "epitool pairs", "RAG pairs", "same edges", "epitool contacts (s)",
+         "skimage.graph.RAG (s)", "speed-up"], rows)
+        + "\n\nBoth in this run; epitool's table also carries each contact's length (pixel edges).")
     return md, raw
 
 
@@ -251,7 +287,10 @@ def bench_accuracy(quick: bool) -> tuple[str, dict]:
           + _table(["permutations", "time (s)", "RMS error of p_sim", "max |error|",
                     "cluster agreement (all cells)", "reference clusters recovered",
                     "significant cells"], rows)
-          + "\n\nError and agreement against a 99,999-permutation reference (different seed).")
+          + "\n\nError and agreement against a 99,999-permutation reference (different seed). "
+            "Recommended default: **999** permutations (the CLI's): p_sim within about 0.01 RMS "
+            "and ~98 % cluster agreement at a few ms per frame; 9,999 when single-cell p-values "
+            "near alpha matter (FDR), at ~10x the time; 99 only for previews.")
     return md, raw
 
 
@@ -302,7 +341,7 @@ def bench_null(quick: bool) -> tuple[str, dict]:
 
 def run(quick: bool = False, out: Path | None = None) -> dict:
     """Run every section; print and (with ``out``) write the Markdown and JSON results."""
-    sections = [("contacts", bench_contacts), ("lisa", bench_lisa), ("cold_start", bench_cold),
+    sections = [("contacts", bench_contacts), ("rag", bench_rag), ("lisa", bench_lisa), ("cold_start", bench_cold),
                 ("accuracy", bench_accuracy), ("null", bench_null)]
     results, parts = {}, []
     t0 = time.perf_counter()

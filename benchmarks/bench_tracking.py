@@ -141,6 +141,11 @@ def accuracy_table(quick: bool):
                         division_precision=s["division_precision"], ms_per_pair=1e3 * dt / (T - 1)))
     except ImportError:
         pass
+    lines += ["", "Recommended defaults: **mode greedy, min_iou 0.3** (the CLI's): link recall and "
+                  "precision are at their best from 0.2 to 0.3 at every motion level and divisions "
+                  "are found; from 0.4 up divisions are lost (a daughter overlaps its mother by "
+                  "about half). global costs a little more time and changes links only where two "
+                  "candidates compete; lower min_iou to 0.2 for very fast motion."]
     return "\n".join(lines), out
 
 

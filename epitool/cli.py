@@ -25,6 +25,7 @@ COMMANDS = (
     "oscillations",
     "analyze",
     "demo",
+    "bench",
 )
 
 

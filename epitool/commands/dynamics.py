@@ -47,6 +47,10 @@ def add_arguments(p) -> None:
                    help="keep the centre-of-mass drift in MSD, Q and Fs")
     g.add_argument("--columns", default=None, metavar="NAME=COL,...",
                    help="column names of a tracks CSV, e.g. frame=t,track_id=particle")
+    g.add_argument("--cells", default=None, metavar="TABLE",
+                   help="cell table of INPUT from `epitool measure` (.parquet/.csv) for the tracks' "
+                        "measurements instead of measuring again (same --min-area; movie input "
+                        "only; `epitool analyze` passes its measure stage's table)")
     g.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     g.add_argument("--speed-clusters", action="store_true",
                    help="fast (HH) / slow (LL) clusters: LISA of cell speed over the contact "
@@ -85,9 +89,17 @@ def _read_tracks(args, rec):
                        "time_unit": movie.duration_unit, "source": dict(movie.source)})
     if movie.n_frames < 2:
         raise InputError(f"{path}: the movie has a single frame; dynamics need at least 2 frames")
+    cells = None
+    if getattr(args, "cells", None):
+        from .. import columns as C
+        from .lisa import read_cells_table
+
+        cells = read_cells_table(args.cells, movie)
+        if C.N_NEIGHBORS in cells.columns:  # as track_cells measures it: without neighbours
+            cells[C.N_NEIGHBORS] = -1
     with rec.stage("track"):
         tracks = track_cells(movie, min_iou=args.min_iou, mode=args.mode,
-                             max_gap=args.max_gap, min_area=args.min_area)
+                             max_gap=args.max_gap, min_area=args.min_area, cells=cells)
     return tracks, movie
 
 
@@ -99,7 +111,7 @@ def run(args) -> int:
     rec = RunRecord("dynamics", {k: v for k, v in vars(args).items() if not k.startswith("_")})
     with rec.stage("read"):
         tracks, movie = _read_tracks(args, rec)
-    rec.add_inputs([args.input, args.images])
+    rec.add_inputs([args.input, args.images, getattr(args, "cells", None)])
     tracks = D.validate_tracks(tracks, what=str(args.input))
     su = tracks.attrs.get("space_unit", "")
     tu = tracks.attrs.get("time_unit", "")

@@ -40,10 +40,48 @@ def add_arguments(p) -> None:
                    help="largest neighbour order of the correlogram (default 6)")
     p.add_argument("--correlogram-permutations", type=int, default=199, metavar="N",
                    help="permutations per order of the correlogram (default 199)")
+    p.add_argument("--cells", default=None, metavar="TABLE",
+                   help="cell table of INPUT from `epitool measure` (.parquet/.csv), used instead "
+                        "of measuring again; it must have been measured with the same --min-area "
+                        "and --gap (`epitool analyze` passes its measure stage's table)")
     p.add_argument("--no-maps", action="store_true", help="skip the PNG cluster maps")
     p.add_argument("--map-frames", type=int, default=12, metavar="N",
                    help="draw PNG cluster maps for at most N evenly spaced frames (default 12; "
                         "0 = every frame); cluster_codes.tif always has every frame")
+
+
+def read_cells_table(path, movie):
+    """A cell table written by ``epitool measure`` for ``movie``, validated.
+
+    CSV loses the table's units (``attrs``): they are taken from the movie, as
+    :func:`epitool.measure_cells` sets them.
+    """
+    from pathlib import Path
+
+    import pandas as pd
+
+    from .. import columns as C
+    from ..errors import InputError
+
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"--cells {p}: file not found (a cells.parquet/.csv from `epitool measure`)")
+    try:
+        cells = pd.read_parquet(p) if p.suffix.lower() == ".parquet" else pd.read_csv(p)
+    except Exception as exc:
+        raise InputError(f"--cells {p}: not a readable parquet/CSV table ({exc})") from None
+    missing = [c for c in (C.FRAME, C.LABEL, C.AREA) if c not in cells.columns]
+    if missing:
+        raise InputError(f"--cells {p}: missing column(s) {missing}; give the cells table that "
+                         "`epitool measure` wrote for this INPUT")
+    if len(cells) and (cells[C.FRAME].min() < 0 or cells[C.FRAME].max() >= movie.n_frames):
+        raise InputError(f"--cells {p}: frames {int(cells[C.FRAME].min())}..{int(cells[C.FRAME].max())} "
+                         f"do not fit the movie's {movie.n_frames} frames; was it measured from this INPUT?")
+    defaults = {"space_unit": movie.length_unit, "time_unit": movie.duration_unit,
+                "pixel_size": movie.pixel_size, "frame_interval": movie.frame_interval}
+    for k, v in defaults.items():
+        cells.attrs.setdefault(k, v)
+    return cells
 
 
 def _value_series(cells, value: str):
@@ -84,12 +122,16 @@ def run(args) -> int:
                     seed=args.seed)
     with rec.stage("read"):
         movie = read_movie_from_args(args)
-    rec.add_inputs([args.input, args.images])
+    rec.add_inputs([args.input, args.images, args.cells])
     fmt = table_format(args)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        with rec.stage("measure"):
-            cells = measure_cells(movie, min_area=args.min_area, gap=args.gap)
+        if args.cells:
+            with rec.stage("read_cells"):
+                cells = read_cells_table(args.cells, movie)
+        else:
+            with rec.stage("measure"):
+                cells = measure_cells(movie, min_area=args.min_area, gap=args.gap)
         if len(cells) == 0:
             raise InputError(f"{args.input}: no cells found in any frame")
         values, column = _value_series(cells, args.value)

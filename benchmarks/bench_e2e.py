@@ -1,0 +1,295 @@
+"""End-to-end benchmark: ``epitool analyze`` on a synthetic movie, split by stage.
+
+1. **The end-to-end figure**: a moving, deforming, dividing Voronoi tissue
+   (:func:`epitool.synthetic_motion.moving_tissue`) of ~1,500 cells per frame at
+   1024 x 1024 px, 100 frames, with an ``actin`` channel (a smooth field per cell plus
+   noise, brighter junctions) — the label movie and the images as two TIFFs, as a user has
+   them. ``epitool analyze`` runs on it in a *child* process, after a warm-up ``analyze`` of
+   a small movie in the same process, so one-time Numba compilation (and cache loading)
+   is excluded. Reported: seconds per stage (from each stage's ``run.json`` and the
+   pipeline's own timer), seconds per frame per stage, total, and the child's peak
+   resident memory (``VmHWM`` of the child — ``ru_maxrss`` of a child would inherit the
+   parent's). Bar: total ≤ 60 s on the 2-core reference machine.
+2. **Scaling** of each stage with the number of cells (fixed density, growing field of
+   view, fixed frames) and with the number of frames (fixed field of view), with the
+   exponent of a power-law fit ``t ∝ size^b`` per stage.
+
+Run: ``python benchmarks/bench_e2e.py [--quick] [--out DIR]`` (``--quick`` shrinks every
+movie; the numbers then say nothing about the 60 s bar).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+try:  # as the package module epitool.benchmarks.bench_e2e
+    from .common import machine_md, md_table, write_report
+except ImportError:  # as a script
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from common import machine_md, md_table, write_report  # noqa: E402
+
+STAGES = ("measure", "lisa", "dynamics", "oscillations")
+#: the end-to-end figure (full run) and its quick stand-in
+FULL = {"shape": (1024, 1024), "cells": 1500, "frames": 100}
+QUICK = {"shape": (256, 256), "cells": 94, "frames": 12}
+BAR_SECONDS = 60.0
+
+
+# --------------------------------------------------------------------------- movies
+
+def make_movie(folder, shape, n_cells, n_frames, seed=0):
+    """Write ``labels.tif`` and ``images.tif`` (channel ``actin``) into ``folder``.
+
+    Returns ``(labels_path, images_path, seconds_to_make)``. The actin intensity of a cell
+    is a smooth random field (a few Fourier modes, drifting in time) at its centroid, times
+    lognormal cell-to-cell noise, with junctions 1.5 x brighter and Poisson-like pixel noise.
+    """
+    from scipy import ndimage as ndi
+
+    from epitool.io import write_tiff
+    from epitool.synthetic_motion import moving_tissue
+
+    t0 = time.perf_counter()
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(seed)
+    mt = moving_tissue(tuple(shape), int(n_cells), int(n_frames), seed=seed, noise=0.04,
+                       flow=0.05, division_rate=0.002)
+    labels = mt.labels
+    ny, nx = labels.shape[1:]
+    k = rng.normal(0, 2 * np.pi / max(ny, nx) * 3, (4, 2))
+    ph = rng.uniform(0, 2 * np.pi, 4)
+    actin = np.empty(labels.shape, np.uint16)
+    for t in range(labels.shape[0]):
+        lab = labels[t]
+        n = int(lab.max())
+        idx = np.arange(1, n + 1)
+        cy, cx = (np.asarray(c) for c in zip(*ndi.center_of_mass(np.ones_like(lab), lab, idx)))
+        field = 1.0 + 0.3 * np.sin(np.outer(cy, k[:, 0]) + np.outer(cx, k[:, 1]) + ph + 0.05 * t).mean(1)
+        level = np.zeros(n + 1)
+        level[1:] = 1000.0 * field * rng.lognormal(0.0, 0.2, n)
+        img = level[lab]
+        edge = (lab != np.roll(lab, 1, 0)) | (lab != np.roll(lab, 1, 1))
+        img[edge] *= 1.5
+        img += rng.normal(0.0, 30.0, img.shape)
+        actin[t] = np.clip(img, 0, 65535).astype(np.uint16)
+    lp = write_tiff(folder / "labels.tif", labels, pixel_size=0.5, frame_interval=5.0, kind="labels")
+    ip = write_tiff(folder / "images.tif", actin[:, None], pixel_size=0.5, frame_interval=5.0,
+                    kind="images", channel_names=["actin"])
+    return lp, ip, time.perf_counter() - t0
+
+
+def truncate_movie(src_labels, src_images, folder, n_frames):
+    """The first ``n_frames`` of a movie written by :func:`make_movie`, as new TIFFs."""
+    import tifffile
+
+    from epitool.io import write_tiff
+
+    folder = Path(folder)
+    lab = tifffile.imread(src_labels)[:n_frames]
+    img = tifffile.imread(src_images)[:n_frames]
+    lp = write_tiff(folder / "labels.tif", lab, pixel_size=0.5, frame_interval=5.0, kind="labels")
+    ip = write_tiff(folder / "images.tif", img.reshape(lab.shape[0], 1, *lab.shape[1:]), pixel_size=0.5, frame_interval=5.0,
+                    kind="images", channel_names=["actin"])
+    return lp, ip
+
+
+# --------------------------------------------------------------------------- child process
+
+def _vmhwm_mb() -> float:
+    with open("/proc/self/status") as fh:
+        for line in fh:
+            if line.startswith("VmHWM"):
+                return int(line.split()[1]) / 1024.0
+    return float("nan")
+
+
+def _vmrss_mb() -> float:
+    with open("/proc/self/status") as fh:
+        for line in fh:
+            if line.startswith("VmRSS"):
+                return int(line.split()[1]) / 1024.0
+    return float("nan")
+
+
+def _child(spec_path: str) -> int:
+    """Run the jobs of a JSON spec in this process: warm-up first, then each job in turn."""
+    from epitool.pipeline import analyze
+
+    spec = json.loads(Path(spec_path).read_text())
+    results = []
+    w = spec["warmup"]
+    t0 = time.perf_counter()
+    config = spec.get("config") or {}
+    analyze(w["labels"], w["out"], config=config, calibration={"images": w["images"]}, quiet=True,
+            overwrite=True)
+    warm = time.perf_counter() - t0
+    rss_before = _vmrss_mb()
+    for job in spec["jobs"]:
+        t0 = time.perf_counter()
+        summary = analyze(job["labels"], job["out"], config=config,
+                          calibration={"images": job["images"]}, quiet=True, overwrite=True)
+        total = time.perf_counter() - t0
+        stages = {}
+        for st in STAGES:
+            info = summary["stages"].get(st, {})
+            rj = Path(job["out"]) / st / "run.json"
+            inner = json.loads(rj.read_text()).get("stages", {}) if rj.is_file() else {}
+            stages[st] = {"seconds": info.get("seconds", float("nan")), "status": info.get("status"),
+                          "cpu_seconds": info.get("cpu_seconds", float("nan")), "inner": inner}
+        results.append({"name": job["name"], "total": total, "stages": stages,
+                        "vmhwm_mb": _vmhwm_mb()})
+    Path(spec["result"]).write_text(json.dumps({"warmup_seconds": warm, "rss_after_warmup_mb": rss_before,
+                                                "results": results}))
+    return 0
+
+
+def _run_child(jobs, warmup, workdir, config=None) -> dict:
+    workdir = Path(workdir)
+    spec = {"warmup": warmup, "jobs": jobs, "result": str(workdir / "result.json"), "config": config}
+    sp = workdir / "spec.json"
+    sp.write_text(json.dumps(spec))
+    proc = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--child", str(sp)],
+                          capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"analyze child failed (exit {proc.returncode}):\n{proc.stderr[-3000:]}")
+    return json.loads((workdir / "result.json").read_text())
+
+
+# --------------------------------------------------------------------------- report
+
+def _fit_exponent(x, y) -> float:
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    ok = (x > 0) & (y > 0)
+    if ok.sum() < 2:
+        return float("nan")
+    return float(np.polyfit(np.log(x[ok]), np.log(y[ok]), 1)[0])
+
+
+def _inner_md(res) -> str:
+    rows = []
+    for st in STAGES:
+        inner = res["stages"][st]["inner"]
+        parts = ", ".join(f"{k} {v:.2f}" for k, v in inner.items())
+        rows.append([st, parts or "-"])
+    return md_table(["stage", "sub-steps from run.json (s)"], rows)
+
+
+def _scaling_plan(quick):
+    """(cell sizes [(side px, cells)], frames of the cell series, frame counts of the frame series)."""
+    if quick:
+        return [(128, 24), (181, 47)], 8, [8, 12]
+    return [(362, 188), (512, 375), (724, 750), (1024, 1500)], 20, [25, 50, 100]
+
+
+#: --quick leaves the PNG figures out (the full run draws them, as a user's analyze does)
+QUICK_CONFIG = {"lisa": {"no_maps": True}, "dynamics": {"no_plots": True},
+                "oscillations": {"no_figures": True}}
+
+
+def run(quick: bool = False, out: Path | None = None) -> dict:
+    cfg = QUICK if quick else FULL
+    config = QUICK_CONFIG if quick else None
+    results: dict = {"config": {**cfg, "shape": list(cfg["shape"])}}
+    with tempfile.TemporaryDirectory(prefix="epitool-bench-e2e-") as tmp:
+        tmp = Path(tmp)
+        # warm-up movie: small, same kind (compiles / loads every kernel the stages use)
+        wl, wi, _ = make_movie(tmp / "warm", (160, 160), 40, 10, seed=1)
+        warm = {"labels": str(wl), "images": str(wi), "out": str(tmp / "warm_out")}
+        lp, ip, t_make = make_movie(tmp / "main", cfg["shape"], cfg["cells"], cfg["frames"], seed=0)
+        main_job = {"name": "main", "labels": str(lp), "images": str(ip), "out": str(tmp / "main_out")}
+
+        cell_sizes, frames_sc, frame_counts = _scaling_plan(quick)
+        jobs = []
+        for side, n in cell_sizes:
+            f = tmp / f"cells_{n}"
+            a, b, _ = make_movie(f, (side, side), n, frames_sc, seed=2)
+            jobs.append({"name": f"cells={n}", "labels": str(a), "images": str(b), "out": str(f / "out")})
+        for nf in frame_counts:
+            f = tmp / f"frames_{nf}"
+            f.mkdir()
+            a, b = truncate_movie(lp, ip, f, nf)
+            jobs.append({"name": f"frames={nf}", "labels": str(a), "images": str(b), "out": str(f / "out")})
+        if quick:  # one process for everything (the memory figure is then an upper bound)
+            both = _run_child([main_job] + jobs, warm, tmp, config)
+            main = {**both, "results": both["results"][:1]}
+            sc = {**both, "results": both["results"][1:]}
+        else:  # the main run alone in its process, so its VmHWM is its own
+            main = _run_child([main_job], warm, tmp, config)
+            sc = _run_child(jobs, warm, tmp, config)
+
+        res = main["results"][0]
+        T = cfg["frames"]
+        rows = []
+        for st in STAGES:
+            sec = res["stages"][st]["seconds"]
+            rows.append([st, sec, sec / T, res["stages"][st]["cpu_seconds"], res["stages"][st]["status"]])
+        cpu_total = sum(res["stages"][st]["cpu_seconds"] for st in STAGES)
+        rows.append(["**total (analyze)**", res["total"], res["total"] / T, cpu_total, ""])
+        verdict = "meets" if res["total"] <= BAR_SECONDS else "MISSES"
+        text = (f"## End-to-end: `epitool analyze`, {T} frames x ~{cfg['cells']} cells, "
+                f"{cfg['shape'][0]}x{cfg['shape'][1]} px, one `actin` channel\n\n"
+                + machine_md() + "\n"
+                f"Warm-up analyze of a 10-frame 160x160 movie in the same process first "
+                f"({main['warmup_seconds']:.1f} s: compilation and cache loading) — excluded. "
+                f"Making the movie took {t_make:.1f} s (not counted)."
+                + (" --quick: figures off, one process for all runs." if quick else "") + "\n\n"
+                + md_table(["stage", "seconds", "seconds per frame", "CPU seconds", "status"], rows)
+                + f"\nPeak resident memory of the analyze process (VmHWM): **{res['vmhwm_mb']:.0f} MB** "
+                  f"(after warm-up: {main['rss_after_warmup_mb']:.0f} MB).\n")
+        text += ("\nSeconds are wall time; CPU seconds are this process's (all threads), which "
+                 "a loaded machine does not inflate the way it inflates wall time.\n")
+        if not quick:
+            text += (f"\nBar: ≤ {BAR_SECONDS:.0f} s excluding compilation — **{verdict}** "
+                     f"({res['total']:.1f} s wall, {cpu_total:.1f} s CPU).\n")
+        text += "\nSplit inside each stage (seconds, from each stage's run.json):\n\n" + _inner_md(res)
+        results["e2e"] = {"total_seconds": res["total"], "per_stage_seconds":
+                          {st: res["stages"][st]["seconds"] for st in STAGES},
+                          "inner": {st: res["stages"][st]["inner"] for st in STAGES},
+                          "peak_rss_mb": res["vmhwm_mb"], "warmup_seconds": main["warmup_seconds"],
+                          "cpu_seconds": {st: res["stages"][st]["cpu_seconds"] for st in STAGES},
+                          "movie_seconds": t_make, "meets_bar": res["total"] <= BAR_SECONDS}
+
+        by = {r["name"]: r for r in sc["results"]}
+        results["scaling_seconds"] = {}
+        parts = []
+        for key, sizes, names in (("cells", [n for _, n in cell_sizes], [f"cells={n}" for _, n in cell_sizes]),
+                                  ("frames", frame_counts, [f"frames={nf}" for nf in frame_counts])):
+            secs = {st: [by[nm]["stages"][st]["seconds"] for nm in names] for st in STAGES}
+            secs["total"] = [by[nm]["total"] for nm in names]
+            expo = {st: _fit_exponent(sizes, v) for st, v in secs.items()}
+            table_rows = [[sz] + [secs[st][i] for st in secs] for i, sz in enumerate(sizes)]
+            table_rows.append(["**exponent b**"] + [expo[st] for st in secs])
+            parts.append(md_table([key, *secs], table_rows))
+            results["scaling_seconds"][key] = {"sizes": sizes, "stages": secs}
+            results.setdefault("scaling", {})[key] = {"sizes": sizes, "exponents": expo}
+        text += (f"\n## Scaling of each stage with size (power-law fit t ∝ size^b)\n\n"
+                 f"Cells per frame at fixed density (~1,500 cells per 1024² px, field of view grown), "
+                 f"{frames_sc} frames; seconds:\n\n" + parts[0]
+                 + f"\nFrames ({cfg['shape'][0]}² px, ~{cfg['cells']} cells; the end-to-end movie cut "
+                   f"to its first frames); seconds:\n\n" + parts[1]
+                 + "\nDynamics computes every lag up to T-1 (MSD, Q, Fs over all time origins), so "
+                   "its cost grows faster than linearly with the number of frames; oscillations "
+                   "needs at least 8 frames. Fixed costs (figures, start of each stage) flatten "
+                   "the exponents of small sizes.\n")
+    write_report(out, "bench_e2e", text)
+    results["markdown"] = text
+    return results
+
+
+if __name__ == "__main__":
+    if len(sys.argv) == 3 and sys.argv[1] == "--child":
+        sys.exit(_child(sys.argv[2]))
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--out", type=Path, default=None)
+    a = ap.parse_args()
+    run(a.quick, a.out)
