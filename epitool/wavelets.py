@@ -874,10 +874,10 @@ def wavelet(signals, dt: float, periods, T_c: float | None = None, *,
 
     signal = np.full((ns, nt), np.nan)
     trend = np.full((ns, nt), np.nan) if T_c is not None else None
-    # filled with NaN only where nothing is written (a full pass over a large array costs)
-    modulus = np.empty((ns, n_p, nt)) if keep_modulus else None
-    transform = np.empty((ns, n_p, nt), dtype=complex) if keep_transform else None
-    written = []
+    # NaN wherever nothing is written; filling first also faults the pages in with one
+    # bulk pass, cheaper than faulting them one by one from the transform's writes
+    modulus = np.full((ns, n_p, nt), np.nan) if keep_modulus else None
+    transform = np.full((ns, n_p, nt), np.nan + 0j) if keep_transform else None
     variance = np.full(ns, np.nan)
     constant = np.zeros(ns, dtype=bool)
     spectrum = np.full((ns, n_p), np.nan)
@@ -925,16 +925,6 @@ def wavelet(signals, dt: float, periods, T_c: float | None = None, *,
         _transform_group(xm, var, p, dt, workers, live, lo, hi, nt,
                          modulus, transform, spectrum, spectrum_out,
                          ridge_index, ridge_z, ridge_nb, masked, keep_modulus)
-        written.append((live, lo, hi))
-    for arr in (a for a in (modulus, transform) if a is not None):
-        done = np.zeros(ns, dtype=bool)
-        for live, lo, hi in written:
-            done[live] = True
-            if lo > 0:
-                arr[live, :, :lo] = np.nan
-            if hi < nt - 1:
-                arr[live, :, hi + 1:] = np.nan
-        arr[~done] = np.nan
     if short:
         warnings.warn(f"{len(short)} signal(s) have fewer than 4 valid samples; their outputs are NaN",
                       EpitoolWarning, stacklevel=2)
