@@ -232,7 +232,18 @@ def _mcfl2_update(dt, noise, k0, area, perim, A0, P0, M, E, D, alpha, beta, tau_
     h = 0.5 * dt
     for i in range(M.shape[0]):
         A = area[i]
-        d = _d_half(D[i], A, h, tau_D, beta, D0)
+        # D: exact over each half step at frozen A; both halves share exp(-lam h)
+        k = 1.0 + beta * (A - 1.0)
+        lam = k / tau_D if tau_D > 0.0 else 0.0
+        q = 0.0
+        ds = 0.0
+        lin = tau_D > 0.0 and abs(lam * h) < 1e-8
+        if tau_D > 0.0 and not lin:
+            ds = D0 / k
+            q = math.exp(-lam * h)
+            d = ds + (D[i] - ds) * q
+        else:
+            d = _d_half(D[i], A, h, tau_D, beta, D0)
         m = M[i]
         e = E[i]
         k1m, k1e = _bruss_rhs(m, e, d, a, b, c)
@@ -243,7 +254,7 @@ def _mcfl2_update(dt, noise, k0, area, perim, A0, P0, M, E, D, alpha, beta, tau_
         e1 = e + dt / 6.0 * (k1e + 2.0 * k2e + 2.0 * k3e + k4e)
         M[i] = m1
         E[i] = e1
-        D[i] = _d_half(d, A, h, tau_D, beta, D0)
+        D[i] = ds + (d - ds) * q if (tau_D > 0.0 and not lin) else _d_half(d, A, h, tau_D, beta, D0)
         # forcing of the (already relaxed, mcfl1) A0, P0: exact for E frozen at the midpoint
         de = alpha * (0.5 * (e + e1) - E0)
         a0 = A0[i] - de * fA
