@@ -16,7 +16,8 @@ from epitool.movie import Movie
 from epitool.oscillations import (compare_classes, ensemble_dynamics, grid_signals, summarize,
                                   track_signals, welch_ttest)
 from epitool.wavelets import (_coi_intervals, _product_kernel, _ridge_kernel, amplitude_envelope,
-                              cone_of_influence, fourier_power, normalize_amplitude, sinc_detrend,
+                              cone_of_influence, fourier_peak_ratio, fourier_power,
+                              normalize_amplitude, sinc_detrend,
                               sinc_trend, wavelet)
 
 from naive_oscillations import product_naive, ridge_naive
@@ -141,6 +142,8 @@ def test_coi_fourier_significance_ensemble_match_pyboat(rng):
         f, p = fourier_power(wa.ana_signal[None], dt)
         np.testing.assert_allclose(f, f_ref)
         np.testing.assert_allclose(p[0], p_ref, rtol=1e-12, atol=1e-12)
+        assert fourier_peak_ratio(wa.ana_signal[None], dt)[0] == pytest.approx(
+            p_ref[1:].max() / p_ref[1:].mean(), rel=1e-12)
     # ensemble dynamics (window of one frame) and rhythmicity, as pyBOAT's ensemble measures
     per, amp, pw, ph = pbem.get_ensemble_dynamics(rds)
     d = ensemble_dynamics(r)
@@ -488,6 +491,7 @@ def test_cli_oscillations(tmp_path):
     assert np.max(np.abs(tiles[C.DOMINANT_PERIOD] - truth) / truth) < 0.03
     assert list(ridge.columns[:8]) == [C.TILE, C.FRAME, C.TIME, C.PERIOD, C.POWER, C.AMPLITUDE,
                                        C.PHASE, C.IN_COI]
+    assert (tiles["fourier_peak_ratio"] > 5).all()
     comp = pd.read_parquet(out / "class_comparison.parquet")
     assert comp.loc[comp["quantity"] == C.DOMINANT_PERIOD, "p"].iloc[0] < 1e-6
     # below Nyquist: one line on stderr, exit status 2, no output folder

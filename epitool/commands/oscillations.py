@@ -74,7 +74,8 @@ def _read_classes(path):
 def run(args) -> int:
     from .. import columns as C
     from ..errors import InputError
-    from ..oscillations import compare_classes, ensemble_dynamics, grid_signals, summarize, wavelet
+    from ..oscillations import (compare_classes, ensemble_dynamics, fourier_peak_ratio, grid_signals,
+                                summarize, wavelet)
     from ..output import RunRecord, check_output_dir, staged_output, write_table
 
     check_output_dir(args.out, args.overwrite)
@@ -113,6 +114,9 @@ def run(args) -> int:
         interp = not args.no_interpolate
         with rec.stage("summaries"):
             tiles = summarize(res, sig.info, interpolate=interp, exclude_coi=args.exclude_coi)
+            # Fourier oscillation strength (peak / mean power), the seed's SI comparison
+            with np.errstate(invalid="ignore"):
+                tiles["fourier_peak_ratio"] = fourier_peak_ratio(res.signal, dt)
             ridge = res.to_frame(interpolate=interp, signal_column=C.TILE)
             spectra = res.spectra_frame(signal_column=C.TILE)
             dyn = ensemble_dynamics(res, window=args.window, interpolate=interp)
@@ -122,7 +126,7 @@ def run(args) -> int:
             if classes is not None:
                 tiles = tiles.merge(classes, on=C.TILE, how="left")
                 rows = []
-                for col in (C.DOMINANT_PERIOD, C.MEAN_POWER):
+                for col in (C.DOMINANT_PERIOD, C.MEAN_POWER, "fourier_peak_ratio"):
                     _, tests = compare_classes(tiles[col], tiles["class"])
                     tests.insert(0, "quantity", col)
                     rows.append(tests)
