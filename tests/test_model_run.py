@@ -288,6 +288,23 @@ def test_cell_crushed_by_negative_tension_stops_with_a_clear_error():
         advance(st, sc, 4000)
 
 
+def test_inverted_cell_stops_the_run_with_a_clear_error():
+    # a tiny triangle collapses to a point rather than inverting (above); an inverted cell
+    # (made here by mirroring a cell's vertices) must stop the run at the next check,
+    # naming a cell, since the model has no T2 extrusion
+    sc = _scene(tissue={"cells": 64, "initial": "hexagonal", "noise": 0.05},
+                topology={"check_every": 1}, run={"guard": 100.0})
+    st = State(sc)
+    m = st.mesh
+    c = 20
+    hs = m.cell_half_edges(c)
+    verts = m.he_origin[hs]
+    cx = m.pos[verts, 0].mean()
+    m.pos[verts, 0] = 2 * cx - m.pos[verts, 0]
+    with pytest.raises(em.SimulationError, match=r"cell id \d+ has area -.*no T2"):
+        advance(st, sc, 5)
+
+
 def test_threaded_run_keeps_invariants():
     sc = _scene(run={"threads": 2, "steps": 300}, effects={"motility": {"v0": 0.3}})
     st = State(sc)
