@@ -519,3 +519,25 @@ def test_tile_values_and_contacts_for_grid_lisa(rng):
     assert len(tile_contacts(s, diagonal=True)) == 34 + 4 * 6
     with pytest.raises(InputError, match="frame"):
         tile_values(s, frame=5)
+
+
+def test_random_shapes_match_pyboat():
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    @settings(max_examples=25, deadline=None, derandomize=True)
+    @given(N=st.integers(8, 130), dt=st.sampled_from([0.25, 1.0, 3.0]),
+           n_p=st.integers(1, 40), top=st.floats(0.05, 0.5), seed=st.integers(0, 2**31))
+    def check(N, dt, n_p, top, seed):
+        g = np.random.default_rng(seed)
+        x = g.standard_normal((2, N)).cumsum(axis=1)
+        periods = np.linspace(2 * dt, max(2 * dt, top * N * dt), n_p)
+        if n_p > 1 and periods[1] <= periods[0]:
+            return
+        r = wavelet(x, dt, periods, T_c=N * dt)
+        for i in range(2):
+            _, mod, _, rd = _pb(x[i], dt, periods, T_c=N * dt)
+            np.testing.assert_allclose(r.modulus[i], mod, rtol=RTOL, atol=RTOL * mod.max())
+            np.testing.assert_array_equal(r.ridge().period[i], rd["periods"].to_numpy())
+
+    check()
