@@ -257,8 +257,12 @@ def render(trajectory, pixels_per_unit: float = 8.0, channels=("inv_area",), eff
     """Render a recorded :class:`epimodel.store.Trajectory` to an :class:`epitool.Movie`.
 
     Returns ``(movie, truth, stats)`` as :func:`render_frames`; the frame interval is the
-    trajectory's recording interval in model time units.
+    trajectory's recording interval in model time units, and ``truth`` also has the
+    ``parent_id`` of every cell (the mother's cell id for daughters of a division, -1
+    otherwise).
     """
+    import pandas as pd
+
     cells = trajectory.cells
     fr = trajectory.frames
     idx = range(len(fr)) if frames is None else list(frames)
@@ -270,5 +274,14 @@ def render(trajectory, pixels_per_unit: float = 8.0, channels=("inv_area",), eff
             area = cells[cells["frame"] == fr["frame"].iloc[f]].set_index("cell_id")["area"]
             yield ids, polys, area.reindex(ids).to_numpy()
 
-    return render_frames(gen(), trajectory.box, pixels_per_unit, channels, effects, seed,
-                         membrane_width, frame_interval=dt)
+    movie, truth, stats = render_frames(gen(), trajectory.box, pixels_per_unit, channels, effects,
+                                        seed, membrane_width, frame_interval=dt)
+    # parentage of divided cells (the division effect's parent_id field), for validation
+    if "parent_id" in cells.columns:
+        frame_no = fr["frame"].to_numpy()[np.asarray(list(idx), dtype=np.int64)]
+        par = cells.set_index(["frame", "cell_id"])["parent_id"]
+        keys = pd.MultiIndex.from_arrays([frame_no[truth["frame"].to_numpy()], truth["cell_id"].to_numpy()])
+        truth["parent_id"] = par.reindex(keys).to_numpy().astype(np.int64)
+    else:
+        truth["parent_id"] = -1
+    return movie, truth, stats

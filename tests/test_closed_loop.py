@@ -80,3 +80,24 @@ def test_tracking_rendered_motile_tissue(tmp_path):
     truth = truth.assign(parent_id=-1)
     s = score_tracking(tracks, truth)
     assert s["link_recall"] == 1.0 and s["link_precision"] == 1.0
+
+
+# a sliver of a cell thinner than a pixel renders as a separate piece; measure_cells says so
+@pytest.mark.filterwarnings("ignore:.*disconnected pieces:epitool.errors.EpitoolWarning")
+def test_tracking_rendered_dividing_motile_tissue(tmp_path):
+    import epimodel
+
+    sc = epimodel.Scene.from_dict({
+        "tissue": {"cells": 64, "initial": "voronoi", "lloyd": 2},
+        "effects": {"motility": {"v0": 0.125, "Dr": 0.5},
+                    "division": {"r": 3e-4, "c_th": 5.0, "A_th": 0.3}},
+        "run": {"steps": 3000, "dt": 0.01, "seed": 5, "method": "heun"},
+        "record": {"every": 25}})
+    tr = epimodel.simulate(sc, out=tmp_path / "sim")
+    movie, truth, _ = render(tr, pixels_per_unit=12)
+    n_div = int((truth.drop_duplicates("cell_id")["parent_id"] >= 0).sum() // 2)
+    assert n_div >= 10
+    tracks = track_cells(movie)
+    s = score_tracking(tracks, truth)
+    assert s["link_recall"] >= 0.995 and s["link_precision"] >= 0.995
+    assert s["division_recall"] >= 0.95
