@@ -35,6 +35,7 @@ def _best(f, repeat):
     best = np.inf
     out = None
     for _ in range(repeat):
+        out = None          # release the previous result first (its memory is reused)
         t = time.perf_counter()
         out = f()
         best = min(best, time.perf_counter() - t)
@@ -97,7 +98,7 @@ def speed(quick: bool) -> list[dict]:
                     t_lean = min(t_lean, _best(lambda: _ours(X, 1.0, periods, N, False), 1)[0])
             if time_modulus:
                 # back to back: the first run may pay the VM's first touch of ~1 GB
-                tm, _ = _best(lambda: _ours(X, 1.0, periods, N, True), 1 if quick else 2)
+                tm = _best(lambda: _ours(X, 1.0, periods, N, True), 1 if quick else 2)[0]
                 t_mod = min(t_mod, tm)
         t_pb = float(np.sum(best_slice))
         r, _ = _ours(X[:n_pb], 1.0, periods, N, True)              # for the agreement check
@@ -199,6 +200,12 @@ def run(quick: bool = False, out: Path | None = None) -> dict:
                        "speedup": "{:.1f}", "speedup_modulus": "{:.1f}"})
             + "\n\n## Accuracy versus time (period grid 2..30, dt = 1)\n\n"
             + _md(acc, {"time_s": "{:.3f}"})
+            + "\n\nRecommended defaults: **ridge interpolation on** (the CLI's; --no-interpolate "
+              "turns it off) — parabolic interpolation of the ridge across the period grid cuts "
+              "the period error of a 25-point grid from a few % to well under 1 % at no extra "
+              "cost; **~50-200 periods** over the range of interest: beyond that the error is "
+              "set by the signal (noise, finite length), not the grid, while the time grows "
+              "linearly with the number of periods."
             + f"\n\n(total {time.perf_counter() - t0:.1f} s, quick={quick})\n")
     print(text)
     if out is not None:
