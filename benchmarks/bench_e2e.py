@@ -214,6 +214,8 @@ def run(quick: bool = False, out: Path | None = None) -> dict:
             a, b, _ = make_movie(f, (side, side), n, frames_sc, seed=2)
             jobs.append({"name": f"cells={n}", "labels": str(a), "images": str(b), "out": str(f / "out")})
         for nf in frame_counts:
+            if nf == cfg["frames"]:
+                continue  # the main run itself
             f = tmp / f"frames_{nf}"
             f.mkdir()
             a, b = truncate_movie(lp, ip, f, nf)
@@ -259,6 +261,7 @@ def run(quick: bool = False, out: Path | None = None) -> dict:
                           "movie_seconds": t_make, "meets_bar": res["total"] <= BAR_SECONDS}
 
         by = {r["name"]: r for r in sc["results"]}
+        by[f"frames={cfg['frames']}"] = res
         results["scaling_seconds"] = {}
         parts = []
         for key, sizes, names in (("cells", [n for _, n in cell_sizes], [f"cells={n}" for _, n in cell_sizes]),

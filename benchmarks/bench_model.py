@@ -201,7 +201,7 @@ def accuracy_table(quick):
     for method in ("euler", "heun"):
         for dt in dts:
             pos, e, lmin, el = run(method, dt)
-            rows.append({"method": method, "dt": dt, "max |dr|": float(np.abs(pos - ref_pos).max()),
+            rows.append({"method": method, "dt": dt, "max abs dr": float(np.abs(pos - ref_pos).max()),
                          "rel. energy error": abs(e - ref_e) / ref_e, "shortest edge": lmin,
                          "seconds to t=T": el})
     return rows, {"T": T, "reference": f"heun dt={min(dts) / 16}", "E_ref": ref_e}

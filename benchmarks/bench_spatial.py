@@ -284,7 +284,7 @@ def bench_accuracy(quick: bool) -> tuple[str, dict]:
     rows.append([f"{ref_p} (reference)", f"{t_ref:.3f}", "-", "-", "1", "1",
                  int((ref.cluster != "NS").sum())])
     md = (f"### Accuracy versus time: LISA permutations on {n} cells (structured values)\n\n"
-          + _table(["permutations", "time (s)", "RMS error of p_sim", "max |error|",
+          + _table(["permutations", "time (s)", "RMS error of p_sim", "max abs error",
                     "cluster agreement (all cells)", "reference clusters recovered",
                     "significant cells"], rows)
           + "\n\nError and agreement against a 99,999-permutation reference (different seed). "

@@ -43,7 +43,6 @@ SPEED = ("measure", "spatial", "tracking", "dynamics", "oscillations", "model", 
 ACCURACY = ("measure", "render", "segment", "spatial", "tracking", "oscillations", "model", "effects")
 SUITES = {"speed": SPEED, "accuracy": ACCURACY, "all": MODULES}
 
-_TIME_WORDS = ("seconds", "time", "s/frame", "ms per", "µs per", "(s)", "_s", " s ", "s per")
 _RATIO_WORDS = ("speed-up", "speedup", "ratio", "/ this", "x faster")
 
 
@@ -132,13 +131,27 @@ def _numeric_column(table, j):
     return vals if sum(v is not None for v in vals) >= 2 else None
 
 
+_TIME_RE = re.compile(r"\bseconds?\b|\(s\)|\btime[ _]s\b|(^|\s)s/frame|\b[mµu]s per\b|(^|\s)s per\b"
+                      r"|_s$|\(ms\)")
+
+
 def _is_time(h: str) -> bool:
-    h = f" {h.lower()} "
-    return any(w in h for w in _TIME_WORDS) and "err" not in h
+    h = h.lower().strip()
+    return bool(_TIME_RE.search(h)) and "err" not in h
 
 
 def _is_ratio(h: str) -> bool:
     return any(w in h.lower() for w in _RATIO_WORDS)
+
+
+_ACC_WORDS = ("err", "f1", "recall", "precision", "agreement", "rms", "rel", "accuracy",
+              "deviation", "abs dr", "recovered", "frac", "missing", "extra", "k_peak", "diff",
+              "corr.", "flagged")
+
+
+def _is_accuracy(h: str) -> bool:
+    h = h.lower()
+    return any(w in h for w in _ACC_WORDS)
 
 
 def _slug(text: str) -> str:
@@ -156,8 +169,8 @@ def plot_tables(name: str, markdown: str, folder: Path) -> list[Path]:
     written = []
     for k, tab in enumerate(parse_tables(markdown)):
         heads = tab["headers"]
-        if len(tab["rows"]) < 2:
-            continue
+        if len(tab["rows"]) < 2 or any(len(r) != len(heads) for r in tab["rows"]):
+            continue  # too short to plot, or a '|' inside a cell broke the columns
         label_col = [r[0] for r in tab["rows"]]
         ratio_j = [j for j, h in enumerate(heads) if _is_ratio(h) and _numeric_column(tab, j)]
         time_j = [j for j, h in enumerate(heads) if _is_time(h) and not _is_ratio(h)
@@ -179,27 +192,34 @@ def plot_tables(name: str, markdown: str, folder: Path) -> list[Path]:
             ax.set_title(f"{name}: {tab['title'][:70]}", fontsize=8)
         elif time_j and accuracy_table:
             tj = time_j[0]
-            acc = [j for j in range(1, len(heads)) if j not in time_j and not _is_ratio(heads[j])
-                   and _numeric_column(tab, j)]
+            acc = [j for j, h in enumerate(heads) if j not in time_j and not _is_ratio(h)
+                   and _is_accuracy(h) and _numeric_column(tab, j)]
             if not acc:
                 continue
-            fig, ax = plt.subplots(figsize=(6, 3.6))
+            knobs = [j for j in range(len(heads)) if j not in acc and j not in time_j
+                     and not _is_ratio(heads[j])][:3]
+            labels = [" ".join(r[j] for j in knobs if j < len(r))[:28] for r in tab["rows"]]
+            fig, axes = plt.subplots(1, min(len(acc), 3), figsize=(3.6 * min(len(acc), 3) + 0.6, 3.4),
+                                     squeeze=False)
             tv = _numeric_column(tab, tj)
-            for j in acc[:3]:
+            for ax, j in zip(axes[0], acc[:3]):
                 av = _numeric_column(tab, j)
-                pts = [(t, a, lab) for t, a, lab in zip(tv, av, label_col) if t is not None and a is not None]
-                if not pts:
-                    continue
-                ax.plot([p[0] for p in pts], [p[1] for p in pts], "o", label=heads[j][:40])
-                for t, a, lab in pts[:30]:
-                    ax.annotate(lab[:12], (t, a), fontsize=6, xytext=(2, 2), textcoords="offset points")
-            positive = [t for t in tv if t is not None and t > 0]
-            if positive and max(positive) / min(positive) > 20:
-                ax.set_xscale("log")
-            ax.set_xlabel(heads[tj])
-            ax.set_ylabel("accuracy measure")
-            ax.legend(fontsize=6)
-            ax.set_title(f"{name}: {tab['title'][:70]}", fontsize=8)
+                pts = [(t, a, lab) for t, a, lab in zip(tv, av, labels) if t is not None and a is not None]
+                ax.plot([p[0] for p in pts], [p[1] for p in pts], "o", ms=4)
+                if len(pts) <= 16:
+                    for t, a, lab in pts:
+                        ax.annotate(lab, (t, a), fontsize=5.5, xytext=(2, 2), textcoords="offset points")
+                pos_t = [p[0] for p in pts if p[0] > 0]
+                if pos_t and max(pos_t) / min(pos_t) > 20:
+                    ax.set_xscale("log")
+                pos_a = [p[1] for p in pts if p[1] > 0]
+                if pos_a and len(pos_a) == len(pts) and max(pos_a) / min(pos_a) > 100:
+                    ax.set_yscale("log")
+                ax.set_xlabel(heads[tj], fontsize=7)
+                ax.set_ylabel(heads[j], fontsize=7)
+                ax.tick_params(labelsize=6)
+            fig.suptitle(f"{name}: {tab['title'][:90]}" + ("" if len(labels) <= 16 else
+                         f"  ({len(labels)} rows; knobs: {', '.join(heads[j] for j in knobs)})"), fontsize=7)
         else:
             continue
         fig.tight_layout()
@@ -254,11 +274,14 @@ def plot_e2e(result: dict, folder: Path) -> list[Path]:
 # --------------------------------------------------------------------------- runner
 
 def run_suite(suite: str = "all", quick: bool = False, out="bench-results", *,
-              modules=None, quiet: bool = False) -> dict:
+              modules=None, quiet: bool = False, report=None, command: str | None = None) -> dict:
     """Run the benchmark modules of ``suite`` into folder ``out``; returns the summary.
 
     Returns ``{"modules": {name: {"status": "ok"|"failed"|"missing", "seconds", ...}},
     "failed": [names], "report": path}``. ``modules`` (names) overrides the suite's list.
+    ``report``: a second copy of ``BENCHMARKS.md`` at that path, its links to the plots
+    made relative to it (``docs/BENCHMARKS.md``). ``command``: the command line to quote
+    as the one that regenerates the report (default: built from the arguments).
     """
     from . import __version__
 
@@ -289,7 +312,6 @@ def run_suite(suite: str = "all", quick: bool = False, out="bench-results", *,
                 result = mod.run(quick=quick, out=folder)
                 text = _module_markdown(result, folder)
                 entry = {"status": "ok", "result": _jsonable(result)}
-                sections.append(f"<!-- bench_{name} -->\n" + text)
                 try:
                     plots = plot_tables(name, text, out / "plots")
                     if name == "e2e" and isinstance(result, dict):
@@ -297,6 +319,8 @@ def run_suite(suite: str = "all", quick: bool = False, out="bench-results", *,
                     entry["plots"] = [p.relative_to(out).as_posix() for p in plots]
                 except Exception as exc:  # a plot must not fail the benchmark
                     entry["plot_error"] = f"{type(exc).__name__}: {exc}"
+                figs = "".join(f"\n![{Path(p).stem}]({p})\n" for p in entry.get("plots", []))
+                sections.append(f"<!-- bench_{name} -->\n" + text + ("\n" + figs if figs else ""))
         except Exception as exc:  # noqa: BLE001 - a failing benchmark is reported, the rest run
             entry = {"status": "failed", "error": f"{type(exc).__name__}: {exc}"}
             summary["failed"].append(name)
@@ -309,17 +333,32 @@ def run_suite(suite: str = "all", quick: bool = False, out="bench-results", *,
 
     rows = "\n".join(f"| {n} | {e['status']} | {e['seconds']:.1f} |" for n, e in summary["modules"].items())
     plots = [p for e in summary["modules"].values() for p in e.get("plots", [])]
+    if command is None:
+        command = (f"epitool bench {suite}{' --quick' if quick else ''} --out {out}"
+                   + (f" --only {','.join(modules)}" if modules is not None else "")
+                   + (f" --report {report}" if report is not None else ""))
     head = (f"# epitool benchmarks ({suite}{', quick' if quick else ''})\n\n"
-            f"Generated by `epitool bench {suite}{' --quick' if quick else ''} --out {out}` "
+            f"Generated by `{command}` "
             f"(epitool {__version__}) on {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; "
             f"{summary['seconds']:.0f} s in all.\n\n" + machine_md() + "\n"
             "Every speed ratio is measured in this run against the installed peer library.\n\n"
             "| benchmark | status | seconds |\n|---|---|---|\n" + rows + "\n")
     if plots:
-        head += "\nPlots: " + ", ".join(f"[{Path(p).name}]({p})" for p in plots) + "\n"
-    report = out / "BENCHMARKS.md"
-    report.write_text(head + "\n" + "\n\n".join(sections))
-    summary["report"] = str(report)
+        head += f"\n{len(plots)} plots in `plots/`, shown after each benchmark's tables.\n"
+    text = head + "\n" + "\n\n".join(sections)
+    main_report = out / "BENCHMARKS.md"
+    main_report.write_text(text)
+    summary["report"] = str(main_report)
+    if report is not None:
+        import os
+
+        report = Path(report)
+        rel = Path(os.path.relpath(out.resolve(), report.resolve().parent)).as_posix()
+        copy = text
+        copy = copy.replace("](plots/", f"]({rel}/plots/")
+        report.parent.mkdir(parents=True, exist_ok=True)
+        report.write_text(copy)
+        summary["report_copy"] = str(report)
     (out / "results.json").write_text(json.dumps(_jsonable(summary), indent=1))
     return summary
 

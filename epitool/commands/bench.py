@@ -16,6 +16,9 @@ def add_arguments(p) -> None:
                         "numbers are not the reference figures)")
     p.add_argument("--out", required=True, metavar="DIR",
                    help="output folder: BENCHMARKS.md, results.json, plots/, one folder per module")
+    p.add_argument("--report", default=None, metavar="FILE",
+                   help="also write the report to FILE, its plot links relative to it "
+                        "(docs/BENCHMARKS.md is made this way)")
     p.add_argument("--only", default=None, metavar="NAME,NAME",
                    help="run only these modules (e.g. spatial,e2e) instead of the whole suite")
     p.epilog = ("Speed claims are ratios against the peer library (tyssue, esda, pyBOAT, laptrack, "
@@ -34,7 +37,8 @@ def run(args) -> int:
         bad = [m for m in modules if m not in MODULES]
         if bad or not modules:
             raise InputError(f"--only: unknown benchmark(s) {bad}; choose from {list(MODULES)}")
-    summary = run_suite(args.suite, quick=args.quick, out=args.out, modules=modules)
+    summary = run_suite(args.suite, quick=args.quick, out=args.out, modules=modules,
+                        report=args.report)
     failed = summary["failed"]
     missing = [n for n, e in summary["modules"].items() if e["status"] == "missing"]
     msg = f"epitool bench: {len(summary['modules'])} benchmark(s) in {summary['seconds']:.0f} s -> {summary['report']}"
