@@ -91,13 +91,13 @@ def kernel_costs(quick):
          lambda: naive.mcfl1_step(0.01, area, A0, P0, 1.5, 1.0, 3.9, 120.0, 120.0)),
         ("mcfl2 update (RK4 + exact D)", loop(fb._mcfl2_update, 0.01, z, 0, area, area, A0, P0, M, E, D, *p2),
          lambda: naive.mcfl2_step(0.01, area, A0, P0, M, E, D, *p2[:8], 120.0, 120.0)),
-        ("motility_mcfl1 force", loop(fb._fmotility_force, F, m.pos, m.box, m.he_origin, m.he_next,
-                                      m.he_off, m.he_cell, m.cell_he, area, ws.perim, theta, 0.125,
-                                      0.5, 1.5),
+        ("motility_mcfl1 force", loop(fb._fmotility_force, F, m.pos, m.he_origin, m.he_next,
+                                      m.he_cell, m.cell_he, ws.dvec, ws.elen, area, ws.perim, theta,
+                                      0.125, 0.5, 1.5),
          None),
-        ("motility (constant v0) force", loop(eff_mod._motility_force, F, m.pos, m.box, m.he_origin,
-                                             m.he_next, m.he_off, m.he_cell, m.cell_he, area,
-                                             ws.perim, theta, 0.125, 0.5), None),
+        ("motility (constant v0) force", loop(eff_mod._motility_force, F, m.pos, m.he_origin,
+                                             m.he_next, m.he_cell, m.cell_he, ws.dvec, ws.elen,
+                                             area, ws.perim, theta, 0.125, 0.5), None),
         ("polarity update", loop(fb._fmotility_update, 0.01, noise, 0, area, area, A0, P0, theta,
                                  0.125, 0.5, 1.5), None),
     ]
@@ -255,7 +255,13 @@ def quasistatic(quick):
             sc = base.with_overrides(f"tissue.density={f * nJ}", f"effects.mcfl1.Ahat={Ahat}",
                                      f"run.steps={steps}", f"record.every={steps}",
                                      "record.polygons=false")
-            tr = em.simulate(sc)
+            try:
+                tr = em.simulate(sc)
+            except Exception as exc:  # a collapsing cell (no T2 in the model) is a result too
+                rows.append((Ahat, round(f * nJ, 4), f, "failed: " + str(exc).split(": ", 2)[-1][:60],
+                             "", "", "", "", ""))
+                res[f"{Ahat}_{f}"] = float("nan")
+                continue
             fr = tr.frames
             c = tr.cells
             last = c[c.frame == c.frame.max()]

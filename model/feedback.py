@@ -140,7 +140,7 @@ class Mcfl1(Effect):
 # --- motility coupled to MCFL-I --------------------------------------------------------
 
 @njit(cache=True)
-def _fmotility_force(F, pos, box, he_origin, he_next, he_off, he_cell, cell_he, area, perim,
+def _fmotility_force(F, pos, he_origin, he_next, he_cell, cell_he, dvec, elen, area, perim,
                      theta, v0, Dr, Ahat):
     # v(A) = 2 v0 (1 - p_b) = 2 v0 x^2 / (1 + x^2), x = A / Ahat; mean over a vertex's 3 cells
     ih = 1.0 / Ahat

@@ -216,13 +216,13 @@ def test_coupled_motility_force_matches_twin(rng):
     F = np.zeros((m.n_vertices, 2))
     ws = em.Workspace(m)
     geometry(m, ws)
-    fb._fmotility_force(F, m.pos, m.box, m.he_origin, m.he_next, m.he_off, m.he_cell, m.cell_he,
+    fb._fmotility_force(F, m.pos, m.he_origin, m.he_next, m.he_cell, m.cell_he, ws.dvec, ws.elen,
                         area, perim, theta, 0.125, 0.5, 1.3)
     ref = naive.coupled_motility_force(m, area, theta, 0.125, 1.3)
     np.testing.assert_allclose(F, ref, rtol=1e-13, atol=1e-15)
     # at A = Ahat the speed is v0: a single uniform polarity gives |F| = v0 on every vertex
     F[:] = 0.0
-    fb._fmotility_force(F, m.pos, m.box, m.he_origin, m.he_next, m.he_off, m.he_cell, m.cell_he,
+    fb._fmotility_force(F, m.pos, m.he_origin, m.he_next, m.he_cell, m.cell_he, ws.dvec, ws.elen,
                         np.full(m.n_cells, 1.3), perim, np.full(m.n_cells, 0.7), 0.125, 0.5, 1.3)
     np.testing.assert_allclose(np.hypot(F[:, 0], F[:, 1]), 0.125, rtol=1e-13)
 
