@@ -77,6 +77,53 @@ def _geometry(pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides
 
 
 @njit(cache=True)
+def _geometry_short(pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen,
+                    threshold, short, nshort):
+    """:func:`_geometry` that also lists the half-edges shorter than ``threshold`` in
+    ``short[:nshort[0]]`` (the T1 candidates, found without a second pass over memory)."""
+    Lx = box[0]
+    Ly = box[1]
+    lmin = np.inf
+    ns = 0
+    for c in range(cell_he.shape[0]):
+        h0 = cell_he[c]
+        h = h0
+        px = 0.0
+        py = 0.0
+        A = 0.0
+        P = 0.0
+        n = 0
+        while True:
+            a = he_origin[h]
+            nh = he_next[h]
+            b = he_origin[nh]
+            dx = pos[b, 0] + he_off[h, 0] * Lx - pos[a, 0]
+            dy = pos[b, 1] + he_off[h, 1] * Ly - pos[a, 1]
+            A += px * dy - py * dx
+            px += dx
+            py += dy
+            ln = math.sqrt(dx * dx + dy * dy)
+            dvec[h, 0] = dx
+            dvec[h, 1] = dy
+            elen[h] = ln
+            if ln < lmin:
+                lmin = ln
+            if ln < threshold:
+                short[ns] = h
+                ns += 1
+            P += ln
+            n += 1
+            h = nh
+            if h == h0:
+                break
+        area[c] = 0.5 * A
+        perim[c] = P
+        nsides[c] = n
+    nshort[0] = ns
+    return lmin
+
+
+@njit(cache=True)
 def _vm_forces(he_origin, he_next, he_cell, dvec, elen, area, perim, K, A0, G, P0, ka, gp, F):
     """F = -grad E (overwrites F). ``ka``, ``gp`` (C,) are work arrays."""
     for c in range(area.shape[0]):
@@ -255,6 +302,17 @@ def _t1(h, new_len, pos, box, he_origin, he_twin, he_next, he_cell, he_off, cell
 
 
 @njit(cache=True)
+def _collect_short(elen, threshold, short, nshort):
+    """T1 candidate list from a full ``elen``: half-edges shorter than ``threshold``."""
+    n = 0
+    for h in range(elen.shape[0]):
+        if elen[h] < threshold:
+            short[n] = h
+            n += 1
+    nshort[0] = n
+
+
+@njit(cache=True)
 def _vertex_folded(h, he_next, he_twin, dvec):
     """True when the vertex at the origin of ``h`` is folded (two of its cells overlap).
 
@@ -342,8 +400,9 @@ def _switch_vertex(v, new_len, step, pos, box, he_origin, he_twin, he_next, he_c
 @njit(cache=True)
 def _t1_pass(threshold, new_len, step, pos, box, he_origin, he_twin, he_next, he_cell, he_off,
              cell_he, vert_he, area, perim, nsides, dvec, elen, stamp, pass_id, cell_id, events,
-             nev, counts):
-    """All T1s on edges shorter than ``threshold``, at most one per cell per pass.
+             nev, counts, short, nshort):
+    """T1s on the candidate half-edges ``short[:nshort[0]]`` shorter than ``threshold``
+    (geometry current), at most one per cell per pass, in candidate order.
 
     ``stamp`` (C,) int64 marks cells already involved in this pass (== pass_id).
     Events are appended to ``events`` (M, 6): step, kind, c1, c2, c3, c4 (cell ids);
@@ -353,11 +412,12 @@ def _t1_pass(threshold, new_len, step, pos, box, he_origin, he_twin, he_next, he
     ``counts[0] += T1s``, ``counts[1] += node switches``; returns the number of T1s.
     """
     count = 0
-    for h in range(he_origin.shape[0]):
-        if elen[h] >= threshold:
-            continue
+    for k in range(nshort[0]):
+        h = short[k]
         t = he_twin[h]
         if t < h:
+            h, t = t, h
+        if elen[h] >= threshold:
             continue
         c1 = he_cell[h]
         c2 = he_cell[t]

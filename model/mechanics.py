@@ -32,6 +32,8 @@ class Workspace:
         self.nev = np.zeros(1, dtype=np.int64)
         self.cen = np.zeros((C, 2))
         self.cell_lmin = np.zeros(C)
+        self.short = np.zeros(H, dtype=np.int32)     # T1 candidates (half-edges)
+        self.nshort = np.zeros(1, dtype=np.int64)
 
 
 def geometry(mesh: Mesh, ws: Workspace | None = None):
@@ -82,10 +84,11 @@ def t1_transitions(mesh: Mesh, threshold: float, new_length: float | None = None
     geometry(mesh, ws)
     ws.nev[0] = 0
     counts = np.zeros(2, dtype=np.int64)
+    _k._collect_short(ws.elen, threshold, ws.short, ws.nshort)
     _k._t1_pass(threshold, new_length, step, mesh.pos, mesh.box, mesh.he_origin, mesh.he_twin,
                 mesh.he_next, mesh.he_cell, mesh.he_off, mesh.cell_he, mesh.vert_he, ws.area,
                 ws.perim, ws.nsides, ws.dvec, ws.elen, ws.stamp, step, mesh.cell_id, ws.events,
-                ws.nev, counts)
+                ws.nev, counts, ws.short, ws.nshort)
     if repair and ws.nev[0]:
         _k._repair(new_length, step, mesh.pos, mesh.box, mesh.he_origin, mesh.he_twin,
                    mesh.he_next, mesh.he_cell, mesh.he_off, mesh.cell_he, mesh.vert_he, ws.area,

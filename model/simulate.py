@@ -161,7 +161,7 @@ def _run_args(st: State, scene: Scene, step0: int, nsteps: int, noise):
             ws.stamp, ws.events, ws.nev, float(top.t1_threshold), float(scene.t1_length),
             np.int64(top.t1_every), np.int64(top.check_every), 1e-9,
             float(run.guard * top.t1_threshold), ws.cen, st.cen_prev, st.disp, st.counters,
-            ws.cell_lmin]
+            ws.cell_lmin, ws.short, ws.nshort]
     for i, (name, eff) in enumerate(scene.effects.items()):
         args += [st.fields[f"e{i}_{f}"] for f in eff.fields]
         args += list(eff.params())

@@ -38,7 +38,7 @@ _FIXED = ("pos, box, he_origin, he_twin, he_next, he_cell, he_off, cell_he, vert
           "K, A0, G, P0, mob, dt, step0, nsteps, noise, "
           "area, perim, nsides, dvec, elen, ka, gp, F, F2, pos0, stamp, events, nev, "
           "t1_threshold, t1_len, t1_every, check_every, rtol, guard, cen, cen_prev, disp, counters, "
-          "cell_lmin")
+          "cell_lmin, short, nshort")
 
 
 def _cache_dir() -> Path:
@@ -76,7 +76,27 @@ def stepper_source(method: str, effects, threads: int = 1) -> str:
     extra = (", " + ", ".join(eargs)) if eargs else ""
     force_body = "\n".join(eforce) or "    pass"
     update_body = "\n".join(eupdate)
-    if method == "euler":
+    if method == "euler" and threads == 1:
+        # guard fused into the move (one pass over F); on a guard failure the move is
+        # undone and the run stops (the state is then only needed for the error message)
+        move = """
+        c = dt * mob
+        m2 = 0.0
+        for v in range(nv):
+            fx = F[v, 0]
+            fy = F[v, 1]
+            f2 = fx * fx + fy * fy
+            if f2 > m2:
+                m2 = f2
+            pos[v, 0] += c * fx
+            pos[v, 1] += c * fy
+        if not (m2 * c * c <= guard * guard):
+            for v in range(nv):
+                pos[v, 0] -= c * F[v, 0]
+                pos[v, 1] -= c * F[v, 1]
+            counters[2] = step
+            return GUARD, s"""
+    elif method == "euler":
         move = """
         m2 = 0.0
         for v in range(nv):
@@ -127,8 +147,16 @@ def stepper_source(method: str, effects, threads: int = 1) -> str:
         euler = """for v in range(nv):
             pos[v, 0] += c * F[v, 0]
             pos[v, 1] += c * F[v, 1]"""
+    if threads > 1:
+        geometry_short = (geometry + "\n        _collect_short(elen, t1_threshold, short, nshort)"
+                          "\n        lmin = cell_lmin.min()")
+        geometry_short = geometry_short.replace("_geometry_par(", "_geometry_par(", 1)
+    else:
+        geometry_short = ("_geometry_short(pos, he_origin, he_next, he_off, cell_he, box, area, "
+                          "perim, nsides, dvec, elen, t1_threshold, short, nshort)")
     move = move.replace("__GEOMETRY__", geometry).replace("__EULER_MOVE__", euler)
     return (_template(method, imports, extra, force_body, move, update_body, threads, effects)
+            .replace("__GEOMETRY_SHORT__", geometry_short)
             .replace("__GEOMETRY__", geometry).replace("__VMFORCES__", vmforces))
 
 
@@ -137,7 +165,8 @@ def _template(method, imports, extra, force_body, move, update_body, threads, ef
 # dependency sources: {_dependency_hash(effects)} (numba's cache does not track callees)
 import numpy as np
 from numba import njit
-from epimodel.kernels import (_geometry, _vm_forces, _geometry_par, _vm_forces_par,
+from epimodel.kernels import (_geometry, _geometry_short, _collect_short, _vm_forces,
+                              _geometry_par, _vm_forces_par,
                               _euler_move_par, _t1_pass, _node_switch_pass, _rewrap,
                               _centroids, _track, _cheap_invariants, _repair, OK, GUARD, INVARIANT,
                               EVENTS_FULL)
@@ -159,13 +188,13 @@ def run_block({_FIXED}{extra}):
         step = step0 + s
         if nev[0] + 2 * ncell + 16 > cap:
             return EVENTS_FULL, s
-        lmin = __GEOMETRY__
+        lmin = __GEOMETRY_SHORT__
         if t1_every > 0 and lmin < t1_threshold and step % t1_every == 0:
             # geometry of the touched cells is updated locally; folds made by a T1 are
             # repaired at once (node switch), other folds at the periodic check
             _t1_pass(t1_threshold, t1_len, step, pos, box, he_origin, he_twin, he_next, he_cell,
                      he_off, cell_he, vert_he, area, perim, nsides, dvec, elen, stamp, step,
-                     cell_id, events, nev, counters)
+                     cell_id, events, nev, counters, short, nshort)
         if check_every > 0 and step % check_every == 0:
             counters[1] += _repair(t1_len, step, pos, box, he_origin, he_twin, he_next, he_cell,
                                    he_off, cell_he, vert_he, area, perim, nsides, dvec, elen,
