@@ -281,8 +281,9 @@ def test_cell_squeezed_to_near_zero_area():
 
 
 def test_cell_crushed_by_negative_tension_stops_with_a_clear_error():
-    # neighbours with p0 = 3.9 > 3.72 have negative line tension and push the triangle
-    # through zero area; with no T2 the run stops, naming the cell
+    # neighbours with p0 = 3.9 > 3.72 have negative line tension and squeeze the triangle
+    # to ~1e-8; at step 300 an Euler step overshoots to -2.3e-8 (marginal: a different T1
+    # order keeps it at +1e-7). With no T2 the run stops at the check, naming the cell
     sc, st, c = _squeeze(3.9)
     with pytest.raises(em.SimulationError, match=f"cell id {c} has area"):
         advance(st, sc, 4000)
