@@ -22,7 +22,7 @@ from epitool.wavelets import (_coi_intervals, _product_kernel, _ridge_kernel, am
 
 from naive_oscillations import product_naive, ridge_naive
 
-pyboat = pytest.importorskip("pyboat")
+import pyboat  # noqa: E402  (test dependency: the reference implementation)
 import pyboat.core as pbcore  # noqa: E402
 from pyboat import ensemble_measures as pbem  # noqa: E402
 
