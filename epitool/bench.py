@@ -230,6 +230,39 @@ def plot_tables(name: str, markdown: str, folder: Path) -> list[Path]:
     return written
 
 
+def headline(name: str, markdown: str) -> list[str]:
+    """One line per row of every peer-ratio table of a module's Markdown (for the summary)."""
+    lines = []
+    for tab in parse_tables(markdown):
+        heads = tab["headers"]
+        rj = [j for j, h in enumerate(heads) if _is_ratio(h)]
+        if not rj or any(len(r) != len(heads) for r in tab["rows"]):
+            continue
+        for r in tab["rows"]:
+            vals = [f"{heads[j]} **{r[j]}**" for j in rj
+                    if r[j].strip() and _num(r[j]) is not None and _num(r[j]) != 1.0]  # 1 = the peer's own row
+            if vals:
+                label = " / ".join(c for c in r[:2] if c and _num(c) is None) or r[0]
+                lines.append(f"- {name}: {tab['title'][:70]} — {label}: {', '.join(vals)}")
+    return lines
+
+
+def _e2e_headline(result: dict) -> list[str]:
+    e = result.get("e2e") if isinstance(result, dict) else None
+    if not e:
+        return []
+    cfg = result.get("config", {})
+    st = ", ".join(f"{k} {v:.1f} s" for k, v in e["per_stage_seconds"].items())
+    cpu = e.get("cpu_seconds") or {}
+    out = [f"- e2e: `epitool analyze`, {cfg.get('frames')} frames x ~{cfg.get('cells')} cells at "
+           f"{'x'.join(str(v) for v in cfg.get('shape', []))} px: **{e['total_seconds']:.1f} s** wall "
+           f"({st}); CPU {sum(v for v in cpu.values() if v):.1f} s; peak memory {e['peak_rss_mb']:.0f} MB"]
+    for key, sc in (result.get("scaling") or {}).items():
+        ex = ", ".join(f"{k} {v:.2f}" for k, v in sc["exponents"].items() if v is not None)
+        out.append(f"- e2e: scaling exponent b (t ∝ {key}^b): {ex}")
+    return out
+
+
 def plot_e2e(result: dict, folder: Path) -> list[Path]:
     """Seconds per stage (bar) and scaling with cells and frames (log-log) of bench_e2e."""
     import matplotlib
@@ -319,6 +352,7 @@ def run_suite(suite: str = "all", quick: bool = False, out="bench-results", *,
                     entry["plots"] = [p.relative_to(out).as_posix() for p in plots]
                 except Exception as exc:  # a plot must not fail the benchmark
                     entry["plot_error"] = f"{type(exc).__name__}: {exc}"
+                entry["headline"] = headline(name, text) + (_e2e_headline(result) if name == "e2e" else [])
                 figs = "".join(f"\n![{Path(p).stem}]({p})\n" for p in entry.get("plots", []))
                 sections.append(f"<!-- bench_{name} -->\n" + text + ("\n" + figs if figs else ""))
         except Exception as exc:  # noqa: BLE001 - a failing benchmark is reported, the rest run
@@ -345,6 +379,11 @@ def run_suite(suite: str = "all", quick: bool = False, out="bench-results", *,
             "| benchmark | status | seconds |\n|---|---|---|\n" + rows + "\n")
     if plots:
         head += f"\n{len(plots)} plots in `plots/`, shown after each benchmark's tables.\n"
+    lines = [ln for e in summary["modules"].values() for ln in e.get("headline", [])]
+    if lines:
+        head += ("\n## Headline figures (collected from the tables below)\n\n"
+                 "Speed ratios against the peers and the end-to-end analysis, all from this run:\n\n"
+                 + "\n".join(lines) + "\n")
     text = head + "\n" + "\n\n".join(sections)
     main_report = out / "BENCHMARKS.md"
     main_report.write_text(text)
