@@ -126,3 +126,11 @@ PRESSURE_STD = "pressure_std"  # pressure fluctuations: standard deviation over 
 N_T1 = "n_t1"                  # T1 transitions since the previous recorded frame
 N_NODE_SWITCH = "n_node_switch"
 EVENT_KIND = "kind"
+
+# --- epimodel effect fields (issue 7): per-cell columns of Trajectory.cells ---
+POLARITY = "theta"             # motility polarity angle (motility, motility_mcfl1)
+ERK_REGULATOR = "M"            # MCFL-II Brusselator: MEK-like regulator of ERK
+ERK = "E"                      # MCFL-II ERK level
+ERK_DEGRADER = "D"             # MCFL-II degrader of ERK (raised by compression)
+CYCLIN = "cyclin"              # division clock, time units since birth
+PARENT_ID = "parent_id"        # cell_id of the mother (-1 for initial cells)
