@@ -23,7 +23,7 @@ try:
 except ImportError:  # pragma: no cover
     import tomli as tomllib
 
-from .effects import EFFECTS, Effect
+from .effects import EFFECTS
 
 try:
     from epitool.errors import InputError

@@ -4,7 +4,6 @@ import numpy as np
 import pytest
 
 import epimodel as em
-from epimodel import kernels as K_
 from epimodel.simulate import State, advance
 from epimodel.stepper import stepper_source
 from epitool.cli import main as cli_main
