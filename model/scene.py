@@ -78,7 +78,10 @@ class Topology:
 class Run:
     """``steps`` steps of ``dt``; ``method`` ``"euler"`` or ``"heun"``; ``guard``: the run
     stops with an error naming a safe dt when a vertex would move more than
-    ``guard x t1_threshold`` in one step. ``threads`` > 1 runs geometry, forces and the
+    ``guard x t1_threshold`` in one step -- unless ``substeps`` > 1 (Euler, one thread):
+    then such a step is split into up to ``substeps`` mechanical sub-steps (forces
+    re-evaluated; T1s, effect updates and random numbers stay once per step, so runs remain
+    reproducible) and the run stops only if even that is not enough. ``threads`` > 1 runs geometry, forces and the
     Euler move threaded (forces in gather form: results are identical for any thread
     count > 1, and differ from the serial scatter only by summation order, ~1e-16 per
     step); T1s, checks and effects stay serial. Measured slower than serial on the shared
@@ -90,6 +93,7 @@ class Run:
     seed: int = 0
     guard: float = 1.0
     threads: int = 1
+    substeps: int = 1
 
 
 @dataclass
@@ -214,6 +218,8 @@ class Scene:
                              f"t1_threshold ({top.t1_threshold}) or T1s would repeat")
         if r.method not in ("euler", "heun"):
             raise InputError(f"{src}: run.method must be 'euler' or 'heun', not {r.method!r}")
+        if r.substeps < 1:
+            raise InputError(f"{src}: run.substeps must be >= 1 (got {r.substeps})")
         if r.threads < 1:
             raise InputError(f"{src}: run.threads must be >= 1 (got {r.threads})")
         for name, v in (("run.steps", r.steps), ("record.every", rec.every), ("record.chunk", rec.chunk)):

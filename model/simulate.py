@@ -76,7 +76,7 @@ class State:
         self.step = 0
         self.frame = 0
         self.ws = Workspace(self.mesh)
-        self.counters = np.zeros(4, dtype=np.int64)
+        self.counters = np.zeros(5, dtype=np.int64)  # T1s, node switches, error step, error kind, sub-stepped steps
         self.last_counters = np.zeros(2, dtype=np.int64)
         from .mechanics import geometry
 
@@ -161,7 +161,7 @@ def _run_args(st: State, scene: Scene, step0: int, nsteps: int, noise):
             ws.stamp, ws.events, ws.nev, float(top.t1_threshold), float(scene.t1_length),
             np.int64(top.t1_every), np.int64(top.check_every), 1e-9,
             float(run.guard * top.t1_threshold), ws.cen, st.cen_prev, st.disp, st.counters,
-            ws.cell_lmin, ws.short, ws.nshort]
+            ws.cell_lmin, ws.short, ws.nshort, np.int64(run.substeps)]
     for i, (name, eff) in enumerate(scene.effects.items()):
         args += [st.fields[f"e{i}_{f}"] for f in eff.fields]
         args += list(eff.params())
@@ -222,7 +222,7 @@ def advance(st: State, scene: Scene, nsteps: int, stepper=None) -> np.ndarray:
             raise StepSizeError(
                 f"{scene.source}: at step {st.step} a vertex would move {move:.3g} in one step, "
                 f"more than run.guard x topology.t1_threshold = {guard:.3g}; use run.dt <= "
-                f"{safe:.3g} (now {run.dt}) or raise run.guard")
+                f"{safe:.3g} (now {run.dt}), raise run.guard, or allow run.substeps")
         if status == _k.INVARIANT:
             area = st.ws.area
             if st.counters[3] == 1:

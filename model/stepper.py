@@ -38,7 +38,7 @@ _FIXED = ("pos, box, he_origin, he_twin, he_next, he_cell, he_off, cell_he, vert
           "K, A0, G, P0, mob, dt, step0, nsteps, noise, "
           "area, perim, nsides, dvec, elen, ka, gp, F, F2, pos0, stamp, events, nev, "
           "t1_threshold, t1_len, t1_every, check_every, rtol, guard, cen, cen_prev, disp, counters, "
-          "cell_lmin, short, nshort")
+          "cell_lmin, short, nshort, max_sub")
 
 
 def _cache_dir() -> Path:
@@ -77,9 +77,11 @@ def stepper_source(method: str, effects, threads: int = 1) -> str:
     force_body = "\n".join(eforce) or "    pass"
     update_body = "\n".join(eupdate)
     if method == "euler" and threads == 1:
-        # guard fused into the move (one pass over F); on a guard failure the move is
-        # undone and the run stops (the state is then only needed for the error message)
-        move = """
+        # guard fused into the move (one pass over F); when it trips the move is undone and
+        # either the step is split into up to max_sub mechanical sub-steps (forces
+        # re-evaluated, no T1 pass and no extra random numbers inside the step) or the run
+        # stops with GUARD (the state is then only needed for the error message)
+        move = f"""
         c = dt * mob
         m2 = 0.0
         for v in range(nv):
@@ -94,8 +96,27 @@ def stepper_source(method: str, effects, threads: int = 1) -> str:
             for v in range(nv):
                 pos[v, 0] -= c * F[v, 0]
                 pos[v, 1] -= c * F[v, 1]
-            counters[2] = step
-            return GUARD, s"""
+            nsub = int(np.ceil(np.sqrt(m2) * c / guard))
+            if max_sub < 2 or not (nsub <= max_sub):
+                counters[2] = step
+                return GUARD, s
+            cs = c / nsub
+            for k in range(nsub):
+                if k > 0:
+                    __GEOMETRY__
+                    _forces(pos, he_origin, he_next, he_twin, he_cell, cell_he, vert_he, dvec, elen, area, perim, K, A0, G, P0, ka, gp, F{extra})
+                    m2 = 0.0
+                    for v in range(nv):
+                        f2 = F[v, 0] * F[v, 0] + F[v, 1] * F[v, 1]
+                        if f2 > m2:
+                            m2 = f2
+                    if not (m2 * cs * cs <= guard * guard):
+                        counters[2] = step
+                        return GUARD, s
+                for v in range(nv):
+                    pos[v, 0] += cs * F[v, 0]
+                    pos[v, 1] += cs * F[v, 1]
+            counters[4] += 1"""
     elif method == "euler":
         move = """
         m2 = 0.0

@@ -325,3 +325,18 @@ def test_motile_n400_short_version_of_the_1e5_step_run():
         advance(st, sc, 1000)
         em.check_invariants(st.mesh)
     assert np.isfinite(st.mesh.pos).all() and st.counters[0] > 0
+
+
+def test_substeps_carry_a_run_past_the_guard(tmp_path):
+    sc = _scene(run={"dt": 0.05, "steps": 200})
+    with pytest.raises(em.StepSizeError, match="substeps"):
+        advance(State(sc), sc, 200)
+    sc2 = sc.with_overrides("run.substeps=16")
+    st = State(sc2)
+    advance(st, sc2, 200)
+    em.check_invariants(st.mesh)
+    assert st.counters[4] > 0          # some steps were split
+    # reproducible
+    st2 = State(sc2)
+    advance(st2, sc2, 200)
+    np.testing.assert_array_equal(st.mesh.pos, st2.mesh.pos)
