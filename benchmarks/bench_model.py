@@ -159,20 +159,21 @@ def speed_table(quick):
 
 
 def overhead_table(quick):
-    n, steps = 1000, 1000 if quick else 4000
+    n, steps = 1000, 500 if quick else 4000
     bare = _bare_loop_rate(n, steps)
     scene_rate, _, st = _time_epimodel(n, steps)
     mot_rate, _, _ = _time_epimodel(n, steps, effects={"motility": {"v0": 0.125, "Dr": 0.5}})
     thr_rate, _, _ = _time_epimodel(n, steps, run={"threads": 2})
-    n2 = 10000
-    s2 = steps // 10
-    ser2, _, _ = _time_epimodel(n2, s2)
-    thr2, _, _ = _time_epimodel(n2, s2, run={"threads": 2})
-    return {"N": n, "bare force+Euler loop": bare, "scene (mechanics + T1 + checks)": scene_rate,
-            "overhead %": 100 * (bare / scene_rate - 1), "with motility": mot_rate,
-            "motility cost %": 100 * (scene_rate / mot_rate - 1),
-            "2 threads": thr_rate, "2 threads / 1": thr_rate / scene_rate,
-            "2 threads / 1 at N=10^4": thr2 / ser2}
+    row = {"N": n, "bare force+Euler loop": bare, "scene (mechanics + T1 + checks)": scene_rate,
+           "overhead %": 100 * (bare / scene_rate - 1), "with motility": mot_rate,
+           "motility cost %": 100 * (scene_rate / mot_rate - 1),
+           "2 threads": thr_rate, "2 threads / 1": thr_rate / scene_rate}
+    if not quick:
+        n2, s2 = 10000, steps // 10
+        ser2, _, _ = _time_epimodel(n2, s2)
+        thr2, _, _ = _time_epimodel(n2, s2, run={"threads": 2})
+        row["2 threads / 1 at N=10^4"] = thr2 / ser2
+    return row
 
 
 def accuracy_table(quick):
