@@ -190,6 +190,19 @@ def _scaling_plan(quick):
     return [(362, 188), (512, 375), (724, 750), (1024, 1500)], 20, [25, 50, 100]
 
 
+#: what a py-spy profile of the full run showed (``py-spy record`` on the analyze child)
+PROFILE_NOTE = (
+    "Profile (py-spy on the analyze process): in lisa, the correlogram builds the exact "
+    "order-k rings of the contact graph by sparse matrix products (scipy) for k = 2..6 in "
+    "every frame and runs 199 permutations per order — a global Moran per order, seven per "
+    "frame with the Moran of order 1 — so it costs about as much as LISA and Moran together; "
+    "the PNG cluster maps (12 frames drawn by matplotlib at 1024²) come next. measure is the "
+    "per-pixel moments kernel, once per frame: lisa and dynamics read the measure stage's cell "
+    "table instead of measuring again (before that change, lisa re-measured every frame and "
+    "dynamics measured once more inside tracking: about 30 % of the total). dynamics is mostly "
+    "the frame-to-frame overlap tracking; oscillations is mostly the tile means of the "
+    "images (reading every frame).")
+
 #: --quick leaves the PNG figures out (the full run draws them, as a user's analyze does)
 QUICK_CONFIG = {"lisa": {"no_maps": True}, "dynamics": {"no_plots": True},
                 "oscillations": {"no_figures": True}}
@@ -253,6 +266,11 @@ def run(quick: bool = False, out: Path | None = None) -> dict:
             text += (f"\nBar: ≤ {BAR_SECONDS:.0f} s excluding compilation — **{verdict}** "
                      f"({res['total']:.1f} s wall, {cpu_total:.1f} s CPU).\n")
         text += "\nSplit inside each stage (seconds, from each stage's run.json):\n\n" + _inner_md(res)
+        slow = max(STAGES, key=lambda st: res["stages"][st]["seconds"])
+        inner = res["stages"][slow]["inner"]
+        top = sorted(((k, v) for k, v in inner.items() if k != "read"), key=lambda kv: -kv[1])[:3]
+        text += (f"\nSlowest stage: **{slow}** ({res['stages'][slow]['seconds']:.1f} s; "
+                 + ", ".join(f"{k} {v:.1f} s" for k, v in top) + "). " + PROFILE_NOTE + "\n")
         results["e2e"] = {"total_seconds": res["total"], "per_stage_seconds":
                           {st: res["stages"][st]["seconds"] for st in STAGES},
                           "inner": {st: res["stages"][st]["inner"] for st in STAGES},

@@ -113,3 +113,56 @@ def test_parse_tables_and_plot(tmp_path):
     assert tabs[0]["headers"] == ["knob", "time (s)", "error"] and tabs[0]["rows"][1] == ["2", "1.0", "0.05"]
     paths = bench.plot_tables("x", md, tmp_path)
     assert len(paths) == 2 and all(p.is_file() for p in paths)
+
+
+def _small_movie(folder):
+    from epitool.benchmarks.bench_e2e import make_movie
+
+    lab, img, _ = make_movie(folder, (96, 96), 20, 4, seed=3)
+    return str(lab), str(img)
+
+
+def test_analyze_reuses_the_cell_table_with_identical_results(tmp_path):
+    """lisa and dynamics inside analyze read measure's table (--cells): same tables as alone."""
+    import pandas as pd
+
+    from epitool.pipeline import analyze
+
+    lab, img = _small_movie(tmp_path / "m")
+    cfg = {"lisa": {"permutations": 99, "no_maps": True}, "dynamics": {"no_plots": True},
+           "oscillations": {"skip": True}}
+    analyze(lab, tmp_path / "a", config=cfg, calibration={"images": img}, quiet=True)
+    state = json.loads((tmp_path / "a" / "stages.json").read_text())
+    assert "--cells" in state["lisa"]["argv"] and "--cells" in state["dynamics"]["argv"]
+    assert main(["lisa", lab, "--images", img, "--value", "mean_actin", "--permutations", "99",
+                 "--no-maps", "--out", str(tmp_path / "l")]) == 0
+    assert main(["dynamics", lab, "--images", img, "--no-plots", "--out", str(tmp_path / "d")]) == 0
+    for name in ("cells", "lisa", "moran", "correlogram"):
+        pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "a" / "lisa" / f"{name}.parquet"),
+                                      pd.read_parquet(tmp_path / "l" / f"{name}.parquet"))
+    for name in ("tracks", "lag_statistics", "velocities"):
+        a = pd.read_parquet(tmp_path / "a" / "dynamics" / f"{name}.parquet")
+        b = pd.read_parquet(tmp_path / "d" / f"{name}.parquet")
+        pd.testing.assert_frame_equal(a, b)
+        assert a.attrs == b.attrs
+    # a different min_area in lisa than in measure: lisa measures for itself
+    cfg2 = {**cfg, "lisa": {**cfg["lisa"], "min_area": 5.0}}
+    analyze(lab, tmp_path / "a2", config=cfg2, calibration={"images": img}, quiet=True)
+    state = json.loads((tmp_path / "a2" / "stages.json").read_text())
+    assert "--cells" not in state["lisa"]["argv"] and "--cells" in state["dynamics"]["argv"]
+
+
+def test_cells_option_rejects_a_foreign_table(tmp_path, capsys):
+    import pandas as pd
+
+    lab, img = _small_movie(tmp_path / "m")
+    bad = tmp_path / "bad.csv"
+    pd.DataFrame({"frame": [0, 9], "label": [1, 2], "area": [3.0, 4.0]}).to_csv(bad, index=False)
+    assert main(["lisa", lab, "--value", "inv_area", "--cells", str(bad), "--out", str(tmp_path / "x")]) == 2
+    assert "do not fit the movie's 4 frames" in capsys.readouterr().err
+    pd.DataFrame({"frame": [0], "y": [1.0]}).to_csv(bad, index=False)
+    assert main(["dynamics", lab, "--cells", str(bad), "--out", str(tmp_path / "y")]) == 2
+    assert "missing column(s)" in capsys.readouterr().err
+    assert main(["lisa", lab, "--value", "inv_area", "--cells", str(tmp_path / "none.parquet"),
+                 "--out", str(tmp_path / "z")]) == 2
+    assert "file not found" in capsys.readouterr().err
