@@ -19,7 +19,6 @@ Run: ``python benchmarks/calibrate_mcfl2.py [--quick] [--out DIR]``; prints Mark
 from __future__ import annotations
 
 import argparse
-import math
 from pathlib import Path
 
 import numpy as np
