@@ -96,3 +96,14 @@ def use_reference_twins() -> Path:
             return folder
     raise ImportError(f"the reference twins (naive_*.py) are neither in {here.parent / 'tests'} "
                       f"nor in {here / 'reference'}")
+
+
+def scenes_dir() -> Path:
+    """The example scenes (``sample_data/scenes/*.toml``): the repository's folder, or the
+    copy an installed epitool ships as ``epitool/benchmarks/scenes/``."""
+    here = Path(__file__).resolve().parent
+    for folder in (here.parent / "sample_data" / "scenes", here / "scenes"):
+        if folder.is_dir():
+            return folder
+    raise FileNotFoundError(f"no example scenes in {here.parent / 'sample_data' / 'scenes'} "
+                            f"nor in {here / 'scenes'}")
