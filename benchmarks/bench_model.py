@@ -104,19 +104,22 @@ def _time_tyssue(mesh, steps):
     return steps * mesh.n_cells / dt, dt / steps, n_t1
 
 
+from numba import njit  # noqa: E402
+
+
+@njit(cache=True)
+def _bare_loop(pos, ho, hn, hc, hoff, che, box, K, A0, G, P0, area, perim, ns, dvec, elen, ka, gp, F, dt, nsteps):
+    for s in range(nsteps):
+        K_._geometry(pos, ho, hn, hoff, che, box, area, perim, ns, dvec, elen)
+        K_._vm_forces(ho, hn, hc, dvec, elen, area, perim, K, A0, G, P0, ka, gp, F)
+        for v in range(pos.shape[0]):
+            pos[v, 0] += dt * F[v, 0]
+            pos[v, 1] += dt * F[v, 1]
+
+
 def _bare_loop_rate(n, steps):
     """geometry + vertex-model forces + Euler, nothing else (the floor for table 2)."""
-    from numba import njit
-
-    @njit(cache=False)
-    def loop(pos, ho, hn, hc, hoff, che, box, K, A0, G, P0, area, perim, ns, dvec, elen, ka, gp, F, dt, nsteps):
-        for s in range(nsteps):
-            K_._geometry(pos, ho, hn, hoff, che, box, area, perim, ns, dvec, elen)
-            K_._vm_forces(ho, hn, hc, dvec, elen, area, perim, K, A0, G, P0, ka, gp, F)
-            for v in range(pos.shape[0]):
-                pos[v, 0] += dt * F[v, 0]
-                pos[v, 1] += dt * F[v, 1]
-
+    loop = _bare_loop
     sc = _scene(n)
     st = State(sc)
     m, ws = st.mesh, st.ws
@@ -163,12 +166,12 @@ def overhead_table(quick):
     bare = _bare_loop_rate(n, steps)
     scene_rate, _, st = _time_epimodel(n, steps)
     mot_rate, _, _ = _time_epimodel(n, steps, effects={"motility": {"v0": 0.125, "Dr": 0.5}})
-    thr_rate, _, _ = _time_epimodel(n, steps, run={"threads": 2})
     row = {"N": n, "bare force+Euler loop": bare, "scene (mechanics + T1 + checks)": scene_rate,
            "overhead %": 100 * (bare / scene_rate - 1), "with motility": mot_rate,
-           "motility cost %": 100 * (scene_rate / mot_rate - 1),
-           "2 threads": thr_rate, "2 threads / 1": thr_rate / scene_rate}
-    if not quick:
+           "motility cost %": 100 * (scene_rate / mot_rate - 1)}
+    if not quick:  # threads: slow to compile, and meaningless on an oversubscribed machine
+        thr_rate, _, _ = _time_epimodel(n, steps, run={"threads": 2})
+        row.update({"2 threads": thr_rate, "2 threads / 1": thr_rate / scene_rate})
         n2, s2 = 10000, steps // 10
         ser2, _, _ = _time_epimodel(n2, s2)
         thr2, _, _ = _time_epimodel(n2, s2, run={"threads": 2})
