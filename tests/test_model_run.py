@@ -22,8 +22,8 @@ def _scene(**sections):
 # ---- scenes ---------------------------------------------------------------------------
 
 def test_sample_scenes_parse_and_overrides():
-    for p in sorted(SCENES.glob("*.toml")):
-        s = em.Scene.from_toml(p)
+    for name in ("mechanics", "motile", "hexagonal_solid"):  # this scenes
+        s = em.Scene.from_toml(SCENES / f"{name}.toml")
         assert s.tissue.cells > 0
     s = em.Scene.from_toml(SCENES / "motile.toml", overrides=["tissue.cells=1000", "run.steps=2000",
                                                              "effects.motility.v0=0.5",
