@@ -286,9 +286,10 @@ def growth(quick):
     from scipy.optimize import curve_fit
 
     cells = 100
-    steps = 30000 if quick else 200000
-    sc = em.Scene.from_toml(SCENES / "fig1_c_mcfl1_division.toml").with_overrides(
-        f"tissue.cells={cells}", f"run.steps={steps}", "record.every=1000", "record.polygons=false")
+    sc = em.Scene.from_toml(SCENES / "fig1_c_mcfl1_division.toml")
+    steps = int(round((300.0 if quick else 2000.0) / sc.run.dt))
+    sc = sc.with_overrides(f"tissue.cells={cells}", f"run.steps={steps}",
+                           f"record.every={int(round(10 / sc.run.dt))}", "record.polygons=false")
     t0 = time.perf_counter()
     tr = em.simulate(sc)
     el = time.perf_counter() - t0
@@ -304,7 +305,8 @@ def growth(quick):
     except RuntimeError:
         A = k = N0 = rms = float("nan")
     text = (f"## 5. N(t) with MCFL-I + coupled motility + division (r = 5e-5, c_th = 25, A_th = 0.3, "
-            f"Ahat = 1.5), {cells} cells, {steps} steps ({el:.0f} s)\n\n")
+            f"Ahat = 1.5), {cells} cells from density {sc.tissue.density}, {steps} steps of dt = "
+            f"{sc.run.dt} ({el:.0f} s)\n\n")
     text += md_table(["A", "k (1/time unit)", "N0", "rms residual", "N(end)", "dN/dt(0) = A k"],
                      [(A, k, N0, rms, int(N[-1]), A * k)])
     pick = np.linspace(0, len(t) - 1, 9).astype(int)
@@ -338,18 +340,20 @@ QUICK_FIG1 = ("effects.division.r=2e-4", "effects.division.c_th=10", "effects.di
 
 def figure1(quick, seeds=(1, 2)):
     """Late-time MSD exponents of fig1_a (division, no feedback), fig1_c (MCFL-I + division)
-    and fig1_b (MCFL-I, no division). Quick: 100 cells, 30,000 steps, QUICK_FIG1 division
-    parameters; full: 400 cells, 60,000 steps, the seed's r = 5e-5, c_th = 25, A_th = 0.3.
+    and fig1_b (MCFL-I, no division). Quick: 100 cells, 300 time units, QUICK_FIG1 division
+    parameters; full: 400 cells, 600 time units, the seed's r = 5e-5, c_th = 25, A_th = 0.3.
     "Late": time origins in the second half of the run (the crowded tissue), lags 5-50
     time units (quick) or 10-100 (full), fixed in advance."""
     cells = 100 if quick else 400
-    steps = 30000 if quick else 60000
-    lo, hi = (5.0, 50.0) if quick else (10.0, 100.0)
+    T = 300.0 if quick else 600.0  # time units; steps from the scenes' dt (0.005)
     over = QUICK_FIG1 if quick else ()
     rows, res = [], {}
     for name in ("fig1_a_division", "fig1_c_mcfl1_division", "fig1_b_mcfl1"):
         for seed in seeds:
-            sc = em.Scene.from_toml(SCENES / f"{name}.toml").with_overrides(
+            sc = em.Scene.from_toml(SCENES / f"{name}.toml")
+            steps = int(round(T / sc.run.dt))
+            lo, hi = (5.0, 50.0) if quick else (10.0, 100.0)
+            sc = sc.with_overrides(
                 f"tissue.cells={cells}", f"run.steps={steps}", f"run.seed={seed}",
                 "record.polygons=false", *(over if "division" in name else ()))
             t0 = time.perf_counter()
@@ -365,7 +369,7 @@ def figure1(quick, seeds=(1, 2)):
             rows.append((name, seed, f"{cells} -> {int(fr.n_cells.iloc[-1])}", steps, a_late, a_early,
                          f"{el:.0f}"))
             res[f"{name}_seed{seed}"] = a_late
-    text = (f"## 6. Figure 1: MSD exponent (epitool.msd on unwrapped centroid tracks), {steps} steps, "
+    text = (f"## 6. Figure 1: MSD exponent (epitool.msd on unwrapped centroid tracks), {T:g} time units, "
             f"late = origins in the second half, lags {lo:g}-{hi:g}; division overrides: {', '.join(over) or 'seed values'}\n\n")
     text += md_table(["scene", "seed", "cells (start -> end)", "steps", "late exponent",
                       "exponent at lag 1-5 (all origins)", "wall s"], rows)
