@@ -2,7 +2,7 @@
 
 All kernels are private, serial, ``cache=True`` and allocation-free (work arrays are
 passed in). Each has a plain NumPy twin in ``tests/naive_model.py``. Public wrappers with
-documented shapes live in :mod:`epimodel.mechanics` and :mod:`epimodel.topology`.
+documented shapes live in :mod:`epimodel.mechanics`.
 
 Conventions: the cell on the left of a half-edge owns it (cells are counter-clockwise);
 edge vector ``d_h = pos[origin[next[h]]] + he_off[h] * box - pos[origin[h]]``.
