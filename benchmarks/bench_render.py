@@ -74,6 +74,7 @@ def adjacency_table(quick):
     from epimodel.render import rasterize
 
     from epitool.contacts import contacts
+    from epitool.errors import InputError
 
     tissues = {"hexagonal p0=3.6": relaxed("hexagonal", 3.6, 100 if quick else 400, 1000 if quick else 3000),
                "Voronoi p0=3.9": relaxed("voronoi", 3.9, 100 if quick else 400, 1000 if quick else 3000)}
@@ -96,7 +97,11 @@ def adjacency_table(quick):
                 pair_len[(a, b)] = pair_len[(b, a)] = la
         for ppd in ppds:
             ppu = ppd / DIAMETER
-            lab, ps, _ = rasterize(polys, ids + 1, box, ppu)
+            try:
+                lab, ps, _ = rasterize(polys, ids + 1, box, ppu)
+            except InputError as exc:  # no nearly square pixel grid at this resolution
+                rows.append([name, ppd, len(truth) // 2, "-", "-", "-", f"not rendered: {str(exc)[:60]}"])
+                continue
             con = contacts(lab, gap=0, periodic=True)
             found = set(zip(con["focal"].tolist(), con["neighbor"].tolist()))
             missing = truth - found
