@@ -307,7 +307,8 @@ def plot_e2e(result: dict, folder: Path) -> list[Path]:
 # --------------------------------------------------------------------------- runner
 
 def run_suite(suite: str = "all", quick: bool = False, out="bench-results", *,
-              modules=None, quiet: bool = False, report=None, command: str | None = None) -> dict:
+              modules=None, quiet: bool = False, report=None, command: str | None = None,
+              merge: bool = False) -> dict:
     """Run the benchmark modules of ``suite`` into folder ``out``; returns the summary.
 
     Returns ``{"modules": {name: {"status": "ok"|"failed"|"missing", "seconds", ...}},
@@ -315,6 +316,9 @@ def run_suite(suite: str = "all", quick: bool = False, out="bench-results", *,
     ``report``: a second copy of ``BENCHMARKS.md`` at that path, its links to the plots
     made relative to it (``docs/BENCHMARKS.md``). ``command``: the command line to quote
     as the one that regenerates the report (default: built from the arguments).
+    ``merge``: keep the other modules of an earlier run in ``out`` (its ``results.json`` and
+    each module's Markdown in its folder) and rebuild the report with the re-run ones
+    replaced — to re-run one benchmark without the whole suite.
     """
     from . import __version__
 
@@ -325,9 +329,12 @@ def run_suite(suite: str = "all", quick: bool = False, out="bench-results", *,
         from .benchmarks.common import machine, machine_md
     except ImportError as exc:  # pragma: no cover - broken install
         raise RuntimeError("epitool.benchmarks is not installed with this epitool") from exc
+    prev = None
+    if merge and (out / "results.json").is_file():
+        prev = json.loads((out / "results.json").read_text())
     summary = {"suite": suite, "quick": quick, "epitool": __version__, "machine": machine(),
                "modules": {}, "failed": []}
-    sections = []
+    sections: dict = {}
     t_all = time.perf_counter()
     for name in names:
         folder = out / name
@@ -339,7 +346,7 @@ def run_suite(suite: str = "all", quick: bool = False, out="bench-results", *,
             mod = import_benchmark(name)
             if mod is None:
                 entry = {"status": "missing"}
-                sections.append(f"## {name}\n\nNot installed (no module epitool.benchmarks.bench_{name}).\n")
+                sections[name] = f"## {name}\n\nNot installed (no module epitool.benchmarks.bench_{name}).\n"
             else:
                 folder.mkdir(parents=True, exist_ok=True)
                 result = mod.run(quick=quick, out=folder)
@@ -354,16 +361,44 @@ def run_suite(suite: str = "all", quick: bool = False, out="bench-results", *,
                     entry["plot_error"] = f"{type(exc).__name__}: {exc}"
                 entry["headline"] = headline(name, text) + (_e2e_headline(result) if name == "e2e" else [])
                 figs = "".join(f"\n![{Path(p).stem}]({p})\n" for p in entry.get("plots", []))
-                sections.append(f"<!-- bench_{name} -->\n" + text + ("\n" + figs if figs else ""))
+                sections[name] = f"<!-- bench_{name} -->\n" + text + ("\n" + figs if figs else "")
         except Exception as exc:  # noqa: BLE001 - a failing benchmark is reported, the rest run
             entry = {"status": "failed", "error": f"{type(exc).__name__}: {exc}"}
             summary["failed"].append(name)
-            sections.append(f"## {name}: FAILED\n\n```\n{traceback.format_exc()[-4000:]}```\n")
+            sections[name] = f"## {name}: FAILED\n\n```\n{traceback.format_exc()[-4000:]}```\n"
             if not quiet:
                 print(f"epitool bench: {name} FAILED: {type(exc).__name__}: {exc}", flush=True)
         entry["seconds"] = round(time.perf_counter() - t0, 2)
         summary["modules"][name] = entry
     summary["seconds"] = round(time.perf_counter() - t_all, 2)
+    merged_note = ""
+    if prev is not None:
+        fresh = dict(summary["modules"])
+        summary["modules"] = {}
+        for name in MODULES:
+            if name in fresh:
+                summary["modules"][name] = fresh[name]
+            elif name in prev.get("modules", {}):
+                e = dict(prev["modules"][name])
+                summary["modules"][name] = e
+                if e.get("status") == "ok":
+                    text = _module_markdown(None, out / name)
+                    e["headline"] = headline(name, text) + (_e2e_headline(e.get("result") or {})
+                                                            if name == "e2e" else [])
+                    figs = "".join(f"\n![{Path(p).stem}]({p})\n" for p in e.get("plots", []))
+                    sections[name] = f"<!-- bench_{name} -->\n" + text + ("\n" + figs if figs else "")
+                else:
+                    sections[name] = f"## {name}: {e.get('status')}\n\n{e.get('error', '')}\n"
+                    if e.get("status") == "failed":
+                        summary["failed"].append(name)
+        summary["seconds"] = round(sum(e.get("seconds", 0) for e in summary["modules"].values()), 2)
+        merged_note = (f"Re-run on {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} and merged "
+                       f"into the earlier results: {', '.join(fresh)}.\n\n")
+        if command is None:
+            command = prev.get("command") or (
+                f"epitool bench {prev.get('suite', suite)}{' --quick' if prev.get('quick') else ''} "
+                f"--out {out}" + (f" --report {report}" if report is not None else ""))
+    sections = [sections[n] for n in summary["modules"] if n in sections]
 
     rows = "\n".join(f"| {n} | {e['status']} | {e['seconds']:.1f} |" for n, e in summary["modules"].items())
     plots = [p for e in summary["modules"].values() for p in e.get("plots", [])]
@@ -371,10 +406,11 @@ def run_suite(suite: str = "all", quick: bool = False, out="bench-results", *,
         command = (f"epitool bench {suite}{' --quick' if quick else ''} --out {out}"
                    + (f" --only {','.join(modules)}" if modules is not None else "")
                    + (f" --report {report}" if report is not None else ""))
+    summary["command"] = command
     head = (f"# epitool benchmarks ({suite}{', quick' if quick else ''})\n\n"
             f"Generated by `{command}` "
             f"(epitool {__version__}) on {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; "
-            f"{summary['seconds']:.0f} s in all.\n\n" + machine_md() + "\n"
+            f"{summary['seconds']:.0f} s in all.\n\n" + merged_note + machine_md() + "\n"
             "Every speed ratio is measured in this run against the installed peer library.\n\n"
             "| benchmark | status | seconds |\n|---|---|---|\n" + rows + "\n")
     if plots:

@@ -166,3 +166,30 @@ def test_cells_option_rejects_a_foreign_table(tmp_path, capsys):
     assert main(["lisa", lab, "--value", "inv_area", "--cells", str(tmp_path / "none.parquet"),
                  "--out", str(tmp_path / "z")]) == 2
     assert "file not found" in capsys.readouterr().err
+
+
+def test_merge_reruns_one_module_and_keeps_the_others(tmp_path, monkeypatch):
+    calls = []
+
+    def make(tag):
+        def run(quick, out):
+            calls.append(tag)
+            (out / f"bench_{tag}.md").write_text(f"## {tag} v{len(calls)}\n\n| case | speed-up |\n"
+                                                 f"|---|---|\n| a | {len(calls)}0x |\n| b | 2x |\n")
+            return {}
+        return types.SimpleNamespace(run=run)
+
+    fakes = {"one": make("one"), "two": make("two")}
+    monkeypatch.setattr(bench, "import_benchmark", lambda name: fakes.get(name))
+    monkeypatch.setattr(bench, "MODULES", ("one", "two"))
+    out = tmp_path / "r"
+    bench.run_suite("all", out=out, modules=("one", "two"), quiet=True, command="first command")
+    bench.run_suite("all", out=out, modules=("two",), quiet=True, merge=True, report=tmp_path / "doc.md")
+    report = (out / "BENCHMARKS.md").read_text()
+    assert calls == ["one", "two", "two"]
+    assert "## one v1" in report and "## two v3" in report and "## two v2" not in report
+    assert report.index("## one v1") < report.index("## two v3")
+    assert "`first command`" in report and "merged into the earlier results: two" in report
+    assert "speed-up **30x**" in report and "speed-up **10x**" in report
+    doc = (tmp_path / "doc.md").read_text()
+    assert "r/plots/" in doc and "](plots/" not in doc

@@ -19,6 +19,9 @@ def add_arguments(p) -> None:
     p.add_argument("--report", default=None, metavar="FILE",
                    help="also write the report to FILE, its plot links relative to it "
                         "(docs/BENCHMARKS.md is made this way)")
+    p.add_argument("--merge", action="store_true",
+                   help="with --only: keep the other benchmarks of an earlier run in DIR and "
+                        "rebuild the report with these re-run")
     p.add_argument("--only", default=None, metavar="NAME,NAME",
                    help="run only these modules (e.g. spatial,e2e) instead of the whole suite")
     p.epilog = ("Speed claims are ratios against the peer library (tyssue, esda, pyBOAT, laptrack, "
@@ -38,7 +41,7 @@ def run(args) -> int:
         if bad or not modules:
             raise InputError(f"--only: unknown benchmark(s) {bad}; choose from {list(MODULES)}")
     summary = run_suite(args.suite, quick=args.quick, out=args.out, modules=modules,
-                        report=args.report)
+                        report=args.report, merge=args.merge)
     failed = summary["failed"]
     missing = [n for n, e in summary["modules"].items() if e["status"] == "missing"]
     msg = f"epitool bench: {len(summary['modules'])} benchmark(s) in {summary['seconds']:.0f} s -> {summary['report']}"
