@@ -276,7 +276,7 @@ class _TiffReader:
         self.n_z = shape[ax.index("Z")] if "Z" in ax else 1
         if self.n_z > 1 and z_project not in ("max", "mean"):
             raise InputError(f"{self.path}: the stack has {self.n_z} Z slices; pass z_project='max' "
-                             "or 'mean' (CLI: --z-project) to analyse a projection")
+                             "or 'mean' (CLI: --z-project max) to analyse a projection")
         self.frame_shape = (shape[ax.index("Y")], shape[ax.index("X")])
         self._page_axes = [a for a in ax if a not in "YXS"]
         self._page_shape = [shape[ax.index(a)] for a in self._page_axes]

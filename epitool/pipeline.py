@@ -12,8 +12,11 @@ optional TOML file, one table per stage whose keys are the subcommand's long opt
 
 Re-runs: every stage records a key — a hash of the epitool version, the stage's options
 and the checksums of its inputs — in ``stages.json``. A stage whose key is unchanged and
-whose folder is complete is not recomputed. Every stage writes atomically (a staging folder
-renamed into place), so an interrupted run leaves only complete stages behind.
+whose folder is complete is not recomputed. Every stage's options are parsed before any
+stage runs; every stage writes atomically (a staging folder renamed into place). A first
+run that fails removes its output folder; a failing re-run keeps the stages that were
+already complete (they are valid) and reports the failing stage as ``[stage] message``.
+Tracking is part of the ``dynamics`` stage (its ``tracks.parquet``).
 
 Shared work: ``lisa`` and ``dynamics`` read the measure stage's ``cells`` table (their
 ``--cells`` option) instead of measuring every frame again, when their ``min_area`` (and,
@@ -21,9 +24,11 @@ for lisa, ``gap``) equal the measure stage's; the table's stage key is part of t
 Each stage's wall and CPU seconds are in ``analyze.json``.
 
 Decisions: the default LISA value is ``mean_actin`` when an ``actin`` channel exists, else
-the first channel's mean, else ``inv_area`` (1/A, the seed's actin proxy for simulations).
-Oscillations use the same channel (or ``inv_area`` from the masks) on the seed's 20 x 20
-grid and need at least 8 frames; dynamics need at least 2 frames. Skipped stages are listed
+the first channel's mean, else ``inv_area`` (1/A, the paper's actin proxy for simulations).
+Oscillations use the same channel (or ``inv_area`` from the masks) on the paper's 20 x 20
+grid, need at least 8 frames, and summarise each tile (dominant period, mean power) from
+the points outside the cone of influence only (``exclude_coi``), so that edge effects of
+long periods do not pass for oscillations; dynamics need at least 2 frames. Skipped stages are listed
 in the report with the reason.
 """
 
@@ -143,24 +148,33 @@ def analyze(input_path, out, *, config=None, overwrite: bool = False, calibratio
     cfg = load_config(config) if not isinstance(config, dict) else config
     calibration = {k: v for k, v in (calibration or {}).items() if v not in (None, False)}
     state_path = out / _STATE
-    if out.exists() and any(out.iterdir()):
-        if overwrite and not adopt:
-            shutil.rmtree(out)
-        elif not state_path.is_file() and not adopt:
-            check_output_dir(out, overwrite)  # raises: not an analyze folder
-    out.mkdir(parents=True, exist_ok=True)
-    state = json.loads(state_path.read_text()) if state_path.is_file() else {}
+    fresh = not (out.exists() and any(out.iterdir()))
+    if not fresh and not overwrite and not state_path.is_file() and not adopt:
+        check_output_dir(out, overwrite)  # raises: not an analyze folder
 
     read_opts = dict(calibration)
     if isinstance(read_opts.get("channel_names"), str):
         read_opts["channel_names"] = [c.strip() for c in read_opts["channel_names"].split(",") if c.strip()]
     movie = read_movie(input_path, **read_opts)
-    base_inputs = input_checksums(input_path)
-    if calibration.get("images"):
-        base_inputs = {**base_inputs, **{f"images/{k}": v for k, v in input_checksums(calibration["images"]).items()}}
-    common = [str(input_path)] + _to_argv(calibration)
-    summary = {"input": str(input_path), "stages": {}, "movie": repr(movie)}
+    plan = _plan(input_path, out, movie, cfg, calibration)
+    # every stage's options are checked before anything runs or is written
+    for stage, argv in plan:
+        _parse(stage, argv + ["--out", str(out / stage), "--overwrite"], "analyze config")
 
+    if not fresh and overwrite and not adopt:
+        shutil.rmtree(out)
+        fresh = True
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        return _run_plan(input_path, out, movie, cfg, calibration, plan, quiet)
+    except BaseException:
+        if fresh:  # a first run that failed leaves nothing behind
+            shutil.rmtree(out, ignore_errors=True)
+        raise
+
+
+def _plan(input_path, out, movie, cfg, calibration) -> list:
+    common = [str(input_path)] + _to_argv(calibration)
     plan = []
     if movie.labels is None:
         seg = dict(cfg.get("segment", {}))
@@ -171,30 +185,29 @@ def analyze(input_path, out, *, config=None, overwrite: bool = False, calibratio
         masks = out / "segment" / "masks.tif"
         # later stages read the masks, with the images of the original input paired
         common = [str(masks), "--images", str(input_path)] + _to_argv(
-            {k: v for k, v in calibration.items() if k not in ("images",)})
-    meas = cfg.get("measure", {})
-    plan.append(("measure", common + _to_argv(meas)))
-    # later stages reuse the measure stage's cell table when they would measure alike
-    cells_file = None
-    if not meas.get("skip"):
-        cells_file = str(out / "measure" / ("cells.csv" if meas.get("csv") else "cells.parquet"))
+            {k: v for k, v in calibration.items() if k not in ("images", "z_project")})
+    plan.append(("measure", common + _to_argv(cfg.get("measure", {}))))
     lisa_opts = {"value": _default_value(movie), **cfg.get("lisa", {})}
-    if (cells_file and "cells" not in lisa_opts and lisa_opts.get("min_area") == meas.get("min_area")
-            and lisa_opts.get("gap", 2) == meas.get("gap", 2)):
-        lisa_opts["cells"] = cells_file
     plan.append(("lisa", common + _to_argv(lisa_opts)))
     dyn = dict(cfg.get("dynamics", {}))
     if movie.periodic and "periodic" not in dyn:
         dyn["periodic"] = True
-    if cells_file and "cells" not in dyn and dyn.get("min_area") == meas.get("min_area"):
-        dyn["cells"] = cells_file
     plan.append(("dynamics", common + _to_argv(dyn)))
-    osc = cfg.get("oscillations", {})
+    osc = {"exclude_coi": True, **cfg.get("oscillations", {})}
     osc_argv = _to_argv(osc)
     if "channel" not in osc and "value" not in osc:
         osc_argv = _osc_source(movie) + osc_argv
     plan.append(("oscillations", common + osc_argv))
+    return plan
 
+
+def _run_plan(input_path, out, movie, cfg, calibration, plan, quiet) -> dict:
+    state_path = out / _STATE
+    state = json.loads(state_path.read_text()) if state_path.is_file() else {}
+    base_inputs = input_checksums(input_path)
+    if calibration.get("images"):
+        base_inputs = {**base_inputs, **{f"images/{k}": v for k, v in input_checksums(calibration["images"]).items()}}
+    summary = {"input": str(input_path), "stages": {}, "movie": repr(movie)}
     for stage, argv in plan:
         folder = out / stage
         if cfg.get(stage, {}).get("skip"):
@@ -208,8 +221,6 @@ def analyze(input_path, out, *, config=None, overwrite: bool = False, calibratio
         inputs = dict(base_inputs)
         if stage != "segment" and movie.labels is None:
             inputs["masks"] = state.get("segment", {}).get("key")
-        if cells_file and cells_file in argv:
-            inputs["cells"] = state.get("measure", {}).get("key")
         key = _stage_key(stage, argv, inputs)
         if state.get(stage, {}).get("key") == key and (folder / "run.json").is_file():
             summary["stages"][stage] = {"status": "cached", "seconds": 0.0}
@@ -218,13 +229,15 @@ def analyze(input_path, out, *, config=None, overwrite: bool = False, calibratio
             continue
         ns = _parse(stage, argv + ["--out", str(folder), "--overwrite"], "analyze config")
         mod = importlib.import_module(f"epitool.commands.{stage}")
-        t0, c0 = time.perf_counter(), time.process_time()
-        mod.run(ns)
-        dt, cpu = time.perf_counter() - t0, time.process_time() - c0
+        t0 = time.perf_counter()
+        try:
+            mod.run(ns)
+        except InputError as exc:
+            raise InputError(f"[{stage}] {exc}") from None
+        dt = time.perf_counter() - t0
         state[stage] = {"key": key, "argv": argv, "seconds": round(dt, 3)}
         write_json(state, state_path)
-        summary["stages"][stage] = {"status": "computed", "seconds": round(dt, 3),
-                                    "cpu_seconds": round(cpu, 3)}
+        summary["stages"][stage] = {"status": "computed", "seconds": round(dt, 3)}
     write_report(out, summary)
     write_json(summary, out / "analyze.json")
     return summary
@@ -293,7 +306,8 @@ def write_report(out: Path, summary: dict) -> Path:
 
 def main_analyze(args) -> int:
     cal = {"pixel_size": args.pixel_size, "frame_interval": args.frame_interval, "axes": args.axes,
-           "images": args.images, "channel_names": args.channel_names, "trust_pickle": args.trust_pickle}
+           "images": args.images, "channel_names": args.channel_names, "trust_pickle": args.trust_pickle,
+           "z_project": args.z_project}
     cfg = load_config(args.config)
     if args.cell_diameter is not None:
         cfg.setdefault("segment", {})["cell_diameter"] = args.cell_diameter

@@ -487,6 +487,7 @@ def track_cells(movie, min_iou: float = 0.3, mode: str = "greedy", max_gap: int 
     tr = track(movie, min_iou=min_iou, mode=mode, max_gap=max_gap, min_area=min_area)
     if cells is None:
         cells = measure_cells(movie, min_area=min_area, neighbors=False)
+        cells = cells.drop(columns=[C.N_NEIGHBORS])  # not computed here (-1 sentinel)
     extra = [c for c in cells.columns if c not in tr.columns or c in (C.FRAME, C.LABEL)]
     out = tr.merge(cells[extra], on=[C.FRAME, C.LABEL], how="inner", validate="one_to_one")
     out.attrs.update(cells.attrs)

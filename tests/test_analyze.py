@@ -104,3 +104,30 @@ def test_demo_quick_closed_loop(tmp_path):
     (other / "x.txt").write_text("keep")
     with pytest.raises(InputError, match="not an epitool demo folder"):
         run_demo(other, quick=True, quiet=True)
+
+
+def test_bad_stage_options_are_caught_before_anything_runs(tmp_path, capsys):
+    lab = np.stack([voronoi_tissue((60, 60), 10, seed=s) for s in range(3)])
+    p = write_tiff(tmp_path / "m_masks.tif", lab, kind="labels")
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[dynamics]\nmin_iou = 2.0\n")  # parses, fails inside the stage
+    out = tmp_path / "o"
+    assert main(["analyze", str(p), "--out", str(out), "--config", str(cfg)]) == 2
+    err = capsys.readouterr().err
+    assert "[dynamics]" in err and "min_iou" in err
+    assert not out.exists()  # a failed first run leaves nothing
+    cfg.write_text("[lisa]\npermutations = \"lots\"\n")  # not a number: nothing runs
+    assert main(["analyze", str(p), "--out", str(out), "--config", str(cfg)]) == 2
+    assert "[lisa]" in capsys.readouterr().err and not out.exists()
+
+
+def test_z_stack_from_the_cli(tmp_path):
+    import tifffile
+
+    lab = voronoi_tissue((40, 40), 8, seed=3).astype(np.uint16)
+    z = np.stack([np.stack([lab, lab])] * 2)  # T=2, Z=2
+    p = tmp_path / "tz_masks.tif"
+    tifffile.imwrite(p, z, imagej=True, metadata={"axes": "TZYX"})
+    assert main(["measure", str(p), "--out", str(tmp_path / "a")]) == 2
+    assert main(["measure", str(p), "--z-project", "max", "--out", str(tmp_path / "b")]) == 0
+    assert len(pd.read_parquet(tmp_path / "b" / "cells.parquet")) == 16

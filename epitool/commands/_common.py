@@ -22,6 +22,8 @@ def add_input_arguments(p: argparse.ArgumentParser) -> None:
                    help="intensity images paired with a mask folder (file or folder)")
     g.add_argument("--channel-names", default=None, metavar="A,B",
                    help="names of the intensity channels, comma separated")
+    g.add_argument("--z-project", choices=("max", "mean"), default=None,
+                   help="project a Z stack (TZYX/TZCYX) to 2-D by its maximum or mean")
     g.add_argument("--trust-pickle", action="store_true",
                    help="allow loading Cellpose *_seg.npy files (pickles: only from trusted sources)")
 
@@ -42,7 +44,8 @@ def read_movie_from_args(args):
             raise InputError("--channel-names is empty")
     return read_movie(args.input, axes=args.axes, pixel_size=args.pixel_size,
                       frame_interval=args.frame_interval, images=args.images,
-                      channel_names=names, trust_pickle=args.trust_pickle)
+                      channel_names=names, trust_pickle=args.trust_pickle,
+                      z_project=getattr(args, "z_project", None))
 
 
 def table_format(args) -> str:
