@@ -28,7 +28,7 @@ def add_arguments(p) -> None:
                 "movies only.")
     g = p.add_argument_group("dynamics")
     g.add_argument("--a", type=float, default=None, metavar="LENGTH",
-                   help="overlap length for Q in the tracks' length unit (seed: 3.25 or 10 µm; "
+                   help="overlap length for Q in the tracks' length unit (the paper: 3.25 or 10 µm; "
                         "default 0.3 x the mean cell spacing)")
     g.add_argument("--k", type=float, default=None,
                    help="wavenumber for Fs, rad per length unit (default: peak of S(k))")

@@ -24,7 +24,7 @@ def add_arguments(p) -> None:
     add_output_arguments(p)
     g = p.add_argument_group("signals")
     g.add_argument("--grid", type=int, nargs="+", default=[20], metavar="N",
-                   help="tiles per side, or ROWS COLS (default 20, the seed's 20 x 20)")
+                   help="tiles per side, or ROWS COLS (default 20, the paper's 20 x 20)")
     g.add_argument("--tile-size", type=float, default=None, metavar="UM",
                    help="tile side in physical units instead of --grid (e.g. 30 µm ~ one cell)")
     g.add_argument("--channel", default=None, help="image channel to average (default: the only one)")
