@@ -6,7 +6,7 @@ optionally ``parent_track_id``. It may come from :func:`epitool.track` joined to
 :func:`epitool.measure_cells`, or be imported (:mod:`epitool.trackio`). Rows may be in
 any order; tracks may have gaps (missing frames).
 
-Definitions (DESIGN.md §4, the seed's Methods and SI IV)
+Definitions (docs/design.md §4, the seed's Methods and SI IV)
 --------------------------------------------------------
 * Displacements ``d_i = r_i(t + Δ) - r_i(t)`` use only tracks present at both ``t`` and
   ``t + Δ`` (a daughter starts a new track, so no displacement crosses a division).

@@ -1,6 +1,6 @@
 """Reading and writing movies: TIFF stacks, ImageJ/OME hyperstacks and mask folders.
 
-Decisions recorded here (DESIGN.md leaves them to the reader):
+Decisions recorded here (docs/design.md leaves them to the reader):
 
 * **Labels or images?** A mask *folder* holds labels. A TIFF *file* holds labels when its
   ImageJ metadata carries ``epitool=labels`` (what :func:`write_tiff` writes) or its name

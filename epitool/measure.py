@@ -1,4 +1,4 @@
-"""Per-cell measurements: the cell table of DESIGN.md §2.
+"""Per-cell measurements: the cell table of docs/design.md §2.
 
 Conventions and estimators (the decisions are made here, once):
 
@@ -355,7 +355,7 @@ def _as_movie(obj, pixel_size=None) -> Movie:
 
 def measure_cells(movie, *, channels=None, min_area: float | None = None, gap: int = 2,
                   neighbors: bool = True, frames=None, pixel_size: float | None = None) -> pd.DataFrame:
-    """Measure every cell of every frame: the cell table of DESIGN.md §2.
+    """Measure every cell of every frame: the cell table of docs/design.md §2.
 
     Parameters
     ----------

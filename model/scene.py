@@ -2,13 +2,13 @@
 
 A scene file has the tables ``[tissue]``, ``[mechanics]``, ``[topology]``, ``[run]``,
 ``[record]`` and ``[effects.<name>]`` (one per effect; only the listed effects are
-simulated). Every field has a default (the seed's parameters, DESIGN.md §5), so the
+simulated). Every field has a default (the seed's parameters, docs/design.md §5), so the
 smallest scene is an empty file. Any field can be overridden with ``"section.key=value"``
 strings (the CLI's ``--set``), the value parsed as a TOML value
 (``--set tissue.cells=1000 --set run.method='"heun"'``; bare words are taken as strings).
 
 Units: model length (``sqrt`` of the mean cell area at density 1) and model time
-(1 unit = 2 min, DESIGN.md §5).
+(1 unit = 2 min, docs/design.md §5).
 """
 
 from __future__ import annotations

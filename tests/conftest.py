@@ -9,7 +9,7 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 
 @pytest.fixture
 def strict_numpy():
-    """Floating-point errors raise inside the test (DESIGN.md §3.7)."""
+    """Floating-point errors raise inside the test (docs/design.md §3.7)."""
     old = np.seterr(all="raise")
     yield
     np.seterr(**old)
