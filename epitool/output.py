@@ -180,6 +180,13 @@ class RunRecord:
     def note(self, key: str, value) -> None:
         self.data[key] = value
 
+    def note_movie(self, movie) -> None:
+        """Record the movie's shape, calibration, units and provenance."""
+        self.data["movie"] = {"shape": list(movie.shape), "pixel_size": movie.pixel_size,
+                              "frame_interval": movie.frame_interval,
+                              "space_unit": movie.length_unit, "time_unit": movie.duration_unit,
+                              "periodic": movie.periodic, "source": dict(movie.source)}
+
     def write(self, folder) -> Path:
         self.data["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
         return write_json(self.data, Path(folder) / "run.json")

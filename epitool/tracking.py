@@ -185,31 +185,20 @@ def _global(p: _Pairs, min_iou):
 
 # --------------------------------------------------------------------------- tracker
 def _frames_of(labels):
-    """(n_frames, get_frame, scale) for an ndarray, FrameStack or Movie; validated."""
+    """(n_frames, get_frame, scale) for an ndarray, FrameStack or Movie; every frame is
+    validated when read (:func:`epitool.io.label_stack`, the same rules as measure_cells)."""
+    from .io import label_stack
+
     scale = 1.0
     if isinstance(labels, Movie):
         if labels.labels is None:
             raise InputError("this movie has no label masks; segment it first")
         scale = labels.scale
         labels = labels.labels
-    if not isinstance(labels, FrameStack):
-        labels = np.asarray(labels)
-        if labels.ndim == 2:
-            labels = labels[None]
-        if labels.ndim != 3:
-            raise InputError(f"labels must be a (T, Y, X) movie or a (Y, X) frame; got shape {labels.shape}")
-    if not np.issubdtype(labels.dtype, np.integer):
-        raise InputError(f"labels must be integers (0 = background); got dtype {labels.dtype}")
-    if len(labels) == 0:
+    stack = label_stack(labels)
+    if len(stack) == 0:
         raise InputError("the label movie has no frames")
-
-    def get(t):
-        f = np.asarray(labels[t])
-        if f.size and f.min() < 0:
-            raise InputError(f"frame {t} has negative labels (min {f.min()}); labels must be >= 0")
-        return f
-
-    return len(labels), get, scale
+    return len(stack), stack.__getitem__, scale
 
 
 def track(labels, min_iou: float = 0.3, mode: str = "greedy", max_gap: int = 0,

@@ -180,11 +180,11 @@ def test_relabel_and_tiff_writer_are_consistent(tmp_path):
 
 
 def test_bad_input():
-    with pytest.raises(InputError, match="integers"):
-        track(np.zeros((2, 5, 5), float))
+    with pytest.raises(InputError, match="non-integer value 0.5"):
+        track(np.full((2, 5, 5), 0.5))
     bad = np.zeros((2, 5, 5), np.int32)
     bad[1, 0, 0] = -3
-    with pytest.raises(InputError, match="frame 1 has negative labels"):
+    with pytest.raises(InputError, match="frame 1: negative label -3"):
         track(bad)
     with pytest.raises(InputError, match="mode"):
         track(np.zeros((2, 5, 5), np.int32), mode="hungarian")

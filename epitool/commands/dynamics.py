@@ -84,9 +84,7 @@ def _read_tracks(args, rec):
             tracks.attrs["space_unit"] = "µm"
         return tracks, None
     movie = read_movie_from_args(args)
-    rec.note("movie", {"shape": list(movie.shape), "pixel_size": movie.pixel_size,
-                       "frame_interval": movie.frame_interval, "space_unit": movie.length_unit,
-                       "time_unit": movie.duration_unit, "source": dict(movie.source)})
+    rec.note_movie(movie)
     if movie.n_frames < 2:
         raise InputError(f"{path}: the movie has a single frame; dynamics need at least 2 frames")
     cells = None

@@ -150,8 +150,7 @@ def run(args) -> int:
         print(f"epitool lisa: warning: {w.message}")
     rec.note("value", column)
     rec.note("cluster_codes", CLUSTER_CODES)
-    rec.note("movie", {"shape": list(movie.shape), "pixel_size": movie.pixel_size,
-                       "space_unit": movie.length_unit, "source": dict(movie.source)})
+    rec.note_movie(movie)
     rec.note("warnings", [str(w.message) for w in caught])
     with staged_output(args.out, args.overwrite) as stage:
         import tifffile

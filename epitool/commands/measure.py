@@ -34,9 +34,7 @@ def run(args) -> int:
             cells = measure_cells(movie, min_area=args.min_area, gap=args.gap)
     for w in caught:
         print(f"epitool measure: warning: {w.message}")
-    rec.note("movie", {"shape": list(movie.shape), "pixel_size": movie.pixel_size,
-                       "frame_interval": movie.frame_interval, "space_unit": movie.length_unit,
-                       "time_unit": movie.duration_unit, "source": dict(movie.source)})
+    rec.note_movie(movie)
     rec.note("warnings", [str(w.message) for w in caught])
     with staged_output(args.out, args.overwrite) as stage:
         path = write_table(cells, stage / "cells", table_format(args))

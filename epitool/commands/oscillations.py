@@ -135,9 +135,7 @@ def run(args) -> int:
                 comparison = pd.concat(rows, ignore_index=True)
     for w in caught:
         print(f"epitool oscillations: warning: {w.message}")
-    rec.note("movie", {"shape": list(movie.shape), "pixel_size": movie.pixel_size,
-                       "frame_interval": movie.frame_interval, "space_unit": movie.length_unit,
-                       "time_unit": movie.duration_unit})
+    rec.note_movie(movie)
     rec.note("analysis", {"signal": sig.name, "grid_shape": list(sig.grid_shape),
                           "periods": [float(res.periods[0]), float(res.periods[-1]), int(res.periods.size)],
                           "T_c": T_c, "dt": dt, "n_constant": int(res.constant.sum())})

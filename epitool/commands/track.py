@@ -43,9 +43,7 @@ def run(args) -> int:
                              min_area=args.min_area)
     lin = lineage(tracks, n_frames=movie.n_frames)
     n_div = int((lin["fate"] == "divided").sum())
-    rec.note("movie", {"shape": list(movie.shape), "pixel_size": movie.pixel_size,
-                       "frame_interval": movie.frame_interval, "space_unit": movie.length_unit,
-                       "time_unit": movie.duration_unit, "source": dict(movie.source)})
+    rec.note_movie(movie)
     rec.note("summary", {"cells": len(tracks), "tracks": len(lin), "divisions": n_div})
     with staged_output(args.out, args.overwrite) as stage:
         fmt = table_format(args)
