@@ -2,7 +2,7 @@
 
 Simulations are rendered to :class:`epitool.Movie` objects and analysed by the identical
 epitool pipeline. Entry points: :class:`Scene` (``Scene.from_toml``), :func:`simulate`
--> :class:`Trajectory`; the mesh (:func:`voronoi_mesh`, :func:`hexagonal_mesh`,
+-> :class:`Trajectory` -> :func:`render` (an epitool Movie); the effects (:class:`Motility`, :class:`Mcfl1`, :class:`Mcfl2`, :class:`FeedbackMotility`, :class:`Division`); the mesh (:func:`voronoi_mesh`, :func:`hexagonal_mesh`,
 :func:`check_invariants`) and mechanics (:func:`energy`, :func:`forces`,
 :func:`t1_transitions`) are public for tests and analysis. See docs/model.md.
 """
@@ -17,3 +17,6 @@ from .mesh import (InvariantError, Mesh, box_for, cell_centroids, check_invarian
 from .scene import Scene  # noqa: E402
 from .simulate import SimulationError, State, StepSizeError, advance, simulate  # noqa: E402
 from .store import Trajectory  # noqa: E402
+from .feedback import FeedbackMotility, Mcfl1, Mcfl2  # noqa: E402
+from .division import Division, divide_cells  # noqa: E402
+from .render import render, render_frames  # noqa: E402
