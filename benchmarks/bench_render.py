@@ -46,20 +46,11 @@ def relaxed(initial: str, p0: float, cells: int, steps: int, noise: float = 0.1,
 
 
 def mesh_pairs(ids, polys, box):
-    """Adjacency of the polygons (shared edges), from the outlines alone."""
-    key = {}
-    pairs = set()
-    for cid, p in zip(ids, polys):
-        q = np.mod(np.round(p, 9), box)
-        for i in range(len(q)):
-            a = tuple(np.round(q[i], 7))
-            b = tuple(np.round(q[(i + 1) % len(q)], 7))
-            e = (min(a, b), max(a, b))
-            if e in key and key[e] != cid:
-                pairs.add((int(key[e]) + 1, int(cid) + 1))
-                pairs.add((int(cid) + 1, int(key[e]) + 1))
-            key[e] = cid
-    return pairs
+    """Adjacency of the polygons (shared edges) as a set of (label, label) pairs."""
+    from epimodel.render import polygon_contacts
+
+    con = polygon_contacts(ids, polys, box)
+    return set(zip(con["focal"].tolist(), con["neighbor"].tolist()))
 
 
 def edge_lengths(ids, polys):
@@ -81,20 +72,12 @@ def adjacency_table(quick):
     ppds = [3, 6, 8, 12] if quick else [2, 3, 4, 6, 8, 12, 16, 24]
     rows, res = [], {}
     for name, (box, ids, polys, _) in tissues.items():
-        truth = mesh_pairs(ids, polys, box)
-        # shared-edge length of each true pair, to say which edges vanish
-        lengths = {}
-        for cid, p in zip(ids, polys):
-            q = np.mod(np.round(p, 9), box)
-            for i in range(len(q)):
-                a, b = tuple(np.round(q[i], 7)), tuple(np.round(q[(i + 1) % len(q)], 7))
-                lengths.setdefault((min(a, b), max(a, b)), []).append(
-                    (int(cid) + 1, float(np.hypot(*(p[(i + 1) % len(p)] - p[i])))))
-        pair_len = {}
-        for v in lengths.values():
-            if len(v) == 2:
-                (a, la), (b, _) = v
-                pair_len[(a, b)] = pair_len[(b, a)] = la
+        from epimodel.render import polygon_contacts
+
+        tc = polygon_contacts(ids, polys, box)
+        pairs = list(zip(tc["focal"].tolist(), tc["neighbor"].tolist()))
+        truth = set(pairs)
+        pair_len = dict(zip(pairs, tc["length"].tolist()))
         for ppd in ppds:
             ppu = ppd / DIAMETER
             try:

@@ -7,7 +7,8 @@ The README's main job. It runs the closed loop of the project in a couple of min
    frames over 200 model time units);
 2. ``movie/``: the frames rendered at 10 px per model length unit to ImageJ TIFFs —
    ``labels.tif`` (true cell ids + 1) and ``images.tif`` with the channels ``inv_area``
-   (1/A, the seed's actin proxy) and ``membrane`` — plus ``truth.parquet`` (true ids and areas);
+   (1/A, the paper's actin proxy) and ``membrane`` — plus ``truth.parquet`` (true ids, exact
+   areas, centroids, neighbour counts) and ``truth_contacts.parquet`` (true neighbour pairs);
 3. the identical ``epitool analyze`` pipeline on that movie (measure, LISA of 1/A, tracking
    and glassy dynamics, oscillations of 1/A on a 20 x 20 grid) with ``index.html``.
 
@@ -38,7 +39,7 @@ PIXELS_PER_UNIT = 10.0
 def run_demo(out="epitool-demo", overwrite: bool = False, quick: bool = False, quiet: bool = False) -> dict:
     """Run the demo into ``out``; returns the analysis summary (see :func:`epitool.pipeline.analyze`)."""
     import epimodel
-    from epimodel.render import render
+    from epimodel.render import render, true_contacts
 
     from .io import write_tiff
     from .pipeline import analyze
@@ -73,6 +74,7 @@ def run_demo(out="epitool-demo", overwrite: bool = False, quick: bool = False, q
                              space_unit=movie.space_unit, time_unit=movie.time_unit, periodic=True,
                              channel_names=["inv_area", "membrane"], compression="zlib")
     write_table(truth, mdir / "truth.parquet")
+    write_table(true_contacts(traj), mdir / "truth_contacts.parquet")
     timings["render"] = time.perf_counter() - t1
     write_json({"scene": scene.to_dict(), "pixels_per_unit": PIXELS_PER_UNIT, "quick": quick,
                 "render_stats": {"gaps": sum(s["gaps"] for s in stats),

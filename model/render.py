@@ -258,8 +258,9 @@ def render(trajectory, pixels_per_unit: float = 8.0, channels=("inv_area",), eff
 
     Returns ``(movie, truth, stats)`` as :func:`render_frames`; the frame interval is the
     trajectory's recording interval in model time units, and ``truth`` also has the
-    ``parent_id`` of every cell (the mother's cell id for daughters of a division, -1
-    otherwise).
+    simulation's ``x, y`` (centroid), ``n_neighbors`` and ``parent_id`` (the mother's cell id
+    for daughters of a division, -1 otherwise) of every cell; :func:`true_contacts` gives the
+    true neighbour pairs.
     """
     import pandas as pd
 
@@ -276,12 +277,60 @@ def render(trajectory, pixels_per_unit: float = 8.0, channels=("inv_area",), eff
 
     movie, truth, stats = render_frames(gen(), trajectory.box, pixels_per_unit, channels, effects,
                                         seed, membrane_width, frame_interval=dt)
-    # parentage of divided cells (the division effect's parent_id field), for validation
-    if "parent_id" in cells.columns:
-        frame_no = fr["frame"].to_numpy()[np.asarray(list(idx), dtype=np.int64)]
-        par = cells.set_index(["frame", "cell_id"])["parent_id"]
-        keys = pd.MultiIndex.from_arrays([frame_no[truth["frame"].to_numpy()], truth["cell_id"].to_numpy()])
-        truth["parent_id"] = par.reindex(keys).to_numpy().astype(np.int64)
+    # the simulation's own positions, neighbour counts and parentage, for validation
+    frame_no = fr["frame"].to_numpy()[np.asarray(list(idx), dtype=np.int64)]
+    keys = pd.MultiIndex.from_arrays([frame_no[truth["frame"].to_numpy()], truth["cell_id"].to_numpy()])
+    byk = cells.set_index(["frame", "cell_id"])
+    for col in ("x", "y", "n_neighbors"):
+        if col in byk.columns:
+            truth[col] = byk[col].reindex(keys).to_numpy()
+    if "parent_id" in byk.columns:
+        truth["parent_id"] = byk["parent_id"].reindex(keys).to_numpy().astype(np.int64)
     else:
         truth["parent_id"] = -1
     return movie, truth, stats
+
+
+def polygon_contacts(ids, polygons, box, decimals: int = 7):
+    """True contact table ``(focal, neighbor, length)`` of one frame of polygons.
+
+    Two cells are neighbours when their outlines share an edge (found by the edge's two
+    vertices, wrapped into the box and rounded to ``decimals``); ``length`` is the edge
+    length in model units. Labels are ``cell_id + 1`` as in the render. Symmetric.
+    """
+    import pandas as pd
+
+    box = np.asarray(box, dtype=float)
+    seen = {}
+    rows = []
+    for cid, p in zip(np.asarray(ids), polygons):
+        p = np.asarray(p, dtype=float)
+        q = np.round(np.mod(p, box), decimals)
+        q = np.where(q >= np.round(box, decimals), 0.0, q)  # a vertex on the far edge wraps to 0
+        for i in range(len(p)):
+            j = (i + 1) % len(p)
+            a, b = tuple(q[i]), tuple(q[j])
+            key = (a, b) if a <= b else (b, a)
+            other = seen.pop(key, None)
+            if other is None:
+                seen[key] = int(cid)
+            elif other != cid:
+                length = float(np.hypot(*(p[j] - p[i])))
+                rows += [(other + 1, int(cid) + 1, length), (int(cid) + 1, other + 1, length)]
+    df = pd.DataFrame(rows, columns=["focal", "neighbor", "length"])
+    return df.groupby(["focal", "neighbor"], as_index=False)["length"].sum()
+
+
+def true_contacts(trajectory, frames=None):
+    """:func:`polygon_contacts` of every recorded frame: ``frame, focal, neighbor, length``
+    with ``frame`` counted as in :func:`render` (0, 1, ... over the rendered frames)."""
+    import pandas as pd
+
+    fr = trajectory.frames
+    idx = range(len(fr)) if frames is None else list(frames)
+    parts = []
+    for t, f in enumerate(idx):
+        ids, polys = trajectory.polygons(int(fr["frame"].iloc[f]))
+        parts.append(polygon_contacts(ids, polys, trajectory.box).assign(frame=t))
+    out = pd.concat(parts, ignore_index=True) if parts else pd.DataFrame(columns=["frame", "focal", "neighbor", "length"])
+    return out[["frame", "focal", "neighbor", "length"]]
