@@ -186,12 +186,22 @@ def _plan(input_path, out, movie, cfg, calibration) -> list:
         # later stages read the masks, with the images of the original input paired
         common = [str(masks), "--images", str(input_path)] + _to_argv(
             {k: v for k, v in calibration.items() if k not in ("images", "z_project")})
-    plan.append(("measure", common + _to_argv(cfg.get("measure", {}))))
+    meas = cfg.get("measure", {})
+    plan.append(("measure", common + _to_argv(meas)))
+    # later stages reuse the measure stage's cell table when they would measure alike
+    cells_file = None
+    if not meas.get("skip"):
+        cells_file = str(out / "measure" / ("cells.csv" if meas.get("csv") else "cells.parquet"))
     lisa_opts = {"value": _default_value(movie), **cfg.get("lisa", {})}
+    if (cells_file and "cells" not in lisa_opts and lisa_opts.get("min_area") == meas.get("min_area")
+            and lisa_opts.get("gap", 2) == meas.get("gap", 2)):
+        lisa_opts["cells"] = cells_file
     plan.append(("lisa", common + _to_argv(lisa_opts)))
     dyn = dict(cfg.get("dynamics", {}))
     if movie.periodic and "periodic" not in dyn:
         dyn["periodic"] = True
+    if cells_file and "cells" not in dyn and dyn.get("min_area") == meas.get("min_area"):
+        dyn["cells"] = cells_file
     plan.append(("dynamics", common + _to_argv(dyn)))
     osc = {"exclude_coi": True, **cfg.get("oscillations", {})}
     osc_argv = _to_argv(osc)
@@ -221,6 +231,8 @@ def _run_plan(input_path, out, movie, cfg, calibration, plan, quiet) -> dict:
         inputs = dict(base_inputs)
         if stage != "segment" and movie.labels is None:
             inputs["masks"] = state.get("segment", {}).get("key")
+        if stage != "measure" and "--cells" in argv:  # the measure stage's table
+            inputs["cells"] = state.get("measure", {}).get("key")
         key = _stage_key(stage, argv, inputs)
         if state.get(stage, {}).get("key") == key and (folder / "run.json").is_file():
             summary["stages"][stage] = {"status": "cached", "seconds": 0.0}
@@ -229,15 +241,16 @@ def _run_plan(input_path, out, movie, cfg, calibration, plan, quiet) -> dict:
             continue
         ns = _parse(stage, argv + ["--out", str(folder), "--overwrite"], "analyze config")
         mod = importlib.import_module(f"epitool.commands.{stage}")
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         try:
             mod.run(ns)
         except InputError as exc:
             raise InputError(f"[{stage}] {exc}") from None
-        dt = time.perf_counter() - t0
+        dt, cpu = time.perf_counter() - t0, time.process_time() - c0
         state[stage] = {"key": key, "argv": argv, "seconds": round(dt, 3)}
         write_json(state, state_path)
-        summary["stages"][stage] = {"status": "computed", "seconds": round(dt, 3)}
+        summary["stages"][stage] = {"status": "computed", "seconds": round(dt, 3),
+                                    "cpu_seconds": round(cpu, 3)}
     write_report(out, summary)
     write_json(summary, out / "analyze.json")
     return summary

@@ -94,7 +94,7 @@ def _read_tracks(args, rec):
 
         cells = read_cells_table(args.cells, movie)
         if C.N_NEIGHBORS in cells.columns:  # as track_cells measures it: without neighbours
-            cells[C.N_NEIGHBORS] = -1
+            cells = cells.drop(columns=[C.N_NEIGHBORS])
     with rec.stage("track"):
         tracks = track_cells(movie, min_iou=args.min_iou, mode=args.mode,
                              max_gap=args.max_gap, min_area=args.min_area, cells=cells)
