@@ -195,11 +195,11 @@ PROFILE_NOTE = (
     "Profile (py-spy on the analyze process): in lisa, the correlogram builds the exact "
     "order-k rings of the contact graph by sparse matrix products (scipy) for k = 2..6 in "
     "every frame and runs 199 permutations per order — a global Moran per order, seven per "
-    "frame with the Moran of order 1 — so it costs about as much as LISA and Moran together; "
+    "frame with the Moran of order 1 — so it costs several times LISA and Moran together; "
     "the PNG cluster maps (12 frames drawn by matplotlib at 1024²) come next. measure is the "
     "per-pixel moments kernel, once per frame: lisa and dynamics read the measure stage's cell "
     "table instead of measuring again (before that change, lisa re-measured every frame and "
-    "dynamics measured once more inside tracking: about 30 % of the total). dynamics is mostly "
+    "dynamics measured once more inside tracking: about a fifth of the total). dynamics is mostly "
     "the frame-to-frame overlap tracking; oscillations is mostly the tile means of the "
     "images (reading every frame).")
 
