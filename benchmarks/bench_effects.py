@@ -42,14 +42,14 @@ from epimodel import feedback as fb
 from epimodel.simulate import State, advance
 
 try:
-    from .common import machine_md, md_table, use_reference_twins
+    from .common import machine_md, md_table, scenes_dir, use_reference_twins
 except ImportError:
     sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from common import machine_md, md_table, use_reference_twins  # noqa: E402
+    from common import machine_md, md_table, scenes_dir, use_reference_twins  # noqa: E402
 use_reference_twins()
 import naive_model_effects as naive  # noqa: E402
 
-SCENES = Path(__file__).resolve().parents[1] / "sample_data" / "scenes"
+SCENES = scenes_dir()  # sample_data/scenes, or the copy an installed epitool ships
 
 
 def _best(fn, repeat=5):
