@@ -290,7 +290,7 @@ def run(quick: bool = False, out: Path | None = None) -> dict:
              "\nThe T1 rate is a physical output, so the threshold is a modelling choice rather "
              "than an accuracy knob: it must stay well below the mean edge length (~0.6) and above "
              "the distance a vertex moves in one step. Recommended default: **0.04** (the scene "
-             "default, as in the seed); at 0.01-0.02 more rearrangements pass through four-fold "
+             "default, as in the paper); at 0.01-0.02 more rearrangements pass through four-fold "
              "vertices (node switches) instead of T1s, at 0.08 the T1 rate nearly doubles; the "
              "time hardly depends on it.", ""]
     lr = long_run(quick)
