@@ -175,7 +175,7 @@ def stepper_costs(quick):
 
 def ode_accuracy(quick):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-    from test_model_effects import M2, _reference, _run_cell
+    from naive_model_effects import M2, _reference, _run_cell
 
     rows = []
     m0, e0 = M2.fixed_point()

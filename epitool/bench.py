@@ -171,7 +171,6 @@ def plot_tables(name: str, markdown: str, folder: Path) -> list[Path]:
         heads = tab["headers"]
         if len(tab["rows"]) < 2 or any(len(r) != len(heads) for r in tab["rows"]):
             continue  # too short to plot, or a '|' inside a cell broke the columns
-        label_col = [r[0] for r in tab["rows"]]
         ratio_j = [j for j, h in enumerate(heads) if _is_ratio(h) and _numeric_column(tab, j)]
         time_j = [j for j, h in enumerate(heads) if _is_time(h) and not _is_ratio(h)
                   and _numeric_column(tab, j)]

@@ -235,7 +235,7 @@ def _graph(n_cells: int, a: np.ndarray, b: np.ndarray, finite: np.ndarray) -> _G
     valid = np.flatnonzero(status == 0)
     cmap = np.full(n_cells, -1, dtype=np.int64)
     cmap[valid] = np.arange(len(valid))
-    ca, cb = cmap[a], cmap[b]
+    cb = cmap[b]
     deg = nvn[valid]
     indptr = np.zeros(len(valid) + 1, dtype=np.int64)
     np.cumsum(deg, out=indptr[1:])

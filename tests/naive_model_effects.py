@@ -1,12 +1,14 @@
 """Plain NumPy twins of the feedback/division numba kernels (epimodel.feedback, .division).
 
-Written from the equations (DESIGN.md §5), vectorised over cells, independent of the kernels'
+Written from the equations (docs/design.md §5), vectorised over cells, independent of the kernels'
 loops: the MCFL-I step is the closed-form solution of the linear relaxation, the MCFL-II
 step the same Strang splitting spelled out with arrays, the coupled-motility force is
 assembled per vertex as the mean over its three cells (vertex -> cells from the half-edges).
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -65,3 +67,66 @@ def coupled_motility_force(mesh, area, theta, v0, Ahat):
         assert len(cs) == 3
         F[i] = p[cs].mean(0)
     return F
+
+
+# --- drivers shared by tests/test_model_effects.py and benchmarks/bench_effects.py --------
+# (kept here, not in the test file, so the benchmark runs without pytest installed)
+
+def _feedback():
+    from epimodel import feedback as fb
+
+    return fb
+
+
+M2 = _feedback().Mcfl2()
+M2P = dict(alpha=M2.alpha, beta=M2.beta, tau_D=M2.tau_D, a=M2.a, b=M2.b, c=M2.c, D0=M2.D0,
+           E0=M2.fixed_point()[1])
+
+
+def _mcfl2_args(tau_A=120.0, tau_P=120.0, **over):
+    p = dict(M2P, **over)
+    return (p["alpha"], p["beta"], p["tau_D"], p["a"], p["b"], p["c"], p["D0"], p["E0"], 0.0,
+            tau_A, tau_P)
+
+
+def _run_cell(area, steps, dt=0.01, A0=None, P0=None, M=None, E=None, D=None, tau=120.0,
+              Ahat=1.5, record=1, **over):
+    """Integrate MCFL-I + II for cells at fixed ``area`` with the kernels; E every ``record``."""
+    fb = _feedback()
+    area = np.asarray(area, dtype=float)
+    C = area.size
+    m0, e0 = M2.fixed_point()
+    A0 = np.full(C, 1.0) if A0 is None else A0.copy()
+    P0 = np.full(C, 3.9) if P0 is None else P0.copy()
+    M = np.full(C, m0 * 1.1) if M is None else M.copy()
+    E = np.full(C, e0) if E is None else E.copy()
+    D = np.full(C, M2.D0) if D is None else D.copy()
+    noise = np.zeros((C, 0))
+    out = []
+    args = _mcfl2_args(tau, tau, **over)
+    for s in range(steps):
+        fb._mcfl1_update(dt, noise, 0, area, area, A0, P0, Ahat, 1.0, 3.9, tau, tau)
+        fb._mcfl2_update(dt, noise, 0, area, area, A0, P0, M, E, D, *args)
+        if (s + 1) % record == 0:
+            out.append(E.copy())
+    return np.array(out), (A0, P0, M, E, D)
+
+
+def _reference(area, t_end, y0, Ahat=1.5, tau=120.0):
+    """scipy DOP853 solution of MCFL-I + II at fixed area (the reference of the kernels)."""
+    from scipy.integrate import solve_ivp
+
+    p = M2P
+
+    def f(t, y):
+        M, E, D, A0, P0 = y
+        pb = 1 / (1 + (area / Ahat) ** 2)
+        de = p["alpha"] * (E - p["E0"])
+        return [p["a"] - (p["b"] + 1) * M + p["c"] * M * M * E,
+                p["b"] * M - p["c"] * M * M * E - D * E,
+                (-(D - p["D0"]) - p["beta"] * D * (area - 1)) / p["tau_D"],
+                (-(A0 - 2 * pb) - de) / tau,
+                (-(P0 - 7.8 * (1 - pb)) - de / (2 * math.sqrt(A0))) / tau]
+
+    s = solve_ivp(f, (0, t_end), y0, method="DOP853", rtol=1e-12, atol=1e-12)
+    return s.y[:, -1]

@@ -1,5 +1,3 @@
-import json
-import pickle
 
 import cv2
 import numpy as np
