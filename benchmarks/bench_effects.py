@@ -360,7 +360,8 @@ def figure1(quick, seeds=(1, 2)):
             try:
                 tr = em.simulate(sc)
             except Exception as exc:  # report, do not hide
-                rows.append((name, seed, cells, steps, "failed: " + str(exc)[:80], "", ""))
+                msg = str(exc).replace(str(scenes_dir()) + "/", "")  # no machine paths in reports
+                rows.append((name, seed, cells, steps, "failed: " + msg[:80], "", ""))
                 continue
             el = time.perf_counter() - t0
             a_late, _ = _msd_exponent(tr, lo, hi, origin_from=0.5)
