@@ -146,6 +146,11 @@ def polygon_distribution(nsides: np.ndarray, max_sides: int = 12) -> np.ndarray:
 
 
 def hexagon_shear_modulus_si(Gamma: float, A: float, P0: float) -> float:
-    """The SI's shear modulus of the hexagonal ground state, eq. S44 (as printed)."""
+    """The SI's shear modulus of the hexagonal ground state, eq. S44 (as printed).
+
+    It equals (1/A) d²e/dε² of the energy per cell e under an *affine* pure shear
+    (Lx(1+ε), Ly/(1+ε), vertices moved with the box), i.e. 6 times the relaxed continuum
+    shear modulus e''_relaxed/(4A): a factor 4 of convention and 3/2 for the non-affine
+    relaxation of the honeycomb (docs/model.md)."""
     a = np.sqrt(2 * A / (3 * np.sqrt(3)))
     return float(np.sqrt(3) * Gamma * (12 - 2 / a * P0))

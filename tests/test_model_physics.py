@@ -50,6 +50,28 @@ def test_shear_modulus_vs_si_s44(P0):
     assert G == pytest.approx(GAMMA * (6 * a - P0) / (np.sqrt(3) * a), rel=2e-4)
 
 
+def _affine_e2(P0, h=1e-3):
+    """d^2 e / d eps^2 per cell for the same pure shear applied affinely (vertices follow
+    the box, no relaxation)."""
+    m0 = em.hexagonal_mesh(16)
+    e = [em.energy(_strained(m0, 1 + x, 1 / (1 + x)), K, 1.0, GAMMA, P0) / 16 for x in (-h, 0.0, h)]
+    return (e[0] - 2 * e[1] + e[2]) / h ** 2
+
+
+@pytest.mark.parametrize("P0", [3.0, 3.4, 3.6])
+def test_s44_is_the_affine_modulus_e2_over_a(P0):
+    """What reconciles S44 with the simulator: S44 = (1/A) d^2e/d eps^2 for an *affine* pure
+    shear (A = 1 here). Two conventions make the factor 6 of the test above: the SI's modulus
+    is e''/A where the continuum shear modulus is e''/(4A) (energy density 2 G eps^2), a
+    factor 4; and an affine shear of the honeycomb stretches the perimeter as P'' = 9a,
+    whereas the relaxed honeycomb (vertices free to move) gives 6a, a factor 3/2."""
+    e2 = _affine_e2(P0)
+    assert hexagon_shear_modulus_si(GAMMA, 1.0, P0) == pytest.approx(e2, rel=1e-4)
+    a = np.sqrt(2 / (3 * np.sqrt(3)))
+    assert e2 == pytest.approx(GAMMA * (6 * a - P0) * 9 * a, rel=1e-4)   # P'' = 9 a affinely
+    assert 4 * _pure_shear_modulus(P0) / e2 == pytest.approx(2 / 3, rel=2e-4)  # relaxation
+
+
 def test_shear_modulus_vanishes_at_hexagon_shape_index():
     assert abs(_pure_shear_modulus(Q_HEX)) < 1e-6
     assert hexagon_shear_modulus_si(GAMMA, 1.0, Q_HEX) == pytest.approx(0.0, abs=1e-12)
