@@ -55,8 +55,36 @@ def suite_modules(suite: str) -> tuple[str, ...]:
     return tuple(m for m in MODULES if m in SUITES[suite])
 
 
+def _source_benchmarks() -> None:
+    """Run from a source checkout (``python -m epitool`` in the repository), the package
+    ``epitool.benchmarks`` does not exist: it is the repository's ``benchmarks/`` folder,
+    mapped into the package only when epitool is installed. Register that folder under the
+    same name, so the same modules run in both layouts."""
+    import importlib.util
+    import sys
+
+    if "epitool.benchmarks" in sys.modules:
+        return
+    try:
+        importlib.import_module("epitool.benchmarks")
+        return
+    except ModuleNotFoundError as exc:
+        if exc.name != "epitool.benchmarks":
+            raise
+    src = Path(__file__).resolve().parent.parent / "benchmarks"
+    init = src / "__init__.py"
+    if not init.is_file():
+        return
+    spec = importlib.util.spec_from_file_location("epitool.benchmarks", init,
+                                                  submodule_search_locations=[str(src)])
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["epitool.benchmarks"] = mod
+    spec.loader.exec_module(mod)
+
+
 def import_benchmark(name: str):
     """The module ``epitool.benchmarks.bench_<name>``, or None if it is not installed."""
+    _source_benchmarks()
     try:
         return importlib.import_module(f"epitool.benchmarks.bench_{name}")
     except ModuleNotFoundError as exc:
@@ -324,6 +352,7 @@ def run_suite(suite: str = "all", quick: bool = False, out="bench-results", *,
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     names = tuple(modules) if modules is not None else suite_modules(suite)
+    _source_benchmarks()
     try:
         from .benchmarks.common import machine, machine_md
     except ImportError as exc:  # pragma: no cover - broken install
