@@ -383,8 +383,9 @@ def measure_cells(movie, *, channels=None, min_area: float | None = None, gap: i
     """
     movie = _as_movie(movie, pixel_size)
     if movie.labels is None:
-        raise InputError("the movie has no label masks; segment it first (epitool.segment / "
-                         "`epitool segment`) or give the mask folder")
+        raise InputError("the movie has no label masks (a TIFF not named *mask*/*label*/*seg* is "
+                         "read as images): pass --kind labels (kind='labels') if it holds masks, "
+                         "or segment it first (`epitool segment`, epitool.segment)")
     channels = list(movie.images) if channels is None else list(channels)
     for ch in channels:
         if ch not in movie.images:

@@ -185,7 +185,7 @@ def _plan(input_path, out, movie, cfg, calibration) -> list:
         masks = out / "segment" / "masks.tif"
         # later stages read the masks, with the images of the original input paired
         common = [str(masks), "--images", str(input_path)] + _to_argv(
-            {k: v for k, v in calibration.items() if k not in ("images", "z_project")})
+            {k: v for k, v in calibration.items() if k not in ("images", "z_project", "kind")})
     meas = cfg.get("measure", {})
     plan.append(("measure", common + _to_argv(meas)))
     # later stages reuse the measure stage's cell table when they would measure alike
@@ -320,7 +320,7 @@ def write_report(out: Path, summary: dict) -> Path:
 def main_analyze(args) -> int:
     cal = {"pixel_size": args.pixel_size, "frame_interval": args.frame_interval, "axes": args.axes,
            "images": args.images, "channel_names": args.channel_names, "trust_pickle": args.trust_pickle,
-           "z_project": args.z_project}
+           "z_project": args.z_project, "kind": None if args.kind == "auto" else args.kind}
     cfg = load_config(args.config)
     if args.cell_diameter is not None:
         cfg.setdefault("segment", {})["cell_diameter"] = args.cell_diameter

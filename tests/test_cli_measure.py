@@ -139,3 +139,13 @@ def test_interrupted_run_leaves_nothing(tmp_path, masks, monkeypatch):
     assert run_cli("measure", masks, "--out", out) == 130
     assert not out.exists()
     assert [p.name for p in tmp_path.iterdir()] == [masks.name]
+
+
+def test_kind_flag_reads_an_unnamed_mask_tiff_as_labels(tmp_path, capsys):
+    st = np.stack([voronoi_tissue((32, 32), 5, seed=s) for s in range(2)]).astype(np.uint16)
+    p = tmp_path / "frames.tif"  # no mask/label/seg in the name: read as images by default
+    tifffile.imwrite(p, st, photometric="minisblack")
+    assert run_cli("measure", p, "--axes", "TYX", "--out", tmp_path / "a") == 2
+    assert "--kind labels" in capsys.readouterr().err
+    assert run_cli("measure", p, "--axes", "TYX", "--kind", "labels", "--out", tmp_path / "b") == 0
+    assert len(pd.read_parquet(tmp_path / "b" / "cells.parquet")) == 10

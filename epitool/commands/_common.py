@@ -18,6 +18,9 @@ def add_input_arguments(p: argparse.ArgumentParser) -> None:
                    help="time between frames in minutes (default: from metadata, else unknown)")
     g.add_argument("--axes", default=None,
                    help="axes of the TIFF, e.g. TYX, TCYX, TZCYX (default: from metadata)")
+    g.add_argument("--kind", choices=("auto", "labels", "images"), default="auto",
+                   help="what a TIFF INPUT holds (default auto: labels if written by epitool as "
+                        "labels or named *mask*/*label*/*seg*, else images)")
     g.add_argument("--images", default=None, metavar="PATH",
                    help="intensity images paired with a mask folder (file or folder)")
     g.add_argument("--channel-names", default=None, metavar="A,B",
@@ -42,7 +45,8 @@ def read_movie_from_args(args):
         names = [s.strip() for s in args.channel_names.split(",") if s.strip()]
         if not names:
             raise InputError("--channel-names is empty")
-    return read_movie(args.input, axes=args.axes, pixel_size=args.pixel_size,
+    return read_movie(args.input, kind=getattr(args, "kind", "auto"), axes=args.axes,
+                      pixel_size=args.pixel_size,
                       frame_interval=args.frame_interval, images=args.images,
                       channel_names=names, trust_pickle=args.trust_pickle,
                       z_project=getattr(args, "z_project", None))

@@ -35,7 +35,8 @@ def add_arguments(p) -> None:
     p.add_argument("--gap", type=int, default=2, metavar="PX",
                    help="background gap (px) still counted as contact (default 2)")
     p.add_argument("--min-area", type=float, default=None, metavar="AREA",
-                   help="drop cells smaller than AREA before the analysis")
+                   help="drop cells smaller than AREA (µm², or px² when the pixel size is unknown) "
+                        "before the analysis")
     p.add_argument("--max-order", type=int, default=6, metavar="K",
                    help="largest neighbour order of the correlogram (default 6)")
     p.add_argument("--correlogram-permutations", type=int, default=199, metavar="N",

@@ -15,7 +15,9 @@ def add_arguments(p) -> None:
     p.add_argument("--cell-diameter", type=float, required=True, metavar="D",
                    help="expected cell diameter (µm; px when the pixel size is unknown)")
     p.add_argument("--channel", default=None, help="channel to segment (default: membrane, or the only one)")
-    p.add_argument("--method", choices=("watershed", "cellpose"), default="watershed")
+    p.add_argument("--method", choices=("watershed", "cellpose"), default="watershed",
+                   help="built-in watershed (default) or Cellpose (optional extra: "
+                        'pip install "epitool[cellpose]")')
     p.add_argument("--boundary", choices=("bright", "dark"), default="bright",
                    help="cell outlines are bright lines (membrane, default) or dark gaps")
     p.add_argument("--foreground", choices=("all", "otsu"), default="all",
