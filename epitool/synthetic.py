@@ -55,11 +55,10 @@ def voronoi_labels(shape, points, periodic: bool = False, gap: int = 0,
         out = lab[idx[:, 0]].astype(dtype)
         # background where the two nearest seeds are nearly equidistant: a line of ~gap px
         d1, d2 = d[:, 0], d[:, 1]
-        sep = np.linalg.norm(pts[idx[:, 0]] - pts[idx[:, 1]], axis=1) if not periodic else None
+        dp = pts[idx[:, 0]] - pts[idx[:, 1]]
         if periodic:
-            dp = pts[idx[:, 0]] - pts[idx[:, 1]]
             dp -= np.round(dp / [ny, nx]) * [ny, nx]
-            sep = np.linalg.norm(dp, axis=1)
+        sep = np.linalg.norm(dp, axis=1)
         # distance of the pixel to the bisector = (d2^2 - d1^2) / (2 sep)
         dist_bis = (d2**2 - d1**2) / (2.0 * np.maximum(sep, 1e-12))
         out[dist_bis < gap / 2.0] = 0
@@ -68,11 +67,11 @@ def voronoi_labels(shape, points, periodic: bool = False, gap: int = 0,
     return out.reshape(ny, nx)
 
 
-def random_points(shape, n_cells: int, seed=0, min_dist: float | None = None) -> np.ndarray:
+def random_points(shape, n_cells: int, seed=0) -> np.ndarray:
     """Roughly uniform seed points ``(N, 2)`` in ``shape``: a jittered grid.
 
     A jittered square grid gives cells of similar size (like a confluent monolayer) and
-    exactly ``n_cells`` points; ``min_dist`` is unused and kept for API symmetry.
+    exactly ``n_cells`` points.
     """
     rng = _rng(seed)
     ny, nx = shape
