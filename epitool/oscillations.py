@@ -486,8 +486,10 @@ def compare_classes(values, classes, order=None, pairs=None):
 
 # --------------------------------------------------------------------------- figures
 
-def plot_wavelet(result: WaveletResult, i: int, ax=None, interpolate: bool = False, title=None):
-    """Wavelet power heat map of signal ``i`` with its ridge and cone of influence."""
+def plot_wavelet(result: WaveletResult, i: int, ax=None, interpolate: bool = False, title=None,
+                 time_unit: str = ""):
+    """Wavelet power heat map of signal ``i`` with its ridge and cone of influence; axes
+    labelled in ``time_unit`` when given."""
     import matplotlib.pyplot as plt
 
     if result.modulus is None:
@@ -501,8 +503,8 @@ def plot_wavelet(result: WaveletResult, i: int, ax=None, interpolate: bool = Fal
     r = result.ridge(interpolate=interpolate)
     ax.plot(t, r.period[i], color="orangered", lw=1.2)
     ax.set_ylim(result.periods[0], result.periods[-1])
-    ax.set_xlabel("time")
-    ax.set_ylabel("period")
+    ax.set_xlabel(f"time ({time_unit})" if time_unit else "time")
+    ax.set_ylabel(f"period ({time_unit})" if time_unit else "period")
     if title:
         ax.set_title(title)
     return ax

@@ -176,7 +176,7 @@ def _figures(folder, res, tiles, dyn, sig, n_examples, params):
         # each signal is transformed independently: the same numbers as in the batch
         ex = wavelet(sig.values[chosen], res.dt, res.periods, signal_ids=sig.ids[chosen], **params)
     for k, i in enumerate(chosen):
-        ax = plot_wavelet(ex, k, title=f"tile {int(sig.ids[i])}")
+        ax = plot_wavelet(ex, k, title=f"tile {int(sig.ids[i])}", time_unit=sig.time_unit)
         ax.figure.tight_layout()
         ax.figure.savefig(folder / f"wavelet_tile{int(sig.ids[i])}.png", dpi=120)
         plt.close(ax.figure)
