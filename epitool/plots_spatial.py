@@ -21,6 +21,17 @@ CLUSTER_NAMES = ["background", "NS", "HH", "LL", "LH", "HL", "excluded",
                  "HH rim", "LL rim", "HH+LL rim"]
 
 
+
+def _finish(ax, fig, path, title):
+    """Title, layout and save a figure made here; returns the figure."""
+    if title:
+        ax.set_title(title, fontsize=10)
+    if fig is not None:
+        fig.tight_layout()
+        if path is not None:
+            fig.savefig(path, bbox_inches="tight")
+    return fig if fig is not None else ax.figure
+
 def cell_codes(lisa_frame: pd.DataFrame) -> np.ndarray:
     """Class code (uint8) of every row of a one-frame LISA table."""
     cl = lisa_frame[C.CLUSTER]
@@ -86,13 +97,7 @@ def plot_cluster_map(labels: np.ndarray, lisa_frame: pd.DataFrame, path=None, ax
               loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False, fontsize=8)
     ax.set_xlabel(f"x ({unit})")
     ax.set_ylabel(f"y ({unit})")
-    if title:
-        ax.set_title(title, fontsize=10)
-    if fig is not None:
-        fig.tight_layout()
-        if path is not None:
-            fig.savefig(path, bbox_inches="tight")
-    return fig if fig is not None else ax.figure
+    return _finish(ax, fig, path, title)
 
 
 def plot_moran_scatter(lisa_table: pd.DataFrame, path=None, ax=None, title: str | None = None):
@@ -124,10 +129,4 @@ def plot_moran_scatter(lisa_table: pd.DataFrame, path=None, ax=None, title: str 
         ax.legend(loc="upper left", frameon=False, fontsize=8)
     ax.set_xlabel("standardised value z")
     ax.set_ylabel("spatial lag of z (mean of neighbours)")
-    if title:
-        ax.set_title(title, fontsize=10)
-    if fig is not None:
-        fig.tight_layout()
-        if path is not None:
-            fig.savefig(path, bbox_inches="tight")
-    return fig if fig is not None else ax.figure
+    return _finish(ax, fig, path, title)

@@ -142,7 +142,9 @@ class Mcfl1(Effect):
 @njit(cache=True)
 def _fmotility_force(F, pos, he_origin, he_next, he_cell, cell_he, dvec, elen, area, perim,
                      theta, v0, Dr, Ahat):
-    # v(A) = 2 v0 (1 - p_b) = 2 v0 x^2 / (1 + x^2), x = A / Ahat; mean over a vertex's 3 cells
+    # v(A) = 2 v0 (1 - p_b) = 2 v0 x^2 / (1 + x^2), x = A / Ahat; mean over a vertex's 3 cells.
+    # The vertex walk repeats effects._motility_force on purpose: numba's on-disk cache
+    # does not notice when a callee in another file changes, so kernels stay self-contained.
     ih = 1.0 / Ahat
     for c in range(cell_he.shape[0]):
         x = area[c] * ih

@@ -59,6 +59,20 @@ def _dependency_hash(effects) -> str:
     return h.hexdigest()[:16]
 
 
+# step-size guard of the threaded Euler and the Heun steppers: stop before moving when a
+# vertex would move more than ``guard``
+_GUARD_BLOCK = """
+        m2 = 0.0
+        for v in range(nv):
+            f2 = F[v, 0] * F[v, 0] + F[v, 1] * F[v, 1]
+            if f2 > m2:
+                m2 = f2
+        if not (m2 * (dt * mob) ** 2 <= guard * guard):
+            counters[2] = step
+            return GUARD, s
+        c = dt * mob"""
+
+
 def stepper_source(method: str, effects, threads: int = 1) -> str:
     imports, eargs, eforce, eupdate = [], [], [], []
     k0 = 0
@@ -118,28 +132,10 @@ def stepper_source(method: str, effects, threads: int = 1) -> str:
                     pos[v, 1] += cs * F[v, 1]
             counters[4] += 1"""
     elif method == "euler":
-        move = """
-        m2 = 0.0
-        for v in range(nv):
-            f2 = F[v, 0] * F[v, 0] + F[v, 1] * F[v, 1]
-            if f2 > m2:
-                m2 = f2
-        if not (m2 * (dt * mob) ** 2 <= guard * guard):
-            counters[2] = step
-            return GUARD, s
-        c = dt * mob
+        move = _GUARD_BLOCK + """
         __EULER_MOVE__"""
     elif method == "heun":
-        move = """
-        m2 = 0.0
-        for v in range(nv):
-            f2 = F[v, 0] * F[v, 0] + F[v, 1] * F[v, 1]
-            if f2 > m2:
-                m2 = f2
-        if not (m2 * (dt * mob) ** 2 <= guard * guard):
-            counters[2] = step
-            return GUARD, s
-        c = dt * mob
+        move = _GUARD_BLOCK + """
         for v in range(nv):
             pos0[v, 0] = pos[v, 0]
             pos0[v, 1] = pos[v, 1]
