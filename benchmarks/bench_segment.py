@@ -40,7 +40,8 @@ def run(quick: bool = False, out: Path | None = None) -> dict:
     noises = [0.0, 0.1, 0.2, 0.3, 0.5] if not quick else [0.0, 0.2, 0.4]
     cases = [_case(s, size, n) for s in seeds]
     rows, res = [], {"noise": {}, "settings": {}}
-    for noise in noises:
+    def score(noise):
+        """F1 of every case at ``noise`` and the total segmentation time."""
         f1, t = [], 0.0
         for lab, d in cases:
             img = membrane_image(lab, width=2, blur=1.5, noise=noise, seed=1)
@@ -48,6 +49,10 @@ def run(quick: bool = False, out: Path | None = None) -> dict:
             seg = sg.watershed_frame(img, d)
             t += time.perf_counter() - t0
             f1.append(sg.match_scores(seg, lab)["f1"])
+        return f1, t
+
+    for noise in noises:
+        f1, t = score(noise)
         rows.append([noise, float(np.mean(f1)), float(np.min(f1)), t / len(cases)])
         res["noise"][noise] = rows[-1][1:]
     text = (f"### Watershed F1 (IoU 0.5) versus noise, {size}x{size} px, {n} cells, cell diameter "
@@ -66,14 +71,8 @@ def run(quick: bool = False, out: Path | None = None) -> dict:
                         0.15 * np.pi * d_px ** 2 / 4 if m is None else m)
 
             sg._params = params
-            f1, t = [], 0.0
-            for noise in (0.2, 0.3):
-                for lab, d in cases:
-                    img = membrane_image(lab, width=2, blur=1.5, noise=noise, seed=1)
-                    t0 = time.perf_counter()
-                    seg = sg.watershed_frame(img, d)
-                    t += time.perf_counter() - t0
-                    f1.append(sg.match_scores(seg, lab)["f1"])
+            (f1a, ta), (f1b, tb) = score(0.2), score(0.3)
+            f1, t = f1a + f1b, ta + tb
             default = (fs, fseed, fmd) == (10, 5, 0.3)
             srows.append([f"d/{fs}", f"d/{fseed}", f"{fmd} d", float(np.mean(f1)), t / len(f1),
                           "default" if default else ""])
