@@ -419,11 +419,17 @@ def relabel(labels, tracks: pd.DataFrame, t: int | None = None) -> np.ndarray:
     """
     n_frames, get, _ = _frames_of(labels)
     frames = range(n_frames) if t is None else [t]
+    relabel_frame = _frame_relabeller(tracks)
+    out = [relabel_frame(get(f), f) for f in frames]
+    return out[0] if t is not None else np.stack(out)
+
+
+def _frame_relabeller(tracks: pd.DataFrame):
+    """``f(image, frame) -> image of track ids``; the table is grouped by frame once."""
     dtype = np.int32 if tracks[C.TRACK_ID].to_numpy().max(initial=0) < 2**31 else np.int64
     by_frame = {f: g for f, g in tracks.groupby(C.FRAME)}
-    out = []
-    for f in frames:
-        img = get(f)
+
+    def relabel_frame(img, f):
         g = by_frame.get(f)
         res = np.zeros(img.shape, dtype)
         if g is not None and len(g):
@@ -433,8 +439,9 @@ def relabel(labels, tracks: pd.DataFrame, t: int | None = None) -> np.ndarray:
             pos = np.clip(np.searchsorted(lab, img), 0, len(lab) - 1)
             hit = (lab[pos] == img) & (img > 0)
             res[hit] = tid[pos[hit]]
-        out.append(res)
-    return out[0] if t is not None else np.stack(out)
+        return res
+
+    return relabel_frame
 
 
 def write_tracked_labels(path, labels, tracks: pd.DataFrame) -> Path:
@@ -449,9 +456,10 @@ def write_tracked_labels(path, labels, tracks: pd.DataFrame) -> Path:
         px, fi = labels.pixel_size, labels.frame_interval
         kw = {"space_unit": labels.space_unit, "time_unit": labels.time_unit, "periodic": labels.periodic}
     n_frames, get, _ = _frames_of(labels)
-    first = relabel(labels, tracks, t=0)
+    relabel_frame = _frame_relabeller(tracks)
+    first = relabel_frame(get(0), 0)
     lazy = FrameStack(n_frames, first.shape, first.dtype,
-                      lambda t: first if t == 0 else relabel(labels, tracks, t=t))
+                      lambda t: first if t == 0 else relabel_frame(get(t), t))
     return write_tiff(path, lazy, pixel_size=px, frame_interval=fi, kind="labels", **kw)
 
 
