@@ -21,8 +21,9 @@ Tables
 5. N(t) of the division scene (MCFL-I, r = 5e-5, c_th = 25, A_th = 0.3, Ahat = 1.5),
    fitted by N(t) = A (1 - exp(-k t)) + N0 (SI Fig. T17-T18).
 6. Figure 1 (seed): late-time MSD exponent with division and no feedback (fig1_a) and
-   with MCFL-I and division (fig1_c), MSD by ``epitool.msd`` on the cells table
-   (frame, track_id = cell_id, unwrapped y, x).
+   with MCFL-I and division (fig1_c): divisions crowd the tissue in the first half and stop
+   at half the run; MSD (``epitool.dynamics.lag_statistics``) from time origins in the
+   second half, exponent over lags [1/D_r, 10/D_r] (and 5-50); see ``figure1_case``.
 """
 
 from __future__ import annotations
@@ -104,7 +105,7 @@ def kernel_costs(quick):
     from epimodel import division as dv
     cyc = np.zeros(C)
     cases.append(("division cyclin update", loop(dv._division_update, 0.01, z, 0, area, area, A0, P0,
-                                                 cyc, cyc, cyc, 5e-5, 25.0, 0.3, 10.0), None))
+                                                 cyc, cyc, cyc, 5e-5, 25.0, 0.3, 10.0, math.inf), None))
     rows, res = [], {}
     for name, fn, twin in cases:
         fn()  # compile
@@ -318,8 +319,9 @@ def growth(quick):
 
 def _msd_exponent(tr, lag_lo, lag_hi, origin_from=0.0):
     """Exponent of a power-law fit of the MSD over lag times [lag_lo, lag_hi], time origins
-    from the fraction ``origin_from`` of the run on (late-time dynamics of the crowded
-    tissue); MSD by epitool (drift removed, cells present at both ends)."""
+    from the time ``origin_from`` (model time units) on; MSD by epitool (centre-of-mass
+    drift removed per origin and lag, only cells present at both ends -- the seed's
+    Methods), on the unwrapped centroid tracks (a daughter is a new track)."""
     from epitool.dynamics import lag_statistics
 
     c = tr.cells
@@ -327,53 +329,90 @@ def _msd_exponent(tr, lag_lo, lag_hi, origin_from=0.0):
         columns={"cell_id": "track_id", "y_unwrapped": "y", "x_unwrapped": "x"})
     dt = tr.scene.run.dt * tr.scene.record.every
     nfr = int(c.frame.max()) + 1
-    m = lag_statistics(tracks, frame_interval=dt, origins=(int(origin_from * nfr), nfr))
+    m = lag_statistics(tracks, frame_interval=dt, origins=(int(round(origin_from / dt)), nfr))
     sel = m[(m.lag_time >= lag_lo) & (m.lag_time <= lag_hi) & (m.msd > 0)]
     slope = float(np.polyfit(np.log(sel.lag_time), np.log(sel.msd), 1)[0])
     return slope, m
 
 
-#: the quick Figure 1 comparison: faster divisions than the seed (r = 2e-4, c_th = 10) so
-#: crowding happens within 300 time units; A_th = 0.5 bounds the no-feedback compression
+#: the quick Figure 1 division parameters: faster divisions than the seed (r = 2e-4,
+#: c_th = 10) so that the tissue crowds within 150 time units; A_th = 0.5 bounds the
+#: no-feedback compression (with the seed's 0.3 the fig1_a cells fold and the run fails)
 QUICK_FIG1 = ("effects.division.r=2e-4", "effects.division.c_th=10", "effects.division.A_th=0.5")
+#: the two Figure 1 cases the acceptance compares: (a) division, no feedback; (c) MCFL-I +
+#: division; (b) MCFL-I without division is run by ``figure1`` for reference
+FIG1_CASES = ("fig1_a_division", "fig1_c_mcfl1_division")
+#: the protocol, in model time units: divisions crowd the tissue until ``t_stop``, then the
+#: tissue ages at the density reached; time origins from ``origin_from`` = t_stop + 120
+#: (one MCFL-I relaxation time tau_A = tau_P: A0, P0 still chase the last divisions'
+#: areas before that) to the end ``T``; cells: 100 (quick) or 400 (full)
+FIG1_PROTOCOL = {"t_stop": 150.0, "origin_from": 270.0, "T": 420.0}
+FIG1_CELLS = {True: 100, False: 400}
+
+
+def figure1_case(name: str, seed: int, quick: bool = True, protocol: dict | None = None) -> dict:
+    """One Figure 1 run and its late-time MSD exponent.
+
+    Protocol (docs/model_effects.md "Figure 1"): the scene ``name`` with 100 (quick) or 400
+    cells; divisions with the QUICK_FIG1 parameters crowd the tissue and stop at
+    ``t_stop`` (150) -- the plateau of N(t) that the seed's runs reach once every cell is
+    below ``A_th`` (a run short enough for a test cannot wait for it: without the stop the
+    few cells still above ``A_th`` keep dividing, and in the caged MCFL-I tissue those
+    divisions are what moves the cells). "Late" = time origins from ``origin_from`` (270 =
+    t_stop + tau, the MCFL-I relaxation time) to ``T`` (420). The exponent is fitted over
+    lags [1/D_r, 10/D_r] (2-20 time units for D_r = 0.5): the decade after the polarity
+    persistence time, where a caged cell's MSD flattens (the seed's Fig. 5d plateaus "at
+    intermediate timescales"); the fit over lags 5-50 is reported too.
+    """
+    pr = dict(FIG1_PROTOCOL, **(protocol or {}))
+    cells, T = FIG1_CELLS[bool(quick)], pr["T"]
+    sc = em.Scene.from_toml(SCENES / f"{name}.toml")
+    steps = int(round(T / sc.run.dt))
+    over = QUICK_FIG1 + (f"effects.division.t_stop={pr['t_stop']}",) if "division" in sc.effects else ()
+    sc = sc.with_overrides(f"tissue.cells={cells}", f"run.steps={steps}", f"run.seed={seed}",
+                           "record.polygons=false", *over)
+    mot = sc.effects.get("motility") or sc.effects.get("motility_mcfl1")
+    lo, hi = 1.0 / mot.Dr, 10.0 / mot.Dr
+    t0 = time.perf_counter()
+    tr = em.simulate(sc)
+    el = time.perf_counter() - t0
+    a, m = _msd_exponent(tr, lo, hi, origin_from=pr["origin_from"])
+    a550, _ = _msd_exponent(tr, 5.0, 50.0, origin_from=pr["origin_from"])
+    fr = tr.frames
+    half = int(np.searchsorted(fr.time.to_numpy(), pr["t_stop"]))
+    msd = m.set_index("lag_time").msd
+    return {"scene": name, "seed": seed, "cells": cells, "T": T, "steps": steps,
+            "n_stop": int(fr.n_cells.iloc[half]), "n_end": int(fr.n_cells.iloc[-1]),
+            "exponent": a, "window": (lo, hi), "exponent_5_50": a550,
+            "msd_20": float(msd.get(20.0, np.nan)), "wall": el}
 
 
 def figure1(quick, seeds=(1, 2)):
     """Late-time MSD exponents of fig1_a (division, no feedback), fig1_c (MCFL-I + division)
-    and fig1_b (MCFL-I, no division). Quick: 100 cells, 300 time units, QUICK_FIG1 division
-    parameters; full: 400 cells, 600 time units, the seed's r = 5e-5, c_th = 25, A_th = 0.3.
-    "Late": time origins in the second half of the run (the crowded tissue), lags 5-50
-    time units (quick) or 10-100 (full), fixed in advance."""
-    cells = 100 if quick else 400
-    T = 300.0 if quick else 600.0  # time units; steps from the scenes' dt (0.005)
-    over = QUICK_FIG1 if quick else ()
+    and fig1_b (MCFL-I, no division, for reference) by the protocol of :func:`figure1_case`.
+    Quick: 100 cells, seeds 1-2; full: 400 cells, seeds 1-3."""
+    cells, pr = FIG1_CELLS[bool(quick)], FIG1_PROTOCOL
+    seeds = seeds if quick else (1, 2, 3)
     rows, res = [], {}
-    for name in ("fig1_a_division", "fig1_c_mcfl1_division", "fig1_b_mcfl1"):
+    for name in FIG1_CASES + ("fig1_b_mcfl1",):
         for seed in seeds:
-            sc = em.Scene.from_toml(SCENES / f"{name}.toml")
-            steps = int(round(T / sc.run.dt))
-            lo, hi = (5.0, 50.0) if quick else (10.0, 100.0)
-            sc = sc.with_overrides(
-                f"tissue.cells={cells}", f"run.steps={steps}", f"run.seed={seed}",
-                "record.polygons=false", *(over if "division" in name else ()))
-            t0 = time.perf_counter()
             try:
-                tr = em.simulate(sc)
-            except Exception as exc:  # report, do not hide
+                r = figure1_case(name, seed, quick)
+            except Exception as exc:  # a failed run is a result: report, do not hide
                 msg = str(exc).replace(str(scenes_dir()) + "/", "")  # no machine paths in reports
-                rows.append((name, seed, cells, steps, "failed: " + msg[:80], "", ""))
+                rows.append((name, seed, cells, "failed: " + msg[-90:], "", "", "", ""))
+                res[f"{name}_seed{seed}"] = float("nan")
                 continue
-            el = time.perf_counter() - t0
-            a_late, _ = _msd_exponent(tr, lo, hi, origin_from=0.5)
-            a_early, _ = _msd_exponent(tr, 1.0, 5.0)
-            fr = tr.frames
-            rows.append((name, seed, f"{cells} -> {int(fr.n_cells.iloc[-1])}", steps, a_late, a_early,
-                         f"{el:.0f}"))
-            res[f"{name}_seed{seed}"] = a_late
-    text = (f"## 6. Figure 1: MSD exponent (epitool.msd on unwrapped centroid tracks), {T:g} time units, "
-            f"late = origins in the second half, lags {lo:g}-{hi:g}; division overrides: {', '.join(over) or 'seed values'}\n\n")
-    text += md_table(["scene", "seed", "cells (start -> end)", "steps", "late exponent",
-                      "exponent at lag 1-5 (all origins)", "wall s"], rows)
+            rows.append((name, seed, f"{cells} -> {r['n_stop']} -> {r['n_end']}", r["steps"],
+                         r["exponent"], r["exponent_5_50"], r["msd_20"], f"{r['wall']:.0f}"))
+            res[f"{name}_seed{seed}"] = r["exponent"]
+    text = (f"## 6. Figure 1: late-time MSD exponent, {cells} cells, {pr['T']:g} time units (Heun, "
+            f"dt 0.005); divisions ({', '.join(QUICK_FIG1)}) stop at t = {pr['t_stop']:g}; time "
+            f"origins from t = {pr['origin_from']:g}; exponent fitted over lags [1/D_r, 10/D_r] = 2-20 and 5-50 "
+            "(epitool MSD, drift removed, unwrapped centroid tracks)\n\n")
+    text += md_table(["scene", "seed", "cells (start -> t_stop -> end)", "steps",
+                      "exponent, lags 2-20", "exponent, lags 5-50", "MSD at lag 20", "wall s"],
+                     rows)
     return text, res
 
 

@@ -62,7 +62,7 @@ VERTEX_MARGIN = 1e-3
 
 @njit(cache=True)
 def _division_update(dt, noise, k0, area, perim, A0, P0, cyclin, parent_id, generation,
-                     r, c_th, A_th, every):
+                     r, c_th, A_th, every, t_stop):
     for c in range(cyclin.shape[0]):
         cyclin[c] += dt
 
@@ -83,12 +83,19 @@ class Division(Effect):
         Area threshold.
     every : int
         Steps between division checks (the topology hook).
+    t_stop : float
+        No cell is selected from this model time on (default ``inf``: never stops). Not in
+        the seed: a protocol switch for the Figure 1 runs, which crowd the tissue by division
+        and then age it at the density reached -- the plateau of N(t) that the seed's runs
+        reach when every cell has fallen below ``A_th`` (SI Fig. T17), in a run short enough
+        for a test. The cyclin clock keeps running after ``t_stop``.
     """
 
     r: float = 5e-5
     c_th: float = 25.0
     A_th: float = 0.3
     every: int = 10
+    t_stop: float = math.inf
 
     name: ClassVar[str] = "division"
     module: ClassVar[str] = "epimodel.division"
@@ -113,6 +120,8 @@ class Division(Effect):
             raise InputError(f"effects.division: r = {self.r} is a probability per step (<= 1)")
         if int(self.every) < 1:
             raise InputError(f"effects.division: every must be >= 1 (got {self.every})")
+        if not (self.t_stop >= 0):
+            raise InputError(f"effects.division: t_stop must be >= 0 or inf (got {self.t_stop})")
 
     # ---- topology hook (called by simulate between blocks) -----------------------------
     def topology_hook(self, st, index: int) -> np.ndarray:
@@ -120,6 +129,8 @@ class Division(Effect):
         from .mechanics import Workspace, geometry
 
         mesh = st.mesh
+        if st.step * st.scene.run.dt >= self.t_stop:
+            return np.zeros((0, 6), np.int64)
         geometry(mesh, st.ws)
         area = st.ws.area
         C = mesh.n_cells
