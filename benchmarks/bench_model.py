@@ -10,7 +10,8 @@ Tables
    second at N = 100, 1,000 for epimodel and tyssue side by side (same process), and
    N = 10,000, 100,000 for epimodel alone; fitted exponent of cost per step versus N.
 2. Overhead of the scene machinery: the generated mechanics-only stepper (T1 every step,
-   checks every 50 steps) against a bare geometry + force + Euler loop; 2 threads vs 1.
+   the upkeep every ``check_every`` steps -- the knob, 25 ... 200 -- and the step-size guard)
+   against a bare geometry + force + Euler loop, timed in turns; 2 threads vs 1.
 3. Motility (the pluggable-effect example) cost.
 4. Accuracy versus time: Euler and Heun at several dt against a Heun reference at
    dt_min / 16, after a fixed time (T1 off so trajectories are comparable): max vertex
@@ -107,7 +108,9 @@ def _time_tyssue(mesh, steps):
 from numba import njit  # noqa: E402
 
 
-@njit(cache=True)
+# not cached: this file is imported under several module names (script, epitool.benchmarks,
+# tests), and numba's on-disk cache of one name fails to load under another
+@njit
 def _bare_loop(pos, ho, hn, hc, hoff, che, box, K, A0, G, P0, area, perim, ns, dvec, elen, ka, gp, F, dt, nsteps):
     for s in range(nsteps):
         K_._geometry(pos, ho, hn, hoff, che, box, area, perim, ns, dvec, elen)
@@ -117,21 +120,38 @@ def _bare_loop(pos, ho, hn, hc, hoff, che, box, K, A0, G, P0, area, perim, ns, d
             pos[v, 1] += dt * F[v, 1]
 
 
-def _bare_loop_rate(n, steps):
-    """geometry + vertex-model forces + Euler, nothing else (the floor for table 2)."""
-    loop = _bare_loop
+def _bare_runner(n):
+    """geometry + vertex-model forces + Euler, nothing else (the floor for table 2):
+    returns ``run(k)`` advancing its own copy of the scene's initial mesh by k steps."""
     sc = _scene(n)
     st = State(sc)
     m, ws = st.mesh, st.ws
     args = (m.pos, m.he_origin, m.he_next, m.he_cell, m.he_off, m.cell_he, m.box, st.K, st.A0,
             st.G, st.P0, ws.area, ws.perim, ws.nsides, ws.dvec, ws.elen, ws.ka, ws.gp, ws.F, DT)
-    loop(*args, 20)
-    best = np.inf
-    for _ in range(3):
-        t0 = time.perf_counter()
-        loop(*args, steps)
-        best = min(best, time.perf_counter() - t0)
-    return steps * n / best
+    _bare_loop(*args, 20)
+    return lambda k: _bare_loop(*args, k)
+
+
+def _scene_runner(n, effects=None, **extra):
+    """``run(k)``: the generated stepper of a scene on its own state (compiled outside)."""
+    sc = _scene(n, effects=effects, **extra)
+    st = State(sc)
+    advance(st, sc, 20)
+    return lambda k: advance(st, sc, k), st
+
+
+def _interleaved_best(runners, k, rounds):
+    """Best time of ``k`` steps per runner over ``rounds`` rounds, the runners taking turns
+    within each round, so that a load change on the shared machine hits all of them alike
+    and the minimum filters it out (a ratio of two separate best-of-3 timings drifted by
+    +-5 % between runs here)."""
+    best = {name: np.inf for name in runners}
+    for _ in range(rounds):
+        for name, run in runners.items():
+            t0 = time.perf_counter()
+            run(k)
+            best[name] = min(best[name], time.perf_counter() - t0)
+    return best
 
 
 def speed_table(quick):
@@ -162,21 +182,48 @@ def speed_table(quick):
 
 
 def overhead_table(quick):
-    n, steps = 1000, 500 if quick else 4000
-    bare = _bare_loop_rate(n, steps)
-    scene_rate, _, st = _time_epimodel(n, steps)
-    mot_rate, _, _ = _time_epimodel(n, steps, effects={"motility": {"v0": 0.125, "Dr": 0.5}})
-    row = {"N": n, "bare force+Euler loop": bare, "scene (mechanics + T1 + checks)": scene_rate,
-           "overhead %": 100 * (bare / scene_rate - 1), "with motility": mot_rate,
-           "motility cost %": 100 * (scene_rate / mot_rate - 1)}
+    """Table 2: the mechanics-only scene (Euler, T1 every step, the upkeep every
+    ``check_every`` steps, the step-size guard) against the bare loop, N = 1,000, timed in
+    turns (:func:`_interleaved_best`); the upkeep interval is the knob, so it is a column.
+    Also motility's cost and the threads."""
+    n = 1000
+    k, rounds = (200, 4) if quick else (1000, 12)
+    runners = {"bare": _bare_runner(n)}
+    states = {}
+    for ce in (25, 50, 100, 200, 0):
+        runners[f"check {ce}"], states[ce] = _scene_runner(n, topology={"check_every": ce})
+    runners["no T1, no upkeep"], _ = _scene_runner(n, topology={"check_every": 0, "t1_every": 0})
+    runners["motility"], _ = _scene_runner(n, effects={"motility": {"v0": 0.125, "Dr": 0.5}})
+    best = _interleaved_best(runners, k, rounds)
+    rate = {name: k * n / t for name, t in best.items()}
+    default = em.Scene.from_dict({}).topology.check_every
+    rows = []
+    for name in runners:
+        if name == "bare" or name == "motility":
+            continue
+        ce = int(name.split()[1]) if name.startswith("check") else None
+        st = states.get(ce)
+        rows.append({"scene": (f"mechanics + T1, upkeep every {ce} steps" if ce else
+                               "mechanics + T1, no upkeep" if ce == 0 else "mechanics only, no T1, no upkeep")
+                     + (" (default)" if ce == default else ""),
+                     "cell-steps/s": rate[name], "bare loop cell-steps/s": rate["bare"],
+                     "overhead %": 100 * (best[name] / best["bare"] - 1),
+                     "node switches": int(st.counters[1]) if st is not None else "-",
+                     "T1s": int(st.counters[0]) if st is not None else "-"})
+    row = {"N": n, "bare force+Euler loop": rate["bare"], f"scene (default upkeep every {default})":
+           rate[f"check {default}"], "overhead %": 100 * (best[f"check {default}"] / best["bare"] - 1),
+           "with motility": rate["motility"],
+           "motility cost %": 100 * (best["motility"] / best[f"check {default}"] - 1)}
     if not quick:  # threads: slow to compile, and meaningless on an oversubscribed machine
+        steps = 4000
+        scene_rate, _, _ = _time_epimodel(n, steps)
         thr_rate, _, _ = _time_epimodel(n, steps, run={"threads": 2})
         row.update({"2 threads": thr_rate, "2 threads / 1": thr_rate / scene_rate})
         n2, s2 = 10000, steps // 10
         ser2, _, _ = _time_epimodel(n2, s2)
         thr2, _, _ = _time_epimodel(n2, s2, run={"threads": 2})
         row["2 threads / 1 at N=10^4"] = thr2 / ser2
-    return row
+    return row, rows
 
 
 def accuracy_table(quick):
@@ -268,10 +315,16 @@ def run(quick: bool = False, out: Path | None = None) -> dict:
     res["speed"], res["cost_exponent"] = rows, slope
     text += ["## Speed: mechanics + T1, Euler dt=0.01 (single thread)", _md(rows),
              f"\nfitted exponent of cost per step vs N (N >= 1000): **{slope:.3f}**", ""]
-    oh = overhead_table(quick)
+    oh, knob = overhead_table(quick)
     lap("overhead")
-    res["overhead"] = oh
-    text += ["## Scene overhead and motility cost (N = 1000)", _md(oh), ""]
+    res["overhead"], res["overhead_check_every"] = oh, knob
+    text += ["## Scene overhead and motility cost (N = 1000)", _md(oh), "",
+             "### Upkeep interval `topology.check_every` (node-switch repair of folds, cheap "
+             "invariants, re-wrap, centroid tracking), same runs", _md(knob),
+             "\nThe upkeep is what `check_every` trades: a fold not made by a T1 (those are "
+             "repaired at once) persists at most `check_every` steps, an invariant violation "
+             "is reported at most that late, and cells must move less than half a box in that "
+             "time. Node switches counted over the whole timing run.", ""]
     acc, meta = accuracy_table(quick)
     lap("accuracy")
     res["accuracy"], res["accuracy_meta"] = acc, meta

@@ -1,8 +1,9 @@
 """numba kernels of the vertex model: geometry, forces, energy, T1, node switch, upkeep.
 
-All kernels are private, serial, ``cache=True`` and allocation-free (work arrays are
-passed in). Each has a plain NumPy twin in ``tests/naive_model.py``. Public wrappers with
-documented shapes live in :mod:`epimodel.mechanics`.
+All kernels are private, serial, ``cache=True`` and allocation-free in the per-step path
+(work arrays are passed in; the periodic upkeep allocates one small array). Each has a
+plain NumPy twin in ``tests/naive_model.py``. Public wrappers with documented shapes live
+in :mod:`epimodel.mechanics`.
 
 Conventions: the cell on the left of a half-edge owns it (cells are counter-clockwise);
 edge vector ``d_h = pos[origin[next[h]]] + he_off[h] * box - pos[origin[h]]``.
@@ -73,53 +74,6 @@ def _geometry(pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides
         area[c] = 0.5 * A
         perim[c] = P
         nsides[c] = n
-    return lmin
-
-
-@njit(cache=True)
-def _geometry_short(pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen,
-                    threshold, short, nshort):
-    """:func:`_geometry` that also lists the half-edges shorter than ``threshold`` in
-    ``short[:nshort[0]]`` (the T1 candidates, found without a second pass over memory)."""
-    Lx = box[0]
-    Ly = box[1]
-    lmin = np.inf
-    ns = 0
-    for c in range(cell_he.shape[0]):
-        h0 = cell_he[c]
-        h = h0
-        px = 0.0
-        py = 0.0
-        A = 0.0
-        P = 0.0
-        n = 0
-        while True:
-            a = he_origin[h]
-            nh = he_next[h]
-            b = he_origin[nh]
-            dx = pos[b, 0] + he_off[h, 0] * Lx - pos[a, 0]
-            dy = pos[b, 1] + he_off[h, 1] * Ly - pos[a, 1]
-            A += px * dy - py * dx
-            px += dx
-            py += dy
-            ln = math.sqrt(dx * dx + dy * dy)
-            dvec[h, 0] = dx
-            dvec[h, 1] = dy
-            elen[h] = ln
-            if ln < lmin:
-                lmin = ln
-            if ln < threshold:
-                short[ns] = h
-                ns += 1
-            P += ln
-            n += 1
-            h = nh
-            if h == h0:
-                break
-        area[c] = 0.5 * A
-        perim[c] = P
-        nsides[c] = n
-    nshort[0] = ns
     return lmin
 
 
@@ -316,21 +270,21 @@ def _collect_short(elen, threshold, short, nshort):
 def _vertex_folded(h, he_next, he_twin, dvec):
     """True when the vertex at the origin of ``h`` is folded (two of its cells overlap).
 
-    Around a properly embedded vertex the three outgoing edges are in counter-clockwise
-    order g -> twin[prev[g]] (the cell of g lies between them), so at most one of the three
-    gaps exceeds pi: at least two of the cross products cross(g_k, g_k+1) are positive.
-    When a vertex has crossed an edge of its neighbourhood the order is reversed and at
-    most one is positive. (Equivalent to the three cell angles summing to 4 pi instead of
-    2 pi; no trigonometry.)
+    Each of the vertex's three cells has a corner there, between the cell's incoming
+    half-edge ``p`` and outgoing half-edge ``g``; the corner is convex (a left turn of the
+    counter-clockwise cell) when ``cross(d_p, d_g) > 0``. Around a properly embedded
+    vertex the three cell angles sum to 2 pi, so at most one of them exceeds pi: at least
+    two corners are convex. When the vertex has crossed an edge of its neighbourhood the
+    angles sum to 4 pi and at most one corner is convex. (Equivalent to testing the
+    counter-clockwise order of the three outgoing edges; no trigonometry.)
     """
     pos_count = 0
     g = h
     for _ in range(3):
         p = _prev(he_next, he_twin, g)
-        w = he_twin[p]
-        if dvec[g, 0] * dvec[w, 1] - dvec[g, 1] * dvec[w, 0] > 0.0:
+        if dvec[p, 0] * dvec[g, 1] - dvec[p, 1] * dvec[g, 0] > 0.0:
             pos_count += 1
-        g = w
+        g = he_twin[p]
     return pos_count <= 1
 
 
@@ -452,6 +406,26 @@ def _t1_pass(threshold, new_len, step, pos, box, he_origin, he_twin, he_next, he
 
 
 @njit(cache=True)
+def _convex_corners(he_origin, he_next, he_twin, cell_he, dvec, nv):
+    """Per vertex, how many of its three cell corners are convex in the sense of
+    :func:`_vertex_folded` (same floating-point operands, so ``convex[v] <= 1`` exactly
+    when ``_vertex_folded`` is true): one walk along each cell, no ``prev`` walks or twin
+    lookups (about 3x cheaper than testing every vertex)."""
+    convex = np.zeros(nv, np.int64)
+    for c in range(cell_he.shape[0]):
+        h0 = cell_he[c]
+        p = h0
+        while True:
+            g = he_next[p]
+            if dvec[p, 0] * dvec[g, 1] - dvec[p, 1] * dvec[g, 0] > 0.0:
+                convex[he_origin[g]] += 1
+            p = g
+            if p == h0:
+                break
+    return convex
+
+
+@njit(cache=True)
 def _node_switch_pass(new_len, step, pos, box, he_origin, he_twin, he_next, he_cell, he_off,
                       cell_he, vert_he, area, perim, nsides, dvec, elen, stamp, pass_id, cell_id,
                       events, nev):
@@ -459,8 +433,11 @@ def _node_switch_pass(new_len, step, pos, box, he_origin, he_twin, he_next, he_c
     at the vertex regardless of the threshold (still never producing a two-sided cell), at
     most one per cell per pass. Returns the number of repairs."""
     count = 0
+    convex = _convex_corners(he_origin, he_next, he_twin, cell_he, dvec, pos.shape[0])
     for v in range(pos.shape[0]):
-        if _vertex_folded(vert_he[v], he_next, he_twin, dvec):
+        # the scan flags the vertices folded before this pass; the exact test is repeated
+        # because a switch earlier in the pass changes its neighbourhood
+        if convex[v] <= 1 and _vertex_folded(vert_he[v], he_next, he_twin, dvec):
             count += _switch_vertex(v, new_len, step, pos, box, he_origin, he_twin, he_next,
                                     he_cell, he_off, cell_he, vert_he, area, perim, nsides,
                                     dvec, elen, stamp, pass_id, cell_id, events, nev, True)
@@ -503,6 +480,46 @@ def _centroids(pos, he_origin, he_next, cell_he, dvec, area, box, out):
         y = pos[a, 1] + sy / (6.0 * area[c])
         out[c, 0] = x - math.floor(x / box[0]) * box[0]
         out[c, 1] = y - math.floor(y / box[1]) * box[1]
+
+
+@njit(cache=True)
+def _centroids_folds(pos, he_origin, he_next, cell_he, dvec, area, box, out, convex):
+    """:func:`_centroids` and :func:`_convex_corners` in one walk along the cells (the
+    periodic upkeep); ``convex`` (V,) int64 is overwritten. Returns the number of folded
+    vertices (``convex <= 1``)."""
+    convex[:] = 0
+    for c in range(cell_he.shape[0]):
+        h0 = cell_he[c]
+        h = h0
+        px = 0.0
+        py = 0.0
+        sx = 0.0
+        sy = 0.0
+        while True:
+            dx = dvec[h, 0]
+            dy = dvec[h, 1]
+            qx = px + dx
+            qy = py + dy
+            cr = px * qy - qx * py
+            sx += (px + qx) * cr
+            sy += (py + qy) * cr
+            px = qx
+            py = qy
+            g = he_next[h]
+            if dx * dvec[g, 1] - dy * dvec[g, 0] > 0.0:
+                convex[he_origin[g]] += 1
+            h = g
+            if h == h0:
+                break
+        a = he_origin[h0]
+        x = pos[a, 0] + sx / (6.0 * area[c])
+        y = pos[a, 1] + sy / (6.0 * area[c])
+        out[c, 0] = x - math.floor(x / box[0]) * box[0]
+        out[c, 1] = y - math.floor(y / box[1]) * box[1]
+    nf = 0
+    for v in range(convex.shape[0]):
+        nf += convex[v] <= 1
+    return nf
 
 
 @njit(cache=True)

@@ -214,7 +214,14 @@ def advance(st: State, scene: Scene, nsteps: int, stepper=None) -> np.ndarray:
             events.append(st.ws.events[: st.ws.nev[0]].copy())
         if status == _k.GUARD:
             F = st.ws.F
-            fmax = float(np.sqrt((F ** 2).sum(1).max()))
+            f2 = (F ** 2).sum(1)
+            if not np.isfinite(f2).all():
+                v = int(np.flatnonzero(~np.isfinite(f2))[0])
+                raise StepSizeError(
+                    f"{scene.source}: at step {st.step} the force on vertex {v} is not finite "
+                    f"({F[v, 0]:.3g}, {F[v, 1]:.3g}): the run diverged; lower run.dt (now "
+                    f"{scene.run.dt}) or the activity")
+            fmax = float(np.sqrt(f2.max()))
             run, top = scene.run, scene.topology
             guard = run.guard * top.t1_threshold
             move = fmax * run.dt / scene.mechanics.zeta

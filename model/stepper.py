@@ -7,19 +7,28 @@ imported, so numba's ``cache=True`` keeps the compiled code between processes.
 
 One call ``run_block(...)`` advances up to ``nsteps`` steps. Per step, in order:
 
-1. geometry (areas, perimeters, edge vectors and lengths);
-2. every ``t1_every`` steps: a T1 pass (geometry of the four cells of each T1 updated
-   locally; a vertex folded by a new edge is repaired at once by a node switch);
+1. geometry (areas, perimeters, edge vectors and lengths; the shortest edge);
+2. every ``t1_every`` steps, when an edge is below the threshold: a T1 pass (geometry of
+   the four cells of each T1 updated locally; a vertex folded by a new edge is repaired at
+   once by a node switch);
 3. every ``check_every`` steps: node-switch repair of all folded vertices, the cheap invariants
    (all areas > 0 and finite, sum of areas = box area to ``rtol``), re-wrapping of vertex
    positions into the box, and the centroid tracking of the unwrapped displacement;
 4. forces: vertex model plus each effect's force;
-5. step-size guard: if any vertex would move more than ``guard`` (a length), stop before
-   moving (status GUARD; the driver reports a safe dt);
+5. step-size guard: if any vertex would move more than ``guard`` (a length), the step is
+   not taken: it is split into sub-steps (single-threaded Euler with ``run.substeps``) or
+   the block stops (status GUARD; the driver reports a safe dt);
 6. move (Euler: ``r += dt F / zeta``; Heun: predictor-corrector on the deterministic
    forces, effect state held fixed within the step);
 7. each effect's state update (stochastic parts Euler-Maruyama, with the pre-drawn
    normals of this step).
+
+Layout. Steps 1, 4, 5, 6, 7 are the hot loop ``_steps``: a small function that does nothing
+else, so that the compiler treats it like a hand-written force-and-Euler loop (measured: the
+same loop inlined into one large function with the upkeep ran 5-10 % slower). It returns
+early, geometry current, at a step that needs a T1 pass or trips the guard, and
+``run_block`` handles those, the periodic upkeep (``_steps`` is never asked to run past the
+next check step) and the event-buffer room, then resumes it.
 
 Returns ``(status, steps_done)``; state arrays are modified in place.
 """
@@ -59,18 +68,89 @@ def _dependency_hash(effects) -> str:
     return h.hexdigest()[:16]
 
 
-# step-size guard of the threaded Euler and the Heun steppers: stop before moving when a
-# vertex would move more than ``guard``
-_GUARD_BLOCK = """
-        m2 = 0.0
+# The guard counts the vertices whose force exceeds lim2 = (guard / (dt mob))^2 -- a count
+# is a one-cycle dependency chain where a running maximum is a compare-and-select chain
+# (measured at N = 1,000: the maximum cost ~4 % of a mechanics step, the count < 1 %) --
+# and written "not (f2 <= lim2)" so that a NaN force trips it too. The exact largest force
+# is computed only when it trips.
+#
+# threaded Euler and Heun: stop before moving
+_GUARD_CHECK = """
+        nbad = 0
         for v in range(nv):
-            f2 = F[v, 0] * F[v, 0] + F[v, 1] * F[v, 1]
-            if f2 > m2:
-                m2 = f2
-        if not (m2 * (dt * mob) ** 2 <= guard * guard):
+            nbad += not (F[v, 0] * F[v, 0] + F[v, 1] * F[v, 1] <= lim2)
+        if nbad > 0:
+            return NEED_GUARD, s"""
+
+# single-threaded Euler: the guard fused into the move (one pass over F); a tripped guard
+# undoes the move
+_FUSED_MOVE = """
+        nbad = 0
+        for v in range(nv):
+            fx = F[v, 0]
+            fy = F[v, 1]
+            nbad += not (fx * fx + fy * fy <= lim2)
+            pos[v, 0] += c * fx
+            pos[v, 1] += c * fy
+        if nbad > 0:
+            for v in range(nv):
+                pos[v, 0] -= c * F[v, 0]
+                pos[v, 1] -= c * F[v, 1]
+            return NEED_GUARD, s"""
+
+_HEUN_MOVE = """
+        for v in range(nv):
+            pos0[v, 0] = pos[v, 0]
+            pos0[v, 1] = pos[v, 1]
+            F2[v, 0] = F[v, 0]
+            F2[v, 1] = F[v, 1]
+            pos[v, 0] += c * F[v, 0]
+            pos[v, 1] += c * F[v, 1]
+        __GEOMETRY__
+        _forces(pos, he_origin, he_next, he_twin, he_cell, cell_he, vert_he, dvec, elen, area, perim, K, A0, G, P0, ka, gp, F__EXTRA__)
+        h = 0.5 * c
+        for v in range(nv):
+            pos[v, 0] = pos0[v, 0] + h * (F[v, 0] + F2[v, 0])
+            pos[v, 1] = pos0[v, 1] + h * (F[v, 1] + F2[v, 1])"""
+
+# the guard tripped in the single-threaded Euler stepper with run.substeps >= 2: split the
+# step into up to max_sub mechanical sub-steps (forces re-evaluated, no T1 pass and no extra
+# random numbers inside the step); positions are the unmoved ones and F their forces
+_SUBSTEPS = """
+            m2 = 0.0
+            for v in range(nv):
+                f2 = F[v, 0] * F[v, 0] + F[v, 1] * F[v, 1]
+                if not (f2 <= m2):
+                    m2 = f2
+            nsub = max_sub + 1
+            if m2 < np.inf:
+                nsub = int(np.ceil(np.sqrt(m2) * c / guard))
+            if max_sub < 2 or not (nsub <= max_sub):
+                counters[2] = step
+                return GUARD, s
+            cs = c / nsub
+            for k in range(nsub):
+                if k > 0:
+                    __GEOMETRY__
+                    _forces(pos, he_origin, he_next, he_twin, he_cell, cell_he, vert_he, dvec, elen, area, perim, K, A0, G, P0, ka, gp, F__EXTRA__)
+                    nbad = 0
+                    for v in range(nv):
+                        nbad += not ((F[v, 0] * F[v, 0] + F[v, 1] * F[v, 1]) * cs * cs <= guard * guard)
+                    if nbad > 0:
+                        counters[2] = step
+                        return GUARD, s
+                for v in range(nv):
+                    pos[v, 0] += cs * F[v, 0]
+                    pos[v, 1] += cs * F[v, 1]
+            _updates(dt, s, noise, area, perim, A0, P0__EXTRA__)
+            counters[4] += 1
+            s += 1
+            geometry_first = True
+            continue"""
+
+_NO_SUBSTEPS = """
             counters[2] = step
-            return GUARD, s
-        c = dt * mob"""
+            return GUARD, s"""
 
 
 def stepper_source(method: str, effects, threads: int = 1) -> str:
@@ -85,109 +165,58 @@ def stepper_source(method: str, effects, threads: int = 1) -> str:
                           f"{', '.join(names)})")
         if eff.update:
             imports.append(f"from {eff.module} import {eff.update} as _e{i}_update")
-            eupdate.append(f"        _e{i}_update(dt, noise[s], {k0}, area, perim, A0, P0, {', '.join(names)})")
+            eupdate.append(f"    _e{i}_update(dt, noise[s], {k0}, area, perim, A0, P0, {', '.join(names)})")
         k0 += eff.noise
     extra = (", " + ", ".join(eargs)) if eargs else ""
     force_body = "\n".join(eforce) or "    pass"
-    update_body = "\n".join(eupdate)
-    if method == "euler" and threads == 1:
-        # guard fused into the move (one pass over F); when it trips the move is undone and
-        # either the step is split into up to max_sub mechanical sub-steps (forces
-        # re-evaluated, no T1 pass and no extra random numbers inside the step) or the run
-        # stops with GUARD (the state is then only needed for the error message)
-        move = f"""
-        c = dt * mob
-        m2 = 0.0
-        for v in range(nv):
-            fx = F[v, 0]
-            fy = F[v, 1]
-            f2 = fx * fx + fy * fy
-            if f2 > m2:
-                m2 = f2
-            pos[v, 0] += c * fx
-            pos[v, 1] += c * fy
-        if not (m2 * c * c <= guard * guard):
-            for v in range(nv):
-                pos[v, 0] -= c * F[v, 0]
-                pos[v, 1] -= c * F[v, 1]
-            nsub = int(np.ceil(np.sqrt(m2) * c / guard))
-            if max_sub < 2 or not (nsub <= max_sub):
-                counters[2] = step
-                return GUARD, s
-            cs = c / nsub
-            for k in range(nsub):
-                if k > 0:
-                    __GEOMETRY__
-                    _forces(pos, he_origin, he_next, he_twin, he_cell, cell_he, vert_he, dvec, elen, area, perim, K, A0, G, P0, ka, gp, F{extra})
-                    m2 = 0.0
-                    for v in range(nv):
-                        f2 = F[v, 0] * F[v, 0] + F[v, 1] * F[v, 1]
-                        if f2 > m2:
-                            m2 = f2
-                    if not (m2 * cs * cs <= guard * guard):
-                        counters[2] = step
-                        return GUARD, s
-                for v in range(nv):
-                    pos[v, 0] += cs * F[v, 0]
-                    pos[v, 1] += cs * F[v, 1]
-            counters[4] += 1"""
-    elif method == "euler":
-        move = _GUARD_BLOCK + """
-        __EULER_MOVE__"""
-    elif method == "heun":
-        move = _GUARD_BLOCK + """
-        for v in range(nv):
-            pos0[v, 0] = pos[v, 0]
-            pos0[v, 1] = pos[v, 1]
-            F2[v, 0] = F[v, 0]
-            F2[v, 1] = F[v, 1]
-            pos[v, 0] += c * F[v, 0]
-            pos[v, 1] += c * F[v, 1]
-        __GEOMETRY__
-        _forces(pos, he_origin, he_next, he_twin, he_cell, cell_he, vert_he, dvec, elen, area, perim, K, A0, G, P0, ka, gp, F__EXTRA__)
-        h = 0.5 * c
-        for v in range(nv):
-            pos[v, 0] = pos0[v, 0] + h * (F[v, 0] + F2[v, 0])
-            pos[v, 1] = pos0[v, 1] + h * (F[v, 1] + F2[v, 1])""".replace("__EXTRA__", extra)
-    else:
-        raise ValueError(f"unknown integration method {method!r}")
+    update_body = "\n".join(eupdate) or "    pass"
     if threads > 1:
         geometry = ("_geometry_par(pos, he_origin, he_next, he_off, cell_he, box, area, perim, "
                     "nsides, dvec, elen, cell_lmin)")
+        short_now = geometry + " < t1_threshold"
         vmforces = ("_vm_forces_par(he_origin, he_next, he_twin, he_cell, vert_he, dvec, elen, "
                     "area, perim, K, A0, G, P0, ka, gp, F)")
-        euler = "_euler_move_par(pos, F, c)"
     else:
         geometry = ("_geometry(pos, he_origin, he_next, he_off, cell_he, box, area, perim, "
                     "nsides, dvec, elen)")
+        # (a count of the short edges instead of the minimum: measured 5 % slower)
+        short_now = geometry + " < t1_threshold"
         vmforces = "_vm_forces(he_origin, he_next, he_cell, dvec, elen, area, perim, K, A0, G, P0, ka, gp, F)"
-        euler = """for v in range(nv):
-            pos[v, 0] += c * F[v, 0]
-            pos[v, 1] += c * F[v, 1]"""
-    if threads > 1:
-        geometry_short = (geometry + "\n        _collect_short(elen, t1_threshold, short, nshort)"
-                          "\n        lmin = cell_lmin.min()")
-        geometry_short = geometry_short.replace("_geometry_par(", "_geometry_par(", 1)
+    if method == "euler" and threads == 1:
+        move, guarded = _FUSED_MOVE, _SUBSTEPS
+    elif method == "euler":
+        move, guarded = _GUARD_CHECK + "\n        _euler_move_par(pos, F, c)", _NO_SUBSTEPS
+    elif method == "heun":
+        move, guarded = _GUARD_CHECK + _HEUN_MOVE, _NO_SUBSTEPS
     else:
-        geometry_short = ("_geometry_short(pos, he_origin, he_next, he_off, cell_he, box, area, "
-                          "perim, nsides, dvec, elen, t1_threshold, short, nshort)")
-    move = move.replace("__GEOMETRY__", geometry).replace("__EULER_MOVE__", euler)
-    return (_template(method, imports, extra, force_body, move, update_body, threads, effects)
-            .replace("__GEOMETRY_SHORT__", geometry_short)
-            .replace("__GEOMETRY__", geometry).replace("__VMFORCES__", vmforces))
+        raise ValueError(f"unknown integration method {method!r}")
+    src = _template(imports, extra, force_body, move, guarded, update_body, threads, effects)
+    return (src.replace("__SHORT_NOW__", short_now).replace("__GEOMETRY__", geometry).replace("__VMFORCES__", vmforces)
+            .replace("__EXTRA__", extra))
 
 
-def _template(method, imports, extra, force_body, move, update_body, threads, effects):
+def _t1_call(indent: int) -> str:
+    """The T1 pass on the edges below the threshold (candidates in half-edge order)."""
+    pad = " " * indent
+    return (f"_collect_short(elen, t1_threshold, short, nshort)\n"
+            f"{pad}_t1_pass(t1_threshold, t1_len, step, pos, box, he_origin, he_twin, he_next, "
+            f"he_cell, he_off, cell_he, vert_he, area, perim, nsides, dvec, elen, stamp, step, "
+            f"cell_id, events, nev, counters, short, nshort)")
+
+
+def _template(imports, extra, force_body, move, guarded, update_body, threads, effects):
     return f'''# generated by epimodel.stepper -- do not edit (threads: {'many' if threads > 1 else 'one'})
 # dependency sources: {_dependency_hash(effects)} (numba's cache does not track callees)
 import numpy as np
 from numba import njit
-from epimodel.kernels import (_geometry, _geometry_short, _collect_short, _vm_forces,
-                              _geometry_par, _vm_forces_par,
-                              _euler_move_par, _t1_pass, _node_switch_pass, _rewrap,
-                              _centroids, _track, _cheap_invariants, _repair, OK, GUARD, INVARIANT,
+from epimodel.kernels import (_geometry, _collect_short, _vm_forces, _geometry_par,
+                              _vm_forces_par, _euler_move_par, _t1_pass, _rewrap, _centroids,
+                              _track, _cheap_invariants, _repair, _centroids_folds, OK, GUARD, INVARIANT,
                               EVENTS_FULL)
 {chr(10).join(imports)}
+
+NEED_T1 = 101     # _steps stopped at a step whose geometry has an edge below the T1 threshold
+NEED_GUARD = 102  # _steps stopped at a step that would move a vertex more than the guard
 
 
 @njit(cache=True)
@@ -197,36 +226,80 @@ def _forces(pos, he_origin, he_next, he_twin, he_cell, cell_he, vert_he, dvec, e
 
 
 @njit(cache=True)
+def _updates(dt, s, noise, area, perim, A0, P0{extra}):
+{update_body}
+
+
+@njit(cache=True)
+def _steps(s, s_end, geometry_first, pos, box, he_origin, he_twin, he_next, he_cell, he_off, cell_he, vert_he, K, A0, G, P0, mob, dt, step0, noise, area, perim, nsides, dvec, elen, ka, gp, F, F2, pos0, t1_threshold, t1_every, guard, cell_lmin{extra}):
+    """The hot loop: steps s .. s_end - 1 of geometry, forces, move and effect updates.
+    Stops early, with the geometry of step s current, at a step that needs a T1 pass
+    (NEED_T1) or whose move would trip the guard (NEED_GUARD; not moved)."""
+    nv = pos.shape[0]
+    c = dt * mob
+    lim2 = (guard / c) ** 2 if c > 0.0 else np.inf
+    while s < s_end:
+        if geometry_first:
+            need_t1 = __SHORT_NOW__
+            if need_t1 and t1_every > 0 and (step0 + s) % t1_every == 0:
+                return NEED_T1, s
+        geometry_first = True
+        _forces(pos, he_origin, he_next, he_twin, he_cell, cell_he, vert_he, dvec, elen, area, perim, K, A0, G, P0, ka, gp, F{extra})
+{move}
+        _updates(dt, s, noise, area, perim, A0, P0{extra})
+        s += 1
+    return OK, s
+
+
+@njit(cache=True)
 def run_block({_FIXED}{extra}):
     nv = pos.shape[0]
     cap = events.shape[0]
     ncell = area.shape[0]
-    for s in range(nsteps):
+    convex = np.zeros(nv, np.int64)
+    c = dt * mob
+    s = 0
+    geometry_first = True
+    while s < nsteps:
         step = step0 + s
-        if nev[0] + 2 * ncell + 16 > cap:
-            return EVENTS_FULL, s
-        lmin = __GEOMETRY_SHORT__
-        if t1_every > 0 and lmin < t1_threshold and step % t1_every == 0:
-            # geometry of the touched cells is updated locally; folds made by a T1 are
-            # repaired at once (node switch), other folds at the periodic check
-            _t1_pass(t1_threshold, t1_len, step, pos, box, he_origin, he_twin, he_next, he_cell,
-                     he_off, cell_he, vert_he, area, perim, nsides, dvec, elen, stamp, step,
-                     cell_id, events, nev, counters, short, nshort)
-        if check_every > 0 and step % check_every == 0:
-            counters[1] += _repair(t1_len, step, pos, box, he_origin, he_twin, he_next, he_cell,
-                                   he_off, cell_he, vert_he, area, perim, nsides, dvec, elen,
-                                   stamp, -8 * step - 5, cell_id, events, nev, 4)
+        if check_every > 0 and step % check_every == 0 and geometry_first:
+            # periodic upkeep at the start of the step: node-switch repair of folded
+            # vertices, the cheap invariants, re-wrapping, centroid tracking
+            if nev[0] + 2 * ncell + 16 > cap:
+                return EVENTS_FULL, s
+            lmin = __GEOMETRY__
+            if t1_every > 0 and lmin < t1_threshold and step % t1_every == 0:
+                {_t1_call(16)}
+            # one walk gives the centroids and flags folded vertices; the repair (which
+            # changes topology, so the centroids are redone) runs only when one is folded
+            _rewrap(pos, box, he_next, he_twin, he_off, vert_he)
+            if _centroids_folds(pos, he_origin, he_next, cell_he, dvec, area, box, cen, convex) > 0:
+                counters[1] += _repair(t1_len, step, pos, box, he_origin, he_twin, he_next,
+                                       he_cell, he_off, cell_he, vert_he, area, perim, nsides,
+                                       dvec, elen, stamp, -8 * step - 5, cell_id, events, nev, 4)
+                _rewrap(pos, box, he_next, he_twin, he_off, vert_he)
+                _centroids(pos, he_origin, he_next, cell_he, dvec, area, box, cen)
             bad = _cheap_invariants(area, box, rtol)
             if bad != 0:
                 counters[2] = step
                 counters[3] = bad
                 return INVARIANT, s
-            _rewrap(pos, box, he_next, he_twin, he_off, vert_he)
-            _centroids(pos, he_origin, he_next, cell_he, dvec, area, box, cen)
             _track(cen, cen_prev, disp, box)
-        _forces(pos, he_origin, he_next, he_twin, he_cell, cell_he, vert_he, dvec, elen, area, perim, K, A0, G, P0, ka, gp, F{extra})
-{move}
-{update_body}
+            geometry_first = False
+        s_end = nsteps
+        if check_every > 0:
+            s_end = min(nsteps, s + check_every - step % check_every)
+        status, s = _steps(s, s_end, geometry_first, pos, box, he_origin, he_twin, he_next, he_cell, he_off, cell_he, vert_he, K, A0, G, P0, mob, dt, step0, noise, area, perim, nsides, dvec, elen, ka, gp, F, F2, pos0, t1_threshold, t1_every, guard, cell_lmin{extra})
+        geometry_first = True
+        step = step0 + s
+        if status == NEED_T1:
+            # geometry of the touched cells is updated locally; folds made by a T1 are
+            # repaired at once (node switch), other folds at the periodic check
+            if nev[0] + 2 * ncell + 16 > cap:
+                return EVENTS_FULL, s
+            {_t1_call(12)}
+            geometry_first = False
+        elif status == NEED_GUARD:{guarded}
     return OK, nsteps
 '''
 

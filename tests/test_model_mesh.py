@@ -5,7 +5,7 @@ import pytest
 
 import epimodel as em
 from epimodel import kernels as K_
-from epimodel.mechanics import Workspace
+from epimodel.mechanics import Workspace, geometry
 from epimodel.observables import cell_observables
 
 import naive_model as nm
@@ -328,6 +328,32 @@ def test_fold_detection_matches_naive_angle_sum():
     f = em.folded_vertices(m)
     assert len(f) >= 4
     np.testing.assert_array_equal(f, nm.folded_vertices(m))
+
+
+def test_convex_corner_scan_flags_exactly_the_folded_vertices():
+    # the one-pass scan used by the periodic repair = the per-vertex test, vertex by vertex
+    # (same operands), on clean, folded and heavily scrambled meshes
+    for seed, kick in [(4, 0.0), (5, 0.3), (6, 0.8)]:
+        m = em.voronoi_mesh(80, seed=seed, lloyd=1)
+        m.pos += np.random.default_rng(seed).normal(0, kick, m.pos.shape)
+        ws = Workspace(m)
+        geometry(m, ws)
+        convex = K_._convex_corners(m.he_origin, m.he_next, m.he_twin, m.cell_he, ws.dvec, m.n_vertices)
+        assert convex.sum() <= 3 * m.n_vertices and convex.max() <= 3
+        per_vertex = np.array([K_._vertex_folded(m.vert_he[v], m.he_next, m.he_twin, ws.dvec)
+                               for v in range(m.n_vertices)])
+        np.testing.assert_array_equal(convex <= 1, per_vertex)
+        # the fused walk of the periodic upkeep: same centroids, same flags
+        cen, cen2 = np.zeros((m.n_cells, 2)), np.zeros((m.n_cells, 2))
+        conv2 = np.full(m.n_vertices, 7, np.int64)
+        K_._centroids(m.pos, m.he_origin, m.he_next, m.cell_he, ws.dvec, ws.area, m.box, cen)
+        nf = K_._centroids_folds(m.pos, m.he_origin, m.he_next, m.cell_he, ws.dvec, ws.area,
+                                 m.box, cen2, conv2)
+        np.testing.assert_array_equal(cen2, cen)
+        np.testing.assert_array_equal(conv2, convex)
+        assert nf == per_vertex.sum()
+        if kick > 0.5:
+            assert per_vertex.sum() > 10
 
 
 def test_local_geometry_after_t1_equals_full_recompute():

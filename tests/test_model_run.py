@@ -65,7 +65,9 @@ def test_stepper_contains_exactly_the_listed_effects():
     mot = stepper_source("euler", [em.Motility()])
     assert "motility" not in bare and "_e0_" not in bare
     assert "_motility_force" in mot and "_motility_update" in mot
-    assert "_geometry(pos" in stepper_source("heun", []).split("def run_block")[1].split("for s in")[1]
+    # Heun re-evaluates the geometry for its corrector inside the hot loop
+    hot = stepper_source("heun", []).split("def _steps")[1].split("def run_block")[0]
+    assert hot.count("_geometry(pos") == 2
 
 
 # ---- runs and storage ---------------------------------------------------------------
