@@ -399,8 +399,12 @@ def figure1(quick, seeds=(1, 2)):
             try:
                 r = figure1_case(name, seed, quick)
             except Exception as exc:  # a failed run is a result: report, do not hide
-                msg = str(exc).replace(str(scenes_dir()) + "/", "")  # no machine paths in reports
-                rows.append((name, seed, cells, "failed: " + msg[-90:], "", "", "", ""))
+                import re
+
+                msg = str(exc)
+                m = re.search(r"at step (\d+): (cell id \d+ has area \S+)", msg)
+                msg = f"at step {m.group(1)}: {m.group(2)}" if m else msg.split(": ", 1)[-1][-90:]
+                rows.append((name, seed, cells, "failed " + msg, "", "", "", ""))
                 res[f"{name}_seed{seed}"] = float("nan")
                 continue
             rows.append((name, seed, f"{cells} -> {r['n_stop']} -> {r['n_end']}", r["steps"],
