@@ -82,20 +82,26 @@ _GUARD_CHECK = """
         if nbad > 0:
             return NEED_GUARD, s"""
 
-# single-threaded Euler: the guard fused into the move (one pass over F); a tripped guard
-# undoes the move
+# single-threaded Euler: the guard fused into the move (one pass over F); only vertices
+# within the limit move (a NaN force never reaches a position), and a tripped guard undoes
+# those moves
 _FUSED_MOVE = """
         nbad = 0
         for v in range(nv):
             fx = F[v, 0]
             fy = F[v, 1]
-            nbad += not (fx * fx + fy * fy <= lim2)
-            pos[v, 0] += c * fx
-            pos[v, 1] += c * fy
+            ok = fx * fx + fy * fy <= lim2
+            nbad += not ok
+            if ok:
+                pos[v, 0] += c * fx
+                pos[v, 1] += c * fy
         if nbad > 0:
             for v in range(nv):
-                pos[v, 0] -= c * F[v, 0]
-                pos[v, 1] -= c * F[v, 1]
+                fx = F[v, 0]
+                fy = F[v, 1]
+                if fx * fx + fy * fy <= lim2:
+                    pos[v, 0] -= c * fx
+                    pos[v, 1] -= c * fy
             return NEED_GUARD, s"""
 
 _HEUN_MOVE = """
@@ -118,12 +124,15 @@ _HEUN_MOVE = """
 # random numbers inside the step); positions are the unmoved ones and F their forces
 _SUBSTEPS = """
             m2 = 0.0
+            finite = True
             for v in range(nv):
                 f2 = F[v, 0] * F[v, 0] + F[v, 1] * F[v, 1]
-                if not (f2 <= m2):
+                if f2 > m2:
                     m2 = f2
+                elif not (f2 <= m2):
+                    finite = False      # NaN
             nsub = max_sub + 1
-            if m2 < np.inf:
+            if finite and m2 < np.inf:
                 nsub = int(np.ceil(np.sqrt(m2) * c / guard))
             if max_sub < 2 or not (nsub <= max_sub):
                 counters[2] = step

@@ -342,3 +342,19 @@ def test_substeps_carry_a_run_past_the_guard(tmp_path):
     st2 = State(sc2)
     advance(st2, sc2, 200)
     np.testing.assert_array_equal(st.mesh.pos, st2.mesh.pos)
+
+
+@pytest.mark.parametrize("method,substeps,threads", [("euler", 1, 1), ("euler", 16, 1),
+                                                      ("heun", 1, 1), ("euler", 1, 2)])
+def test_non_finite_forces_stop_the_run_naming_the_vertex(method, substeps, threads):
+    # the guard counts "not (|F|^2 <= limit)", so a NaN force trips it (a running maximum
+    # would skip NaN); the run stops before moving, with the vertex named, positions intact
+    sc = _scene(run={"method": method, "substeps": substeps, "threads": threads})
+    st = State(sc)
+    advance(st, sc, 5)
+    st.A0[7] = np.nan                   # every vertex of cell 7 gets a NaN force
+    before = st.mesh.pos.copy()
+    with pytest.raises(em.StepSizeError, match="not finite.*diverged"):
+        advance(st, sc, 10)
+    np.testing.assert_array_equal(st.mesh.pos, before)
+    assert st.step == 5
