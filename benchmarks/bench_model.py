@@ -11,7 +11,9 @@ Tables
    N = 10,000, 100,000 for epimodel alone; fitted exponent of cost per step versus N.
 2. Overhead of the scene machinery: the generated mechanics-only stepper (T1 every step,
    the upkeep every ``check_every`` steps -- the knob, 25 ... 200 -- and the step-size guard)
-   against a bare geometry + force + Euler loop, timed in turns; 2 threads vs 1.
+   against a bare geometry + force + Euler loop (the separate ``_geometry`` and
+   ``_vm_forces`` kernels), and against the same bare loop on the stepper's fused
+   ``_geometry_forces`` kernel (the machinery alone), timed in turns; 2 threads vs 1.
 3. Motility (the pluggable-effect example) cost.
 4. Accuracy versus time: Euler and Heun at several dt against a Heun reference at
    dt_min / 16, after a fixed time (T1 off so trajectories are comparable): max vertex
@@ -120,6 +122,27 @@ def _bare_loop(pos, ho, hn, hc, hoff, che, box, K, A0, G, P0, area, perim, ns, d
             pos[v, 1] += dt * F[v, 1]
 
 
+@njit
+def _bare_fused_loop(pos, ho, hn, hoff, che, box, K, A0, G, P0, area, perim, ns, F, wbuf, wv, dt, nsteps):
+    for s in range(nsteps):
+        K_._geometry_forces(pos, ho, hn, hoff, che, box, area, perim, ns, K, A0, G, P0, F, wbuf, wv)
+        for v in range(pos.shape[0]):
+            pos[v, 0] += dt * F[v, 0]
+            pos[v, 1] += dt * F[v, 1]
+
+
+def _bare_fused_runner(n):
+    """The same bare loop with the stepper's fused geometry + force kernel: the floor that
+    isolates the scene machinery from the kernel choice."""
+    sc = _scene(n)
+    st = State(sc)
+    m, ws = st.mesh, st.ws
+    args = (m.pos, m.he_origin, m.he_next, m.he_off, m.cell_he, m.box, st.K, st.A0, st.G,
+            st.P0, ws.area, ws.perim, ws.nsides, ws.F, np.empty((32, 3)), np.empty(32, np.int64), DT)
+    _bare_fused_loop(*args, 20)
+    return lambda k: _bare_fused_loop(*args, k)
+
+
 def _bare_runner(n):
     """geometry + vertex-model forces + Euler, nothing else (the floor for table 2):
     returns ``run(k)`` advancing its own copy of the scene's initial mesh by k steps."""
@@ -188,7 +211,7 @@ def overhead_table(quick):
     Also motility's cost and the threads."""
     n = 1000
     k, rounds = (200, 4) if quick else (1000, 12)
-    runners = {"bare": _bare_runner(n)}
+    runners = {"bare": _bare_runner(n), "bare fused": _bare_fused_runner(n)}
     states = {}
     for ce in (25, 50, 100, 200, 0):
         runners[f"check {ce}"], states[ce] = _scene_runner(n, topology={"check_every": ce})
@@ -199,7 +222,7 @@ def overhead_table(quick):
     default = em.Scene.from_dict({}).topology.check_every
     rows = []
     for name in runners:
-        if name == "bare" or name == "motility":
+        if name in ("bare", "bare fused", "motility"):
             continue
         ce = int(name.split()[1]) if name.startswith("check") else None
         st = states.get(ce)
@@ -208,10 +231,13 @@ def overhead_table(quick):
                      + (" (default)" if ce == default else ""),
                      "cell-steps/s": rate[name], "bare loop cell-steps/s": rate["bare"],
                      "overhead %": 100 * (best[name] / best["bare"] - 1),
+                     "vs bare loop with the fused kernel %": 100 * (best[name] / best["bare fused"] - 1),
                      "node switches": int(st.counters[1]) if st is not None else "-",
                      "T1s": int(st.counters[0]) if st is not None else "-"})
     row = {"N": n, "bare force+Euler loop": rate["bare"], f"scene (default upkeep every {default})":
            rate[f"check {default}"], "overhead %": 100 * (best[f"check {default}"] / best["bare"] - 1),
+           "bare loop, fused kernel": rate["bare fused"],
+           "overhead vs fused bare loop %": 100 * (best[f"check {default}"] / best["bare fused"] - 1),
            "with motility": rate["motility"],
            "motility cost %": 100 * (best["motility"] / best[f"check {default}"] - 1)}
     if not quick:  # threads: slow to compile, and meaningless on an oversubscribed machine

@@ -112,8 +112,8 @@ _HEUN_MOVE = """
             F2[v, 1] = F[v, 1]
             pos[v, 0] += c * F[v, 0]
             pos[v, 1] += c * F[v, 1]
-        __GEOMETRY__
-        _forces(pos, he_origin, he_next, he_twin, he_cell, cell_he, vert_he, dvec, elen, area, perim, K, A0, G, P0, ka, gp, F__EXTRA__)
+        __HOT_GF__
+        __HOT_F__
         h = 0.5 * c
         for v in range(nv):
             pos[v, 0] = pos0[v, 0] + h * (F[v, 0] + F2[v, 0])
@@ -182,15 +182,27 @@ def stepper_source(method: str, effects, threads: int = 1) -> str:
     if threads > 1:
         geometry = ("_geometry_par(pos, he_origin, he_next, he_off, cell_he, box, area, perim, "
                     "nsides, dvec, elen, cell_lmin)")
-        short_now = geometry + " < t1_threshold"
         vmforces = ("_vm_forces_par(he_origin, he_next, he_twin, he_cell, vert_he, dvec, elen, "
                     "area, perim, K, A0, G, P0, ka, gp, F)")
     else:
         geometry = ("_geometry(pos, he_origin, he_next, he_off, cell_he, box, area, perim, "
                     "nsides, dvec, elen)")
-        # (a count of the short edges instead of the minimum: measured 5 % slower)
-        short_now = geometry + " < t1_threshold"
         vmforces = "_vm_forces(he_origin, he_next, he_cell, dvec, elen, area, perim, K, A0, G, P0, ka, gp, F)"
+    # the hot loop's geometry + forces: one fused walk per cell (no per-half-edge arrays
+    # written) when serial and no effect reads the edge arrays in its force
+    fused = threads == 1 and not any(getattr(e, "uses_edges", False) for e in effects)
+    ecall = ("_eforces(F, pos, he_origin, he_next, he_cell, cell_he, dvec, elen, area, perim"
+             "__EXTRA__)")
+    if fused:
+        hot_gf = ("_geometry_forces(pos, he_origin, he_next, he_off, cell_he, box, area, perim, "
+                  "nsides, K, A0, G, P0, F, wbuf, wv)")
+        hot_f = ecall if eforce else "pass"
+        t1_geometry = geometry  # the edge arrays are stale after the fused kernel
+    else:
+        hot_gf = geometry
+        hot_f = ("_forces(pos, he_origin, he_next, he_twin, he_cell, cell_he, vert_he, dvec, elen, "
+                 "area, perim, K, A0, G, P0, ka, gp, F__EXTRA__)")
+        t1_geometry = "pass  # geometry current"
     if method == "euler" and threads == 1:
         move, guarded = _FUSED_MOVE, _SUBSTEPS
     elif method == "euler":
@@ -200,7 +212,9 @@ def stepper_source(method: str, effects, threads: int = 1) -> str:
     else:
         raise ValueError(f"unknown integration method {method!r}")
     src = _template(imports, extra, force_body, move, guarded, update_body, threads, effects)
-    return (src.replace("__SHORT_NOW__", short_now).replace("__GEOMETRY__", geometry).replace("__VMFORCES__", vmforces)
+    return (src.replace("__HOT_GF__", hot_gf).replace("__HOT_F__", hot_f)
+            .replace("__T1_GEOMETRY__", t1_geometry).replace("__GEOMETRY__", geometry)
+            .replace("__VMFORCES__", vmforces).replace("__ECALL__", ecall)
             .replace("__EXTRA__", extra))
 
 
@@ -218,7 +232,7 @@ def _template(imports, extra, force_body, move, guarded, update_body, threads, e
 # dependency sources: {_dependency_hash(effects)} (numba's cache does not track callees)
 import numpy as np
 from numba import njit
-from epimodel.kernels import (_geometry, _collect_short, _vm_forces, _geometry_par,
+from epimodel.kernels import (_geometry, _geometry_forces, _collect_short, _vm_forces, _geometry_par,
                               _vm_forces_par, _euler_move_par, _t1_pass, _rewrap, _centroids,
                               _track, _cheap_invariants, _repair, _centroids_folds, OK, GUARD, INVARIANT,
                               EVENTS_FULL)
@@ -229,9 +243,14 @@ NEED_GUARD = 102  # _steps stopped at a step that would move a vertex more than 
 
 
 @njit(cache=True)
+def _eforces(F, pos, he_origin, he_next, he_cell, cell_he, dvec, elen, area, perim{extra}):
+{force_body}
+
+
+@njit(cache=True)
 def _forces(pos, he_origin, he_next, he_twin, he_cell, cell_he, vert_he, dvec, elen, area, perim, K, A0, G, P0, ka, gp, F{extra}):
     __VMFORCES__
-{force_body}
+    __ECALL__
 
 
 @njit(cache=True)
@@ -240,20 +259,24 @@ def _updates(dt, s, noise, area, perim, A0, P0{extra}):
 
 
 @njit(cache=True)
-def _steps(s, s_end, geometry_first, pos, box, he_origin, he_twin, he_next, he_cell, he_off, cell_he, vert_he, K, A0, G, P0, mob, dt, step0, noise, area, perim, nsides, dvec, elen, ka, gp, F, F2, pos0, t1_threshold, t1_every, guard, cell_lmin{extra}):
+def _steps(s, s_end, geometry_first, pos, box, he_origin, he_twin, he_next, he_cell, he_off, cell_he, vert_he, K, A0, G, P0, mob, dt, step0, noise, area, perim, nsides, dvec, elen, ka, gp, F, F2, pos0, t1_threshold, t1_every, guard, cell_lmin, wbuf, wv{extra}):
     """The hot loop: steps s .. s_end - 1 of geometry, forces, move and effect updates.
-    Stops early, with the geometry of step s current, at a step that needs a T1 pass
-    (NEED_T1) or whose move would trip the guard (NEED_GUARD; not moved)."""
+    Stops early at a step that needs a T1 pass (NEED_T1; areas and perimeters current,
+    the edge arrays only if the geometry is not fused with the forces) or whose move would
+    trip the guard (NEED_GUARD; not moved, F current). With ``geometry_first`` false the
+    first step starts at the forces (geometry current after a T1 pass or the upkeep)."""
     nv = pos.shape[0]
     c = dt * mob
     lim2 = (guard / c) ** 2 if c > 0.0 else np.inf
     while s < s_end:
         if geometry_first:
-            need_t1 = __SHORT_NOW__
-            if need_t1 and t1_every > 0 and (step0 + s) % t1_every == 0:
+            lmin = __HOT_GF__
+            if lmin < t1_threshold and t1_every > 0 and (step0 + s) % t1_every == 0:
                 return NEED_T1, s
+            __HOT_F__
+        else:
+            _forces(pos, he_origin, he_next, he_twin, he_cell, cell_he, vert_he, dvec, elen, area, perim, K, A0, G, P0, ka, gp, F{extra})
         geometry_first = True
-        _forces(pos, he_origin, he_next, he_twin, he_cell, cell_he, vert_he, dvec, elen, area, perim, K, A0, G, P0, ka, gp, F{extra})
 {move}
         _updates(dt, s, noise, area, perim, A0, P0{extra})
         s += 1
@@ -266,6 +289,8 @@ def run_block({_FIXED}{extra}):
     cap = events.shape[0]
     ncell = area.shape[0]
     convex = np.zeros(nv, np.int64)
+    wbuf = np.empty((32, 3))
+    wv = np.empty(32, np.int64)
     c = dt * mob
     s = 0
     geometry_first = True
@@ -298,7 +323,7 @@ def run_block({_FIXED}{extra}):
         s_end = nsteps
         if check_every > 0:
             s_end = min(nsteps, s + check_every - step % check_every)
-        status, s = _steps(s, s_end, geometry_first, pos, box, he_origin, he_twin, he_next, he_cell, he_off, cell_he, vert_he, K, A0, G, P0, mob, dt, step0, noise, area, perim, nsides, dvec, elen, ka, gp, F, F2, pos0, t1_threshold, t1_every, guard, cell_lmin{extra})
+        status, s = _steps(s, s_end, geometry_first, pos, box, he_origin, he_twin, he_next, he_cell, he_off, cell_he, vert_he, K, A0, G, P0, mob, dt, step0, noise, area, perim, nsides, dvec, elen, ka, gp, F, F2, pos0, t1_threshold, t1_every, guard, cell_lmin, wbuf, wv{extra})
         geometry_first = True
         step = step0 + s
         if status == NEED_T1:
@@ -306,6 +331,7 @@ def run_block({_FIXED}{extra}):
             # repaired at once (node switch), other folds at the periodic check
             if nev[0] + 2 * ncell + 16 > cap:
                 return EVENTS_FULL, s
+            __T1_GEOMETRY__
             {_t1_call(12)}
             geometry_first = False
         elif status == NEED_GUARD:{guarded}

@@ -384,6 +384,34 @@ def test_tracking_centroid_kernel_matches_naive():
     assert np.abs(d).max() < 1e-12
 
 
+@pytest.mark.parametrize("cap", [32, 5, 1])
+def test_fused_geometry_forces_match_the_two_kernels(cap):
+    # the hot loop's one-walk kernel = _geometry + _vm_forces (and the NumPy twin through
+    # em.forces); cap < the number of sides exercises the recompute branch
+    m = em.voronoi_mesh(80, seed=15, lloyd=1)
+    m.pos += np.random.default_rng(1).normal(0, 0.05, m.pos.shape)
+    em.rewrap(m)
+    assert (m.he_off != 0).any()
+    p = _random_params(m, 6)
+    ws = Workspace(m)
+    lmin = K_._geometry(m.pos, m.he_origin, m.he_next, m.he_off, m.cell_he, m.box, ws.area,
+                        ws.perim, ws.nsides, ws.dvec, ws.elen)
+    K_._vm_forces(m.he_origin, m.he_next, m.he_cell, ws.dvec, ws.elen, ws.area, ws.perim, *p,
+                  ws.ka, ws.gp, ws.F)
+    ws2 = Workspace(m)
+    F2 = np.full_like(ws.F, np.nan)
+    lmin2 = K_._geometry_forces(m.pos, m.he_origin, m.he_next, m.he_off, m.cell_he, m.box,
+                                ws2.area, ws2.perim, ws2.nsides, *p, F2, np.zeros((cap, 3)),
+                                np.zeros(cap, np.int64))
+    assert lmin2 == lmin
+    np.testing.assert_array_equal(ws2.area, ws.area)
+    np.testing.assert_array_equal(ws2.perim, ws.perim)
+    np.testing.assert_array_equal(ws2.nsides, ws.nsides)
+    scale = np.abs(ws.F).max()
+    np.testing.assert_allclose(F2, ws.F, rtol=0, atol=1e-14 * scale)
+    np.testing.assert_allclose(F2, nm.forces(m, *p), rtol=0, atol=1e-12 * scale)
+
+
 def test_threaded_kernels_match_serial():
     m = em.voronoi_mesh(80, seed=14)
     p = _random_params(m, 5)
