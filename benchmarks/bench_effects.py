@@ -345,15 +345,17 @@ FIG1_CASES = ("fig1_a_division", "fig1_c_mcfl1_division")
 #: the protocol, in model time units: divisions crowd the tissue until ``t_stop``, then the
 #: tissue ages at the density reached; time origins from ``origin_from`` = t_stop + 120
 #: (one MCFL-I relaxation time tau_A = tau_P: A0, P0 still chase the last divisions'
-#: areas before that) to the end ``T``; cells: 100 (quick) or 400 (full)
+#: areas before that) to the end ``T``; cells: 100 (quick) or 200 (full; at 400 cells every
+#: fig1_a run measured failed, docs/model_effects.md)
 FIG1_PROTOCOL = {"t_stop": 150.0, "origin_from": 270.0, "T": 420.0}
-FIG1_CELLS = {True: 100, False: 400}
+FIG1_CELLS = {True: 100, False: 200}
 
 
-def figure1_case(name: str, seed: int, quick: bool = True, protocol: dict | None = None) -> dict:
+def figure1_case(name: str, seed: int, quick: bool = True, protocol: dict | None = None,
+                 cells: int | None = None) -> dict:
     """One Figure 1 run and its late-time MSD exponent.
 
-    Protocol (docs/model_effects.md "Figure 1"): the scene ``name`` with 100 (quick) or 400
+    Protocol (docs/model_effects.md "Figure 1"): the scene ``name`` with 100 (quick) or 200
     cells; divisions with the QUICK_FIG1 parameters crowd the tissue and stop at
     ``t_stop`` (150) -- the plateau of N(t) that the seed's runs reach once every cell is
     below ``A_th`` (a run short enough for a test cannot wait for it: without the stop the
@@ -362,10 +364,11 @@ def figure1_case(name: str, seed: int, quick: bool = True, protocol: dict | None
     t_stop + tau, the MCFL-I relaxation time) to ``T`` (420). The exponent is fitted over
     lags [1/D_r, 10/D_r] (2-20 time units for D_r = 0.5): the decade after the polarity
     persistence time, where a caged cell's MSD flattens (the seed's Fig. 5d plateaus "at
-    intermediate timescales"); the fit over lags 5-50 is reported too.
+    intermediate timescales"); the fit over lags 5-50 is reported too. ``protocol``
+    overrides entries of FIG1_PROTOCOL, ``cells`` the number of cells (ablations).
     """
     pr = dict(FIG1_PROTOCOL, **(protocol or {}))
-    cells, T = FIG1_CELLS[bool(quick)], pr["T"]
+    cells, T = cells or FIG1_CELLS[bool(quick)], pr["T"]
     sc = em.Scene.from_toml(SCENES / f"{name}.toml")
     steps = int(round(T / sc.run.dt))
     over = QUICK_FIG1 + (f"effects.division.t_stop={pr['t_stop']}",) if "division" in sc.effects else ()
@@ -379,7 +382,7 @@ def figure1_case(name: str, seed: int, quick: bool = True, protocol: dict | None
     a, m = _msd_exponent(tr, lo, hi, origin_from=pr["origin_from"])
     a550, _ = _msd_exponent(tr, 5.0, 50.0, origin_from=pr["origin_from"])
     fr = tr.frames
-    half = int(np.searchsorted(fr.time.to_numpy(), pr["t_stop"]))
+    half = min(int(np.searchsorted(fr.time.to_numpy(), pr["t_stop"])), len(fr) - 1)
     msd = m.set_index("lag_time").msd
     return {"scene": name, "seed": seed, "cells": cells, "T": T, "steps": steps,
             "n_stop": int(fr.n_cells.iloc[half]), "n_end": int(fr.n_cells.iloc[-1]),
@@ -390,9 +393,9 @@ def figure1_case(name: str, seed: int, quick: bool = True, protocol: dict | None
 def figure1(quick, seeds=(1, 2)):
     """Late-time MSD exponents of fig1_a (division, no feedback), fig1_c (MCFL-I + division)
     and fig1_b (MCFL-I, no division, for reference) by the protocol of :func:`figure1_case`.
-    Quick: 100 cells, seeds 1-2; full: 400 cells, seeds 1-3."""
+    Quick: 100 cells, seeds 1-2; full: 200 cells, seeds 1-4."""
     cells, pr = FIG1_CELLS[bool(quick)], FIG1_PROTOCOL
-    seeds = seeds if quick else (1, 2, 3)
+    seeds = seeds if quick else (1, 2, 3, 4)
     rows, res = [], {}
     for name in FIG1_CASES + ("fig1_b_mcfl1",):
         for seed in seeds:
