@@ -102,6 +102,55 @@ def _vm_forces(he_origin, he_next, he_cell, dvec, elen, area, perim, K, A0, G, P
 
 
 @njit(cache=True)
+def _geometry_short(pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen,
+                    threshold, short, nshort):
+    """:func:`_geometry` that also lists the half-edges shorter than ``threshold`` in
+    ``short[:nshort[0]]`` (the T1 candidates, in cell order, found without a second pass
+    over memory: at 10^5 cells the separate scan of :func:`_collect_short` costs ~15 % of
+    a step). Used by the serial stepper during T1 bursts."""
+    Lx = box[0]
+    Ly = box[1]
+    lmin = np.inf
+    ns = 0
+    for c in range(cell_he.shape[0]):
+        h0 = cell_he[c]
+        h = h0
+        px = 0.0
+        py = 0.0
+        A = 0.0
+        P = 0.0
+        n = 0
+        while True:
+            a = he_origin[h]
+            nh = he_next[h]
+            b = he_origin[nh]
+            dx = pos[b, 0] + he_off[h, 0] * Lx - pos[a, 0]
+            dy = pos[b, 1] + he_off[h, 1] * Ly - pos[a, 1]
+            A += px * dy - py * dx
+            px += dx
+            py += dy
+            ln = math.sqrt(dx * dx + dy * dy)
+            dvec[h, 0] = dx
+            dvec[h, 1] = dy
+            elen[h] = ln
+            if ln < lmin:
+                lmin = ln
+            if ln < threshold:
+                short[ns] = h
+                ns += 1
+            P += ln
+            n += 1
+            h = nh
+            if h == h0:
+                break
+        area[c] = 0.5 * A
+        perim[c] = P
+        nsides[c] = n
+    nshort[0] = ns
+    return lmin
+
+
+@njit(cache=True)
 def _geometry_forces(pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, K, A0,
                      G, P0, F, wbuf, wv):
     """:func:`_geometry` and :func:`_vm_forces` in one walk per cell, for the hot loop:

@@ -193,16 +193,37 @@ def stepper_source(method: str, effects, threads: int = 1) -> str:
     fused = threads == 1 and not any(getattr(e, "uses_edges", False) for e in effects)
     ecall = ("_eforces(F, pos, he_origin, he_next, he_cell, cell_he, dvec, elen, area, perim"
              "__EXTRA__)")
+    classic_f = ("_forces(pos, he_origin, he_next, he_twin, he_cell, cell_he, vert_he, dvec, elen, "
+                 "area, perim, K, A0, G, P0, ka, gp, F__EXTRA__)")
+    t1_due = "lmin < t1_threshold and t1_every > 0 and (step0 + s) % t1_every == 0"
+    if threads > 1:
+        burst_geometry = geometry
+    else:  # the T1 candidates listed in the same pass
+        burst_geometry = ("_geometry_short(pos, he_origin, he_next, he_off, cell_he, box, area, "
+                          "perim, nsides, dvec, elen, t1_threshold, short, nshort)")
+    classic_block = f"""            lmin = {burst_geometry}
+            if {t1_due}:
+                return NEED_T1, s
+            {classic_f}"""
     if fused:
         hot_gf = ("_geometry_forces(pos, he_origin, he_next, he_off, cell_he, box, area, perim, "
                   "nsides, K, A0, G, P0, F, wbuf, wv)")
         hot_f = ecall if eforce else "pass"
-        t1_geometry = geometry  # the edge arrays are stale after the fused kernel
+        # a T1 needs the edge arrays, which the fused kernel does not write: right after a
+        # T1 the next CLASSIC_AFTER_T1 steps use the two kernels (T1s come in bursts; in a
+        # T1 on nearly every step, as in a relaxing 10^5-cell tissue, the hot loop is then
+        # the classic one instead of paying an extra geometry pass per T1 step)
+        hot_block = f"""            if hot[0] > 0:
+                hot[0] -= 1
+    {classic_block.replace(chr(10), chr(10) + "    ")}
+            else:
+                lmin = {hot_gf}
+                if {t1_due}:
+                    return NEED_T1_STALE, s
+                {hot_f}"""
     else:
-        hot_gf = geometry
-        hot_f = ("_forces(pos, he_origin, he_next, he_twin, he_cell, cell_he, vert_he, dvec, elen, "
-                 "area, perim, K, A0, G, P0, ka, gp, F__EXTRA__)")
-        t1_geometry = "pass  # geometry current"
+        hot_gf, hot_f = geometry, classic_f
+        hot_block = classic_block
     if method == "euler" and threads == 1:
         move, guarded = _FUSED_MOVE, _SUBSTEPS
     elif method == "euler":
@@ -212,17 +233,21 @@ def stepper_source(method: str, effects, threads: int = 1) -> str:
     else:
         raise ValueError(f"unknown integration method {method!r}")
     src = _template(imports, extra, force_body, move, guarded, update_body, threads, effects)
-    return (src.replace("__HOT_GF__", hot_gf).replace("__HOT_F__", hot_f)
-            .replace("__T1_GEOMETRY__", t1_geometry).replace("__GEOMETRY__", geometry)
+    return (src.replace("__HOT_BLOCK__", hot_block).replace("__BURST_GEOMETRY__", burst_geometry)
+            .replace("__COLLECT__", "_collect_short(elen, t1_threshold, short, nshort)"
+                     if threads > 1 else "pass  # listed by _geometry_short")
+            .replace("__HOT_GF__", hot_gf).replace("__HOT_F__", hot_f)
+            .replace("__GEOMETRY__", geometry)
             .replace("__VMFORCES__", vmforces).replace("__ECALL__", ecall)
             .replace("__EXTRA__", extra))
 
 
-def _t1_call(indent: int) -> str:
-    """The T1 pass on the edges below the threshold (candidates in half-edge order)."""
+def _t1_call(indent: int, collect: bool = True) -> str:
+    """The T1 pass on the edges below the threshold (candidates listed in half-edge order
+    by ``_collect_short``, or already listed)."""
     pad = " " * indent
-    return (f"_collect_short(elen, t1_threshold, short, nshort)\n"
-            f"{pad}_t1_pass(t1_threshold, t1_len, step, pos, box, he_origin, he_twin, he_next, "
+    return ((f"_collect_short(elen, t1_threshold, short, nshort)\n{pad}" if collect else "") +
+            f"_t1_pass(t1_threshold, t1_len, step, pos, box, he_origin, he_twin, he_next, "
             f"he_cell, he_off, cell_he, vert_he, area, perim, nsides, dvec, elen, stamp, step, "
             f"cell_id, events, nev, counters, short, nshort)")
 
@@ -232,7 +257,7 @@ def _template(imports, extra, force_body, move, guarded, update_body, threads, e
 # dependency sources: {_dependency_hash(effects)} (numba's cache does not track callees)
 import numpy as np
 from numba import njit
-from epimodel.kernels import (_geometry, _geometry_forces, _collect_short, _vm_forces, _geometry_par,
+from epimodel.kernels import (_geometry, _geometry_short, _geometry_forces, _collect_short, _vm_forces, _geometry_par,
                               _vm_forces_par, _euler_move_par, _t1_pass, _rewrap, _centroids,
                               _track, _cheap_invariants, _repair, _centroids_folds, OK, GUARD, INVARIANT,
                               EVENTS_FULL)
@@ -240,6 +265,8 @@ from epimodel.kernels import (_geometry, _geometry_forces, _collect_short, _vm_f
 
 NEED_T1 = 101     # _steps stopped at a step whose geometry has an edge below the T1 threshold
 NEED_GUARD = 102  # _steps stopped at a step that would move a vertex more than the guard
+NEED_T1_STALE = 103  # NEED_T1 after the fused kernel: the edge arrays must be recomputed
+CLASSIC_AFTER_T1 = 16  # steps on the two classic kernels after a T1 (see stepper_source)
 
 
 @njit(cache=True)
@@ -259,7 +286,7 @@ def _updates(dt, s, noise, area, perim, A0, P0{extra}):
 
 
 @njit(cache=True)
-def _steps(s, s_end, geometry_first, pos, box, he_origin, he_twin, he_next, he_cell, he_off, cell_he, vert_he, K, A0, G, P0, mob, dt, step0, noise, area, perim, nsides, dvec, elen, ka, gp, F, F2, pos0, t1_threshold, t1_every, guard, cell_lmin, wbuf, wv{extra}):
+def _steps(s, s_end, geometry_first, pos, box, he_origin, he_twin, he_next, he_cell, he_off, cell_he, vert_he, K, A0, G, P0, mob, dt, step0, noise, area, perim, nsides, dvec, elen, ka, gp, F, F2, pos0, t1_threshold, t1_every, guard, cell_lmin, wbuf, wv, hot, short, nshort{extra}):
     """The hot loop: steps s .. s_end - 1 of geometry, forces, move and effect updates.
     Stops early at a step that needs a T1 pass (NEED_T1; areas and perimeters current,
     the edge arrays only if the geometry is not fused with the forces) or whose move would
@@ -270,10 +297,7 @@ def _steps(s, s_end, geometry_first, pos, box, he_origin, he_twin, he_next, he_c
     lim2 = (guard / c) ** 2 if c > 0.0 else np.inf
     while s < s_end:
         if geometry_first:
-            lmin = __HOT_GF__
-            if lmin < t1_threshold and t1_every > 0 and (step0 + s) % t1_every == 0:
-                return NEED_T1, s
-            __HOT_F__
+__HOT_BLOCK__
         else:
             _forces(pos, he_origin, he_next, he_twin, he_cell, cell_he, vert_he, dvec, elen, area, perim, K, A0, G, P0, ka, gp, F{extra})
         geometry_first = True
@@ -291,6 +315,7 @@ def run_block({_FIXED}{extra}):
     convex = np.zeros(nv, np.int64)
     wbuf = np.empty((32, 3))
     wv = np.empty(32, np.int64)
+    hot = np.zeros(1, np.int64)  # classic steps left (fused serial stepper only)
     c = dt * mob
     s = 0
     geometry_first = True
@@ -323,16 +348,20 @@ def run_block({_FIXED}{extra}):
         s_end = nsteps
         if check_every > 0:
             s_end = min(nsteps, s + check_every - step % check_every)
-        status, s = _steps(s, s_end, geometry_first, pos, box, he_origin, he_twin, he_next, he_cell, he_off, cell_he, vert_he, K, A0, G, P0, mob, dt, step0, noise, area, perim, nsides, dvec, elen, ka, gp, F, F2, pos0, t1_threshold, t1_every, guard, cell_lmin, wbuf, wv{extra})
+        status, s = _steps(s, s_end, geometry_first, pos, box, he_origin, he_twin, he_next, he_cell, he_off, cell_he, vert_he, K, A0, G, P0, mob, dt, step0, noise, area, perim, nsides, dvec, elen, ka, gp, F, F2, pos0, t1_threshold, t1_every, guard, cell_lmin, wbuf, wv, hot, short, nshort{extra})
         geometry_first = True
         step = step0 + s
-        if status == NEED_T1:
+        if status == NEED_T1 or status == NEED_T1_STALE:
             # geometry of the touched cells is updated locally; folds made by a T1 are
             # repaired at once (node switch), other folds at the periodic check
             if nev[0] + 2 * ncell + 16 > cap:
                 return EVENTS_FULL, s
-            __T1_GEOMETRY__
-            {_t1_call(12)}
+            if status == NEED_T1_STALE:
+                __BURST_GEOMETRY__
+            else:
+                __COLLECT__
+            hot[0] = CLASSIC_AFTER_T1
+            {_t1_call(12, collect=False)}
             geometry_first = False
         elif status == NEED_GUARD:{guarded}
     return OK, nsteps
