@@ -34,6 +34,7 @@ MAX_SWITCH = 1e300
 
 T1_EVENT = 1
 NODE_SWITCH_EVENT = 2
+RELOCATE_EVENT = 4  # (3 is division)
 
 
 @njit(cache=True)
@@ -690,6 +691,50 @@ def _cheap_invariants(area, box, rtol):
 
 
 @njit(cache=True)
+def _relocate_vertex(v, step, pos, box, he_origin, he_twin, he_next, he_cell, he_off, cell_he,
+                     vert_he, area, perim, nsides, dvec, elen, cell_id, events, nev):
+    """Move vertex ``v`` to the mean of its three neighbours (topology unchanged) and update
+    the geometry of its three cells; logs a RELOCATE event with those cells.
+
+    The last resort of :func:`_repair` for a fold that node switches do not undo: in a
+    tissue under strongly negative line tension the forced T1 at a folded vertex can leave
+    it folded, and the next pass switches the same edge back (measured: the same ten
+    switches repeated at every check of a crowded no-feedback tissue until a cell turned
+    inside out). A point inside the triangle of its neighbours has all three cell angles
+    below pi, so the vertex is unfolded whenever that triangle is counter-clockwise. The
+    move is refused (position and geometry restored, returns 0) if the vertex stays folded
+    or one of its cells would have a non-positive area; returns 1 when done."""
+    g = vert_he[v]
+    sx = 0.0
+    sy = 0.0
+    for _ in range(3):
+        sx += dvec[g, 0]
+        sy += dvec[g, 1]
+        g = he_next[he_twin[g]]
+    x0 = pos[v, 0]
+    y0 = pos[v, 1]
+    pos[v, 0] = x0 + sx / 3.0
+    pos[v, 1] = y0 + sy / 3.0
+    c1 = he_cell[g]
+    c2 = he_cell[he_next[he_twin[g]]]
+    c3 = he_cell[he_next[he_twin[he_next[he_twin[g]]]]]
+    for _ in range(2):
+        _cell_geometry(c1, pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen)
+        _cell_geometry(c2, pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen)
+        _cell_geometry(c3, pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen)
+        ok = area[c1] > 0.0 and area[c2] > 0.0 and area[c3] > 0.0 and not _vertex_folded(
+            vert_he[v], he_next, he_twin, dvec)
+        if ok or pos[v, 0] == x0:
+            break
+        pos[v, 0] = x0  # refused: a cell would turn inside out or v stays folded; undo
+        pos[v, 1] = y0
+    if not ok:
+        return 0
+    _log(events, nev, step, RELOCATE_EVENT, cell_id, c1, c2, c3, c3)
+    return 1
+
+
+@njit(cache=True)
 def _repair(new_len, step, pos, box, he_origin, he_twin, he_next, he_cell, he_off, cell_he,
             vert_he, area, perim, nsides, dvec, elen, stamp, pass_base, cell_id, events, nev,
             max_passes):
@@ -701,8 +746,15 @@ def _repair(new_len, step, pos, box, he_origin, he_twin, he_next, he_cell, he_of
                               he_off, cell_he, vert_he, area, perim, nsides, dvec, elen, stamp,
                               pass_base - k, cell_id, events, nev)
         if n == 0:
-            break
+            return total
         total += n
+    # folds the switches did not undo: relocate the vertex (see _relocate_vertex)
+    convex = _convex_corners(he_origin, he_next, he_twin, cell_he, dvec, pos.shape[0])
+    for v in range(pos.shape[0]):
+        if convex[v] <= 1 and _vertex_folded(vert_he[v], he_next, he_twin, dvec):
+            total += _relocate_vertex(v, step, pos, box, he_origin, he_twin, he_next, he_cell,
+                                      he_off, cell_he, vert_he, area, perim, nsides, dvec,
+                                      elen, cell_id, events, nev)
     return total
 
 

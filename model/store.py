@@ -97,8 +97,10 @@ class Trajectory:
         x_unwrapped, y_unwrapped, area, perimeter, shape_index, asphericity, n_neighbors,
         pressure, sigma_xx/xy/yx/yy, A0, P0 and every effect field (e.g. theta).
     events : DataFrame
-        step, kind ("t1" or "node_switch"), cells (the four cell ids; the first two lost
-        the edge).
+        step, kind ("t1", "node_switch", "division" or "relocate"), cells (t1 and
+        node_switch: the four cell ids, the first two lost the edge; division: mother and
+        daughters; relocate: the three cells of a folded vertex moved to the mean of its
+        neighbours, the last one repeated).
     """
 
     def __init__(self, path):
@@ -149,7 +151,7 @@ class Trajectory:
         if self._events is None:
             ev = [np.load(p)["events"] for p in self._chunks("events")]
             ev = np.concatenate(ev) if ev else np.zeros((0, 6), np.int64)
-            kinds = np.array(["", "t1", "node_switch", "division"])
+            kinds = np.array(["", "t1", "node_switch", "division", "relocate"])
             self._events = pd.DataFrame({col.STEP: ev[:, 0], col.EVENT_KIND: kinds[ev[:, 1]],
                                          "cell_1": ev[:, 2], "cell_2": ev[:, 3],
                                          "cell_3": ev[:, 4], "cell_4": ev[:, 5]})

@@ -356,6 +356,48 @@ def test_convex_corner_scan_flags_exactly_the_folded_vertices():
             assert per_vertex.sum() > 10
 
 
+def test_relocation_unfolds_a_vertex_pushed_across_its_neighbours():
+    # the repair's last resort: a vertex moved to the mean of its neighbours is unfolded,
+    # its three cells keep positive areas and the mesh stays valid; a move that cannot
+    # help is refused and leaves everything as it was
+    m = em.hexagonal_mesh(36, noise=0.1, seed=4)
+    ws = Workspace(m)
+    v = 5
+    g = m.vert_he[v]
+    nb = m.he_origin[m.he_next[g]]          # a neighbour; push v past it
+    d = m.pos[nb] + m.he_off[g] * m.box - m.pos[v]
+    m.pos[v] += 1.6 * d
+    geometry(m, ws)
+    assert K_._vertex_folded(m.vert_he[v], m.he_next, m.he_twin, ws.dvec)
+    ev, nev = np.zeros((8, 6), np.int64), np.zeros(1, np.int64)
+    assert K_._relocate_vertex(v, 7, m.pos, m.box, m.he_origin, m.he_twin, m.he_next, m.he_cell,
+                               m.he_off, m.cell_he, m.vert_he, ws.area, ws.perim, ws.nsides,
+                               ws.dvec, ws.elen, m.cell_id, ev, nev) == 1
+    assert not K_._vertex_folded(m.vert_he[v], m.he_next, m.he_twin, ws.dvec)
+    A, P, n = em.geometry(m)
+    np.testing.assert_array_equal(A, ws.area)   # local update = full recompute
+    assert (A > 0).all()
+    em.check_invariants(m)
+    assert nev[0] == 1 and ev[0, 0] == 7 and ev[0, 1] == K_.RELOCATE_EVENT
+    # refused: a neighbour pulled through v folds v, and the neighbours' mean cannot
+    # unfold it -- position and geometry are left exactly as they were
+    m2 = em.hexagonal_mesh(36, noise=0.0, seed=4)
+    ws2 = Workspace(m2)
+    g = m2.vert_he[v]
+    nb = m2.he_origin[m2.he_next[g]]
+    m2.pos[nb] -= 1.6 * (m2.pos[nb] + m2.he_off[g] * m2.box - m2.pos[v])
+    geometry(m2, ws2)
+    assert K_._vertex_folded(m2.vert_he[v], m2.he_next, m2.he_twin, ws2.dvec)
+    pos0, area0, dvec0 = m2.pos.copy(), ws2.area.copy(), ws2.dvec.copy()
+    assert K_._relocate_vertex(v, 7, m2.pos, m2.box, m2.he_origin, m2.he_twin, m2.he_next,
+                               m2.he_cell, m2.he_off, m2.cell_he, m2.vert_he, ws2.area,
+                               ws2.perim, ws2.nsides, ws2.dvec, ws2.elen, m2.cell_id, ev, nev) == 0
+    np.testing.assert_array_equal(m2.pos, pos0)
+    np.testing.assert_array_equal(ws2.area, area0)
+    np.testing.assert_array_equal(ws2.dvec, dvec0)
+    assert nev[0] == 1  # nothing logged
+
+
 def test_local_geometry_after_t1_equals_full_recompute():
     m = em.voronoi_mesh(50, seed=21, lloyd=1)
     ws = Workspace(m)
