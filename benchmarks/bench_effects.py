@@ -227,31 +227,16 @@ def polarity(quick):
 
 # ---- 4. quasistatic ----------------------------------------------------------------------
 
-def rigidity_density(Ahat, q0hat=3.9, q_c=3.722):
-    """Density where P0(A)/sqrt(A) = q_c for a uniform tissue (A = 1/n), or NaN."""
-    from scipy.optimize import brentq
-
-    def g(A):
-        _, p = fb.mcfl1_targets(A, Ahat, 1.0, q0hat)
-        return p / math.sqrt(A) - q_c
-    As = np.linspace(0.05, 10, 2000)
-    v = np.array([g(a) for a in As])
-    idx = np.flatnonzero(np.sign(v[:-1]) != np.sign(v[1:]))
-    if not idx.size:
-        return float("nan")
-    A = brentq(g, As[idx[0]], As[idx[0] + 1])  # smallest area crossing = highest density
-    return 1.0 / A
-
-
 def quasistatic(quick):
     rows, res = [], {}
-    Ahats = (0.9, 0.7)
-    fs = (0.8, 1.0, 1.1, 1.2, 1.4) if quick else (0.7, 0.8, 0.9, 1.0, 1.05, 1.1, 1.15, 1.2, 1.3, 1.5)
+    # 1.0 and 1.1 bracket Ahat = 1.0632, where n_R = n_J; 0.9 and 0.7 lie further off
+    Ahats = (1.0, 1.1, 0.9, 0.7)
+    fs = (0.8, 1.0, 1.1, 1.2, 1.4) if quick else (0.7, 0.8, 0.9, 0.95, 1.0, 1.03, 1.06, 1.1, 1.15, 1.2, 1.3, 1.5)
     steps = 8000 if quick else 20000
     base = em.Scene.from_toml(SCENES / "quasistatic_mcfl1.toml")
     for Ahat in Ahats:
         nJ = fb.jamming_density(Ahat)
-        nR = rigidity_density(Ahat)
+        nR = fb.rigidity_density(Ahat)
         for f in fs:
             sc = base.with_overrides(f"tissue.density={f * nJ}", f"effects.mcfl1.Ahat={Ahat}",
                                      f"run.steps={steps}", f"record.every={steps}",

@@ -107,6 +107,45 @@ def jamming_density(Ahat: float, a0: float = 1.0, q0hat: float = 3.9, q_c: float
     return 1.0 / (math.sqrt(y) * Ahat)
 
 
+def rigidity_density(Ahat: float, a0: float = 1.0, q0hat: float = 3.9,
+                     q_c: float = math.sqrt(8.0 * math.sqrt(3.0))) -> float:
+    """Density ``n_R`` above which a uniform hexagonal MCFL-I tissue at fixed density
+    (A = 1/n, A0 and P0 on their constitutive relations) is rigid: where the target shape
+    index at the *actual* area, ``P0(A)/sqrt(A)``, falls to the hexagon's ``q_c``.
+
+    Why not ``n_J`` (:func:`jamming_density`, the seed's ``P0/sqrt(A0) = 3.722``): at fixed
+    density every area-preserving deformation keeps each cell's ``A`` and hence its ``A0``
+    and ``P0``; the perimeter term then has a zero-energy deformation iff ``P0`` exceeds the
+    hexagon's perimeter ``q_c sqrt(A)``, and the area term is convex, so the honeycomb is
+    floppy for ``P0(A) > q_c sqrt(A)`` and rigid below -- the zero of the seed's own shear
+    modulus S44, ``G ~ 12 - 2 P0 / a`` with side ``a``, i.e. ``P0 = 6 a``. The two criteria
+    coincide only where ``A = A0(A)``: at ``n_J``, ``A0 = 2 a0 / (1 + x_J^2)`` (= 1.0315
+    for the defaults) for every Ahat, so ``n_R = n_J`` at ``Ahat = 1.0632`` only;
+    ``n_R / n_J`` = 1.149 at Ahat 0.9, 1.056 at 1.0, 0.967 at 1.1, and for Ahat above
+    1.426 ``P0(A)/sqrt(A) <= 4.445/sqrt(Ahat)`` never reaches ``q_c``: rigid at every
+    density (returns NaN). Measured (tests/test_model_effects.py, bench_effects table 4):
+    the simulated onset sits at the same ``n / n_R`` for every Ahat tried, not at the same
+    ``n / n_J``. Returns the highest-density root (the floppy window's upper end)."""
+    # P0(A)/sqrt(A) = 2 q0hat sqrt(a0) x^2 / ((1 + x^2) sqrt(x Ahat)), x = A / Ahat: rises
+    # for x < sqrt(3), falls after; the rigid side at high density is x below the first root
+    k = q_c * math.sqrt(Ahat) / (2.0 * q0hat * math.sqrt(a0))
+
+    def g(x):
+        return x ** 1.5 / (1.0 + x * x) - k
+
+    xm = math.sqrt(3.0)
+    if g(xm) <= 0.0:
+        return float("nan")
+    lo, hi = 0.0, xm  # g(0) = -k < 0 < g(xm): bisection to machine precision
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if g(mid) > 0.0:
+            hi = mid
+        else:
+            lo = mid
+    return 1.0 / (0.5 * (lo + hi) * Ahat)
+
+
 @dataclass
 class Mcfl1(Effect):
     """MCFL-I: A0, P0 relax to ``2 a0 p_b(A)`` and ``2 q0hat sqrt(a0) (1 - p_b(A))``.

@@ -206,6 +206,57 @@ def test_quasistatic_floppy_to_rigid_jump():
     assert out[1.5][0] > 0.1 and out[1.5][1] > 1e-2
 
 
+def test_rigidity_density_is_the_root_of_p0_over_sqrt_area():
+    # the closed-form bisection against an independent root of the constitutive relations
+    from scipy.optimize import brentq
+
+    qc = math.sqrt(8 * math.sqrt(3))
+    for Ahat in (0.7, 0.9, 1.0, 1.1, 1.4):
+        def g(A):
+            return fb.mcfl1_targets(A, Ahat)[1] / math.sqrt(A) - qc
+        A = brentq(g, 1e-9, math.sqrt(3) * Ahat, xtol=1e-15, rtol=1e-15)  # high-density root
+        assert fb.rigidity_density(Ahat) == pytest.approx(1 / A, rel=1e-12)
+        # at n_R the target shape index at the actual area is the hexagon's
+        assert fb.mcfl1_targets(A, Ahat)[1] / math.sqrt(A) == pytest.approx(qc, rel=1e-12)
+    assert math.isnan(fb.rigidity_density(1.5))  # P0(A)/sqrt(A) < 3.722 at every density
+    # n_R = n_J exactly where A = A0(A) at n_J (both with the exact hexagon q_c)
+    Ahat_eq = brentq(lambda a: fb.rigidity_density(a) / fb.jamming_density(a, q_c=qc) - 1,
+                     1.0, 1.1, xtol=1e-14)
+    A_J = 1 / fb.jamming_density(Ahat_eq, q_c=qc)
+    assert fb.mcfl1_targets(A_J, Ahat_eq)[0] == pytest.approx(A_J, rel=1e-9)
+
+
+def _qs_state(Ahat, n, steps=8000):
+    tr = em.simulate(em.Scene.from_dict({
+        "tissue": {"cells": 100, "density": n, "initial": "hexagonal", "noise": 0.15, "seed": 1},
+        "run": {"steps": steps}, "record": {"every": steps, "polygons": False},
+        "effects": {"mcfl1": {"Ahat": Ahat, "tau_A": 1.0, "tau_P": 1.0}}}))
+    last = tr.cells[tr.cells.frame == tr.cells.frame.max()]
+    return (float(tr.frames.pressure_std.iloc[-1]),
+            float(0.5 * 0.38 * ((last.perimeter - last.P0) ** 2).mean()))
+
+
+def _floppy(ps, ep):
+    return ps < 1e-4 and ep < 1e-6
+
+
+def _rigid(ps, ep):
+    return ps > 1e-3 and ep > 5e-4
+
+
+@pytest.mark.parametrize("Ahat", [1.0, 1.1])
+def test_quasistatic_rigidity_onset_follows_n_R_not_n_J(Ahat):
+    """Two Ahat on either side of 1.0632 (where n_R = n_J): floppy at 0.93 n_R and rigid
+    at 1.035 n_R for both, so the onset sits at the same n / n_R; at n_J itself the
+    Ahat = 1.0 tissue is floppy (n_J = 0.947 n_R) and the Ahat = 1.1 tissue rigid
+    (n_J = 1.034 n_R): the seed's q0 = P0/sqrt(A0) = 3.722 does not mark it."""
+    nR, nJ = fb.rigidity_density(Ahat), fb.jamming_density(Ahat)
+    assert _floppy(*_qs_state(Ahat, 0.93 * nR))
+    assert _rigid(*_qs_state(Ahat, 1.035 * nR))
+    at_nJ = _qs_state(Ahat, nJ)
+    assert (_floppy if Ahat < 1.0632 else _rigid)(*at_nJ), at_nJ
+
+
 def test_scene_with_mcfl1_mcfl2_and_coupled_motility_runs_and_records():
     s = em.Scene.from_dict({"tissue": {"cells": 64}, "run": {"steps": 600, "seed": 4},
                             "record": {"every": 200},
