@@ -16,6 +16,12 @@ that tell the stepper generator (:mod:`epimodel.stepper`) how to call it:
     ``force(F, pos, he_origin, he_next, he_cell, cell_he, dvec, elen, area, perim, *fields,
     *params)`` that
     *adds* its vertex forces to ``F`` (V, 2); or ``None``.
+``uses_edges``
+    ``True`` if the force kernel reads the per-half-edge arrays ``dvec``/``elen``. The
+    serial stepper's hot loop computes geometry and forces in one walk per cell and does
+    not keep those arrays current, so such an effect makes it fall back to the separate
+    geometry and force kernels (default ``False``: the shipped effects read only cell
+    walks and per-cell arrays).
 ``update``
     name of a numba function with signature
     ``update(dt, noise, k0, area, perim, A0, P0, *fields, *params)`` advancing the state
@@ -23,8 +29,8 @@ that tell the stepper generator (:mod:`epimodel.stepper`) how to call it:
     ``A0``/``P0`` (the feedback loops of the next issue do); or ``None``.
 
 The stepper is generated from exactly the listed effects: absent effects cost nothing.
-A topology-changing effect (division) additionally needs a hook between blocks; that is
-the next issue's addition (see docs/model.md).
+A topology-changing effect (division) additionally needs a hook between blocks
+(``topology_hook``, run by :mod:`epimodel.simulate`; see docs/model.md).
 """
 
 from __future__ import annotations
@@ -50,6 +56,7 @@ class Effect:
     noise: ClassVar[int] = 0
     module: ClassVar[str] = "epimodel.effects"
     force: ClassVar[str | None] = None
+    uses_edges: ClassVar[bool] = False
     update: ClassVar[str | None] = None
 
     def params(self) -> tuple:

@@ -190,7 +190,7 @@ def stepper_source(method: str, effects, threads: int = 1) -> str:
         vmforces = "_vm_forces(he_origin, he_next, he_cell, dvec, elen, area, perim, K, A0, G, P0, ka, gp, F)"
     # the hot loop's geometry + forces: one fused walk per cell (no per-half-edge arrays
     # written) when serial and no effect reads the edge arrays in its force
-    fused = threads == 1 and not any(getattr(e, "uses_edges", False) for e in effects)
+    fused = threads == 1 and not any(e.uses_edges for e in effects)
     ecall = ("_eforces(F, pos, he_origin, he_next, he_cell, cell_he, dvec, elen, area, perim"
              "__EXTRA__)")
     classic_f = ("_forces(pos, he_origin, he_next, he_twin, he_cell, cell_he, vert_he, dvec, elen, "

@@ -72,6 +72,14 @@ def test_stepper_contains_exactly_the_listed_effects():
     assert hot.count("_geometry_par(pos") == 2
 
 
+def test_an_effect_reading_edge_arrays_gets_the_unfused_kernels():
+    class EdgeReader(em.Motility):
+        uses_edges = True
+    fused = stepper_source("euler", [em.Motility()]).split("def _steps")[1].split("def run_block")[0]
+    plain = stepper_source("euler", [EdgeReader()]).split("def _steps")[1].split("def run_block")[0]
+    assert "_geometry_forces(" in fused and "_geometry_forces(" not in plain
+
+
 # ---- runs and storage ---------------------------------------------------------------
 
 def test_simulate_records_frames_cells_events(tmp_path):
