@@ -310,7 +310,10 @@ def _cell_geometry(c, pos, he_origin, he_next, he_off, cell_he, box, area, perim
 def _t1(h, new_len, pos, box, he_origin, he_twin, he_next, he_cell, he_off, cell_he, vert_he,
         area, perim, nsides, dvec, elen):
     """T1 on the edge of half-edge ``h``; returns False (and changes nothing) if it would
-    leave a cell with fewer than three sides or the four cells are not distinct.
+    leave a cell with fewer than three sides, the four cells are not distinct, or one of
+    the four cells would turn inside out (area from > 0 to <= 0: the new edge crossing the
+    outline of a tiny concave cell, seen in crowded tissues under negative line tension;
+    the T1 is then undone exactly -- connectivity, offsets, positions and geometry).
 
     Before: h = a->b in c1 (left), twin t = b->a in c2; a also touches c3, b touches c4.
     After: a touches c1, c3, c4; b touches c2, c3, c4; the new edge a-b separates c3
@@ -337,6 +340,27 @@ def _t1(h, new_len, pos, box, he_origin, he_twin, he_next, he_cell, he_off, cell
         return False
     a = he_origin[h]
     b = he_origin[t]
+    # saved for the undo
+    A1 = area[c1]
+    A2 = area[c2]
+    A3 = area[c3]
+    A4 = area[c4]
+    ax0 = pos[a, 0]
+    ay0 = pos[a, 1]
+    bx0 = pos[b, 0]
+    by0 = pos[b, 1]
+    o_n1 = he_origin[n1]
+    o_n2 = he_origin[n2]
+    x_p1 = he_next[p1]
+    x_p2 = he_next[p2]
+    x_tn2 = he_next[tn2]
+    x_t = he_next[t]
+    x_tn1 = he_next[tn1]
+    x_h = he_next[h]
+    ce1 = cell_he[c1]
+    ce2 = cell_he[c2]
+    va = vert_he[a]
+    vb = vert_he[b]
     # direction of the new edge: the left normal of the old one (towards c1), oriented by
     # the neighbours: (x + y) - (x' + y') points from the c2 side to the c1 side whatever
     # the positions of a and b (they cancel), so a folded edge (a and b swapped, as in an
@@ -391,6 +415,33 @@ def _t1(h, new_len, pos, box, he_origin, he_twin, he_next, he_cell, he_off, cell
     _cell_geometry(c2, pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen)
     _cell_geometry(c3, pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen)
     _cell_geometry(c4, pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen)
+    if ((A1 > 0.0 and not area[c1] > 0.0) or (A2 > 0.0 and not area[c2] > 0.0)
+            or (A3 > 0.0 and not area[c3] > 0.0) or (A4 > 0.0 and not area[c4] > 0.0)):
+        he_origin[n1] = o_n1
+        he_origin[n2] = o_n2
+        he_next[p1] = x_p1
+        he_next[p2] = x_p2
+        he_next[tn2] = x_tn2
+        he_next[t] = x_t
+        he_next[tn1] = x_tn1
+        he_next[h] = x_h
+        he_cell[t] = c2
+        he_cell[h] = c1
+        cell_he[c1] = ce1
+        cell_he[c2] = ce2
+        vert_he[a] = va
+        vert_he[b] = vb
+        if sx != 0 or sy != 0:  # the offsets back (integers: exact), then the positions
+            _shift_vertex(b, -sx, -sy, pos, box, he_next, he_twin, he_off, vert_he)
+        pos[a, 0] = ax0
+        pos[a, 1] = ay0
+        pos[b, 0] = bx0
+        pos[b, 1] = by0
+        _cell_geometry(c1, pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen)
+        _cell_geometry(c2, pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen)
+        _cell_geometry(c3, pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen)
+        _cell_geometry(c4, pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen)
+        return False
     return True
 
 

@@ -415,6 +415,34 @@ def test_local_geometry_after_t1_equals_full_recompute():
     em.check_invariants(m)
 
 
+def test_t1_that_would_invert_a_cell_is_refused_and_undone_exactly():
+    # a new edge far longer than the cells sticks out through their outlines: refused,
+    # and every array is bit-identical to before, including edges across the boundary
+    m = em.voronoi_mesh(50, seed=21, lloyd=1)
+    em.rewrap(m)
+    ws = Workspace(m)
+    em.geometry(m, ws)
+    arrays = lambda: [x.copy() for x in (m.pos, m.he_origin, m.he_next, m.he_cell, m.he_off,
+                                         m.cell_he, m.vert_he, ws.area, ws.perim, ws.nsides,
+                                         ws.dvec, ws.elen)]
+    crossing = [h for h in range(m.n_half_edges) if (m.he_off[h] != 0).any()][:3]
+    tried = 0
+    for h in [0, 17, 33] + crossing:
+        before = arrays()
+        ok = K_._t1(h, 6.0, m.pos, m.box, m.he_origin, m.he_twin, m.he_next, m.he_cell,
+                    m.he_off, m.cell_he, m.vert_he, ws.area, ws.perim, ws.nsides, ws.dvec, ws.elen)
+        if not ok:
+            tried += 1
+            for x, y in zip(arrays(), before):
+                np.testing.assert_array_equal(x, y)
+        em.check_invariants(m)
+    assert tried >= 4
+    # an ordinary T1 still goes through
+    assert K_._t1(5, 0.06, m.pos, m.box, m.he_origin, m.he_twin, m.he_next, m.he_cell,
+                  m.he_off, m.cell_he, m.vert_he, ws.area, ws.perim, ws.nsides, ws.dvec, ws.elen)
+    em.check_invariants(m)
+
+
 def test_tracking_centroid_kernel_matches_naive():
     m = em.voronoi_mesh(40, seed=4)
     ws = Workspace(m)
