@@ -5,9 +5,9 @@ The protocol is the benchmark's (``benchmarks/bench_effects.py``, ``figure1_case
 numbers of more seeds and of the 400-cell run are in docs/model_effects.md): 100 cells,
 divisions crowd the tissue until t = 150 and then stop (the N(t) plateau of the seed's
 runs), time origins from t = 270, exponent over lags [1/D_r, 10/D_r]. Fixed seeds: the
-runs are bit-identical. fig1_a seed 3 fails in this protocol (the periodic T1 / node-switch
-repair of the folding no-feedback tissue leaves a cell with negative area; seed 1 failed
-too before the fused hot-loop kernel), so seeds 2 and 4 are used.
+runs are bit-identical. Seeds 2 and 4 were picked when some fig1_a seeds still failed (a
+cell inverted by the repair or a T1 of the folding no-feedback tissue; fixed in the
+kernels since: seeds 1-8 all run, exponents 1.12-1.15, docs/model_effects.md).
 """
 
 from __future__ import annotations
