@@ -769,17 +769,16 @@ def _relocate_vertex(v, step, pos, box, he_origin, he_twin, he_next, he_cell, he
     c1 = he_cell[g]
     c2 = he_cell[he_next[he_twin[g]]]
     c3 = he_cell[he_next[he_twin[he_next[he_twin[g]]]]]
-    for _ in range(2):
+    _cell_geometry(c1, pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen)
+    _cell_geometry(c2, pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen)
+    _cell_geometry(c3, pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen)
+    if not (area[c1] > 0.0 and area[c2] > 0.0 and area[c3] > 0.0
+            and not _vertex_folded(vert_he[v], he_next, he_twin, dvec)):
+        pos[v, 0] = x0  # refused: a cell would turn inside out or v stays folded; undo
+        pos[v, 1] = y0
         _cell_geometry(c1, pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen)
         _cell_geometry(c2, pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen)
         _cell_geometry(c3, pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen)
-        ok = area[c1] > 0.0 and area[c2] > 0.0 and area[c3] > 0.0 and not _vertex_folded(
-            vert_he[v], he_next, he_twin, dvec)
-        if ok or pos[v, 0] == x0:
-            break
-        pos[v, 0] = x0  # refused: a cell would turn inside out or v stays folded; undo
-        pos[v, 1] = y0
-    if not ok:
         return 0
     _log(events, nev, step, RELOCATE_EVENT, cell_id, c1, c2, c3, c3)
     return 1
