@@ -6,7 +6,7 @@ Tables (Markdown, printed and written to ``DIR/bench_dynamics.md``):
 
 1. Speed: ``lag_statistics`` (one numba pass: MSD and Q, then MSD, Q and Fs) over every lag
    of 2,000 Brownian tracks x 500 frames with 5 % of positions missing (quick: 500 x 200);
-   the NumPy reference twin (``tests/naive_dynamics.py``, vectorised over cells) on a subset
+   the NumPy reference twin (``epitool._reference.dynamics``, vectorised over cells) on a subset
    of lags, with the kernel timed on the same subset for the ratio. Bar: <= 2 s.
 2. Accuracy: MSD / 4DΔt and Fs against exp(-k²DΔt) on the same tracks.
 3. S(k) peak vs ``max_frames`` (accuracy vs time of the Fs wavenumber).
@@ -24,13 +24,7 @@ import pandas as pd
 
 from epitool import dynamics as D
 
-try:  # the NumPy reference twins (tests/naive_*.py) on sys.path, script or package
-    from .common import use_reference_twins
-except ImportError:
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from common import use_reference_twins  # noqa: E402
-use_reference_twins()
-from naive_dynamics import naive_lag_kernel  # noqa: E402
+from epitool._reference.dynamics import naive_lag_kernel
 
 
 def brownian_table(n, T, Dc=0.25, missing=0.05, seed=0):

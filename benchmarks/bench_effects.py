@@ -7,7 +7,7 @@ writes ``bench_effects.md`` / ``bench_effects.json`` to ``--out``.
 Tables
 ------
 1. Cost of each effect: (a) the effect kernel alone on N = 1,000 cells against its NumPy
-   twin (tests/naive_model_effects.py) in the same process (ns per cell-step, ratio);
+   twin (epimodel._reference.effects) in the same process (ns per cell-step, ratio);
    (b) the whole generated stepper (mechanics + T1 every step, checks every 50) with each
    effect set, N = 1,000, single thread: cell-steps per second and the extra ns per
    cell-step over the mechanics-only stepper (an absent effect generates no code).
@@ -42,13 +42,13 @@ from epimodel import effects as eff_mod
 from epimodel import feedback as fb
 from epimodel.simulate import State, advance
 
+from epimodel._reference import effects as naive
+
 try:
-    from .common import machine_md, md_table, scenes_dir, use_reference_twins
+    from .common import machine_md, md_table, scenes_dir
 except ImportError:
     sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from common import machine_md, md_table, scenes_dir, use_reference_twins  # noqa: E402
-use_reference_twins()
-import naive_model_effects as naive  # noqa: E402
+    from common import machine_md, md_table, scenes_dir  # noqa: E402
 
 SCENES = scenes_dir()  # sample_data/scenes, or the copy an installed epitool ships
 
@@ -175,8 +175,7 @@ def stepper_costs(quick):
 # ---- 2. ODE accuracy -------------------------------------------------------------------
 
 def ode_accuracy(quick):
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-    from naive_model_effects import M2, _reference, _run_cell
+    from epimodel._reference.effects import M2, _reference, _run_cell
 
     rows = []
     m0, e0 = M2.fixed_point()

@@ -37,12 +37,6 @@ import epimodel as em
 from epimodel import kernels as K_
 from epimodel.simulate import State, advance
 
-try:  # the NumPy reference twins (tests/naive_*.py) on sys.path, script or package
-    from .common import use_reference_twins
-except ImportError:
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from common import use_reference_twins  # noqa: E402
-use_reference_twins()
 
 DT, THR = 0.01, 0.04
 
@@ -74,7 +68,7 @@ def _time_tyssue(mesh, steps):
     """tyssue 1.1: explicit Euler on FaceAreaElasticity + PerimeterElasticity, T1 by
     ``type1_transition`` (multiplier 1.5, no triangle removal) on every edge shorter than
     the threshold after each step -- the same rule as epimodel."""
-    import naive_model as nm
+    from epimodel._reference import kernels as nm
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

@@ -79,25 +79,6 @@ def peak_rss_mb() -> float:
     raise RuntimeError("no VmHWM in /proc/self/status")
 
 
-def use_reference_twins() -> Path:
-    """Put the NumPy reference twins (``tests/naive_*.py``) on ``sys.path``; returns their folder.
-
-    From the repository they are ``tests/``; an installed epitool ships them as
-    ``epitool/benchmarks/reference/`` (see pyproject.toml), so ``import naive_model`` works
-    in both layouts.
-    """
-    import sys
-
-    here = Path(__file__).resolve().parent
-    for folder in (here.parent / "tests", here / "reference"):
-        if (folder / "naive_model.py").is_file():
-            if str(folder) not in sys.path:
-                sys.path.insert(0, str(folder))
-            return folder
-    raise ImportError(f"the reference twins (naive_*.py) are neither in {here.parent / 'tests'} "
-                      f"nor in {here / 'reference'}")
-
-
 def scenes_dir() -> Path:
     """The example scenes (``sample_data/scenes/*.toml``): the repository's folder, or the
     copy an installed epitool ships as ``epitool/benchmarks/scenes/``."""

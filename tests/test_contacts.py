@@ -7,7 +7,7 @@ import pytest
 from epitool import InputError, Movie, contacts, to_weights
 from epitool.synthetic import random_points, voronoi_labels, voronoi_tissue
 
-from naive_spatial import naive_contacts
+from epitool._reference.spatial import naive_contacts
 
 
 def _as_dict(df):

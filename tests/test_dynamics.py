@@ -8,7 +8,7 @@ from scipy.special import j0
 from epitool import dynamics as D
 from epitool.errors import InputError
 
-from naive_dynamics import naive_lag_kernel, naive_msd_table
+from epitool._reference.dynamics import naive_lag_kernel, naive_msd_table
 
 
 def table(pos, frames=None, ids=None):

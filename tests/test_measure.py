@@ -4,7 +4,7 @@ import warnings
 import numpy as np
 import pandas as pd
 import pytest
-from naive_measure import chain_counts_cv2, perimeter_cv2
+from epitool._reference.measure import chain_counts_cv2, perimeter_cv2
 from scipy import ndimage
 from skimage.measure import regionprops_table
 

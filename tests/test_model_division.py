@@ -13,7 +13,7 @@ from epimodel.mesh import check_invariants, polygon_areas
 from epimodel.simulate import State, _topology_hooks
 from epitool.errors import InputError
 
-import naive_model as nm
+from epimodel._reference import kernels as nm
 
 
 def _stretched(n=48, sx=1.6, seed=0):

@@ -1,6 +1,6 @@
 """epimodel feedback effects: MCFL-I, MCFL-II (Brusselator ERK), motility coupled to MCFL-I.
 
-Kernels against their NumPy twins (tests/naive_model_effects.py), ODE steps against the
+Kernels against their NumPy twins (epimodel._reference.effects), ODE steps against the
 analytic solution / scipy solve_ivp at fixed area, the calibrated ERK period, oscillation
 death under compression, polarity autocorrelation, the MCFL-I jamming density and the
 floppy-to-rigid jump of a simulated tissue, scene validation.
@@ -18,9 +18,9 @@ from epimodel.mechanics import geometry
 from epimodel.stepper import stepper_source
 from epitool.errors import InputError
 
-import naive_model_effects as naive
+from epimodel._reference import effects as naive
 
-from naive_model_effects import M2, M2P, _mcfl2_args, _reference, _run_cell  # noqa: E402
+from epimodel._reference.effects import M2, M2P, _mcfl2_args, _reference, _run_cell
 
 
 def _period(x, dt):

@@ -8,7 +8,7 @@ from epimodel import kernels as K_
 from epimodel.mechanics import Workspace, geometry
 from epimodel.observables import cell_observables
 
-import naive_model as nm
+from epimodel._reference import kernels as nm
 
 PARAMS = dict(K=1.2, A0=1.0, G=0.38, P0=3.9)
 

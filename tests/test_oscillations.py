@@ -20,7 +20,7 @@ from epitool.wavelets import (_coi_intervals, _product_kernel, _ridge_kernel, am
                               normalize_amplitude, sinc_detrend,
                               sinc_trend, wavelet)
 
-from naive_oscillations import product_naive, ridge_naive
+from epitool._reference.wavelets import product_naive, ridge_naive
 
 import pyboat  # noqa: E402  (test dependency: the reference implementation)
 import pyboat.core as pbcore  # noqa: E402

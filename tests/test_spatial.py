@@ -13,7 +13,7 @@ from epitool import EpitoolWarning, InputError, contacts, correlogram, lisa, mor
 from epitool import spatial
 from epitool.synthetic import voronoi_tissue
 
-import naive_spatial as naive
+from epitool._reference import spatial as naive
 
 
 def _tissue(shape=(240, 240), n=150, seed=3, smooth=15.0, noise=0.2, gap=0, periodic=False):
@@ -87,7 +87,7 @@ def test_conditional_permutation_tails_match_exact_enumeration():
     """The kernel's tail counts are Binomial(P, exact tail probability), seed after seed.
 
     Exact conditional-permutation tails come from enumerating every k-subset of the other
-    n - 1 values (tests/naive_spatial.py). For each cell and tail, the z-scores of 20 runs
+    n - 1 values (epitool._reference.spatial). For each cell and tail, the z-scores of 20 runs
     (seeds 0..19, P = 20,000) must have |mean| * sqrt(20) < 4.5 and sum of squares < 55
     (chi2 with 20 dof; Bonferroni over 40 tails, family error < 3e-3). Power > 0.9 against
     a tail-probability bias of 0.0045 at q = 0.5 (0.002 at q = 0.05); a 3-fold variance

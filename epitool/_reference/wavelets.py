@@ -1,4 +1,9 @@
-"""Plain NumPy twins of the numba kernels in :mod:`epitool.wavelets` (tested against them)."""
+"""Reference twins of the numba kernels of :mod:`epitool.wavelets` (plain NumPy).
+
+A plain NumPy reference for the tests (``tests/test_oscillations.py``) and the benchmarks:
+the spectrum product and everything the ridge kernel accumulates, computed from the whole
+transform at once. Not part of the public API.
+"""
 
 from __future__ import annotations
 

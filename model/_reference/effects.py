@@ -1,9 +1,12 @@
-"""Plain NumPy twins of the feedback/division numba kernels (epimodel.feedback, .division).
+"""Reference twins of the effect kernels of :mod:`epimodel.feedback` and :mod:`epimodel.division`.
 
-Written from the equations (docs/design.md §5), vectorised over cells, independent of the kernels'
-loops: the MCFL-I step is the closed-form solution of the linear relaxation, the MCFL-II
-step the same Strang splitting spelled out with arrays, the coupled-motility force is
-assembled per vertex as the mean over its three cells (vertex -> cells from the half-edges).
+A plain NumPy reference for the tests (``tests/test_model_effects.py``) and the benchmarks
+(``bench_effects`` times the kernels against it). Written from the equations (docs/design.md
+§5), vectorised over cells, independent of the kernels' loops: the MCFL-I step is the
+closed-form solution of the linear relaxation, the MCFL-II step the same Strang splitting
+spelled out with arrays, the coupled-motility force is assembled per vertex as the mean
+over its three cells (vertex -> cells from the half-edges). Also the drivers the tests and
+the benchmark share (:func:`_run_cell`, :func:`_reference`). Not part of the public API.
 """
 
 from __future__ import annotations

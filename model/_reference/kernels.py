@@ -1,8 +1,11 @@
-"""Plain NumPy reference twins of the epimodel numba kernels (tested against each other).
+"""Reference twins of the numba kernels of :mod:`epimodel.kernels` (plain NumPy), and tyssue.
 
-Written independently of the kernels: polygons are rebuilt by walking ``he_next`` in
-Python, areas by the shoelace formula on absolute (unwrapped) coordinates, forces by the
-textbook per-vertex expression with previous/next neighbours.
+A plain NumPy reference for the tests (``tests/test_model_mesh.py``,
+``tests/test_model_division.py``) and the benchmarks (``bench_model`` times tyssue through
+:func:`tyssue_sheet`). Written independently of the kernels: polygons are rebuilt by walking
+``he_next`` in Python, areas by the shoelace formula on absolute (unwrapped) coordinates,
+forces by the textbook per-vertex expression with previous/next neighbours. Not part of the
+public API.
 """
 
 from __future__ import annotations

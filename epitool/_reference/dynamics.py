@@ -1,4 +1,9 @@
-"""Plain NumPy twins of the numba kernels in :mod:`epitool.dynamics` (reference only)."""
+"""Reference twin of the numba kernels of :mod:`epitool.dynamics` (plain NumPy).
+
+A plain NumPy reference for the tests (``tests/test_dynamics.py``) and the benchmarks
+(``bench_dynamics`` times the kernel against :func:`naive_lag_kernel`): loops over lags and
+time origins, vectorised over cells, with scipy's J0. Not part of the public API.
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,10 @@
-"""Reference twins for epitool.measure: OpenCV contour tracing and scikit-image moments."""
+"""Reference twin of :mod:`epitool.measure`: perimeters from OpenCV contour tracing.
+
+A plain reference for the tests (``tests/test_measure.py``) and the benchmarks, written
+independently of epitool's numba Moore tracer: the boundary chain comes from
+``cv2.findContours`` (Suzuki-Abe border following) and is counted and weighted in Python.
+Not part of the public API; slow by design.
+"""
 
 from __future__ import annotations
 

@@ -1,6 +1,8 @@
-"""Plain NumPy reference twins of epitool.contacts and epitool.spatial kernels.
+"""Reference twins of :mod:`epitool.contacts` and :mod:`epitool.spatial` (plain NumPy).
 
-Written for clarity, not speed: dense matrices, explicit loops, exhaustive enumeration.
+A plain NumPy reference for the tests (``tests/test_spatial.py``, ``tests/test_contacts.py``)
+and the benchmarks, written for clarity, not speed: dense matrices, explicit loops,
+exhaustive enumeration. Not part of the public API.
 """
 
 from __future__ import annotations
