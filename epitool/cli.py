@@ -20,6 +20,7 @@ COMMANDS = (
     "segment",
     "lisa",
     "simulate",
+    "sweep",
     "track",
     "dynamics",
     "oscillations",

@@ -72,7 +72,7 @@ Z = "z"                        # value minus the mean of the valid cells of the 
 LAG = "lag"                    # spatial lag of z: mean z of the valid neighbours
 N_VALID_NEIGHBORS = "n_valid_neighbors"
 II = "Ii"                      # local Moran I_i (seed's formula, n-1 variance)
-EII = "EIi"                    # analytic E[I_i] (total randomisation, as spdep/esda)
+EII = "EIi"                    # analytic E[I_i] under lisa(moments=...) (conditional default)
 VII = "VIi"                    # analytic Var[I_i]
 ZII = "ZIi"                    # (I_i - E[I_i]) / sqrt(Var[I_i])
 P_NORM = "p_norm"              # two-sided normal-approximation p

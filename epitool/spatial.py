@@ -18,13 +18,24 @@ Which cells enter a statistic
     suffices. Contacts to labels absent from ``values`` are ignored (such a cell is
     treated as not present). Fewer than 3 remaining cells is an :class:`InputError`.
 Local Moran
-    ``I_i = (n-1) z_i Σ_j w_ij z_j / Σ_k z_k²`` with ``z = x - mean(x)`` (the seed's
+    ``I_i = (n-1) z_i Σ_j w_ij z_j / Σ_k z_k²`` with ``z = x - mean(x)`` (the paper's
     formula; esda's ``Moran_Local.Is``; spdep ``localmoran(mlvar=FALSE)``. spdep's default
     ``mlvar=TRUE`` divides by ``n`` instead, i.e. its ``Ii`` is ``n/(n-1)`` times ours).
-    ``EIi``, ``VIi``: the analytic moments under total randomisation (Sokal et al. 1998,
-    eqs. A3-A4), exactly esda's ``EI``/``VI`` and spdep's ``E.Ii``/``Var.Ii`` (mlvar=TRUE
-    kurtosis). ``ZIi = (Ii - EIi)/sqrt(VIi)``; ``p_norm`` is two-sided (spdep's
-    ``alternative="two.sided"``; spdep's default is one-sided "greater").
+Analytic moments (``moments=``)
+    ``EIi``, ``VIi`` are the exact mean and variance of ``I_i`` over permutations of the
+    values: ``"conditional"`` (default; ``z_i`` fixed, the other ``n-1`` values permuted,
+    the same null as ``p_sim``; Sokal et al. 1998 A7-A8, spdep's default since 2021) or
+    ``"total"`` (all values permuted; Sokal A3-A4). Checked by enumerating every
+    permutation of small graphs. The published formulas (esda ``EIc``/``VIc``,
+    ``EI``/``VI``; spdep ``E.Ii``/``Var.Ii``) are the moments of the ``n``-scaled
+    ``J_i = n/(n-1) I_i``, so ours are those times ``(n-1)/n`` (mean) and ``((n-1)/n)²``
+    (variance), and ``ZIi = (Ii - EIi)/sqrt(VIi)`` is exactly spdep's default ``Z.Ii``
+    (``mlvar=TRUE``; both settings of ``conditional``). spdep with ``mlvar=FALSE`` pairs the
+    ``(n-1)``-scaled ``Ii`` with the ``n``-scaled moments (and, for ``conditional=FALSE``, an
+    ``(n-1)``-based kurtosis), so its ``Z.Ii`` differs from ours by ``O(Z/n)``; esda reports
+    no analytic local z. ``p_norm`` is two-sided (spdep's default ``alternative``).
+    A cell touching every other cell, or at the mean, has conditional ``VIi = 0``: its
+    ``ZIi`` and ``p_norm`` are NaN (never significant).
 Permutation p (``p_sim``)
     Conditional permutation: for cell ``i`` its ``k_i`` neighbour values are replaced by
     ``k_i`` values drawn without replacement from the other ``n-1`` cells. With ``ge``,
@@ -45,9 +56,9 @@ Permutation sampler
 Clusters
     ``quadrant`` from the signs of ``z_i`` and its lag (``z > 0`` is High, as esda):
     HH, LH, LL, HL; ``cluster`` is the quadrant where the p used (``p_sim``, or its
-    Benjamini-Hochberg adjustment ``q_sim`` with ``fdr=True``; ``p_norm`` when
-    ``permutations=0``) is < ``alpha``, else ``NS``. ``rim``: a cell not in an HH/LL core
-    that touches one is its rim, "HH" or "LL" (or "mixed" if it touches both) — the seed's
+    Benjamini-Hochberg adjustment ``q_sim`` with ``fdr=True``; ``p_norm``, from the
+    ``moments=`` null, when ``permutations=0``) is < ``alpha``, else ``NS``. ``rim``: a
+    cell not in an HH/LL core that touches one is its rim, "HH" or "LL" (or "mixed" if it touches both) — the paper's
     "darker shades" that show a cluster's full extent.
 Constant values
     If the valid values of a frame are all equal (to rounding), local I is undefined:
@@ -504,7 +515,7 @@ def moran(values, contacts, permutations: int = 999, seed=0, rule: str = "folded
 # --------------------------------------------------------------------------------------
 # LISA
 # --------------------------------------------------------------------------------------
-def _lisa_frame(frame, lab, x, a, b, permutations, rng, alpha, rule, fdr):
+def _lisa_frame(frame, lab, x, a, b, permutations, rng, alpha, rule, fdr, moments):
     ncell = len(lab)
     finite = np.isfinite(x)
     g = _graph(ncell, a, b, finite)
@@ -526,7 +537,8 @@ def _lisa_frame(frame, lab, x, a, b, permutations, rng, alpha, rule, fdr):
         warnings.warn(f"frame {frame}: the values of all {n} valid cells are equal; local "
                       "Moran is undefined, no cell is in a cluster", EpitoolWarning, stacklevel=3)
         cluster[v] = "NS"
-        out[C.EII][v] = -1.0 / (n - 1)
+        if moments == "total":  # the only moment that does not depend on the values
+            out[C.EII][v] = -1.0 / n
     else:
         z = xv - xv.mean()
         den = float(z @ z)
@@ -535,12 +547,7 @@ def _lisa_frame(frame, lab, x, a, b, permutations, rng, alpha, rule, fdr):
         deg = g.deg.astype(np.float64)
         lag = lagsum / deg
         ii = (n - 1) * z * lag / den
-        m2 = den / n
-        b2 = (np.sum(z ** 4) / n) / (m2 * m2)
-        wi2 = 1.0 / deg
-        n1 = n - 1
-        ei = -1.0 / n1
-        vi = wi2 * (n - b2) / n1 + (1.0 - wi2) * (2 * b2 - n) / (n1 * (n - 2)) - ei * ei
+        ei, vi = _local_moments(z, deg, moments)
         with np.errstate(invalid="ignore", divide="ignore"):
             zi = np.where(vi > 0, (ii - ei) / np.sqrt(np.where(vi > 0, vi, 1.0)), np.nan)
         p_norm = 2.0 * ndtr(-np.abs(zi))
@@ -586,6 +593,46 @@ def _lisa_frame(frame, lab, x, a, b, permutations, rng, alpha, rule, fdr):
     return pd.DataFrame(out)
 
 
+def _local_moments(z: np.ndarray, deg: np.ndarray, moments: str):
+    """Exact permutation mean and variance of ``I_i = (n-1) z_i lag_i / Σ z²``.
+
+    Binary row-standardised weights: ``w_i = Σ_j w_ij = 1`` and ``w_i2 = Σ_j w_ij² = 1/k_i``.
+    Writing ``I_i = c J_i`` with ``c = (n-1)/n`` and ``J_i = z_i lag_i / m2``, ``m2 = Σz²/n``
+    (spdep's default ``mlvar=TRUE`` statistic), the textbook formulas (Sokal et al. 1998,
+    A3-A4 and A7-A8; esda ``EI``/``VI``, ``EIc``/``VIc``; spdep ``E.Ii``/``Var.Ii``) are the
+    moments of ``J_i``; ours are ``c E[J_i]`` and ``c² Var[J_i]``, so ``ZIi`` is scale free.
+
+    conditional (``z_i`` fixed, the other ``n-1`` values permuted): the ``k`` neighbour
+    values are a sample without replacement from the other values, whose mean is
+    ``-z_i/(n-1)`` and whose sum of squares is ``n m2 - z_i²``, hence
+    ``E[J_i] = -z_i² / ((n-1) m2)`` and
+    ``Var[J_i] = (z_i/m2)² n/(n-2) (w_i2 - 1/(n-1)) (m2 - z_i²/(n-1))``.
+    total (all ``n`` values permuted): ``E[J_i] = -1/(n-1)`` and
+    ``Var[J_i] = w_i2 (n-b2)/(n-1) + (1-w_i2)(2 b2-n)/((n-1)(n-2)) - 1/(n-1)²`` with the
+    kurtosis ``b2 = m4/m2²``.
+    """
+    n = len(z)
+    n1 = n - 1
+    c = n1 / n
+    m2 = float(z @ z) / n
+    wi2 = 1.0 / deg
+    if moments == "conditional":
+        z2 = z * z
+        ej = -z2 / (n1 * m2)
+        # both factors vanish exactly in theory in degenerate cases (a cell touching every
+        # other cell; all other values equal): keep rounding from making them positive
+        f_w = wi2 - 1.0 / n1
+        f_w = np.where(f_w > 64 * np.finfo(float).eps * wi2, f_w, 0.0)
+        f_z = m2 - z2 / n1
+        f_z = np.where(f_z > 64 * np.finfo(float).eps * m2, f_z, 0.0)
+        vj = (z / m2) ** 2 * (n / (n - 2)) * f_w * f_z
+    else:
+        b2 = (float(np.sum(z ** 4)) / n) / (m2 * m2)
+        ej = np.full(n, -1.0 / n1)
+        vj = wi2 * (n - b2) / n1 + (1.0 - wi2) * (2 * b2 - n) / (n1 * (n - 2)) - ej * ej
+    return c * ej, c * c * vj
+
+
 def _lisa_pvalues(z, lagsum, deg, permutations, rng, rule):
     ge, le = _lisa_tail_counts(z, lagsum, deg, permutations, rng)
     return _p_from_counts(ge, le, permutations, rule)
@@ -609,7 +656,8 @@ def _lisa_tail_counts(z, lagsum, deg, permutations, rng):
 
 
 def lisa(values, contacts, permutations: int = 999, seed=0, alpha: float = 0.05,
-         rule: str = "folded", fdr: bool = False, column: str | None = None) -> pd.DataFrame:
+         rule: str = "folded", fdr: bool = False, column: str | None = None,
+         moments: str = "conditional") -> pd.DataFrame:
     """Local Moran's I (LISA) of every cell, with clusters and their rims, frame by frame.
 
     Parameters
@@ -632,6 +680,18 @@ def lisa(values, contacts, permutations: int = 999, seed=0, alpha: float = 0.05,
         per frame.
     column : str, optional
         Value column when ``values`` is a table.
+    moments : {"conditional", "total"}, default "conditional"
+        Null of the analytic ``EIi``, ``VIi``, ``ZIi`` and ``p_norm``: ``"conditional"``
+        randomisation (``z_i`` fixed, the other ``n-1`` values permuted; the null of
+        ``p_sim``, and spdep's default ``localmoran(conditional=TRUE)`` since 2021) or
+        ``"total"`` randomisation (all ``n`` values permuted; spdep
+        ``conditional=FALSE``). Both are the exact permutation moments of ``Ii``;
+        ``ZIi`` and ``p_norm`` equal spdep's default (``mlvar=TRUE``,
+        ``alternative="two.sided"``) ``Z.Ii`` and p to rounding; ``EIi``/``VIi`` are
+        esda's ``EIc``/``VIc`` (or ``EI``/``VI``) times ``(n-1)/n`` and ``((n-1)/n)²``,
+        because esda's and spdep's moments are those of the ``n``-scaled ``I_i``
+        (module notes). ``p_norm`` always uses these moments; so do the clusters when
+        ``permutations=0``.
 
     Returns
     -------
@@ -642,13 +702,16 @@ def lisa(values, contacts, permutations: int = 999, seed=0, alpha: float = 0.05,
         See the module docstring for every convention.
     """
     _check_common(permutations, alpha, rule)
+    if moments not in ("conditional", "total"):
+        raise InputError(f"moments must be 'conditional' or 'total'; got {moments!r}")
     rng = _rng(seed)
-    parts = [_lisa_frame(frame, lab, x, a, b, permutations, rng, alpha, rule, fdr)
+    parts = [_lisa_frame(frame, lab, x, a, b, permutations, rng, alpha, rule, fdr, moments)
              for frame, lab, x, (a, b) in _pairs(values, contacts, column)]
     if not parts:
         raise InputError("values are empty")
     df = pd.concat(parts, ignore_index=True) if len(parts) > 1 else parts[0]
-    df.attrs.update(permutations=int(permutations), alpha=float(alpha), rule=rule, fdr=bool(fdr))
+    df.attrs.update(permutations=int(permutations), alpha=float(alpha), rule=rule, fdr=bool(fdr),
+                    moments=moments)
     return df
 
 

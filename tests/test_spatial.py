@@ -3,6 +3,8 @@
 Every graph is a real contact graph of a Voronoi label image (epitool.synthetic).
 """
 
+from pathlib import Path
+
 import esda  # test dependency (pyproject [test]); the peer every number is checked against
 import numpy as np
 import pandas as pd
@@ -44,12 +46,16 @@ def test_analytic_statistics_match_esda(gap, periodic):
         np.testing.assert_allclose(m[ours], getattr(mi, theirs), rtol=1e-10, atol=1e-14,
                                    err_msg=ours)
     ml = esda.Moran_Local(y, w, permutations=0)
-    lo = lisa(vals, ct, permutations=0)
-    np.testing.assert_allclose(lo.Ii, ml.Is, rtol=1e-10, atol=1e-12)
-    np.testing.assert_allclose(lo.EIi, ml.EI, rtol=1e-10, atol=1e-14)
-    np.testing.assert_allclose(lo.VIi, ml.VI, rtol=1e-10, atol=1e-14)
-    np.testing.assert_allclose(lo.ZIi, (ml.Is - ml.EI) / np.sqrt(ml.VI), rtol=1e-10, atol=1e-12)
-    np.testing.assert_allclose(lo.p_norm, 2 * stats.norm.sf(np.abs(lo.ZIi)), rtol=1e-10)
+    n = len(y)
+    c = (n - 1) / n   # esda's moments are those of the n-scaled I_i = Is / c (module notes)
+    for moments, (e, v) in {"total": (ml.EI, ml.VI), "conditional": (ml.EIc, ml.VIc)}.items():
+        lo = lisa(vals, ct, permutations=0, moments=moments)
+        np.testing.assert_allclose(lo.Ii, ml.Is, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(lo.EIi, c * e, rtol=1e-10, atol=1e-14)
+        np.testing.assert_allclose(lo.VIi, c * c * v, rtol=1e-10, atol=1e-14)
+        np.testing.assert_allclose(lo.ZIi, (ml.Is / c - e) / np.sqrt(v), rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(lo.p_norm, 2 * stats.norm.sf(np.abs(lo.ZIi)), rtol=1e-10)
+    pd.testing.assert_frame_equal(lisa(vals, ct, permutations=0), lo)   # the default
     # esda quadrants: 1 HH, 2 LH, 3 LL, 4 HL
     assert (lo.quadrant.map({"HH": 1, "LH": 2, "LL": 3, "HL": 4}).to_numpy() == ml.q).all()
     # spdep's default mlvar=TRUE divides by n instead of n - 1 (docs/spatial.md)
@@ -67,10 +73,134 @@ def test_analytic_statistics_match_numpy_twin():
     m = moran(vals, ct, permutations=0).iloc[0]
     for key in g:
         np.testing.assert_allclose(m[key], g[key], rtol=1e-10)
-    loc = naive.naive_local_moran(vals.to_numpy(), w)
-    lo = lisa(vals, ct, permutations=0)
-    for key in loc:
-        np.testing.assert_allclose(lo[key], loc[key], rtol=1e-10, atol=1e-12)
+    loc = naive.naive_local_moran(vals.to_numpy(), w)   # total randomisation, esda's scale
+    lo = lisa(vals, ct, permutations=0, moments="total")
+    c = (len(vals) - 1) / len(vals)
+    np.testing.assert_allclose(lo.Ii, loc["Ii"], rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(lo.EIi, c * loc["EIi"], rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(lo.VIi, c * c * loc["VIi"], rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(lo.ZIi, (loc["Ii"] / c - loc["EIi"]) / np.sqrt(loc["VIi"]),
+                               rtol=1e-10, atol=1e-12)
+
+
+def _edge_table(edges):
+    a = [i for i, j in edges] + [j for i, j in edges]
+    b = [j for i, j in edges] + [i for i, j in edges]
+    return pd.DataFrame({"frame": 0, "focal": a, "neighbor": b, "length": 1.0})
+
+
+def _enumerated_moments(z, adj):
+    """Mean and variance of I_i = (n-1) z_i lag_i / Σz² over every permutation: of the
+    other n-1 values (conditional) and of all n values (total). Plain loops, n <= 8."""
+    import itertools
+
+    n = len(z)
+    w = adj / adj.sum(1, keepdims=True)
+    den = z @ z
+    cond = np.empty((2, n))
+    for i in range(n):
+        others = np.delete(np.arange(n), i)
+        zp = np.array(list(itertools.permutations(z[others])))      # (n-1)! x (n-1)
+        ii = (n - 1) * z[i] * (zp @ w[i, others]) / den
+        cond[:, i] = ii.mean(), ii.var()
+    zp = z[np.array(list(itertools.permutations(range(n))))]        # n! x n
+    ii = (n - 1) * zp * (zp @ w.T) / den
+    return cond, np.vstack([ii.mean(0), ii.var(0)])
+
+
+@pytest.mark.parametrize("case", ["chords", "hub"])
+def test_local_moments_are_exact_permutation_moments(case):
+    """EIi/VIi against brute force over all (n-1)! and n! permutations (n = 7 and 8)."""
+    if case == "chords":     # 7-ring with three chords, degrees 2..4
+        n = 7
+        edges = [(i, (i + 1) % n) for i in range(n)] + [(0, 3), (2, 5), (1, 4)]
+    else:                    # 8 cells: a hub touching all others (conditional Var = 0), a 7-ring
+        n = 8
+        edges = [(0, i) for i in range(1, n)] + [(i, i % 7 + 1) for i in range(1, n)]
+    adj = np.zeros((n, n))
+    for i, j in edges:
+        adj[i, j] = adj[j, i] = 1
+    x = np.random.default_rng(n).gamma(1.5, 1.0, n)        # skewed: the kurtosis term matters
+    vals = pd.Series(x, index=np.arange(n))
+    cond, tot = _enumerated_moments(x - x.mean(), adj)
+    for moments, ref in (("conditional", cond), ("total", tot)):
+        lo = lisa(vals, _edge_table(edges), permutations=0, moments=moments)
+        np.testing.assert_allclose(lo.EIi, ref[0], rtol=1e-10, atol=1e-13, err_msg=moments)
+        np.testing.assert_allclose(lo.VIi, ref[1], rtol=1e-10, atol=1e-13, err_msg=moments)
+    if case == "hub":
+        lo = lisa(vals, _edge_table(edges), permutations=0)
+        assert cond[1, 0] < 1e-25 and lo.VIi[0] == 0.0
+        assert np.isnan(lo.ZIi[0]) and np.isnan(lo.p_norm[0]) and lo.cluster[0] == "NS"
+
+
+_REF = Path(__file__).parent / "reference"
+
+
+@pytest.mark.parametrize("case", ["columbus", "tissue"])
+def test_local_moments_match_recorded_spdep(case):
+    """spdep 1.2-7 localmoran() figures recorded by tests/reference/spdep_localmoran.R.
+
+    mlvar=TRUE (spdep's default): Z.Ii and p equal ours for either `conditional`; its Ii,
+    E.Ii, Var.Ii are ours scaled by n/(n-1), (n/(n-1))². mlvar=FALSE: the same Ii as ours
+    with the n-scaled moments, so its Z.Ii is (Ii - E.Ii)/sqrt(Var.Ii) of mixed scales.
+    """
+    ref = pd.read_csv(_REF / f"spdep_localmoran_{case}.csv")
+    ct = pd.read_csv(_REF / f"spdep_edges_{case}.csv").assign(frame=0, length=1.0)
+    first = ref[ref.conditional & ref.mlvar]
+    vals = pd.Series(first.x.to_numpy(), index=first.id.to_numpy())
+    n = len(vals)
+    s = n / (n - 1)
+    for cond in (True, False):
+        lo = lisa(vals, ct, permutations=0, moments="conditional" if cond else "total")
+        lo = lo.set_index("label")
+        for ml in (True, False):
+            r = ref[(ref.conditional == cond) & (ref.mlvar == ml)].set_index("id").loc[lo.index]
+            msg = f"{case} conditional={cond} mlvar={ml}"
+            np.testing.assert_allclose(lo.Ii * (s if ml else 1.0), r.Ii, rtol=1e-10, atol=1e-12,
+                                       err_msg=msg)
+            np.testing.assert_allclose(lo.EIi * s, r["E.Ii"], rtol=1e-10, atol=1e-14, err_msg=msg)
+            if ml or cond:   # mlvar=FALSE, conditional=FALSE: spdep's kurtosis uses n-1
+                np.testing.assert_allclose(lo.VIi * s * s, r["Var.Ii"], rtol=1e-10, atol=1e-14,
+                                           err_msg=msg)
+            if ml:
+                np.testing.assert_allclose(lo.ZIi, r["Z.Ii"], rtol=1e-10, atol=1e-12, err_msg=msg)
+                np.testing.assert_allclose(lo.p_norm, r.p, rtol=1e-9, atol=1e-14, err_msg=msg)
+            else:
+                np.testing.assert_allclose((lo.Ii - r["E.Ii"]) / np.sqrt(r["Var.Ii"]), r["Z.Ii"],
+                                           rtol=1e-10, atol=1e-12, err_msg=msg)
+
+
+def test_columbus_conditional_and_total_moments_against_esda():
+    """libpysal's Columbus crime example (queen contiguity, shipped with libpysal): esda's
+    EIc/VIc and EI/VI; the two nulls give clearly different z, and clusters at
+    permutations=0 follow the chosen moments' p_norm."""
+    from libpysal import examples
+    from libpysal.io import open as ps_open
+
+    f = ps_open(examples.get_path("columbus.gal"))
+    w = f.read()
+    f.close()
+    f = ps_open(examples.get_path("columbus.dbf"))
+    y = np.array(f.by_col("CRIME"))
+    f.close()
+    ids = np.asarray(w.id_order, dtype=np.int64)
+    ct = _edge_table([(int(i), int(j)) for i in w.neighbors for j in w.neighbors[i]])
+    vals = pd.Series(y, index=ids)
+    w.transform = "r"
+    ml = esda.Moran_Local(y, w, permutations=0)
+    n = len(y)
+    c = (n - 1) / n
+    lc = lisa(vals, ct, permutations=0).set_index("label").loc[ids]
+    lt = lisa(vals, ct, permutations=0, moments="total").set_index("label").loc[ids]
+    np.testing.assert_allclose(lc.EIi, c * ml.EIc, rtol=1e-10)
+    np.testing.assert_allclose(lc.VIi, c * c * ml.VIc, rtol=1e-10)
+    np.testing.assert_allclose(lt.EIi, c * ml.EI, rtol=1e-10)
+    np.testing.assert_allclose(lt.VIi, c * c * ml.VI, rtol=1e-10)
+    rel = np.abs(lc.ZIi - lt.ZIi) / np.abs(lt.ZIi)
+    assert rel.median() > 0.2 and np.abs(lc.ZIi - lt.ZIi).max() > 1.0
+    for lo in (lc, lt):
+        assert ((lo.cluster != "NS") == (lo.p_norm < 0.05)).all()
+    assert (lc.cluster != lt.cluster).sum() >= 3
 
 
 # ---------------------------------------------------------------------- permutations
@@ -246,7 +376,8 @@ def test_island_and_nan_cells_are_excluded_and_flagged():
     w = to_weights(ct, ids=keep, transform="r")
     ml = esda.Moran_Local(vals.loc[keep].to_numpy(), w, permutations=0)
     np.testing.assert_allclose(lo.Ii[~bad], ml.Is, rtol=1e-10, atol=1e-12)
-    np.testing.assert_allclose(lo.VIi[~bad], ml.VI, rtol=1e-10, atol=1e-14)
+    c = (len(keep) - 1) / len(keep)
+    np.testing.assert_allclose(lo.VIi[~bad], c * c * ml.VIc, rtol=1e-10, atol=1e-14)
     m = moran(vals, ct, permutations=0).iloc[0]
     assert (m.n, m.n_islands, m.n_missing) == (len(keep), 1, 1)
     np.testing.assert_allclose(m.I, esda.Moran(vals.loc[keep].to_numpy(), w, permutations=0).I,
@@ -389,6 +520,8 @@ def test_bad_inputs():
         lisa(vals, ct, alpha=1.5)
     with pytest.raises(InputError, match="rule"):
         lisa(vals, ct, rule="greater")
+    with pytest.raises(InputError, match="moments"):
+        lisa(vals, ct, moments="randomisation")
     with pytest.raises(InputError, match="permutations"):
         moran(vals, ct, permutations=-1)
     with pytest.raises(InputError, match="contact table"):
