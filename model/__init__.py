@@ -20,3 +20,4 @@ from .store import Trajectory  # noqa: E402
 from .feedback import FeedbackMotility, Mcfl1, Mcfl2  # noqa: E402
 from .division import Division, divide_cells  # noqa: E402
 from .render import render, render_frames  # noqa: E402
+from .sweep import sweep  # noqa: E402
