@@ -21,6 +21,7 @@ COMMANDS = (
     "lisa",
     "simulate",
     "sweep",
+    "sweep",
     "track",
     "dynamics",
     "oscillations",
