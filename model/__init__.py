@@ -9,7 +9,9 @@ epitool pipeline. Entry points: :class:`Scene` (``Scene.from_toml``), :func:`sim
 
 __version__ = "0.1.0"
 
-from .effects import EFFECTS, Effect, Motility  # noqa: E402
+from .effect import Effect  # noqa: E402
+from .effects import Motility  # noqa: E402
+from .registry import EFFECTS  # noqa: E402
 from .mechanics import (Workspace, energy, folded_vertices, force_t1, forces, geometry,  # noqa: E402
                         node_switch, rewrap, t1_transitions)
 from .mesh import (InvariantError, Mesh, box_for, cell_centroids, check_invariants,  # noqa: E402

@@ -44,14 +44,10 @@ from typing import ClassVar
 import numpy as np
 from numba import njit
 
-from .effects import Effect
-from .mesh import Mesh
+from epitool.errors import InputError
 
-try:
-    from epitool.errors import InputError
-except Exception:  # pragma: no cover
-    class InputError(ValueError):
-        pass
+from .effect import Effect
+from .mesh import Mesh
 
 DIVISION_EVENT = 3
 #: the seed's division probability r is per step of this length
@@ -101,6 +97,7 @@ class Division(Effect):
     module: ClassVar[str] = "epimodel.division"
     fields: ClassVar[tuple] = ("cyclin", "parent_id", "generation")
     update: ClassVar[str | None] = "_division_update"
+    changes_topology: ClassVar[bool] = True
 
     @property
     def rate(self) -> float:

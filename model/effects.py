@@ -1,76 +1,25 @@
-"""Pluggable effects: per-cell state, an update kernel and a force contribution.
+"""Self-propulsion: the :class:`Motility` effect (and, for compatibility, :class:`Effect`).
 
-An effect is a dataclass whose fields are its (float) parameters, plus class attributes
-that tell the stepper generator (:mod:`epimodel.stepper`) how to call it:
-
-``name``
-    key in the scene's ``[effects]`` table.
-``fields``
-    names of its per-cell float64 state arrays (C,); created by :meth:`Effect.init_fields`,
-    stored in the simulation state, checkpointed and recorded per frame.
-``noise``
-    number of standard normal numbers it consumes per cell per step (drawn by the driver
-    from the run's seeded Generator, so runs and resumed runs are bit-identical).
-``force``
-    name of a numba function in :attr:`module` with signature
-    ``force(F, pos, he_origin, he_next, he_cell, cell_he, dvec, elen, area, perim, *fields,
-    *params)`` that
-    *adds* its vertex forces to ``F`` (V, 2); or ``None``.
-``uses_edges``
-    ``True`` if the force kernel reads the per-half-edge arrays ``dvec``/``elen``. The
-    serial stepper's hot loop computes geometry and forces in one walk per cell and does
-    not keep those arrays current, so such an effect makes it fall back to the separate
-    geometry and force kernels (default ``False``: the shipped effects read only cell
-    walks and per-cell arrays).
-``update``
-    name of a numba function with signature
-    ``update(dt, noise, k0, area, perim, A0, P0, *fields, *params)`` advancing the state
-    one step (``noise`` (C, k_total), its columns ``k0 .. k0 + self.noise``); may change
-    ``A0``/``P0`` (the feedback loops of the next issue do); or ``None``.
-
-The stepper is generated from exactly the listed effects: absent effects cost nothing.
-A topology-changing effect (division) additionally needs a hook between blocks
-(``topology_hook``, run by :mod:`epimodel.simulate`; see docs/model.md).
+The effect protocol (what an effect declares, which kernels the stepper calls, when and with
+which arrays) is documented on :class:`epimodel.effect.Effect`; the table of effects by scene
+name is :data:`epimodel.registry.EFFECTS`. The other shipped effects are in
+:mod:`epimodel.feedback` and :mod:`epimodel.division`.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields as dc_fields
+from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
 from numba import njit
 
-try:
-    from epitool.errors import InputError
-except Exception:  # pragma: no cover
-    class InputError(ValueError):
-        pass
+from epitool.errors import InputError
 
+from .effect import Effect
 
-@dataclass
-class Effect:
-    name: ClassVar[str] = ""
-    fields: ClassVar[tuple] = ()
-    noise: ClassVar[int] = 0
-    module: ClassVar[str] = "epimodel.effects"
-    force: ClassVar[str | None] = None
-    uses_edges: ClassVar[bool] = False
-    update: ClassVar[str | None] = None
-
-    def params(self) -> tuple:
-        return tuple(float(getattr(self, f.name)) for f in dc_fields(self))
-
-    @classmethod
-    def param_names(cls) -> tuple:
-        return tuple(f.name for f in dc_fields(cls))
-
-    def init_fields(self, n_cells: int, rng: np.random.Generator) -> dict:
-        return {}
-
-    def validate(self) -> None:
-        pass
+__all__ = ["Effect", "Motility"]
 
 
 # --- motility -------------------------------------------------------------------------
@@ -108,13 +57,21 @@ class Motility(Effect):
 
     Each cell has a polarity angle ``theta`` with ``d theta = sqrt(2 Dr) dW``; vertex i
     is pushed by the mean of ``v0 (cos theta, sin theta)`` over its three cells.
-    Initial angles are uniform in [0, 2 pi) from the run's seed.
+    Initial angles are uniform in [0, 2 pi), drawn from the run's generator (``run.seed``).
+
+    Parameters
+    ----------
+    v0 : float
+        Self-propulsion speed (model length per model time unit, at unit friction).
+    Dr : float
+        Rotational diffusion constant of the polarity (per model time unit).
     """
 
     v0: float = 0.125
     Dr: float = 0.5
 
     name: ClassVar[str] = "motility"
+    module: ClassVar[str] = "epimodel.effects"
     fields: ClassVar[tuple] = ("theta",)
     noise: ClassVar[int] = 1
     force: ClassVar[str | None] = "_motility_force"
@@ -126,13 +83,3 @@ class Motility(Effect):
     def validate(self):
         if not (self.v0 >= 0 and self.Dr >= 0 and math.isfinite(self.v0) and math.isfinite(self.Dr)):
             raise InputError(f"effects.motility: v0 and Dr must be finite and >= 0 (got {self.v0}, {self.Dr})")
-
-
-#: effect classes by scene name; the next issue registers mcfl1, mcfl2, division here
-EFFECTS: dict[str, type[Effect]] = {"motility": Motility}
-
-from .feedback import FeedbackMotility, Mcfl1, Mcfl2  # noqa: E402
-from .division import Division  # noqa: E402
-
-EFFECTS.update({"motility_mcfl1": FeedbackMotility, "mcfl1": Mcfl1, "mcfl2": Mcfl2,
-                "division": Division})

@@ -59,13 +59,10 @@ from typing import ClassVar
 import numpy as np
 from numba import njit
 
-from .effects import Effect, Motility
+from epitool.errors import InputError
 
-try:
-    from epitool.errors import InputError
-except Exception:  # pragma: no cover
-    class InputError(ValueError):
-        pass
+from .effect import Effect
+from .effects import Motility
 
 
 # --- MCFL-I ----------------------------------------------------------------------------

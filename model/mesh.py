@@ -37,11 +37,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-try:  # the package may be imported without epitool installed alongside
-    from epitool.errors import InputError
-except Exception:  # pragma: no cover
-    class InputError(ValueError):
-        pass
+from epitool.errors import InputError
 
 
 @dataclass
@@ -447,9 +443,7 @@ def check_invariants(m: Mesh, rtol: float = 1e-9) -> dict:
         raise InvariantError(f"Euler characteristic V - E + F = {V - E + C} != 0")
     if np.unique(m.cell_id).size != C:
         raise InvariantError("cell ids are not unique")
-    from .mechanics import geometry
-
-    area = geometry(m)[0].copy()
+    area = _walk_areas(m, sides)
     if not np.isfinite(m.pos).all():
         raise InvariantError("non-finite vertex position")
     if (area <= 0).any():
@@ -459,6 +453,29 @@ def check_invariants(m: Mesh, rtol: float = 1e-9) -> dict:
     if abs(area.sum() - box_area) > rtol * box_area:
         raise InvariantError(f"sum of areas {area.sum():.15g} != box area {box_area:.15g}")
     return {"V": V, "E": E, "F": C, "min_area": float(area.min()), "area_sum": float(area.sum())}
+
+
+def _walk_areas(m: Mesh, sides: np.ndarray) -> np.ndarray:
+    """(C,) signed cell areas: the shoelace formula in each cell's own frame, all cells at once.
+
+    The k-th vertex of a cell, relative to its first vertex, is the sum of the cell's first k
+    edge vectors; walking the cells in lock-step (``sides.max()`` vectorised steps) keeps
+    this module free of the numba kernels (and of :mod:`epimodel.mechanics`, which imports
+    it). Agrees with :func:`epimodel.mechanics.geometry` to rounding
+    (tests/test_model_invariants.py).
+    """
+    d = m.edge_vectors()
+    C = m.n_cells
+    cur = m.cell_he.astype(np.int64)
+    r = np.zeros((C, 2))
+    twice = np.zeros(C)
+    for k in range(int(sides.max()) if C else 0):
+        live = k < sides
+        dh = d[cur]
+        twice += np.where(live, r[:, 0] * dh[:, 1] - r[:, 1] * dh[:, 0], 0.0)
+        r += np.where(live[:, None], dh, 0.0)
+        cur = m.he_next[cur]
+    return 0.5 * twice
 
 
 def polygon_areas(m: Mesh) -> np.ndarray:

@@ -34,11 +34,7 @@ import math
 import numba as nb
 import numpy as np
 
-try:
-    from epitool.errors import InputError
-except Exception:  # pragma: no cover
-    class InputError(ValueError):
-        pass
+from epitool.errors import InputError
 
 
 @nb.njit(cache=True, nogil=True)

@@ -23,13 +23,9 @@ try:
 except ImportError:  # pragma: no cover
     import tomli as tomllib
 
-from .effects import EFFECTS
+from epitool.errors import InputError
 
-try:
-    from epitool.errors import InputError
-except Exception:  # pragma: no cover
-    class InputError(ValueError):
-        pass
+from .registry import EFFECTS
 
 
 @dataclass
@@ -228,8 +224,7 @@ class Scene:
         for e in self.effects.values():
             e.validate()
         for e in self.effects.values():  # cross-effect checks and inherited parameters
-            if hasattr(e, "validate_scene"):
-                e.validate_scene(self)
+            e.validate_scene(self)
 
 
 def _build(klass, values: dict, where: str):

@@ -22,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
+from epitool.errors import InputError
+
 from . import kernels as _k
 from .mechanics import Workspace
 from .mesh import Mesh, check_invariants, hexagonal_mesh, voronoi_mesh
@@ -29,12 +31,6 @@ from .observables import cell_observables, polygon_distribution
 from .scene import Scene
 from .stepper import get_stepper
 from .store import FrameWriter, Trajectory, _atomic_savez
-
-try:
-    from epitool.errors import InputError
-except Exception:  # pragma: no cover
-    class InputError(ValueError):
-        pass
 
 
 class StepSizeError(InputError):
@@ -172,7 +168,7 @@ def _hook_limit(scene: Scene, step: int, n: int) -> int:
     """Shorten a block so it ends at the next multiple of every topology hook's ``every``
     (blocks stay aligned to absolute steps, so resumed runs are bit-identical)."""
     for eff in scene.effects.values():
-        if hasattr(eff, "topology_hook"):
+        if eff.changes_topology:
             k = int(eff.every)
             n = min(n, k - step % k)
     return n
@@ -183,7 +179,7 @@ def _topology_hooks(st: State, scene: Scene) -> np.ndarray:
     each may replace ``st.mesh``/``st.ws`` and resize the per-cell arrays. Returns events."""
     out = []
     for i, eff in enumerate(scene.effects.values()):
-        if hasattr(eff, "topology_hook") and st.step % int(eff.every) == 0:
+        if eff.changes_topology and st.step % int(eff.every) == 0:
             ev = eff.topology_hook(st, i)
             if len(ev):
                 out.append(ev)
