@@ -72,6 +72,9 @@ SUMMARIES = {
 
 _STATUS = ("done", "failed", "pending", "interrupted")
 
+#: how long to wait for a Dask scheduler given by address
+CONNECT_TIMEOUT = "10s"
+
 
 # ---- grid ------------------------------------------------------------------------------
 
@@ -178,11 +181,12 @@ def _slug(key: str, value) -> str:
 
 
 def point_id(values: dict) -> str:
-    """Stable id of a point from its swept values: readable slug + 8 hex digits of a hash
-    of the sorted ``key=value`` pairs (so the grid's order does not change it)."""
-    canon = json.dumps(sorted((k, v) for k, v in values.items()), default=str)
-    h = hashlib.sha1(canon.encode()).hexdigest()[:8]
-    slug = "-".join(_slug(k, v) for k, v in values.items())[:80].rstrip("-_")
+    """Stable id of a point from its swept values: a readable slug (last key component and
+    value, keys sorted) + 8 hex digits of a hash of the sorted ``key=value`` pairs, so the
+    grid's order does not change it."""
+    items = sorted(values.items())
+    h = hashlib.sha1(json.dumps(items, default=str).encode()).hexdigest()[:8]
+    slug = "-".join(_slug(k, v) for k, v in items)[:80].rstrip("-_")
     return f"{slug}-{h}"
 
 
@@ -599,7 +603,7 @@ def _connect(distributed, scheduler, workers):
 
     if scheduler is not None:
         try:
-            client = distributed.Client(scheduler, timeout="10s")
+            client = distributed.Client(scheduler, timeout=CONNECT_TIMEOUT)
         except (OSError, TimeoutError) as exc:
             raise InputError(f"--scheduler {scheduler}: no Dask scheduler answered "
                              f"({' '.join(str(exc).split())[:120]})") from None
