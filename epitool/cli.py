@@ -21,7 +21,6 @@ COMMANDS = (
     "lisa",
     "simulate",
     "sweep",
-    "sweep",
     "track",
     "dynamics",
     "oscillations",
@@ -48,6 +47,17 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _cli_message(exc: InputError) -> str:
+    """A settings error raised at run time names its field the Python way (``min_area``);
+    on the command line it is the flag (``--min-area``)."""
+    from .settings import SettingsError
+
+    msg = str(exc)
+    if isinstance(exc, SettingsError) and msg.startswith(exc.field + ":"):
+        msg = "--" + exc.field.replace("_", "-") + msg[len(exc.field):]
+    return msg
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -57,7 +67,7 @@ def main(argv=None) -> int:
     try:
         return int(args._run(args) or 0)
     except InputError as exc:
-        print(f"epitool {args.command}: error: {exc}", file=sys.stderr)
+        print(f"epitool {args.command}: error: {_cli_message(exc)}", file=sys.stderr)
         return 2
     except (FileNotFoundError, PermissionError, IsADirectoryError) as exc:
         print(f"epitool {args.command}: error: {exc}", file=sys.stderr)

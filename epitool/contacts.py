@@ -42,6 +42,10 @@ from . import columns as C
 from .errors import InputError
 from .movie import Movie
 
+#: background gap (px) between two cells still counted as a contact: the one default of
+#: every stage that builds contacts (docs/design.md §4)
+DEFAULT_GAP = 2
+
 __all__ = ["contacts", "to_weights"]
 
 
@@ -201,7 +205,7 @@ def _as_kernel_labels(frame, where: str) -> np.ndarray:
     return np.ascontiguousarray(lab)
 
 
-def contacts(labels, gap: int = 2, periodic: bool | None = None) -> pd.DataFrame:
+def contacts(labels, gap: int = DEFAULT_GAP, periodic: bool | None = None) -> pd.DataFrame:
     """Contact table of a label image, stack or movie.
 
     Parameters

@@ -3,7 +3,7 @@
 The README's main job. It runs the closed loop of the project in a couple of minutes:
 
 1. ``simulation/``: an epimodel scene (the scene below: an active vertex model of 256
-   motile cells at the seed's mechanics, p0 = 3.9, v0 = 0.125, D_r = 0.5, 100 recorded
+   motile cells at the paper's mechanics, p0 = 3.9, v0 = 0.125, D_r = 0.5, 100 recorded
    frames over 200 model time units);
 2. ``movie/``: the frames rendered at 10 px per model length unit to ImageJ TIFFs —
    ``labels.tif`` (true cell ids + 1) and ``images.tif`` with the channels ``inv_area``
@@ -37,7 +37,7 @@ PIXELS_PER_UNIT = 10.0
 
 
 def run_demo(out="epitool-demo", overwrite: bool = False, quick: bool = False, quiet: bool = False) -> dict:
-    """Run the demo into ``out``; returns the analysis summary (see :func:`epitool.pipeline.analyze`)."""
+    """Run the demo into ``out``; returns the analysis summary (:meth:`epitool.pipeline.Analysis.summary`)."""
     import epimodel
     from epimodel.render import render, true_contacts
 
@@ -82,10 +82,9 @@ def run_demo(out="epitool-demo", overwrite: bool = False, quick: bool = False, q
                                  "empty_cells": sum(s["empty_cells"] for s in stats)}},
                out / "demo.json")
     t2 = time.perf_counter()
-    config = {"lisa": {"value": "mean_inv_area"},
+    config = {"input": {"images": str(images_path)}, "lisa": {"value": "mean_inv_area"},
               "oscillations": {"channel": "inv_area", "grid": [20]}}
-    summary = analyze(labels_path, out, config=config, calibration={"images": str(images_path)},
-                      quiet=quiet, adopt=True)
+    summary = analyze(labels_path, out, config=config, quiet=quiet, adopt=True).summary()
     timings["analyze"] = time.perf_counter() - t2
     timings["total"] = time.perf_counter() - t0
     summary["timings"] = {k: round(v, 2) for k, v in timings.items()}

@@ -27,6 +27,7 @@ Definitions (docs/design.md §4, the seed's Methods and SI IV)
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numba
 import numpy as np
@@ -91,12 +92,31 @@ def validate_tracks(tracks: pd.DataFrame, what: str = "tracks table", min_frames
 
 
 def _dt(tracks, frame_interval):
+    """Time per frame: ``frame_interval`` when given, else read from the table's ``time``
+    column (``time = t0 + frame x interval``, as :func:`epitool.track_cells` and the
+    :mod:`epitool.trackio` readers write it), else 1 (times in frames)."""
     if frame_interval is None:
-        frame_interval = tracks.attrs.get("frame_interval", 1.0) or 1.0
+        frame_interval = _dt_from_time(tracks)
     frame_interval = float(frame_interval)
     if not (np.isfinite(frame_interval) and frame_interval > 0):
         raise InputError(f"frame_interval must be positive; got {frame_interval!r}")
     return frame_interval
+
+
+def _dt_from_time(tracks) -> float:
+    if C.TIME not in tracks.columns or len(tracks) == 0:
+        return 1.0
+    f = tracks[C.FRAME].to_numpy(dtype=float)
+    t = pd.to_numeric(tracks[C.TIME], errors="coerce").to_numpy(dtype=float)
+    i0, i1 = int(np.argmin(f)), int(np.argmax(f))
+    if f[i1] == f[i0]:
+        return 1.0
+    dt = (t[i1] - t[i0]) / (f[i1] - f[i0])
+    resid = np.abs(t - (t[i0] + (f - f[i0]) * dt))
+    if not (np.isfinite(dt) and dt > 0) or not np.all(resid <= 1e-6 * max(abs(dt), 1e-300) * max(f[i1] - f[i0], 1)):
+        raise InputError(f"the tracks' {C.TIME!r} column is not frame x a constant interval; "
+                         "pass frame_interval explicitly")
+    return float(dt)
 
 
 def _unwrap(df: pd.DataFrame, box) -> pd.DataFrame:
@@ -263,7 +283,7 @@ def lag_statistics(tracks: pd.DataFrame, a: float | None = None, k: float | str 
     lags : array of int, optional
         Lags in frames (default every lag ``1 .. T-1``).
     frame_interval : float, optional
-        Time per frame (default ``tracks.attrs["frame_interval"]``, else 1).
+        Time per frame (default: from the ``time`` column, else 1).
     remove_drift : bool
         Subtract the centre-of-mass displacement per (origin, lag) (default True).
     box : (float, float), optional
@@ -285,7 +305,7 @@ def lag_statistics(tracks: pd.DataFrame, a: float | None = None, k: float | str 
     if isinstance(k, str):
         if k != "peak":
             raise InputError(f"k must be a number, 'peak' or None; got {k!r}")
-        k = structure_factor(df, box=box).attrs["k_peak"]   # box-grid k: unwrapping is harmless
+        k = structure_factor(df, box=box).k_peak   # box-grid k: unwrapping is harmless
     if k is not None and not (np.isfinite(k) and k > 0):
         raise InputError(f"wavenumber k must be positive; got {k!r}")
     pos, f0 = _dense(df)
@@ -380,7 +400,7 @@ def ageing(tracks: pd.DataFrame, windows=3, a: float | None = None, k="peak", la
     if isinstance(k, str):
         if k != "peak":
             raise InputError(f"k must be a number, 'peak' or None; got {k!r}")
-        k = structure_factor(df, box=box).attrs["k_peak"]
+        k = structure_factor(df, box=box).k_peak
     parts = []
     for lo, hi in windows:
         r = lag_statistics(df, a=a, k=k, lags=lags, frame_interval=frame_interval,
@@ -394,6 +414,18 @@ def ageing(tracks: pd.DataFrame, windows=3, a: float | None = None, k="peak", la
 
 
 # --------------------------------------------------------------------------- S(k)
+@dataclass(frozen=True)
+class StructureFactor:
+    """Angle-averaged static structure factor and the two numbers read off it."""
+
+    table: pd.DataFrame
+    k_peak: float
+    spacing: float
+
+    def to_frame(self) -> pd.DataFrame:
+        return self.table
+
+
 def structure_factor(tracks: pd.DataFrame, box=None, max_frames: int = 10,
                      k_max: float | None = None, n_bins: int | None = None) -> pd.DataFrame:
     """Static structure factor ``S(k) = <|Σ_j exp(-i k·r_j)|²> / N`` of the centroids,
@@ -415,8 +447,10 @@ def structure_factor(tracks: pd.DataFrame, box=None, max_frames: int = 10,
 
     Returns
     -------
-    DataFrame ``k, s, n_modes``; ``attrs["k_peak"]`` is the k of the largest S beyond
-    ``π / l`` (the low-k region of a finite window is excluded from the peak search).
+    StructureFactor
+        ``table`` (DataFrame ``k, s, n_modes``), ``k_peak`` (the k of the largest S beyond
+        ``π / l``: the low-k region of a finite window is excluded from the peak search; NaN
+        when there is none) and ``spacing`` (``l``, the square root of the area per cell).
 
     Notes
     -----
@@ -469,9 +503,8 @@ def structure_factor(tracks: pd.DataFrame, box=None, max_frames: int = 10,
     ok = cnt > 0
     out = pd.DataFrame({"k": ksum[ok] / cnt[ok], "s": ssum[ok] / cnt[ok], "n_modes": cnt[ok]})
     cand = out[out["k"] > np.pi / ell]
-    out.attrs["k_peak"] = float(cand["k"].iloc[int(np.argmax(cand["s"].to_numpy()))]) if len(cand) else float("nan")
-    out.attrs["spacing"] = float(ell)
-    return out
+    k_peak = float(cand["k"].iloc[int(np.argmax(cand["s"].to_numpy()))]) if len(cand) else float("nan")
+    return StructureFactor(out, k_peak, float(ell))
 
 
 # --------------------------------------------------------------------------- velocities
@@ -512,7 +545,6 @@ def velocities(tracks: pd.DataFrame, frame_interval=None, remove_drift: bool = F
             out[vc] = out[vc] - out.groupby(C.FRAME)[vc].transform("mean")
     out[C.SPEED] = np.hypot(out[C.VY], out[C.VX])
     out.attrs.update(tracks.attrs)
-    out.attrs["frame_interval"] = dt
     return out
 
 
@@ -563,7 +595,6 @@ def velocity_field(vel: pd.DataFrame, grid=25, extent=None) -> pd.DataFrame:
     out.insert(3, C.Y, y0 + (out["gy"] + 0.5) * hy)
     out.insert(4, C.X, x0 + (out["gx"] + 0.5) * hx)
     out[C.SPEED] = np.hypot(out[C.VY], out[C.VX])
-    out.attrs.update({"grid": (gy, gx)})
     return out
 
 
@@ -612,7 +643,7 @@ def heterogeneity_size(vel: pd.DataFrame, grid=25, top: float = 0.2, periodic: b
     unit²), and the totals.
     """
     fld = velocity_field(vel, grid=grid, extent=extent)
-    gy, gx = fld.attrs["grid"]
+    gy, gx = (grid, grid) if np.isscalar(grid) else grid
     y0, y1, x0, x1 = _extent(vel[np.isfinite(vel[C.VY])], extent)
     box_area = (y1 - y0) / gy * (x1 - x0) / gx
     if not 0 < top <= 1:
@@ -652,74 +683,3 @@ def speed_clusters(vel: pd.DataFrame, contacts: pd.DataFrame, permutations: int 
                          f"with labels); got {list(vel.columns)}")
     return lisa(vel[need], contacts, permutations=permutations, seed=seed, alpha=alpha,
                 column=C.SPEED, **kwargs)
-
-
-# --------------------------------------------------------------------------- plots
-def _quiet_minor_ticks(ax):
-    """Log axes labelled at 1, 2, 5 x 10^n in plain numbers (short ranges stay readable)."""
-    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
-
-    for axis in (ax.xaxis, ax.yaxis):
-        axis.set_major_locator(LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
-        axis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
-        axis.set_minor_formatter(NullFormatter())
-
-
-def plot_msd(stats: pd.DataFrame, path, space_unit: str = "", time_unit: str = ""):
-    """Log-log MSD with reference slopes 1 (diffusive) and 2 (ballistic); saves ``path``."""
-    from matplotlib.figure import Figure   # no pyplot: no GUI backend, no global state
-
-    s = stats[(stats[C.MSD] > 0) & (stats[C.LAG_TIME] > 0)]
-    fig = Figure(figsize=(4.5, 3.6), layout="constrained")
-    ax = fig.subplots()
-    if len(s):
-        t, m = s[C.LAG_TIME].to_numpy(), s[C.MSD].to_numpy()
-        ax.fill_between(t, np.maximum(m - s[C.MSD_STD], m * 1e-3), m + s[C.MSD_STD], alpha=0.25, lw=0)
-        ax.plot(t, m, "k-", lw=1.5, label="MSD")
-        for slope, style in ((1, "--"), (2, ":")):
-            ax.plot(t, m[0] * (t / t[0]) ** slope, "C1" + style, lw=1, label=f"slope {slope}")
-        ax.set_xscale("log")
-        ax.set_yscale("log")
-        ax.set_ylim(m.min() / 3, m.max() * 3)
-    else:  # a frozen tissue: MSD is 0 at every lag, nothing to draw on log axes
-        ax.text(0.5, 0.5, "MSD = 0 at every lag (no motion)", ha="center", va="center",
-                transform=ax.transAxes)
-    ax.set_xlabel(f"lag Δt ({time_unit})" if time_unit else "lag Δt")
-    ax.set_ylabel(f"MSD ({space_unit}²)" if space_unit else "MSD")
-    if len(s):
-        _quiet_minor_ticks(ax)
-        ax.legend(frameon=False, fontsize=8)
-    fig.savefig(path, dpi=150)
-    return path
-
-
-def plot_q(stats: pd.DataFrame, path, ageing_table: pd.DataFrame | None = None,
-           time_unit: str = ""):
-    """Log-log overlap function Q(Δt) (and one curve per ageing window), with the 1/e
-    level and a slope -1 reference; saves ``path``."""
-    from matplotlib.figure import Figure   # no pyplot: no GUI backend, no global state
-
-    fig = Figure(figsize=(4.5, 3.6), layout="constrained")
-    ax = fig.subplots()
-    s = stats[(stats[C.Q] > 0) & (stats[C.LAG_TIME] > 0)]
-    if len(s):
-        t, q = s[C.LAG_TIME].to_numpy(), s[C.Q].to_numpy()
-        ax.fill_between(t, np.maximum(q - s[C.Q_STD], 1e-3), np.minimum(q + s[C.Q_STD], 1), alpha=0.25, lw=0)
-        ax.plot(t, q, "k-", lw=1.5, label="Q, all origins")
-        # slope -1 guide through the point where Q crosses 1/e (the relaxation time)
-        j = int(np.argmin(np.abs(np.log(q) + 1.0)))
-        late = t >= t[j] / 3
-        ax.plot(t[late], np.exp(-1) * (t[late] / t[j]) ** -1.0, "C1--", lw=1, label="slope -1")
-    if ageing_table is not None and C.Q in ageing_table.columns:
-        for j, (t0, g) in enumerate(ageing_table.groupby(C.T_ORIGIN)):
-            g = g[g[C.Q] > 0]
-            ax.plot(g[C.LAG_TIME], g[C.Q], f"C{j + 2}-", lw=1, label=f"origins from frame {t0}")
-    ax.axhline(np.exp(-1), color="0.6", lw=0.8, ls=":")
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel(f"lag Δt ({time_unit})" if time_unit else "lag Δt")
-    ax.set_ylabel("Q(Δt)")
-    _quiet_minor_ticks(ax)
-    ax.legend(frameon=False, fontsize=7)
-    fig.savefig(path, dpi=150)
-    return path

@@ -24,7 +24,7 @@ Conventions and estimators (the decisions are made here, once):
   rasterised ellipse match the continuous ellipse). ``major_axis``/``minor_axis`` are full
   axis lengths ``4 √λ``; ``orientation`` is the angle of the major axis in radians in
   (−π/2, π/2], measured from +x towards +y (rows).
-* **Asphericity**: the seed's SI eqs. S55–S58 define κ = |λ1 − λ2| / (λ1 + λ2) with λ the
+* **Asphericity**: the paper's SI eqs. S55–S58 define κ = |λ1 − λ2| / (λ1 + λ2) with λ the
   ellipse *semi-axes* (S58: κ = (AR − 1)/(AR + 1)), which is what TrackMate-based
   experiments report. We follow S58 (κ from the axis lengths). Note that applying S57 to
   the eigenvalues of the raw second-moment tensor instead gives (AR² − 1)/(AR² + 1); the
@@ -34,7 +34,7 @@ Conventions and estimators (the decisions are made here, once):
 * **Border**: ``touches_border`` is True when the cell has a pixel in the first/last row
   or column (always False for periodic renders, whose cells wrap around).
 * **Minimum area**: ``min_area`` (in the table's area unit) drops cells smaller than it
-  from the table and from the label image before contacts are built, as the seed's
+  from the table and from the label image before contacts are built, as the paper's
   methods filter mis-segmented spots.
 """
 
@@ -49,6 +49,7 @@ import pandas as pd
 
 from . import columns as C
 from .errors import EpitoolWarning, InputError
+from .contacts import DEFAULT_GAP
 from .io import check_label_frame, label_stack
 from .movie import Movie
 
@@ -353,7 +354,7 @@ def _as_movie(obj, pixel_size=None) -> Movie:
     return Movie(labels=label_stack(obj), pixel_size=pixel_size)
 
 
-def measure_cells(movie, *, channels=None, min_area: float | None = None, gap: int = 2,
+def measure_cells(movie, *, channels=None, min_area: float | None = None, gap: int = DEFAULT_GAP,
                   neighbors: bool = True, frames=None, pixel_size: float | None = None) -> pd.DataFrame:
     """Measure every cell of every frame: the cell table of docs/design.md §2.
 

@@ -473,8 +473,8 @@ def track_cells(movie, min_iou: float = 0.3, mode: str = "greedy", max_gap: int 
 
     Returns
     -------
-    DataFrame ``frame, label, track_id, parent_track_id, generation, link_iou, y, x,
-    area, ...`` sorted by frame and label; ``attrs`` carry the units, ``pixel_size``,
+    DataFrame ``frame, time, label, track_id, parent_track_id, generation, link_iou, y, x,
+    area, ...`` sorted by frame and label (``time`` = frame x the movie's frame interval); ``attrs`` carry the units, ``pixel_size``,
     ``frame_interval`` and the tracking parameters.
     """
     from .measure import measure_cells
@@ -487,6 +487,8 @@ def track_cells(movie, min_iou: float = 0.3, mode: str = "greedy", max_gap: int 
         cells = cells.drop(columns=[C.N_NEIGHBORS])  # not computed here (-1 sentinel)
     extra = [c for c in cells.columns if c not in tr.columns or c in (C.FRAME, C.LABEL)]
     out = tr.merge(cells[extra], on=[C.FRAME, C.LABEL], how="inner", validate="one_to_one")
+    if C.TIME not in out.columns:   # the dynamics read the frame interval from it
+        out.insert(out.columns.get_loc(C.FRAME) + 1, C.TIME, out[C.FRAME].to_numpy() * movie.dt)
     out.attrs.update(cells.attrs)
     out.attrs.update(tr.attrs)
     out.attrs["periodic"] = bool(movie.periodic)

@@ -64,6 +64,9 @@ def _finish(df: pd.DataFrame, attrs: dict) -> pd.DataFrame:
 
     df = validate_tracks(df, what=attrs.get("source", "tracks table"), min_frames=1)
     df = df.sort_values([C.FRAME, C.TRACK_ID], ignore_index=True)
+    if C.TIME not in df.columns:   # the dynamics read the frame interval from it
+        df.insert(df.columns.get_loc(C.FRAME) + 1, C.TIME,
+                  df[C.FRAME].to_numpy() * float(attrs.get("frame_interval") or 1.0))
     df.attrs.update({k: v for k, v in attrs.items() if v is not None})
     return df
 

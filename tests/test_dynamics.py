@@ -66,7 +66,7 @@ def test_brownian_msd_is_4Dt_within_2_percent():
     Dc, dt = 0.35, 2.5
     pos = brownian(2000, 200, Dc, 11, dt)
     df = table(pos)
-    df.attrs["frame_interval"] = dt
+    df["time"] = 100.0 + df["frame"] * dt     # the frame interval is read from the time column
     r = D.msd(df, lags=np.arange(1, 11))
     ratio = r["msd"] / (4 * Dc * r["lag_time"])
     assert np.all(np.abs(ratio - 1) < 0.02), ratio.tolist()
@@ -125,8 +125,9 @@ def test_structure_factor_peaks_at_cell_spacing():
         frames.append(pd.DataFrame({"frame": t, "y": p[:, 0], "x": p[:, 1]}))
     s = D.structure_factor(pd.concat(frames), box=(400, 400))
     # jittered square grid of spacing 20: first Bragg peak at 2 pi / 20
-    assert abs(s.attrs["k_peak"] / (2 * np.pi / 20) - 1) < 0.05
-    assert s["s"].max() > 2
+    assert abs(s.k_peak / (2 * np.pi / 20) - 1) < 0.05
+    assert s.spacing == pytest.approx(np.sqrt(400 * 400 / 400))
+    assert s.table["s"].max() > 2
 
 
 def test_ageing_windows_equal_origin_restricted_statistics():
@@ -255,11 +256,11 @@ def test_cli_dynamics_from_movie_and_from_tracks_table(tmp_path, capsys):
         assert (out / name).is_file(), name
     stats = pd.read_parquet(out / "lag_statistics.parquet")
     tracks = pd.read_parquet(out / "tracks.parquet")
-    tracks.attrs["frame_interval"] = 2.0
+    assert np.allclose(tracks["time"], tracks["frame"] * 2.0)
     import json
 
     k = json.loads((out / "run.json").read_text())["parameters"]["k"]
-    assert k == pytest.approx(D.structure_factor(tracks, box=(64.0, 64.0)).attrs["k_peak"])
+    assert k == pytest.approx(D.structure_factor(tracks, box=(64.0, 64.0)).k_peak)
     ref = D.lag_statistics(tracks, a=1.0, k=k)
     np.testing.assert_allclose(stats["msd"], ref["msd"], rtol=1e-12)
     np.testing.assert_allclose(stats["fs"], ref["fs"], rtol=1e-12)
@@ -362,12 +363,13 @@ def test_no_floating_point_errors_on_hard_tables(strict_numpy):
 
 def test_plots_of_a_frozen_tissue(tmp_path):
     """A tissue that does not move has MSD 0 and Q 1: the plots still render, without warnings."""
-    from epitool.dynamics import lag_statistics, plot_msd, plot_q
+    from epitool import plots
+    from epitool.dynamics import lag_statistics
 
     tr = pd.DataFrame({"frame": np.repeat([0, 1, 2], 4), "track_id": np.tile(np.arange(4), 3),
                        "y": np.tile([0.0, 1.0, 2.0, 3.0], 3), "x": np.tile([1.0, 0.0, 2.0, 5.0], 3)})
     st = lag_statistics(tr, a=0.3)
     assert (st["msd"] == 0).all() and (st["q"] == 1).all()
-    plot_msd(st, tmp_path / "msd.png")
-    plot_q(st, tmp_path / "q.png")
+    plots.save(plots.msd(st), tmp_path / "msd.png")
+    plots.save(plots.overlap(st), tmp_path / "q.png")
     assert (tmp_path / "msd.png").stat().st_size > 0 and (tmp_path / "q.png").stat().st_size > 0

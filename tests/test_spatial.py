@@ -541,7 +541,7 @@ def test_cli_lisa_end_to_end(tmp_path, capsys):
 
     from epitool.cli import main
     from epitool.measure import measure_cells
-    from epitool.plots_spatial import cluster_code_image
+    from epitool.plots import cluster_code_image
 
     labs = np.stack([voronoi_tissue((160, 160), 60, seed=s) for s in range(2)]).astype(np.uint16)
     rng = np.random.default_rng(0)

@@ -1,56 +1,76 @@
-"""Options and steps shared by the subcommands."""
+"""What every stage subcommand shares: the input and output options and the run wrapper.
+
+A stage subcommand is a declaration: its options are generated from its settings dataclass
+(:mod:`epitool.stages`), and :func:`run_stage` reads the movie, calls the library's
+``run_<stage>``, writes through ``write_<stage>`` into a staging folder that becomes
+``--out`` only when everything succeeded, and records ``run.json``.
+"""
 
 from __future__ import annotations
 
 import argparse
 
-from ..errors import InputError
+from ..settings import to_dict
+from ..stages import ReadSettings
+from ._options import add_arguments as add_settings_arguments
+from ._options import from_namespace
 
 
 def add_input_arguments(p: argparse.ArgumentParser) -> None:
-    """INPUT plus the calibration overrides every movie-reading command accepts."""
     p.add_argument("input", metavar="INPUT",
-                   help="TIFF stack, mask folder (TIFF/PNG/.npy, Cellpose *_masks), or image file")
-    g = p.add_argument_group("calibration (overrides the file's metadata)")
-    g.add_argument("--pixel-size", type=float, default=None, metavar="UM",
-                   help="pixel size in µm (default: from ImageJ/OME metadata, else unknown)")
-    g.add_argument("--frame-interval", type=float, default=None, metavar="MIN",
-                   help="time between frames in minutes (default: from metadata, else unknown)")
-    g.add_argument("--axes", default=None,
-                   help="axes of the TIFF, e.g. TYX, TCYX, TZCYX (default: from metadata)")
-    g.add_argument("--kind", choices=("auto", "labels", "images"), default="auto",
-                   help="what a TIFF INPUT holds (default auto: labels if written by epitool as "
-                        "labels or named *mask*/*label*/*seg*, else images)")
-    g.add_argument("--images", default=None, metavar="PATH",
-                   help="intensity images paired with a mask folder (file or folder)")
-    g.add_argument("--channel-names", default=None, metavar="A,B",
-                   help="names of the intensity channels, comma separated")
-    g.add_argument("--z-project", choices=("max", "mean"), default=None,
-                   help="project a Z stack (TZYX/TZCYX) to 2-D by its maximum or mean")
-    g.add_argument("--trust-pickle", action="store_true",
-                   help="allow loading Cellpose *_seg.npy files (pickles: only from trusted sources)")
+                   help="TIFF stack/image, or a folder of masks (TIFF/PNG/.npy, Cellpose *_masks)")
+    add_settings_arguments(p, ReadSettings, group_title="input and calibration")
 
 
-def add_output_arguments(p: argparse.ArgumentParser) -> None:
+def add_output_arguments(p: argparse.ArgumentParser, tables: bool = True) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--overwrite", action="store_true", help="replace a non-empty output folder")
-    p.add_argument("--csv", action="store_true", help="write tables as CSV instead of parquet")
+    if tables:
+        p.add_argument("--csv", action="store_true", help="write tables as CSV instead of parquet")
+
+
+def read_settings(args) -> ReadSettings:
+    return from_namespace(ReadSettings, args)
 
 
 def read_movie_from_args(args):
-    from ..io import read_movie
+    from ..stages import read_input
 
-    names = None
-    if args.channel_names:
-        names = [s.strip() for s in args.channel_names.split(",") if s.strip()]
-        if not names:
-            raise InputError("--channel-names is empty")
-    return read_movie(args.input, kind=getattr(args, "kind", "auto"), axes=args.axes,
-                      pixel_size=args.pixel_size,
-                      frame_interval=args.frame_interval, images=args.images,
-                      channel_names=names, trust_pickle=args.trust_pickle,
-                      z_project=getattr(args, "z_project", None))
+    return read_input(args.input, read_settings(args))
 
 
 def table_format(args) -> str:
     return "csv" if getattr(args, "csv", False) else "parquet"
+
+
+def run_stage(name: str, args, settings, compute, write, *, load=None, extra_inputs=()):
+    """Read the movie (or ``load()`` the input), ``compute(movie) -> result``, then, in a staging folder,
+    ``write(result, folder, movie) -> notes`` and ``run.json``; returns ``(movie, result)``.
+
+    Warnings collected by the stage are printed as ``epitool NAME: warning: ...``."""
+    from ..output import RunRecord, check_output_dir, staged_output
+
+    check_output_dir(args.out, args.overwrite)
+    read = read_settings(args)
+    rec = RunRecord(name, {"input": str(args.input), "read": to_dict(read), name: to_dict(settings)},
+                    seed=getattr(settings, "seed", None))
+    from ..movie import Movie
+    from ..stages import read_input
+
+    with rec.stage("read"):
+        movie = load() if load is not None else read_input(args.input, read)
+    rec.add_inputs([args.input, read.images, *extra_inputs])
+    with rec.stage(name):
+        result = compute(movie)
+    messages = list(getattr(result, "warnings", ()))
+    for msg in messages:
+        print(f"epitool {name}: warning: {msg}")
+    if isinstance(movie, Movie):
+        rec.note_movie(movie)
+    rec.note("warnings", messages)
+    with staged_output(args.out, args.overwrite) as stage:
+        with rec.stage("write"):
+            for k, v in write(result, stage, movie).items():
+                rec.note(k, v)
+        rec.write(stage)
+    return movie, result

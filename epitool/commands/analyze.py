@@ -1,6 +1,9 @@
-"""``epitool analyze INPUT --out DIR [--config FILE]``: the whole pipeline and its report."""
+"""``epitool analyze INPUT --out DIR [--config FILE] [--set stage.option=value]``: the whole
+pipeline and its report."""
 
 from __future__ import annotations
+
+import argparse
 
 from ._common import add_input_arguments
 
@@ -10,18 +13,41 @@ HELP = ("the whole pipeline (segment if needed, measure, LISA, tracking and dyna
 
 
 def add_arguments(p) -> None:
+    from ..pipeline import config_help
+
     add_input_arguments(p)
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (re-run to update)")
     p.add_argument("--overwrite", action="store_true",
                    help="start from scratch (delete DIR first); needed for a non-analyze folder")
     p.add_argument("--config", default=None, metavar="FILE",
-                   help="TOML with one table per stage ([measure], [lisa], [dynamics], "
-                        "[oscillations], [segment]) of that subcommand's options")
+                   help="TOML with one table per stage ([input], [segment], [measure], [lisa], "
+                        "[dynamics], [oscillations]); keys below")
+    p.add_argument("--set", action="append", default=[], metavar="STAGE.OPTION=VALUE", dest="overrides",
+                   help="override one config key, e.g. --set lisa.permutations=99 (repeatable; "
+                        "applied after --config; values are TOML, bare words are strings)")
     p.add_argument("--cell-diameter", type=float, default=None, metavar="D",
-                   help="expected cell diameter for segmentation when INPUT has no masks")
+                   help="the same as --set segment.cell_diameter=D (for inputs without masks)")
+    p.formatter_class = argparse.RawDescriptionHelpFormatter
+    p.epilog = "config keys (TOML tables, or --set TABLE.KEY=VALUE):\n" + config_help()
 
 
 def run(args) -> int:
-    from ..pipeline import main_analyze
+    from pathlib import Path
 
-    return main_analyze(args)
+    from ..pipeline import analyze, load_config
+    from ..settings import to_dict
+    from ._common import read_settings
+
+    tables = load_config(args.config)
+    # the input options given on the command line take precedence over [input]
+    given = {k: v for k, v in to_dict(read_settings(args)).items()
+             if getattr(args, k, None) is not None}
+    tables = {**tables, "input": {**tables.get("input", {}), **given}}
+    overrides = list(args.overrides)
+    if args.cell_diameter is not None:
+        overrides.append(f"segment.cell_diameter={args.cell_diameter!r}")
+    res = analyze(args.input, args.out, config=tables, overrides=overrides, overwrite=args.overwrite,
+                  quiet=False)
+    done = ", ".join(f"{s} {v['status']}" for s, v in res.stages.items())
+    print(f"epitool analyze: {done} -> {Path(args.out) / 'index.html'}")
+    return 0

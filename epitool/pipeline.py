@@ -1,0 +1,369 @@
+"""The whole pipeline: :func:`analyze` (``epitool analyze``, and the analysis of ``epitool demo``).
+
+``analyze`` composes the stage functions of :mod:`epitool.stages`, each into its own
+subfolder of the output folder::
+
+    segment (only when the input has no masks) -> measure -> lisa -> dynamics -> oscillations
+
+and writes ``index.html`` (:mod:`epitool.report`). It returns an :class:`Analysis` holding
+every result in memory (tables as DataFrames), besides writing the folder.
+
+Configuration: an :class:`AnalysisConfig` -- one settings dataclass per stage plus the
+:class:`~epitool.stages.ReadSettings` of the input -- built from a TOML file with one table
+per stage (``[lisa] value = "mean_actin"``, ``[oscillations] grid = [20]``,
+``[segment] cell_diameter = 12.0``, ``[input] pixel_size = 0.5``; ``skip = true`` leaves a
+stage out), a dict of the same shape, and ``stage.option=value`` overrides (the CLI's
+``--set``, applied last). Every value is checked before anything runs or is written.
+
+Re-runs: each stage's key is the hash of its settings (sorted keys: the order of a TOML
+table never matters), the epitool version, the checksums of the input files, the read
+settings and the keys of the stages it uses. A stage whose key is unchanged and whose folder
+is complete is read back from disk instead of recomputed, so changing a value recomputes
+exactly the stages that depend on it: ``[measure]`` feeds ``lisa`` and ``dynamics`` (their
+cell table), ``[segment]`` feeds every later stage, ``[input]`` every stage.
+
+Shared work: ``lisa`` uses the measure stage's cell table (its own ``min_area`` may only drop
+more cells) and ``dynamics`` uses it for the tracks' measurements when their ``min_area``
+agree. Decisions about defaults are in :mod:`epitool.stages`. Stages that cannot run on the
+movie (dynamics need 2 frames, oscillations 8) are skipped with the reason. A first run that
+fails removes its output folder; a failing re-run keeps the stages already complete (they
+are valid) and reports the failing stage as ``[stage] message``. Each stage's wall and CPU
+seconds are in ``analyze.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+from . import stages as S
+from .errors import InputError
+from .output import RunRecord, check_output_dir, input_checksums, staged_output, write_json
+from .settings import build, from_mapping, parse_override, settings_key, to_dict
+
+STAGES = ("segment", "measure", "lisa", "dynamics", "oscillations")
+SECTIONS = ("input",) + STAGES
+MIN_FRAMES = {"dynamics": 2, "oscillations": 8}
+_STATE = "stages.json"
+
+
+# --------------------------------------------------------------------------- configuration
+@dataclass(frozen=True)
+class AnalysisConfig:
+    """Settings of every stage of :func:`analyze` and of the input, and the stages to skip."""
+
+    input: S.ReadSettings = field(default_factory=S.ReadSettings)
+    segment: S.SegmentSettings = field(default_factory=S.SegmentSettings)
+    measure: S.MeasureSettings = field(default_factory=S.MeasureSettings)
+    lisa: S.LisaSettings = field(default_factory=S.LisaSettings)
+    dynamics: S.DynamicsSettings = field(default_factory=S.DynamicsSettings)
+    oscillations: S.OscillationSettings = field(default_factory=S.OscillationSettings)
+    skip: frozenset = frozenset()
+
+    @classmethod
+    def from_tables(cls, tables: dict | None, overrides=(), where: str = "analyze config"
+                    ) -> "AnalysisConfig":
+        """From ``{section: {option: value}}`` (a parsed TOML) and ``"stage.option=value"``
+        overrides; every section, key and value is checked (errors name ``[section] key``)."""
+        tables = {k: dict(v) for k, v in (tables or {}).items()}
+        for sec in tables:
+            if sec not in SECTIONS:
+                raise InputError(f"{where}: unknown section [{sec}]; sections are {list(SECTIONS)}")
+        skip, values = set(), {}
+        for sec in SECTIONS:
+            table = tables.get(sec, {})
+            if sec != "input" and table.pop("skip", False) is True:
+                skip.add(sec)
+            values[sec] = from_mapping(_settings_class(sec), table, section=sec, where=where)
+        for text in overrides:   # after the file, each checked and named as given
+            sec, key, value = parse_override(text)
+            if sec not in SECTIONS:
+                raise InputError(f"--set {text}: unknown stage {sec!r}; stages are {list(SECTIONS)}")
+            if key == "skip" and sec != "input":
+                (skip.add if value is True else skip.discard)(sec)
+                continue
+            table = {**tables.get(sec, {}), key: value}
+            try:
+                values[sec] = build(_settings_class(sec), table, style="python")
+            except InputError as exc:
+                raise InputError(f"--set {text}: {exc}") from None
+            tables.setdefault(sec, {})[key] = value
+        return cls(**values, skip=frozenset(skip))
+
+    def tables(self) -> dict:
+        """The configuration as TOML-shaped tables (every value, defaults included)."""
+        out = {sec: to_dict(getattr(self, sec)) for sec in SECTIONS}
+        for sec in self.skip:
+            out[sec]["skip"] = True
+        return out
+
+
+def _settings_class(section: str):
+    return S.ReadSettings if section == "input" else S.STAGE_SETTINGS[section]
+
+
+def load_config(path) -> dict:
+    """Read a pipeline TOML file into ``{section: {option: value}}`` (sections checked; the
+    values are checked by :meth:`AnalysisConfig.from_tables`)."""
+    if path is None:
+        return {}
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # Python 3.10
+        import tomli as tomllib  # type: ignore
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"{p}: config file not found")
+    try:
+        cfg = tomllib.loads(p.read_text())
+    except Exception as exc:
+        raise InputError(f"{p}: not valid TOML ({exc})") from None
+    for stage, table in cfg.items():
+        if stage not in SECTIONS:
+            raise InputError(f"{p}: unknown section [{stage}]; sections are {list(SECTIONS)}")
+        if not isinstance(table, dict):
+            raise InputError(f"{p}: [{stage}] must be a table of options")
+    return cfg
+
+
+def config_help() -> str:
+    """Every TOML key of every section, with its default and help (``epitool analyze --help``)."""
+    from .settings import describe
+
+    parts = [describe(S.ReadSettings, "input")]
+    parts += [describe(cls, sec) for sec, cls in S.STAGE_SETTINGS.items()]
+    return "\n".join(parts) + "\n  skip = false  # bool: leave the stage out (any stage)"
+
+
+# --------------------------------------------------------------------------- result
+@dataclass(frozen=True)
+class Analysis:
+    """Everything :func:`analyze` computed or read back, in memory.
+
+    ``stages`` maps each stage to its record (``status``: computed, cached or skipped;
+    ``seconds``, ``cpu_seconds``; ``reason`` when skipped). A stage's result is ``None``
+    when it was skipped.
+    """
+
+    input: str
+    out: Path
+    movie: object
+    config: AnalysisConfig
+    stages: dict
+    segment: S.SegmentResult | None = None
+    measure: S.MeasureResult | None = None
+    lisa: S.LisaResult | None = None
+    dynamics: S.DynamicsResult | None = None
+    oscillations: S.OscillationResult | None = None
+
+    @property
+    def cells(self):
+        """The cell table (measure stage)."""
+        return None if self.measure is None else self.measure.cells
+
+    def summary(self) -> dict:
+        """The JSON summary written to ``analyze.json``."""
+        return {"input": self.input, "stages": self.stages, "movie": repr(self.movie)}
+
+    def __getitem__(self, key):   # a = analyze(...); a["stages"] as the summary dict had it
+        return self.summary()[key]
+
+
+# --------------------------------------------------------------------------- running
+def analyze(input_path, out, config=None, *, overrides=(), overwrite: bool = False,
+            quiet: bool = True, adopt: bool = False) -> Analysis:
+    """Run the pipeline on ``input_path`` into folder ``out``; return the :class:`Analysis`.
+
+    Parameters
+    ----------
+    input_path : str or Path
+        A movie (TIFF stack, mask folder; see :func:`epitool.read_movie`).
+    out : str or Path
+        Output folder; re-running into it recomputes only what changed.
+    config : AnalysisConfig, dict, str or Path, optional
+        Settings: an :class:`AnalysisConfig`, TOML-shaped tables ``{section: {key: value}}``
+        or the path of a TOML file. Sections ``input``, ``segment``, ``measure``, ``lisa``,
+        ``dynamics``, ``oscillations``.
+    overrides : sequence of str
+        ``"stage.option=value"`` applied after ``config`` (the CLI's ``--set``).
+    overwrite : bool
+        Start from scratch: delete ``out`` first (needed for a folder that is not an
+        analyze folder).
+    quiet : bool
+        No progress lines on stdout.
+    adopt : bool
+        Write into a non-empty folder that is not (yet) an analyze folder (``epitool demo``
+        puts its simulation and movie there first).
+    """
+    if isinstance(config, AnalysisConfig):
+        cfg = config if not overrides else AnalysisConfig.from_tables(config.tables(), overrides)
+    else:
+        tables = load_config(config) if isinstance(config, (str, Path)) else (config or {})
+        where = str(config) if isinstance(config, (str, Path)) else "analyze config"
+        cfg = AnalysisConfig.from_tables(tables, overrides, where=where)
+    out = Path(out)
+    state_path = out / _STATE
+    fresh = not (out.exists() and any(out.iterdir()))
+    if not fresh and not overwrite and not state_path.is_file() and not adopt:
+        check_output_dir(out, overwrite)  # raises: not an analyze folder
+
+    movie = S.read_input(input_path, cfg.input)
+    if movie.labels is None and "segment" not in cfg.skip and cfg.segment.cell_diameter is None:
+        raise InputError(f"{input_path}: the movie has no masks; give [segment] cell_diameter "
+                         "in --config (or --cell-diameter) so it can be segmented")
+    if not fresh and overwrite and not adopt:
+        shutil.rmtree(out)
+        fresh = True
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        return _run(input_path, out, movie, cfg, quiet)
+    except BaseException:
+        if fresh:  # a first run that failed leaves nothing behind
+            shutil.rmtree(out, ignore_errors=True)
+        raise
+
+
+def _input_key(input_path, read: S.ReadSettings) -> dict:
+    inputs = dict(input_checksums(input_path))
+    if read.images:
+        inputs.update({f"images/{k}": v for k, v in input_checksums(read.images).items()})
+    return {"files": inputs, "read": to_dict(read)}
+
+
+class _Runner:
+    """Runs or reads back one stage at a time and keeps the state file up to date."""
+
+    def __init__(self, input_path, out: Path, cfg: AnalysisConfig, quiet: bool):
+        from . import __version__
+
+        self.out, self.cfg, self.quiet = out, cfg, quiet
+        self.state_path = out / _STATE
+        self.state = json.loads(self.state_path.read_text()) if self.state_path.is_file() else {}
+        self.base = {"version": __version__, "input": _input_key(input_path, cfg.input)}
+        self.input_path = input_path
+        self.records: dict = {}
+
+    def key(self, stage, settings, uses: dict) -> str:
+        return settings_key(settings, stage=stage, **self.base, uses=uses)
+
+    def cached(self, stage, key) -> bool:
+        return (self.state.get(stage, {}).get("key") == key
+                and (self.out / stage / "run.json").is_file())
+
+    def skip(self, stage, reason):
+        self.records[stage] = {"status": "skipped", "reason": reason}
+
+    def run(self, stage, settings, key, compute, write, read_back, movie):
+        """Compute-and-write, or read back a cached stage; returns the stage result."""
+        folder = self.out / stage
+        if self.cached(stage, key):
+            self.records[stage] = {"status": "cached", "seconds": 0.0, "cpu_seconds": 0.0}
+            if not self.quiet:
+                print(f"epitool analyze: {stage}: unchanged, not recomputed")
+            return read_back(folder)
+        t0, c0 = time.perf_counter(), time.process_time()
+        try:
+            result = compute()
+            for msg in getattr(result, "warnings", ()):
+                if not self.quiet:
+                    print(f"epitool analyze: [{stage}] warning: {msg}")
+            rec = RunRecord(stage, {"input": str(self.input_path), "read": to_dict(self.cfg.input),
+                                    stage: to_dict(settings)}, seed=getattr(settings, "seed", None))
+            rec.data["inputs"] = self.base["input"]["files"]
+            rec.note_movie(movie)
+            rec.note("warnings", list(getattr(result, "warnings", ())))
+            with staged_output(folder, overwrite=True) as staging:
+                for k, v in write(result, staging).items():
+                    rec.note(k, v)
+                rec.data["stages"][stage] = round(time.perf_counter() - t0, 6)
+                rec.write(staging)
+        except InputError as exc:
+            raise InputError(f"[{stage}] {exc}") from None
+        dt, cpu = time.perf_counter() - t0, time.process_time() - c0
+        self.state[stage] = {"key": key, "settings": to_dict(settings), "seconds": round(dt, 3)}
+        write_json(self.state, self.state_path)
+        self.records[stage] = {"status": "computed", "seconds": round(dt, 3), "cpu_seconds": round(cpu, 3)}
+        return result
+
+
+def _run(input_path, out: Path, movie, cfg: AnalysisConfig, quiet: bool) -> Analysis:
+    r = _Runner(input_path, out, cfg, quiet)
+    results: dict = {}
+    uses: dict = {}          # stage -> key, for the stages downstream
+    if movie.labels is None:
+        s = cfg.segment
+        key = r.key("segment", s, {})
+        seg = r.run("segment", s, key, lambda: S.run_segment(movie, s), S.write_segment,
+                    lambda f: S.read_segment(f, movie, s), movie)
+        results["segment"] = seg
+        movie = seg.movie
+        uses["segment"] = key
+    upstream = dict(uses)
+
+    def skip_for_frames(stage) -> bool:
+        need = MIN_FRAMES.get(stage, 1)
+        if stage in cfg.skip:
+            r.skip(stage, "skip = true in the config")
+            return True
+        if movie.n_frames < need:
+            r.skip(stage, f"needs at least {need} frames; the movie has {movie.n_frames}")
+            return True
+        return False
+
+    meas = None
+    if not skip_for_frames("measure"):
+        s = cfg.measure
+        key = r.key("measure", s, upstream)
+        meas = r.run("measure", s, key, lambda: S.run_measure(movie, s), S.write_measure,
+                     lambda f: S.read_measure(f, movie, s), movie)
+        results["measure"] = meas
+        uses["measure"] = key
+
+    if not skip_for_frames("lisa"):
+        s = cfg.lisa
+        if s.value is None:
+            s = replace(s, value=S.default_value(movie))
+        dep = dict(upstream)
+        cells, cells_min = None, None
+        if meas is not None:
+            cells, cells_min = meas.cells, cfg.measure.min_area
+            dep["measure"] = uses["measure"]
+        key = r.key("lisa", s, dep)
+        results["lisa"] = r.run("lisa", s, key,
+                                lambda: S.run_lisa(movie, cells, s, cells_min_area=cells_min),
+                                lambda res, f: S.write_lisa(res, f, movie=movie),
+                                lambda f: S.read_lisa(f, movie, s), movie)
+
+    if not skip_for_frames("dynamics"):
+        s = cfg.dynamics
+        if s.periodic is None:
+            s = replace(s, periodic=bool(movie.periodic))
+        dep = dict(upstream)
+        cells = None
+        if meas is not None and s.min_area == cfg.measure.min_area:
+            cells = meas.cells
+            dep["measure"] = uses["measure"]
+        key = r.key("dynamics", s, dep)
+        results["dynamics"] = r.run("dynamics", s, key, lambda: S.run_dynamics(movie, s, cells=cells),
+                                    S.write_dynamics, lambda f: S.read_dynamics(f, s), movie)
+
+    if not skip_for_frames("oscillations"):
+        s = cfg.oscillations
+        if s.channel is None and s.value is None:
+            s = replace(s, **S.default_signal(movie))
+        key = r.key("oscillations", s, upstream)
+        results["oscillations"] = r.run("oscillations", s, key, lambda: S.run_oscillations(movie, s),
+                                        S.write_oscillations, lambda f: S.read_oscillations(f, s), movie)
+
+    analysis = Analysis(str(input_path), out, movie, cfg, r.records, **results)
+    from .report import write_report
+
+    write_report(out, analysis.summary())
+    write_json(analysis.summary(), out / "analyze.json")
+    return analysis
+
+
+__all__ = ["analyze", "Analysis", "AnalysisConfig", "load_config", "config_help", "STAGES"]

@@ -1,0 +1,939 @@
+"""The pipeline's stages as typed library functions.
+
+Per stage:
+
+- ``<Stage>Settings``: a frozen dataclass holding every option with its one default and its
+  help text. The command line (``epitool <stage> --option``), the ``[stage]`` tables of an
+  analysis TOML and ``epitool analyze --set stage.option=value`` are generated from it
+  (:mod:`epitool.settings`).
+- ``run_<stage>(movie, ..., settings) -> <Stage>Result``: arrays and tables in, a frozen
+  result out; no file I/O, no printing.
+- ``write_<stage>(result, folder, ...)``: the only place a stage touches files (tables,
+  figures, TIFF overlays); ``read_<stage>(folder)`` reads the tables back (cached stages of
+  ``epitool analyze``).
+
+Decisions made here, once (each was in a subcommand before):
+
+- LISA value: ``mean_actin`` when an ``actin`` channel exists, else ``mean_inv_area``, else
+  the first channel's mean, else ``inv_area`` (1/A from the masks, the paper's actin proxy
+  for simulations) -- :func:`default_value`.
+- Oscillation signal: the ``actin`` channel, else ``inv_area``, else the only channel, else
+  ``inv_area`` from the masks -- :func:`default_signal`.
+- Dynamics: the overlap length ``a`` defaults to 0.3 x the mean cell spacing ``l`` (the
+  square root of the area per cell from :func:`epitool.dynamics.structure_factor`); ``k``
+  to the peak of S(k); a periodic movie (a rendered simulation) unwraps tracks in its box
+  ``(Y, X) x pixel size``; the velocity grid covers that box or the field of view.
+- Oscillations exclude the cone of influence from the per-tile summaries by default
+  (``exclude_coi = True``), so that edge effects of long periods do not pass for
+  oscillations (the paper's Methods: "cone of influence excluded").
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+import pandas as pd
+
+from . import columns as C
+from .contacts import DEFAULT_GAP
+from .errors import InputError
+from .settings import SettingsError, option, settings_dataclass, to_dict
+
+__all__ = [
+    "ReadSettings", "SegmentSettings", "MeasureSettings", "LisaSettings", "TrackSettings",
+    "DynamicsSettings", "OscillationSettings", "SegmentResult", "MeasureResult", "LisaResult",
+    "TrackResult", "DynamicsResult", "OscillationResult", "read_input", "run_segment",
+    "run_measure", "run_lisa", "run_track", "run_dynamics", "run_oscillations", "write_segment",
+    "write_measure", "write_lisa", "write_track", "write_dynamics", "write_oscillations",
+    "read_measure", "read_lisa", "read_dynamics", "read_oscillations", "read_segment",
+    "default_value", "default_signal", "STAGE_SETTINGS",
+]
+
+
+def _periods(text: str):
+    """``START:STOP:COUNT`` -> the string itself after checking it (time units)."""
+    parts = str(text).split(":")
+    if len(parts) != 3:
+        raise ValueError("expected START:STOP:COUNT, e.g. 2:30:200")
+    float(parts[0]), float(parts[1]), int(parts[2])
+    return str(text)
+
+
+def _channel_names(text: str):
+    return tuple(s.strip() for s in str(text).split(",") if s.strip())
+
+
+def _box(text: str):
+    vals = tuple(float(v) for v in str(text).split(","))
+    if len(vals) != 2:
+        raise ValueError("expected LY,LX")
+    return vals
+
+
+# =========================================================================== settings
+@settings_dataclass
+class ReadSettings:
+    """How the input movie is read (``epitool.read_movie``'s options)."""
+
+    kind: str = option("auto", "what a TIFF INPUT holds: auto (labels if written by epitool as "
+                       "labels or named *mask*/*label*/*seg*), labels or images",
+                       choices=("auto", "labels", "images"))
+    axes: Optional[str] = option(None, "axes of the TIFF, e.g. TYX, TCYX, TZCYX (default: from metadata)")
+    pixel_size: Optional[float] = option(None, "pixel size in µm (default: from ImageJ/OME metadata, "
+                                         "else unknown)", minimum=0, exclusive_minimum=True, metavar="UM")
+    frame_interval: Optional[float] = option(None, "time between frames in minutes (default: from "
+                                             "metadata, else unknown)", minimum=0,
+                                             exclusive_minimum=True, metavar="MIN")
+    images: Optional[str] = option(None, "intensity images paired with the masks (file or folder)",
+                                   metavar="PATH")
+    channel_names: Optional[tuple[str, ...]] = option(
+        None, "names of the intensity channels, comma separated", metavar="A,B",
+        parse=_channel_names, nargs=None)
+    z_project: Optional[str] = option(None, "project a Z stack (TZYX/TZCYX) to 2-D by its maximum or mean",
+                                      choices=("max", "mean"))
+    trust_pickle: bool = option(False, "allow loading Cellpose *_seg.npy files (pickles: only from "
+                                "trusted sources)")
+
+    def __post_init__(self):
+        if self.channel_names is not None and not self.channel_names:
+            raise SettingsError("channel_names", "is empty")
+
+
+@settings_dataclass
+class SegmentSettings:
+    """Label masks from membrane images (:func:`epitool.segment`)."""
+
+    cell_diameter: Optional[float] = option(None, "expected cell diameter (µm; px when the pixel "
+                                            "size is unknown); required", minimum=0,
+                                            exclusive_minimum=True, metavar="D")
+    channel: Optional[str] = option(None, "channel to segment (default: membrane, or the only one)")
+    method: str = option("watershed", "built-in watershed or Cellpose (optional extra: "
+                         'pip install "epitool[cellpose]")', choices=("watershed", "cellpose"))
+    boundary: str = option("bright", "cell outlines are bright lines (membrane) or dark gaps",
+                           choices=("bright", "dark"))
+    foreground: str = option("all", "'all' for confluent tissue, 'otsu' to leave dark background "
+                             "unlabelled", choices=("all", "otsu"))
+    min_area: Optional[float] = option(None, "smallest cell kept (µm²; default 15% of a disk of the "
+                                       "cell diameter)", minimum=0, metavar="AREA")
+
+
+@settings_dataclass
+class MeasureSettings:
+    """The cell table (:func:`epitool.measure_cells`)."""
+
+    min_area: Optional[float] = option(None, "drop cells smaller than AREA (µm², or px² when the "
+                                       "pixel size is unknown)", minimum=0, metavar="AREA")
+    gap: int = option(DEFAULT_GAP, "background gap (px) still counted as contact for n_neighbors",
+                      minimum=0, metavar="PX")
+
+
+@settings_dataclass
+class LisaSettings:
+    """Contacts, global and local Moran's I, correlogram, cluster maps (:mod:`epitool.spatial`)."""
+
+    value: Optional[str] = option(None, "per-cell value: a cell-table column (e.g. mean_actin, area, "
+                                  "shape_index), a channel name (actin -> mean_actin), or inv_area "
+                                  "(1/area); default mean_actin, else the first channel's mean, "
+                                  "else inv_area", metavar="COLUMN")
+    permutations: int = option(999, "conditional permutations per cell (0 = normal approximation)",
+                               minimum=0, metavar="N")
+    seed: int = option(0, "random seed of the permutations")
+    alpha: float = option(0.05, "significance level", minimum=0, exclusive_minimum=True, maximum=1)
+    rule: str = option("folded", "permutation p rule: folded pseudo p as esda/spdep (flags ~2 alpha "
+                       "under the null) or two-sided", choices=("folded", "two-sided"))
+    fdr: bool = option(False, "Benjamini-Hochberg correction per frame")
+    gap: int = option(DEFAULT_GAP, "background gap (px) still counted as contact", minimum=0, metavar="PX")
+    min_area: Optional[float] = option(None, "drop cells smaller than AREA (µm², or px² when the "
+                                       "pixel size is unknown) before the analysis", minimum=0,
+                                       metavar="AREA")
+    max_order: int = option(6, "largest neighbour order of the correlogram", minimum=1, metavar="K")
+    correlogram_permutations: int = option(199, "permutations per order of the correlogram",
+                                           minimum=0, metavar="N")
+    maps: bool = option(True, "draw PNG cluster maps")
+    map_frames: int = option(12, "draw PNG cluster maps for at most N evenly spaced frames (0 = every "
+                             "frame); cluster_codes.tif always has every frame", minimum=0, metavar="N")
+
+
+@settings_dataclass
+class TrackSettings:
+    """Overlap tracking with divisions (:func:`epitool.track_cells`)."""
+
+    min_iou: float = option(0.3, "link only overlaps with IoU above this (TrackMate's default)",
+                            minimum=0, maximum=1)
+    mode: str = option("greedy", "greedy: TrackMate's best-source rule; global: one-to-one "
+                       "assignment per frame pair (divisions still found)", choices=("greedy", "global"))
+    max_gap: int = option(0, "close gaps of up to FRAMES missing frames", minimum=0, metavar="FRAMES")
+    min_area: Optional[float] = option(None, "ignore labels smaller than AREA (µm², or px² when the "
+                                       "pixel size is unknown)", minimum=0, metavar="AREA")
+    movie: bool = option(True, "write the tracked-label movie (labels replaced by track ids)")
+
+
+_TRACKING_FIELDS = ("min_iou", "mode", "max_gap", "min_area")
+
+
+@settings_dataclass
+class DynamicsSettings:
+    """Tracking (when the input is a movie) and glassy dynamics (:mod:`epitool.dynamics`).
+
+    The tracking fields are those of :class:`TrackSettings` (same names, defaults, help)."""
+
+    min_iou: float = TrackSettings.__dataclass_fields__["min_iou"].default
+    mode: str = TrackSettings.__dataclass_fields__["mode"].default
+    max_gap: int = TrackSettings.__dataclass_fields__["max_gap"].default
+    min_area: Optional[float] = TrackSettings.__dataclass_fields__["min_area"].default
+    a: Optional[float] = option(None, "overlap length for Q in the tracks' length unit (the paper: "
+                                "3.25 or 10 µm; default 0.3 x the mean cell spacing)", minimum=0,
+                                exclusive_minimum=True, metavar="LENGTH")
+    k: Optional[float] = option(None, "wavenumber for Fs, rad per length unit (default: peak of S(k))",
+                                minimum=0, exclusive_minimum=True)
+    max_lag: Optional[int] = option(None, "largest lag (default: every lag up to the movie length - 1)",
+                                    minimum=1, metavar="FRAMES")
+    ageing_windows: int = option(3, "number of time-origin windows for ageing (0 = skip)", minimum=0,
+                                 metavar="N")
+    grid: int = option(25, "boxes per side for the velocity field", minimum=1)
+    top: float = option(0.2, "fraction of fastest boxes for the heterogeneity size", minimum=0,
+                        exclusive_minimum=True, maximum=1)
+    periodic: Optional[bool] = option(None, "periodic field: heterogeneity regions wrap (default: "
+                                      "the movie's own flag, set for rendered simulations)")
+    box: Optional[tuple[float, ...]] = option(None, "periodic box size LY,LX (length unit) to unwrap "
+                                              "tracks crossing the edges (default: the movie's box "
+                                              "when it is periodic)", metavar="LY,LX", parse=_box,
+                                              nargs=None)
+    drift_removal: bool = option(True, "remove the centre-of-mass drift in MSD, Q and Fs")
+    plots: bool = option(True, "draw the MSD and Q figures")
+    speed_clusters: bool = option(False, "fast (HH) / slow (LL) clusters: LISA of cell speed over "
+                                  "the contact graph (movie input only)")
+    permutations: int = option(999, "LISA permutations for speed_clusters", minimum=0)
+    seed: int = option(0, "seed of the speed-cluster permutations")
+
+    def __post_init__(self):
+        if self.box is not None and (len(self.box) != 2 or min(self.box) <= 0):
+            raise SettingsError("box", f"must be two positive lengths LY,LX; got {self.box}")
+
+    def tracking(self) -> TrackSettings:
+        return TrackSettings(**{k: getattr(self, k) for k in _TRACKING_FIELDS}, movie=False)
+
+
+# the tracking fields of DynamicsSettings carry TrackSettings' declarations (help, limits)
+for _name in _TRACKING_FIELDS:
+    DynamicsSettings.__dataclass_fields__[_name].metadata = TrackSettings.__dataclass_fields__[_name].metadata
+
+
+@settings_dataclass
+class OscillationSettings:
+    """Tile signals, sinc detrending, Morlet wavelets and ridges (:mod:`epitool.oscillations`)."""
+
+    grid: tuple[int, ...] = option((20,), "tiles per side, or ROWS COLS (the paper's 20 x 20)",
+                                   minimum=1, metavar="N", nargs="+")
+    tile_size: Optional[float] = option(None, "tile side in physical units instead of grid (e.g. "
+                                        "30 µm ~ one cell)", minimum=0, exclusive_minimum=True,
+                                        metavar="UM")
+    channel: Optional[str] = option(None, "image channel to average (default: actin, inv_area, or "
+                                    "the only channel)")
+    value: Optional[str] = option(None, "average a per-cell value instead of an image: 'inv_area' "
+                                  "(1/A from the masks)", metavar="NAME")
+    max_gap: int = option(3, "interpolate missing tile values over gaps up to FRAMES; longer gaps "
+                          "are masked", minimum=0, metavar="FRAMES")
+    periods: Optional[str] = option(None, "period grid START:STOP:COUNT in time units (default "
+                                    "2*dt : duration/2 : 200)", metavar="START:STOP:COUNT",
+                                    parse=_periods)
+    T_c: Optional[float] = option(None, "sinc detrending cut-off period (default: the imaging "
+                                  "duration)", minimum=0, exclusive_minimum=True, metavar="T",
+                                  flag_name="--T-c")
+    detrend: bool = option(True, "sinc-detrend the signals")
+    window_size: Optional[float] = option(None, "amplitude normalisation window (time units); "
+                                          "default none", minimum=0, exclusive_minimum=True,
+                                          metavar="T")
+    interpolate: bool = option(True, "parabolic sub-grid refinement of ridge periods (off: grid "
+                               "periods, the argmax)")
+    exclude_coi: bool = option(True, "dominant period and mean power only from points outside the "
+                               "cone of influence")
+    window: int = option(1, "time window for the period/power distributions", minimum=1,
+                         metavar="FRAMES")
+    classes: Optional[str] = option(None, "parquet/CSV with columns tile, class (e.g. LISA "
+                                    "HH/LL/NS per tile)", metavar="TABLE")
+    lisa: bool = option(False, "classify tiles by LISA of their time-mean value on the tile grid "
+                        "(rook neighbours, 999 permutations, seed 0) and compare the classes")
+    lisa_frame: Optional[int] = option(None, "with lisa: use the tile values of frame F instead of "
+                                       "the time mean", minimum=0, metavar="F")
+    figures: bool = option(True, "draw the figures (off: tables only)")
+    example_tiles: int = option(4, "number of example tiles with a wavelet heat map", minimum=0,
+                                metavar="N")
+
+    def __post_init__(self):
+        if len(self.grid) not in (1, 2):
+            raise SettingsError("grid", "takes one number (N x N) or two (ROWS COLS)")
+        if self.classes and self.lisa:
+            raise SettingsError("classes", "give either classes or lisa, not both")
+
+
+#: settings class of every stage of ``epitool analyze``, in pipeline order
+STAGE_SETTINGS = {"segment": SegmentSettings, "measure": MeasureSettings, "lisa": LisaSettings,
+                  "dynamics": DynamicsSettings, "oscillations": OscillationSettings}
+
+
+# =========================================================================== reading
+def read_input(path, settings: ReadSettings = ReadSettings()):
+    """Open ``path`` as a :class:`~epitool.Movie` with the read settings."""
+    from .io import read_movie
+
+    s = settings
+    return read_movie(path, kind=s.kind, axes=s.axes, pixel_size=s.pixel_size,
+                      frame_interval=s.frame_interval, images=s.images,
+                      channel_names=list(s.channel_names) if s.channel_names else None,
+                      trust_pickle=s.trust_pickle, z_project=s.z_project)
+
+
+def _warnings_to_list(caught) -> tuple[str, ...]:
+    return tuple(str(w.message) for w in caught)
+
+
+class _Collect:
+    """Collect warnings raised inside a stage into the result (front ends print them)."""
+
+    def __enter__(self):
+        self._cm = warnings.catch_warnings(record=True)
+        self.caught = self._cm.__enter__()
+        warnings.simplefilter("always")
+        return self
+
+    def __exit__(self, *exc):
+        self._cm.__exit__(*exc)
+        self.messages = _warnings_to_list(self.caught)
+        return False
+
+
+def _frames_of_table(df) -> int:
+    return int(df[C.FRAME].nunique()) if len(df) else 0
+
+
+# =========================================================================== segment
+@dataclass(frozen=True)
+class SegmentResult:
+    """Label masks made by :func:`run_segment`: ``movie`` is the input with ``labels``."""
+
+    movie: object
+    cells_per_frame: tuple
+    settings: SegmentSettings
+
+    @property
+    def labels(self):
+        return self.movie.labels
+
+
+def run_segment(movie, settings: SegmentSettings) -> SegmentResult:
+    """Segment every frame of ``movie`` (:func:`epitool.segment`)."""
+    from .segmentation import segment
+
+    if settings.cell_diameter is None:
+        raise SettingsError("cell_diameter", "must be given to segment a movie without masks")
+    seg = segment(movie, settings.cell_diameter, channel=settings.channel, method=settings.method,
+                  boundary=settings.boundary, foreground=settings.foreground,
+                  min_area=settings.min_area)
+    counts = tuple(int(np.count_nonzero(np.unique(seg.labels[t]))) for t in range(seg.n_frames))
+    return SegmentResult(seg, counts, settings)
+
+
+def write_segment(result: SegmentResult, folder) -> dict:
+    """``masks.tif`` (int32 labels, zlib, calibrated ImageJ TIFF); returns the record notes."""
+    from .io import write_tiff
+
+    m = result.movie
+    write_tiff(Path(folder) / "masks.tif", m.labels, pixel_size=m.pixel_size,
+               frame_interval=m.frame_interval, kind="labels", compression="zlib")
+    return {"cells_per_frame": list(result.cells_per_frame)}
+
+
+def read_segment(folder, movie, settings: SegmentSettings) -> SegmentResult:
+    """The masks of an earlier :func:`write_segment`, paired with ``movie``'s images."""
+    from .io import read_movie
+
+    masks = read_movie(Path(folder) / "masks.tif", kind="labels")
+    seg = movie.with_labels(np.asarray(masks.labels[:]))
+    counts = tuple(int(np.count_nonzero(np.unique(seg.labels[t]))) for t in range(seg.n_frames))
+    return SegmentResult(seg, counts, settings)
+
+
+# =========================================================================== measure
+@dataclass(frozen=True)
+class MeasureResult:
+    """The cell table of a movie (docs/design.md §2)."""
+
+    cells: pd.DataFrame
+    settings: MeasureSettings
+    warnings: tuple = ()
+
+
+def run_measure(movie, settings: MeasureSettings = MeasureSettings()) -> MeasureResult:
+    """Measure every cell (:func:`epitool.measure_cells`)."""
+    from .measure import measure_cells
+
+    with _Collect() as w:
+        cells = measure_cells(movie, min_area=settings.min_area, gap=settings.gap)
+    return MeasureResult(cells, settings, w.messages)
+
+
+def write_measure(result: MeasureResult, folder, fmt: str = "parquet") -> dict:
+    from .output import write_table
+
+    write_table(result.cells, Path(folder) / "cells", fmt)
+    return {}
+
+
+def read_measure(folder, movie, settings: MeasureSettings) -> MeasureResult:
+    return MeasureResult(read_cells_table(_table_path(folder, "cells"), movie), settings)
+
+
+# =========================================================================== lisa
+def default_value(movie) -> str:
+    """The per-cell value LISA analyses when none is given (module docstring)."""
+    if "actin" in movie.images:
+        return "mean_actin"
+    if "inv_area" in movie.images:
+        return "mean_inv_area"
+    if movie.images:
+        return C.mean_column(next(iter(movie.images)))
+    return "inv_area"
+
+
+def value_series(cells: pd.DataFrame, value: str, option_name: str = "value"):
+    """``(Series indexed by (frame, label), column name)`` of a per-cell value."""
+    if value == "inv_area":
+        area = cells[C.AREA].to_numpy(dtype=float)
+        with np.errstate(divide="ignore"):
+            v = 1.0 / area
+        v[~(area > 0)] = float("nan")
+        series = cells.assign(inv_area=v).set_index([C.FRAME, C.LABEL])["inv_area"]
+        return series, "inv_area"
+    for name in (value, C.mean_column(value)):
+        if name in cells.columns and name not in (C.FRAME, C.LABEL):
+            return cells.set_index([C.FRAME, C.LABEL])[name], name
+    numeric = [c for c in cells.columns if c not in (C.FRAME, C.LABEL) and cells[c].dtype.kind in "fiub"]
+    raise SettingsError(option_name, f"{value!r} is no column of the cell table; use inv_area or "
+                                     f"one of {numeric}")
+
+
+@dataclass(frozen=True)
+class LisaResult:
+    """Contact graph, LISA per cell, global Moran per frame and the correlogram."""
+
+    cells: pd.DataFrame
+    contacts: pd.DataFrame
+    lisa: pd.DataFrame
+    moran: pd.DataFrame
+    correlogram: pd.DataFrame
+    value: str
+    settings: LisaSettings
+    warnings: tuple = ()
+
+
+def _filter_area(cells, min_area, have, what):
+    """Cells at least ``min_area`` from a table measured with ``have`` (or None)."""
+    if min_area is None or (have is not None and min_area <= have):
+        if min_area is not None and have is not None and min_area < have:
+            raise SettingsError("min_area", f"{min_area:g} is below the {what}'s min_area {have:g}: "
+                                            "those cells were dropped there")
+        return cells
+    return cells[cells[C.AREA] >= min_area].reset_index(drop=True)
+
+
+def run_lisa(movie, cells: pd.DataFrame | None = None,
+             settings: LisaSettings = LisaSettings(), *, cells_min_area: float | None = None) -> LisaResult:
+    """Contacts, LISA, global Moran and correlogram of one per-cell value.
+
+    ``cells`` is the movie's cell table (:func:`run_measure`); it is measured here when
+    not given. ``cells_min_area`` is the ``min_area`` it was measured with: the stage's own
+    ``min_area`` may only drop more cells. The three statistics draw their permutations
+    from one generator seeded with ``settings.seed``, in the order LISA, Moran, correlogram.
+    """
+    from .contacts import contacts
+    from .measure import measure_cells
+    from .spatial import correlogram, lisa, moran
+
+    s = settings
+    with _Collect() as w:
+        if cells is None:
+            cells = measure_cells(movie, min_area=s.min_area, gap=s.gap)
+        else:
+            cells = _filter_area(cells, s.min_area, cells_min_area, "cell table")
+        if len(cells) == 0:
+            raise InputError("no cells found in any frame")
+        values, column = value_series(cells, s.value or default_value(movie))
+        con = contacts(movie, gap=s.gap)
+        rng = np.random.default_rng(s.seed)
+        lt = lisa(values, con, permutations=s.permutations, seed=rng, alpha=s.alpha, rule=s.rule, fdr=s.fdr)
+        mt = moran(values, con, permutations=s.permutations, seed=rng, rule=s.rule)
+        ct = correlogram(values, con, max_order=s.max_order, permutations=s.correlogram_permutations,
+                         seed=rng, rule=s.rule)
+    return LisaResult(cells, con, lt, mt, ct, column, s, w.messages)
+
+
+def write_lisa(result: LisaResult, folder, movie=None, fmt: str = "parquet") -> dict:
+    """Tables, ``cluster_codes.tif`` (uint8 class codes of every pixel, every frame: overlay
+    in Fiji/napari; needs ``movie``), cluster maps ``maps/cluster_map_tNNNN.png`` for at most
+    ``map_frames`` frames, and ``moran_scatter.png``."""
+    from .output import write_table
+    from .spatial import CLUSTER_CODES
+
+    folder = Path(folder)
+    for name in ("cells", "contacts", "lisa", "moran", "correlogram"):
+        write_table(getattr(result, name), folder / name, fmt)
+    from . import plots
+
+    lt, mt, s = result.lisa, result.moran, result.settings
+    if movie is not None:
+        import tifffile
+
+        frames = lt[C.FRAME].to_numpy()
+        all_t = np.unique(frames)
+        drawn = set()
+        if s.maps:
+            (folder / "maps").mkdir(exist_ok=True)
+            pick = all_t
+            if s.map_frames > 0 and len(all_t) > s.map_frames:
+                pick = all_t[np.unique(np.linspace(0, len(all_t) - 1, s.map_frames).round().astype(int))]
+            drawn = set(pick.tolist())
+        bounds = dict(zip(all_t.tolist(), zip(np.searchsorted(frames, all_t),
+                                              np.searchsorted(frames, all_t, side="right"))))
+        moran_by_frame = mt.set_index(C.FRAME)
+
+        def code_frames():
+            # one frame at a time: the class-code stack never sits in memory whole
+            for t in range(movie.n_frames):
+                if t not in bounds:
+                    yield np.zeros(movie.shape[1:], dtype=np.uint8)
+                    continue
+                st, en = bounds[t]
+                part = lt.iloc[st:en]
+                lab = movie.frame_labels(t)
+                if t in drawn:
+                    row = moran_by_frame.loc[t]
+                    ax = plots.cluster_map(lab, part, scale=movie.scale, unit=movie.length_unit,
+                                           title=f"LISA {result.value}, frame {t}: Moran's I = "
+                                                 f"{row[C.MORAN_I]:.3f} (p_sim = {row[C.P_SIM]:.3g})")
+                    plots.save(ax, folder / "maps" / f"cluster_map_t{t:04d}.png")
+                yield plots.cluster_code_image(lab, part)
+
+        tifffile.imwrite(folder / "cluster_codes.tif", code_frames(), shape=movie.shape,
+                         dtype=np.uint8, imagej=True, metadata={"axes": "TYX"})
+    n = _frames_of_table(lt)
+    ax = plots.moran_scatter(lt, title=f"Moran scatter of {result.value}"
+                             + (f" ({n} frames pooled)" if n > 1 else ""))
+    plots.save(ax, folder / "moran_scatter.png")
+    return {"value": result.value, "cluster_codes": CLUSTER_CODES}
+
+
+def read_lisa(folder, movie, settings: LisaSettings) -> LisaResult:
+    import json
+
+    f = Path(folder)
+    value = json.loads((f / "run.json").read_text()).get("value", settings.value)
+    tabs = {n: _read_table(f, n) for n in ("cells", "contacts", "lisa", "moran", "correlogram")}
+    return LisaResult(**tabs, value=value, settings=settings)
+
+
+# =========================================================================== track
+@dataclass(frozen=True)
+class TrackResult:
+    """Tracks (one row per cell and frame, with measurements) and the lineage table."""
+
+    tracks: pd.DataFrame
+    lineage: pd.DataFrame
+    settings: TrackSettings
+
+
+def run_track(movie, settings: TrackSettings = TrackSettings(), cells: pd.DataFrame | None = None) -> TrackResult:
+    """Overlap tracking with divisions (:func:`epitool.track_cells`, :func:`epitool.lineage`)."""
+    from .tracking import lineage, track_cells
+
+    s = settings
+    if cells is not None and C.N_NEIGHBORS in cells.columns:
+        cells = cells.drop(columns=[C.N_NEIGHBORS])   # as track_cells measures: no neighbours
+    tracks = track_cells(movie, min_iou=s.min_iou, mode=s.mode, max_gap=s.max_gap,
+                         min_area=s.min_area, cells=cells)
+    return TrackResult(tracks, lineage(tracks, n_frames=movie.n_frames), s)
+
+
+def write_track(result: TrackResult, folder, movie=None, fmt: str = "parquet") -> dict:
+    from .output import write_table
+    from .tracking import write_tracked_labels
+
+    folder = Path(folder)
+    write_table(result.tracks, folder / "tracks", fmt)
+    write_table(result.lineage, folder / "lineage", fmt)
+    if movie is not None and result.settings.movie:
+        write_tracked_labels(folder / "tracked_labels.tif", movie, result.tracks)
+    lin = result.lineage
+    return {"summary": {"cells": len(result.tracks), "tracks": len(lin),
+                        "divisions": int((lin["fate"] == "divided").sum())}}
+
+
+# =========================================================================== dynamics
+@dataclass(frozen=True)
+class DynamicsResult:
+    """Glassy-dynamics tables and the parameters they were computed with.
+
+    ``a`` (overlap length) and ``k`` (wavenumber, ``None`` when S(k) has no peak) are in the
+    tracks' length unit; ``spacing`` is the mean cell spacing ``l``; ``box`` the periodic
+    box ``(Ly, Lx)`` or ``None``; ``extent`` the field the velocity grid covers.
+    """
+
+    tracks: pd.DataFrame
+    lag_statistics: pd.DataFrame
+    structure_factor: pd.DataFrame
+    ageing: pd.DataFrame | None
+    velocities: pd.DataFrame
+    velocity_field: pd.DataFrame
+    heterogeneity: pd.DataFrame
+    speed_clusters: pd.DataFrame | None
+    a: float
+    k: float | None
+    spacing: float
+    k_peak: float
+    box: tuple | None
+    extent: tuple | None
+    periodic: bool
+    space_unit: str
+    time_unit: str
+    from_movie: bool
+    settings: DynamicsSettings
+
+    def parameters(self) -> dict:
+        s = self.settings
+        return {"a": self.a, "k": self.k, "k_source": "argument" if s.k else "S(k) peak",
+                "a_source": "argument" if s.a else "0.3 x mean cell spacing",
+                "mean_cell_spacing": self.spacing, "k_peak": self.k_peak,
+                "box": list(self.box) if self.box else None, "periodic": self.periodic,
+                "drift_removed": s.drift_removal, "space_unit": self.space_unit,
+                "time_unit": self.time_unit, "grid_extent": list(self.extent) if self.extent else None}
+
+
+def run_dynamics(tracks_or_movie, settings: DynamicsSettings = DynamicsSettings(), *,
+                 cells: pd.DataFrame | None = None, frame_interval: float | None = None,
+                 space_unit: str | None = None, time_unit: str | None = None) -> DynamicsResult:
+    """MSD, Q, Fs at the S(k) peak, ageing, velocities, velocity field, heterogeneity size.
+
+    ``tracks_or_movie`` is a label movie (tracked here with the tracking settings, using
+    ``cells`` for the measurements when given) or a tracks table (``frame, track_id, y, x``
+    in physical units; ``frame_interval`` and the units describe it).
+    """
+    from . import dynamics as D
+    from .movie import Movie
+
+    s = settings
+    movie = tracks_or_movie if isinstance(tracks_or_movie, Movie) else None
+    if movie is not None:
+        if movie.n_frames < 2:
+            raise InputError("the movie has a single frame; dynamics need at least 2 frames")
+        tracks = run_track(movie, s.tracking(), cells=cells).tracks
+        su, tu = movie.length_unit, movie.duration_unit
+        dt = movie.dt if frame_interval is None else frame_interval
+    else:
+        tracks = tracks_or_movie
+        su = space_unit or tracks.attrs.get("space_unit", "")
+        tu = time_unit or tracks.attrs.get("time_unit", "")
+        dt = frame_interval
+    tracks = D.validate_tracks(tracks, what="tracks")
+    box = s.box
+    if box is None and movie is not None and movie.periodic:
+        box = (movie.shape[1] * movie.scale, movie.shape[2] * movie.scale)
+    periodic = s.periodic if s.periodic is not None else bool(movie is not None and movie.periodic)
+    T = int(tracks[C.FRAME].max() - tracks[C.FRAME].min() + 1)
+    lags = None if s.max_lag is None else np.arange(1, min(s.max_lag, T - 1) + 1)
+    sk_box = box
+    if sk_box is None and movie is not None:     # the field of view: k on its grid
+        sk_box = (movie.shape[1] * movie.scale, movie.shape[2] * movie.scale)
+    sk = D.structure_factor(tracks, box=sk_box)
+    k = s.k if s.k is not None else sk.k_peak
+    a = s.a if s.a is not None else 0.3 * sk.spacing
+    if not np.isfinite(k):
+        k = None
+    drift = s.drift_removal
+    stats = D.lag_statistics(tracks, a=a, k=k, lags=lags, remove_drift=drift, box=box, frame_interval=dt)
+    ag = None
+    if s.ageing_windows > 0:
+        ag = D.ageing(tracks, windows=s.ageing_windows, a=a, k=k, lags=lags, remove_drift=drift,
+                      box=box, frame_interval=dt)
+    vel = D.velocities(tracks, remove_drift=True, box=box, frame_interval=dt)
+    # the grid covers the periodic box or the field of view of a movie, else the centroids
+    extent = None
+    if box is not None:
+        extent = (0.0, box[0], 0.0, box[1])
+    elif movie is not None:
+        extent = (0.0, movie.shape[1] * movie.scale, 0.0, movie.shape[2] * movie.scale)
+    fld = D.velocity_field(vel, grid=s.grid, extent=extent)
+    dh = D.heterogeneity_size(vel, grid=s.grid, top=s.top, periodic=periodic, extent=extent)
+    clusters = None
+    if s.speed_clusters:
+        if movie is None:
+            raise SettingsError("speed_clusters", "needs a label movie as input (contacts come from "
+                                                  "the masks), not a tracks table")
+        from .contacts import contacts
+
+        clusters = D.speed_clusters(vel, contacts(movie), permutations=s.permutations, seed=s.seed)
+    return DynamicsResult(tracks, stats, sk.table, ag, vel, fld, dh, clusters, float(a),
+                          None if k is None else float(k), float(sk.spacing), float(sk.k_peak),
+                          None if box is None else tuple(float(v) for v in box),
+                          extent, periodic, su, tu, movie is not None, s)
+
+
+_DYN_TABLES = ("lag_statistics", "structure_factor", "ageing", "velocities", "velocity_field",
+               "heterogeneity", "speed_clusters")
+
+
+def write_dynamics(result: DynamicsResult, folder, fmt: str = "parquet") -> dict:
+    """Tables (``tracks`` too when the input was a movie) and ``msd.png``, ``q.png``."""
+    from . import plots
+    from .output import write_table
+
+    folder = Path(folder)
+    for name in _DYN_TABLES:
+        df = getattr(result, name)
+        if df is not None:
+            write_table(df, folder / name, fmt)
+    if result.from_movie:
+        write_table(result.tracks, folder / "tracks", fmt)
+    if result.settings.plots:
+        plots.save(plots.msd(result.lag_statistics, space_unit=result.space_unit,
+                             time_unit=result.time_unit), folder / "msd.png", dpi=150)
+        plots.save(plots.overlap(result.lag_statistics, result.ageing, time_unit=result.time_unit),
+                   folder / "q.png", dpi=150)
+    tr = result.tracks
+    dh = result.heterogeneity
+    return {"parameters": result.parameters(),
+            "summary": {"tracks": int(tr[C.TRACK_ID].nunique()),
+                        "mean_heterogeneity_boxes": float(dh["n_boxes"].mean()) if len(dh) else None,
+                        "mean_heterogeneity_cells": float(dh["n_cells"].mean()) if len(dh) else None}}
+
+
+def read_dynamics(folder, settings: DynamicsSettings) -> DynamicsResult:
+    import json
+
+    f = Path(folder)
+    p = json.loads((f / "run.json").read_text())["parameters"]
+    tabs = {n: (_read_table(f, n) if _table_path(f, n, must=False) else None) for n in _DYN_TABLES}
+    tracks = _read_table(f, "tracks") if _table_path(f, "tracks", must=False) else None
+    return DynamicsResult(tracks, **tabs, a=p["a"], k=p["k"], spacing=p["mean_cell_spacing"],
+                          k_peak=p.get("k_peak", float("nan")),
+                          box=tuple(p["box"]) if p["box"] else None,
+                          extent=tuple(p["grid_extent"]) if p["grid_extent"] else None,
+                          periodic=p.get("periodic", False), space_unit=p["space_unit"],
+                          time_unit=p["time_unit"], from_movie=tracks is not None, settings=settings)
+
+
+# =========================================================================== oscillations
+def default_signal(movie) -> dict:
+    """``{"channel": ...}`` or ``{"value": "inv_area"}``: what the oscillation stage averages."""
+    for ch in ("actin", "inv_area"):
+        if ch in movie.images:
+            return {"channel": ch}
+    if len(movie.images) == 1:
+        return {"channel": next(iter(movie.images))}
+    return {"value": "inv_area"}
+
+
+@dataclass(frozen=True)
+class OscillationResult:
+    """Per-tile wavelet summaries and their time courses.
+
+    ``signals`` and ``wavelet`` (the :class:`~epitool.oscillations.Signals` and the
+    transform without its modulus) are kept for figures; they are ``None`` for a result read
+    back from disk.
+    """
+
+    tiles: pd.DataFrame
+    ridge: pd.DataFrame
+    spectra: pd.DataFrame
+    signals_table: pd.DataFrame
+    dynamics: pd.DataFrame
+    class_comparison: pd.DataFrame | None
+    analysis: dict
+    settings: OscillationSettings
+    signals: object = field(default=None, compare=False, repr=False)
+    wavelet: object = field(default=None, compare=False, repr=False)
+    warnings: tuple = ()
+
+
+def _read_classes(path):
+    p = Path(path)
+    if not p.is_file():
+        raise SettingsError("classes", f"{p}: file not found")
+    df = pd.read_csv(p) if p.suffix.lower() == ".csv" else pd.read_parquet(p)
+    for col in ("tile", "class"):
+        if col not in df.columns:
+            raise SettingsError("classes", f"{p} needs columns 'tile' and 'class'; has {list(df.columns)}")
+    return df[["tile", "class"]]
+
+
+def _osc_params(s: OscillationSettings, sig):
+    dt, n = sig.dt, sig.n_frames
+    periods = s.periods if s.periods else f"{2 * dt}:{n * dt / 2}:200"
+    T_c = None if not s.detrend else (s.T_c if s.T_c is not None else n * dt)
+    return periods, dict(T_c=T_c, window_size=s.window_size, max_gap=s.max_gap)
+
+
+def run_oscillations(movie, settings: OscillationSettings = OscillationSettings()) -> OscillationResult:
+    """Tile signals, sinc detrending, Morlet wavelet ridges, per-tile summaries, class tests.
+
+    The (tiles x periods x frames) power is not kept: ridges and spectra are folded in while
+    transforming (figures recompute their few example tiles).
+    """
+    from .oscillations import (compare_classes, ensemble_dynamics, fourier_peak_ratio, grid_signals,
+                               summarize, wavelet)
+
+    s = settings
+    grid = (s.grid[0], s.grid[-1])
+    src = {"channel": s.channel, "value": s.value}
+    if s.channel is None and s.value is None:
+        src = default_signal(movie)
+    classes = _read_classes(s.classes) if s.classes else None
+    with _Collect() as w:
+        sig = grid_signals(movie, grid=grid, tile_size=s.tile_size, channel=src.get("channel"),
+                           value=src.get("value"))
+        if s.lisa:
+            from .oscillations import tile_contacts, tile_values
+            from .spatial import lisa
+
+            lz = lisa(tile_values(sig, s.lisa_frame), tile_contacts(sig), column=C.VALUE,
+                      permutations=999, seed=0)
+            classes = lz[[C.LABEL, C.CLUSTER]].rename(columns={C.LABEL: C.TILE, C.CLUSTER: "class"})
+        periods, params = _osc_params(s, sig)
+        res = wavelet(sig.values, sig.dt, periods, keep_modulus=False, signal_ids=sig.ids, **params)
+        tiles = summarize(res, sig.info, interpolate=s.interpolate, exclude_coi=s.exclude_coi)
+        # Fourier oscillation strength (peak / mean power), the paper's SI comparison
+        with np.errstate(invalid="ignore"):
+            tiles["fourier_peak_ratio"] = fourier_peak_ratio(res.signal, sig.dt)
+        ridge = res.to_frame(interpolate=s.interpolate, signal_column=C.TILE)
+        spectra = res.spectra_frame(signal_column=C.TILE)
+        dyn = ensemble_dynamics(res, window=s.window, interpolate=s.interpolate)
+        sig_df = sig.to_frame().rename(columns={C.VALUE: "raw"})
+        sig_df["detrended"] = res.signal.ravel()
+        comparison = None
+        if classes is not None:
+            tiles = tiles.merge(classes, on=C.TILE, how="left")
+            rows = []
+            for col in (C.DOMINANT_PERIOD, C.MEAN_POWER, "fourier_peak_ratio"):
+                _, tests = compare_classes(tiles[col], tiles["class"])
+                tests.insert(0, "quantity", col)
+                rows.append(tests)
+            comparison = pd.concat(rows, ignore_index=True)
+    analysis = {"signal": sig.name, "grid_shape": list(sig.grid_shape) if sig.grid_shape else None,
+                "periods": [float(res.periods[0]), float(res.periods[-1]), int(res.periods.size)],
+                "T_c": params["T_c"], "dt": sig.dt, "n_frames": sig.n_frames,
+                "n_constant": int(res.constant.sum()), "time_unit": sig.time_unit}
+    return OscillationResult(tiles, ridge, spectra, sig_df, dyn, comparison, analysis, s,
+                             signals=sig, wavelet=res, warnings=w.messages)
+
+
+_OSC_TABLES = {"tiles": "tiles", "ridge": "ridge", "spectra": "spectra", "signals_table": "signals",
+               "dynamics": "dynamics", "class_comparison": "class_comparison"}
+
+
+def write_oscillations(result: OscillationResult, folder, fmt: str = "parquet") -> dict:
+    """Tables and ``figures/``: wavelet heat maps of the most powerful tiles, the period map,
+    power over time and, with classes, periods by class."""
+    from .output import write_table
+
+    folder = Path(folder)
+    for attr, name in _OSC_TABLES.items():
+        df = getattr(result, attr)
+        if df is not None:
+            write_table(df, folder / name, fmt)
+    if result.settings.figures and result.signals is not None:
+        _oscillation_figures(folder / "figures", result)
+    return {"analysis": result.analysis}
+
+
+def _oscillation_figures(folder: Path, result: OscillationResult):
+    from . import plots
+    from .oscillations import wavelet
+
+    s, sig, res, tiles = result.settings, result.signals, result.wavelet, result.tiles
+    folder.mkdir(parents=True, exist_ok=True)
+    power = tiles[C.MEAN_POWER].to_numpy()
+    order = np.argsort(np.where(np.isfinite(power), -power, np.inf))
+    chosen = [int(i) for i in order[:max(0, s.example_tiles)] if np.isfinite(power[i])]
+    if chosen:
+        # each signal is transformed independently: the same numbers as in the batch
+        _, params = _osc_params(s, sig)
+        ex = wavelet(sig.values[chosen], res.dt, res.periods, signal_ids=sig.ids[chosen], **params)
+    for j, i in enumerate(chosen):
+        ax = plots.wavelet(ex, j, title=f"tile {int(sig.ids[i])}", time_unit=sig.time_unit)
+        plots.save(ax, folder / f"wavelet_tile{int(sig.ids[i])}.png")
+    if sig.grid_shape is not None:
+        plots.save(plots.period_map(tiles, sig.grid_shape), folder / "period_map.png")
+    plots.save(plots.oscillation_dynamics(result.dynamics), folder / "power_over_time.png")
+    if "class" in tiles.columns:
+        plots.save(plots.class_violins(tiles[C.DOMINANT_PERIOD], tiles["class"]),
+                   folder / "period_by_class.png")
+
+
+def read_oscillations(folder, settings: OscillationSettings) -> OscillationResult:
+    import json
+
+    f = Path(folder)
+    analysis = json.loads((f / "run.json").read_text()).get("analysis", {})
+    tabs = {attr: (_read_table(f, name) if _table_path(f, name, must=False) else None)
+            for attr, name in _OSC_TABLES.items()}
+    return OscillationResult(**tabs, analysis=analysis, settings=settings)
+
+
+# =========================================================================== tables
+def _table_path(folder, name, must: bool = True):
+    for suffix in (".parquet", ".csv"):
+        p = Path(folder) / (name + suffix)
+        if p.is_file():
+            return p
+    if must:
+        raise InputError(f"{Path(folder) / name}.parquet: table not found")
+    return None
+
+
+def _read_table(folder, name) -> pd.DataFrame:
+    p = _table_path(folder, name)
+    return pd.read_parquet(p) if p.suffix == ".parquet" else pd.read_csv(p)
+
+
+def read_cells_table(path, movie, option_name: str = "--cells") -> pd.DataFrame:
+    """A cell table written by ``epitool measure`` for ``movie``, validated.
+
+    CSV loses the table's unit metadata (``attrs``): it is taken from the movie, as
+    :func:`epitool.measure_cells` sets it.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"{option_name} {p}: file not found (a cells.parquet/.csv from `epitool measure`)")
+    try:
+        cells = pd.read_parquet(p) if p.suffix.lower() == ".parquet" else pd.read_csv(p)
+    except Exception as exc:
+        raise InputError(f"{option_name} {p}: not a readable parquet/CSV table ({exc})") from None
+    missing = [c for c in (C.FRAME, C.LABEL, C.AREA) if c not in cells.columns]
+    if missing:
+        raise InputError(f"{option_name} {p}: missing column(s) {missing}; give the cells table that "
+                         "`epitool measure` wrote for this INPUT")
+    if len(cells) and (cells[C.FRAME].min() < 0 or cells[C.FRAME].max() >= movie.n_frames):
+        raise InputError(f"{option_name} {p}: frames {int(cells[C.FRAME].min())}..{int(cells[C.FRAME].max())} "
+                         f"do not fit the movie's {movie.n_frames} frames; was it measured from this INPUT?")
+    meta = {"space_unit": movie.length_unit, "time_unit": movie.duration_unit,
+            "pixel_size": movie.pixel_size, "frame_interval": movie.frame_interval}
+    for k, v in meta.items():
+        cells.attrs.setdefault(k, v)
+    return cells
+
+
+def settings_record(settings) -> dict:
+    """The settings as the ``run.json`` records them."""
+    return to_dict(settings)
+
+
+def replace_settings(settings, **changes):
+    """``dataclasses.replace`` with validation (the settings are frozen)."""
+    return replace(settings, **changes)
+
+
+def settings_fields(cls) -> tuple[str, ...]:
+    return tuple(f.name for f in fields(cls))
