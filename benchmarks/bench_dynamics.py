@@ -26,6 +26,12 @@ from epitool import dynamics as D
 
 from epitool._reference.dynamics import naive_lag_kernel
 
+try:  # as the package module epitool.benchmarks.bench_dynamics
+    from .common import Column, Table, report
+except ImportError:  # as a script
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from common import Column, Table, report  # noqa: E402
+
 
 def brownian_table(n, T, Dc=0.25, missing=0.05, seed=0):
     rng = np.random.default_rng(seed)
@@ -60,23 +66,24 @@ def run(quick: bool = False, out: Path | None = None) -> dict:
     outk = np.zeros((4, len(lags), T))
     t_kern, _ = _best(lambda: D._lag_kernel(pos_d, lags, 0, T, a, 0.0, True, outk, D._j0_table()), rep)
     same = bool(np.allclose(outk[:2], ref[:2], rtol=1e-10, atol=1e-12))
-    lines = [f"### MSD + Q speed: {n} tracks x {T} frames, 5 % positions missing, every lag "
-             f"(1..{T - 1})", "",
-             "| computation | lags | seconds | NumPy reference / this |", "|---|---:|---:|---:|",
-             f"| lag_statistics: MSD + Q | {T - 1} | {t_mq:.3f} | |",
-             f"| lag_statistics: MSD + Q + Fs (J0) | {T - 1} | {t_mqf:.3f} | |",
-             f"| numba kernel alone: MSD + Q | {T - 1} | {t_kern:.3f} | {t_ref / t_kern:.0f}x |",
-             f"| NumPy reference twin: MSD + Q | {T - 1} | {t_ref:.3f} | 1x |", "",
-             f"lag_statistics / NumPy twin: {t_ref / t_mq:.0f}x faster (whole call incl. validation); "
-             f"kernel and twin agree: {same}.",
-             f"Bar: <= 2 s for MSD + Q at 2,000 x 500 (this run: {n} x {T}, {t_mq:.2f} s)."]
+    tables = [Table(f"MSD + Q speed: {n} tracks x {T} frames, 5 % positions missing, every lag "
+                    f"(1..{T - 1})",
+                    ["computation", "lags", Column("seconds", "s", "{:.3f}"),
+                     Column("NumPy reference / this", "x", "{:.0f}x")],
+                    [["lag_statistics: MSD + Q", T - 1, t_mq, None],
+                     ["lag_statistics: MSD + Q + Fs (J0)", T - 1, t_mqf, None],
+                     ["numba kernel alone: MSD + Q", T - 1, t_kern, t_ref / t_kern],
+                     ["NumPy reference twin: MSD + Q", T - 1, t_ref, 1.0]],
+                    kind="ratio", ratio=["NumPy reference / this"], labels=["computation"],
+                    notes=f"lag_statistics / NumPy twin: {t_ref / t_mq:.0f}x faster (whole call incl. "
+                          f"validation); kernel and twin agree: {same}.\n"
+                          f"Bar: <= 2 s for MSD + Q at 2,000 x 500 (this run: {n} x {T}, {t_mq:.2f} s).")]
     short = stats_f[stats_f["lag"] <= 20]
     err_msd = float(np.abs(short["msd"] / (4 * Dc * short["lag"]) - 1).max())
     err_fs = float(np.abs(short["fs"] - np.exp(-k**2 * Dc * short["lag"])).max())
-    lines += ["", "### Accuracy on the same tracks (lags 1..20)", "",
-              "| check | max deviation |", "|---|---:|",
-              f"| MSD / 4DΔt - 1 | {err_msd:.4f} |",
-              f"| Fs - exp(-k²DΔt), k = {k} | {err_fs:.4f} |"]
+    tables.append(Table("Accuracy on the same tracks (lags 1..20)",
+                        ["check", Column("max deviation", fmt="{:.4f}")],
+                        [["MSD / 4DΔt - 1", err_msd], [f"Fs - exp(-k²DΔt), k = {k}", err_fs]]))
     # S(k) peak vs number of frames averaged, on a jittered-grid tissue of spacing 20
     from epitool.synthetic import random_points
 
@@ -84,22 +91,18 @@ def run(quick: bool = False, out: Path | None = None) -> dict:
               for t in range(20)]
     cells = pd.concat(frames, ignore_index=True)
     k_true = 2 * np.pi / 20
-    lines += ["", "### S(k) peak vs frames averaged (900 centroids/frame, spacing 20, "
-                  "box known)", "", "| max_frames | k_peak / (2π/20) | seconds |", "|---:|---:|---:|"]
     sk_rows = []
     for mf in (1, 5, 20):
         t_sk, sk = _best(lambda: D.structure_factor(cells, box=(600, 600), max_frames=mf), 1)
         sk_rows.append((mf, sk.attrs["k_peak"] / k_true, t_sk))
-        lines.append(f"| {mf} | {sk.attrs['k_peak'] / k_true:.3f} | {t_sk:.3f} |")
-    text = "\n".join(lines)
-    print(text, flush=True)
-    if out is not None:
-        out = Path(out)
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "bench_dynamics.md").write_text(text + "\n")
-    return {"n_tracks": n, "n_frames": T, "msd_q_seconds": t_mq, "msd_q_fs_seconds": t_mqf,
+    tables.append(Table("S(k) peak vs frames averaged (900 centroids/frame, spacing 20, box known)",
+                        ["max_frames", Column("k_peak / (2π/20)", fmt="{:.3f}"),
+                         Column("seconds", "s", "{:.3f}")], sk_rows,
+                        kind="accuracy_vs_time", time=["seconds"], accuracy=["k_peak / (2π/20)"],
+                        labels=["max_frames"]))
+    return report({"tables": tables, "n_tracks": n, "n_frames": T, "msd_q_seconds": t_mq, "msd_q_fs_seconds": t_mqf,
             "ratio_vs_numpy_reference": t_ref / t_mq, "kernel_matches_twin": same, "msd_max_rel_error": err_msd,
-            "fs_max_abs_error": err_fs, "sk": sk_rows}
+            "fs_max_abs_error": err_fs, "sk": sk_rows}, out, "bench_dynamics")
 
 
 def main(argv=None) -> int:

@@ -31,10 +31,10 @@ from pathlib import Path
 import numpy as np
 
 try:  # as the package module epitool.benchmarks.bench_e2e
-    from .common import machine_md, md_table, write_report
+    from .common import Column, Table, machine_md, report
 except ImportError:  # as a script
     sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from common import machine_md, md_table, write_report  # noqa: E402
+    from common import Column, Table, machine_md, report  # noqa: E402
 
 STAGES = ("measure", "lisa", "dynamics", "oscillations")
 #: the end-to-end figure (full run) and its quick stand-in
@@ -174,13 +174,13 @@ def _fit_exponent(x, y) -> float:
     return float(np.polyfit(np.log(x[ok]), np.log(y[ok]), 1)[0])
 
 
-def _inner_md(res) -> str:
+def _inner_rows(res) -> list:
     rows = []
     for st in STAGES:
         inner = res["stages"][st]["inner"]
         parts = ", ".join(f"{k} {v:.2f}" for k, v in inner.items())
         rows.append([st, parts or "-"])
-    return md_table(["stage", "sub-steps from run.json (s)"], rows)
+    return rows
 
 
 def _scaling_plan(quick):
@@ -250,27 +250,31 @@ def run(quick: bool = False, out: Path | None = None) -> dict:
         cpu_total = sum(res["stages"][st]["cpu_seconds"] for st in STAGES)
         rows.append(["**total (analyze)**", res["total"], res["total"] / T, cpu_total, ""])
         verdict = "meets" if res["total"] <= BAR_SECONDS else "MISSES"
-        text = (f"## End-to-end: `epitool analyze`, {T} frames x ~{cfg['cells']} cells, "
-                f"{cfg['shape'][0]}x{cfg['shape'][1]} px, one `actin` channel\n\n"
-                + machine_md() + "\n"
-                f"Warm-up analyze of a 10-frame 160x160 movie in the same process first "
-                f"({main['warmup_seconds']:.1f} s: compilation and cache loading) — excluded. "
-                f"Making the movie took {t_make:.1f} s (not counted)."
-                + (" --quick: figures off, one process for all runs." if quick else "") + "\n\n"
-                + md_table(["stage", "seconds", "seconds per frame", "CPU seconds", "status"], rows)
-                + f"\nPeak resident memory of the analyze process (VmHWM): **{res['vmhwm_mb']:.0f} MB** "
-                  f"(after warm-up: {main['rss_after_warmup_mb']:.0f} MB).\n")
-        text += ("\nSeconds are wall time; CPU seconds are this process's (all threads), which "
-                 "a loaded machine does not inflate the way it inflates wall time.\n")
+        notes = [f"Peak resident memory of the analyze process (VmHWM): **{res['vmhwm_mb']:.0f} MB** "
+                 f"(after warm-up: {main['rss_after_warmup_mb']:.0f} MB).",
+                 "Seconds are wall time; CPU seconds are this process's (all threads), which "
+                 "a loaded machine does not inflate the way it inflates wall time."]
         if not quick:
-            text += (f"\nBar: ≤ {BAR_SECONDS:.0f} s excluding compilation — **{verdict}** "
-                     f"({res['total']:.1f} s wall, {cpu_total:.1f} s CPU).\n")
-        text += "\nSplit inside each stage (seconds, from each stage's run.json):\n\n" + _inner_md(res)
+            notes.append(f"Bar: ≤ {BAR_SECONDS:.0f} s excluding compilation — **{verdict}** "
+                         f"({res['total']:.1f} s wall, {cpu_total:.1f} s CPU).")
+        notes.append("Split inside each stage (seconds, from each stage's run.json):")
+        secs = [Column("seconds", "s"), Column("seconds per frame", "s"), Column("CPU seconds", "s")]
+        tables = [Table(f"End-to-end: `epitool analyze`, {T} frames x ~{cfg['cells']} cells, "
+                        f"{cfg['shape'][0]}x{cfg['shape'][1]} px, one `actin` channel",
+                        ["stage", *secs, "status"], rows, level=2,
+                        intro=machine_md() + "\n"
+                        f"Warm-up analyze of a 10-frame 160x160 movie in the same process first "
+                        f"({main['warmup_seconds']:.1f} s: compilation and cache loading) — excluded. "
+                        f"Making the movie took {t_make:.1f} s (not counted)."
+                        + (" --quick: figures off, one process for all runs." if quick else ""),
+                        notes="\n\n".join(notes))]
         slow = max(STAGES, key=lambda st: res["stages"][st]["seconds"])
         inner = res["stages"][slow]["inner"]
         top = sorted(((k, v) for k, v in inner.items() if k != "read"), key=lambda kv: -kv[1])[:3]
-        text += (f"\nSlowest stage: **{slow}** ({res['stages'][slow]['seconds']:.1f} s; "
-                 + ", ".join(f"{k} {v:.1f} s" for k, v in top) + "). " + PROFILE_NOTE + "\n")
+        tables.append(Table("Split inside each stage", ["stage", Column("sub-steps from run.json (s)", "s")],
+                            _inner_rows(res), level=0,
+                            notes=f"Slowest stage: **{slow}** ({res['stages'][slow]['seconds']:.1f} s; "
+                                  + ", ".join(f"{k} {v:.1f} s" for k, v in top) + "). " + PROFILE_NOTE))
         results["e2e"] = {"total_seconds": res["total"], "per_stage_seconds":
                           {st: res["stages"][st]["seconds"] for st in STAGES},
                           "inner": {st: res["stages"][st]["inner"] for st in STAGES},
@@ -281,7 +285,17 @@ def run(quick: bool = False, out: Path | None = None) -> dict:
         by = {r["name"]: r for r in sc["results"]}
         by[f"frames={cfg['frames']}"] = res
         results["scaling_seconds"] = {}
-        parts = []
+        # the cells series under the section's heading, the frames series below it
+        layout = {"cells": dict(title="Scaling of each stage with size (power-law fit t ∝ size^b)", level=2,
+                                intro=f"Cells per frame at fixed density (~1,500 cells per 1024² px, field of "
+                                      f"view grown), {frames_sc} frames; seconds:"),
+                  "frames": dict(title="Scaling with the number of frames", level=0,
+                                 intro=f"Frames ({cfg['shape'][0]}² px, ~{cfg['cells']} cells; the end-to-end "
+                                       f"movie cut to its first frames); seconds:",
+                                 notes="Dynamics computes every lag up to T-1 (MSD, Q, Fs over all time "
+                                       "origins), so its cost grows faster than linearly with the number of "
+                                       "frames; oscillations needs at least 8 frames. Fixed costs (figures, "
+                                       "start of each stage) flatten the exponents of small sizes.")}
         for key, sizes, names in (("cells", [n for _, n in cell_sizes], [f"cells={n}" for _, n in cell_sizes]),
                                   ("frames", frame_counts, [f"frames={nf}" for nf in frame_counts])):
             secs = {st: [by[nm]["stages"][st]["seconds"] for nm in names] for st in STAGES}
@@ -289,21 +303,12 @@ def run(quick: bool = False, out: Path | None = None) -> dict:
             expo = {st: _fit_exponent(sizes, v) for st, v in secs.items()}
             table_rows = [[sz] + [secs[st][i] for st in secs] for i, sz in enumerate(sizes)]
             table_rows.append(["**exponent b**"] + [expo[st] for st in secs])
-            parts.append(md_table([key, *secs], table_rows))
+            tables.append(Table(columns=[key, *(Column(st, "s") for st in secs)], rows=table_rows,
+                                kind="scaling", size=key, time=list(secs), **layout[key]))
             results["scaling_seconds"][key] = {"sizes": sizes, "stages": secs}
             results.setdefault("scaling", {})[key] = {"sizes": sizes, "exponents": expo}
-        text += (f"\n## Scaling of each stage with size (power-law fit t ∝ size^b)\n\n"
-                 f"Cells per frame at fixed density (~1,500 cells per 1024² px, field of view grown), "
-                 f"{frames_sc} frames; seconds:\n\n" + parts[0]
-                 + f"\nFrames ({cfg['shape'][0]}² px, ~{cfg['cells']} cells; the end-to-end movie cut "
-                   f"to its first frames); seconds:\n\n" + parts[1]
-                 + "\nDynamics computes every lag up to T-1 (MSD, Q, Fs over all time origins), so "
-                   "its cost grows faster than linearly with the number of frames; oscillations "
-                   "needs at least 8 frames. Fixed costs (figures, start of each stage) flatten "
-                   "the exponents of small sizes.\n")
-    write_report(out, "bench_e2e", text)
-    results["markdown"] = text
-    return results
+    results["tables"] = tables
+    return report(results, out, "bench_e2e")
 
 
 if __name__ == "__main__":

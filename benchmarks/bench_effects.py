@@ -45,10 +45,10 @@ from epimodel.simulate import State, advance
 from epimodel._reference import effects as naive
 
 try:
-    from .common import machine_md, md_table, scenes_dir
+    from .common import Column, Table, machine_md, render_markdown, report, scenes_dir
 except ImportError:
     sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from common import machine_md, md_table, scenes_dir  # noqa: E402
+    from common import Column, Table, machine_md, render_markdown, report, scenes_dir  # noqa: E402
 
 SCENES = scenes_dir()  # sample_data/scenes, or the copy an installed epitool ships
 
@@ -60,6 +60,12 @@ def _best(fn, repeat=5):
         fn()
         best = min(best, time.perf_counter() - t0)
     return best
+
+
+def _t(title, columns, rows, level=2, **kw) -> Table:
+    """A level-2 table; a column is a name or (name, unit); floats with 4 significant digits."""
+    cols = [Column(c) if isinstance(c, str) else Column(*c) for c in columns]
+    return Table(title, cols, rows, level=level, **kw)
 
 
 # ---- 1. cost --------------------------------------------------------------------------
@@ -116,9 +122,9 @@ def kernel_costs(quick):
             tn = _best(lambda: [twin() for _ in range(max(1, reps // 10))]) / max(1, reps // 10) / C * 1e9
         rows.append((name, t, tn if tn is not None else "-", (tn / t) if tn else "-"))
         res[name] = t
-    text = "## 1a. Effect kernels alone, N = 1,000 cells (ns per cell-step)\n\n"
-    text += md_table(["kernel", "numba ns/cell-step", "NumPy twin ns/cell-step", "twin / numba"], rows)
-    return text, res
+    return _t("1a. Effect kernels alone, N = 1,000 cells (ns per cell-step)",
+              ["kernel", ("numba ns/cell-step", "ns"), ("NumPy twin ns/cell-step", "ns"),
+               ("twin / numba", "x")], rows), res
 
 
 def stepper_costs(quick):
@@ -164,12 +170,12 @@ def stepper_costs(quick):
     hook = (time.perf_counter() - t0) / reps
     rows.append((f"division hook every 10 steps ({nd / reps:.2f} divisions per call)", "-",
                  hook / 10 / st.mesh.n_cells * 1e9, "-"))
-    text = (f"## 1b. Whole stepper, N = {n}, Euler, T1 every step, single thread ({steps} steps, "
-            "best of 3 round-robin). The effects change the physics (A0, P0, speeds, hence T1 "
-            "counts), so differences are not pure kernel costs and carry the machine's noise; "
-            "table 1a is the clean per-effect cost.\n\n")
-    text += md_table(["effects", "cell-steps/s", "ns per cell-step", "extra ns over mechanics"], rows)
-    return text, res
+    title = (f"1b. Whole stepper, N = {n}, Euler, T1 every step, single thread ({steps} steps, "
+             "best of 3 round-robin). The effects change the physics (A0, P0, speeds, hence T1 "
+             "counts), so differences are not pure kernel costs and carry the machine's noise; "
+             "table 1a is the clean per-effect cost.")
+    return _t(title, ["effects", ("cell-steps/s", "cell-steps/s"), ("ns per cell-step", "ns"),
+                      ("extra ns over mechanics", "ns")], rows), res
 
 
 # ---- 2. ODE accuracy -------------------------------------------------------------------
@@ -197,12 +203,11 @@ def ode_accuracy(quick):
             rows.append((tau, dt, *err, *(order[i] for i in (1, 3, 4)), el))
             prev = err
             res[f"tau{tau}_dt{dt}"] = float(err.max())
-    text = ("## 2. MCFL-I + II at fixed A = 0.9 against solve_ivp (DOP853, rtol 1e-12), t = 20\n\n"
-            "MCFL-I alone is exact (closed-form step; relative error < 1e-12 for tau = 120, 1, "
-            "0.01, 0.001 -- tests/test_model_effects.py).\n\n")
-    text += md_table(["tau_A = tau_P", "dt", "err M", "err E", "err D", "err A0", "err P0",
-                      "order E", "order A0", "order P0", "wall s (1 cell, Python loop)"], rows)
-    return text, res
+    return _t("2. MCFL-I + II at fixed A = 0.9 against solve_ivp (DOP853, rtol 1e-12), t = 20",
+              ["tau_A = tau_P", "dt", "err M", "err E", "err D", "err A0", "err P0",
+               "order E", "order A0", "order P0", ("wall s (1 cell, Python loop)", "s")], rows,
+              intro="MCFL-I alone is exact (closed-form step; relative error < 1e-12 for tau = 120, 1, "
+                    "0.01, 0.001 -- tests/test_model_effects.py)."), res
 
 
 # ---- 3. polarity ------------------------------------------------------------------------
@@ -219,9 +224,8 @@ def polarity(quick):
         if s % 50 == 0:
             t = s * dt
             rows.append((t, float(np.cos(theta - th0).mean()), math.exp(-Dr * t)))
-    text = f"## 3. Polarity autocorrelation, {C} cells, D_r = {Dr}, dt = {dt}\n\n"
-    text += md_table(["t", "<cos(theta(t)-theta(0))>", "exp(-D_r t)"], rows)
-    return text, {"max_dev": max(abs(a - b) for _, a, b in rows)}
+    return _t(f"3. Polarity autocorrelation, {C} cells, D_r = {Dr}, dt = {dt}",
+              ["t", "<cos(theta(t)-theta(0))>", "exp(-D_r t)"], rows), {"max_dev": max(abs(a - b) for _, a, b in rows)}
 
 
 # ---- 4. quasistatic ----------------------------------------------------------------------
@@ -258,11 +262,10 @@ def quasistatic(quick):
                          float(fr.mean_shape_index.iloc[-1]), q0, qa))
             res[f"{Ahat}_{f}"] = float(fr.pressure_std.iloc[-1])
         rows.append((Ahat, "n_J = %.4f" % nJ, "n_R = %.4f (%.3f n_J)" % (nR, nR / nJ), "", "", "", "", "", ""))
-    text = ("## 4. Quasistatic MCFL-I ground states (100 cells, hex IC noise 0.15, tau = 1, "
-            f"{steps} steps)\n\n")
-    text += md_table(["Ahat", "n", "n / n_J", "pressure std", "energy / cell",
-                      "perimeter energy / cell", "<q>", "<P0/sqrt(A0)>", "<P0/sqrt(A)>"], rows)
-    return text, res
+    title = ("4. Quasistatic MCFL-I ground states (100 cells, hex IC noise 0.15, tau = 1, "
+             f"{steps} steps)")
+    return _t(title, ["Ahat", "n", "n / n_J", "pressure std", "energy / cell",
+                      "perimeter energy / cell", "<q>", "<P0/sqrt(A0)>", "<P0/sqrt(A)>"], rows), res
 
 
 # ---- 5. N(t) ------------------------------------------------------------------------------
@@ -289,14 +292,14 @@ def growth(quick):
         rms = float(np.sqrt(np.mean((N - model(t, A, k, N0)) ** 2)))
     except RuntimeError:
         A = k = N0 = rms = float("nan")
-    text = (f"## 5. N(t) with MCFL-I + coupled motility + division (r = 5e-5, c_th = 25, A_th = 0.3, "
-            f"Ahat = 1.5), {cells} cells from density {sc.tissue.density}, {steps} steps of dt = "
-            f"{sc.run.dt} ({el:.0f} s)\n\n")
-    text += md_table(["A", "k (1/time unit)", "N0", "rms residual", "N(end)", "dN/dt(0) = A k"],
-                     [(A, k, N0, rms, int(N[-1]), A * k)])
+    title = (f"5. N(t) with MCFL-I + coupled motility + division (r = 5e-5, c_th = 25, A_th = 0.3, "
+             f"Ahat = 1.5), {cells} cells from density {sc.tissue.density}, {steps} steps of dt = "
+             f"{sc.run.dt} ({el:.0f} s)")
     pick = np.linspace(0, len(t) - 1, 9).astype(int)
-    text += "\n" + md_table(["t"] + [f"{t[i]:.0f}" for i in pick], [["N"] + [int(N[i]) for i in pick]])
-    return text, {"A": A, "k": k, "N0": N0, "rms": rms}
+    return [_t(title, ["A", "k (1/time unit)", "N0", "rms residual", "N(end)", "dN/dt(0) = A k"],
+               [(A, k, N0, rms, int(N[-1]), A * k)]),
+            _t("N(t) at nine times", ["t"] + [f"{t[i]:.0f}" for i in pick],
+               [["N"] + [int(N[i]) for i in pick]], level=0)], {"A": A, "k": k, "N0": N0, "rms": rms}
 
 
 # ---- 6. Figure 1 MSD -----------------------------------------------------------------------
@@ -397,35 +400,32 @@ def figure1(quick, seeds=(1, 2)):
             rows.append((name, seed, f"{cells} -> {r['n_stop']} -> {r['n_end']}", r["steps"],
                          r["exponent"], r["exponent_5_50"], r["msd_20"], f"{r['wall']:.0f}"))
             res[f"{name}_seed{seed}"] = r["exponent"]
-    text = (f"## 6. Figure 1: late-time MSD exponent, {cells} cells, {pr['T']:g} time units (Heun, "
-            f"dt 0.005); divisions ({', '.join(QUICK_FIG1)}) stop at t = {pr['t_stop']:g}; time "
-            f"origins from t = {pr['origin_from']:g}; exponent fitted over lags [1/D_r, 10/D_r] = 2-20 and 5-50 "
-            "(epitool MSD, drift removed, unwrapped centroid tracks)\n\n")
-    text += md_table(["scene", "seed", "cells (start -> t_stop -> end)", "steps",
-                      "exponent, lags 2-20", "exponent, lags 5-50", "MSD at lag 20", "wall s"],
-                     rows)
-    return text, res
+    title = (f"6. Figure 1: late-time MSD exponent, {cells} cells, {pr['T']:g} time units (Heun, "
+             f"dt 0.005); divisions ({', '.join(QUICK_FIG1)}) stop at t = {pr['t_stop']:g}; time "
+             f"origins from t = {pr['origin_from']:g}; exponent fitted over lags [1/D_r, 10/D_r] = 2-20 "
+             "and 5-50 (epitool MSD, drift removed, unwrapped centroid tracks)")
+    return _t(title, ["scene", "seed", "cells (start -> t_stop -> end)", "steps",
+                      "exponent, lags 2-20", "exponent, lags 5-50", "MSD at lag 20", ("wall s", "s")],
+              rows), res
 
 
 def run(quick: bool = False, out: Path | None = None) -> dict:
-    parts, res = [machine_md()], {}
+    tables, res = [], {}
     for name, fn in (("kernels", kernel_costs), ("stepper", stepper_costs),
                      ("ode", ode_accuracy), ("polarity", polarity)) + \
             ((("quasistatic", quasistatic), ("growth", growth), ("figure1", figure1))):
         if quick and name in ("growth", "figure1", "quasistatic") and _QUICK_SKIP:
             continue
         t0 = time.perf_counter()
-        text, r = fn(quick)
-        parts.append(text)
+        made, r = fn(quick)
+        tables += made if isinstance(made, list) else [made]
         res[name] = r
-        print(text, flush=True)
-        print(f"({name}: {time.perf_counter() - t0:.1f} s)\n", flush=True)
+        print(f"({name}: {time.perf_counter() - t0:.1f} s)", file=sys.stderr, flush=True)
     if out is not None:
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
-        (out / "bench_effects.md").write_text("\n".join(parts))
         (out / "bench_effects.json").write_text(json.dumps(res, indent=1, default=float))
-    return res
+    return report({**res, "intro": machine_md(), "tables": tables}, out, "bench_effects")
 
 
 #: --quick must finish in < 30 s: the simulation tables (4-6) run only without --quick
@@ -443,6 +443,7 @@ if __name__ == "__main__":
             fn = {"kernels": kernel_costs, "stepper": stepper_costs, "ode": ode_accuracy,
                   "polarity": polarity, "quasistatic": quasistatic, "growth": growth,
                   "figure1": figure1}[n]
-            print(fn(a.quick)[0])
+            made = fn(a.quick)[0]
+            print(render_markdown({"tables": made if isinstance(made, list) else [made]}))
     else:
         run(a.quick, a.out)

@@ -28,13 +28,13 @@ from pathlib import Path
 import numpy as np
 
 try:  # as the package module epitool.benchmarks.bench_measure
-    from .common import best_time, machine_md, md_table, write_report
+    from .common import Column, Table, best_time, machine_md, report
 except ImportError:  # as a script
     sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from common import best_time, machine_md, md_table, write_report  # noqa: E402
+    from common import Column, Table, best_time, machine_md, report  # noqa: E402
 
 
-def bench_measure(quick: bool) -> tuple[str, dict]:
+def bench_measure(quick: bool) -> tuple[Table, dict]:
     from skimage.measure import regionprops_table
 
     from epitool import Movie, measure_cells
@@ -53,13 +53,14 @@ def bench_measure(quick: bool) -> tuple[str, dict]:
     rows = [[f"{size}x{size}, {n} cells", "epitool measure_cells (all columns)", t_ours, t_sk / t_ours],
             ["", "epitool without n_neighbors", t_geom, t_sk / t_geom],
             ["", "skimage regionprops_table", t_sk, 1.0]]
-    text = "### measure_cells versus scikit-image (one frame)\n\n" + md_table(
-        ["frame", "method", "seconds", "speed-up vs skimage"], rows)
-    text += f"\nBar: <= 1.5 s for 2048x2048 with 10,000 cells. Cells per second: {n / t_ours:.3g}.\n"
-    return text, {"measure_s": t_ours, "skimage_s": t_sk, "cells": n, "size": size}
+    table = Table("measure_cells versus scikit-image (one frame)",
+                  ["frame", "method", Column("seconds", "s"), Column("speed-up vs skimage", "x")], rows,
+                  kind="ratio", ratio=["speed-up vs skimage"], labels=["frame", "method"],
+                  notes=f"Bar: <= 1.5 s for 2048x2048 with 10,000 cells. Cells per second: {n / t_ours:.3g}.")
+    return table, {"measure_s": t_ours, "skimage_s": t_sk, "cells": n, "size": size}
 
 
-def bench_read(quick: bool) -> tuple[str, dict]:
+def bench_read(quick: bool) -> tuple[Table, dict]:
     import tifffile
 
     from epitool import read_movie
@@ -91,12 +92,13 @@ def bench_read(quick: bool) -> tuple[str, dict]:
             name = "uncompressed (memory-mapped)" if comp is None else "zlib (page by page)"
             rows.append([name, mb / t_o, mb / t_w, t_w / t_o])
             res[str(comp)] = {"epitool_MBps": mb / t_o, "tifffile_MBps": mb / t_w}
-    text = (f"### Reading a {t_frames}-frame {size}x{size} uint16 stack ({mb:.0f} MB), frame by frame\n\n"
-            + md_table(["file", "epitool MB/s", "tifffile.imread MB/s", "ratio"], rows))
-    text += ("\nBoth read every pixel of every frame (max per frame); epitool reads one frame at a "
-             "time through `read_movie(...).images[...]`, tifffile.imread loads the whole stack "
-             "first. The file is in the page cache (warm read).\n")
-    return text, res
+    table = Table(f"Reading a {t_frames}-frame {size}x{size} uint16 stack ({mb:.0f} MB), frame by frame",
+                  ["file", Column("epitool MB/s", "MB/s"), Column("tifffile.imread MB/s", "MB/s"),
+                   Column("ratio", "x")], rows, kind="ratio", ratio=["ratio"], labels=["file"],
+                  notes="Both read every pixel of every frame (max per frame); epitool reads one frame "
+                        "at a time through `read_movie(...).images[...]`, tifffile.imread loads the "
+                        "whole stack first. The file is in the page cache (warm read).")
+    return table, res
 
 
 _MEM_CHILD = r"""
@@ -123,7 +125,7 @@ print(json.dumps({"peak_anon_mb": peak_anon, "hwm_mb": s["VmHWM"], "file_mb_mapp
 """
 
 
-def bench_memory(quick: bool) -> tuple[str, dict]:
+def bench_memory(quick: bool) -> tuple[Table, dict]:
     import tifffile
 
     from epitool.synthetic import voronoi_tissue
@@ -147,17 +149,18 @@ def bench_memory(quick: bool) -> tuple[str, dict]:
         rows.append([f"{t_frames} x {size}x{size} uint16", file_mb, got["peak_anon_mb"],
                      got["file_mb_mapped"], got["hwm_mb"], elapsed / t_frames])
         res[t_frames] = {"file_mb": file_mb, **got}
-    text = ("### Memory of `measure_cells` on stacks of two lengths (fresh process each)\n\n"
-            + md_table(["stack", "file MB", "peak anonymous RSS MB", "mapped file pages MB",
-                        "VmHWM MB", "s/frame (incl. start-up)"], rows))
-    text += ("\nAnonymous memory (what the process allocates) does not grow with the stack length: "
-             "frames are read one at a time. The memory-mapped file pages are clean page cache, "
-             "which the kernel drops under pressure, so a stack larger than half the RAM is measured "
-             "the same way.\n")
-    return text, res
+    table = Table("Memory of `measure_cells` on stacks of two lengths (fresh process each)",
+                  ["stack", Column("file MB", "MB"), Column("peak anonymous RSS MB", "MB"),
+                   Column("mapped file pages MB", "MB"), Column("VmHWM MB", "MB"),
+                   Column("s/frame (incl. start-up)", "s")], rows,
+                  notes="Anonymous memory (what the process allocates) does not grow with the stack "
+                        "length: frames are read one at a time. The memory-mapped file pages are clean "
+                        "page cache, which the kernel drops under pressure, so a stack larger than half "
+                        "the RAM is measured the same way.")
+    return table, res
 
 
-def bench_accuracy(quick: bool) -> tuple[str, dict]:
+def bench_accuracy(quick: bool) -> tuple[Table, dict]:
     from epitool.measure import measure_cells
     from epitool.synthetic import ellipse_mask, regular_hexagon_mask
 
@@ -190,25 +193,27 @@ def bench_accuracy(quick: bool) -> tuple[str, dict]:
                      np.max(np.abs(err_p_disk)) * 100, np.max(np.abs(err_a_disk)) * 100,
                      t / n_cells * 1e6])
         res[d] = rows[-1][1:]
-    text = ("### Perimeter / shape-index accuracy versus cell size (pixels per diameter)\n\n"
-            + md_table(["diameter px", "hexagon P max abs err %", "hexagon q mean err %",
-                        "disk P max abs err %", "disk area max abs err %", "µs per cell"], rows))
-    text += ("\nErrors over orientations (hexagons) and sub-pixel offsets (disks). "
-             "Recommended: >= 30 px per cell diameter for shape indices within 0.5 % on average "
-             "(2.5 % for a single cell).\n")
-    return text, res
+    errs = ["hexagon P max abs err %", "hexagon q mean err %", "disk P max abs err %",
+            "disk area max abs err %"]
+    table = Table("Perimeter / shape-index accuracy versus cell size (pixels per diameter)",
+                  [Column("diameter px", "px"), *(Column(e, "%") for e in errs), Column("µs per cell", "µs")],
+                  rows, kind="accuracy_vs_time", time=["µs per cell"], accuracy=errs[:3],
+                  labels=["diameter px"],
+                  notes="Errors over orientations (hexagons) and sub-pixel offsets (disks). "
+                        "Recommended: >= 30 px per cell diameter for shape indices within 0.5 % on "
+                        "average (2.5 % for a single cell).")
+    return table, res
 
 
 def run(quick: bool = False, out: Path | None = None) -> dict:
-    parts, results = [], {}
+    tables, results = [], {}
     for name, fn in (("measure", bench_measure), ("read", bench_read), ("memory", bench_memory),
                      ("accuracy", bench_accuracy)):
-        text, res = fn(quick)
-        parts.append(text)
+        table, res = fn(quick)
+        tables.append(table)
         results[name] = res
-    report = "## Foundation: measurement and reading\n\n" + machine_md() + "\n" + "\n".join(parts)
-    write_report(out, "bench_measure", report)
-    return results
+    results.update(title="Foundation: measurement and reading", intro=machine_md(), tables=tables)
+    return report(results, out, "bench_measure")
 
 
 if __name__ == "__main__":

@@ -37,6 +37,12 @@ import epimodel as em
 from epimodel import kernels as K_
 from epimodel.simulate import State, advance
 
+try:  # as the package module epitool.benchmarks.bench_model
+    from .common import Column, Table, report
+except ImportError:  # as a script
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from common import Column, Table, report  # noqa: E402
+
 
 DT, THR = 0.01, 0.04
 
@@ -311,20 +317,23 @@ def long_run(quick):
             "min area": inv["min_area"], "area sum - box": inv["area_sum"] - float(st.mesh.box.prod())}
 
 
-def _md(rows, fmt="{:.3g}"):
+def _unit(key):
+    return ("cell-steps/s" if "cell-steps/s" in key else "%" if key.endswith("%") else
+            "s" if key.startswith("seconds") else "x" if key.startswith("ratio") or " / 1" in key else None)
+
+
+def _table(title, rows, level=2, **kw) -> Table:
+    """A table of a dict or a list of dicts: one column per key (in order of appearance),
+    an empty cell where a row lacks the key, floats with 3 significant digits."""
     if isinstance(rows, dict):
         rows = [rows]
     keys = list(dict.fromkeys(k for r in rows for k in r))
-    out = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
-    for r in rows:
-        out.append("| " + " | ".join(fmt.format(r[k]) if isinstance(r.get(k), float) else str(r.get(k, ""))
-                                     for k in keys) + " |")
-    return "\n".join(out)
+    return Table(title, [Column(k, _unit(k), "{:.3g}") for k in keys],
+                 [[r.get(k) for k in keys] for r in rows], level=level, **kw)
 
 
 def run(quick: bool = False, out: Path | None = None) -> dict:
-    res = {}
-    text = []
+    res, tables = {}, []
     t0 = time.perf_counter()
 
     def lap(name):
@@ -333,51 +342,51 @@ def run(quick: bool = False, out: Path | None = None) -> dict:
     rows, slope = speed_table(quick)
     lap("speed")
     res["speed"], res["cost_exponent"] = rows, slope
-    text += ["## Speed: mechanics + T1, Euler dt=0.01 (single thread)", _md(rows),
-             f"\nfitted exponent of cost per step vs N (N >= 1000): **{slope:.3f}**", ""]
+    tables.append(_table("Speed: mechanics + T1, Euler dt=0.01 (single thread)", rows,
+                         kind="ratio", ratio=["ratio epimodel/tyssue"], labels=["N"],
+                         notes=f"fitted exponent of cost per step vs N (N >= 1000): **{slope:.3f}**"))
     oh, knob = overhead_table(quick)
     lap("overhead")
     res["overhead"], res["overhead_check_every"] = oh, knob
-    text += ["## Scene overhead and motility cost (N = 1000)", _md(oh), "",
-             "### Upkeep interval `topology.check_every` (node-switch repair of folds, cheap "
-             "invariants, re-wrap, centroid tracking), same runs", _md(knob),
-             "\nThe upkeep is what `check_every` trades: a fold not made by a T1 (those are "
-             "repaired at once) persists at most `check_every` steps, an invariant violation "
-             "is reported at most that late, and cells must move less than half a box in that "
-             "time. Node switches counted over the whole timing run.", ""]
+    tables.append(_table("Scene overhead and motility cost (N = 1000)", oh))
+    tables.append(_table("Upkeep interval `topology.check_every` (node-switch repair of folds, cheap "
+                         "invariants, re-wrap, centroid tracking), same runs", knob, level=3,
+                         notes="The upkeep is what `check_every` trades: a fold not made by a T1 (those "
+                               "are repaired at once) persists at most `check_every` steps, an invariant "
+                               "violation is reported at most that late, and cells must move less than "
+                               "half a box in that time. Node switches counted over the whole timing run."))
     acc, meta = accuracy_table(quick)
     lap("accuracy")
     res["accuracy"], res["accuracy_meta"] = acc, meta
-    text += [f"## Accuracy vs dt after t = {meta['T']} (N = 100 disordered honeycomb, p0 = 3.6; "
-             f"reference {meta['reference']}, T1 off)",
-             _md(acc),
-             "\nRecommended default: **Euler, dt = 0.01** (the scene default): position error "
-             "~2e-4 of a cell size after t = 2, far below the T1 threshold 0.04; Heun costs two "
-             "force evaluations per step and reaches 1e-6 at the same dt: use it (or halve dt) "
-             "when trajectories, not statistics, are compared. The guard refuses a dt at which a "
-             "vertex would jump more than guard x t1_threshold.", ""]
+    tables.append(_table(f"Accuracy vs dt after t = {meta['T']} (N = 100 disordered honeycomb, p0 = 3.6; "
+                         f"reference {meta['reference']}, T1 off)", acc,
+                         kind="accuracy_vs_time", time=["seconds to t=T"],
+                         accuracy=["max abs dr", "rel. energy error"], labels=["method", "dt"],
+                         notes="Recommended default: **Euler, dt = 0.01** (the scene default): position "
+                               "error ~2e-4 of a cell size after t = 2, far below the T1 threshold 0.04; "
+                               "Heun costs two force evaluations per step and reaches 1e-6 at the same "
+                               "dt: use it (or halve dt) when trajectories, not statistics, are compared. "
+                               "The guard refuses a dt at which a vertex would jump more than guard x "
+                               "t1_threshold."))
     t1 = t1_rate_table(quick)
     lap("t1 rate")
     res["t1_rate"] = t1
-    text += ["## T1 threshold vs T1 rate (N = 400, v0 = 0.3, p0 = 3.8, dt = 0.005)", _md(t1),
-             "\nThe T1 rate is a physical output, so the threshold is a modelling choice rather "
-             "than an accuracy knob: it must stay well below the mean edge length (~0.6) and above "
-             "the distance a vertex moves in one step. Recommended default: **0.04** (the scene "
-             "default, as in the paper); at 0.01-0.02 more rearrangements pass through four-fold "
-             "vertices (node switches) instead of T1s, at 0.08 the T1 rate nearly doubles; the "
-             "time hardly depends on it.", ""]
+    tables.append(_table("T1 threshold vs T1 rate (N = 400, v0 = 0.3, p0 = 3.8, dt = 0.005)", t1,
+                         notes="The T1 rate is a physical output, so the threshold is a modelling choice "
+                               "rather than an accuracy knob: it must stay well below the mean edge length "
+                               "(~0.6) and above the distance a vertex moves in one step. Recommended "
+                               "default: **0.04** (the scene default, as in the paper); at 0.01-0.02 more "
+                               "rearrangements pass through four-fold vertices (node switches) instead of "
+                               "T1s, at 0.08 the T1 rate nearly doubles; the time hardly depends on it."))
     lr = long_run(quick)
     lap("long run")
     res["long_run"] = lr
-    text += ["## Long motile run (N = 400, v0 = 0.125, p0 = 3.9)", _md(lr), ""]
-    md = "\n".join(text)
-    print(md)
+    tables.append(_table("Long motile run (N = 400, v0 = 0.125, p0 = 3.9)", lr))
     if out is not None:
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
-        (out / "bench_model.md").write_text(md + "\n")
         (out / "bench_model.json").write_text(json.dumps(res, indent=2, default=float) + "\n")
-    return res
+    return report({**res, "tables": tables}, out, "bench_model")
 
 
 if __name__ == "__main__":

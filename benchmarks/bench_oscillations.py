@@ -30,6 +30,12 @@ from pathlib import Path
 
 import numpy as np
 
+try:  # as the package module epitool.benchmarks.bench_oscillations
+    from .common import Column, Table, report
+except ImportError:  # as a script
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from common import Column, Table, report  # noqa: E402
+
 
 def _best(f, repeat):
     best = np.inf
@@ -173,46 +179,38 @@ def accuracy(quick: bool) -> list[dict]:
     return rows
 
 
-def _md(rows, fmt=None) -> str:
-    if not rows:
-        return ""
-    keys = list(rows[0])
+def _table(title, rows, fmt=None, **kw) -> Table:
+    """A level-2 table of a list of dicts (one column per key of the first row); floats
+    printed by ``fmt[key]`` or with 3 significant digits; a key ending in ``_s`` is seconds."""
+    keys = list(rows[0]) if rows else []
     fmt = fmt or {}
-    lines = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
-    for r in rows:
-        cells = []
-        for k in keys:
-            v = r[k]
-            if isinstance(v, float):
-                cells.append(fmt.get(k, "{:.3g}").format(v))
-            else:
-                cells.append(str(v))
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+    units = {k: "s" if k.endswith("_s") else "x" if k.startswith("speedup") else None for k in keys}
+    cols = [Column(k, units[k], fmt.get(k, "{:.3g}")) for k in keys]
+    return Table(title, cols, [[r[k] for k in keys] for r in rows], level=2, **kw)
 
 
 def run(quick: bool = False, out: Path | None = None) -> dict:
     t0 = time.perf_counter()
     sp = speed(quick)
     acc = accuracy(quick)
-    text = ("## Oscillations: epitool.wavelet vs pyBOAT per-signal loop (same run)\n\n"
-            + _md(sp, {"pyboat_s": "{:.3f}", "epitool_s": "{:.3f}", "epitool_modulus_s": "{:.3f}",
-                       "speedup": "{:.1f}", "speedup_modulus": "{:.1f}"})
-            + "\n\n## Accuracy versus time (period grid 2..30, dt = 1)\n\n"
-            + _md(acc, {"time_s": "{:.3f}"})
-            + "\n\nRecommended defaults: **ridge interpolation on** (the CLI's; --no-interpolate "
-              "turns it off) — parabolic interpolation of the ridge across the period grid cuts "
-              "the period error of a 25-point grid from a few % to well under 1 % at no extra "
-              "cost; **~50-200 periods** over the range of interest: beyond that the error is "
-              "set by the signal (noise, finite length), not the grid, while the time grows "
-              "linearly with the number of periods."
-            + f"\n\n(total {time.perf_counter() - t0:.1f} s, quick={quick})\n")
-    print(text)
-    if out is not None:
-        out = Path(out)
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "bench_oscillations.md").write_text(text)
-    return {"speed": sp, "accuracy": acc, "markdown": text}
+    tables = [
+        _table("Oscillations: epitool.wavelet vs pyBOAT per-signal loop (same run)", sp,
+               {"pyboat_s": "{:.3f}", "epitool_s": "{:.3f}", "epitool_modulus_s": "{:.3f}",
+                "speedup": "{:.1f}", "speedup_modulus": "{:.1f}"},
+               kind="ratio", ratio=["speedup", "speedup_modulus"], labels=["case"]),
+        _table("Accuracy versus time (period grid 2..30, dt = 1)", acc, {"time_s": "{:.3f}"},
+               kind="accuracy_vs_time", time=["time_s"],
+               accuracy=["dom_median_rel", "dom_max_rel", "dom_frac_within_2pct"],
+               labels=["N", "signal", "n_periods"],
+               notes="Recommended defaults: **ridge interpolation on** (the CLI's; --no-interpolate "
+                     "turns it off) — parabolic interpolation of the ridge across the period grid cuts "
+                     "the period error of a 25-point grid from a few % to well under 1 % at no extra "
+                     "cost; **~50-200 periods** over the range of interest: beyond that the error is "
+                     "set by the signal (noise, finite length), not the grid, while the time grows "
+                     "linearly with the number of periods.")]
+    return report({"speed": sp, "accuracy": acc, "tables": tables,
+                   "outro": f"(total {time.perf_counter() - t0:.1f} s, quick={quick})"},
+                  out, "bench_oscillations")
 
 
 def main(argv=None) -> int:

@@ -23,10 +23,10 @@ from pathlib import Path
 import numpy as np
 
 try:  # as the package module epitool.benchmarks.bench_render
-    from .common import machine_md, md_table, write_report
+    from .common import Column, Table, machine_md, report
 except ImportError:  # as a script
     sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from common import machine_md, md_table, write_report  # noqa: E402
+    from common import Column, Table, machine_md, report  # noqa: E402
 
 DIAMETER = 2.0 / np.sqrt(np.pi)  # diameter of a disk of area 1 (a cell at density 1)
 
@@ -93,14 +93,14 @@ def adjacency_table(quick):
             rows.append([name, ppd, len(truth) // 2, (len(truth) - len(missing)) // 2, len(missing) // 2,
                          longest, len(extra) // 2])
             res[(name, ppd)] = {"missing": len(missing) // 2, "extra": len(extra) // 2}
-    text = ("### Rendered contact graph versus mesh adjacency\n\n"
-            + md_table(["tissue", "px per diameter", "mesh edges", "found", "missing",
-                        "longest missing (px)", "extra contacts"], rows))
-    text += ("\nAn edge vanishes from the pixel graph when it is shorter than about a pixel; two "
-             "cells meeting across such an edge may touch in pixels instead (extra contacts). "
-             "A solid tissue has no such edges: its graph is exact from about 8 px per diameter; a "
-             "disordered fluid tissue always has edges near the T1 threshold.\n")
-    return text, res, tissues
+    table = Table("Rendered contact graph versus mesh adjacency",
+                  ["tissue", Column("px per diameter", "px"), "mesh edges", "found", "missing",
+                   Column("longest missing (px)", "px"), "extra contacts"], rows,
+                  notes="An edge vanishes from the pixel graph when it is shorter than about a pixel; "
+                        "two cells meeting across such an edge may touch in pixels instead (extra "
+                        "contacts). A solid tissue has no such edges: its graph is exact from about 8 px "
+                        "per diameter; a disordered fluid tissue always has edges near the T1 threshold.")
+    return table, res, tissues
 
 
 def accuracy_table(quick, tissue):
@@ -129,14 +129,17 @@ def accuracy_table(quick, tissue):
         rows.append([ppd, np.median(ea) * 100, np.percentile(ea, 95) * 100, np.median(ep) * 100,
                      np.percentile(ep, 95) * 100, np.percentile(ec, 95) * 100, t_render, t_meas])
         res[ppd] = rows[-1][1:]
-    text = ("### Pixels per cell diameter versus measurement error and time (Voronoi p0 = 3.9, "
-            f"{len(ids)} cells)\n\n"
-            + md_table(["px per diameter", "area err median %", "area err p95 %",
-                        "perimeter err median %", "perimeter err p95 %",
-                        "centroid err p95 (% of diameter)", "render s/frame", "measure s/frame"], rows))
-    text += ("\nRecommended: 10-16 px per cell diameter (areas within ~1-2 %, perimeters within "
-             "~2-3 %); the demo renders at 10 px per length unit (~11 px per diameter).\n")
-    return text, res
+    errs = ["area err median %", "area err p95 %", "perimeter err median %", "perimeter err p95 %",
+            "centroid err p95 (% of diameter)"]
+    table = Table("Pixels per cell diameter versus measurement error and time (Voronoi p0 = 3.9, "
+                  f"{len(ids)} cells)",
+                  [Column("px per diameter", "px"), *(Column(e, "%") for e in errs),
+                   Column("render s/frame", "s"), Column("measure s/frame", "s")], rows,
+                  kind="accuracy_vs_time", time=["render s/frame"], accuracy=errs[:3],
+                  labels=["px per diameter"],
+                  notes="Recommended: 10-16 px per cell diameter (areas within ~1-2 %, perimeters "
+                        "within ~2-3 %); the demo renders at 10 px per length unit (~11 px per diameter).")
+    return table, res
 
 
 def lisa_table(tissue):
@@ -160,14 +163,14 @@ def lisa_table(tissue):
     rows = [[name, float(np.max(np.abs(x["Ii"] - b["Ii"]))), float(np.corrcoef(x["Ii"], b["Ii"])[0, 1]),
              float(np.mean(x["cluster"] == b["cluster"]))]
             for name, x in (("mean of the rendered 1/A channel", a), ("1 / pixel-count area", c))]
-    text = ("### LISA of the render against LISA of the mesh's exact 1/A (same graph, 999 "
-            "permutations, same seed, 12 px per diameter)\n\n"
-            + md_table(["value", "max abs diff of Ii", "corr. of Ii", "cluster agreement"], rows))
-    text += ("\nThe rendered 1/A channel is constant inside each cell, so its per-cell mean is the "
-             "exact 1/A and LISA agrees to rounding. 1 over the pixel-count area carries the "
-             "pixelisation error of the area (table above), which matters in a relaxed tissue "
-             "whose areas hardly vary.\n")
-    return text, {"channel": rows[0][1:], "pixel_area": rows[1][1:]}
+    table = Table("LISA of the render against LISA of the mesh's exact 1/A (same graph, 999 "
+                  "permutations, same seed, 12 px per diameter)",
+                  ["value", "max abs diff of Ii", "corr. of Ii", "cluster agreement"], rows,
+                  notes="The rendered 1/A channel is constant inside each cell, so its per-cell mean "
+                        "is the exact 1/A and LISA agrees to rounding. 1 over the pixel-count area "
+                        "carries the pixelisation error of the area (table above), which matters in a "
+                        "relaxed tissue whose areas hardly vary.")
+    return table, {"channel": rows[0][1:], "pixel_area": rows[1][1:]}
 
 
 def interior(truth_labels, pred_labels):
@@ -208,11 +211,13 @@ def segmentation_table(quick, tissue):
             s = match_scores(pred, truth)
             rows.append([ppd, noise, s["precision"], s["recall"], s["f1"], dt])
             res[(ppd, noise)] = s["f1"]
-    text = ("### Segmentation of rendered membrane images (PSF sigma 1.2 px, Gaussian noise; "
-            "membrane brightness 1, background 0.1) against the true labels, IoU 0.5\n\n"
-            + md_table(["px per diameter", "noise sd", "precision", "recall", "F1", "s/frame"], rows))
-    text += "\nCells cut by the image border are left out on both sides (see `interior`).\n"
-    return text, res
+    table = Table("Segmentation of rendered membrane images (PSF sigma 1.2 px, Gaussian noise; "
+                  "membrane brightness 1, background 0.1) against the true labels, IoU 0.5",
+                  [Column("px per diameter", "px"), "noise sd", "precision", "recall", "F1",
+                   Column("s/frame", "s")], rows, kind="accuracy_vs_time", time=["s/frame"],
+                  accuracy=["precision", "recall", "F1"], labels=["px per diameter", "noise sd"],
+                  notes="Cells cut by the image border are left out on both sides (see `interior`).")
+    return table, res
 
 
 def run(quick: bool = False, out: Path | None = None) -> dict:
@@ -221,9 +226,9 @@ def run(quick: bool = False, out: Path | None = None) -> dict:
     t2, r2 = accuracy_table(quick, vor)
     t3, r3 = lisa_table(vor)
     t4, r4 = segmentation_table(quick, vor)
-    write_report(out, "bench_render", "## Rendering (closed loop)\n\n" + machine_md() + "\n"
-                 + "\n".join([t1, t2, t3, t4]))
-    return {"adjacency": r1, "accuracy": r2, "lisa": r3, "segmentation": r4}
+    return report({"adjacency": r1, "accuracy": r2, "lisa": r3, "segmentation": r4,
+                   "title": "Rendering (closed loop)", "intro": machine_md(), "tables": [t1, t2, t3, t4]},
+                  out, "bench_render")
 
 
 if __name__ == "__main__":

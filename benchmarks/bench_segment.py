@@ -18,10 +18,10 @@ from pathlib import Path
 import numpy as np
 
 try:  # as the package module epitool.benchmarks.bench_segment
-    from .common import machine_md, md_table, write_report
+    from .common import Column, Table, machine_md, report
 except ImportError:  # as a script
     sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from common import machine_md, md_table, write_report  # noqa: E402
+    from common import Column, Table, machine_md, report  # noqa: E402
 
 
 def _case(seed, size, n):
@@ -55,8 +55,10 @@ def run(quick: bool = False, out: Path | None = None) -> dict:
         f1, t = score(noise)
         rows.append([noise, float(np.mean(f1)), float(np.min(f1)), t / len(cases)])
         res["noise"][noise] = rows[-1][1:]
-    text = (f"### Watershed F1 (IoU 0.5) versus noise, {size}x{size} px, {n} cells, cell diameter "
-            f"~{cases[0][1]:.0f} px\n\n" + md_table(["noise sd", "F1 mean", "F1 min", "s/frame"], rows))
+    tables = [Table(f"Watershed F1 (IoU 0.5) versus noise, {size}x{size} px, {n} cells, cell diameter "
+                    f"~{cases[0][1]:.0f} px", ["noise sd", "F1 mean", "F1 min", Column("s/frame", "s")], rows,
+                    kind="accuracy_vs_time", time=["s/frame"], accuracy=["F1 mean", "F1 min"],
+                    labels=["noise sd"])]
 
     # settings: smoothing and seed spacing factors versus F1 and time, at noise 0.2
     orig = sg._params
@@ -79,10 +81,12 @@ def run(quick: bool = False, out: Path | None = None) -> dict:
             res["settings"][f"{fs},{fseed},{fmd}"] = srows[-1][3:5]
     finally:
         sg._params = orig
-    text += ("\n### Watershed settings versus F1 (noise 0.2 and 0.3) and time\n\n"
-             + md_table(["smoothing sigma", "seed smoothing", "seed spacing", "F1 mean", "s/frame", ""], srows))
-    write_report(out, "bench_segment", "## Segmentation\n\n" + machine_md() + "\n" + text)
-    return res
+    tables.append(Table("Watershed settings versus F1 (noise 0.2 and 0.3) and time",
+                        ["smoothing sigma", "seed smoothing", "seed spacing", "F1 mean",
+                         Column("s/frame", "s"), ""], srows, kind="accuracy_vs_time", time=["s/frame"],
+                        accuracy=["F1 mean"], labels=["smoothing sigma", "seed smoothing", "seed spacing"]))
+    res.update(title="Segmentation", intro=machine_md(), tables=tables)
+    return report(res, out, "bench_segment")
 
 
 if __name__ == "__main__":

@@ -38,6 +38,17 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+try:  # as the package module epitool.benchmarks.bench_spatial
+    from .common import Column, Table, report
+except ImportError:  # as a script
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from common import Column, Table, report  # noqa: E402
+
+
+def _sec(name, digits=3):
+    """A column of seconds, printed with ``digits`` decimals."""
+    return Column(name, "s", f"{{:.{digits}f}}")
+
 
 def _best(fn, repeats=3):
     best = np.inf
@@ -47,13 +58,6 @@ def _best(fn, repeats=3):
         out = fn()
         best = min(best, time.perf_counter() - t0)
     return best, out
-
-
-def _table(headers, rows) -> str:
-    lines = ["| " + " | ".join(headers) + " |", "|" + "|".join("---" for _ in headers) + "|"]
-    for r in rows:
-        lines.append("| " + " | ".join(str(c) for c in r) + " |")
-    return "\n".join(lines)
 
 
 def numpy_contacts(lab: np.ndarray) -> pd.DataFrame:
@@ -105,7 +109,7 @@ def _structured_values(lab, seed=0, smooth=25.0, noise=0.3):
 
 
 # ----------------------------------------------------------------------------- sections
-def bench_contacts(quick: bool) -> tuple[str, dict]:
+def bench_contacts(quick: bool) -> tuple[Table, dict]:
     from epitool import contacts
     from epitool.synthetic import random_points, voronoi_labels
 
@@ -119,15 +123,17 @@ def bench_contacts(quick: bool) -> tuple[str, dict]:
         t_peer, dp = _best(lambda: peer(lab))
         pairs = len(df) // 2
         rows.append([f"{shape[0]}x{shape[1]}, {n} cells, lines {line} px", gap, pairs,
-                     f"{t_ours:.3f}", f"{t_peer:.3f}", f"{t_peer / t_ours:.1f}x"])
+                     t_ours, t_peer, t_peer / t_ours])
         raw[f"line{line}_gap{gap}"] = {"epitool_s": t_ours, "numpy_s": t_peer, "pairs": pairs,
                                        "peer_pairs": len(dp) // 2}
-    md = "### Contacts (bar: <= 0.3 s at 2048x2048, 10,000 cells)\n\n" + _table(
-        ["image", "gap", "contact pairs", "epitool (s)", "NumPy peer (s)", "speed-up"], rows)
-    return md, raw
+    table = Table("Contacts (bar: <= 0.3 s at 2048x2048, 10,000 cells)",
+                  ["image", "gap", "contact pairs", _sec("epitool (s)"), _sec("NumPy peer (s)"),
+                   Column("speed-up", "x", "{:.1f}x")], rows, kind="ratio", ratio=["speed-up"],
+                  labels=["image"])
+    return table, raw
 
 
-def bench_rag(quick: bool) -> tuple[str, dict]:
+def bench_rag(quick: bool) -> tuple[Table, dict]:
     """Contact graph versus scikit-image's region adjacency graph (``skimage.graph.RAG``).
 
     Touching cells (no lines, gap 0), 4-connectivity: both give the pairs of labels that
@@ -150,18 +156,19 @@ def bench_rag(quick: bool) -> tuple[str, dict]:
                        df["neighbor"][df["focal"] < df["neighbor"]].tolist()))
         theirs = {tuple(sorted(e)) for e in g.edges()}
         rows.append([f"{shape[0]}x{shape[1]}, {n} cells", len(ours), len(theirs), ours == theirs,
-                     f"{t_ours:.4f}", f"{t_rag:.3f}", f"{t_rag / t_ours:.0f}x"])
+                     t_ours, t_rag, t_rag / t_ours])
         raw[f"{shape[0]}x{shape[1]}"] = {"epitool_s": t_ours, "skimage_rag_s": t_rag,
                                          "pairs": len(ours), "rag_pairs": len(theirs),
                                          "identical": ours == theirs}
-    md = ("### Contact graph versus scikit-image RAG (touching cells, 4-connectivity)\n\n" + _table(
-        ["image", "epitool pairs", "RAG pairs", "same edges", "epitool contacts (s)",
-         "skimage.graph.RAG (s)", "speed-up"], rows)
-        + "\n\nBoth in this run; epitool's table also carries each contact's length (pixel edges).")
-    return md, raw
+    table = Table("Contact graph versus scikit-image RAG (touching cells, 4-connectivity)",
+                  ["image", "epitool pairs", "RAG pairs", "same edges", _sec("epitool contacts (s)", 4),
+                   _sec("skimage.graph.RAG (s)"), Column("speed-up", "x", "{:.0f}x")], rows,
+                  kind="ratio", ratio=["speed-up"], labels=["image"],
+                  notes="Both in this run; epitool's table also carries each contact's length (pixel edges).")
+    return table, raw
 
 
-def bench_lisa(quick: bool) -> tuple[str, dict]:
+def bench_lisa(quick: bool) -> tuple[Table, dict]:
     from epitool import contacts, lisa, moran, to_weights
     from epitool.synthetic import voronoi_tissue
 
@@ -174,12 +181,12 @@ def bench_lisa(quick: bool) -> tuple[str, dict]:
     _warm()
     t_ours, lo = _best(lambda: lisa(vals, ct, permutations=999, seed=1))
     t_moran, _ = _best(lambda: moran(vals, ct, permutations=999, seed=1))
+    columns = ["task", _sec("epitool (s)"), _sec("esda 2.9 (s, n_jobs=1)"), Column("speed-up", "x", "{:.1f}x")]
     if quick:  # esda's ~20 s JIT alone would exceed the quick budget
-        rows = [[f"LISA, {n} cells, 999 perm.", f"{t_ours:.3f}", "(full run only)", "-"],
-                [f"global Moran, {n} cells, 999 perm.", f"{t_moran:.3f}", "(full run only)", "-"]]
-        md = ("### LISA and Moran, warm\n\n"
-              + _table(["task", "epitool (s)", "esda 2.9 (s, n_jobs=1)", "speed-up"], rows))
-        return md, {"n": n, "lisa_s": t_ours, "moran_s": t_moran}
+        rows = [[f"LISA, {n} cells, 999 perm.", t_ours, "(full run only)", "-"],
+                [f"global Moran, {n} cells, 999 perm.", t_moran, "(full run only)", "-"]]
+        table = Table("LISA and Moran, warm", columns, rows, kind="ratio", ratio=["speed-up"], labels=["task"])
+        return table, {"n": n, "lisa_s": t_ours, "moran_s": t_moran}
     import esda
 
     with warnings.catch_warnings():
@@ -193,15 +200,13 @@ def bench_lisa(quick: bool) -> tuple[str, dict]:
                            reps)
         t_esda_m, _ = _best(lambda: esda.Moran(y, w, permutations=999), reps)
     agree = float(np.mean((lo.p_sim.to_numpy() < 0.05) == (ml.p_sim < 0.05)))
-    rows = [[f"LISA, {n} cells, 999 perm.", f"{t_ours:.3f}", f"{t_esda:.3f}",
-             f"{t_esda / t_ours:.1f}x"],
-            [f"global Moran, {n} cells, 999 perm.", f"{t_moran:.3f}", f"{t_esda_m:.3f}",
-             f"{t_esda_m / t_moran:.1f}x"]]
-    md = ("### LISA and Moran, warm (bar: LISA <= 0.15 s at 10,000 cells and faster than esda)\n\n"
-          + _table(["task", "epitool (s)", "esda 2.9 (s, n_jobs=1)", "speed-up"], rows)
-          + f"\n\nesda first call in this process (JIT, 200 cells): {t_jit:.1f} s. "
-          f"Cells on the same side of p = 0.05 in both: {agree:.3f}.")
-    return md, {"n": n, "lisa_s": t_ours, "esda_lisa_s": t_esda, "moran_s": t_moran,
+    rows = [[f"LISA, {n} cells, 999 perm.", t_ours, t_esda, t_esda / t_ours],
+            [f"global Moran, {n} cells, 999 perm.", t_moran, t_esda_m, t_esda_m / t_moran]]
+    table = Table("LISA and Moran, warm (bar: LISA <= 0.15 s at 10,000 cells and faster than esda)",
+                  columns, rows, kind="ratio", ratio=["speed-up"], labels=["task"],
+                  notes=f"esda first call in this process (JIT, 200 cells): {t_jit:.1f} s. "
+                        f"Cells on the same side of p = 0.05 in both: {agree:.3f}.")
+    return table, {"n": n, "lisa_s": t_ours, "esda_lisa_s": t_esda, "moran_s": t_moran,
                 "esda_moran_s": t_esda_m, "esda_jit_s": t_jit, "same_side_0.05": agree}
 
 
@@ -217,7 +222,7 @@ _COLD = textwrap.dedent("""
 """)
 
 
-def bench_cold(quick: bool) -> tuple[str, dict]:
+def bench_cold(quick: bool) -> tuple[Table, dict]:
     from epitool.synthetic import voronoi_tissue
 
     lab = voronoi_tissue((320, 320), 1000, seed=5)
@@ -249,16 +254,16 @@ def bench_cold(quick: bool) -> tuple[str, dict]:
                 inner = float(res.stdout.strip().splitlines()[-1])
             total = times[-1]
             raw[name] = {"wall_s": total, "after_start_s": inner, "all_runs_s": times}
-            rows.append([name, f"{total:.2f}", f"{inner:.2f}"])
-    md = ("### Cold start: fresh process, import + contacts + LISA (999 perm.) on 1,000 cells "
-          "(bar: <= 3 s)\n\n" + _table(["library", "wall time incl. interpreter (s)",
-                                         "after interpreter start (s)"], rows)
-          + ("\n\n(epitool: kernels in numba's on-disk cache, filled by this process or the "
-             "first of two runs; esda has no cache and compiles on every start.)"))
-    return md, raw
+            rows.append([name, total, inner])
+    table = Table("Cold start: fresh process, import + contacts + LISA (999 perm.) on 1,000 cells "
+                  "(bar: <= 3 s)", ["library", _sec("wall time incl. interpreter (s)", 2),
+                                   _sec("after interpreter start (s)", 2)], rows,
+                  notes="(epitool: kernels in numba's on-disk cache, filled by this process or the "
+                        "first of two runs; esda has no cache and compiles on every start.)")
+    return table, raw
 
 
-def bench_accuracy(quick: bool) -> tuple[str, dict]:
+def bench_accuracy(quick: bool) -> tuple[Table, dict]:
     from epitool import contacts, lisa
     from epitool.synthetic import voronoi_tissue
 
@@ -277,24 +282,27 @@ def bench_accuracy(quick: bool) -> tuple[str, dict]:
         agree = float(np.mean(lo.cluster.to_numpy() == ref.cluster.to_numpy()))
         sig_ref = ref.cluster != "NS"
         recall = float(np.mean((lo.cluster == ref.cluster)[sig_ref]))
-        rows.append([perms, f"{t:.3f}", f"{rms:.4f}", f"{np.abs(err).max():.4f}",
-                     f"{agree:.4f}", f"{recall:.3f}", int((lo.cluster != "NS").sum())])
+        rows.append([perms, t, rms, float(np.abs(err).max()), agree, recall,
+                     int((lo.cluster != "NS").sum())])
         raw[perms] = {"time_s": t, "rms_p_error": rms, "max_p_error": float(np.abs(err).max()),
                       "cluster_agreement": agree, "ref_clusters_recovered": recall}
-    rows.append([f"{ref_p} (reference)", f"{t_ref:.3f}", "-", "-", "1", "1",
+    rows.append([f"{ref_p} (reference)", t_ref, "-", "-", "1", "1",
                  int((ref.cluster != "NS").sum())])
-    md = (f"### Accuracy versus time: LISA permutations on {n} cells (structured values)\n\n"
-          + _table(["permutations", "time (s)", "RMS error of p_sim", "max abs error",
-                    "cluster agreement (all cells)", "reference clusters recovered",
-                    "significant cells"], rows)
-          + "\n\nError and agreement against a 99,999-permutation reference (different seed). "
-            "Recommended default: **999** permutations (the CLI's): p_sim within about 0.01 RMS "
-            "and ~98 % cluster agreement at a few ms per frame; 9,999 when single-cell p-values "
-            "near alpha matter (FDR), at ~10x the time; 99 only for previews.")
-    return md, raw
+    acc = ["RMS error of p_sim", "max abs error", "cluster agreement (all cells)"]
+    table = Table(f"Accuracy versus time: LISA permutations on {n} cells (structured values)",
+                  ["permutations", _sec("time (s)"), Column(acc[0], fmt="{:.4f}"),
+                   Column(acc[1], fmt="{:.4f}"), Column(acc[2], fmt="{:.4f}"),
+                   Column("reference clusters recovered", fmt="{:.3f}"), "significant cells"], rows,
+                  kind="accuracy_vs_time", time=["time (s)"], accuracy=acc, labels=["permutations"],
+                  notes="Error and agreement against a 99,999-permutation reference (different seed). "
+                        "Recommended default: **999** permutations (the CLI's): p_sim within about "
+                        "0.01 RMS and ~98 % cluster agreement at a few ms per frame; 9,999 when "
+                        "single-cell p-values near alpha matter (FDR), at ~10x the time; 99 only for "
+                        "previews.")
+    return table, raw
 
 
-def bench_null(quick: bool) -> tuple[str, dict]:
+def bench_null(quick: bool) -> tuple[Table, dict]:
     from epitool import contacts, lisa, to_weights
     from epitool.synthetic import voronoi_tissue
 
@@ -329,35 +337,33 @@ def bench_null(quick: bool) -> tuple[str, dict]:
             continue
         allf = np.concatenate([np.asarray(s) for s in v])
         rate = float(np.mean(allf))
-        rows.append([k, len(allf), f"{rate:.4f}"])
+        rows.append([k, len(allf), rate])
         raw[k] = rate
-    md = (f"### Null false-positive rate: random normal values on a real contact graph "
-          f"({n} cells, 999 permutations)\n\n"
-          + _table(["rule (alpha = 0.05 unless stated)", "cell tests", "fraction flagged"], rows)
-          + "\n\nExpected with 999 permutations: folded 2*49/1000 = 0.098 at 0.05 "
-            "(0.018 at 0.01), two-sided 0.048 (0.008).")
-    return md, raw
+    table = Table(f"Null false-positive rate: random normal values on a real contact graph "
+                  f"({n} cells, 999 permutations)",
+                  ["rule (alpha = 0.05 unless stated)", "cell tests", Column("fraction flagged", fmt="{:.4f}")],
+                  rows, notes="Expected with 999 permutations: folded 2*49/1000 = 0.098 at 0.05 "
+                              "(0.018 at 0.01), two-sided 0.048 (0.008).")
+    return table, raw
 
 
 def run(quick: bool = False, out: Path | None = None) -> dict:
     """Run every section; print and (with ``out``) write the Markdown and JSON results."""
     sections = [("contacts", bench_contacts), ("rag", bench_rag), ("lisa", bench_lisa), ("cold_start", bench_cold),
                 ("accuracy", bench_accuracy), ("null", bench_null)]
-    results, parts = {}, []
+    results, tables = {}, []
     t0 = time.perf_counter()
     for name, fn in sections:
-        md, raw = fn(quick)
-        print(md + "\n", flush=True)
-        parts.append(md)
+        table, raw = fn(quick)
+        tables.append(table)
         results[name] = raw
     results["total_s"] = time.perf_counter() - t0
     results["quick"] = quick
     if out is not None:
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
-        (out / "bench_spatial.md").write_text("\n\n".join(parts) + "\n")
         (out / "bench_spatial.json").write_text(json.dumps(results, indent=2, default=str) + "\n")
-    return results
+    return report({**results, "tables": tables}, out, "bench_spatial")
 
 
 def main(argv=None) -> int:

@@ -28,6 +28,12 @@ import pandas as pd
 from epitool.synthetic_motion import moving_tissue, score_tracking
 from epitool.tracking import track
 
+try:  # as the package module epitool.benchmarks.bench_tracking
+    from .common import Column, Table, report
+except ImportError:  # as a script
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from common import Column, Table, report  # noqa: E402
+
 MOTION = {"moderate": dict(noise=0.03, flow=0.03, drift=(0.01, 0.02), division_rate=0.01),
           "fast": dict(noise=0.06, flow=0.06, drift=(0.02, 0.04), division_rate=0.01),
           "very fast": dict(noise=0.10, flow=0.10, drift=(0.03, 0.06), division_rate=0.01)}
@@ -82,29 +88,24 @@ def speed_table(quick: bool):
         res["ratio_same_frames"] = per_lt / (dt_same / (n_lt - 1))
     except ImportError:
         per_lt = None
-    lines = [f"### Tracking speed: {cells:.0f} cells/frame, {shape[0]}x{shape[1]} px "
-             f"(movie generated in {gen:.1f} s)", "",
-             "| tracker | frame pairs | ms per pair | laptrack / this |", "|---|---:|---:|---:|"]
-    for name, npairs, ms in rows:
-        ratio = "" if per_lt is None else f"{per_lt * 1e3 / ms:.0f}x"
-        lines.append(f"| {name} | {npairs} | {ms:.1f} | {ratio} |")
-    if "ratio_same_frames" in res:
-        lines.append("")
-        lines.append(f"Same-frames ratio (laptrack / epitool greedy on the laptrack frames): "
-                     f"{res['ratio_same_frames']:.0f}x. Bar: <= 50 ms per pair at ~1,500 cells.")
+    table = Table(f"Tracking speed: {cells:.0f} cells/frame, {shape[0]}x{shape[1]} px "
+                  f"(movie generated in {gen:.1f} s)",
+                  ["tracker", "frame pairs", Column("ms per pair", "ms", "{:.1f}"),
+                   Column("laptrack / this", "x", "{:.0f}x")],
+                  [[name, npairs, ms, None if per_lt is None else per_lt * 1e3 / ms] for name, npairs, ms in rows],
+                  kind="ratio", ratio=["laptrack / this"], labels=["tracker"],
+                  notes="" if "ratio_same_frames" not in res else
+                  f"Same-frames ratio (laptrack / epitool greedy on the laptrack frames): "
+                  f"{res['ratio_same_frames']:.0f}x. Bar: <= 50 ms per pair at ~1,500 cells.")
     res["cells_per_frame"] = float(cells)
-    return "\n".join(lines), res
+    return table, res
 
 
 def accuracy_table(quick: bool):
     seeds = (1,) if quick else (1, 2, 3)
     shape, n, T = ((256, 256), 100, 15) if quick else ((320, 320), 160, 30)
     movies = {lvl: [moving_tissue(shape, n, T, seed=s, **kw) for s in seeds] for lvl, kw in MOTION.items()}
-    lines = [f"### Accuracy vs time ({len(seeds)} movie(s) x {T} frames, ~{n} cells, windowed, "
-             f"min_area 30 px; pooled)", "",
-             "| motion | mode | min_iou | link recall | link precision | division recall | "
-             "division precision | ms per pair |", "|---|---|---:|---:|---:|---:|---:|---:|"]
-    out = []
+    notes, out = [], []
     for lvl, mts in movies.items():
         for mode in ("greedy", "global"):
             for mi in (0.1, 0.2, 0.3, 0.4, 0.5):
@@ -120,9 +121,6 @@ def accuracy_table(quick: bool):
                          link_precision=tot[0] / max(tot[2], 1), division_recall=tot[3] / max(tot[4], 1),
                          division_precision=tot[3] / max(tot[5], 1), ms_per_pair=1e3 * el / len(mts))
                 out.append(r)
-                lines.append(f"| {lvl} | {mode} | {mi:.1f} | {r['link_recall']:.4f} | "
-                             f"{r['link_precision']:.4f} | {r['division_recall']:.3f} | "
-                             f"{r['division_precision']:.3f} | {r['ms_per_pair']:.1f} |")
     # laptrack accuracy on the first moderate movie, same rule at min_iou 0.3
     try:
         mt = movies["moderate"][0]
@@ -133,33 +131,44 @@ def accuracy_table(quick: bool):
             lab[f][np.isin(lab[f], g["label"].to_numpy())] = 0
         dt, lt = _time(lambda: _laptrack(lab))
         s = score_tracking(lt, mt.truth, min_area=30)
-        lines += ["", f"laptrack OverLapTrack (1 - IoU <= 0.7, splitting on) on moderate movie 1: "
-                      f"link recall {s['link_recall']:.4f}, precision {s['link_precision']:.4f}, "
-                      f"division recall {s['division_recall']:.3f}, {1e3 * dt / (T - 1):.0f} ms per pair."]
+        notes.append(f"laptrack OverLapTrack (1 - IoU <= 0.7, splitting on) on moderate movie 1: "
+                     f"link recall {s['link_recall']:.4f}, precision {s['link_precision']:.4f}, "
+                     f"division recall {s['division_recall']:.3f}, {1e3 * dt / (T - 1):.0f} ms per pair.")
         out.append(dict(motion="moderate", mode="laptrack", min_iou=0.3, link_recall=s["link_recall"],
                         link_precision=s["link_precision"], division_recall=s["division_recall"],
                         division_precision=s["division_precision"], ms_per_pair=1e3 * dt / (T - 1)))
     except ImportError:
         pass
-    lines += ["", "Recommended defaults: **mode greedy, min_iou 0.3** (the CLI's): link recall and "
-                  "precision are at their best from 0.2 to 0.3 at every motion level and divisions "
-                  "are found; from 0.4 up divisions are lost (a daughter overlaps its mother by "
-                  "about half). global costs a little more time and changes links only where two "
-                  "candidates compete; lower min_iou to 0.2 for very fast motion."]
-    return "\n".join(lines), out
+    notes.append("Recommended defaults: **mode greedy, min_iou 0.3** (the CLI's): link recall and "
+                 "precision are at their best from 0.2 to 0.3 at every motion level and divisions "
+                 "are found; from 0.4 up divisions are lost (a daughter overlaps its mother by "
+                 "about half). global costs a little more time and changes links only where two "
+                 "candidates compete; lower min_iou to 0.2 for very fast motion.")
+    # the table holds the epitool rows; laptrack's (last, if it ran) is in the notes
+    ours = [r for r in out if r["mode"] != "laptrack"]
+    cols = [("link_recall", "link recall", "{:.4f}"), ("link_precision", "link precision", "{:.4f}"),
+            ("division_recall", "division recall", "{:.3f}"),
+            ("division_precision", "division precision", "{:.3f}")]
+    table = Table(f"Accuracy vs time ({len(seeds)} movie(s) x {T} frames, ~{n} cells, windowed, "
+                  f"min_area 30 px; pooled)",
+                  ["motion", "mode", Column("min_iou", fmt="{:.1f}"), *(Column(h, fmt=f) for _, h, f in cols),
+                   Column("ms per pair", "ms", "{:.1f}")],
+                  [[r["motion"], r["mode"], r["min_iou"], *(r[k] for k, _, _ in cols), r["ms_per_pair"]]
+                   for r in ours],
+                  kind="accuracy_vs_time", time=["ms per pair"],
+                  accuracy=["link recall", "link precision", "division recall"],
+                  labels=["motion", "mode", "min_iou"], notes="\n\n".join(notes))
+    return table, out
 
 
 def run(quick: bool = False, out: Path | None = None) -> dict:
     t_speed, speed = speed_table(quick)
-    print(t_speed, "\n", flush=True)
     t_acc, acc = accuracy_table(quick)
-    print(t_acc, flush=True)
     if out is not None:
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
-        (out / "bench_tracking.md").write_text(t_speed + "\n\n" + t_acc + "\n")
         pd.DataFrame(acc).to_csv(out / "bench_tracking_accuracy.csv", index=False)
-    return {"speed": speed, "accuracy": acc}
+    return report({"speed": speed, "accuracy": acc, "tables": [t_speed, t_acc]}, out, "bench_tracking")
 
 
 def main(argv=None) -> int:

@@ -1,4 +1,8 @@
-"""Helpers shared by the benchmark scripts: timing, machine description, Markdown tables."""
+"""Helpers shared by the benchmark scripts: timing, machine description, the report.
+
+The table records (:class:`~epitool.bench.Table`, :class:`~epitool.bench.Column`) and the
+Markdown renderer live in :mod:`epitool.bench`; they are re-exported here for the scripts.
+"""
 
 from __future__ import annotations
 
@@ -6,6 +10,8 @@ import os
 import platform
 import time
 from pathlib import Path
+
+from epitool.bench import Column, Table, render_markdown  # noqa: F401 - re-exported
 
 
 def best_time(fn, repeat: int = 3, number: int = 1) -> float:
@@ -48,24 +54,21 @@ def machine_md() -> str:
     return f"Machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}; {libs}\n"
 
 
-def md_table(headers, rows) -> str:
-    """A Markdown table; floats are shown with 4 significant digits."""
-    def fmt(v):
-        if isinstance(v, float):
-            return f"{v:.4g}"
-        return str(v)
+def report(result: dict, out, name: str) -> dict:
+    """Print the Markdown of a benchmark's records and, with ``out``, write it to
+    ``out/<name>.md``; returns ``result``.
 
-    lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
-    lines += ["| " + " | ".join(fmt(v) for v in r) + " |" for r in rows]
-    return "\n".join(lines) + "\n"
-
-
-def write_report(out, name: str, text: str) -> None:
-    print(text)
+    The Markdown is rendered from ``result["tables"]`` (and ``title``, ``intro``, ``outro``)
+    by :func:`epitool.bench.render_markdown`, the function that makes the same module's
+    section of ``BENCHMARKS.md``.
+    """
+    text = render_markdown(result)
+    print(text, flush=True)
     if out is not None:
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
         (out / f"{name}.md").write_text(text)
+    return result
 
 
 def peak_rss_mb() -> float:

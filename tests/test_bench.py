@@ -1,8 +1,10 @@
 """``epitool bench``: the quick suite runs whole and writes its tables; failures are reported.
 
 The quick suite is run once (a module-scoped fixture) in a child process, exactly as a
-user types it; the checks look at what it wrote (tables, plots, results.json), never at
-its timings.
+user types it; the checks look at what it wrote (the table records in results.json, the
+report rendered from them, the plots), never at its timings. The records themselves
+(:class:`epitool.bench.Table`: rendering, checks, round trip, plots) are tested on small
+hand-made tables.
 """
 
 from __future__ import annotations
@@ -11,10 +13,12 @@ import json
 import subprocess
 import sys
 import types
+from pathlib import Path
 
 import pytest
 
 from epitool import bench
+from epitool.bench import Column, Table
 from epitool.cli import main
 
 
@@ -40,13 +44,30 @@ def test_quick_suite_finishes_with_every_module(quick_run):
     assert res["machine"]["cores"] >= 1 and "numpy" in res["machine"]["libraries"]
 
 
+def _tables(res) -> list[Table]:
+    return [Table.from_dict(t) for e in res["modules"].values() if e["status"] == "ok"
+            for t in e["result"]["tables"]]
+
+
 def test_quick_suite_writes_its_tables(quick_run):
     out, _ = quick_run
     report = (out / "BENCHMARKS.md").read_text()
     assert "Machine:" in report and "epitool bench all --quick" in report
-    tables = bench.parse_tables(report)
-    titles = " ".join(t["title"] for t in tables).lower()
-    heads = " ".join(" ".join(t["headers"]) for t in tables).lower()
+    res = json.loads((out / "results.json").read_text())
+    tables = _tables(res)
+    titles = " ".join(t.title for t in tables).lower()
+    heads = " ".join(c.name for t in tables for c in t.columns).lower()
+    # the report holds each module's Markdown as rendered from its records, and the module's
+    # own file is the same text
+    for name, e in res["modules"].items():
+        if e["status"] == "ok":
+            assert e["result"]["tables"], name
+            text = bench.render_markdown(e["result"])
+            assert text in report, name
+            assert text in "".join(p.read_text() for p in (out / name).glob("*.md")), name
+    # every kind of table is there, and each names its plotted columns
+    kinds = {t.kind for t in tables}
+    assert {"accuracy_vs_time", "ratio", "scaling"} <= kinds
     # one module's own folder per benchmark, with its Markdown
     for name in ("measure", "spatial", "tracking", "oscillations", "model", "e2e"):
         assert list((out / name).glob("*.md")), name
@@ -59,42 +80,59 @@ def test_quick_suite_writes_its_tables(quick_run):
                  "min_iou", "mode", "smoothing sigma"):
         assert knob in heads, knob
     # the end-to-end split by stage and the fitted scaling exponents
-    e2e = [t for t in tables if t["headers"][:2] == ["stage", "seconds"]]
-    assert e2e and {r[0] for r in e2e[0]["rows"]} >= {"measure", "lisa", "dynamics", "oscillations"}
-    expo = [t for t in tables if t["rows"] and t["rows"][-1][0] == "**exponent b**"]
-    assert {t["headers"][0] for t in expo} >= {"cells", "frames"}
-    res = json.loads((out / "results.json").read_text())
+    e2e = [t for t in tables if [c.name for c in t.columns[:2]] == ["stage", "seconds"]]
+    assert e2e and {r[0] for r in e2e[0].rows} >= {"measure", "lisa", "dynamics", "oscillations"}
+    expo = [t for t in tables if t.kind == "scaling" and t.rows[-1][0] == "**exponent b**"]
+    assert {t.size for t in expo} >= {"cells", "frames"}
     e2e_res = res["modules"]["e2e"]["result"]
     assert set(e2e_res["e2e"]["per_stage_seconds"]) == {"measure", "lisa", "dynamics", "oscillations"}
     assert e2e_res["e2e"]["peak_rss_mb"] > 0
-    # PNG plots: accuracy versus time, peer ratios, and the end-to-end figures
+    # the headline: one line per ratio (not 1) of every ratio table, from the records
+    assert "## Headline figures" in report
+    assert "- tracking: Tracking speed" in report and "laptrack / this **" in report
+    # PNG plots: accuracy versus time, peer ratios, scaling, and the end-to-end stages
     pngs = {p.name for p in (out / "plots").glob("*.png")}
-    assert {"e2e_stages.png", "e2e_scaling.png"} <= pngs
+    assert "e2e_stages.png" in pngs
+    assert any(n.startswith("e2e_") and "scaling" in n for n in pngs)
     assert any(n.startswith("tracking_") for n in pngs) and any(n.startswith("spatial_") for n in pngs)
+    listed = {Path(p).name for e in res["modules"].values() for p in e.get("plots", [])}
+    assert listed == pngs and all(f"]({'plots/' + n})" in report for n in pngs)
     for p in (out / "plots").glob("*.png"):
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def _knob_table(title="ok"):
+    return Table(title, ["knob", Column("seconds", "s"), "error"], [[1, 0.1, 0.5], [2, 0.2, 0.25]],
+                 kind="accuracy_vs_time", time=["seconds"], accuracy=["error"], labels=["knob"])
+
+
 def test_failing_benchmark_is_reported_and_others_run(tmp_path, monkeypatch):
     def ok_run(quick, out):
-        (out / "bench_fake_ok.md").write_text("## ok\n\n| knob | seconds | error |\n|---|---|---|\n"
-                                              "| 1 | 0.1 | 0.5 |\n| 2 | 0.2 | 0.25 |\n")
-        return {"value": 1.5, "array": [1, 2]}
+        return {"value": 1.5, "array": [1, 2], "title": "ok", "tables": [_knob_table()]}
 
     def bad_run(quick, out):
         raise RuntimeError("deliberate failure")
 
-    fakes = {"good": types.SimpleNamespace(run=ok_run), "bad": types.SimpleNamespace(run=bad_run)}
+    def no_records(quick, out):
+        return {"value": 1.0}
+
+    fakes = {"good": types.SimpleNamespace(run=ok_run), "bad": types.SimpleNamespace(run=bad_run),
+             "bare": types.SimpleNamespace(run=no_records)}
     monkeypatch.setattr(bench, "import_benchmark", lambda name: fakes.get(name))
-    monkeypatch.setattr(bench, "MODULES", ("bad", "good", "absent"))
-    summary = bench.run_suite("all", quick=True, out=tmp_path / "r", modules=("bad", "good", "absent"),
-                              quiet=True)
-    assert summary["failed"] == ["bad"]
+    monkeypatch.setattr(bench, "MODULES", ("bad", "good", "bare", "absent"))
+    summary = bench.run_suite("all", quick=True, out=tmp_path / "r",
+                              modules=("bad", "good", "bare", "absent"), quiet=True)
+    assert summary["failed"] == ["bad", "bare"]
     assert summary["modules"]["good"]["status"] == "ok"
-    assert summary["modules"]["good"]["result"] == {"value": 1.5, "array": [1, 2]}
+    result = summary["modules"]["good"]["result"]
+    assert result["value"] == 1.5 and result["array"] == [1, 2]
+    assert result["tables"] == [_knob_table().to_dict()]
+    assert summary["modules"]["good"]["plots"] == ["plots/good_00_ok.png"]
+    assert "must return a dict with a list of tables" in summary["modules"]["bare"]["error"]
     assert summary["modules"]["absent"]["status"] == "missing"
     report = (tmp_path / "r" / "BENCHMARKS.md").read_text()
-    assert "bad: FAILED" in report and "deliberate failure" in report and "| knob | seconds |" in report
+    assert "bad: FAILED" in report and "deliberate failure" in report
+    assert "## ok\n\n### ok\n\n| knob | seconds | error |\n|---:|---:|---:|\n| 1 | 0.1 | 0.5 |" in report
     # the CLI exits non-zero when a benchmark failed
     assert main(["bench", "--only", "bad,good", "--out", str(tmp_path / "c")]) == 1
 
@@ -104,15 +142,63 @@ def test_unknown_module_is_an_input_error(tmp_path, capsys):
     assert "unknown benchmark" in capsys.readouterr().err
 
 
-def test_parse_tables_and_plot(tmp_path):
-    md = ("# A\n\n### Accuracy versus time: knob\n\n| knob | time (s) | error |\n|---|---:|---:|\n"
-          "| 1 | 0.5 | 0.1 |\n| 2 | 1.0 | 0.05 |\n\ntext\n\n## Speed\n\n| case | ours (s) | speed-up |\n"
-          "|---|---|---|\n| a | 0.1 | 12x |\n| b | 0.2 | 3.5x |\n")
-    tabs = bench.parse_tables(md)
-    assert [t["title"] for t in tabs] == ["Accuracy versus time: knob", "Speed"]
-    assert tabs[0]["headers"] == ["knob", "time (s)", "error"] and tabs[0]["rows"][1] == ["2", "1.0", "0.05"]
-    paths = bench.plot_tables("x", md, tmp_path)
-    assert len(paths) == 2 and all(p.is_file() for p in paths)
+def _records():
+    acc = Table("Accuracy versus time: knob", ["knob", Column("time (s)", "s", "{:.2f}"), "error"],
+                [[1, 0.5, 0.1], [2, 1.0, 0.05], ["ref", 9.0, None]], kind="accuracy_vs_time",
+                time="time (s)", accuracy=["error"], notes="text")
+    speed = Table("Speed", ["case", Column("ours (s)", "s"), Column("speed-up", "x", "{:.1f}x")],
+                  [["a", 0.1, 12.0], ["b", 0.2, 3.5], ["peer", 0.7, 1.0]], kind="ratio",
+                  ratio=["speed-up"], level=2)
+    size = Table("Scaling", ["cells", Column("measure", "s"), Column("total", "s")],
+                 [[100, 0.5, 1.0], [400, 2.0, 4.1], ["**exponent b**", 1.0, 1.01]], kind="scaling",
+                 size="cells", time=["measure", "total"], level=0, intro="seconds:")
+    plain = Table("Checks", ["check", Column("max deviation", fmt="{:.4f}"), "ok"],
+                  [["MSD", float("nan"), True], ["Fs", 0.00123, False]])
+    return {"title": "A", "intro": "Machine: x", "tables": [acc, speed, size, plain], "outro": "(total 1 s)"}
+
+
+def test_records_render_markdown():
+    md = bench.render_markdown(_records())
+    assert md == ("## A\n\nMachine: x\n\n"
+                  "### Accuracy versus time: knob\n\n| knob | time (s) | error |\n|---|---:|---:|\n"
+                  "| 1 | 0.50 | 0.1 |\n| 2 | 1.00 | 0.05 |\n| ref | 9.00 |  |\n\ntext\n\n"
+                  "## Speed\n\n| case | ours (s) | speed-up |\n|---|---:|---:|\n| a | 0.1 | 12.0x |\n"
+                  "| b | 0.2 | 3.5x |\n| peer | 0.7 | 1.0x |\n\n"
+                  "seconds:\n\n| cells | measure | total |\n|---|---:|---:|\n| 100 | 0.5 | 1 |\n"
+                  "| 400 | 2 | 4.1 |\n| **exponent b** | 1 | 1.01 |\n\n"
+                  "### Checks\n\n| check | max deviation | ok |\n|---|---:|---|\n| MSD | nan | True |\n"
+                  "| Fs | 0.0012 | False |\n\n(total 1 s)\n")
+    # the headline: every ratio but the peer's own 1
+    assert bench.headline("x", _records()["tables"]) == ["- x: Speed — a: speed-up **12.0x**",
+                                                         "- x: Speed — b: speed-up **3.5x**"]
+
+
+def test_records_round_trip_through_json():
+    rec = _records()
+    back = json.loads(json.dumps(bench.records(rec), allow_nan=False))
+    assert back["tables"][3]["rows"][0] == ["MSD", "nan", True]
+    assert bench.render_markdown(back) == bench.render_markdown(rec)
+    assert [Table.from_dict(t) for t in back["tables"][:3]] == rec["tables"][:3]
+
+
+def test_records_are_checked():
+    with pytest.raises(ValueError, match="row of 2 cells for 3 columns"):
+        Table("t", ["a", "b", "c"], [[1, 2]])
+    with pytest.raises(ValueError, match="no column"):
+        Table("t", ["a", "b"], [[1, 2]], kind="ratio", ratio=["c"])
+    with pytest.raises(ValueError, match="one time column and accuracy columns"):
+        Table("t", ["a", "b"], [[1, 2]], kind="accuracy_vs_time", time=["a"])
+    with pytest.raises(ValueError, match="size column"):
+        Table("t", ["a", "b"], [[1, 2]], kind="scaling", time=["b"])
+    with pytest.raises(ValueError, match="not one of"):
+        Table("t", ["a"], [[1]], kind="speed")
+
+
+def test_plots_come_from_the_records(tmp_path):
+    paths = bench.plot_tables("x", _records()["tables"], tmp_path)
+    assert [p.name for p in paths] == ["x_00_accuracy_versus_time_knob.png", "x_01_speed.png",
+                                       "x_02_scaling.png"]
+    assert all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in paths)
 
 
 def _small_movie(folder):
@@ -174,9 +260,10 @@ def test_merge_reruns_one_module_and_keeps_the_others(tmp_path, monkeypatch):
     def make(tag):
         def run(quick, out):
             calls.append(tag)
-            (out / f"bench_{tag}.md").write_text(f"## {tag} v{len(calls)}\n\n| case | speed-up |\n"
-                                                 f"|---|---|\n| a | {len(calls)}0x |\n| b | 2x |\n")
-            return {}
+            return {"title": f"{tag} v{len(calls)}",
+                    "tables": [Table("speed", ["case", Column("speed-up", "x", "{:.0f}x")],
+                                     [["a", 10.0 * len(calls)], ["b", 2.0]], kind="ratio",
+                                     ratio=["speed-up"])]}
         return types.SimpleNamespace(run=run)
 
     fakes = {"one": make("one"), "two": make("two")}

@@ -1,0 +1,154 @@
+"""Parameter sweeps on Dask: a 16-point sweep run serially against 2 local worker processes.
+
+    python benchmarks/bench_sweep.py [--quick] [--out DIR]
+
+Tables
+------
+1. Speed-up: the same 16-point sweep (mechanics.p0 x effects.motility.v0 x 2 seeds of a
+   motile tissue) run one point after another in this process (``workers=0``), on a
+   ``LocalCluster`` of 2 single-threaded worker processes started beforehand (first sweep:
+   cold workers that still import epimodel and load the numba caches; second sweep, new
+   folder: warm workers), and end to end with ``workers=2`` (the cluster started and
+   stopped by ``epimodel.sweep``). The tables of all runs must agree (summary columns
+   identical).
+2. Cost of scheduling per point: ``(parallel wall - serial wall / 2) / points`` on warm
+   workers, for the full points and for zero-step points (``run.steps = 0``: the point's
+   fixed cost -- mesh, frame 0, files, summaries -- plus Dask's, with no simulation).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+try:  # as the package module epitool.benchmarks.bench_sweep
+    from .common import Column, Table, machine_md, report
+except ImportError:  # as a script
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from common import Column, Table, machine_md, report  # noqa: E402
+
+GRID = ["mechanics.p0=3.7,3.8,3.9,4.0", "effects.motility.v0=0.1,0.3"]
+SEEDS = 2
+_SAME = ("point", "mechanics.p0", "effects.motility.v0", "run.seed", "status", "final_n_cells",
+         "mean_shape_index", "pressure_fluctuation", "msd_exponent")
+
+
+def _scene(folder: Path, cells: int, steps: int) -> Path:
+    p = folder / "bench_sweep.toml"
+    p.write_text(f"""# bench_sweep: a motile tissue
+[tissue]
+cells = {cells}
+[mechanics]
+p0 = 3.9
+[effects.motility]
+v0 = 0.3
+Dr = 0.5
+[run]
+steps = {steps}
+dt = 0.01
+[record]
+every = {max(1, steps // 20)}
+chunk = 10
+""")
+    return p
+
+
+def _timed(fn):
+    t0 = time.perf_counter()
+    res = fn()
+    return res, time.perf_counter() - t0
+
+
+def run(quick: bool = False, out: Path | None = None) -> dict:
+    import epimodel as em
+    from distributed import Client, LocalCluster
+
+    cells, steps = (200, 3000) if quick else (400, 6000)
+    tmp = Path(tempfile.mkdtemp(prefix="bench_sweep-"))
+    try:
+        scene = _scene(tmp, cells, steps)
+        kw = {"seeds": SEEDS, "progress": False}
+        # compile / load the kernels in this process first (a one-point sweep)
+        em.sweep(scene, ["mechanics.p0=3.9", "effects.motility.v0=0.3"], out=tmp / "warm", workers=0,
+                 progress=False)
+        serial, t_serial = _timed(lambda: em.sweep(scene, GRID, out=tmp / "serial", workers=0, **kw))
+        n = len(serial)
+
+        cl, t_start = _timed(lambda: LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                                  host="127.0.0.1", dashboard_address=None,
+                                                  silence_logs=logging.ERROR,
+                                                  env={"NUMBA_NUM_THREADS": "1"}))
+        client = Client(cl)
+        client.wait_for_workers(2)
+        try:
+            addr = cl.scheduler_address
+            cold, t_cold = _timed(lambda: em.sweep(scene, GRID, out=tmp / "cold", scheduler=addr, **kw))
+            warm, t_warm = _timed(lambda: em.sweep(scene, GRID, out=tmp / "warm2", scheduler=addr, **kw))
+            zero_grid = GRID + ["run.steps=0"]
+            _, t_zero_p = _timed(lambda: em.sweep(scene, zero_grid, out=tmp / "zero_p", scheduler=addr, **kw))
+        finally:
+            client.close()
+            cl.close()
+        _, t_zero_s = _timed(lambda: em.sweep(scene, zero_grid, out=tmp / "zero_s", workers=0, **kw))
+        e2e, t_e2e = _timed(lambda: em.sweep(scene, GRID, out=tmp / "e2e", workers=2, **kw))
+
+        def same(t):
+            return bool(t[list(_SAME)].equals(serial[list(_SAME)]))
+
+        agree = all(same(t) for t in (cold, warm, e2e))
+        per_point = float(serial["wall_seconds"].mean())
+        workers_used = {k: int(t["worker"].nunique()) for k, t in (("cold", cold), ("warm", warm), ("e2e", e2e))}
+        rows = [["serial, in this process (workers=0)", n, t_serial, t_serial / n, 1.0, "-"],
+                ["LocalCluster 2 x 1 thread, cold workers", n, t_cold, t_cold / n, t_serial / t_cold,
+                 workers_used["cold"]],
+                ["LocalCluster 2 x 1 thread, warm workers", n, t_warm, t_warm / n, t_serial / t_warm,
+                 workers_used["warm"]],
+                ["workers=2 end to end (cluster start + stop)", n, t_e2e, t_e2e / n, t_serial / t_e2e,
+                 workers_used["e2e"]]]
+        speed = Table(
+            f"16-point sweep ({cells} cells, {steps} steps, motile), serial vs 2 local workers",
+            ["engine", "points", Column("wall (s)", "s"), Column("wall per point (s)", "s"),
+             Column("speed-up vs serial", "x", "{:.2f}"), "workers used"], rows,
+            kind="ratio", ratio=["speed-up vs serial"], labels=["engine"],
+            notes=f"One point alone: {per_point:.2f} s (mean of the serial points' own wall time). "
+                  f"Starting the 2-worker LocalCluster took {t_start:.1f} s (not in the cold/warm rows). "
+                  f"All tables agree with the serial one (summary columns identical): {agree}. "
+                  f"The machine has {os.cpu_count()} cores, shared with whatever else runs: the ideal "
+                  "speed-up is 2.")
+        cost = (t_warm - t_serial / 2) / n
+        cost0 = (t_zero_p - t_zero_s / 2) / n
+        sched = Table(
+            "Cost of scheduling per point, (parallel wall - serial wall / 2) / points, warm workers",
+            ["points", "steps", Column("serial wall (s)", "s"), Column("2 workers wall (s)", "s"),
+             Column("cost per point (ms)", "ms", "{:.1f}")],
+            [["16 full", steps, t_serial, t_warm, 1e3 * cost],
+             ["16 zero-step", 0, t_zero_s, t_zero_p, 1e3 * cost0]],
+            notes="Zero-step points still build the mesh, record frame 0, write the folder and compute "
+                  "the summaries; what the parallel run adds over half the serial time is Dask's "
+                  "task round trip, the table rewrite after each point and the load imbalance of the "
+                  "last points.")
+        result = {"title": "Parameter sweeps on Dask (epimodel.sweep)", "intro": machine_md(),
+                  "tables": [speed, sched],
+                  "outro": "Reproduce: `python benchmarks/bench_sweep.py` (`--quick`: 200 cells, 3000 steps).",
+                  "points": n, "cells": cells, "steps": steps, "serial_s": t_serial, "cold_s": t_cold,
+                  "warm_s": t_warm, "end_to_end_s": t_e2e, "cluster_start_s": t_start,
+                  "speedup_warm": t_serial / t_warm, "speedup_end_to_end": t_serial / t_e2e,
+                  "scheduling_cost_per_point_s": cost, "zero_step_cost_per_point_s": cost0,
+                  "point_s": per_point, "results_agree": agree, "workers_used": workers_used}
+        return report(result, out, "bench_sweep")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--out", type=Path, default=None)
+    a = ap.parse_args()
+    run(a.quick, a.out)
