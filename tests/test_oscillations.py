@@ -290,7 +290,8 @@ def test_constant_signal_is_flagged_with_nan_power(rng, strict_numpy):
     assert np.isnan(r.dominant_period()[1]) and np.isnan(r.mean_power()[1])
     assert not r.significance()[1].any()
     ref = wavelet(X[[0, 2]], 1.0, periods, T_c=64)
-    np.testing.assert_array_equal(r.modulus[[0, 2]], ref.modulus)
+    # a batch of 3 and of 2 take different SIMD/FFT paths: equal to rounding, not bit for bit
+    np.testing.assert_allclose(r.modulus[[0, 2]], ref.modulus, rtol=1e-12, atol=1e-12 * np.abs(ref.modulus).max())
     # an all-zero signal and Fourier power of a constant
     with pytest.warns(EpitoolWarning, match="constant"):
         z = wavelet(np.zeros((1, 30)), 1.0, np.linspace(2, 15, 5))
