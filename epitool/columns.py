@@ -71,7 +71,7 @@ VALUE = "value"                # the analysed per-cell value
 Z = "z"                        # value minus the mean of the valid cells of the frame
 LAG = "lag"                    # spatial lag of z: mean z of the valid neighbours
 N_VALID_NEIGHBORS = "n_valid_neighbors"
-II = "Ii"                      # local Moran I_i (seed's formula, n-1 variance)
+II = "Ii"                      # local Moran I_i (the paper's formula, n-1 variance)
 EII = "EIi"                    # analytic E[I_i] under lisa(moments=...) (conditional default)
 VII = "VIi"                    # analytic Var[I_i]
 ZII = "ZIi"                    # (I_i - E[I_i]) / sqrt(Var[I_i])

@@ -207,7 +207,7 @@ def sinc_trend(signals, dt: float, T_c: float, M: int | None = None) -> np.ndarr
 def sinc_detrend(signals, dt: float, T_c: float | None = None, M: int | None = None) -> np.ndarray:
     """Signals minus their sinc trend (:func:`sinc_trend`).
 
-    ``T_c=None`` uses the imaging duration ``n_times * dt`` as cut-off, as in the seed's
+    ``T_c=None`` uses the imaging duration ``n_times * dt`` as cut-off, as in the paper's
     Methods ("detrending period taken to be the imaging duration").
     """
     x = _as_signals(signals)
@@ -831,7 +831,7 @@ def wavelet(signals, dt: float, periods, T_c: float | None = None, *,
         (else :class:`InputError`).
     T_c : float, optional
         Sinc-detrend with this cut-off period first (as ``WAnalyzer.compute_spectrum``);
-        ``None`` = no detrending. Use ``n_times * dt`` for the seed's choice (the duration).
+        ``None`` = no detrending. Use ``n_times * dt`` for the paper's choice (the duration).
     window_size : float, optional
         Amplitude normalisation window (time units), applied after detrending.
     M : int, optional

@@ -1,10 +1,10 @@
-"""Cell division (seed SI III.B.3, DESIGN.md §5) as a topology-changing effect.
+"""Cell division (the paper's SI III.B.3, docs/design.md §5) as a topology-changing effect.
 
 Each cell carries a cyclin level ``cyclin`` with ``dc/dt = 1`` (SI S52), its ``parent_id``
 (-1 for the initial cells) and ``generation`` (0 for the initial cells); the three are
 effect fields, so they are recorded per frame in ``Trajectory.cells``.
 
-Selection. The seed picks a cell "with a probability rate r" per step at ``dt = 0.01``
+Selection. The paper picks a cell "with a probability rate r" per step at ``dt = 0.01``
 (r = 5e-5 ... 1e-3). We read ``r`` in those units and use the rate ``r / 0.01`` per model
 time unit internally, so a scene keeps its meaning at any ``run.dt``. Divisions are
 evaluated every ``every`` steps (the *topology hook* run by :func:`epimodel.simulate`
@@ -50,8 +50,8 @@ from .effect import Effect
 from .mesh import Mesh
 
 DIVISION_EVENT = 3
-#: the seed's division probability r is per step of this length
-SEED_DT = 0.01
+#: the paper's division probability r is per step of this length
+PAPER_DT = 0.01
 #: a cut crossing closer than this fraction of an edge to a vertex is moved to this distance
 VERTEX_MARGIN = 1e-3
 
@@ -71,7 +71,7 @@ class Division(Effect):
     Parameters
     ----------
     r : float
-        Selection probability per step of 0.01 time units (the seed's convention);
+        Selection probability per step of 0.01 time units (the paper's convention);
         the rate per time unit is ``r / 0.01``.
     c_th : float
         Cyclin threshold (time units since birth).
@@ -81,8 +81,8 @@ class Division(Effect):
         Steps between division checks (the topology hook).
     t_stop : float
         No cell is selected from this model time on (default ``inf``: never stops). Not in
-        the seed: a protocol switch for the Figure 1 runs, which crowd the tissue by division
-        and then age it at the density reached -- the plateau of N(t) that the seed's runs
+        the paper: a protocol switch for the Figure 1 runs, which crowd the tissue by division
+        and then age it at the density reached -- the plateau of N(t) that the paper's runs
         reach when every cell has fallen below ``A_th`` (SI Fig. T17), in a run short enough
         for a test. The cyclin clock keeps running after ``t_stop``.
     """
@@ -102,7 +102,7 @@ class Division(Effect):
     @property
     def rate(self) -> float:
         """Selection rate per model time unit (``r / 0.01``)."""
-        return self.r / SEED_DT
+        return self.r / PAPER_DT
 
     def init_fields(self, n_cells, rng):
         return {"cyclin": np.zeros(n_cells), "parent_id": np.full(n_cells, -1.0),

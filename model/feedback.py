@@ -1,4 +1,4 @@
-"""Mechanochemical feedback loops (seed SI III.B, DESIGN.md §5) as composable effects.
+"""Mechanochemical feedback loops (the paper's SI III.B, docs/design.md §5) as composable effects.
 
 ``mcfl1`` (:class:`Mcfl1`)
     per-cell preferred area and perimeter relax to area-dependent targets (SI S49-S50)::
@@ -38,8 +38,8 @@ Integrators (stable for any ``tau / dt``, including ``tau ~ dt`` and ``tau >> dt
   Strang splitting (half step of D, RK4 of M and E, half step of D): second order for M, E,
   D and A0 (the error-versus-dt table is in ``benchmarks/bench_effects.py``).
 
-Defaults. ``Ahat = 1.5`` (the seed's main-text value), ``a0 = 1``, ``q0hat = 3.9``,
-``tau_A = tau_P = tau_D = 120``, ``alpha = 2.25``, ``beta = 2.88``. The seed gives no
+Defaults. ``Ahat = 1.5`` (the paper's main-text value), ``a0 = 1``, ``q0hat = 3.9``,
+``tau_A = tau_P = tau_D = 120``, ``alpha = 2.25``, ``beta = 2.88``. The paper gives no
 Brusselator constants: ``a, b, c, D0`` are calibrated so that an isolated cell at A = 1 has a
 limit cycle of period 9 time units (18 min at 2 min per unit): ``a = 1.12088, b = 3,
 c = 1, D0 = 0.1``; a sustained compression below A = 0.9116 (the Hopf point, with
@@ -110,11 +110,11 @@ def rigidity_density(Ahat: float, a0: float = 1.0, q0hat: float = 3.9,
     (A = 1/n, A0 and P0 on their constitutive relations) is rigid: where the target shape
     index at the *actual* area, ``P0(A)/sqrt(A)``, falls to the hexagon's ``q_c``.
 
-    Why not ``n_J`` (:func:`jamming_density`, the seed's ``P0/sqrt(A0) = 3.722``): at fixed
+    Why not ``n_J`` (:func:`jamming_density`, the paper's ``P0/sqrt(A0) = 3.722``): at fixed
     density every area-preserving deformation keeps each cell's ``A`` and hence its ``A0``
     and ``P0``; the perimeter term then has a zero-energy deformation iff ``P0`` exceeds the
     hexagon's perimeter ``q_c sqrt(A)``, and the area term is convex, so the honeycomb is
-    floppy for ``P0(A) > q_c sqrt(A)`` and rigid below -- the zero of the seed's own shear
+    floppy for ``P0(A) > q_c sqrt(A)`` and rigid below -- the zero of the paper's own shear
     modulus S44, ``G ~ 12 - 2 P0 / a`` with side ``a``, i.e. ``P0 = 6 a``. The two criteria
     coincide only where ``A = A0(A)``: at ``n_J``, ``A0 = 2 a0 / (1 + x_J^2)`` (= 1.0315
     for the defaults) for every Ahat, so ``n_R = n_J`` at ``Ahat = 1.0632`` only;

@@ -42,7 +42,28 @@ from epitool.errors import InputError
 
 @dataclass
 class Mesh:
-    """A periodic, 3-valent half-edge mesh (see the module docstring for the layout)."""
+    """A periodic, 3-valent half-edge mesh (see the module docstring for the layout).
+
+    Attributes
+    ----------
+    box : numpy.ndarray
+        (2,) float64 box size ``[Lx, Ly]`` (model length units).
+    pos : numpy.ndarray
+        (V, 2) float64 vertex positions (not necessarily wrapped into the box).
+    he_origin, he_twin, he_next, he_cell : numpy.ndarray
+        (H,) int32 half-edge connectivity (module docstring).
+    he_off : numpy.ndarray
+        (H, 2) int8 periodic image of each half-edge's target seen from its origin.
+    cell_he, cell_id : numpy.ndarray
+        (C,) one half-edge of each cell; the stable, never-reused cell ids.
+    vert_he : numpy.ndarray
+        (V,) one outgoing half-edge of each vertex.
+    next_id : int
+        The first cell id not yet used: the next new cell (a division's daughter) gets it.
+    meta : dict
+        How the mesh was built (initial condition and its parameters); not saved by
+        :meth:`to_dict`.
+    """
 
     box: np.ndarray
     pos: np.ndarray
@@ -62,38 +83,82 @@ class Mesh:
 
     @property
     def n_cells(self) -> int:
+        """Number of cells C."""
         return int(self.cell_he.shape[0])
 
     @property
     def n_vertices(self) -> int:
+        """Number of vertices V (``2 C`` on the torus, every vertex being 3-valent)."""
         return int(self.pos.shape[0])
 
     @property
     def n_half_edges(self) -> int:
+        """Number of half-edges H (``2 E = 6 C``)."""
         return int(self.he_origin.shape[0])
 
     def copy(self) -> "Mesh":
+        """A deep copy (every array copied, ``meta`` shallow-copied).
+
+        Returns
+        -------
+        Mesh
+            An independent mesh: in-place kernels on it leave ``self`` untouched.
+        """
         return Mesh(**{k: getattr(self, k).copy() for k in self.ARRAYS},
                     next_id=self.next_id, meta=dict(self.meta))
 
     def to_dict(self) -> dict:
+        """The mesh as plain arrays, for ``numpy.savez`` (checkpoints).
+
+        Returns
+        -------
+        dict
+            ``{name: array}`` for every name in :attr:`ARRAYS` (the arrays themselves, not
+            copies) plus ``"next_id"`` as a 0-d array; ``meta`` is not included.
+        """
         d = {k: getattr(self, k) for k in self.ARRAYS}
         d["next_id"] = np.array(self.next_id)
         return d
 
     @classmethod
     def from_dict(cls, d) -> "Mesh":
+        """Rebuild a mesh written by :meth:`to_dict`.
+
+        Parameters
+        ----------
+        d : mapping
+            ``{name: array}`` with every name of :attr:`ARRAYS` and ``"next_id"`` (e.g. an
+            opened ``.npz`` file).
+
+        Returns
+        -------
+        Mesh
+            A mesh owning copies of the arrays.
+        """
         return cls(**{k: np.array(d[k]) for k in cls.ARRAYS}, next_id=int(d["next_id"]))
 
     # ---- geometry helpers (NumPy, not for the hot loop) --------------------------------
     def edge_vectors(self) -> np.ndarray:
-        """(H, 2) edge vector of every half-edge."""
+        """Edge vector of every half-edge, periodic image included.
+
+        Returns
+        -------
+        numpy.ndarray
+            (H, 2) float64 ``pos[target] + he_off * box - pos[origin]``.
+        """
         tgt = self.he_origin[self.he_twin]
         return self.pos[tgt] + self.he_off * self.box - self.pos[self.he_origin]
 
     def cell_polygons(self) -> list[np.ndarray]:
-        """Vertex coordinates of each cell, counter-clockwise, in the frame of its first
-        vertex (``pos[he_origin[cell_he[c]]]``); a list of (n_c, 2) arrays."""
+        """Outline of every cell, unwrapped across the periodic boundary.
+
+        Returns
+        -------
+        list of numpy.ndarray
+            One (n_c, 2) array per cell index: its vertex coordinates counter-clockwise,
+            starting at ``pos[he_origin[cell_he[c]]]`` and continuing by edge vectors (so a
+            cell crossing the box edge is one connected polygon, partly outside the box).
+        """
         d = self.edge_vectors()
         out = []
         for c in range(self.n_cells):
@@ -110,6 +175,18 @@ class Mesh:
         return out
 
     def cell_half_edges(self, c: int) -> list[int]:
+        """Half-edges of one cell, counter-clockwise from ``cell_he[c]``.
+
+        Parameters
+        ----------
+        c : int
+            Cell index (not id).
+
+        Returns
+        -------
+        list of int
+            The cell's half-edge indices in ``he_next`` order (its side count is the length).
+        """
         h0 = h = int(self.cell_he[c])
         out = []
         while True:

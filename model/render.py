@@ -16,7 +16,7 @@ Conventions (decided here):
   Cells wrap across the periodic boundary. A cell smaller than a pixel may own no pixel;
   :func:`rasterize` reports how many.
 * **Channels** (only the ones asked for are computed):
-  ``inv_area`` — 1/A of the cell's exact polygon area (the seed's actin proxy, model units);
+  ``inv_area`` — 1/A of the cell's exact polygon area (the paper's actin proxy, model units);
   ``membrane`` — outlines of the labels (1 on boundary pixels, ``background`` inside),
   see :func:`epitool.synthetic.membrane_image`.
 * **Imaging effects** (opt-in, applied in this order, each only when listed):

@@ -2,7 +2,7 @@
 
 A scene file has the tables ``[tissue]``, ``[mechanics]``, ``[topology]``, ``[run]``,
 ``[record]`` and ``[effects.<name>]`` (one per effect; only the listed effects are
-simulated). Every field has a default (the seed's parameters, docs/design.md §5), so the
+simulated). Every field has a default (the paper's parameters, docs/design.md §5), so the
 smallest scene is an empty file. Any field can be overridden with ``"section.key=value"``
 strings (the CLI's ``--set``), the value parsed as a TOML value
 (``--set tissue.cells=1000 --set run.method='"heun"'``; bare words are taken as strings).
@@ -110,6 +110,23 @@ SECTIONS = {"tissue": Tissue, "mechanics": Mechanics, "topology": Topology, "run
 
 @dataclass
 class Scene:
+    """A synthetic experiment: initial tissue, mechanics, topology, run, recording, effects.
+
+    Build one with :meth:`from_toml` or :meth:`from_dict` (both validate it); the constructor
+    itself does not validate. Every key has a default (the paper's parameters), so
+    ``Scene.from_dict({})`` is a valid scene: 100 cells, no effects.
+
+    Attributes
+    ----------
+    tissue, mechanics, topology, run, record : Tissue, Mechanics, Topology, Run, Record
+        The scene file's sections (see each class for its keys).
+    effects : dict
+        ``{name: Effect instance}`` in file order (the order of the stepper's kernel calls
+        and of the noise columns); names are keys of :data:`epimodel.registry.EFFECTS`.
+    source : str
+        Where the scene came from (a file path), used to prefix error messages.
+    """
+
     tissue: Tissue = field(default_factory=Tissue)
     mechanics: Mechanics = field(default_factory=Mechanics)
     topology: Topology = field(default_factory=Topology)
@@ -121,6 +138,30 @@ class Scene:
     # ---- construction ------------------------------------------------------------
     @classmethod
     def from_dict(cls, d: dict, source: str = "<scene>", overrides=()) -> "Scene":
+        """Build and validate a scene from a parsed scene file.
+
+        Parameters
+        ----------
+        d : dict
+            ``{section: {key: value}}`` as read from TOML, with the effects under
+            ``d["effects"][name]`` (a table of parameters, or ``true`` for the defaults).
+            Not modified.
+        source : str
+            Name for error messages (a file path).
+        overrides : iterable of str
+            ``"section.key=value"`` strings applied before validation (the value parsed as a
+            TOML value, bare words as strings), e.g. ``"effects.motility.v0=0.3"``.
+
+        Returns
+        -------
+        Scene
+
+        Raises
+        ------
+        epitool.errors.InputError
+            Unknown section, key or effect, a value of the wrong type, or a value out of
+            range (one line naming the key).
+        """
         d = copy.deepcopy(d)
         for ov in overrides:
             _apply_override(d, ov, source)
@@ -146,7 +187,24 @@ class Scene:
 
     @classmethod
     def from_toml(cls, path, overrides=()) -> "Scene":
-        """Read a scene file; ``overrides`` are ``"section.key=value"`` strings."""
+        """Read and validate a scene file.
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            The TOML file.
+        overrides : iterable of str
+            ``"section.key=value"`` strings, as for :meth:`from_dict` (the CLI's ``--set``).
+
+        Returns
+        -------
+        Scene
+
+        Raises
+        ------
+        epitool.errors.InputError
+            The file is missing or not valid TOML, or :meth:`from_dict` refuses its content.
+        """
         path = Path(path)
         try:
             d = tomllib.loads(path.read_text())
@@ -157,12 +215,27 @@ class Scene:
         return cls.from_dict(d, source=str(path), overrides=overrides)
 
     def to_dict(self) -> dict:
+        """The scene as a scene-file dict (the inverse of :meth:`from_dict`).
+
+        Returns
+        -------
+        dict
+            ``{section: {key: value}}`` with every key (``None`` values, i.e. derived
+            defaults, left out) and ``"effects": {name: {parameter: value}}``.
+        """
         d = {name: {k: v for k, v in asdict(getattr(self, name)).items() if v is not None}
              for name in SECTIONS}
         d["effects"] = {n: asdict(e) for n, e in self.effects.items()}
         return d
 
     def to_toml(self) -> str:
+        """The scene as TOML text, read back by :meth:`from_dict` into the same scene.
+
+        Returns
+        -------
+        str
+            One table per section, then one ``[effects.<name>]`` table per effect.
+        """
         lines = []
         for name, sec in self.to_dict().items():
             if name == "effects":
@@ -177,23 +250,45 @@ class Scene:
         return "\n".join(lines)
 
     def with_overrides(self, *overrides) -> "Scene":
+        """A new, validated scene with ``"section.key=value"`` overrides applied.
+
+        Parameters
+        ----------
+        *overrides : str
+            As for :meth:`from_dict`.
+
+        Returns
+        -------
+        Scene
+            ``self`` is unchanged.
+        """
         return Scene.from_dict(self.to_dict(), self.source, overrides)
 
     # ---- derived -----------------------------------------------------------------
     @property
     def P0(self) -> float:
+        """Preferred perimeter ``p0 sqrt(A0)`` (model length units)."""
         return self.mechanics.p0 * math.sqrt(self.mechanics.A0)
 
     @property
     def t1_length(self) -> float:
+        """Length of the edge a T1 creates: ``topology.t1_length``, default 1.5 x threshold."""
         t = self.topology
         return t.t1_length if t.t1_length is not None else 1.5 * t.t1_threshold
 
     @property
     def tissue_seed(self) -> int:
+        """Seed of the initial tissue: ``tissue.seed``, default ``run.seed``."""
         return self.tissue.seed if self.tissue.seed is not None else self.run.seed
 
     def validate(self) -> None:
+        """Check every value and every effect (``Effect.validate``, then ``validate_scene``).
+
+        Raises
+        ------
+        epitool.errors.InputError
+            The first invalid value, in one line naming its ``section.key``.
+        """
         t, m, top, r, rec = self.tissue, self.mechanics, self.topology, self.run, self.record
         src = self.source
         if t.initial not in ("voronoi", "hexagonal"):

@@ -286,7 +286,33 @@ def _cli_imports(path: Path, pkg_parts: list[str]) -> list[str]:
                 bad.append(f"from {mod} import ...")
             elif mod == "epitool" and "commands" in names:
                 bad.append("from epitool import commands")
+        elif isinstance(node, ast.Call) and node.args:
+            # importlib.import_module("epitool.commands.x") / f"epitool.commands.{stage}"
+            fn = node.func
+            fname = fn.attr if isinstance(fn, ast.Attribute) else getattr(fn, "id", "")
+            arg = node.args[0]
+            head = (arg.value if isinstance(arg, ast.Constant) else
+                    arg.values[0].value if isinstance(arg, ast.JoinedStr) and arg.values
+                    and isinstance(arg.values[0], ast.Constant) else None)
+            if fname in ("import_module", "__import__") and isinstance(head, str) and (
+                    head.startswith("epitool.commands") or head.startswith("argparse")):
+                bad.append(f"{fname}({head!r}...)")
     return bad
+
+
+def test_cli_import_detector_sees_every_form(tmp_path):
+    src = ("import importlib\n"
+           "def f(stage):\n"
+           "    import argparse\n"
+           "    return importlib.import_module(f'epitool.commands.{stage}')\n"
+           "from . import commands\n"
+           "from .commands.lisa import run\n"
+           "import epitool.commands.track\n")
+    (tmp_path / "x.py").write_text(src)
+    assert len(_cli_imports(tmp_path / "x.py", ["epitool"])) == 5
+    (tmp_path / "y.py").write_text("from ..commands import measure\nfrom .. import io\n")
+    assert _cli_imports(tmp_path / "y.py", ["epitool", "_reference"]) == [
+        "from epitool.commands import ..."]
 
 
 def test_library_modules_do_not_import_the_cli_layer():
@@ -294,7 +320,8 @@ def test_library_modules_do_not_import_the_cli_layer():
     offenders = {}
     for path in sorted(folder.rglob("*.py")):
         rel = path.relative_to(folder)
-        if rel.parts[0] in ("commands", "__pycache__") or rel.as_posix() in ("cli.py", "__main__.py"):
+        if rel.parts[0] in ("commands", "__pycache__") or rel.as_posix() in ("cli.py",
+                                                                             "__main__.py"):
             continue
         parts = ["epitool", *rel.parts[:-1]]  # the package the module lives in
         bad = _cli_imports(path, parts)
