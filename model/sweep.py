@@ -41,11 +41,7 @@ try:
 except ImportError:  # pragma: no cover
     import tomli as tomllib
 
-try:
-    from epitool.errors import InputError
-except Exception:  # pragma: no cover
-    class InputError(ValueError):
-        pass
+from epitool.errors import InputError
 
 #: the file in a point folder that marks it finished (its table row, as JSON)
 MARKER = "sweep_point.json"

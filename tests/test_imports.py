@@ -82,10 +82,9 @@ def all_modules() -> tuple:
 
 
 def _python(code: str, timeout: float = 300) -> subprocess.CompletedProcess:
-    # -I would drop the editable install's .pth hook; a clean environment is enough
-    env = {k: v for k, v in os.environ.items() if not k.startswith("PYTHON")}
+    # the test's own interpreter and environment (an install through PYTHONPATH included)
     return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          timeout=timeout, env=env, cwd=str(ROOT))
+                          timeout=timeout, cwd=str(ROOT))
 
 
 def test_discovery_finds_both_packages():
