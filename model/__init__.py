@@ -2,9 +2,12 @@
 
 Simulations are rendered to :class:`epitool.Movie` objects and analysed by the identical
 epitool pipeline. Entry points: :class:`Scene` (``Scene.from_toml``), :func:`simulate`
--> :class:`Trajectory` -> :func:`render` (an epitool Movie); the effects (:class:`Motility`, :class:`Mcfl1`, :class:`Mcfl2`, :class:`FeedbackMotility`, :class:`Division`); the mesh (:func:`voronoi_mesh`, :func:`hexagonal_mesh`,
-:func:`check_invariants`) and mechanics (:func:`energy`, :func:`forces`,
-:func:`t1_transitions`) are public for tests and analysis. See docs/model.md.
+-> :class:`Trajectory` -> :func:`render` (an epitool Movie); the effects (:class:`Motility`,
+:class:`Mcfl1`, :class:`Mcfl2`, :class:`FeedbackMotility`, :class:`Division`; their base
+class and protocol :class:`Effect`, the table by scene name :data:`EFFECTS`); the mesh
+(:func:`voronoi_mesh`, :func:`hexagonal_mesh`, :func:`check_invariants`) and mechanics
+(:func:`energy`, :func:`forces`, :func:`t1_transitions`) are public for tests and analysis.
+See docs/model.md.
 """
 
 __version__ = "0.1.0"
