@@ -70,6 +70,7 @@ def run(quick: bool = False, out: Path | None = None) -> dict:
     from distributed import Client, LocalCluster
 
     cells, steps = (200, 3000) if quick else (400, 6000)
+    load0 = os.getloadavg()[0]
     tmp = Path(tempfile.mkdtemp(prefix="bench_sweep-"))
     try:
         scene = _scene(tmp, cells, steps)
@@ -102,25 +103,31 @@ def run(quick: bool = False, out: Path | None = None) -> dict:
             return bool(t[list(_SAME)].equals(serial[list(_SAME)]))
 
         agree = all(same(t) for t in (cold, warm, e2e))
+        cpu = {k: float(t["cpu_seconds"].mean()) for k, t in
+               (("serial", serial), ("cold", cold), ("warm", warm), ("e2e", e2e))}
         per_point = float(serial["wall_seconds"].mean())
         workers_used = {k: int(t["worker"].nunique()) for k, t in (("cold", cold), ("warm", warm), ("e2e", e2e))}
-        rows = [["serial, in this process (workers=0)", n, t_serial, t_serial / n, 1.0, "-"],
-                ["LocalCluster 2 x 1 thread, cold workers", n, t_cold, t_cold / n, t_serial / t_cold,
-                 workers_used["cold"]],
-                ["LocalCluster 2 x 1 thread, warm workers", n, t_warm, t_warm / n, t_serial / t_warm,
-                 workers_used["warm"]],
-                ["workers=2 end to end (cluster start + stop)", n, t_e2e, t_e2e / n, t_serial / t_e2e,
-                 workers_used["e2e"]]]
+        rows = [["serial, in this process (workers=0)", n, t_serial, t_serial / n, cpu["serial"], 1.0, "-"],
+                ["LocalCluster 2 x 1 thread, cold workers", n, t_cold, t_cold / n, cpu["cold"],
+                 t_serial / t_cold, workers_used["cold"]],
+                ["LocalCluster 2 x 1 thread, warm workers", n, t_warm, t_warm / n, cpu["warm"],
+                 t_serial / t_warm, workers_used["warm"]],
+                ["workers=2 end to end (cluster start + stop)", n, t_e2e, t_e2e / n, cpu["e2e"],
+                 t_serial / t_e2e, workers_used["e2e"]]]
         speed = Table(
             f"16-point sweep ({cells} cells, {steps} steps, motile), serial vs 2 local workers",
             ["engine", "points", Column("wall (s)", "s"), Column("wall per point (s)", "s"),
-             Column("speed-up vs serial", "x", "{:.2f}"), "workers used"], rows,
+             Column("CPU per point (s)", "s"), Column("speed-up vs serial", "x", "{:.2f}"),
+             "workers used"], rows,
             kind="ratio", ratio=["speed-up vs serial"], labels=["engine"],
             notes=f"One point alone: {per_point:.2f} s (mean of the serial points' own wall time). "
                   f"Starting the 2-worker LocalCluster took {t_start:.1f} s (not in the cold/warm rows). "
                   f"All tables agree with the serial one (summary columns identical): {agree}. "
-                  f"The machine has {os.cpu_count()} cores, shared with whatever else runs: the ideal "
-                  "speed-up is 2.")
+                  f"The machine has {os.cpu_count()} cores: the ideal speed-up is 2; the 1-minute load "
+                  f"average was {load0:.1f} before and {os.getloadavg()[0]:.1f} after (a load above 2 "
+                  "means other processes shared the cores, and the speed-up is then bounded by the "
+                  "cores' share the workers got; CPU per point, the points' own process time, shows "
+                  "whether the work per point changed).")
         cost = (t_warm - t_serial / 2) / n
         cost0 = (t_zero_p - t_zero_s / 2) / n
         sched = Table(
@@ -140,7 +147,8 @@ def run(quick: bool = False, out: Path | None = None) -> dict:
                   "warm_s": t_warm, "end_to_end_s": t_e2e, "cluster_start_s": t_start,
                   "speedup_warm": t_serial / t_warm, "speedup_end_to_end": t_serial / t_e2e,
                   "scheduling_cost_per_point_s": cost, "zero_step_cost_per_point_s": cost0,
-                  "point_s": per_point, "results_agree": agree, "workers_used": workers_used}
+                  "point_s": per_point, "cpu_per_point_s": cpu,
+                  "load_average_before": load0, "results_agree": agree, "workers_used": workers_used}
         return report(result, out, "bench_sweep")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
