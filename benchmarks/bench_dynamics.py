@@ -94,7 +94,7 @@ def run(quick: bool = False, out: Path | None = None) -> dict:
     sk_rows = []
     for mf in (1, 5, 20):
         t_sk, sk = _best(lambda: D.structure_factor(cells, box=(600, 600), max_frames=mf), 1)
-        sk_rows.append((mf, sk.attrs["k_peak"] / k_true, t_sk))
+        sk_rows.append((mf, sk.k_peak / k_true, t_sk))
     tables.append(Table("S(k) peak vs frames averaged (900 centroids/frame, spacing 20, box known)",
                         ["max_frames", Column("k_peak / (2π/20)", fmt="{:.3f}"),
                          Column("seconds", "s", "{:.3f}")], sk_rows,

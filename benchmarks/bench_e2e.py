@@ -129,14 +129,14 @@ def _child(spec_path: str) -> int:
     w = spec["warmup"]
     t0 = time.perf_counter()
     config = spec.get("config") or {}
-    analyze(w["labels"], w["out"], config=config, calibration={"images": w["images"]}, quiet=True,
+    analyze(w["labels"], w["out"], config={**config, "input": {"images": w["images"]}}, quiet=True,
             overwrite=True)
     warm = time.perf_counter() - t0
     rss_before = _vmrss_mb()
     for job in spec["jobs"]:
         t0 = time.perf_counter()
-        summary = analyze(job["labels"], job["out"], config=config,
-                          calibration={"images": job["images"]}, quiet=True, overwrite=True)
+        summary = analyze(job["labels"], job["out"], config={**config, "input": {"images": job["images"]}},
+                          quiet=True, overwrite=True)
         total = time.perf_counter() - t0
         stages = {}
         for st in STAGES:
@@ -204,8 +204,8 @@ PROFILE_NOTE = (
     "images (reading every frame).")
 
 #: --quick leaves the PNG figures out (the full run draws them, as a user's analyze does)
-QUICK_CONFIG = {"lisa": {"no_maps": True}, "dynamics": {"no_plots": True},
-                "oscillations": {"no_figures": True}}
+QUICK_CONFIG = {"lisa": {"maps": False}, "dynamics": {"plots": False},
+                "oscillations": {"figures": False}}
 
 
 def run(quick: bool = False, out: Path | None = None) -> dict:
