@@ -20,4 +20,5 @@ from .trackio import link_centroids, read_trackmate_xml, read_tracks_csv  # noqa
 from .oscillations import (compare_classes, ensemble_dynamics, fourier_power, grid_signals,  # noqa: E402
                            sinc_detrend, summarize, tile_contacts, tile_values, track_signals,
                            wavelet)
-from .pipeline import analyze  # noqa: E402
+from .pipeline import Analysis, AnalysisConfig, analyze  # noqa: E402
+from . import stages  # noqa: E402  (run_<stage>, <Stage>Settings, write_<stage>)

@@ -6,7 +6,7 @@ optionally ``parent_track_id``. It may come from :func:`epitool.track` joined to
 :func:`epitool.measure_cells`, or be imported (:mod:`epitool.trackio`). Rows may be in
 any order; tracks may have gaps (missing frames).
 
-Definitions (docs/design.md §4, the seed's Methods and SI IV)
+Definitions (docs/design.md §4, the paper's Methods and SI IV)
 --------------------------------------------------------
 * Displacements ``d_i = r_i(t + Δ) - r_i(t)`` use only tracks present at both ``t`` and
   ``t + Δ`` (a daughter starts a new track, so no displacement crosses a division).
@@ -275,7 +275,7 @@ def lag_statistics(tracks: pd.DataFrame, a: float | None = None, k: float | str 
     tracks : DataFrame
         Tracks table (``frame, track_id, y, x``), positions in physical units.
     a : float, optional
-        Overlap length for Q, same unit as ``y, x`` (the seed uses 3.25 µm or 10 µm for
+        Overlap length for Q, same unit as ``y, x`` (the paper uses 3.25 µm or 10 µm for
         MDCK, 0.1 for the model). ``None`` skips Q.
     k : float or "peak", optional
         Wavenumber for Fs (radians per length unit); ``"peak"`` = the peak of
@@ -373,7 +373,7 @@ def self_intermediate(tracks: pd.DataFrame, k="peak", lags=None, frame_interval=
 
 def ageing(tracks: pd.DataFrame, windows=3, a: float | None = None, k="peak", lags=None,
            frame_interval=None, remove_drift: bool = True, box=None) -> pd.DataFrame:
-    """Q(Δ) and Fs(k, Δ) for separate windows of time origins (the seed's ageing test).
+    """Q(Δ) and Fs(k, Δ) for separate windows of time origins (the paper's ageing test).
 
     Parameters
     ----------
@@ -572,7 +572,7 @@ def velocity_field(vel: pd.DataFrame, grid=25, extent=None) -> pd.DataFrame:
     vel : DataFrame
         Output of :func:`velocities` (``frame, y, x, vy, vx``).
     grid : int or (int, int)
-        Boxes along y and x (the seed: 25 x 25).
+        Boxes along y and x (the paper: 25 x 25).
     extent : (y0, y1, x0, x1), optional
         Field covered by the grid (default: the centroids' extent over all frames).
 
@@ -628,7 +628,7 @@ def _largest_region(mask: np.ndarray, periodic: bool) -> np.ndarray:
 
 def heterogeneity_size(vel: pd.DataFrame, grid=25, top: float = 0.2, periodic: bool = False,
                        extent=None) -> pd.DataFrame:
-    """Dynamic-heterogeneity size per frame (seed SI IV.D).
+    """Dynamic-heterogeneity size per frame (the paper's SI IV.D).
 
     The field is tiled ``grid`` x ``grid``; per box the cell velocities are averaged
     (use drift-removed velocities: ``velocities(..., remove_drift=True)``); the boxes
@@ -639,7 +639,7 @@ def heterogeneity_size(vel: pd.DataFrame, grid=25, top: float = 0.2, periodic: b
     Returns
     -------
     DataFrame ``frame, n_boxes, n_cells, area, n_marked, n_nonempty``: boxes in the largest
-    region, cells whose centroid lies in it (the seed's ξ_cells), its area (length
+    region, cells whose centroid lies in it (the paper's ξ_cells), its area (length
     unit²), and the totals.
     """
     fld = velocity_field(vel, grid=grid, extent=extent)
@@ -667,7 +667,7 @@ def speed_clusters(vel: pd.DataFrame, contacts: pd.DataFrame, permutations: int 
                    seed=0, alpha: float = 0.05, **kwargs) -> pd.DataFrame:
     """Fast (HH) and slow (LL) clusters: local Moran (LISA) of cell speed, per frame.
 
-    A thin call to :func:`epitool.spatial.lisa` with ``column="speed"`` (the seed's
+    A thin call to :func:`epitool.spatial.lisa` with ``column="speed"`` (the paper's
     "Dynamic heterogeneity domains": HH = fast, LL = slow regions). ``vel`` needs
     ``frame, label, speed`` (:func:`velocities` of a tracks table that has labels);
     ``contacts`` is :func:`epitool.contacts` of the same movie. Cells without a speed

@@ -1,6 +1,6 @@
 """Oscillation analysis of movies: grid / track signals -> wavelet ridge -> periods and power.
 
-The seed's pipeline (Methods "Actin signals" and "Pyboat", SI IV.E): the field of view is
+The paper's pipeline (Methods "Actin signals" and "Pyboat", SI IV.E): the field of view is
 tiled into a grid (20 x 20, or tiles of about one cell, ~30 µm), the mean intensity (or a
 per-cell value such as 1/A painted on the cell's pixels) of every tile is followed over
 time, sinc-detrended with a cut-off at the imaging duration, and Morlet-analysed as pyBOAT
@@ -125,7 +125,7 @@ def grid_signals(movie, grid=(20, 20), tile_size: float | None = None, channel: 
         Image channel whose pixel mean is taken (default: the only channel).
     value : str, optional
         Instead of an image: a per-cell value painted on each cell's pixels and averaged
-        over the cell pixels of the tile (background excluded), as the seed averages the
+        over the cell pixels of the tile (background excluded), as the paper averages the
         rendered 1/A images of its simulations. ``"inv_area"`` without ``cells`` uses
         1 / (pixel count x pixel_size²) from the label masks; otherwise the column
         ``value`` of ``cells`` (a cell table with ``frame, label``).
@@ -230,7 +230,7 @@ def track_signals(cells: pd.DataFrame, value: str, dt: float = 1.0,
     ----------
     cells : DataFrame
         Cell table with ``frame``, ``track_column`` and ``value`` (e.g. ``mean_actin`` or
-        ``area``; add ``1/area`` as a column for the seed's inverse area).
+        ``area``; add ``1/area`` as a column for the paper's inverse area).
     value : str
     dt : float
         Time between frames.
@@ -269,7 +269,7 @@ def tile_values(signals: Signals, frame: int | None = None) -> pd.DataFrame:
     """Per-tile values as a one-frame "cell table" for spatial statistics on the grid.
 
     ``frame=None`` takes each tile's time mean (NaN ignored), the stable pattern whose
-    hot- and coldspots the seed compares; otherwise the values of that frame. Returns
+    hot- and coldspots the paper compares; otherwise the values of that frame. Returns
     ``frame`` (0), ``label`` (= tile id), ``y``, ``x``, ``value`` so that, with
     :func:`tile_contacts`, ``epitool.lisa(tile_values(s), tile_contacts(s), column="value")``
     classifies the tiles.
@@ -435,7 +435,7 @@ def welch_ttest(a, b) -> tuple[float, float, float]:
 
 
 def compare_classes(values, classes, order=None, pairs=None):
-    """Per-class summary of a per-signal value and pairwise Welch t-tests (seed's statistic).
+    """Per-class summary of a per-signal value and pairwise Welch t-tests (the paper's statistic).
 
     Parameters
     ----------

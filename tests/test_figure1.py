@@ -1,9 +1,9 @@
-"""The seed's Figure 1 result in a quick run (issue 7): late-time MSD exponent >= 1 with
+"""The paper's Figure 1 result in a quick run (issue 7): late-time MSD exponent >= 1 with
 division and no feedback (fig1_a, fluid), < 1 with MCFL-I and division (fig1_c, caged).
 
 The protocol is the benchmark's (``benchmarks/bench_effects.py``, ``figure1_case``; the
 numbers of more seeds and of the 400-cell run are in docs/model_effects.md): 100 cells,
-divisions crowd the tissue until t = 150 and then stop (the N(t) plateau of the seed's
+divisions crowd the tissue until t = 150 and then stop (the N(t) plateau of the paper's
 runs), time origins from t = 270, exponent over lags [1/D_r, 10/D_r]. Fixed seeds: the
 runs are bit-identical. Seeds 2 and 4 were picked when some fig1_a seeds still failed (a
 cell inverted by the repair or a T1 of the folding no-feedback tissue; fixed in the

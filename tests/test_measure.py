@@ -72,7 +72,7 @@ def test_ellipse_axes_orientation_asphericity(ar, angle):
     assert row[C.MAJOR_AXIS] == pytest.approx(2 * a, rel=0.01)
     assert row[C.MINOR_AXIS] == pytest.approx(2 * b, rel=0.01)
     assert row[C.ASPECT_RATIO] == pytest.approx(ar, rel=0.01)
-    # seed SI eq. S58
+    # the paper's SI eq. S58
     assert row[C.ASPHERICITY] == pytest.approx((ar - 1) / (ar + 1), abs=0.005)
     if ar > 1:
         d = (row[C.ORIENTATION] - angle + np.pi / 2) % np.pi - np.pi / 2

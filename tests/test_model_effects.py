@@ -249,7 +249,7 @@ def test_quasistatic_rigidity_onset_follows_n_R_not_n_J(Ahat):
     """Two Ahat on either side of 1.0632 (where n_R = n_J): floppy at 0.93 n_R and rigid
     at 1.035 n_R for both, so the onset sits at the same n / n_R; at n_J itself the
     Ahat = 1.0 tissue is floppy (n_J = 0.947 n_R) and the Ahat = 1.1 tissue rigid
-    (n_J = 1.034 n_R): the seed's q0 = P0/sqrt(A0) = 3.722 does not mark it."""
+    (n_J = 1.034 n_R): the paper's q0 = P0/sqrt(A0) = 3.722 does not mark it."""
     nR, nJ = fb.rigidity_density(Ahat), fb.jamming_density(Ahat)
     assert _floppy(*_qs_state(Ahat, 0.93 * nR))
     assert _rigid(*_qs_state(Ahat, 1.035 * nR))
