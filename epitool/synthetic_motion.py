@@ -100,6 +100,88 @@ def _render(pts, ids, pairs_div, parent_of, m, shape, dom, periodic, gap):
     return flat.reshape(shape)
 
 
+# Area of a cell of multiplicative weight r (owner of a pixel: the seed with the least
+# distance / r) relative to its area at r = 1, among unit-weight neighbours: measured on
+# relaxed jittered-grid tissues (30 cells, sd <= 0.017). Used to turn a target area into r.
+_R_TABLE = np.array([0.0, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0])
+_A_TABLE = np.array([0.0, 0.023, 0.05, 0.085, 0.125, 0.171, 0.221, 0.274, 0.388, 0.507, 0.63,
+                     0.754, 0.876, 1.0])
+
+
+def _weight_for_area(a):
+    """Multiplicative weight giving about ``a`` times a cell's unit-weight area."""
+    return np.interp(np.clip(a, 0.0, 1.0), _A_TABLE, _R_TABLE)
+
+
+def _weighted_owner(pts, rad, query, dom, periodic, tree):
+    """Index of the seed minimising distance / rad for each query point (domain coords).
+
+    Every weight is <= 1, so the owner is never farther than the nearest unit-weight seed:
+    it is among the few nearest seeds (6 queried; more than 5 shrunk seeds closer than the
+    nearest normal one do not occur in these tissues).
+    """
+    q = np.mod(query, dom) if periodic else query
+    if periodic:
+        q = np.where(q >= dom, 0.0, q)
+    _, own = tree.query(q, k=1, workers=-1)
+    k = min(6, len(pts))
+    # where the nearest seed has weight 1 it owns the point (every d / r >= d); only points
+    # nearest to a shrunk seed need the weighted comparison
+    near = np.flatnonzero(rad[own] < 1.0)
+    if k > 1 and len(near):
+        d, idx = tree.query(q[near], k=k, workers=-1)
+        own[near] = idx[np.arange(len(near)), np.argmin(d / rad[idx], axis=1)]
+    return own
+
+
+def _render_rounding(pts, ids, rad, cuts, m, shape, dom, periodic):
+    """Weighted Voronoi frame (rounded cells are round and small); each cut splits a
+    mother's footprint into two daughters.
+
+    ``cuts``: list of ``(mother_index, id_a, id_b, axis (2,), u)``: the footprint's pixels
+    are ordered along ``axis`` and the first fraction ``u`` become ``id_a``. The footprint
+    is computed on a patch in domain coordinates (so a mother on the window's edge is cut
+    by its whole footprint). Returns the image and, per cut, the two halves' centroids in
+    domain coordinates and their areas in pixels.
+    """
+    ny, nx = shape
+    tree = cKDTree(pts, boxsize=dom) if periodic else cKDTree(pts)
+    yy, xx = np.mgrid[0:ny, 0:nx]
+    grid = np.column_stack([yy.ravel() + m, xx.ravel() + m])
+    owner = _weighted_owner(pts, rad, grid, dom, periodic, tree)
+    flat = ids[owner].astype(np.int64)
+    halves = []
+    for mi, ia, ib, axis, u in cuts:
+        c = pts[mi]
+        half = int(np.ceil(1.6 * np.sqrt(dom[0] * dom[1] / len(pts)))) + 2
+        # patch on the window's pixel lattice (domain coords = window coords + m)
+        cy0, cx0 = int(np.floor(c[0] - m)), int(np.floor(c[1] - m))
+        py, px = np.mgrid[cy0 - half:cy0 + half + 1, cx0 - half:cx0 + half + 1]
+        pw = np.column_stack([py.ravel(), px.ravel()])           # window coords, unwrapped
+        own = _weighted_owner(pts, rad, pw + m, dom, periodic, tree)
+        fp = pw[own == mi]
+        if not len(fp):
+            halves.append(None)
+            continue
+        proj = (fp - fp.mean(axis=0)) @ axis
+        order = np.argsort(proj, kind="stable")
+        n_a = int(np.clip(round(u * len(fp)), 1, max(len(fp) - 1, 1)))
+        is_a = np.zeros(len(fp), bool)
+        is_a[order[:n_a]] = True
+        cen = [fp[is_a].mean(axis=0) + m, fp[~is_a].mean(axis=0) + m]
+        halves.append((cen, (int(is_a.sum()), int((~is_a).sum()))))
+        # write the cut into the window
+        wy, wx = fp[:, 0], fp[:, 1]
+        if periodic:
+            wy, wx = np.mod(wy, ny), np.mod(wx, nx)
+            inside = np.ones(len(fp), bool)
+        else:
+            inside = (wy >= 0) & (wy < ny) & (wx >= 0) & (wx < nx)
+        pix = wy[inside] * nx + wx[inside]
+        flat[pix] = np.where(is_a[inside], ia, ib)
+    return flat.reshape(shape), halves
+
+
 def _centroids(img: np.ndarray, periodic: bool):
     """Label ids, areas and centroids (pixels) of a label image; circular means if periodic."""
     lab = img.ravel()
@@ -130,7 +212,9 @@ def moving_tissue(shape=(256, 256), n_cells: int = 100, n_frames: int = 20, *, s
                   noise: float = 0.04, drift=(0.0, 0.0), flow: float = 0.0,
                   division_rate: float = 0.0, min_cycle: int = 10, relax: float = 0.3,
                   periodic: bool = False,
-                  margin: float = 3.0, gap: int = 0, shuffle_labels: bool = True
+                  margin: float = 3.0, gap: int = 0, shuffle_labels: bool = True,
+                  rounding: bool = False, rounded_area=(0.4, 0.6), rounding_frames: int = 2,
+                  daughter_split=(0.25, 0.75), spread_rate: float = 1.5
                   ) -> MovingTissue:
     """Render a moving, deforming, dividing Voronoi tissue with known truth.
 
@@ -177,6 +261,25 @@ def moving_tissue(shape=(256, 256), n_cells: int = 100, n_frames: int = 20, *, s
     shuffle_labels : bool
         Relabel every frame with a random permutation of ``1..n``, so labels carry no
         identity from frame to frame (as with Cellpose output).
+    rounding : bool
+        Mitotic rounding (MDCK-like; needs ``gap=0``). Frames are then multiplicatively
+        weighted Voronoi tessellations (a pixel belongs to the seed of least
+        ``distance / r``; a cell with ``r < 1`` is small and round, its neighbours take the
+        freed space). A cell chosen to divide shrinks over ``rounding_frames`` frames to a
+        fraction drawn from ``rounded_area`` of its area (its last frame is the smallest);
+        in the next frame its footprint, at the same weight and after one more step of
+        motion, is cut perpendicular to a random axis into two daughters, the first taking a
+        fraction drawn from ``daughter_split`` of the pair's area; the daughters then grow
+        by ``spread_rate`` in area per frame until they are ordinary cells. Without it
+        (default) the movie is exactly the plain one for a seed.
+    rounded_area : (float, float)
+        Range of the mother's final area as a fraction of its unrounded area.
+    rounding_frames : int
+        Frames over which the mother shrinks (linearly in area).
+    daughter_split : (float, float)
+        Range of the first daughter's share of the pair's area at birth.
+    spread_rate : float
+        Factor by which a daughter's area grows per frame until it is a normal cell (> 1).
 
     Returns
     -------
@@ -187,6 +290,18 @@ def moving_tissue(shape=(256, 256), n_cells: int = 100, n_frames: int = 20, *, s
     if n_frames < 1 or n_cells < 1 or ny < 2 or nx < 2:
         raise InputError(f"need n_frames >= 1, n_cells >= 1 and a 2-D shape; got "
                          f"n_frames={n_frames}, n_cells={n_cells}, shape={shape}")
+    if rounding:
+        lo_a, hi_a = (float(v) for v in rounded_area)
+        lo_u, hi_u = (float(v) for v in daughter_split)
+        if gap:
+            raise InputError("rounding=True draws touching cells only (gap=0)")
+        if not (0.0 < lo_a <= hi_a <= 1.0 and 0.0 < lo_u <= hi_u < 1.0):
+            raise InputError(f"rounded_area must lie in (0, 1] and daughter_split in (0, 1); "
+                             f"got {rounded_area!r}, {daughter_split!r}")
+        if int(rounding_frames) != rounding_frames or rounding_frames < 1 or not spread_rate > 1.0:
+            raise InputError(f"need an integer rounding_frames >= 1 and spread_rate > 1; got "
+                             f"{rounding_frames!r}, {spread_rate!r}")
+        rounding_frames = int(rounding_frames)
     ell = float(np.sqrt(ny * nx / n_cells))
     m = 0.0 if periodic else float(margin) * ell
     dom = np.array([ny + 2 * m, nx + 2 * m])
@@ -197,9 +312,16 @@ def moving_tissue(shape=(256, 256), n_cells: int = 100, n_frames: int = 20, *, s
     next_id = n_dom + 1
     parent_of: dict[int, int] = {}
     drift = np.asarray(drift, float) * ell
+    # rounding state per seed: weight, frames of shrinking left (-1: none, 0: divides now),
+    # final area fraction of a rounding mother, area fraction of a growing daughter
+    rad = np.ones(n_dom)
+    left = np.full(n_dom, -1, np.int64)
+    f_end = np.ones(n_dom)
+    grow = np.ones(n_dom)
     frames, rows = [], []
     for t in range(n_frames):
         pairs_div = np.zeros((0, 2), np.int64)   # daughter seed indices born this frame
+        cuts = []
         if t > 0:
             # motion: drift + swirl + diffusion, then soft repulsion
             step = drift + rng.normal(0.0, noise * ell, size=pts.shape)
@@ -219,9 +341,34 @@ def moving_tissue(shape=(256, 256), n_cells: int = 100, n_frames: int = 20, *, s
                     ids = ids.copy()
                     ids[wrapped] = np.arange(next_id, next_id + k)
                     next_id += k
+                    if rounding:   # a new cell: not rounding, not growing
+                        rad[wrapped], left[wrapped], grow[wrapped] = 1.0, -1, 1.0
             pts = _wrap(new, dom)
             age = age + 1
-            if division_rate > 0:
+            if rounding and division_rate > 0:
+                draw = rng.random(len(pts))
+                # mothers done rounding divide now: their footprint is cut after rendering
+                for mi in np.flatnonzero(left == 0):
+                    ang = rng.uniform(0, np.pi)
+                    u = rng.uniform(lo_u, hi_u)
+                    ia, ib = next_id, next_id + 1
+                    next_id += 2
+                    parent_of[ia] = parent_of[ib] = int(ids[mi])
+                    cuts.append((int(mi), ia, ib, np.array([np.sin(ang), np.cos(ang)]), u))
+                start = (draw < division_rate) & (age >= min_cycle) & (left < 0) & (grow >= 1.0)
+                k = int(start.sum())
+                if k:
+                    left[start] = rounding_frames
+                    f_end[start] = rng.uniform(lo_a, hi_a, k)
+                shrinking = left > 0
+                done = rounding_frames - left[shrinking] + 1
+                rad[shrinking] = _weight_for_area(
+                    1.0 - (1.0 - f_end[shrinking]) * done / rounding_frames)
+                left[shrinking] -= 1
+                growing = grow < 1.0
+                grow[growing] = np.minimum(1.0, grow[growing] * spread_rate)
+                rad[growing] = _weight_for_area(grow[growing])
+            elif division_rate > 0:
                 div = (rng.random(len(pts)) < division_rate) & (age >= min_cycle)
                 if div.any():
                     k = int(div.sum())
@@ -258,7 +405,37 @@ def moving_tissue(shape=(256, 256), n_cells: int = 100, n_frames: int = 20, *, s
                     np.add.at(disp, pairs[:, 0], push)
                     np.add.at(disp, pairs[:, 1], -push)
                     pts = _wrap(pts + disp, dom)
-        img = _render(pts, ids, pairs_div, parent_of, m, (ny, nx), dom, periodic, gap)
+        if rounding:
+            img, halves = _render_rounding(pts, ids, rad, cuts, m, (ny, nx), dom, periodic)
+            if cuts:
+                # the mothers' seeds give way to their daughters' (at the halves' centroids,
+                # with weights matching their areas), which then grow
+                mo = np.array([c[0] for c in cuts])
+                keep = np.ones(len(pts), bool)
+                keep[mo] = False
+                d_pts, d_ids, d_grow = [], [], []
+                for (mi, ia, ib, axis, u), h in zip(cuts, halves):
+                    if h is None:   # pragma: no cover - a footprint always has pixels
+                        off = 0.25 * ell * np.sqrt(f_end[mi]) * axis
+                        cen, area = [pts[mi] - off, pts[mi] + off], (u, 1.0 - u)
+                        a_frac = [f_end[mi] * a for a in area]
+                    else:
+                        cen, area = h
+                        a_frac = [a / ell**2 for a in area]
+                    d_pts += cen
+                    d_ids += [ia, ib]
+                    d_grow += a_frac
+                nd = len(d_ids)
+                d_grow = np.minimum(np.asarray(d_grow), 1.0)
+                pts = _wrap(np.concatenate([pts[keep], np.asarray(d_pts)]), dom)
+                ids = np.concatenate([ids[keep], np.asarray(d_ids, ids.dtype)])
+                age = np.concatenate([age[keep], np.zeros(nd, age.dtype)])
+                rad = np.concatenate([rad[keep], _weight_for_area(d_grow)])
+                left = np.concatenate([left[keep], np.full(nd, -1, np.int64)])
+                f_end = np.concatenate([f_end[keep], np.ones(nd)])
+                grow = np.concatenate([grow[keep], d_grow])
+        else:
+            img = _render(pts, ids, pairs_div, parent_of, m, (ny, nx), dom, periodic, gap)
         cid, area, cy, cx = _centroids(img, periodic)
         if shuffle_labels:
             lab = rng.permutation(len(cid)) + 1
@@ -299,7 +476,11 @@ def score_tracking(tracks: pd.DataFrame, truth: pd.DataFrame, min_area: float = 
     -------
     dict with ``links_true``, ``links_found``, ``links_predicted``, ``link_recall``, ``link_precision``,
     ``divisions_true``, ``divisions_right``, ``division_recall``,
-    ``divisions_predicted``, ``division_precision``.
+    ``divisions_observed``, ``divisions_observed_right``, ``division_recall_observed``
+    (only divisions whose two daughters are both first seen in the frame after the
+    mother's last: at the edge of a windowed movie one daughter can enter the field of view
+    frames later, which no frame-pair tracker can parent), ``divisions_predicted``,
+    ``division_precision``.
     """
     key = [C.FRAME, C.LABEL]
     truth = truth[truth[C.AREA] >= min_area]
@@ -324,14 +505,19 @@ def score_tracking(tracks: pd.DataFrame, truth: pd.DataFrame, min_area: float = 
         if p in last_row:
             events.setdefault(int(p), []).append(int(r))
     events = {p: d for p, d in events.items() if len(d) == 2}
+    # observed: both daughters first seen in the frame after the mother's last (not a
+    # daughter entering the field of view later, which no frame-pair tracker can parent)
+    observed = {p for p, ds in events.items()
+                if all(fr[d] == fr[last_row[p]] + 1 for d in ds)}
     ptid = m[C.PARENT_TRACK_ID].to_numpy(dtype=float)
     first_of_track = set(m[ok].drop_duplicates(C.TRACK_ID, keep="first").index.tolist())
-    right = 0
+    right = right_obs = 0
     for p, ds in events.items():
         mother_track = tid[last_row[p]]
         if np.isfinite(mother_track) and all(
                 (d in first_of_track) and ptid[d] == mother_track for d in ds):
             right += 1
+            right_obs += p in observed
     # predicted divisions: parent tracks with two children
     trk = tracks.drop_duplicates(C.TRACK_ID)
     kids = trk[trk[C.PARENT_TRACK_ID] >= 0].groupby(C.PARENT_TRACK_ID).size()
@@ -342,6 +528,8 @@ def score_tracking(tracks: pd.DataFrame, truth: pd.DataFrame, min_area: float = 
         "link_precision": hit / len(pred_set) if pred_set else 1.0,
         "divisions_true": len(events), "divisions_right": right,
         "division_recall": right / len(events) if events else 1.0,
+        "divisions_observed": len(observed), "divisions_observed_right": right_obs,
+        "division_recall_observed": right_obs / len(observed) if observed else 1.0,
         "divisions_predicted": n_pred,
         "division_precision": right / n_pred if n_pred else 1.0,
     }

@@ -2,18 +2,18 @@
 
 The tracker follows TrackMate's overlap tracker: every cell of frame ``t+1`` (a *target*)
 links to the cell of frame ``t`` (a *source*) it overlaps best, when their intersection
-over union exceeds ``min_iou``. A source chosen by two targets has divided. Overlaps come
+over union exceeds ``min_iou``. Divisions are found from the share of each new cell that
+came from one mother (rules below), which survives mitotic rounding; TrackMate's own rule
+(a source chosen by two targets has divided) is ``divisions="iou"``. Overlaps come
 from pixel contingency counts of the two label frames (run-length compressed, then one
 ``np.unique``), not polygon intersections, so a frame pair of ~1,500 cells costs a few
 milliseconds.
 
-Conventions (decisions where TrackMate and the seed are silent)
----------------------------------------------------------------
+Conventions (decisions where TrackMate and the paper are silent)
+----------------------------------------------------------------
 * A division ends the mother's track; each daughter starts a new track whose
   ``parent_track_id`` is the mother's and whose ``generation`` is the mother's + 1
-  (the seed's MSD/Q definition: "daughters start new tracks").
-* A source chosen by three or more targets (usually a segmentation error): the two
-  targets overlapping it best are its daughters; the others start unparented tracks.
+  (the paper's MSD/Q definition: "daughters start new tracks").
 * ``parent_track_id`` is -1 for tracks without a mother (first frame, cells entering the
   field of view, unexplained appearances); ``generation`` is 0 for them.
 * IoU must be strictly greater than ``min_iou`` (as TrackMate). Ties are broken by the
@@ -25,6 +25,45 @@ Conventions (decisions where TrackMate and the seed are silent)
 * ``min_area`` (pixels for arrays; ``space_unit``² for a :class:`~epitool.movie.Movie`)
   removes small labels before tracking, like TrackMate's area filter; they are absent
   from the output.
+
+Divisions (``divisions="overlap"``, the default)
+------------------------------------------------
+Cells round up before dividing: the mother's area shrinks over the last frames and the
+two daughters appear small inside its footprint, so a small daughter's IoU with the
+mother can be far below ``min_iou`` (a daughter with a quarter of a rounded mother's
+footprint has IoU 0.25) and TrackMate's rule (a source chosen by two targets) records it
+as a new, unparented cell while its sister continues the mother's track. Divisions are
+therefore decided on the overlap relative to each *new* cell: the *share* of a target is
+the fraction of its pixels that came from one source. Per frame pair:
+
+D. Division. Source ``a`` divides into ``b1, b2`` when (1) each got more than half of its
+   pixels from ``a`` (share > 0.5, so ``a`` is each one's majority source; the two with
+   the largest overlaps if more), (2) together they cover at least half of ``a``, and (3)
+   the smaller holds at least 20 % of the pair's overlap with ``a``. A mother touching the
+   image edge (not for a periodic Movie) needs shares and cover of at least 0.7: that is
+   where cells enter and leave the field of view. Both daughters start new tracks parented
+   to ``a``'s track, whatever IoU links they had (the IoU continuation of a rounded mother
+   is thereby reconciled into the division); their first ``link_iou`` is their IoU with
+   the mother, which may be below ``min_iou``.
+C. Continuation. Otherwise the IoU linker (``mode``) decides; a source chosen by several
+   targets keeps the best-IoU one as its continuation and the others start unparented
+   tracks. C2: a cell still unlinked whose majority source (share > 0.5) has no successor
+   continues that source's track (a small cell moving fast; its ``link_iou`` may be below
+   ``min_iou``).
+E. Entering cells. A cell that got most of its pixels from background, from below-
+   ``min_area`` labels or from no single cell, or that takes a sliver (< 20 %) of a cell
+   that continues, starts an unparented track. At the edge of the field of view a cell
+   sliding in takes pixels from the edge cell it displaces: rule D's stricter edge
+   thresholds keep this from being called a division.
+S. Segmentation errors. A fragment cut off a cell (rule 3 fails) is an unparented track
+   and the cell continues. A merge of two cells is the best-IoU source's continuation; the
+   other track ends ("lost"). Not told apart from one frame pair: a cell wrongly cut into
+   two comparable halves is reported as a division, and a merged pair that splits again
+   as a division of the merged track.
+
+``divisions="iou"`` is TrackMate's (and laptrack's) rule exactly: a source chosen by two or
+more targets above ``min_iou`` has divided; the two targets overlapping it best are its
+daughters, the others start unparented tracks.
 """
 
 from __future__ import annotations
@@ -42,6 +81,7 @@ from .errors import InputError
 from .movie import FrameStack, Movie
 
 _MODES = ("greedy", "global")
+_DIVISIONS = ("overlap", "iou")
 
 
 # --------------------------------------------------------------------------- overlaps
@@ -104,8 +144,8 @@ class _Pairs:
         if want_b is not None:
             self.keep_b &= np.isin(self.ub, want_b)
         ok = self.keep_a[ia] & self.keep_b[ib]
-        self.ia, self.ib, cnt = ia[ok], ib[ok], cnt[ok]
-        self.iou = cnt / (self.area_a[self.ia] + self.area_b[self.ib] - cnt)
+        self.ia, self.ib, self.cnt = ia[ok], ib[ok], cnt[ok]
+        self.iou = self.cnt / (self.area_a[self.ia] + self.area_b[self.ib] - self.cnt)
 
 
 def _best_per_target(ia, ib, iou, la):
@@ -116,6 +156,20 @@ def _best_per_target(ia, ib, iou, la):
     first = np.ones(len(o), bool)
     first[1:] = ib[o][1:] != ib[o][:-1]
     return o[first]
+
+
+def _pair_iou(p: _Pairs, ia, ib):
+    """IoU of given (source, target) index pairs (0 where they do not overlap)."""
+    key = p.ia.astype(np.int64) * len(p.ub) + p.ib
+    o = np.argsort(key)
+    want = np.asarray(ia, np.int64) * len(p.ub) + np.asarray(ib, np.int64)
+    pos = np.clip(np.searchsorted(key[o], want), 0, max(len(key) - 1, 0))
+    hit = len(key) > 0
+    out = np.zeros(len(want))
+    if hit:
+        ok = key[o][pos] == want
+        out[ok] = p.iou[o][pos[ok]]
+    return out
 
 
 def _greedy(p: _Pairs, min_iou):
@@ -183,6 +237,53 @@ def _global(p: _Pairs, min_iou):
     return src, val
 
 
+#: division rule ("overlap"): a daughter got more than this share of its pixels from the mother
+DAUGHTER_SHARE = 0.5
+#: ... the two daughters cover at least this fraction of the mother ...
+MOTHER_COVER = 0.5
+#: ... and the smaller takes at least this fraction of the pair's overlap with the mother
+MIN_BALANCE = 0.2
+#: a mother touching the image edge (cells enter and leave there) needs both shares and
+#: the cover to reach this
+EDGE_SHARE = 0.7
+
+
+def _edge_labels(img: np.ndarray) -> np.ndarray:
+    """Sorted labels on the outermost rows and columns of a frame."""
+    return np.unique(np.concatenate([img[0], img[-1], img[:, 0], img[:, -1]]))
+
+
+def _share_divisions(p: _Pairs, edge_a=None):
+    """Divisions by overlap relative to the daughters' areas (module notes, rule D).
+
+    Returns ``(mother, d1, d2)`` index arrays over ``p.ua``/``p.ub``; ``d1`` overlaps the
+    mother more (ties: lower label).
+    """
+    share = p.cnt / p.area_b[p.ib]
+    maj = share > DAUGHTER_SHARE             # a target has at most one such source
+    ia, ib, c = p.ia[maj], p.ib[maj], p.cnt[maj]
+    e = np.zeros(0, np.int64)
+    if len(ia) < 2:
+        return e, e, e
+    o = np.lexsort((p.ub[ib], -c, ia))
+    ia, ib, c = ia[o], ib[o], c[o]
+    first = np.ones(len(ia), bool)
+    first[1:] = ia[1:] != ia[:-1]
+    start = np.flatnonzero(first)
+    count = np.diff(np.append(start, len(ia)))
+    two = start[count >= 2]
+    m, c1, c2 = ia[two], c[two].astype(float), c[two + 1].astype(float)
+    b1, b2 = ib[two], ib[two + 1]
+    cover = (c1 + c2) / p.area_a[m]
+    ok = (cover >= MOTHER_COVER) & (c2 >= MIN_BALANCE * (c1 + c2))
+    if edge_a is not None and len(edge_a):
+        at_edge = np.isin(p.ua[m], edge_a)
+        strict = ((cover >= EDGE_SHARE) & (c1 >= EDGE_SHARE * p.area_b[b1])
+                  & (c2 >= EDGE_SHARE * p.area_b[b2]))
+        ok &= ~at_edge | strict
+    return m[ok], b1[ok], b2[ok]
+
+
 # --------------------------------------------------------------------------- tracker
 def _frames_of(labels):
     """(n_frames, get_frame, scale) for an ndarray, FrameStack or Movie; every frame is
@@ -202,7 +303,7 @@ def _frames_of(labels):
 
 
 def track(labels, min_iou: float = 0.3, mode: str = "greedy", max_gap: int = 0,
-          min_area: float | None = None) -> pd.DataFrame:
+          min_area: float | None = None, divisions: str = "overlap") -> pd.DataFrame:
     """Track cells of a label movie by overlap, with divisions and gap closing.
 
     Parameters
@@ -212,8 +313,9 @@ def track(labels, min_iou: float = 0.3, mode: str = "greedy", max_gap: int = 0,
         ``max_gap + 2`` are held), so lazy stacks larger than memory work.
     min_iou : float
         Links need an intersection over union strictly above this (TrackMate's default
-        0.3). A mother and each of its daughters overlap with IoU ~0.5 at best, so values
-        >= 0.5 disable division detection.
+        0.3). With ``divisions="iou"`` a mother and each daughter overlap with IoU ~0.5 at
+        best, so values >= 0.5 disable division detection; ``"overlap"`` divisions do not
+        depend on it.
     mode : {"greedy", "global"}
         ``"greedy"``: TrackMate's rule, each target independently links to its best
         source. ``"global"``: maximum-total-IoU one-to-one assignment per frame pair,
@@ -224,6 +326,9 @@ def track(labels, min_iou: float = 0.3, mode: str = "greedy", max_gap: int = 0,
     min_area : float, optional
         Drop labels smaller than this before tracking (pixels for arrays; physical area,
         ``space_unit``², for a Movie with a pixel size).
+    divisions : {"overlap", "iou"}
+        Division rule (module notes): ``"overlap"`` (default) from each new cell's share
+        of one mother, robust to mitotic rounding; ``"iou"``: TrackMate's rule.
 
     Returns
     -------
@@ -231,7 +336,8 @@ def track(labels, min_iou: float = 0.3, mode: str = "greedy", max_gap: int = 0,
         One row per kept (frame, label), sorted by frame then label: ``frame, label,
         track_id, parent_track_id, generation, link_iou`` (IoU with the previous cell of
         the track, or with the mother for a daughter's first row; NaN at a track start).
-        ``attrs`` records the parameters and ``n_frames``.
+        ``attrs`` records the parameters and ``n_frames`` as metadata (nothing reads them
+        back).
 
     Raises
     ------
@@ -240,11 +346,14 @@ def track(labels, min_iou: float = 0.3, mode: str = "greedy", max_gap: int = 0,
     """
     if mode not in _MODES:
         raise InputError(f"mode must be one of {_MODES}, not {mode!r}")
+    if divisions not in _DIVISIONS:
+        raise InputError(f"divisions must be one of {_DIVISIONS}, not {divisions!r}")
     if not (0.0 <= float(min_iou) < 1.0):
         raise InputError(f"min_iou must be in [0, 1); got {min_iou!r}")
     if int(max_gap) != max_gap or max_gap < 0:
         raise InputError(f"max_gap must be a non-negative integer; got {max_gap!r}")
     max_gap = int(max_gap)
+    periodic = bool(getattr(labels, "periodic", False))
     n_frames, get, scale = _frames_of(labels)
     min_px = 0.0 if min_area is None else float(min_area) / scale**2
     linker = _greedy if mode == "greedy" else _global
@@ -297,25 +406,66 @@ def track(labels, min_iou: float = 0.3, mode: str = "greedy", max_gap: int = 0,
         ids_b = np.full(nb, -1, np.int64)
         iou_b = np.full(nb, np.nan)
         tg = np.flatnonzero(p.keep_b)
+        if divisions == "overlap":
+            dm, d1, d2 = _share_divisions(p, None if periodic else _edge_labels(a))
+            # daughters leave whatever the IoU linker gave them; a division source keeps
+            # no continuation
+            src = src.copy()
+            src[d1] = src[d2] = -1
+            src[np.isin(src, dm)] = -1
         has = tg[src[tg] >= 0]
         n_child = np.bincount(src[has], minlength=len(lab_a))
-        # continuations
-        cont = has[n_child[src[has]] == 1]
+        # continuations: the only target of a source, or (rule "overlap") the best of several
+        if divisions == "overlap":
+            o = has[np.lexsort((p.ub[has], -val[has], src[has]))]
+            best = np.ones(len(o), bool)
+            best[1:] = src[o][1:] != src[o][:-1]
+            cont = o[best]
+        else:
+            cont = has[n_child[src[has]] == 1]
         ids_b[cont] = prev_ids[src[cont]]
         iou_b[cont] = val[cont]
-        # divisions: the two best targets of a multiply-chosen source
-        multi = has[n_child[src[has]] >= 2]
-        if len(multi):
-            o = multi[np.lexsort((p.ub[multi], -val[multi], src[multi]))]
-            rank = np.zeros(len(o), np.int64)
-            s = src[o]
-            for j in range(1, len(o)):
-                rank[j] = rank[j - 1] + 1 if s[j] == s[j - 1] else 0
-            dau = o[rank < 2]
-            ids_b[dau] = new_tracks(len(dau), prev_ids[src[dau]])
-            iou_b[dau] = val[dau]
+        ended_by_division = np.zeros(len(lab_a), bool)
+        if divisions == "overlap":
+            if len(dm):
+                dau = np.concatenate([d1, d2])
+                mom = np.concatenate([dm, dm])
+                o = np.argsort(dau, kind="stable")   # new track ids in target order
+                dau, mom = dau[o], mom[o]
+                ids_b[dau] = new_tracks(len(dau), prev_ids[mom])
+                iou_b[dau] = _pair_iou(p, mom, dau)
+                ended_by_division[dm] = True
+        else:
+            # TrackMate: the two best targets of a multiply-chosen source are its daughters
+            multi = has[n_child[src[has]] >= 2]
+            if len(multi):
+                o = multi[np.lexsort((p.ub[multi], -val[multi], src[multi]))]
+                rank = np.zeros(len(o), np.int64)
+                s = src[o]
+                for j in range(1, len(o)):
+                    rank[j] = rank[j - 1] + 1 if s[j] == s[j - 1] else 0
+                dau = o[rank < 2]
+                ids_b[dau] = new_tracks(len(dau), prev_ids[src[dau]])
+                iou_b[dau] = val[dau]
+            ended_by_division = n_child >= 2
+        continued = np.zeros(len(lab_a), bool)
+        continued[src[cont]] = True
+        if divisions == "overlap":
+            # rule C2: an unlinked cell whose majority source has no successor continues it
+            # (a small, fast cell whose IoU fell below min_iou)
+            share = p.cnt / p.area_b[p.ib]
+            cand = (share > DAUGHTER_SHARE) & p.keep_b[p.ib] & (ids_b[p.ib] < 0)
+            cand &= ~continued[p.ia] & ~ended_by_division[p.ia]
+            ca, cb, cc = p.ia[cand], p.ib[cand], p.cnt[cand]
+            o = np.lexsort((p.ub[cb], -cc, ca))
+            one = np.ones(len(o), bool)
+            one[1:] = ca[o][1:] != ca[o][:-1]
+            ca, cb = ca[o][one], cb[o][one]
+            ids_b[cb] = prev_ids[ca]
+            iou_b[cb] = p.iou[cand][o][one]
+            continued[ca] = True
         # tracks ending at t (not by division) may be gap-closed later
-        ended = np.flatnonzero(p.keep_a & (n_child == 0))
+        ended = np.flatnonzero(p.keep_a & ~continued & ~ended_by_division)
         if max_gap > 0 and len(ended):
             lost[t] = (lab_a[ended], prev_ids[ended])
         starts = tg[ids_b[tg] < 0]
@@ -365,6 +515,7 @@ def track(labels, min_iou: float = 0.3, mode: str = "greedy", max_gap: int = 0,
         C.LINK_IOU: np.concatenate(out_iou),
     })
     df.attrs.update({"min_iou": float(min_iou), "mode": mode, "max_gap": max_gap,
+                     "divisions": divisions,
                      "min_area": None if min_area is None else float(min_area),
                      "n_frames": int(n_frames)})
     return df
@@ -380,8 +531,9 @@ def lineage(tracks: pd.DataFrame, n_frames: int | None = None) -> pd.DataFrame:
         Output of :func:`track` (needs ``frame, track_id, parent_track_id``;
         ``generation`` is recomputed from parentage when missing).
     n_frames : int, optional
-        Length of the movie (default ``tracks.attrs["n_frames"]`` or the last frame + 1),
-        to tell a track that reaches the end from one that is lost.
+        Length of the movie, to tell a track that reaches the end from one that is lost.
+        Default: the last frame in ``tracks`` + 1 (pass it when the movie's last frames
+        may hold no tracked cell). ``tracks.attrs`` is never read.
 
     Returns
     -------
@@ -395,7 +547,9 @@ def lineage(tracks: pd.DataFrame, n_frames: int | None = None) -> pd.DataFrame:
     if missing:
         raise InputError(f"tracks table lacks column(s) {missing}; it has {list(tracks.columns)}")
     if n_frames is None:
-        n_frames = int(tracks.attrs.get("n_frames", tracks[C.FRAME].max() + 1))
+        n_frames = int(tracks[C.FRAME].max()) + 1 if len(tracks) else 0
+    elif isinstance(n_frames, bool) or int(n_frames) != n_frames or n_frames < 0:
+        raise InputError(f"n_frames must be a non-negative integer; got {n_frames!r}")
     g = tracks.groupby(C.TRACK_ID, sort=True)
     out = pd.DataFrame({
         C.PARENT_TRACK_ID: g[C.PARENT_TRACK_ID].first(),
@@ -464,12 +618,14 @@ def write_tracked_labels(path, labels, tracks: pd.DataFrame) -> Path:
 
 
 def track_cells(movie, min_iou: float = 0.3, mode: str = "greedy", max_gap: int = 0,
-                min_area: float | None = None, cells: pd.DataFrame | None = None) -> pd.DataFrame:
+                min_area: float | None = None, cells: pd.DataFrame | None = None,
+                divisions: str = "overlap") -> pd.DataFrame:
     """Track a movie and attach each cell's measurements: the tracks table for dynamics.
 
     :func:`track` joined on (frame, label) to :func:`epitool.measure_cells` (``y, x``
     and shape columns in physical units). ``cells`` may be given when the movie was
-    measured already; otherwise it is measured here without neighbour counts.
+    measured already; otherwise it is measured here without neighbour counts. The other
+    arguments are :func:`track`'s.
 
     Returns
     -------
@@ -481,7 +637,8 @@ def track_cells(movie, min_iou: float = 0.3, mode: str = "greedy", max_gap: int 
 
     if not isinstance(movie, Movie):
         movie = Movie(labels=movie)
-    tr = track(movie, min_iou=min_iou, mode=mode, max_gap=max_gap, min_area=min_area)
+    tr = track(movie, min_iou=min_iou, mode=mode, max_gap=max_gap, min_area=min_area,
+               divisions=divisions)
     if cells is None:
         cells = measure_cells(movie, min_area=min_area, neighbors=False)
         cells = cells.drop(columns=[C.N_NEIGHBORS])  # not computed here (-1 sentinel)

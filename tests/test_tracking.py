@@ -51,6 +51,139 @@ def test_accuracy_on_windowed_movies(windowed_movies, mode):
     assert div_recall >= 0.95 and div_precision >= 0.95
 
 
+ROUNDING = {"1 px/frame": MOTION,
+            "2 px/frame": dict(noise=0.06, flow=0.06, drift=(0.02, 0.04), division_rate=0.01)}
+
+
+@pytest.fixture(scope="module")
+def rounding_movies():
+    return {lvl: [moving_tissue((320, 320), 160, 30, seed=s, rounding=True, **kw) for s in (1, 2)]
+            for lvl, kw in ROUNDING.items()}
+
+
+def _pooled_rounding(movies, **kw):
+    keys = ["links_found", "links_true", "divisions_right", "divisions_true",
+            "divisions_observed_right", "divisions_observed", "divisions_predicted"]
+    tot = dict.fromkeys(keys, 0)
+    for mt in movies:
+        s = score_tracking(track(mt.labels, min_area=30, **kw), mt.truth, min_area=30)
+        for k in keys:
+            tot[k] += s[k]
+    return tot
+
+
+def test_rounding_generator_shrinks_mothers_and_splits_daughters(rounding_movies):
+    """Mothers end at ~40-60 % of their area two frames earlier; the smaller daughter holds
+    25-50 % of the pair; cells move 1 and 2 px per frame."""
+    for lvl, movies in rounding_movies.items():
+        shrink, split, step = [], [], []
+        for mt in movies:
+            tr = mt.truth
+            for mo in set(tr.loc[tr.parent_id >= 0, "parent_id"]):
+                g = tr[tr.cell_id == mo].sort_values("frame")
+                d = tr[tr.parent_id == mo]
+                d = d[d.frame == d.frame.min()]
+                if len(g) < 4:         # a mother outside the field of view
+                    continue
+                inside = (g.y.iloc[-1] > 30) & (g.y.iloc[-1] < 290) & (g.x.iloc[-1] > 30) & (g.x.iloc[-1] < 290)
+                if inside and len(d) == 2:
+                    shrink.append(g.area.iloc[-1] / g.area.iloc[-4])
+                    split.append(d.area.min() / d.area.sum())
+            s = tr.sort_values(["cell_id", "frame"])
+            dy, dx = s.groupby("cell_id").y.diff(), s.groupby("cell_id").x.diff()
+            ok = (s.groupby("cell_id").frame.diff() == 1) & (s.area > 200)
+            step.append(np.hypot(dy, dx)[ok])
+        assert len(shrink) >= 30         # interior divisions in two movies
+        assert 0.4 <= np.median(shrink) <= 0.6 and np.percentile(shrink, 90) < 0.7
+        assert 0.22 <= np.percentile(split, 5) and np.percentile(split, 95) <= 0.5
+        v = np.concatenate(step).mean()
+        assert (0.8 < v < 1.3) if lvl == "1 px/frame" else (1.6 < v < 2.4), (lvl, v)
+
+
+@pytest.mark.parametrize("mode", ["greedy", "global"])
+def test_accuracy_with_mitotic_rounding(rounding_movies, mode):
+    """The issue's bar: links >= 99.5 %, divisions (both daughters parented) >= 95 %; the
+    TrackMate rule finds only about two thirds of these divisions."""
+    slow = _pooled_rounding(rounding_movies["1 px/frame"], mode=mode)
+    assert slow["links_found"] / slow["links_true"] >= 0.995
+    assert slow["divisions_right"] / slow["divisions_true"] >= 0.95
+    assert slow["divisions_right"] / slow["divisions_predicted"] >= 0.95
+    old = _pooled_rounding(rounding_movies["1 px/frame"], mode=mode, divisions="iou")
+    assert old["divisions_right"] / old["divisions_true"] < 0.75
+    fast = _pooled_rounding(rounding_movies["2 px/frame"], mode=mode)
+    # at 2 px/frame the windowed movie loses links at its edge (cells sliding in and out):
+    # >= 99.3 % overall; divisions whose daughters are both seen are found >= 95 %
+    assert fast["links_found"] / fast["links_true"] >= 0.993
+    assert fast["divisions_observed_right"] / fast["divisions_observed"] >= 0.95
+    assert fast["divisions_right"] / fast["divisions_predicted"] >= 0.93
+
+
+def test_rounded_division_with_a_small_daughter_is_reconciled():
+    """A rounded mother (frame 1) splits into a big daughter (IoU 0.75 with it: the
+    TrackMate rule continues the mother's track) and a small one (IoU 0.25: a new cell)."""
+    f = np.zeros((3, 40, 40), np.int32)
+    f[:, :, :] = 1                                # the surrounding tissue
+    f[0, 10:30, 10:30] = 2                        # mother, 400 px
+    f[1, 15:25, 10:30] = 3                        # rounded: 200 px, the tissue takes the rest
+    f[2] = f[1]
+    f[2, 15:25, 10:25] = 4                        # big daughter, 150 px
+    f[2, 15:25, 25:30] = 5                        # small daughter, 50 px
+    for mode in ("greedy", "global"):
+        t = track(f, mode=mode).set_index(["frame", "label"])
+        mother = t.loc[(1, 3), "track_id"]
+        assert t.loc[(0, 2), "track_id"] == mother
+        for d in (4, 5):
+            assert t.loc[(2, d), "parent_track_id"] == mother and t.loc[(2, d), "generation"] == 1
+        np.testing.assert_allclose(t.loc[(2, 5), "link_iou"], 0.25)
+        old = track(f, mode=mode, divisions="iou").set_index(["frame", "label"])
+        assert old.loc[(2, 4), "track_id"] == old.loc[(1, 3), "track_id"]
+        assert old.loc[(2, 5), "parent_track_id"] == -1
+
+
+def test_entering_cell_sliver_and_merge_are_not_divisions():
+    f = np.zeros((2, 30, 60), np.int32)
+    f[0, :, :30] = 1
+    f[0, :, 30:] = 2
+    f[1] = f[0]
+    f[1, :, 0:3] = 7          # a cell sliding in at the left edge takes a sliver of cell 1
+    f[1, 0:4, 40:44] = 8      # a 16-px fragment cut off cell 2 (segmentation error)
+    t = track(f).set_index(["frame", "label"])
+    assert t.loc[(1, 1), "track_id"] == t.loc[(0, 1), "track_id"]
+    assert t.loc[(1, 2), "track_id"] == t.loc[(0, 2), "track_id"]
+    assert t.loc[(1, 7), "parent_track_id"] == -1 and t.loc[(1, 8), "parent_track_id"] == -1
+    # at the edge, two comparable pieces of an edge cell with a poor share are not a division
+    g = np.zeros((2, 30, 60), np.int32)
+    g[0, :, :20] = 1
+    g[0, :, 20:] = 2
+    g[1, :, :12] = 5          # cell 1 leaving (share 1.0) ...
+    g[1, :, 12:30] = 6        # ... and a cell entering with 8 of its 18 columns from cell 1
+    g[1, :, 30:] = 2
+    t = track(g).set_index(["frame", "label"])
+    assert (t.xs(1)["parent_track_id"] == -1).all()
+    # a merge keeps the best-overlapping track; the other ends
+    h = np.zeros((2, 20, 40), np.int32)
+    h[0, :, :25] = 1
+    h[0, :, 25:] = 2
+    h[1] = 3
+    t = track(h, min_iou=0.1).set_index(["frame", "label"])
+    assert t.loc[(1, 3), "track_id"] == t.loc[(0, 1), "track_id"]
+    assert t.loc[(1, 3), "parent_track_id"] == -1
+
+
+def test_lineage_takes_n_frames_as_an_argument_not_from_attrs():
+    f = np.zeros((4, 10, 10), np.int32)
+    f[:2, 2:8, 2:8] = 1                  # a cell seen in frames 0-1 of a 4-frame movie
+    f[2:, 0:2, 0:2] = 0
+    t = track(f)
+    assert t.attrs["n_frames"] == 4      # metadata only
+    assert lineage(t).fate.tolist() == ["end"]                   # last frame + 1 = 2
+    assert lineage(t, n_frames=4).fate.tolist() == ["lost"]
+    t.attrs["n_frames"] = 99             # never read back
+    assert lineage(t).fate.tolist() == ["end"]
+    with pytest.raises(InputError, match="n_frames"):
+        lineage(t, n_frames=-1)
+
+
 @pytest.mark.parametrize("mode", ["greedy", "global"])
 def test_accuracy_on_periodic_movies(periodic_movies, mode):
     link_recall, div_recall, link_precision, div_precision = pooled(periodic_movies, mode=mode)
@@ -73,11 +206,16 @@ def _two_cells():
 
 def test_greedy_follows_trackmate_and_global_assigns_one_to_one():
     mov = _two_cells()
-    g = track(mov, min_iou=0.2, mode="greedy").set_index(["frame", "label"])
+    g = track(mov, min_iou=0.2, mode="greedy", divisions="iou").set_index(["frame", "label"])
     # TrackMate rule: both targets pick A -> A divided; B is lost
     assert g.loc[(1, 5), "parent_track_id"] == g.loc[(0, 1), "track_id"]
     assert g.loc[(1, 7), "parent_track_id"] == g.loc[(0, 1), "track_id"]
     assert g.loc[(1, 7), "generation"] == 1
+    # the overlap rule: X got only 53 % of its pixels from A (an edge cell): no division;
+    # A' continues A and X starts a track of its own
+    v = track(mov, min_iou=0.2, mode="greedy").set_index(["frame", "label"])
+    assert v.loc[(1, 5), "track_id"] == v.loc[(0, 1), "track_id"]
+    assert v.loc[(1, 7), "parent_track_id"] == -1 and (v["parent_track_id"] == -1).all()
     o = track(mov, min_iou=0.2, mode="global").set_index(["frame", "label"])
     assert o.loc[(1, 5), "track_id"] == o.loc[(0, 1), "track_id"]
     assert o.loc[(1, 7), "track_id"] == o.loc[(0, 2), "track_id"]
@@ -367,7 +505,7 @@ def test_same_links_and_divisions_as_laptrack_overlap_tracker():
     par = dict(zip(sdf["child_track_id"], sdf["parent_track_id"]))
     tdf["parent_track_id"] = tdf["track_id"].map(lambda t: par.get(t, -1))
     peer_t = tdf[tdf["label"] > 0]
-    ours_t = track(mt.labels)
+    ours_t = track(mt.labels, divisions="iou")      # TrackMate's rule, as laptrack's
     peer = score_tracking(peer_t, mt.truth)
     assert peer["divisions_true"] >= 5 and peer["divisions_right"] >= 5
     assert _edges(ours_t) == _edges(peer_t)
@@ -396,13 +534,16 @@ from hypothesis.extra.numpy import arrays  # noqa: E402
 @given(mov=arrays(np.int32, st.tuples(st.integers(1, 5), st.integers(2, 7), st.integers(2, 7)),
                   elements=st.integers(0, 5)),
        mode=st.sampled_from(["greedy", "global"]), max_gap=st.integers(0, 2),
-       min_iou=st.sampled_from([0.0, 0.1, 0.3]))
-def test_tracking_invariants(mov, mode, max_gap, min_iou):
-    t = track(mov, min_iou=min_iou, mode=mode, max_gap=max_gap)
+       min_iou=st.sampled_from([0.0, 0.1, 0.3]), divisions=st.sampled_from(["overlap", "iou"]))
+def test_tracking_invariants(mov, mode, max_gap, min_iou, divisions):
+    t = track(mov, min_iou=min_iou, mode=mode, max_gap=max_gap, divisions=divisions)
     expect = {(f, int(l)) for f in range(len(mov)) for l in np.unique(mov[f]) if l > 0}
     assert set(zip(t["frame"], t["label"])) == expect and len(t) == len(expect)
     assert not t.duplicated(["frame", "track_id"]).any()
-    assert (t["link_iou"].dropna() > min_iou).all()
+    if divisions == "iou":   # "overlap" divisions and rule C2 links are not IoU-gated
+        assert (t["link_iou"].dropna() > min_iou).all()
+    else:
+        assert (t["link_iou"].dropna() > 0).all()
     g = t.groupby("track_id")
     first, last = g["frame"].min(), g["frame"].max()
     par = g["parent_track_id"].first()
