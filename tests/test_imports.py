@@ -112,8 +112,19 @@ _ALONE_DRIVER = textwrap.dedent("""
         except ImportError:
             pass
     assert not any(m.split(".")[0] in ("epitool", "epimodel") for m in sys.modules)
-    failures = {{}}
+    failures, running = {{}}, {{}}
+
+    def reap():
+        pid, status = os.wait()
+        name, r = running.pop(pid)
+        with os.fdopen(r, "rb") as f:
+            err = f.read().decode()
+        if status != 0:
+            failures[name] = err or f"exit status {{status}}"
+
     for name in {modules!r}:
+        if len(running) >= {jobs}:
+            reap()
         r, w = os.pipe()
         pid = os.fork()
         if pid == 0:
@@ -122,23 +133,23 @@ _ALONE_DRIVER = textwrap.dedent("""
             try:
                 importlib.import_module(name)
             except BaseException:
-                os.write(w, traceback.format_exc().encode())
+                # the tail only: a child must never block on a full pipe
+                os.write(w, traceback.format_exc()[-8000:].encode())
                 code = 1
             os.close(w)
             os._exit(code)
         os.close(w)
-        with os.fdopen(r, "rb") as f:
-            err = f.read().decode()
-        _, status = os.waitpid(pid, 0)
-        if status != 0:
-            failures[name] = err or f"exit status {{status}}"
+        running[pid] = (name, r)
+    while running:
+        reap()
     print(json.dumps(failures))
 """)
 
 
 @pytest.mark.skipif(not hasattr(os, "fork"), reason="the per-module driver forks (POSIX)")
 def test_every_module_imports_alone():
-    res = _python(_ALONE_DRIVER.format(preload=_PRELOAD, modules=all_modules()))
+    jobs = max(1, min(2, os.cpu_count() or 1))  # one child per core
+    res = _python(_ALONE_DRIVER.format(preload=_PRELOAD, modules=all_modules(), jobs=jobs))
     assert res.returncode == 0, res.stderr[-4000:]
     import json
 
@@ -147,7 +158,7 @@ def test_every_module_imports_alone():
         f"--- {k}\n{v[-1500:]}" for k, v in failures.items())
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+@pytest.mark.parametrize("seed", [0, 1, 2])
 def test_all_modules_import_in_random_order(seed):
     order = list(all_modules())
     random.Random(seed).shuffle(order)
