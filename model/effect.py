@@ -61,8 +61,8 @@ class Effect:
     module : str
         Dotted name of the module that defines the kernels named by ``force`` and
         ``update``; the generated stepper imports them from there, and its cache key hashes
-        that module's source (so an edited kernel recompiles). A subclass defined in another
-        module must set it.
+        that module's source (so an edited kernel recompiles). Default
+        ``"epimodel.effects"``: a subclass whose kernels live elsewhere must set it.
     force : str or None
         Name of a numba (``@njit``) function in ``module`` with the signature
         ``force(F, pos, he_origin, he_next, he_cell, cell_he, dvec, elen, area, perim,
