@@ -587,11 +587,28 @@ def sweep(scene, grid, *, seeds=None, out, scheduler=None, workers=None, summari
     try:
         return _run(out, base, grid, points, names, win, engine, client, distributed, report,
                     table, todo)
+    except KeyboardInterrupt:
+        # stop the workers first, then record what finished meanwhile (a point that ended
+        # between the interrupt and the shutdown has written its marker)
+        _close(client, cluster)
+        client = cluster = None
+        for pid, row in table.rows.items():
+            if row["status"] in ("pending", "interrupted"):
+                prev = _status_of(out / "points" / pid)
+                if prev is not None:
+                    table.update(prev)
+        if (out / "sweep.json").exists():
+            table.write()
+        raise
     finally:
-        if client is not None:
-            client.close()
-        if cluster is not None:
-            cluster.close()
+        _close(client, cluster)
+
+
+def _close(client, cluster) -> None:
+    if client is not None:
+        client.close()
+    if cluster is not None:
+        cluster.close()
 
 
 def _connect(distributed, scheduler, workers):
@@ -609,10 +626,23 @@ def _connect(distributed, scheduler, workers):
     # one thread per process: a point is one single-threaded run, so one point per worker
     # at a time; NUMBA_NUM_THREADS=1 keeps numba's parallel helpers (the MSD kernel) from
     # starting a thread per core in every worker
-    cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                       host="127.0.0.1", dashboard_address=None,
-                                       silence_logs=logging.ERROR,
-                                       env={"NUMBA_NUM_THREADS": "1"})
+    # Ctrl-C in a terminal reaches the whole process group: the worker processes are
+    # spawned with SIGINT ignored (inherited), so that only this process handles it and
+    # shuts them down, instead of every worker printing its own KeyboardInterrupt
+    import signal
+
+    try:
+        old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except ValueError:  # not the main thread: nothing to hand on
+        old = None
+    try:
+        cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                           host="127.0.0.1", dashboard_address=None,
+                                           silence_logs=logging.ERROR,
+                                           env={"NUMBA_NUM_THREADS": "1"})
+    finally:
+        if old is not None:
+            signal.signal(signal.SIGINT, old)
     client = distributed.Client(cluster)
     return client, cluster, f"Dask LocalCluster ({n} worker processes x 1 thread)"
 
@@ -688,7 +718,6 @@ def _run(out, base, grid, points, names, win, engine, client, distributed, repor
             client.cancel(list(futs))
         for pid in pending:
             table.update({"point": pid, "status": "interrupted"})
-        table.write()
         raise
     df = table.frame()
     df.attrs["engine"] = engine

@@ -287,3 +287,34 @@ def test_summaries_against_a_numpy_twin(serial):
         np.testing.assert_allclose(row.msd_exponent, alpha, rtol=1e-9)
         assert (row.msd_lag_lo, row.msd_lag_hi) == pytest.approx((lo, hi), rel=1e-12)
         assert (lo, hi) == pytest.approx((0.2, 1.0))  # 10 % and 50 % of the 2.0 recorded
+
+
+def test_sigint_to_the_command_exits_130_with_finished_points_kept(scene_file, tmp_path):
+    """A real Ctrl-C (SIGINT to the process group) of ``epitool sweep``."""
+    import signal
+    import subprocess
+    import time
+
+    out = tmp_path / "sigint"
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "epitool", "sweep", str(scene_file), "--grid", "run.steps=200,400000",
+         "--grid", "record.every=200", "--out", str(out), "--workers", "0", "--quiet"], stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, text=True, env=env, start_new_session=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    t0 = time.monotonic()
+    marker = None
+    while time.monotonic() - t0 < 60 and proc.poll() is None:
+        done = list((out / "points").glob(f"*/{MARKER}")) if (out / "points").exists() else []
+        if done:
+            marker = done[0]
+            break
+        time.sleep(0.05)
+    time.sleep(0.5)  # well inside the 400,000-step point (seconds at full speed)
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert marker is not None and proc.returncode == 130, err
+    assert err.strip().splitlines()[-1].startswith("epitool sweep: interrupted; the finished points are kept")
+    t = pd.read_parquet(out / "sweep.parquet").set_index("run.steps")
+    assert t.loc[200, "status"] == "done" and t.loc[400000, "status"] == "interrupted"
+    assert em.Trajectory(out / t.loc[200, "path"]).frames["step"].iloc[-1] == 200
