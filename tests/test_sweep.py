@@ -318,3 +318,30 @@ def test_sigint_to_the_command_exits_130_with_finished_points_kept(scene_file, t
     t = pd.read_parquet(out / "sweep.parquet").set_index("run.steps")
     assert t.loc[200, "status"] == "done" and t.loc[400000, "status"] == "interrupted"
     assert em.Trajectory(out / t.loc[200, "path"]).frames["step"].iloc[-1] == 200
+
+
+def test_scene_names_its_summaries_and_out_must_be_a_sweep_folder(tmp_path, capsys):
+    scene = tmp_path / "named.toml"
+    scene.write_text(SCENE + '[sweep]\nsummaries = ["final_n_cells", "t1_rate", "msd_exponent"]\n'
+                             'msd_window = [0.4, 1.2]\n')
+    t = em.sweep(scene, ["mechanics.p0=3.8"], out=tmp_path / "named", workers=0, progress=False)
+    assert [c for c in t.columns if c not in ("point", "mechanics.p0", "status", "error", "wall_seconds",
+                                              "cpu_seconds", "worker", "start_step", "path")] == [
+        "final_n_cells", "t1_rate", "msd_exponent", "msd_lag_lo", "msd_lag_hi"]
+    assert (t.msd_lag_lo.iloc[0], t.msd_lag_hi.iloc[0]) == pytest.approx((0.4, 1.2))
+    tr = em.Trajectory(tmp_path / "named" / t.path.iloc[0])
+    fr = tr.frames
+    assert t.t1_rate.iloc[0] == pytest.approx(fr.n_t1.sum() / (fr.n_cells.mean() * fr.time.iloc[-1]), rel=1e-12)
+    # the point's scene.toml is a plain scene (no [sweep] table): simulate reads it
+    assert "[sweep]" not in (tmp_path / "named" / t.path.iloc[0] / "scene.toml").read_text()
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "notes.txt").write_text("mine")
+    rc = cli_main(["sweep", str(scene), "--grid", "mechanics.p0=3.8", "--out", str(other), "--workers", "0"])
+    assert rc == 2 and "--out" in capsys.readouterr().err and sorted(os.listdir(other)) == ["notes.txt"]
+    # a sweep folder whose point was run with another base scene is refused, untouched
+    scene.write_text(SCENE.replace("v0 = 0.3", "v0 = 0.2"))
+    rc = cli_main(["sweep", str(scene), "--grid", "mechanics.p0=3.8", "--out", str(tmp_path / "named"),
+                   "--workers", "0"])
+    assert rc == 2 and "different scene" in capsys.readouterr().err
+    pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "named" / "sweep.parquet"), t)
