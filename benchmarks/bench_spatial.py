@@ -15,7 +15,8 @@ DIR/bench_spatial.json):
    (and, after table 1, the contact graph against scikit-image's region adjacency graph,
    ``skimage.graph.RAG``, on the same frames: same edges, time ratio);
 5. null false-positive rates (random values on a real contact graph) of the folded and
-   two-sided rules, with and without FDR, and of esda's p_sim.
+   two-sided rules, with and without FDR, and of esda's p_sim;
+6. LISA analytic moments (conditional and total) against esda: agreement and cost.
 
 Timings on a shared machine are noisy: each is the best of a few repeats, and speed is
 always stated as a ratio to the peer measured in the same run. ``--quick`` (< 30 s) uses
@@ -347,10 +348,53 @@ def bench_null(quick: bool) -> tuple[Table, dict]:
     return table, raw
 
 
+def bench_moments(quick: bool) -> tuple[Table, dict]:
+    """Analytic local moments (``lisa(moments=...)``, ``permutations=0``) against esda's
+    ``EIc``/``VIc`` and ``EI``/``VI`` (times (n-1)/n, ((n-1)/n)²: esda's are the moments of
+    the n-scaled I_i; docs/spatial.md); agreement and cost in the same run."""
+    import esda
+
+    from epitool import contacts, lisa, to_weights
+    from epitool.synthetic import voronoi_tissue
+
+    n = 2000 if quick else 10_000
+    lab = voronoi_tissue((int(12 * np.sqrt(n)),) * 2, n, seed=41)
+    ct = contacts(lab)
+    vals = np.exp(_structured_values(lab, seed=4))       # skewed: the kurtosis term matters
+    w = to_weights(ct, ids=vals.index, transform="r")
+    y = vals.to_numpy()
+    c = (len(y) - 1) / len(y)
+    _warm()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        t_esda, ml = _best(lambda: esda.Moran_Local(y, w, permutations=0))
+    rows, raw = [], {}
+    for moments, (e, v) in {"conditional": (ml.EIc, ml.VIc), "total": (ml.EI, ml.VI)}.items():
+        t, lo = _best(lambda: lisa(vals, ct, permutations=0, moments=moments))
+        de = float(np.max(np.abs(lo.EIi.to_numpy() - c * e) / np.abs(c * e)))
+        dv = float(np.max(np.abs(lo.VIi.to_numpy() - c * c * v) / (c * c * v)))
+        dz = float(np.max(np.abs(lo.ZIi.to_numpy() - (ml.Is / c - e) / np.sqrt(v))))
+        rows.append([moments, n, de, dv, dz, t, t_esda])
+        raw[moments] = {"max_rel_EIi": de, "max_rel_VIi": dv, "max_abs_ZIi": dz, "lisa_s": t,
+                        "esda_s": t_esda}
+    lc = lisa(vals, ct, permutations=0)
+    lt = lisa(vals, ct, permutations=0, moments="total")
+    raw["cluster_changes_at_perm0"] = int((lc.cluster != lt.cluster).sum())
+    table = Table("LISA moments: conditional vs total against esda (permutations=0)",
+                  ["moments", "cells", Column("max rel. diff EIi", fmt="{:.1e}"),
+                   Column("max rel. diff VIi", fmt="{:.1e}"), Column("max abs. diff ZIi", fmt="{:.1e}"),
+                   _sec("epitool lisa (s)", 4), _sec("esda Moran_Local (s)", 4)], rows,
+                  labels=["moments"],
+                  notes=f"Cells whose cluster (p_norm < 0.05) differs between the two nulls: "
+                        f"{raw['cluster_changes_at_perm0']} of {n}. spdep 1.2-7 agreement (Z.Ii, p "
+                        f"to <= 4e-15) is in tests/test_spatial.py (recorded figures).")
+    return table, raw
+
+
 def run(quick: bool = False, out: Path | None = None) -> dict:
     """Run every section; print and (with ``out``) write the Markdown and JSON results."""
     sections = [("contacts", bench_contacts), ("rag", bench_rag), ("lisa", bench_lisa), ("cold_start", bench_cold),
-                ("accuracy", bench_accuracy), ("null", bench_null)]
+                ("accuracy", bench_accuracy), ("null", bench_null), ("moments", bench_moments)]
     results, tables = {}, []
     t0 = time.perf_counter()
     for name, fn in sections:

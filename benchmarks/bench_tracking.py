@@ -12,6 +12,8 @@ Tables (Markdown, printed and written to ``DIR/bench_tracking.md``):
 2. Accuracy vs time: link recall/precision and division recall against the synthetic truth
    for greedy vs global and ``min_iou`` in 0.1..0.5, at two motion levels.
 3. laptrack's accuracy on the same small movie, for reference.
+4. Accuracy with mitotic rounding (windowed and periodic, 1 and 2 px/frame): the overlap
+   division rule against TrackMate's IoU rule, greedy and global.
 """
 
 from __future__ import annotations
@@ -161,14 +163,71 @@ def accuracy_table(quick: bool):
     return table, out
 
 
+def rounding_table(quick: bool):
+    """Accuracy with mitotic rounding (``moving_tissue(rounding=True)``): the overlap
+    division rule (default) against TrackMate's IoU rule, per mode, at 1 and 2 px/frame."""
+    seeds = (1,) if quick else (1, 2, 3)
+    shape, n, T = ((256, 256), 100, 15) if quick else ((320, 320), 160, 30)
+    levels = {"1 px/frame": MOTION["moderate"], "2 px/frame": MOTION["fast"]}
+    rows, out = [], []
+    keys = ["links_found", "links_true", "links_predicted", "divisions_right", "divisions_true",
+            "divisions_observed_right", "divisions_observed", "divisions_predicted"]
+    for lvl, kw in levels.items():
+        for field in ("windowed", "periodic"):
+            mts = [moving_tissue(shape, n, T, seed=s, rounding=True, periodic=field == "periodic", **kw)
+                   for s in seeds]
+            for mode in ("greedy", "global"):
+                for rule in ("overlap", "iou"):
+                    tot = dict.fromkeys(keys, 0)
+                    el = 0.0
+                    for mt in mts:
+                        dt, tr = _time(lambda: track(mt.labels, mode=mode, min_area=30, divisions=rule))
+                        el += dt / (T - 1)
+                        sc = score_tracking(tr, mt.truth, min_area=30)
+                        for k in keys:
+                            tot[k] += sc[k]
+                    r = dict(motion=lvl, field=field, mode=mode, divisions=rule,
+                             link_recall=tot["links_found"] / tot["links_true"],
+                             link_precision=tot["links_found"] / max(tot["links_predicted"], 1),
+                             division_recall=tot["divisions_right"] / max(tot["divisions_true"], 1),
+                             division_recall_observed=tot["divisions_observed_right"] / max(tot["divisions_observed"], 1),
+                             division_precision=tot["divisions_right"] / max(tot["divisions_predicted"], 1),
+                             n_divisions=tot["divisions_true"], ms_per_pair=1e3 * el / len(mts))
+                    out.append(r)
+                    rows.append([lvl, field, mode, rule, r["link_recall"], r["link_precision"],
+                                 r["division_recall"], r["division_recall_observed"],
+                                 r["division_precision"], tot["divisions_true"], r["ms_per_pair"]])
+    table = Table(f"Accuracy with mitotic rounding ({len(seeds)} movie(s) x {T} frames, ~{n} cells, "
+                  f"min_area 30 px, min_iou 0.3; pooled)",
+                  ["motion", "field", "mode", "division rule", Column("link recall", fmt="{:.4f}"),
+                   Column("link precision", fmt="{:.4f}"), Column("division recall", fmt="{:.3f}"),
+                   Column("division recall (both daughters seen)", fmt="{:.3f}"),
+                   Column("division precision", fmt="{:.3f}"), "true divisions",
+                   Column("ms per pair", "ms", "{:.1f}")], rows,
+                  kind="accuracy_vs_time", time=["ms per pair"],
+                  accuracy=["link recall", "division recall"],
+                  labels=["motion", "field", "mode", "division rule"],
+                  notes="Mothers shrink to 40-60 % of their area over 2 frames; the daughters tile the "
+                        "rounded footprint, split 25-75 %, and spread by 1.5x in area per frame. "
+                        "'overlap' (default): divisions from each new cell's share of one mother; "
+                        "'iou': TrackMate's rule (a source chosen by two targets above min_iou). "
+                        "'both daughters seen' leaves out divisions at the edge of a windowed movie "
+                        "whose second daughter enters the field of view frames later. Bar: links "
+                        ">= 99.5 %, divisions >= 95 % at 1-2 px/frame.")
+    return table, out
+
+
 def run(quick: bool = False, out: Path | None = None) -> dict:
     t_speed, speed = speed_table(quick)
     t_acc, acc = accuracy_table(quick)
+    t_round, rnd = rounding_table(quick)
     if out is not None:
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
         pd.DataFrame(acc).to_csv(out / "bench_tracking_accuracy.csv", index=False)
-    return report({"speed": speed, "accuracy": acc, "tables": [t_speed, t_acc]}, out, "bench_tracking")
+        pd.DataFrame(rnd).to_csv(out / "bench_tracking_rounding.csv", index=False)
+    return report({"speed": speed, "accuracy": acc, "rounding": rnd,
+                   "tables": [t_speed, t_acc, t_round]}, out, "bench_tracking")
 
 
 def main(argv=None) -> int:
