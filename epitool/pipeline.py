@@ -20,14 +20,18 @@ table never matters), the epitool version, the checksums of the input files, the
 settings and the keys of the stages it uses. A stage whose key is unchanged and whose folder
 is complete is read back from disk instead of recomputed, so changing a value recomputes
 exactly the stages that depend on it: ``[measure]`` feeds ``lisa`` and ``dynamics`` (their
-cell table), ``[segment]`` feeds every later stage, ``[input]`` every stage.
+cell table), ``[segment]`` feeds every later stage, ``[input]`` every stage. ``summary/``
+(the report's summary table, speed by LISA class) is rewritten by every run.
 
 Shared work: ``lisa`` uses the measure stage's cell table (its own ``min_area`` may only drop
 more cells) and ``dynamics`` uses it for the tracks' measurements when their ``min_area``
 agree. Decisions about defaults are in :mod:`epitool.stages`. Stages that cannot run on the
 movie (dynamics need 2 frames, oscillations 8) are skipped with the reason. A first run that
-fails removes its output folder; a failing re-run keeps the stages already complete (they
-are valid) and reports the failing stage as ``[stage] message``. Each stage's wall and CPU
+fails removes its output folder (no partial output); an interrupted first run (Ctrl-C) keeps
+the stages that finished; a failing re-run keeps the stages already complete (they are
+valid) and reports the failing stage as ``[stage] message``. After a failure or an
+interrupt, ``index.html`` and ``analyze.json`` describe that run: the stages that completed,
+the one that failed, those not run. Each stage's wall and CPU
 seconds are in ``analyze.json``.
 """
 
@@ -166,7 +170,7 @@ class Analysis:
 
     def summary(self) -> dict:
         """The JSON summary written to ``analyze.json``."""
-        return {"input": self.input, "stages": self.stages, "movie": repr(self.movie)}
+        return _record(self.input, self.movie, self.stages)
 
     def __getitem__(self, key):   # a = analyze(...); a["stages"] as the summary dict had it
         return self.summary()[key]
@@ -220,8 +224,11 @@ def analyze(input_path, out, config=None, *, overrides=(), overwrite: bool = Fal
     out.mkdir(parents=True, exist_ok=True)
     try:
         return _run(input_path, out, movie, cfg, quiet)
-    except BaseException:
-        if fresh:  # a first run that failed leaves nothing behind
+    except BaseException as exc:
+        # a first run that failed leaves nothing behind (bad input: no partial output); an
+        # interrupted one keeps the stages that had finished (they are valid and cached)
+        done = (out / _STATE).is_file() and json.loads((out / _STATE).read_text())
+        if fresh and not (isinstance(exc, KeyboardInterrupt) and done):
             shutil.rmtree(out, ignore_errors=True)
         raise
 
@@ -260,11 +267,15 @@ class _Runner:
         """Compute-and-write, or read back a cached stage; returns the stage result."""
         folder = self.out / stage
         if self.cached(stage, key):
-            self.records[stage] = {"status": "cached", "seconds": 0.0, "cpu_seconds": 0.0}
+            prev = self.state[stage]
+            self.records[stage] = {"status": "cached", "seconds": 0.0, "cpu_seconds": 0.0,
+                                   "earlier": {"finished": prev.get("finished"),
+                                               "seconds": prev.get("seconds")}}
             if not self.quiet:
                 print(f"epitool analyze: {stage}: unchanged, not recomputed")
             return read_back(folder)
         t0, c0 = time.perf_counter(), time.process_time()
+        self.records[stage] = {"status": "running"}
         try:
             result = compute()
             for msg in getattr(result, "warnings", ()):
@@ -283,14 +294,57 @@ class _Runner:
         except InputError as exc:
             raise InputError(f"[{stage}] {exc}") from None
         dt, cpu = time.perf_counter() - t0, time.process_time() - c0
-        self.state[stage] = {"key": key, "settings": to_dict(settings), "seconds": round(dt, 3)}
+        self.state[stage] = {"key": key, "settings": to_dict(settings), "seconds": round(dt, 3),
+                             "finished": time.strftime("%Y-%m-%d %H:%M:%S")}
         write_json(self.state, self.state_path)
         self.records[stage] = {"status": "computed", "seconds": round(dt, 3), "cpu_seconds": round(cpu, 3)}
         return result
 
 
+def _movie_info(movie) -> dict:
+    return {"shape": list(movie.shape), "pixel_size": movie.pixel_size,
+            "frame_interval": movie.frame_interval, "space_unit": movie.space_unit,
+            "time_unit": movie.time_unit, "length_unit": movie.length_unit,
+            "duration_unit": movie.duration_unit, "channels": sorted(movie.images),
+            "periodic": bool(movie.periodic)}
+
+
+def _record(input_path, movie, records, state="complete", error=None) -> dict:
+    rec = {"input": str(input_path), "stages": records, "movie": repr(movie),
+           "movie_info": _movie_info(movie), "state": state,
+           "finished": time.strftime("%Y-%m-%d %H:%M:%S")}
+    if error:
+        rec["error"] = error
+    return rec
+
+
 def _run(input_path, out: Path, movie, cfg: AnalysisConfig, quiet: bool) -> Analysis:
+    """Run every stage; on a failure or an interrupt, the report and ``analyze.json`` say
+    which stages completed, which failed and which did not run, then the error goes on."""
+    from .report import write_report
+
     r = _Runner(input_path, out, cfg, quiet)
+    try:
+        analysis = _run_stages(r, input_path, out, movie, cfg)
+    except BaseException as exc:
+        interrupted = isinstance(exc, KeyboardInterrupt)
+        for stage, rec in r.records.items():
+            if rec.get("status") == "running":
+                rec.update(status="interrupted" if interrupted else "failed", error=str(exc))
+        for stage in STAGES:
+            r.records.setdefault(stage, {"status": "not run"})
+        rec = _record(input_path, movie, r.records, "was interrupted" if interrupted else "failed",
+                      None if interrupted else str(exc))
+        if any(v.get("status") in ("computed", "cached") for v in r.records.values()):
+            write_report(out, rec)
+            write_json(rec, out / "analyze.json")
+        raise
+    write_report(out, analysis.summary())
+    write_json(analysis.summary(), out / "analyze.json")
+    return analysis
+
+
+def _run_stages(r, input_path, out: Path, movie, cfg: AnalysisConfig) -> "Analysis":
     results: dict = {}
     uses: dict = {}          # stage -> key, for the stages downstream
     if movie.labels is None:
@@ -358,12 +412,39 @@ def _run(input_path, out: Path, movie, cfg: AnalysisConfig, quiet: bool) -> Anal
         results["oscillations"] = r.run("oscillations", s, key, lambda: S.run_oscillations(movie, s),
                                         S.write_oscillations, lambda f: S.read_oscillations(f, s), movie)
 
-    analysis = Analysis(str(input_path), out, movie, cfg, r.records, **results)
-    from .report import write_report
+    _write_summary(out, movie, results)
+    return Analysis(str(input_path), out, movie, cfg, r.records, **results)
 
-    write_report(out, analysis.summary())
-    write_json(analysis.summary(), out / "analyze.json")
-    return analysis
+
+def _write_summary(out: Path, movie, results: dict) -> None:
+    """``summary/``: the report's summary table and the speed-by-class comparison (from the
+    results in memory, which equal the tables on disk)."""
+    from . import plots
+    from .output import write_table
+    from .summary import speed_by_class, summary_table
+
+    folder = out / "summary"
+    folder.mkdir(exist_ok=True)
+    for old in folder.iterdir():    # nothing from an earlier run survives here
+        if old.is_file():
+            old.unlink()
+    lisa, dyn, osc, meas = (results.get(k) for k in ("lisa", "dynamics", "oscillations", "measure"))
+    classes = None
+    if lisa is not None and dyn is not None and dyn.velocities is not None and "label" in dyn.velocities.columns:
+        per_cell, classes = speed_by_class(dyn.velocities, lisa.lisa)
+        if len(classes):
+            write_table(classes, folder / "speed_by_class")
+            unit = f"{dyn.space_unit}/{dyn.time_unit}"
+            plots.save(plots.by_class(per_cell["speed"], per_cell["cluster"], label=f"cell speed ({unit})"),
+                       folder / "speed_by_class.png")
+    table = summary_table(movie_info=_movie_info(movie) | {"space_unit": movie.length_unit,
+                                                           "time_unit": movie.duration_unit},
+                          cells=None if meas is None else meas.cells,
+                          moran=None if lisa is None else lisa.moran,
+                          lisa=None if lisa is None else lisa.lisa,
+                          lag_statistics=None if dyn is None else dyn.lag_statistics,
+                          tiles=None if osc is None else osc.tiles, speed_classes=classes)
+    write_table(table, folder / "summary")
 
 
 __all__ = ["analyze", "Analysis", "AnalysisConfig", "load_config", "config_help", "STAGES"]

@@ -242,13 +242,14 @@ def wavelet(result, i: int, ax=None, interpolate: bool = False, title=None,
     return ax
 
 
-def period_map(tiles: pd.DataFrame, grid_shape, column: str = C.DOMINANT_PERIOD, ax=None):
+def period_map(tiles: pd.DataFrame, grid_shape, column: str = C.DOMINANT_PERIOD, ax=None,
+               unit: str = ""):
     """Map of a per-tile column (e.g. dominant period) on the tile grid."""
     ax = _axes(ax, (4.5, 4))
     img = np.full(grid_shape, np.nan)
     img[tiles[C.TILE_ROW].to_numpy(), tiles[C.TILE_COL].to_numpy()] = tiles[column].to_numpy()
     im = ax.imshow(img, cmap="magma", origin="upper")
-    ax.figure.colorbar(im, ax=ax, label=column)
+    ax.figure.colorbar(im, ax=ax, label=f"{column} ({unit})" if unit else column)
     ax.set_xlabel("tile column")
     ax.set_ylabel("tile row")
     return ax
@@ -261,7 +262,8 @@ def oscillation_dynamics(dynamics: pd.DataFrame, ax=None, time_unit: str = ""):
         t = dynamics[C.TIME]
         a.plot(t, dynamics[f"{key}_median"], color="k")
         a.fill_between(t, dynamics[f"{key}_q1"], dynamics[f"{key}_q3"], color="0.7", alpha=0.6)
-        a.set_ylabel(key)
+        a.set_ylabel(f"{key} ({time_unit})" if key == C.PERIOD and time_unit else
+                     ("power (normalised)" if key == C.POWER else key))
     ax[-1].set_xlabel(f"time ({time_unit})" if time_unit else "time")
     return ax
 
@@ -282,6 +284,107 @@ def class_violins(values, classes, order=None, ax=None, label: str = C.DOMINANT_
     ax = _axes(ax, (4, 3.2))
     if data:
         ax.violinplot(data, showextrema=False, quantiles=[[0.25, 0.5, 0.75]] * len(data))
+        ax.set_xticks(np.arange(1, len(data) + 1), names)
+    ax.set_ylabel(label)
+    return ax
+
+
+# --------------------------------------------------------------------------- report figures
+def cluster_movie(frames, path, max_side: int = 360, duration_ms: int = 120):
+    """Animated GIF of LISA class-code frames (uint8 ``(Y, X)``, codes of
+    :data:`epitool.spatial.CLUSTER_CODES`) in the cluster colours; frames are subsampled by
+    an integer step so that the longer side is at most ``max_side`` pixels (nearest
+    neighbour: a code is never blended). Returns ``path``."""
+    from PIL import Image
+
+    palette = []
+    for hexcol in CLUSTER_COLORS:
+        palette += [int(hexcol[i:i + 2], 16) for i in (1, 3, 5)]
+    palette += [0] * (768 - len(palette))
+    images = []
+    for codes in frames:
+        codes = np.asarray(codes, dtype=np.uint8)
+        step = max(1, int(np.ceil(max(codes.shape) / max_side)))
+        im = Image.fromarray(np.ascontiguousarray(codes[::step, ::step]), mode="P")
+        im.putpalette(palette)
+        images.append(im)
+    if not images:
+        raise InputError("cluster_movie needs at least one frame")
+    images[0].save(path, save_all=True, append_images=images[1:], duration=duration_ms, loop=0,
+                   optimize=False)
+    return path
+
+
+def velocity_arrows(field: pd.DataFrame, frame: int | None = None, ax=None, space_unit: str = "",
+                    time_unit: str = ""):
+    """Box-mean velocity field of one frame (default: the middle one) as arrows coloured by
+    speed, with a colour bar in ``space_unit/time_unit``. Returns the Axes."""
+    ax = _axes(ax, (5.5, 4.6))
+    frames = np.unique(field[C.FRAME].to_numpy())
+    if frame is None and len(frames):
+        frame = int(frames[len(frames) // 2])
+    f = field[field[C.FRAME] == frame]
+    unit = f"{space_unit}/{time_unit}" if space_unit and time_unit else ""
+    f = f[np.isfinite(f[C.SPEED].to_numpy())]
+    if len(f) and not f[C.SPEED].max() > 0:   # a frozen tissue: no arrows to scale
+        ax.scatter(f[C.X], f[C.Y], s=4, color="0.5")
+        ax.text(0.5, 0.5, "no motion in this frame", ha="center", va="center", transform=ax.transAxes)
+    elif len(f):
+        q = ax.quiver(f[C.X], f[C.Y], f[C.VX], f[C.VY], f[C.SPEED], cmap="viridis",
+                      angles="xy", pivot="mid")
+        ax.figure.colorbar(q, ax=ax, label=f"box-mean speed ({unit})" if unit else "box-mean speed")
+    ax.invert_yaxis()
+    ax.set_aspect("equal")
+    ax.set_xlabel(f"x ({space_unit})" if space_unit else "x")
+    ax.set_ylabel(f"y ({space_unit})" if space_unit else "y")
+    ax.set_title(f"velocity field, frame {frame}", fontsize=10)
+    return ax
+
+
+def tracks_overlay(tracks: pd.DataFrame, ax=None, space_unit: str = "", max_tracks: int = 2000):
+    """Trajectories (centroid paths) of up to ``max_tracks`` tracks, daughters in the colour
+    of their own track, divisions marked where a daughter starts. Returns the Axes."""
+    ax = _axes(ax, (5.5, 5.0))
+    ids = np.unique(tracks[C.TRACK_ID].to_numpy())[:max_tracks]
+    sub = tracks[tracks[C.TRACK_ID].isin(ids)].sort_values([C.TRACK_ID, C.FRAME])
+    from matplotlib.collections import LineCollection
+
+    segs, cols = [], []
+    for j, (_, g) in enumerate(sub.groupby(C.TRACK_ID, sort=True)):
+        if len(g) > 1:
+            segs.append(np.column_stack([g[C.X].to_numpy(), g[C.Y].to_numpy()]))
+            cols.append(f"C{j % 10}")
+    if segs:
+        ax.add_collection(LineCollection(segs, colors=cols, linewidths=0.8))
+    if C.PARENT_TRACK_ID in sub.columns:
+        first = sub.groupby(C.TRACK_ID, sort=True).head(1)
+        d = first[first[C.PARENT_TRACK_ID] >= 0]
+        if len(d):
+            ax.plot(d[C.X], d[C.Y], "k+", ms=5, label=f"division ({len(d)} daughters)")
+            ax.legend(loc="upper right", fontsize=7, frameon=False)
+    ax.autoscale()
+    ax.invert_yaxis()
+    ax.set_aspect("equal")
+    ax.set_xlabel(f"x ({space_unit})" if space_unit else "x")
+    ax.set_ylabel(f"y ({space_unit})" if space_unit else "y")
+    ax.set_title(f"{len(ids)} tracks", fontsize=10)
+    return ax
+
+
+def by_class(values, classes, ax=None, label: str = "", order=("HH", "LL", "HL", "LH", "NS")):
+    """Box plot of a per-cell or per-tile value by LISA class (classes in ``order``, each
+    box labelled with its count). Returns the Axes."""
+    ax = _axes(ax, (4.5, 3.4))
+    v = np.asarray(values, float)
+    cl = np.asarray(classes, dtype=object).astype(str)
+    data, names = [], []
+    for k in order:
+        x = v[(cl == k) & np.isfinite(v)]
+        if x.size:
+            data.append(x)
+            names.append(f"{k}\n(n={x.size})")
+    if data:
+        ax.boxplot(data, showfliers=False)
         ax.set_xticks(np.arange(1, len(data) + 1), names)
     ax.set_ylabel(label)
     return ax

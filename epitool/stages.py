@@ -256,8 +256,9 @@ class OscillationSettings:
                          metavar="FRAMES")
     classes: Optional[str] = option(None, "parquet/CSV with columns tile, class (e.g. LISA "
                                     "HH/LL/NS per tile)", metavar="TABLE")
-    lisa: bool = option(False, "classify tiles by LISA of their time-mean value on the tile grid "
-                        "(rook neighbours, 999 permutations, seed 0) and compare the classes")
+    lisa: bool = option(True, "classify tiles by LISA of their time-mean value on the tile grid "
+                        "(rook neighbours, 999 permutations, seed 0) and compare period and power "
+                        "between the classes (the paper's Fig. 6c-d); ignored with classes")
     lisa_frame: Optional[int] = option(None, "with lisa: use the tile values of frame F instead of "
                                        "the time mean", minimum=0, metavar="F")
     figures: bool = option(True, "draw the figures (off: tables only)")
@@ -267,8 +268,6 @@ class OscillationSettings:
     def __post_init__(self):
         if len(self.grid) not in (1, 2):
             raise SettingsError("grid", "takes one number (N x N) or two (ROWS COLS)")
-        if self.classes and self.lisa:
-            raise SettingsError("classes", "give either classes or lisa, not both")
 
 
 #: settings class of every stage of ``epitool analyze``, in pipeline order
@@ -474,7 +473,8 @@ def run_lisa(movie, cells: pd.DataFrame | None = None,
 
 def write_lisa(result: LisaResult, folder, movie=None, fmt: str = "parquet") -> dict:
     """Tables, ``cluster_codes.tif`` (uint8 class codes of every pixel, every frame: overlay
-    in Fiji/napari; needs ``movie``), cluster maps ``maps/cluster_map_tNNNN.png`` for at most
+    in Fiji/napari; needs ``movie``), ``cluster_movie.gif`` (the codes of every frame, at most
+    200 frames and 360 px a side), cluster maps ``maps/cluster_map_tNNNN.png`` for at most
     ``map_frames`` frames, and ``moran_scatter.png``."""
     from .output import write_table
     from .spatial import CLUSTER_CODES
@@ -518,8 +518,19 @@ def write_lisa(result: LisaResult, folder, movie=None, fmt: str = "parquet") -> 
                     plots.save(ax, folder / "maps" / f"cluster_map_t{t:04d}.png")
                 yield plots.cluster_code_image(lab, part)
 
-        tifffile.imwrite(folder / "cluster_codes.tif", code_frames(), shape=movie.shape,
+        gif_frames = []
+        gif_step = max(1, int(np.ceil(movie.n_frames / 200)))   # at most 200 frames in the GIF
+
+        def codes_and_gif():
+            for t, codes in enumerate(code_frames()):
+                if t % gif_step == 0:
+                    side = max(1, int(np.ceil(max(codes.shape) / 360)))
+                    gif_frames.append(codes[::side, ::side].copy())
+                yield codes
+
+        tifffile.imwrite(folder / "cluster_codes.tif", codes_and_gif(), shape=movie.shape,
                          dtype=np.uint8, imagej=True, metadata={"axes": "TYX"})
+        plots.cluster_movie(gif_frames, folder / "cluster_movie.gif")
     n = _frames_of_table(lt)
     ax = plots.moran_scatter(lt, title=f"Moran scatter of {result.value}"
                              + (f" ({n} frames pooled)" if n > 1 else ""))
@@ -686,7 +697,9 @@ _DYN_TABLES = ("lag_statistics", "structure_factor", "ageing", "velocities", "ve
 
 
 def write_dynamics(result: DynamicsResult, folder, fmt: str = "parquet") -> dict:
-    """Tables (``tracks`` too when the input was a movie) and ``msd.png``, ``q.png``."""
+    """Tables (``tracks`` too when the input was a movie) and the figures ``msd.png``,
+    ``q.png``, ``velocity_field.png`` (box-mean velocities of the middle frame) and
+    ``tracks.png`` (trajectories, divisions marked)."""
     from . import plots
     from .output import write_table
 
@@ -702,6 +715,9 @@ def write_dynamics(result: DynamicsResult, folder, fmt: str = "parquet") -> dict
                              time_unit=result.time_unit), folder / "msd.png", dpi=150)
         plots.save(plots.overlap(result.lag_statistics, result.ageing, time_unit=result.time_unit),
                    folder / "q.png", dpi=150)
+        plots.save(plots.velocity_arrows(result.velocity_field, space_unit=result.space_unit,
+                                         time_unit=result.time_unit), folder / "velocity_field.png")
+        plots.save(plots.tracks_overlay(result.tracks, space_unit=result.space_unit), folder / "tracks.png")
     tr = result.tracks
     dh = result.heterogeneity
     return {"parameters": result.parameters(),
@@ -794,7 +810,7 @@ def run_oscillations(movie, settings: OscillationSettings = OscillationSettings(
     with _Collect() as w:
         sig = grid_signals(movie, grid=grid, tile_size=s.tile_size, channel=src.get("channel"),
                            value=src.get("value"))
-        if s.lisa:
+        if s.lisa and classes is None:
             from .oscillations import tile_contacts, tile_values
             from .spatial import lisa
 
@@ -864,12 +880,15 @@ def _oscillation_figures(folder: Path, result: OscillationResult):
     for j, i in enumerate(chosen):
         ax = plots.wavelet(ex, j, title=f"tile {int(sig.ids[i])}", time_unit=sig.time_unit)
         plots.save(ax, folder / f"wavelet_tile{int(sig.ids[i])}.png")
+    tu = sig.time_unit
     if sig.grid_shape is not None:
-        plots.save(plots.period_map(tiles, sig.grid_shape), folder / "period_map.png")
-    plots.save(plots.oscillation_dynamics(result.dynamics), folder / "power_over_time.png")
+        plots.save(plots.period_map(tiles, sig.grid_shape, unit=tu), folder / "period_map.png")
+    plots.save(plots.oscillation_dynamics(result.dynamics, time_unit=tu), folder / "power_over_time.png")
     if "class" in tiles.columns:
-        plots.save(plots.class_violins(tiles[C.DOMINANT_PERIOD], tiles["class"]),
-                   folder / "period_by_class.png")
+        plots.save(plots.by_class(tiles[C.DOMINANT_PERIOD], tiles["class"],
+                                  label=f"dominant period ({tu})"), folder / "period_by_class.png")
+        plots.save(plots.by_class(tiles[C.MEAN_POWER], tiles["class"], label="mean ridge power"),
+                   folder / "power_by_class.png")
 
 
 def read_oscillations(folder, settings: OscillationSettings) -> OscillationResult:
