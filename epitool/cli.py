@@ -27,6 +27,7 @@ COMMANDS = (
     "analyze",
     "demo",
     "bench",
+    "figure",
 )
 
 

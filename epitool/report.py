@@ -183,7 +183,9 @@ def write_report(out: Path, summary: dict) -> Path:
                 items.append(f"<li><a href='{folder}/{p.name}'>{p.name}</a>: {html.escape(note)} "
                              f"({len(df)} rows)</li>")
             parts.append("<ul class='tables'>" + "".join(items) + "</ul>")
-            first = next((p for p in tables if p.stem not in ("summary",)), None)
+            main = {"measure": "cells", "lisa": "lisa", "dynamics": "lag_statistics",
+                    "oscillations": "tiles", "segment": None}.get(folder)
+            first = next((p for p in tables if p.stem == main), None)
             if first is not None and folder != "summary":
                 parts.append(f"<details><summary>first rows of {first.name}</summary>"
                              + _table_html(_read(first), units) + "</details>")
@@ -200,7 +202,7 @@ def write_report(out: Path, summary: dict) -> Path:
                          f"</a><figcaption>{html.escape(_caption(img.name))}</figcaption></figure>")
     doc = ("<!doctype html><html><head><meta charset='utf-8'><title>epitool report</title><style>"
            "body{font-family:sans-serif;max-width:1100px;margin:2em auto;padding:0 1em}"
-           "img{max-width:100%;border:1px solid #ddd} figure{display:inline-block;width:48%;margin:0.5%;"
+           "img{max-width:100%;border:1px solid #ddd} img[src$='.gif']{width:100%;image-rendering:pixelated} figure{display:inline-block;width:48%;margin:0.5%;"
            "vertical-align:top} figcaption{font-size:12px;color:#333}"
            ".tbl{border-collapse:collapse;font-size:12px} .tbl td,.tbl th{padding:2px 6px;border-bottom:1px solid #eee}"
            ".def{color:#555} .banner{background:#fee;border:1px solid #c66;padding:0.5em}"

@@ -97,6 +97,18 @@ def test_demo_quick_closed_loop(tmp_path):
     merged = cells.merge(truth, on=["frame", "label"], suffixes=("", "_true"))
     # pixel areas against exact polygon areas at 10 px per unit
     assert np.median(np.abs(merged["area"] / merged["area_true"] - 1)) < 0.03
+    # the report as a browser shows it: every image decodes, every link resolves
+    import re
+
+    import browser
+
+    html = (out / "index.html").read_text()
+    for link in re.findall(r"(?:src|href)='([^'#]+)'", html):
+        assert (out / link).is_file(), link
+    if browser.chromium():
+        status = browser.image_status(out / "index.html")
+        assert len(status) == html.count("<img ") and len(status) > 20
+        assert all(ok for _, ok in status), [s for s, ok in status if not ok]
     # a second demo run replaces the first
     run_demo(out, quick=True, quiet=True)
     other = tmp_path / "mine"
