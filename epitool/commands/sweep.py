@@ -32,7 +32,7 @@ def add_arguments(p) -> None:
                    help="sweep folder (points/<id>/ and sweep.parquet); an existing sweep is continued")
     where = p.add_mutually_exclusive_group()
     where.add_argument("--scheduler", metavar="ADDRESS", default=None,
-                       help="run on an existing Dask cluster, e.g. tcp://10.0.0.5:8786 "
+                       help="run on an existing Dask cluster, e.g. tcp://scheduler-host:8786 "
                             "(dask-jobqueue for SLURM/PBS: docs/sweep.md)")
     where.add_argument("--workers", type=int, default=None, metavar="N",
                        help="local Dask worker processes (default: the number of cores; "
