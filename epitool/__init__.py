@@ -4,7 +4,7 @@ Label masks or raw images in; per-cell tables, contact graphs, Moran/LISA maps, 
 glassy-dynamics observables and oscillation spectra out. See README.md for a tour.
 """
 
-__version__ = "0.1.0"
+from ._version import __version__  # noqa: E402
 
 from .errors import EpitoolWarning, InputError  # noqa: E402
 from .movie import FrameStack, Movie  # noqa: E402

@@ -496,7 +496,7 @@ def run_suite(suite: str = "all", quick: bool = False, out="bench-results", *,
     each module's Markdown in its folder) and rebuild the report with the re-run ones
     replaced — to re-run one benchmark without the whole suite.
     """
-    from . import __version__
+    from ._version import __version__
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

@@ -11,7 +11,7 @@ import argparse
 import importlib
 import sys
 
-from . import __version__
+from ._version import __version__
 from .errors import InputError
 
 #: subcommand modules, in the order ``epitool --help`` lists them

@@ -145,7 +145,7 @@ class RunRecord:
     """Collects what ``run.json`` says: version, arguments, inputs, seed, stage timings."""
 
     def __init__(self, command: str, arguments: dict, inputs=None, seed=None):
-        from . import __version__
+        from ._version import __version__
 
         self.data = {
             "tool": "epitool",

@@ -244,7 +244,7 @@ class _Runner:
     """Runs or reads back one stage at a time and keeps the state file up to date."""
 
     def __init__(self, input_path, out: Path, cfg: AnalysisConfig, quiet: bool):
-        from . import __version__
+        from ._version import __version__
 
         self.out, self.cfg, self.quiet = out, cfg, quiet
         self.state_path = out / _STATE

@@ -140,7 +140,7 @@ def write_report(out: Path, summary: dict) -> Path:
     """Write ``out/index.html`` from the folder's contents and ``summary`` (the run record:
     ``input``, ``movie`` (dict), ``stages`` {stage: record}, ``state`` (complete, failed,
     interrupted), optional ``error``)."""
-    from . import __version__
+    from ._version import __version__
     from .output import atomic_write
 
     out = Path(out)

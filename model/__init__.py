@@ -10,7 +10,7 @@ class and protocol :class:`Effect`, the table by scene name :data:`EFFECTS`); th
 See docs/model.md.
 """
 
-__version__ = "0.1.0"
+from epitool._version import __version__  # noqa: E402  (released together)
 
 from .effect import Effect  # noqa: E402
 from .effects import Motility  # noqa: E402

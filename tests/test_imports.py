@@ -269,6 +269,13 @@ def test_model_import_graph_has_no_cycle():
     assert not cycles, "import cycles in model/: " + "; ".join(" -> ".join(c) for c in cycles)
 
 
+def test_epitool_import_graph_has_no_cycle():
+    graph = import_graph(ROOT / "epitool", "epitool")
+    assert "stages" in graph["pipeline"] and "_version" in graph["output"]
+    cycles = find_cycles(graph)
+    assert not cycles, "import cycles in epitool/: " + "; ".join(" -> ".join(c) for c in cycles)
+
+
 # --- the CLI layer stays on top -----------------------------------------------------------
 
 def _cli_imports(path: Path, pkg_parts: list[str]) -> list[str]:
