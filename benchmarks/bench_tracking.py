@@ -172,11 +172,12 @@ def rounding_table(quick: bool):
     rows, out = [], []
     keys = ["links_found", "links_true", "links_predicted", "divisions_right", "divisions_true",
             "divisions_observed_right", "divisions_observed", "divisions_predicted"]
+    fields, modes = (("windowed",), ("greedy",)) if quick else (("windowed", "periodic"), ("greedy", "global"))
     for lvl, kw in levels.items():
-        for field in ("windowed", "periodic"):
+        for field in fields:
             mts = [moving_tissue(shape, n, T, seed=s, rounding=True, periodic=field == "periodic", **kw)
                    for s in seeds]
-            for mode in ("greedy", "global"):
+            for mode in modes:
                 for rule in ("overlap", "iou"):
                     tot = dict.fromkeys(keys, 0)
                     el = 0.0
