@@ -253,6 +253,14 @@ class _Runner:
         self.input_path = input_path
         self.records: dict = {}
 
+    def progress(self, label):
+        """A progress callback for a stage's steps (nothing when quiet)."""
+        if self.quiet:
+            return None
+        from .progress import Progress
+
+        return Progress(f"epitool analyze: {label}")
+
     def key(self, stage, settings, uses: dict) -> str:
         return settings_key(settings, stage=stage, **self.base, uses=uses)
 
@@ -276,6 +284,8 @@ class _Runner:
             return read_back(folder)
         t0, c0 = time.perf_counter(), time.process_time()
         self.records[stage] = {"status": "running"}
+        if not self.quiet:
+            print(f"epitool analyze: {stage}: running ...", flush=True)
         try:
             result = compute()
             for msg in getattr(result, "warnings", ()):
@@ -387,8 +397,10 @@ def _run_stages(r, input_path, out: Path, movie, cfg: AnalysisConfig) -> "Analys
             dep["measure"] = uses["measure"]
         key = r.key("lisa", s, dep)
         results["lisa"] = r.run("lisa", s, key,
-                                lambda: S.run_lisa(movie, cells, s, cells_min_area=cells_min),
-                                lambda res, f: S.write_lisa(res, f, movie=movie),
+                                lambda: S.run_lisa(movie, cells, s, cells_min_area=cells_min,
+                                                   progress=r.progress("lisa")),
+                                lambda res, f: S.write_lisa(res, f, movie=movie,
+                                                            progress=r.progress("lisa: writing")),
                                 lambda f: S.read_lisa(f, movie, s), movie)
 
     if not skip_for_frames("dynamics"):

@@ -441,19 +441,22 @@ def _filter_area(cells, min_area, have, what):
 
 
 def run_lisa(movie, cells: pd.DataFrame | None = None,
-             settings: LisaSettings = LisaSettings(), *, cells_min_area: float | None = None) -> LisaResult:
+             settings: LisaSettings = LisaSettings(), *, cells_min_area: float | None = None,
+             progress=None) -> LisaResult:
     """Contacts, LISA, global Moran and correlogram of one per-cell value.
 
     ``cells`` is the movie's cell table (:func:`run_measure`); it is measured here when
     not given. ``cells_min_area`` is the ``min_area`` it was measured with: the stage's own
     ``min_area`` may only drop more cells. The three statistics draw their permutations
     from one generator seeded with ``settings.seed``, in the order LISA, Moran, correlogram.
+    ``progress(done, total, note)`` is called after each of the five steps.
     """
     from .contacts import contacts
     from .measure import measure_cells
     from .spatial import correlogram, lisa, moran
 
     s = settings
+    step = progress or (lambda done, total, note="": None)
     with _Collect() as w:
         if cells is None:
             cells = measure_cells(movie, min_area=s.min_area, gap=s.gap)
@@ -462,16 +465,21 @@ def run_lisa(movie, cells: pd.DataFrame | None = None,
         if len(cells) == 0:
             raise InputError("no cells found in any frame")
         values, column = value_series(cells, s.value or default_value(movie))
+        step(1, 5, "cells")
         con = contacts(movie, gap=s.gap)
+        step(2, 5, "contacts")
         rng = np.random.default_rng(s.seed)
         lt = lisa(values, con, permutations=s.permutations, seed=rng, alpha=s.alpha, rule=s.rule, fdr=s.fdr)
+        step(3, 5, "local Moran")
         mt = moran(values, con, permutations=s.permutations, seed=rng, rule=s.rule)
+        step(4, 5, "global Moran")
         ct = correlogram(values, con, max_order=s.max_order, permutations=s.correlogram_permutations,
                          seed=rng, rule=s.rule)
+        step(5, 5, "correlogram")
     return LisaResult(cells, con, lt, mt, ct, column, s, w.messages)
 
 
-def write_lisa(result: LisaResult, folder, movie=None, fmt: str = "parquet") -> dict:
+def write_lisa(result: LisaResult, folder, movie=None, fmt: str = "parquet", progress=None) -> dict:
     """Tables, ``cluster_codes.tif`` (uint8 class codes of every pixel, every frame: overlay
     in Fiji/napari; needs ``movie``), ``cluster_movie.gif`` (the codes of every frame, at most
     200 frames and 360 px a side), cluster maps ``maps/cluster_map_tNNNN.png`` for at most
@@ -523,6 +531,8 @@ def write_lisa(result: LisaResult, folder, movie=None, fmt: str = "parquet") -> 
 
         def codes_and_gif():
             for t, codes in enumerate(code_frames()):
+                if progress is not None:
+                    progress(t + 1, movie.n_frames, "frames (class codes, maps)")
                 if t % gif_step == 0:
                     side = max(1, int(np.ceil(max(codes.shape) / 360)))
                     gif_frames.append(codes[::side, ::side].copy())

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import sys
-import time
 
 NAME = "simulate"
 HELP = ("Run an epimodel vertex-model scene (TOML) and record frames, cell tables, "
@@ -23,23 +21,16 @@ def add_arguments(p) -> None:
 
 
 class _Progress:
-    def __init__(self, stream=None, every: float = 0.5):
-        # sys.stderr looked up at run time, not import time (redirections, pytest capture)
-        self.stream, self.every, self.last = stream or sys.stderr, every, 0.0
+    """The simulation's progress callback on :class:`epitool.progress.Progress` (a bar on a
+    terminal, a line every 10 s in a log)."""
+
+    def __init__(self, stream=None):
+        from ..progress import Progress
+
+        self.p = Progress("simulate", stream=stream)
 
     def __call__(self, step, total, cells, rate):
-        now = time.monotonic()
-        if now - self.last < self.every and step < total:
-            return
-        self.last = now
-        frac = step / total if total else 1.0
-        bar = "#" * int(30 * frac)
-        eta = (total - step) / rate if rate > 0 else float("nan")
-        self.stream.write(f"\r[{bar:<30}] step {step}/{total}  cells {cells}  "
-                          f"{rate:,.0f} steps/s  ETA {eta:6.1f} s ")
-        if step >= total:
-            self.stream.write("\n")
-        self.stream.flush()
+        self.p(step, total, f"steps, {cells} cells, {rate:,.0f} steps/s")
 
 
 def run(args) -> int:
