@@ -280,3 +280,21 @@ def test_merge_reruns_one_module_and_keeps_the_others(tmp_path, monkeypatch):
     assert "speed-up **30x**" in report and "speed-up **10x**" in report
     doc = (tmp_path / "doc.md").read_text()
     assert "r/plots/" in doc and "](plots/" not in doc
+
+
+def test_merge_keeps_a_module_of_an_earlier_run_without_records(tmp_path, monkeypatch):
+    """A results.json written before the records existed: its module's Markdown file is kept."""
+    out = tmp_path / "r"
+    (out / "old").mkdir(parents=True)
+    (out / "old" / "bench_old.md").write_text("## old module\n\n| a | b |\n|---|---|\n| 1 | 2 |\n")
+    (out / "results.json").write_text(json.dumps(
+        {"suite": "all", "quick": True, "command": "old command",
+         "modules": {"old": {"status": "ok", "result": {"x": 1}, "seconds": 3.0}}}))
+    new = types.SimpleNamespace(run=lambda quick, out: {"tables": [_knob_table("new")]})
+    monkeypatch.setattr(bench, "import_benchmark", lambda name: new if name == "new" else None)
+    monkeypatch.setattr(bench, "MODULES", ("old", "new"))
+    summary = bench.run_suite("all", out=out, modules=("new",), quiet=True, merge=True)
+    report = (out / "BENCHMARKS.md").read_text()
+    assert summary["failed"] == [] and list(summary["modules"]) == ["old", "new"]
+    assert "## old module\n\n| a | b |" in report and "### new\n\n| knob |" in report
+    assert report.index("## old module") < report.index("### new") and "`old command`" in report
