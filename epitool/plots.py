@@ -123,6 +123,89 @@ def cluster_map(labels: np.ndarray, lisa_frame: pd.DataFrame, ax=None,
     return ax
 
 
+def _cluster_palette() -> list:
+    """PNG palette: the cluster colours (index = code), then the same colours darkened to
+    40 % plus a dark grey for the outlines (index = code + 16)."""
+    base = [[int(h[i:i + 2], 16) for i in (1, 3, 5)] for h in CLUSTER_COLORS]
+    base += [[255, 255, 255]] * (16 - len(base))
+    dark = [[v * 2 // 5 + 0x40 * 3 // 5 for v in c] for c in base]
+    flat = [v for c in base + dark for v in c]
+    return flat + [0] * (768 - len(flat))
+
+
+def cluster_lut() -> np.ndarray:
+    """ImageJ LUT ``(3, 256)`` uint8 of the class codes (index = code, the report's colours;
+    the rest black), for ``cluster_codes.tif`` with display range 0-255."""
+    lut = np.zeros((3, 256), np.uint8)
+    for code, h in enumerate(CLUSTER_COLORS):
+        lut[:, code] = [int(h[i:i + 2], 16) for i in (1, 3, 5)]
+    return lut
+
+
+def cluster_indexed(labels: np.ndarray, codes: np.ndarray, step: int = 1) -> np.ndarray:
+    """Palette indices ``(Y/step, X/step)`` uint8 of a class-code frame: the code, or code +
+    16 on cell outlines (label changes to the right or below); ``step`` subsamples both images
+    (nearest pixel: a class is never blended). Colours: :func:`_cluster_palette`."""
+    lab = np.ascontiguousarray(np.asarray(labels)[::step, ::step])
+    out = np.ascontiguousarray(np.asarray(codes, dtype=np.uint8)[::step, ::step])
+    edge = np.zeros(lab.shape, bool)
+    np.not_equal(lab[:, 1:], lab[:, :-1], out=edge[:, 1:])
+    edge[1:, :] |= lab[1:, :] != lab[:-1, :]
+    out[edge] += 16
+    return out
+
+
+def write_cluster_png(path, labels: np.ndarray, codes: np.ndarray, *, scale: float = 1.0,
+                      unit: str = "px", title: str = "", max_side: int = 1024):
+    """The cluster map of one frame straight to PNG, without matplotlib: the codes through
+    the colour palette (:func:`cluster_indexed`, an indexed PNG, subsampled to at most ``max_side`` pixels a side),
+    a title line and a scale bar in ``unit``; the colour key is drawn once for all frames
+    (:func:`cluster_legend`). About 50x faster than :func:`cluster_map` at 2048² px."""
+    from PIL import Image, ImageDraw
+
+    step = max(1, int(np.ceil(max(np.shape(codes)) / max_side)))
+    idx = cluster_indexed(labels, codes, step)
+    h, w = idx.shape
+    band = 18
+    canvas = np.zeros((h + 2 * band, w), np.uint8)     # index 0: white (background)
+    canvas[band:band + h] = idx
+    im = Image.fromarray(canvas, mode="P")
+    im.putpalette(_cluster_palette())
+    draw = ImageDraw.Draw(im)
+    black = 16 + 1 + 15   # a palette slot beyond the darkened codes: set to black below
+    pal = im.getpalette()
+    pal[3 * black:3 * black + 3] = [0, 0, 0]
+    im.putpalette(pal)
+    if title:
+        draw.text((4, 3), title.replace("µ", "u"), fill=black)
+    # scale bar: a round length near a fifth of the width
+    width_phys = w * step * scale
+    target = width_phys / 5
+    bar = 10 ** np.floor(np.log10(target)) if target > 0 else 1.0
+    for m in (5, 2):
+        if bar * m <= target:
+            bar *= m
+            break
+    px = bar / (step * scale)
+    y = h + band + 4
+    draw.rectangle([4, y, 4 + px, y + 5], fill=black)
+    # PIL's built-in bitmap font is Latin-1 only: micro sign written as u
+    draw.text((10 + px, y - 2), f"{bar:g} {unit}".replace("µ", "u"), fill=black)
+    im.save(path, compress_level=1)
+    return path
+
+
+def cluster_legend(path):
+    """The colour key of the cluster maps and movie (one small PNG for all frames)."""
+    from matplotlib.patches import Patch
+
+    fig, ax = figure((2.2, 2.6))
+    ax.axis("off")
+    ax.legend(handles=[Patch(color=CLUSTER_COLORS[c], label=CLUSTER_NAMES[c])
+                       for c in range(1, len(CLUSTER_COLORS))], loc="center", frameon=False, fontsize=9)
+    return save(ax, path)
+
+
 def moran_scatter(lisa_table: pd.DataFrame, ax=None, title: str | None = None):
     """Moran scatter plot: standardised value vs its spatial lag, coloured by cluster.
 
@@ -387,4 +470,152 @@ def by_class(values, classes, ax=None, label: str = "", order=("HH", "LL", "HL",
         ax.boxplot(data, showfliers=False)
         ax.set_xticks(np.arange(1, len(data) + 1), names)
     ax.set_ylabel(label)
+    return ax
+
+
+# =========================================================================== theory (Figure 4)
+# Ground states of the vertex model with MCFL-I (epimodel.theory, epimodel.figures.fig4).
+# This section is maintained with model/theory.py; the rest of the file is the lead's.
+
+#: colours of the regions of SI Fig. T7 (code -> colour; -1: none of the five)
+THEORY_REGION_COLORS = {-1: "#ffffff", 0: "#bdbdbd", 1: "#a6d8f0", 2: "#fdb863", 3: "#a6dba0",
+                        4: "#e7616a"}
+THEORY_REGION_NAMES = {-1: "none of the five", 0: "floppy (q0 > 3.722)", 1: "B, G, M > 0",
+                       2: "B > 0 > G, M > 0", 3: "B < 0 < G, M", 4: "G > 0 > B, M"}
+
+
+def theory_phase_diagram(diagram: dict, ax=None, title: str | None = None):
+    """SI Fig. T7: the regions of ``epimodel.theory.phase_diagram(...)`` in (n, Ahat), the
+    n_J (= n_lo) and n_R lines, the zero lines of G, B, M and, if present, the markers
+    (largest Ahat of each zero line in the crystalline region). Returns the Axes."""
+    from matplotlib.colors import BoundaryNorm, ListedColormap
+    from matplotlib.patches import Patch
+
+    ax = _axes(ax, (6.4, 4.6))
+    n, a, reg = diagram["density"], diagram["Ahat"], diagram["region"]
+    codes = sorted(THEORY_REGION_COLORS)
+    cmap = ListedColormap([THEORY_REGION_COLORS[c] for c in codes])
+    norm = BoundaryNorm(np.arange(codes[0] - 0.5, codes[-1] + 1.0), cmap.N)
+    ax.pcolormesh(n, a, reg, cmap=cmap, norm=norm, shading="nearest", rasterized=True)
+    ax.plot(diagram["n_J"], a, "k-", lw=1.6, label="n_J = n_lo (q0 = 3.722)")
+    ax.plot(diagram["n_R"], a, "k--", lw=1.2, label="n_R (P0(A)/sqrt(A) = 3.7224)")
+    bulk = diagram.get("bulk", "B")
+    names = {"G": "G", "B": bulk, "M": "M" if bulk == "B" else "M_mech"}
+    cols = {"G": "k", "M": "#b2182b", "B": "#1b7837"}
+    for k, key in names.items():
+        v = diagram[key]
+        if np.nanmin(v) < 0 < np.nanmax(v):
+            ax.contour(n, a, v, levels=[0.0], colors=cols[k], linewidths=0.8, linestyles=":")
+    for k, (mn, ma) in (diagram.get("markers") or {}).items():
+        if np.isfinite(ma):
+            ax.plot([mn], [ma], "o", mfc="white", mec=cols[k], mew=1.8, ms=8,
+                    label=f"max Ahat with {names[k]} = 0: {ma:.3f}")
+    present = sorted(set(np.unique(reg).tolist()))
+    handles = [Patch(color=THEORY_REGION_COLORS[c], label=THEORY_REGION_NAMES[c]) for c in present]
+    h2, _ = ax.get_legend_handles_labels()
+    ax.legend(handles=handles + h2, fontsize=6.5, loc="upper right", framealpha=0.85)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlim(n.min(), n.max())
+    ax.set_ylim(a.min(), a.max())
+    ax.set_xlabel("cell density n")
+    ax.set_ylabel("Ahat")
+    ax.set_title(title or "ground states of the vertex model with MCFL-I", fontsize=9)
+    return ax
+
+
+def theory_moduli(moduli: pd.DataFrame, measured: pd.DataFrame | None = None, ax=None):
+    """SI Fig. T8: G (S44), B (the SI's), M = B + G (solid) and B_mech, M_mech (dashed)
+    against n, one panel per Ahat of ``moduli`` (columns Ahat, density, G, B, M, B_mech,
+    M_mech); ``measured`` (columns density, Ahat, G_affine, G_relaxed, B, B_mech) adds the
+    moduli measured on the simulator's energy as markers. Returns the array of Axes."""
+    ah = sorted(moduli["Ahat"].unique())
+    if ax is None:
+        ax = figure((3.2 * len(ah), 3.2), 1, len(ah), squeeze=False)[1][0]
+    ax = np.atleast_1d(ax)
+    style = {"G": ("k", "-"), "B": ("#1b7837", "-"), "M": ("#b2182b", "-"),
+             "B_mech": ("#1b7837", "--"), "M_mech": ("#b2182b", "--")}
+    for a, h in zip(ax, ah):
+        d = moduli[moduli["Ahat"] == h]
+        for k, (c, ls) in style.items():
+            a.plot(d["density"], d[k], color=c, ls=ls, lw=1.2, label=k)
+        a.axhline(0.0, color="0.5", lw=0.6)
+        from epimodel import theory as _th
+
+        nj = float(_th.jamming_density(h))
+        a.axvline(nj, color="0.3", lw=0.8, ls=":", label="n_J")
+        if measured is not None and len(measured):
+            m = measured[np.isclose(measured["Ahat"], h)]
+            a.plot(m["density"], m["G_affine"], "ko", mfc="none", ms=6, label="G affine (sim.)")
+            a.plot(m["density"], 1.5 * m["G_relaxed"], "k+", ms=7, label="3/2 G relaxed (sim.)")
+            a.plot(m["density"], m["B"], "s", color="#1b7837", mfc="none", ms=6, label="B (sim.)")
+            a.plot(m["density"], m["B_mech"], "x", color="#1b7837", ms=6, label="B_mech (sim.)")
+        lim = np.nanpercentile(np.abs(d[["G", "B", "M"]].to_numpy()), 90)
+        a.set_ylim(-1.2 * lim, 1.2 * lim)
+        a.set_xlabel("n")
+        a.set_title(f"Ahat = {h:g}", fontsize=9)
+    ax[0].set_ylabel("modulus (SI convention, e''/A)")
+    ax[-1].legend(fontsize=6, loc="lower left")
+    return ax
+
+
+def ground_state_pressure(states: pd.DataFrame, ax=None):
+    """Figure 4b: pressure fluctuation of the relaxed tissues (hexagonal initial
+    condition) against n, one line per Ahat, with n_J (circle) and n_R (triangle) of each
+    Ahat on the axis. Returns the Axes."""
+    ax = _axes(ax, (5.2, 3.8))
+    d = states[(states["initial"] == "hexagonal") & (states["status"] == "done")]
+    for i, (h, g) in enumerate(d.groupby("Ahat")):
+        g = g.sort_values("density")
+        line, = ax.plot(g["density"], g["pressure_fluctuation"], "o-", ms=4, label=f"Ahat = {h:g}")
+        c = line.get_color()
+        ax.plot([g["n_J"].iloc[0]], [1e-12], "o", color=c, ms=5, clip_on=False)
+        if np.isfinite(g["n_R"].iloc[0]):
+            ax.plot([g["n_R"].iloc[0]], [1e-12], "^", color=c, ms=6, clip_on=False)
+    ax.set_yscale("log")
+    ax.set_ylim(bottom=1e-12)
+    ax.set_xlabel("cell density n")
+    ax.set_ylabel("pressure fluctuation")
+    ax.set_title("relaxed MCFL-I tissues (hex IC); o n_J, ^ n_R on the axis", fontsize=9)
+    ax.legend(fontsize=7)
+    return ax
+
+
+def ground_state_classes(states: pd.DataFrame, diagram: dict | None = None, ax=None):
+    """Figure 4c: simulated ground states in (n, Ahat), blue hexagons rigid, red squares
+    floppy (open: hexagonal IC, filled: Voronoi IC), crosses failed runs, over the theory's
+    n_J (the paper's q0 = 3.722 line) and n_R. Returns the Axes."""
+    ax = _axes(ax, (5.2, 3.8))
+    mk = {"rigid": ("h", "#2b7bba"), "floppy": ("s", "#e8413c")}
+    for (state, ic), g in states.groupby(["state", "initial"]):
+        if state == "failed":
+            ax.plot(g["density"], g["Ahat"], "kx", ms=7,
+                    label=f"failed ({ic} IC): a cell collapsed")
+            continue
+        m, c = mk[state]
+        off = 1.0 if ic == "hexagonal" else 1.02  # the Voronoi marker slightly above
+        ax.plot(g["density"], g["Ahat"] * off, m, color=c, ms=8,
+                mfc="none" if ic == "hexagonal" else c, mew=1.5, label=f"{state}, {ic} IC")
+    if diagram is not None:
+        ax.plot(diagram["n_J"], diagram["Ahat"], "k-", lw=1.2, label="n_J (q0 = 3.722)")
+        ax.plot(diagram["n_R"], diagram["Ahat"], "k--", lw=1.2, label="n_R (G = 0)")
+        ax.set_ylim(0.9 * states["Ahat"].min(), 1.1 * states["Ahat"].max())
+        ax.set_xlim(0.9 * states["density"].min(), 1.1 * states["density"].max())
+    ax.set_xlabel("cell density n")
+    ax.set_ylabel("Ahat")
+    ax.legend(fontsize=6.5, loc="upper right")
+    ax.set_title("ground states by perimeter energy (rigid > 1e-4 per cell)", fontsize=9)
+    return ax
+
+
+def shear_modulus_at_nj(Ahat, G, Ahat_star: float, ax=None):
+    """Figure 4d: S44 at n_J(Ahat) against Ahat, with Ahat* (the sign change). Returns the
+    Axes."""
+    ax = _axes(ax, (4.6, 3.4))
+    ax.plot(Ahat, G, "k-")
+    ax.axhline(0.0, color="0.5", lw=0.6)
+    ax.axvline(Ahat_star, color="#b2182b", ls="--", lw=1.0, label=f"Ahat* = {Ahat_star:.4f}")
+    ax.set_xlabel("Ahat")
+    ax.set_ylabel("G(n_J) (S44)")
+    ax.legend(fontsize=8)
     return ax

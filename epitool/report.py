@@ -21,6 +21,7 @@ from pathlib import Path
 CAPTIONS = (
     (r"cluster_map_t(\d+)\.png", "LISA cluster map of frame {0}: HH hotspots (red), LL coldspots "
                                  "(blue), HL/LH outliers, their rims in darker shades, NS grey"),
+    (r"legend\.png", "colour key of the cluster maps and the cluster movie"),
     (r"cluster_movie\.gif", "LISA classes of every cell over time (animated; colours as in the maps)"),
     (r"moran_scatter\.png", "Moran scatter plot: standardised value against the mean of its "
                             "neighbours; the slope is Moran's I"),

@@ -501,6 +501,7 @@ def write_lisa(result: LisaResult, folder, movie=None, fmt: str = "parquet", pro
         drawn = set()
         if s.maps:
             (folder / "maps").mkdir(exist_ok=True)
+            plots.cluster_legend(folder / "maps" / "legend.png")
             pick = all_t
             if s.map_frames > 0 and len(all_t) > s.map_frames:
                 pick = all_t[np.unique(np.linspace(0, len(all_t) - 1, s.map_frames).round().astype(int))]
@@ -518,13 +519,14 @@ def write_lisa(result: LisaResult, folder, movie=None, fmt: str = "parquet", pro
                 st, en = bounds[t]
                 part = lt.iloc[st:en]
                 lab = movie.frame_labels(t)
-                if t in drawn:
+                codes = plots.cluster_code_image(lab, part)
+                if t in drawn:   # straight from the codes through the palette, no matplotlib
                     row = moran_by_frame.loc[t]
-                    ax = plots.cluster_map(lab, part, scale=movie.scale, unit=movie.length_unit,
-                                           title=f"LISA {result.value}, frame {t}: Moran's I = "
-                                                 f"{row[C.MORAN_I]:.3f} (p_sim = {row[C.P_SIM]:.3g})")
-                    plots.save(ax, folder / "maps" / f"cluster_map_t{t:04d}.png")
-                yield plots.cluster_code_image(lab, part)
+                    plots.write_cluster_png(folder / "maps" / f"cluster_map_t{t:04d}.png", lab, codes,
+                                            scale=movie.scale, unit=movie.length_unit,
+                                            title=f"LISA {result.value}, frame {t}: Moran's I = "
+                                                  f"{row[C.MORAN_I]:.3f} (p_sim = {row[C.P_SIM]:.3g})")
+                yield codes
 
         gif_frames = []
         gif_step = max(1, int(np.ceil(movie.n_frames / 200)))   # at most 200 frames in the GIF
@@ -538,8 +540,17 @@ def write_lisa(result: LisaResult, folder, movie=None, fmt: str = "parquet", pro
                     gif_frames.append(codes[::side, ::side].copy())
                 yield codes
 
+        # calibrated for Fiji, with the report's colours as an indexed LUT over 0-255
+        meta = {"axes": "TYX", "LUTs": [plots.cluster_lut()], "Ranges": (0.0, 255.0),
+                "epitool": "cluster_codes"}
+        res = None
+        if movie.pixel_size is not None:
+            meta["unit"] = "um" if movie.space_unit in ("µm", "um", "micron") else movie.space_unit
+            res = (1.0 / movie.pixel_size, 1.0 / movie.pixel_size)
+        if movie.frame_interval is not None:
+            meta.update(finterval=float(movie.frame_interval), tunit=movie.time_unit)
         tifffile.imwrite(folder / "cluster_codes.tif", codes_and_gif(), shape=movie.shape,
-                         dtype=np.uint8, imagej=True, metadata={"axes": "TYX"})
+                         dtype=np.uint8, imagej=True, resolution=res, metadata=meta)
         plots.cluster_movie(gif_frames, folder / "cluster_movie.gif")
     n = _frames_of_table(lt)
     ax = plots.moran_scatter(lt, title=f"Moran scatter of {result.value}"

@@ -109,3 +109,31 @@ def test_interrupted_first_run_keeps_finished_stages(movie_path, tmp_path, monke
     again = analyze(movie_path, out, overrides=QUICK)   # the finished stages are reused
     assert {k: v["status"] for k, v in again.stages.items()} == {
         "measure": "cached", "lisa": "cached", "dynamics": "cached", "oscillations": "computed"}
+
+
+def test_cluster_codes_tif_opens_calibrated_with_the_report_colours(movie_path, tmp_path):
+    import tifffile
+
+    from epitool import plots
+    from epitool.spatial import CLUSTER_CODES
+
+    out = tmp_path / "rep"
+    analyze(movie_path, out, overrides=QUICK + ["dynamics.skip=true", "oscillations.skip=true"])
+    with tifffile.TiffFile(out / "lisa" / "cluster_codes.tif") as tf:
+        ij = tf.imagej_metadata
+        codes = tf.asarray()
+        xres = tf.pages[0].tags["XResolution"].value
+    assert codes.shape == (9, 64, 64) and codes.dtype == np.uint8
+    assert ij["unit"] == "um" and ij["finterval"] == pytest.approx(2.0)
+    assert xres[0] / xres[1] == pytest.approx(1 / 0.5)
+    lut = np.asarray(ij["LUTs"]).reshape(-1, 3, 256)[0]   # tifffile returns one LUT unwrapped
+    assert lut.shape == (3, 256)
+    hh = CLUSTER_CODES["HH"]
+    assert tuple(lut[:, hh]) == tuple(int(plots.CLUSTER_COLORS[hh][i:i + 2], 16) for i in (1, 3, 5))
+    assert tuple(ij["Ranges"]) == (0.0, 255.0)
+    # the codes equal the LISA table's classes, cell by cell
+    lisa = pd.read_parquet(out / "lisa" / "lisa.parquet")
+    lab = tifffile.imread(movie_path)
+    for t in (0, 4):
+        want = plots.cluster_code_image(lab[t], lisa[lisa["frame"] == t])
+        np.testing.assert_array_equal(codes[t], want)
