@@ -268,7 +268,13 @@ def zero_line_tip(modulus: str, n_range=(0.05, 50.0), Ahat_range=(0.3, 10.0), cr
         return float(r.fun), float(r.x)
 
     hs = np.geomspace(Ahat_range[0], Ahat_range[1], 200)
-    neg = np.array([lowest(h)[0] < 0 for h in hs])
+    # the coarse scan at once: (200 Ahat) x (2000 n) in the allowed densities
+    lo = np.array([lo_of(h) for h in hs])
+    ok = lo < n_range[1]
+    t = np.linspace(0.0, 1.0, 2000)
+    grid = np.exp(np.log(np.minimum(lo, n_range[1]))[:, None]
+                  + t[None, :] * np.log(n_range[1] / np.minimum(lo, n_range[1]))[:, None])
+    neg = ok & (hexagon_moduli(grid, hs[:, None], **params)[k].min(axis=1) < 0)
     if not neg.any():
         return float("nan"), float("nan")
     i = int(np.flatnonzero(neg)[-1])
