@@ -2,10 +2,20 @@
 
 Decisions recorded here (docs/design.md leaves them to the reader):
 
-* **Labels or images?** A mask *folder* holds labels. A TIFF *file* holds labels when its
-  ImageJ metadata carries ``epitool=labels`` (what :func:`write_tiff` writes) or its name
-  contains ``mask``, ``label`` or ``seg`` (Cellpose's ``*_masks.tif``, ``*_cp_masks.tif``);
-  otherwise it holds intensity images. ``kind="labels"`` / ``"images"`` overrides this.
+* **Labels or images?** ``kind="labels"`` / ``"images"`` says it, for a file or a folder.
+  Otherwise (``"auto"``) a TIFF written by :func:`write_tiff` carries ``epitool=labels`` /
+  ``images``; for any other file or folder the content decides with the name
+  (:func:`content_kind`, :func:`decide_kind`): a label image is integer valued and piecewise
+  constant (at least 75 % of neighbouring pixels equal, about one connected region per
+  value); a name with ``mask``, ``label`` or ``seg`` (Cellpose's ``*_masks.tif``) says
+  labels. The content decides (a label image needs no special name), but an intensity
+  image named like masks is refused: name and content disagree, ``kind`` decides. Colour images (RGB, RGBA) are
+  images: a grey image saved as colour is one channel ``intensity``, otherwise the channels
+  are ``red``, ``green``, ``blue`` (alpha dropped) -- :func:`colour_channels`.
+* **Folders** hold one frame per file, ordered by the number in the names; that number is
+  the frame (:func:`frame_numbers`): ``mask_001, 002, 003, 005`` is a movie of 5 frames
+  whose frame 3 (no file) has no cells, so lag times stay right -- a warning says so. An
+  image folder with a missing frame is refused (there is nothing to segment).
 * **Axes** come from the file (ImageJ hyperstack or OME axes as tifffile reports them) and
   ``axes="TCYX"`` overrides them. A plain multi-page TIFF (tifffile axis ``I`` or ``Q``) is a
   time series. A ``Z`` axis longer than 1 needs ``z_project="max"`` or ``"mean"``: a
@@ -15,6 +25,10 @@ Decisions recorded here (docs/design.md leaves them to the reader):
   (``PhysicalSizeX``), converted to µm; frame interval from ImageJ ``finterval`` (in
   ``tunit``, ImageJ's default seconds) or OME ``TimeIncrement``, converted to minutes.
   Missing calibration is recorded as unknown (``None``), never guessed; arguments override.
+* **Z stacks** of images are projected (``z_project``); a label stack with Z slices is
+  refused (labels of different slices cannot be merged). Images paired with masks
+  (``images=``) are read with their own axes (``axes`` when INPUT is a folder) and the
+  same ``z_project``.
 * **Large stacks** are memory-mapped when the TIFF is uncompressed and contiguous and read
   page by page otherwise; nothing is loaded until a frame is asked for.
 * **Label values**: any integer dtype; float masks are accepted only when every value is a
@@ -25,13 +39,14 @@ Decisions recorded here (docs/design.md leaves them to the reader):
 from __future__ import annotations
 
 import re
+import warnings
 import weakref
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError
+from .errors import EpitoolWarning, InputError, opt
 from .movie import FrameStack, Movie
 
 TIFF_SUFFIXES = (".tif", ".tiff")
@@ -182,6 +197,14 @@ def _tiff_calibration(tf) -> tuple[float | None, float | None, dict]:
     return pixel_size, frame_interval, found
 
 
+def _axes_hint(shape) -> str:
+    """``axes='TZYX' or 'TCYX'``: axes to suggest for data of ``shape``."""
+    n = len(shape)
+    if n <= 2:
+        return opt("axes", "YX")
+    return opt("axes", *{3: ["TYX"], 4: ["TZYX", "TCYX"], 5: ["TZCYX"]}.get(n, [""]))
+
+
 def _normalise_axes(axes: str, shape: tuple, path, explicit: bool) -> str:
     axes = axes.upper()
     if len(axes) != len(shape):
@@ -195,15 +218,15 @@ def _normalise_axes(axes: str, shape: tuple, path, explicit: bool) -> str:
     if generic:
         if "T" in axes or len(generic) > 1:
             if not explicit:
-                raise InputError(f"{path}: cannot tell the time axis among axes {axes!r} "
-                                 f"(shape {tuple(shape)}); pass axes=, e.g. 'TCYX'")
+                raise InputError(f"{path}: cannot tell what the dimensions of axes {axes!r} "
+                                 f"(shape {tuple(shape)}) are; pass {_axes_hint(shape)}")
         else:
             axes = axes.replace(generic[0], "T")
     unknown = set(axes) - set("TCZYXS")
     nontrivial = [a for a, n in zip(axes, shape) if a in unknown and n > 1]
     if nontrivial:
         raise InputError(f"{path}: axes {axes!r} (shape {tuple(shape)}) include {''.join(nontrivial)}, "
-                         "which epitool does not know; pass axes= using T, C, Z, Y, X")
+                         f"which epitool does not know; pass {_axes_hint(shape)} (letters T, C, Z, Y, X)")
     return axes
 
 
@@ -254,7 +277,7 @@ class _TiffReader:
         raw_axes = axes if explicit else file_axes
         if not explicit and len([n for n in shape if n > 1]) > 4 and not (self.tf.is_imagej or self.tf.is_ome):
             raise InputError(f"{self.path}: {len(shape)}-D TIFF (shape {shape}) without axes metadata; "
-                             "pass axes=, e.g. 'TZCYX'")
+                             f"pass {_axes_hint(shape)}")
         self.axes = _normalise_axes(raw_axes, shape, self.path, explicit)
         self.shape = shape
         self.dtype = np.dtype(dtype)
@@ -275,8 +298,8 @@ class _TiffReader:
         self.n_c = shape[ax.index("C")] if "C" in ax else (shape[ax.index("S")] if "S" in ax else 1)
         self.n_z = shape[ax.index("Z")] if "Z" in ax else 1
         if self.n_z > 1 and z_project not in ("max", "mean"):
-            raise InputError(f"{self.path}: the stack has {self.n_z} Z slices; pass z_project='max' "
-                             "or 'mean' (CLI: --z-project max) to analyse a projection")
+            raise InputError(f"{self.path}: the stack has {self.n_z} Z slices; pass "
+                             f"{opt('z_project', 'max', 'mean')} to analyse their projection")
         self.frame_shape = (shape[ax.index("Y")], shape[ax.index("X")])
         self._page_axes = [a for a in ax if a not in "YXS"]
         self._page_shape = [shape[ax.index(a)] for a in self._page_axes]
@@ -326,28 +349,127 @@ def _is_compressed(series) -> bool:
         return True
 
 
-def _tiff_kind(reader: _TiffReader, path: Path) -> str:
-    ij = reader.tf.imagej_metadata if reader.tf.is_imagej else None
-    if ij and str(ij.get("epitool", "")).lower() in ("labels", "images"):
-        return str(ij["epitool"]).lower()
-    return "labels" if _LABEL_NAME.search(path.stem) else "images"
+# --------------------------------------------------------------------------- labels or images?
+
+#: a label image: at least this share of neighbouring pixel pairs (that touch a labelled
+#: pixel) hold the same value -- about 1 - 1/d for cells d pixels across, so 0.75 admits
+#: cells down to ~4 px; noisy intensity images score far lower
+_LABEL_UNIFORM = 0.75
+#: ... and each value forms about one connected region (a cell); in an intensity image each
+#: grey level is scattered over many places
+_LABEL_REGIONS_PER_VALUE = 2.0
 
 
-def _read_tiff(path: Path, axes, kind, z_project, channel_names):
+def content_kind(frame) -> tuple[str | None, str]:
+    """What one frame looks like: ``("labels" | "images" | None, why)``.
+
+    A label image is integer valued and piecewise constant: large uniform regions, each value
+    one connected region (:data:`_LABEL_UNIFORM`, :data:`_LABEL_REGIONS_PER_VALUE`). An
+    image with non-integer values, or whose grey levels are scattered over many regions
+    (a noisy image, a 1-px skeleton, a thresholded mask of many blobs) is an intensity
+    image; ``bool`` is binary, not labels. ``None``: cannot tell (an empty frame). At most the central
+    1024 x 1024 pixels are examined.
+    """
+    from skimage.measure import label as connected
+
+    a = np.asarray(frame)
+    if a.ndim == 3 and a.shape[-1] in (3, 4):
+        return "images", "it has colour channels"
+    if a.ndim != 2:
+        return None, f"shape {a.shape}"
+    h, w = a.shape
+    y0, x0 = max(0, (h - 1024) // 2), max(0, (w - 1024) // 2)
+    a = a[y0:y0 + 1024, x0:x0 + 1024]
+    if a.dtype == bool:
+        return "images", "it is binary"
+    if np.issubdtype(a.dtype, np.floating):
+        if not np.all(np.isfinite(a)) or np.any(a != np.round(a)):
+            return "images", "it has non-integer values"
+    elif not np.issubdtype(a.dtype, np.integer):
+        return None, f"dtype {a.dtype}"
+    nz = a != 0
+    if not nz.any():
+        return None, "the frame is empty"
+    if np.issubdtype(a.dtype, np.signedinteger) and a.min() < 0:
+        return "images", "it has negative values"
+    values = np.unique(a[nz])
+    touch_h = nz[:, 1:] | nz[:, :-1]
+    touch_v = nz[1:, :] | nz[:-1, :]
+    same = (np.count_nonzero((a[:, 1:] == a[:, :-1]) & touch_h)
+            + np.count_nonzero((a[1:, :] == a[:-1, :]) & touch_v))
+    uniform = same / max(1, np.count_nonzero(touch_h) + np.count_nonzero(touch_v))
+    ai = a.astype(np.int64) if np.issubdtype(a.dtype, np.floating) else a
+    regions = int(connected(ai, background=0, connectivity=1).max())
+    per_value = regions / values.size
+    if uniform >= _LABEL_UNIFORM and per_value <= _LABEL_REGIONS_PER_VALUE:
+        return "labels", (f"it is piecewise constant: {values.size} values in {regions} uniform "
+                          "regions")
+    return "images", (f"its values vary from pixel to pixel: {values.size} values in {regions} "
+                      f"regions, {100 * uniform:.0f}% of neighbouring pixels equal")
+
+
+def _content_of(read, n: int) -> tuple[str | None, str]:
+    """:func:`content_kind` of the first frame that decides (first, middle, last)."""
+    why = "the frames are empty"
+    for t in dict.fromkeys((0, n // 2, n - 1)):
+        kind, why = content_kind(read(t))
+        if kind is not None:
+            return kind, why
+    return None, why
+
+
+def decide_kind(path, named_labels: bool, content: tuple[str | None, str], warn,
+                record: dict | None = None) -> str:
+    """``"labels"`` or ``"images"`` for ``kind="auto"`` from the name and the content.
+
+    The content decides, except that an intensity image named like a mask is refused: analysing grey levels as cell labels
+    gives thousands of one-pixel "cells" -- ``kind='images'`` or ``kind='labels'`` decides.
+    When the content cannot tell (empty frames), the name decides.
+    """
+    kind, why = content
+    if record is not None:
+        record["kind_from"] = (f"name ({why})" if kind is None else f"content: {why}")
+    if kind is None:
+        return "labels" if named_labels else "images"
+    if kind == "images" and named_labels:
+        raise InputError(f"{path}: named like label masks but holds an intensity image ({why}); "
+                         f"pass {opt('kind', 'images')} to analyse it as an image, or "
+                         f"{opt('kind', 'labels')} if it does hold labels")
+    return kind
+
+
+def _read_tiff(path: Path, axes, kind, z_project, channel_names, warn):
     r = _TiffReader(path, axes=axes, z_project=z_project)
-    kind = _tiff_kind(r, path) if kind == "auto" else kind
     px, fi, found = r.calibration
+    decided = {"kind_from": "argument"}
+    if kind == "auto":
+        ij = r.tf.imagej_metadata if r.tf.is_imagej else None
+        if ij and str(ij.get("epitool", "")).lower() in ("labels", "images"):
+            kind = str(ij["epitool"]).lower()       # written by epitool: it knows
+            decided["kind_from"] = "epitool metadata"
+        elif r.n_c != 1 or r.n_z != 1:
+            kind = "images"                         # labels have one channel, one plane
+            decided["kind_from"] = f"content: it has {r.n_c} channels and {r.n_z} Z slices"
+            if _LABEL_NAME.search(path.stem) and r.n_c != 1:
+                raise InputError(f"{path}: named like label masks but has {r.n_c} channels "
+                                 f"(axes {r.axes}); pass {opt('kind', 'images')} to analyse it "
+                                 f"as images, or {opt('axes', '')} if the axes are wrong")
+        else:
+            kind = decide_kind(path, bool(_LABEL_NAME.search(path.stem)),
+                               _content_of(lambda t: r.frame(t, 0), r.n_t), warn, decided)
     source = {"path": str(path), "reader": "tiff", "axes": r.axes, "shape": list(r.shape),
-              "kind": kind, "metadata": found, "memory_mapped": r.mm is not None}
+              "kind": kind, **decided, "metadata": found, "memory_mapped": r.mm is not None}
     if kind == "labels":
         if r.n_c != 1:
             raise InputError(f"{path}: a label stack must have one channel; axes {r.axes} "
-                             f"give {r.n_c}. Pass kind='images' or axes=")
+                             f"give {r.n_c}. Pass {opt('kind', 'images')} or {opt('axes', '')}")
+        if r.n_z != 1:
+            raise InputError(f"{path}: a label stack cannot have Z slices (axes {r.axes}, {r.n_z} "
+                             "slices): labels of different slices cannot be projected; give "
+                             f"2-D masks per frame, or {opt('kind', 'images')} to segment a projection")
         labels = _CheckedLabels(r.stack(0), [f"{path.name} frame {t}" for t in range(r.n_t)])
         return labels, {}, px, fi, source
-    names = _channel_names(r, channel_names, path)
-    images = {name: r.stack(c) for c, name in enumerate(names)}
-    return None, images, px, fi, source
+    return None, _tiff_images(r, channel_names, path), px, fi, source
 
 
 def _channel_names(r: _TiffReader, channel_names, path) -> list[str]:
@@ -366,7 +488,7 @@ def _channel_names(r: _TiffReader, channel_names, path) -> list[str]:
 # --------------------------------------------------------------------------- folders
 
 def _load_plain(path: Path, trust_pickle: bool) -> np.ndarray:
-    """Load one mask/image file (TIFF, PNG, .npy, Cellpose *_seg.npy)."""
+    """Load one mask/image file (TIFF, PNG, .npy, Cellpose *_seg.npy); colour in RGB order."""
     suffix = path.suffix.lower()
     try:
         if suffix in TIFF_SUFFIXES:
@@ -379,14 +501,16 @@ def _load_plain(path: Path, trust_pickle: bool) -> np.ndarray:
             a = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
             if a is None:
                 raise InputError(f"{path}: not a readable PNG")
+            if a.ndim == 3 and a.shape[-1] in (3, 4):   # OpenCV's BGR(A) -> RGB(A)
+                a = a[..., [2, 1, 0, 3][:a.shape[-1]]]
             return a
         if suffix == ".npy":
             if _CELLPOSE_SEG.match(path.stem):
                 if not trust_pickle:
                     raise InputError(
                         f"{path}: Cellpose *_seg.npy files are Python pickles, which can run "
-                        "arbitrary code when loaded; pass trust_pickle=True (CLI: --trust-pickle) "
-                        "if the file comes from a source you trust, or export *_masks.tif from Cellpose")
+                        f"arbitrary code when loaded; pass {opt('trust_pickle', True)} if the file "
+                        "comes from a source you trust, or export *_masks.tif from Cellpose")
                 d = np.load(path, allow_pickle=True).item()
                 if not isinstance(d, dict) or "masks" not in d:
                     raise InputError(f"{path}: no 'masks' entry in this Cellpose _seg.npy")
@@ -435,28 +559,82 @@ def _file_shape(path: Path, trust_pickle: bool) -> tuple:
     return tuple(_load_plain(path, trust_pickle).shape)
 
 
-def _file_stack(files: list[Path], trust_pickle: bool, what: str) -> FrameStack:
+def _is_colour(shape) -> bool:
+    return len(shape) == 3 and shape[-1] in (3, 4)
+
+
+def _file_shapes(files: list[Path], trust_pickle: bool, what: str, colour_ok: bool) -> tuple:
+    """The common frame shape of ``files`` ((Y, X), or (Y, X, 3|4) for colour images)."""
     shapes = [_file_shape(f, trust_pickle) for f in files]
     shapes = [s[1:] if len(s) == 3 and s[0] == 1 else s for s in shapes]
     for f, s in zip(files, shapes):
-        if len(s) != 2:
-            raise InputError(f"{f}: {what} file has shape {s}; one 2-D frame per file expected")
+        if len(s) != 2 and not (colour_ok and _is_colour(s)):
+            hint = ""
+            if _is_colour(s):
+                hint = f"; it is a colour image: pass {opt('kind', 'images')} to read the folder as images"
+            raise InputError(f"{f}: {what} file has shape {s}; one 2-D frame per file expected{hint}")
     ref = shapes[0]
     for f, s in zip(files, shapes):
-        if s != ref:
-            raise InputError(f"{f}: frame shape {s} differs from {ref} of {files[0].name}; "
+        if s[:2] != ref[:2]:
+            raise InputError(f"{f}: frame shape {s[:2]} differs from {ref[:2]} of {files[0].name}; "
                              "all frames of a movie must have the same size")
-    first = _load_plain(files[0], trust_pickle).reshape(ref)
+        if s != ref:
+            raise InputError(f"{f}: has shape {s}, {files[0].name} has {ref}; every frame must have "
+                             "the same channels (all grey or all colour)")
+    return ref
+
+
+def _file_stack(files: list[Path], trust_pickle: bool, shape: tuple, first=None) -> FrameStack:
+    """The files as a lazy stack of their arrays (each of ``shape``), one file per frame."""
+    if first is None:
+        first = _load_plain(files[0], trust_pickle)
+    first = first.reshape(shape)
 
     def read(t):
         a = first if t == 0 else _load_plain(files[t], trust_pickle)
-        if a.shape != ref:
-            a = a.reshape(ref) if a.size == ref[0] * ref[1] else a
-        if a.shape != ref:
-            raise InputError(f"{files[t]}: frame shape {a.shape} differs from {ref}")
+        if a.shape != shape and a.size == int(np.prod(shape)):
+            a = a.reshape(shape)
+        if a.shape != shape:
+            raise InputError(f"{files[t]}: frame shape {a.shape} differs from {shape}")
         return a
 
-    return FrameStack(len(files), ref, first.dtype, read, [f.name for f in files])
+    return FrameStack(len(files), shape[:2], first.dtype, read, [f.name for f in files])
+
+
+class _ColourStack(FrameStack):
+    """One channel of a stack of colour frames (Y, X, C), caching the last frame read."""
+
+    def __init__(self, stack: FrameStack, channel: int | None):
+        self._src, self._c = stack, channel
+        self._last = (None, None)
+
+        def read(t):
+            if self._last[0] != t:
+                self._last = (t, stack[t])
+            a = self._last[1]
+            if channel is not None:
+                return a[..., channel]
+            if np.any(a[..., 0] != a[..., 1]) or np.any(a[..., 0] != a[..., 2]):
+                raise InputError(f"{stack.names[t]}: a colour frame in a movie read as grey (its "
+                                 f"first frame, {stack.names[0]}, has equal red, green and blue); "
+                                 "save every frame the same way")
+            return a[..., 0]
+
+        super().__init__(len(stack), stack.shape[1:3], stack.dtype, read, stack.names)
+
+
+#: names of the channels of a colour image (alpha, if any, is dropped: it holds no signal)
+COLOUR_CHANNELS = ("red", "green", "blue")
+
+
+def colour_channels(stack: FrameStack, first: np.ndarray) -> dict:
+    """Channels of a stack of colour frames ``(Y, X, 3|4)``, by this rule: a grey image saved
+    as colour (red = green = blue in the first frame) is one channel ``intensity`` (a later
+    frame that is not grey is an error); otherwise ``red``, ``green``, ``blue``. Alpha is
+    dropped."""
+    if np.array_equal(first[..., 0], first[..., 1]) and np.array_equal(first[..., 0], first[..., 2]):
+        return {"intensity": _ColourStack(stack, None)}
+    return {name: _ColourStack(stack, c) for c, name in enumerate(COLOUR_CHANNELS)}
 
 
 def _list_files(folder: Path, suffixes) -> list[Path]:
@@ -465,43 +643,151 @@ def _list_files(folder: Path, suffixes) -> list[Path]:
 
 
 def _mask_folder(folder: Path, trust_pickle: bool):
-    """(mask files, {stem: image file} of images found beside Cellpose masks)."""
+    """(frame files, {stem: image file} found beside Cellpose masks, named as masks?)."""
     files = _list_files(folder, MASK_SUFFIXES)
     if not files:
-        raise InputError(f"{folder}: no mask files (.tif, .tiff, .png, .npy) in this folder")
+        raise InputError(f"{folder}: no mask files or image files (.tif, .tiff, .png, .npy) in this folder")
     cp_masks = [f for f in files if _CELLPOSE_MASK.match(f.stem) and f.suffix.lower() != ".npy"]
     segs = [f for f in files if f.suffix.lower() == ".npy" and _CELLPOSE_SEG.match(f.stem)]
     if cp_masks:
         stems = {_CELLPOSE_MASK.match(f.stem)["stem"] for f in cp_masks}
         others = {f.stem: f for f in files if f not in cp_masks and f not in segs
                   and f.suffix.lower() in TIFF_SUFFIXES + (".png",) and f.stem in stems}
-        return cp_masks, others
+        return cp_masks, others, True
     if segs:
-        return segs, {}
-    return files, {}
+        return segs, {}, True
+    return files, {}, any(_LABEL_NAME.search(f.stem) for f in files)
 
 
-def _pair_images(mask_files, images, found_images, trust_pickle):
-    """Intensity FrameStacks paired with the mask files."""
+# frame numbers of the files of a folder
+
+#: at most this share of a folder movie's frames may be missing (more: a misread numbering)
+MAX_MISSING_SHARE = 0.5
+
+
+def frame_numbers(files: list[Path]) -> tuple[list[int], dict]:
+    """Movie frame of each file (ordered as ``files``) and what was decided.
+
+    The frame number is the one number in the file names that varies between the files
+    (``frame_003.png``, ``img_t12_cp_masks.png``; numbers that are the same in every name,
+    such as ``exp2_``, are ignored). Movie frame ``t`` is file number ``first + t * step``,
+    where ``step`` is the largest common step of the numbers (1 for consecutive files):
+    a number missing from the sequence is a missing frame, so ``frame`` and lag times keep
+    their real spacing. Names without numbers, numbered differently, or whose numbers vary
+    in more than one place are taken in name order. Two files with the same number are an
+    error.
+    """
+    n = len(files)
+    groups = [re.findall(r"\d+", f.stem) for f in files]
+    order = {"frame_numbers": "name order"}
+    if n == 1 or not all(groups) or len({len(g) for g in groups}) != 1:
+        return list(range(n)), order
+    columns = [[int(g[i]) for g in groups] for i in range(len(groups[0]))]
+    varying = [i for i, col in enumerate(columns) if len(set(col)) > 1]
+    if len(varying) != 1:
+        if len(varying) > 1:
+            order["frame_numbers"] = ("name order (numbers vary in more than one place of the "
+                                      "names)")
+        return list(range(n)), order
+    nums = columns[varying[0]]
+    seen: dict[int, Path] = {}
+    for f, k in zip(files, nums):
+        if k in seen:
+            raise InputError(f"{f}: has frame number {k}, as {seen[k].name} has; one file per "
+                             "frame expected")
+        seen[k] = f
+    srt = sorted(nums)
+    step = int(np.gcd.reduce(np.diff(srt)))
+    pos = [(k - srt[0]) // step for k in nums]
+    n_frames = (srt[-1] - srt[0]) // step + 1
+    present = set(pos)
+    missing = [srt[0] + step * t for t in range(n_frames) if t not in present]
+    return pos, {"frame_numbers": "from file names", "first_number": srt[0], "step": step,
+                 "n_frames": n_frames, "missing_numbers": missing}
+
+
+def _positions(files: list[Path], what: str, folder: Path, warn, allow_missing: bool):
+    """(files ordered by frame, their frames, number of frames, record), with checks."""
+    pos, info = frame_numbers(files)
+    order = sorted(range(len(files)), key=lambda i: pos[i])
+    files = [files[i] for i in order]
+    pos = [pos[i] for i in order]
+    n_frames = pos[-1] + 1 if pos else 0
+    missing = info.get("missing_numbers", [])
+    if info.get("step", 1) > 1:
+        warn(f"{folder}: the file numbers step by {info['step']} (from {info['first_number']}): "
+             f"movie frame t is file number {info['first_number']} + {info['step']} t, so the "
+             "frame interval is the time between two such files")
+    if missing:
+        shown = ", ".join(str(k) for k in missing[:10]) + (" ..." if len(missing) > 10 else "")
+        if len(missing) > MAX_MISSING_SHARE * n_frames:
+            raise InputError(f"{folder}: the file names number the frames {info['first_number']}.."
+                             f"{info['first_number'] + info['step'] * (n_frames - 1)} but only "
+                             f"{len(files)} files are here: more than half of the frames would be "
+                             "missing; rename the files with consecutive frame numbers")
+        if not allow_missing:
+            raise InputError(f"{folder}: frame number(s) {shown} are missing between the {what} "
+                             f"files ({files[0].name} .. {files[-1].name}); an image folder must hold "
+                             "every frame: add the missing files, or rename the files "
+                             "consecutively to treat them as equally spaced")
+        warn(f"{folder}: frame number(s) {shown} have no file: those {len(missing)} frame(s) are "
+             "kept as frames without cells, so frames and lag times keep their real spacing "
+             f"(tracks break there unless {opt('max_gap', 1)} or more)")
+    return files, pos, n_frames, info
+
+
+def _gapped(stack: FrameStack, pos: list[int], n_frames: int, fill) -> FrameStack:
+    """``stack`` (one frame per entry of ``pos``) as a movie of ``n_frames`` frames; frames
+    without a file are ``fill`` (0 for labels: no cell; NaN for images: no value)."""
+    if n_frames == len(stack):
+        return stack
+    index = {t: i for i, t in enumerate(pos)}
+    dtype = stack.dtype if fill == 0 else np.result_type(stack.dtype, np.float32)
+    names = [stack.names[index[t]] if t in index else f"frame {t} (no file)" for t in range(n_frames)]
+    shape = stack.shape[1:]
+
+    def read(t):
+        if t in index:
+            return np.asarray(stack[index[t]]).astype(dtype, copy=False)
+        return np.full(shape, fill, dtype)
+
+    return FrameStack(n_frames, shape, dtype, read, names)
+
+
+def _folder_images(files, trust_pickle, what="image"):
+    """Image channels of a list of files (grey, or colour by :func:`colour_channels`)."""
+    shape = _file_shapes(files, trust_pickle, what, colour_ok=True)
+    first = _load_plain(files[0], trust_pickle).reshape(shape)
+    raw = _file_stack(files, trust_pickle, shape, first)
+    if len(shape) == 2:
+        return {"intensity": raw}
+    return colour_channels(raw, first)
+
+
+def _pair_images(mask_files, images, found_images, trust_pickle, axes, z_project, pos, n_frames):
+    """Intensity FrameStacks paired with the mask files (one image frame per mask file)."""
     if images is None:
         if not found_images:
             return {}
         stems = [_CELLPOSE_MASK.match(f.stem)["stem"] if _CELLPOSE_MASK.match(f.stem) else f.stem
                  for f in mask_files]
-        missing = [s for s in stems if s not in found_images]
-        if missing:
+        if any(s not in found_images for s in stems):
             return {}
-        return {"intensity": _file_stack([found_images[s] for s in stems], trust_pickle, "image")}
-    if isinstance(images, dict):
-        out = {}
+        chans = _folder_images([found_images[s] for s in stems], trust_pickle)
+    elif isinstance(images, dict):
+        chans = {}
         for name, p in images.items():
-            st = _images_from_path(Path(p), mask_files, trust_pickle)
-            out[str(name)] = st["intensity"] if len(st) == 1 else st
-        return out
-    return _images_from_path(Path(images), mask_files, trust_pickle)
+            st = _images_from_path(Path(p), mask_files, trust_pickle, axes, z_project)
+            if len(st) == 1:
+                chans[str(name)] = next(iter(st.values()))
+            else:
+                chans.update({f"{name}_{k}": v for k, v in st.items()})
+    else:
+        chans = _images_from_path(Path(images), mask_files, trust_pickle, axes, z_project)
+    return {k: _gapped(v, pos, n_frames, np.nan) for k, v in chans.items()}
 
 
-def _images_from_path(path: Path, mask_files, trust_pickle):
+def _images_from_path(path: Path, mask_files, trust_pickle, axes=None, z_project=None):
     if not path.exists():
         raise InputError(f"{path}: image path does not exist")
     if path.is_dir():
@@ -509,12 +795,154 @@ def _images_from_path(path: Path, mask_files, trust_pickle):
         if len(files) != len(mask_files):
             raise InputError(f"{path}: {len(files)} image files for {len(mask_files)} mask files; "
                              "pair them one to one (natural name order) or pass a dict")
-        return {"intensity": _file_stack(files, trust_pickle, "image")}
-    r = _TiffReader(path)
+        return _folder_images(files, trust_pickle)
+    r = _TiffReader(path, axes=axes, z_project=z_project)
     if r.n_t != len(mask_files):
         raise InputError(f"{path}: {r.n_t} image frames for {len(mask_files)} mask frames")
-    names = _channel_names(r, None, path)
+    return _tiff_images(r, None, path)
+
+
+def _tiff_images(r: "_TiffReader", channel_names, path) -> dict:
+    """The channels of a TIFF; colour samples (axis S) by :func:`colour_channels`."""
+    if "S" in r.axes and "C" not in r.axes and r.n_c in (3, 4) and channel_names is None:
+        colour = FrameStack(r.n_t, (*r.frame_shape, r.n_c), r.dtype,
+                            lambda t: np.stack([r.frame(t, c) for c in range(r.n_c)], axis=-1),
+                            [f"{path.name} frame {t}" for t in range(r.n_t)])
+        return colour_channels(colour, colour[0])
+    names = _channel_names(r, channel_names, path)
     return {name: r.stack(c) for c, name in enumerate(names)}
+
+
+def _read_folder(path: Path, kind, images, trust_pickle, axes, z_project, warn):
+    files, found_images, named_labels = _mask_folder(path, trust_pickle)
+    decided = {"kind_from": "argument"}
+    if kind == "auto":
+        shape0 = _file_shape(files[0], trust_pickle)
+        if _is_colour(shape0[1:] if len(shape0) == 3 and shape0[0] == 1 else shape0):
+            content = ("images", "it is a colour image")
+        else:
+            content = _content_of(lambda t: _load_plain(files[t], trust_pickle), len(files))
+        kind = decide_kind(files[0], named_labels, content, warn, decided)
+    is_labels = kind == "labels"
+    files, pos, n_frames, numbering = _positions(files, "mask" if is_labels else "image", path, warn,
+                                                 allow_missing=is_labels)
+    px = fi = None
+    found: dict = {}
+    if files[0].suffix.lower() in TIFF_SUFFIXES:
+        try:
+            r = _TiffReader(files[0])
+            px, fi, found = r.calibration
+            r.tf.close()
+        except InputError:
+            found = {}
+    source = {"path": str(path), "reader": "folder", "files": [f.name for f in files],
+              "kind": kind, **decided, "metadata": found, **numbering}
+    if not is_labels:
+        if images is not None:
+            raise InputError(f"{path}: holds images; pass the masks as INPUT and the images with "
+                             f"{opt('images', '')}")
+        return None, _folder_images(files, trust_pickle), px, fi, source
+    shape = _file_shapes(files, trust_pickle, "mask", colour_ok=False)
+    raw = _file_stack(files, trust_pickle, shape)
+    labels = _gapped(_CheckedLabels(raw, [f.name for f in files]), pos, n_frames, 0)
+    imgs = _pair_images(files, images, found_images if images is None else {}, trust_pickle,
+                        axes, z_project, pos, n_frames)
+    return labels, imgs, px, fi, source
+
+
+def _read_plain_file(path: Path, kind, trust_pickle, warn):
+    """A single PNG or .npy: a 2-D frame, a (T, Y, X) .npy stack, or a colour image."""
+    a = _load_plain(path, trust_pickle)
+    decided = {"kind_from": "argument"}
+    if kind == "auto":
+        kind = decide_kind(path, bool(_LABEL_NAME.search(path.stem)),
+                           _content_of(lambda t: a if a.ndim == 2 or _is_colour(a.shape) else a[t],
+                                       1 if a.ndim == 2 or _is_colour(a.shape) else a.shape[0]), warn,
+                           decided)
+    names = None
+    if a.ndim == 3 and _is_colour(a.shape) and path.suffix.lower() == ".png":
+        if kind == "labels":
+            raise InputError(f"{path}: a colour image cannot hold labels; pass {opt('kind', 'images')}")
+        colour = FrameStack(1, a.shape[:2], a.dtype, lambda t: a, [path.name])
+        return None, colour_channels(colour, a), {"path": str(path), "reader": "png", "kind": "images",
+                                                  **decided}
+    a = a[None] if a.ndim == 2 else a
+    if a.ndim != 3:
+        raise InputError(f"{path}: array of shape {a.shape}; a frame (Y, X) or a stack (T, Y, X) expected")
+    names = [f"{path.name} frame {t}" for t in range(a.shape[0])]
+    st = FrameStack(a.shape[0], a.shape[1:], a.dtype, lambda t: a[t], names)
+    source = {"path": str(path), "reader": path.suffix.lower()[1:], "kind": kind, **decided}
+    if kind == "images":
+        return None, {"intensity": st}, source
+    return _CheckedLabels(st, names), {}, source
+
+
+# --------------------------------------------------------------------------- tables
+
+def read_table_file(path, what: str | None = None):
+    """A parquet or CSV table (by suffix) as a DataFrame, with one-line errors.
+
+    A CSV whose header is one column holding ``;`` (or a tab) was written with another
+    delimiter (a spreadsheet in a locale with decimal commas): the error says so rather
+    than reporting missing columns.
+    """
+    import pandas as pd
+
+    p = Path(path)
+    what = what or str(p)
+    try:
+        if p.suffix.lower() == ".parquet":
+            return pd.read_parquet(p)
+        df = pd.read_csv(p)
+    except Exception as exc:
+        raise InputError(f"{what}: not a readable parquet/CSV table ({type(exc).__name__}: "
+                         f"{' '.join(str(exc).split())})") from None
+    if df.shape[1] == 1:
+        head = str(df.columns[0])
+        for sep, name in ((";", "semicolons"), ("\t", "tabs"), ("|", "bars")):
+            if sep in head:
+                raise InputError(f"{what}: the columns are separated by {name}, not commas (header "
+                                 f"{head[:60]!r}); save the table as comma-separated CSV (with '.' "
+                                 "as the decimal point)")
+    return df
+
+
+# --------------------------------------------------------------------------- fingerprints
+
+_CHECKSUMS: dict = {}   # id(labels) -> (weak reference, checksum): computed once per stack
+
+
+def labels_checksum(movie) -> str | None:
+    """SHA-256 of a movie's labels, ``"sha256:..."`` (``None`` without labels).
+
+    The labels, not the file: every frame as little-endian int64 with its shape, so the
+    same masks give the same checksum from a TIFF, a folder or memory. One pass over the
+    frames, remembered for the same label stack.
+    """
+    import hashlib
+
+    labels = movie.labels
+    if labels is None:
+        return None
+    known = _CHECKSUMS.get(id(labels))
+    if known is not None and known[0]() is labels:
+        return known[1]
+    h = hashlib.sha256(repr(tuple(labels.shape)).encode())
+    for t in range(labels.shape[0]):
+        h.update(np.ascontiguousarray(labels[t], dtype="<i8").tobytes())
+    digest = f"sha256:{h.hexdigest()}"
+    try:
+        key = id(labels)
+        _CHECKSUMS[key] = (weakref.ref(labels, lambda _r, k=key: _CHECKSUMS.pop(k, None)), digest)
+    except TypeError:   # an object without weak references: not remembered
+        pass
+    return digest
+
+
+def known_labels_checksum(movie) -> str | None:
+    """The checksum :func:`labels_checksum` computed for this movie's labels, if any."""
+    known = _CHECKSUMS.get(id(movie.labels)) if movie.labels is not None else None
+    return known[1] if known is not None and known[0]() is movie.labels else None
 
 
 # --------------------------------------------------------------------------- public API
@@ -529,28 +957,33 @@ def read_movie(path, *, kind: str = "auto", axes: str | None = None, pixel_size:
     Parameters
     ----------
     path : str or Path
-        A TIFF file (2-D image, ``(T, Y, X)``, ``(T, C, Y, X)``, ImageJ/OME hyperstack), or a
-        folder of masks (TIFF/PNG/.npy; Cellpose ``*_masks``/``*_cp_masks``; ``*_seg.npy``
-        only with ``trust_pickle=True``). Folder files are ordered by the numbers in their
-        names (natural sort).
+        A TIFF file (2-D image, ``(T, Y, X)``, ``(T, C, Y, X)``, ImageJ/OME hyperstack), a
+        PNG or ``.npy`` file, or a folder with one frame per file (TIFF/PNG/.npy masks or
+        images; Cellpose ``*_masks``/``*_cp_masks``; ``*_seg.npy`` only with
+        ``trust_pickle=True``). The frame of a folder's file is the number in its name
+        (:func:`frame_numbers`: a missing number is a mask frame without cells; an image
+        folder must have every frame).
     kind : {"auto", "labels", "images"}
-        What a TIFF file holds (see the module docstring for ``"auto"``).
+        What the input holds; ``"auto"`` decides from the content and the name (module
+        docstring, :func:`decide_kind`), for files and folders alike.
     axes : str, optional
-        Axes of the TIFF, e.g. ``"TYX"``, ``"TCYX"``, ``"TZCYX"``; overrides the metadata.
+        Axes of the TIFF INPUT, e.g. ``"TYX"``, ``"TCYX"``, ``"TZCYX"``; overrides the
+        metadata. When INPUT is a folder they describe the ``images`` TIFF.
     pixel_size : float, optional
         µm per pixel; overrides the metadata. Unknown when neither gives it.
     frame_interval : float, optional
         Minutes between frames; overrides the metadata. Unknown when neither gives it.
     images : path or dict, optional
         Intensity images to pair with masks: a folder (files paired in natural order), a
-        TIFF stack, or ``{channel: path}``. Images beside Cellpose masks with the same stem
-        are paired automatically.
+        TIFF stack (read with its own axes and ``z_project``), or ``{channel: path}``.
+        Images beside Cellpose masks with the same stem are paired automatically.
     channel_names : list of str, optional
-        Names of the TIFF's channels (default ``intensity`` for one, else ``ch0``, ``ch1``...).
+        Names of the TIFF's channels (default ``intensity`` for one, ``red, green, blue``
+        for a colour image, else ``ch0``, ``ch1``...).
     trust_pickle : bool
         Allow loading Cellpose ``*_seg.npy`` pickles.
     z_project : {"max", "mean"}, optional
-        Projection of a Z stack.
+        Projection of a Z stack of images (labels cannot be projected).
     space_unit, time_unit : str, optional
         Units of the pixel size and frame interval when given as arguments (µm, min);
         by default those found in an epitool-written file (e.g. "model length"), else µm/min.
@@ -562,64 +995,65 @@ def read_movie(path, *, kind: str = "auto", axes: str | None = None, pixel_size:
     -------
     Movie
         With lazy :class:`~epitool.FrameStack` labels/images. ``movie.source`` records
-        what was read and which metadata was found.
+        what was read, which metadata was found, how the frames were numbered and the
+        warnings issued (``source["warnings"]``).
 
     Raises
     ------
     InputError
         Missing path, unreadable or truncated file, axes that cannot be inferred, frames of
-        different shapes, invalid label values (named by file and frame).
+        different shapes, invalid label values (named by file and frame), an intensity
+        image named like masks, an image folder with missing frames.
+
+    Warns
+    -----
+    EpitoolWarning
+        A mask folder with missing frame numbers or whose numbers step by more than one.
     """
     path = Path(path)
     if not path.exists():
         raise InputError(f"{path}: no such file or folder")
     if kind not in ("auto", "labels", "images"):
-        raise InputError(f"kind must be 'auto', 'labels' or 'images', not {kind!r}")
+        raise InputError(f"{opt('kind')} must be 'auto', 'labels' or 'images', not {kind!r}")
     if z_project not in (None, "max", "mean"):
-        raise InputError(f"z_project must be None, 'max' or 'mean', not {z_project!r}")
+        raise InputError(f"{opt('z_project')} must be None, 'max' or 'mean', not {z_project!r}")
+    issued: list[str] = []
+
+    def warn(message: str) -> None:
+        issued.append(InputError(message).render("python"))
+        warnings.warn(EpitoolWarning(issued[-1]), stacklevel=3)
+
     px = fi = None
     if path.is_dir():
-        mask_files, found_images = _mask_folder(path, trust_pickle)
-        raw = _file_stack(mask_files, trust_pickle, "mask")
-        labels = _CheckedLabels(raw, [f.name for f in mask_files])
-        imgs = _pair_images(mask_files, images, found_images, trust_pickle)
+        labels, imgs, px, fi, source = _read_folder(path, kind, images, trust_pickle, axes,
+                                                    z_project, warn)
         if channel_names is not None and imgs:
             if len(channel_names) != len(imgs):
-                raise InputError(f"{len(channel_names)} channel names for {len(imgs)} image channels")
+                raise InputError(f"{len(channel_names)} channel names for {len(imgs)} image "
+                                 f"channels ({', '.join(imgs)})")
             imgs = dict(zip(channel_names, imgs.values()))
-        if mask_files[0].suffix.lower() in TIFF_SUFFIXES:
-            try:
-                r = _TiffReader(mask_files[0])
-                px, fi, found = r.calibration
-                r.tf.close()
-            except InputError:
-                found = {}
-        else:
-            found = {}
-        source = {"path": str(path), "reader": "folder", "files": [f.name for f in mask_files],
-                  "kind": "labels", "metadata": found}
     elif path.suffix.lower() in TIFF_SUFFIXES:
         labels, imgs, px, fi, source = _read_tiff(path, axes, kind, z_project,
-                                                  None if images is not None else channel_names)
+                                                  None if images is not None else channel_names, warn)
         if images is not None:
             if labels is None:
-                raise InputError(f"{path}: holds images; pass the masks as INPUT and the images with images=")
-            imgs = _pair_images([path] * labels.shape[0], images, {}, trust_pickle)
+                raise InputError(f"{path}: holds images; pass the masks as INPUT and the images "
+                                 f"with {opt('images', '')}")
+            imgs = _pair_images([path] * labels.shape[0], images, {}, trust_pickle, None, z_project,
+                                list(range(labels.shape[0])), labels.shape[0])
             if channel_names is not None:
                 if len(channel_names) != len(imgs):
                     raise InputError(f"{len(channel_names)} channel names for {len(imgs)} image channels")
                 imgs = dict(zip(channel_names, imgs.values()))
     elif path.suffix.lower() in (".png", ".npy"):
-        a = _load_plain(path, trust_pickle)
-        if kind == "images" or (kind == "auto" and not _LABEL_NAME.search(path.stem)):
-            labels, imgs = None, {"intensity": a[None] if a.ndim == 2 else a}
-        else:
-            a = a[None] if a.ndim == 2 else a
-            st = FrameStack(a.shape[0], a.shape[1:], a.dtype, lambda t: a[t], [f"{path.name} frame {t}" for t in range(a.shape[0])])
-            labels, imgs = _CheckedLabels(st, st.names), {}
-        source = {"path": str(path), "reader": path.suffix.lower()[1:], "kind": "labels" if labels is not None else "images"}
+        labels, imgs, source = _read_plain_file(path, kind, trust_pickle, warn)
+        if images is not None and labels is not None:
+            imgs = _pair_images([path] * labels.shape[0], images, {}, trust_pickle, axes, z_project,
+                                list(range(labels.shape[0])), labels.shape[0])
     else:
-        raise InputError(f"{path}: unsupported input; give a TIFF (.tif/.tiff), PNG, .npy or a mask folder")
+        raise InputError(f"{path}: unsupported input; give a TIFF (.tif/.tiff), PNG, .npy or a folder "
+                         "of masks or images")
+    source["warnings"] = issued
     source["pixel_size_from"] = "argument" if pixel_size is not None else ("metadata" if px is not None else "unknown")
     source["frame_interval_from"] = ("argument" if frame_interval is not None
                                      else ("metadata" if fi is not None else "unknown"))

@@ -1,7 +1,9 @@
 """Writing results: atomic files, staged output folders and the ``run.json`` record.
 
 Every file is written to a temporary name in the destination folder and renamed into
-place, so an interrupted run never leaves a truncated table. A command writes into a
+place, so an interrupted run never leaves a truncated table. Files and folders get the
+permissions of a plain ``open``/``mkdir`` (0666/0777 less the umask), not the private
+0600/0700 of :mod:`tempfile`. A command writes into a
 staging folder next to ``--out`` and renames it to ``--out`` only when it succeeded: a
 failed run leaves no output behind, and an existing non-empty folder is replaced only
 with ``overwrite=True``.
@@ -25,9 +27,31 @@ import pandas as pd
 from .errors import InputError
 
 
+def current_umask() -> int:
+    """The process's umask (read without changing it where the OS allows)."""
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    mask = os.umask(0o022)   # no way to read it but to set it: put it straight back
+    os.umask(mask)
+    return mask
+
+
+def _respect_umask(path, folder: bool = False) -> None:
+    """``tempfile`` makes private files (0600) and folders (0700); an output gets the mode a
+    plain ``open``/``mkdir`` would give it (0666/0777 less the umask)."""
+    os.chmod(path, (0o777 if folder else 0o666) & ~current_umask())
+
+
 def _atomic_path(path: Path) -> tuple[int, str]:
     path.parent.mkdir(parents=True, exist_ok=True)
-    return tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    _respect_umask(tmp)
+    return fd, tmp
 
 
 @contextlib.contextmanager
@@ -127,6 +151,7 @@ def staged_output(out, overwrite: bool = False) -> Iterator[Path]:
     out = check_output_dir(out, overwrite)
     out.parent.mkdir(parents=True, exist_ok=True)
     stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
+    _respect_umask(stage, folder=True)
     try:
         yield stage
     except BaseException:
@@ -186,6 +211,11 @@ class RunRecord:
                               "frame_interval": movie.frame_interval,
                               "space_unit": movie.length_unit, "time_unit": movie.duration_unit,
                               "periodic": movie.periodic, "source": dict(movie.source)}
+        from .io import known_labels_checksum
+
+        checksum = known_labels_checksum(movie)
+        if checksum is not None:     # computed for the cell table's record: say it here too
+            self.data["movie"]["labels_checksum"] = checksum
 
     def write(self, folder) -> Path:
         self.data["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")

@@ -73,7 +73,7 @@ def _bad_inputs(tmp_path):
     cases.append(("truncated", trunc, "truncated_masks.tif"))
     five = tmp_path / "five.tif"
     tifffile.imwrite(five, np.zeros((2, 2, 2, 8, 8), np.uint8))
-    cases.append(("5-D", five, "without axes metadata; pass axes="))
+    cases.append(("5-D", five, "without axes metadata; pass --axes TZCYX"))
     shapes = tmp_path / "shapes"
     shapes.mkdir()
     np.save(shapes / "m_1.npy", np.ones((8, 8), np.int32))
@@ -82,11 +82,18 @@ def _bad_inputs(tmp_path):
     fl = tmp_path / "float"
     fl.mkdir()
     np.save(fl / "m_1.npy", np.full((8, 8), 2.5))
-    cases.append(("float", fl, "m_1.npy: float label mask with non-integer value 2.5"))
+    cases.append(("float", fl, "no label masks: it was read as images because it has non-integer "
+                               "values; pass --kind labels if it holds masks"))
+    fl_labels = tmp_path / "float_masks"
+    fl_labels.mkdir()
+    np.save(fl_labels / "m_1_mask.npy", np.full((8, 8), 2.5))
+    cases.append(("float-named", fl_labels, "named like label masks but holds an intensity image "
+                                            "(it has non-integer values); pass --kind images"))
     neg = tmp_path / "neg"
     neg.mkdir()
-    np.save(neg / "m_1.npy", np.full((8, 8), -4, np.int16))
-    cases.append(("negative", neg, "m_1.npy: negative label -4"))
+    np.save(neg / "m_1_masks.npy", np.full((8, 8), -4, np.int16))
+    cases.append(("negative", neg, "m_1_masks.npy: named like label masks but holds an intensity "
+                                   "image (it has negative values)"))
     empty = tmp_path / "empty"
     empty.mkdir()
     cases.append(("empty", empty, "no mask files"))
@@ -111,7 +118,7 @@ def test_all_background_frame_is_allowed(tmp_path, capsys):
     st[1, 2:8, 2:8] = 3
     p = write_tiff(tmp_path / "bg_masks.tif", st, kind="labels")
     assert run_cli("measure", p, "--out", tmp_path / "o") == 0
-    assert "1 frame(s) without any cell: [0]" in capsys.readouterr().out
+    assert "epitool measure: warning: 1 frame(s) without any cell: [0]" in capsys.readouterr().err
     cells = pd.read_parquet(tmp_path / "o" / "cells.parquet")
     assert cells[C.LABEL].tolist() == [3]
 
@@ -141,11 +148,12 @@ def test_interrupted_run_leaves_nothing(tmp_path, masks, monkeypatch):
     assert [p.name for p in tmp_path.iterdir()] == [masks.name]
 
 
-def test_kind_flag_reads_an_unnamed_mask_tiff_as_labels(tmp_path, capsys):
+def test_unnamed_label_tiff_is_read_as_labels_by_its_content(tmp_path, capsys):
     st = np.stack([voronoi_tissue((32, 32), 5, seed=s) for s in range(2)]).astype(np.uint16)
-    p = tmp_path / "frames.tif"  # no mask/label/seg in the name: read as images by default
+    p = tmp_path / "frames.tif"  # no mask/label/seg in the name: the content says labels
     tifffile.imwrite(p, st, photometric="minisblack")
-    assert run_cli("measure", p, "--axes", "TYX", "--out", tmp_path / "a") == 2
-    assert "--kind labels" in capsys.readouterr().err
+    assert run_cli("measure", p, "--axes", "TYX", "--out", tmp_path / "a") == 0
+    assert len(pd.read_parquet(tmp_path / "a" / "cells.parquet")) == 10
+    assert json.loads((tmp_path / "a" / "run.json").read_text())["movie"]["source"]["kind"] == "labels"
     assert run_cli("measure", p, "--axes", "TYX", "--kind", "labels", "--out", tmp_path / "b") == 0
     assert len(pd.read_parquet(tmp_path / "b" / "cells.parquet")) == 10

@@ -67,7 +67,7 @@ def test_axes_override_and_2d(tmp_path):
     assert m.shape == (2, 8, 9) and len(m.images) == 3
     np.testing.assert_array_equal(m.images["ch2"][1], a[2, 1])
     p2 = tmp_path / "one_mask.tif"
-    tifffile.imwrite(p2, a[0, 0])
+    tifffile.imwrite(p2, np.repeat(np.arange(1, 4, dtype=np.uint16), 3)[None].repeat(8, 0))
     assert read_movie(p2).shape == (1, 8, 9)
 
 
@@ -110,13 +110,13 @@ def test_missing_path(tmp_path):
 
 
 def test_natural_order(tmp_path):
-    names = ["frame_10.png", "frame_2.png", "frame_1.png", "frame_9.png"]
+    names = ["frame_10.png", "frame_8.png", "frame_11.png", "frame_9.png"]
     for i, n in enumerate(names):
         a = np.full((6, 6), int(n.split("_")[1].split(".")[0]), np.uint16)
         cv2.imwrite(str(tmp_path / n), a)
     m = read_movie(tmp_path)
-    assert m.source["files"] == ["frame_1.png", "frame_2.png", "frame_9.png", "frame_10.png"]
-    assert [int(m.labels[t][0, 0]) for t in range(4)] == [1, 2, 9, 10]
+    assert m.source["files"] == ["frame_8.png", "frame_9.png", "frame_10.png", "frame_11.png"]
+    assert [int(m.labels[t][0, 0]) for t in range(4)] == [8, 9, 10, 11]
     assert sorted(["a10", "a9", "b1", "a100"], key=natural_key) == ["a9", "a10", "a100", "b1"]
 
 
@@ -176,7 +176,8 @@ def test_folder_errors(tmp_path, stack):
     neg.mkdir()
     np.save(neg / "f1.npy", stack[0].astype(np.int32) - 2)
     with pytest.raises(InputError, match="f1.npy: negative label -1"):
-        read_movie(neg).labels[0]
+        read_movie(neg, kind="labels").labels[0]
+    assert read_movie(neg).labels is None     # negative values: an intensity image
 
 
 def test_huge_labels_read(tmp_path):

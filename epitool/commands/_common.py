@@ -43,11 +43,35 @@ def table_format(args) -> str:
     return "csv" if getattr(args, "csv", False) else "parquet"
 
 
+def _collecting():
+    """Record every warning of a block (to print once, in one format, and keep in run.json)."""
+    import warnings
+
+    cm = warnings.catch_warnings(record=True)
+    return cm
+
+
+def _messages(caught) -> list[str]:
+    return [" ".join(str(w.message).split()) for w in caught]
+
+
+def print_warnings(name: str, messages) -> None:
+    """``epitool NAME: warning: ...`` on stderr, one line per warning."""
+    import sys
+
+    for msg in messages:
+        print(f"epitool {name}: warning: {msg}", file=sys.stderr)
+
+
 def run_stage(name: str, args, settings, compute, write, *, load=None, extra_inputs=()):
     """Read the movie (or ``load()`` the input), ``compute(movie) -> result``, then, in a staging folder,
     ``write(result, folder, movie) -> notes`` and ``run.json``; returns ``(movie, result)``.
 
-    Warnings collected by the stage are printed as ``epitool NAME: warning: ...``."""
+    Warnings of reading and computing (those the stage collected in ``result.warnings`` and
+    any other) are printed on stderr as ``epitool NAME: warning: ...`` and recorded in
+    ``run.json`` (``warnings``)."""
+    import warnings
+
     from ..output import RunRecord, check_output_dir, staged_output
 
     check_output_dir(args.out, args.overwrite)
@@ -57,20 +81,29 @@ def run_stage(name: str, args, settings, compute, write, *, load=None, extra_inp
     from ..movie import Movie
     from ..stages import read_input
 
-    with rec.stage("read"):
-        movie = load() if load is not None else read_input(args.input, read)
-    rec.add_inputs([args.input, read.images, *extra_inputs])
-    with rec.stage(name):
-        result = compute(movie)
-    messages = list(getattr(result, "warnings", ()))
-    for msg in messages:
-        print(f"epitool {name}: warning: {msg}")
+    with _collecting() as caught:
+        warnings.simplefilter("always")
+        with rec.stage("read"):
+            movie = load() if load is not None else read_input(args.input, read)
+        rec.add_inputs([args.input, read.images, *extra_inputs])
+        with rec.stage(name):
+            result = compute(movie)
+    messages = _messages(caught)
+    messages += [m for m in getattr(result, "warnings", ()) if m not in messages]
+    print_warnings(name, messages)
     if isinstance(movie, Movie):
         rec.note_movie(movie)
     rec.note("warnings", messages)
     with staged_output(args.out, args.overwrite) as stage:
         with rec.stage("write"):
-            for k, v in write(result, stage, movie).items():
+            with _collecting() as caught:
+                warnings.simplefilter("always")
+                notes = write(result, stage, movie)
+            later = _messages(caught)
+            for k, v in notes.items():
                 rec.note(k, v)
+        if later:
+            print_warnings(name, later)
+            rec.note("warnings", messages + later)
         rec.write(stage)
     return movie, result
