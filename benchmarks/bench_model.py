@@ -35,6 +35,7 @@ import numpy as np
 
 import epimodel as em
 from epimodel import kernels as K_
+from epimodel.mechanics import mesh_arrays
 from epimodel.simulate import State, advance
 
 try:  # as the package module epitool.benchmarks.bench_model
@@ -113,19 +114,21 @@ from numba import njit  # noqa: E402
 # not cached: this file is imported under several module names (script, epitool.benchmarks,
 # tests), and numba's on-disk cache of one name fails to load under another
 @njit
-def _bare_loop(pos, ho, hn, hc, hoff, che, box, K, A0, G, P0, area, perim, ns, dvec, elen, ka, gp, F, dt, nsteps):
+def _bare_loop(m, w, p, dt, nsteps):
+    pos, F = m.pos, w.F
     for s in range(nsteps):
-        K_._geometry(pos, ho, hn, hoff, che, box, area, perim, ns, dvec, elen)
-        K_._vm_forces(ho, hn, hc, dvec, elen, area, perim, K, A0, G, P0, ka, gp, F)
+        K_._geometry(m, w)
+        K_._vm_forces(m, w, p)
         for v in range(pos.shape[0]):
             pos[v, 0] += dt * F[v, 0]
             pos[v, 1] += dt * F[v, 1]
 
 
 @njit
-def _bare_fused_loop(pos, ho, hn, hoff, che, box, K, A0, G, P0, area, perim, ns, F, wbuf, wv, dt, nsteps):
+def _bare_fused_loop(m, w, p, dt, nsteps):
+    pos, F = m.pos, w.F
     for s in range(nsteps):
-        K_._geometry_forces(pos, ho, hn, hoff, che, box, area, perim, ns, K, A0, G, P0, F, wbuf, wv)
+        K_._geometry_forces(m, w, p)
         for v in range(pos.shape[0]):
             pos[v, 0] += dt * F[v, 0]
             pos[v, 1] += dt * F[v, 1]
@@ -137,8 +140,7 @@ def _bare_fused_runner(n):
     sc = _scene(n)
     st = State(sc)
     m, ws = st.mesh, st.ws
-    args = (m.pos, m.he_origin, m.he_next, m.he_off, m.cell_he, m.box, st.K, st.A0, st.G,
-            st.P0, ws.area, ws.perim, ws.nsides, ws.F, np.empty((32, 3)), np.empty(32, np.int64), DT)
+    args = (mesh_arrays(m), ws.arrays(), K_.CellParams(st.K, st.A0, st.G, st.P0), DT)
     _bare_fused_loop(*args, 20)
     return lambda k: _bare_fused_loop(*args, k)
 
@@ -149,8 +151,7 @@ def _bare_runner(n):
     sc = _scene(n)
     st = State(sc)
     m, ws = st.mesh, st.ws
-    args = (m.pos, m.he_origin, m.he_next, m.he_cell, m.he_off, m.cell_he, m.box, st.K, st.A0,
-            st.G, st.P0, ws.area, ws.perim, ws.nsides, ws.dvec, ws.elen, ws.ka, ws.gp, ws.F, DT)
+    args = (mesh_arrays(m), ws.arrays(), K_.CellParams(st.K, st.A0, st.G, st.P0), DT)
     _bare_loop(*args, 20)
     return lambda k: _bare_loop(*args, k)
 

@@ -123,7 +123,7 @@ class Division(Effect):
     # ---- topology hook (called by simulate between blocks) -----------------------------
     def topology_hook(self, st, index: int) -> np.ndarray:
         """Select and divide cells of the simulation state ``st`` in place; returns events."""
-        from .mechanics import Workspace, geometry
+        from .mechanics import Workspace, geometry, mesh_arrays
 
         mesh = st.mesh
         if st.step * st.scene.run.dt >= self.t_stop:
@@ -141,8 +141,7 @@ class Division(Effect):
         from . import kernels as _k
 
         cen = np.empty((C, 2))
-        _k._centroids(mesh.pos, mesh.he_origin, mesh.he_next, mesh.cell_he, st.ws.dvec, area,
-                      mesh.box, cen)
+        _k._centroids(mesh_arrays(mesh), st.ws.arrays(), cen)
         _k._track(cen, st.cen_prev, st.disp, mesh.box)
         new_mesh, mothers, ev = divide_cells(mesh, chosen, step=st.step)
         n_new = new_mesh.n_cells - C
@@ -162,10 +161,9 @@ class Division(Effect):
         ws = Workspace(new_mesh)
         geometry(new_mesh, ws)
         if hasattr(ws, "short"):  # the stepper's T1 candidate list, rebuilt for the new mesh
-            _k._collect_short(ws.elen, float(st.scene.topology.t1_threshold), ws.short, ws.nshort)
+            _k._collect_short(ws.arrays(), float(st.scene.topology.t1_threshold))
         ncen = np.empty((new_mesh.n_cells, 2))
-        _k._centroids(new_mesh.pos, new_mesh.he_origin, new_mesh.he_next, new_mesh.cell_he,
-                      ws.dvec, ws.area, new_mesh.box, ncen)
+        _k._centroids(mesh_arrays(new_mesh), ws.arrays(), ncen)
         mom_src = np.concatenate([mothers, mothers])
         delta = ncen[daughters] - st.cen_prev[mom_src]
         delta -= np.round(delta / mesh.box) * mesh.box

@@ -17,6 +17,7 @@ length contributes no perimeter force (the sub-gradient of |d| at 0 taken as 0).
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 
 import numpy as np
 from numba import njit, prange
@@ -36,51 +37,171 @@ T1_EVENT = 1
 NODE_SWITCH_EVENT = 2
 RELOCATE_EVENT = 4  # (3 is division)
 
+# --- argument bundles ----------------------------------------------------------------
+# The kernels take their arrays in a few named tuples instead of one positional argument
+# each (the stepper's entry point took 46). numba types a namedtuple of arrays as one
+# heterogeneous tuple, specialises on it like on separate arguments (the field access is
+# resolved at compile time) and caches it across processes (the classes live here, at
+# module level, so the cache index can name them). Build them with
+# :func:`epimodel.mechanics.mesh_arrays`, :meth:`epimodel.mechanics.Workspace.arrays`,
+# ``CellParams(K, A0, G, P0)``, :func:`run_params`; a bundle is rebuilt per call (cheap), so a
+# replaced array (division grows the mesh) is never seen stale.
 
-@njit(cache=True)
-def _geometry(pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen):
+#: the half-edge mesh (:class:`epimodel.mesh.Mesh`): ``pos`` (V, 2) float64, ``box`` (2,),
+#: ``he_origin``/``he_twin``/``he_next``/``he_cell`` (H,) int, ``he_off`` (H, 2) int box
+#: offsets, ``cell_he`` (C,), ``vert_he`` (V,), ``cell_id`` (C,). Topology kernels edit
+#: the arrays in place.
+MeshArrays = namedtuple("MeshArrays", ("pos", "box", "he_origin", "he_twin", "he_next",
+                                       "he_cell", "he_off", "cell_he", "vert_he", "cell_id"))
+
+#: the work arrays (:class:`epimodel.mechanics.Workspace`): per cell ``area``, ``perim``,
+#: ``nsides``, ``ka``, ``gp``, ``stamp``, ``cen`` (C, 2), ``cell_lmin``; per half-edge
+#: ``dvec`` (H, 2), ``elen``, ``short`` (T1 candidates; ``nshort[0]`` of them); per vertex
+#: ``F``, ``F2``, ``pos0`` (V, 2), ``convex``; the event buffer ``events`` (M, 6) with fill
+#: count ``nev[0]``; ``wbuf`` (S, 3) and ``wv`` (S,) hold one cell's edges in the fused
+#: kernel; ``hot[0]`` counts the classic steps left after a T1 (stepper only).
+WorkArrays = namedtuple("WorkArrays", ("area", "perim", "nsides", "dvec", "elen", "ka", "gp",
+                                       "F", "F2", "pos0", "stamp", "events", "nev", "cen",
+                                       "cell_lmin", "short", "nshort", "wbuf", "wv", "convex",
+                                       "hot"))
+
+#: the per-cell energy parameters (C,) float64 of ``E_c = K/2 (A - A0)^2 + G/2 (P - P0)^2``
+#: (effects may change ``A0``/``P0`` in place).
+CellParams = namedtuple("CellParams", ("K", "A0", "G", "P0"))
+
+#: the stepper's accumulators: ``cen_prev`` (C, 2) centroids at the last check, ``disp``
+#: (C, 2) unwrapped displacement, ``counters`` (5,) int64 (T1s, node switches, error step,
+#: error kind, sub-stepped steps).
+Tracking = namedtuple("Tracking", ("cen_prev", "disp", "counters"))
+
+#: the stepper's scalars (see :func:`run_params` for their types).
+RunParams = namedtuple("RunParams", ("mob", "dt", "step0", "nsteps", "t1_threshold", "t1_len",
+                                     "t1_every", "check_every", "rtol", "guard", "max_sub"))
+
+
+def run_params(mob, dt, step0, nsteps, t1_threshold, t1_len, t1_every, check_every, rtol,
+               guard, max_sub) -> RunParams:
+    """The :class:`RunParams` bundle with fixed scalar types (float64 or int64): a field
+    whose type changed between calls would compile the stepper again."""
+    f, i = float, np.int64
+    return RunParams(f(mob), f(dt), i(step0), i(nsteps), f(t1_threshold), f(t1_len),
+                     i(t1_every), i(check_every), f(rtol), f(guard), i(max_sub))
+
+
+# --- the cell walk ------------------------------------------------------------------
+# One walk along a cell's half-edges gives its shoelace area, perimeter, side count and
+# shortest edge; what else is kept per edge differs between kernels, so the walk takes a
+# small "sink" function called once per edge (a compile-time constant where the walk is
+# inlined: no indirect call is left). Same operations in the same order as the hand-written
+# loops it replaced, so results are bit-identical.
+#
+# The kernels that walk are compiled without numba's reference-counting runtime
+# (``_nrt=False``; they create no arrays). With it, every inlined call that receives the
+# bundles increfs and decrefs each array in them (atomic operations: 31 pairs per cell and
+# 3 per edge), which made _geometry_forces 8x slower; refcount pruning removes such pairs
+# only inside one basic block, and a walk is a loop.
+_WALK = dict(cache=True, _nrt=False)
+
+@njit(inline="always")
+def _edge(m, Lx, Ly, h):
+    """Half-edge ``h = a -> b``: ``a``, the next half-edge and the vector ``d_h`` (box
+    ``(Lx, Ly)``)."""
+    a = m.he_origin[h]
+    nh = m.he_next[h]
+    b = m.he_origin[nh]
+    dx = m.pos[b, 0] + m.he_off[h, 0] * Lx - m.pos[a, 0]
+    dy = m.pos[b, 1] + m.he_off[h, 1] * Ly - m.pos[a, 1]
+    return a, nh, dx, dy
+
+
+@njit(inline="always")
+def _walk_cell(m, c, sink, out):
+    """Walk cell ``c``; calls ``sink(out, k, h, a, dx, dy, ln)`` for its k-th half-edge
+    ``h = a -> b`` (vector (dx, dy), length ln). Returns (area, perimeter, sides, shortest
+    edge)."""
+    Lx = m.box[0]
+    Ly = m.box[1]
+    h0 = m.cell_he[c]
+    h = h0
+    px = 0.0
+    py = 0.0
+    A = 0.0
+    P = 0.0
+    n = 0
+    lm = np.inf
+    while True:
+        a, nh, dx, dy = _edge(m, Lx, Ly, h)
+        A += px * dy - py * dx
+        px += dx
+        py += dy
+        ln = math.sqrt(dx * dx + dy * dy)
+        sink(out, n, h, a, dx, dy, ln)
+        if ln < lm:
+            lm = ln
+        P += ln
+        n += 1
+        h = nh
+        if h == h0:
+            break
+    return 0.5 * A, P, n, lm
+
+
+@njit(inline="always")
+def _keep_edges(w, k, h, a, dx, dy, ln):
+    """Sink: the half-edge arrays ``dvec``, ``elen``."""
+    w.dvec[h, 0] = dx
+    w.dvec[h, 1] = dy
+    w.elen[h] = ln
+
+
+@njit(inline="always")
+def _keep_edges_short(out, k, h, a, dx, dy, ln):
+    """Sink: the half-edge arrays and the T1 candidates (``out = (w, threshold)``)."""
+    w = out[0]
+    w.dvec[h, 0] = dx
+    w.dvec[h, 1] = dy
+    w.elen[h] = ln
+    if ln < out[1]:
+        w.short[w.nshort[0]] = h
+        w.nshort[0] += 1
+
+
+@njit(inline="always")
+def _keep_cell_edges(w, k, h, a, dx, dy, ln):
+    """Sink: the cell's edges in the small buffer ``wbuf``/``wv`` (the first S of them)."""
+    if k < w.wv.shape[0]:
+        w.wbuf[k, 0] = dx
+        w.wbuf[k, 1] = dy
+        w.wbuf[k, 2] = ln
+        w.wv[k] = a
+
+
+@njit(inline="always")
+def _store_cell(w, c, A, P, n):
+    w.area[c] = A
+    w.perim[c] = P
+    w.nsides[c] = n
+
+
+@njit(**_WALK)
+def _geometry(m, w):
     """Per-cell area, perimeter, sides and per-half-edge vectors/lengths; returns the
     shortest edge length (so callers can skip the T1 scan when nothing is short)."""
-    Lx = box[0]
-    Ly = box[1]
     lmin = np.inf
-    for c in range(cell_he.shape[0]):
-        h0 = cell_he[c]
-        h = h0
-        px = 0.0
-        py = 0.0
-        A = 0.0
-        P = 0.0
-        n = 0
-        while True:
-            a = he_origin[h]
-            nh = he_next[h]
-            b = he_origin[nh]
-            dx = pos[b, 0] + he_off[h, 0] * Lx - pos[a, 0]
-            dy = pos[b, 1] + he_off[h, 1] * Ly - pos[a, 1]
-            A += px * dy - py * dx
-            px += dx
-            py += dy
-            ln = math.sqrt(dx * dx + dy * dy)
-            dvec[h, 0] = dx
-            dvec[h, 1] = dy
-            elen[h] = ln
-            if ln < lmin:
-                lmin = ln
-            P += ln
-            n += 1
-            h = nh
-            if h == h0:
-                break
-        area[c] = 0.5 * A
-        perim[c] = P
-        nsides[c] = n
+    for c in range(m.cell_he.shape[0]):
+        A, P, n, lm = _walk_cell(m, c, _keep_edges, w)
+        _store_cell(w, c, A, P, n)
+        if lm < lmin:
+            lmin = lm
     return lmin
 
 
-@njit(cache=True)
-def _vm_forces(he_origin, he_next, he_cell, dvec, elen, area, perim, K, A0, G, P0, ka, gp, F):
-    """F = -grad E (overwrites F). ``ka``, ``gp`` (C,) are work arrays."""
+@njit(**_WALK)
+def _vm_forces(m, w, p):
+    """F = -grad E (overwrites ``w.F``; ``w.ka``, ``w.gp`` are work arrays)."""
+    he_origin, he_next, he_cell = m.he_origin, m.he_next, m.he_cell
+    dvec, elen, area, perim, ka, gp, F = w.dvec, w.elen, w.area, w.perim, w.ka, w.gp, w.F
+    K, A0, G, P0 = p.K, p.A0, p.G, p.P0
     for c in range(area.shape[0]):
         ka[c] = 0.5 * K[c] * (area[c] - A0[c])
         gp[c] = G[c] * (perim[c] - P0[c])
@@ -102,58 +223,25 @@ def _vm_forces(he_origin, he_next, he_cell, dvec, elen, area, perim, K, A0, G, P
         F[b, 1] -= ay + g * dy
 
 
-@njit(cache=True)
-def _geometry_short(pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen,
-                    threshold, short, nshort):
+@njit(**_WALK)
+def _geometry_short(m, w, threshold):
     """:func:`_geometry` that also lists the half-edges shorter than ``threshold`` in
-    ``short[:nshort[0]]`` (the T1 candidates, in cell order, found without a second pass
-    over memory: at 10^5 cells the separate scan of :func:`_collect_short` costs ~15 % of
-    a step). Used by the serial stepper during T1 bursts."""
-    Lx = box[0]
-    Ly = box[1]
+    ``w.short[:w.nshort[0]]`` (the T1 candidates, in cell order, found without a second
+    pass over memory: at 10^5 cells the separate scan of :func:`_collect_short` costs
+    ~15 % of a step). Used by the serial stepper during T1 bursts."""
     lmin = np.inf
-    ns = 0
-    for c in range(cell_he.shape[0]):
-        h0 = cell_he[c]
-        h = h0
-        px = 0.0
-        py = 0.0
-        A = 0.0
-        P = 0.0
-        n = 0
-        while True:
-            a = he_origin[h]
-            nh = he_next[h]
-            b = he_origin[nh]
-            dx = pos[b, 0] + he_off[h, 0] * Lx - pos[a, 0]
-            dy = pos[b, 1] + he_off[h, 1] * Ly - pos[a, 1]
-            A += px * dy - py * dx
-            px += dx
-            py += dy
-            ln = math.sqrt(dx * dx + dy * dy)
-            dvec[h, 0] = dx
-            dvec[h, 1] = dy
-            elen[h] = ln
-            if ln < lmin:
-                lmin = ln
-            if ln < threshold:
-                short[ns] = h
-                ns += 1
-            P += ln
-            n += 1
-            h = nh
-            if h == h0:
-                break
-        area[c] = 0.5 * A
-        perim[c] = P
-        nsides[c] = n
-    nshort[0] = ns
+    w.nshort[0] = 0
+    out = (w, threshold)
+    for c in range(m.cell_he.shape[0]):
+        A, P, n, lm = _walk_cell(m, c, _keep_edges_short, out)
+        _store_cell(w, c, A, P, n)
+        if lm < lmin:
+            lmin = lm
     return lmin
 
 
-@njit(cache=True)
-def _geometry_forces(pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, K, A0,
-                     G, P0, F, wbuf, wv):
+@njit(**_WALK)
+def _geometry_forces(m, w, p):
     """:func:`_geometry` and :func:`_vm_forces` in one walk per cell, for the hot loop:
     area, perimeter and sides per cell, F = -grad E (overwritten), the shortest edge
     returned -- but no per-half-edge ``dvec``/``elen`` written (they are left stale). The
@@ -163,45 +251,16 @@ def _geometry_forces(pos, he_origin, he_next, he_off, cell_he, box, area, perim,
     order (equal to rounding). Measured: as fast as the two kernels at N = 1,000 (all in
     cache) and 12-20 % faster at 10^4-10^5 cells, where the two kernels stream the edge
     arrays through memory twice."""
-    Lx = box[0]
-    Ly = box[1]
+    K, A0, G, P0 = p.K, p.A0, p.G, p.P0
+    F, wbuf, wv = w.F, w.wbuf, w.wv
     lmin = np.inf
     cap = wv.shape[0]
     F[:, :] = 0.0
-    for c in range(cell_he.shape[0]):
-        h0 = cell_he[c]
-        h = h0
-        px = 0.0
-        py = 0.0
-        A = 0.0
-        P = 0.0
-        n = 0
-        while True:
-            a = he_origin[h]
-            nh = he_next[h]
-            b = he_origin[nh]
-            dx = pos[b, 0] + he_off[h, 0] * Lx - pos[a, 0]
-            dy = pos[b, 1] + he_off[h, 1] * Ly - pos[a, 1]
-            A += px * dy - py * dx
-            px += dx
-            py += dy
-            ln = math.sqrt(dx * dx + dy * dy)
-            if ln < lmin:
-                lmin = ln
-            P += ln
-            if n < cap:
-                wbuf[n, 0] = dx
-                wbuf[n, 1] = dy
-                wbuf[n, 2] = ln
-                wv[n] = a
-            n += 1
-            h = nh
-            if h == h0:
-                break
-        A *= 0.5
-        area[c] = A
-        perim[c] = P
-        nsides[c] = n
+    for c in range(m.cell_he.shape[0]):
+        A, P, n, lm = _walk_cell(m, c, _keep_cell_edges, w)
+        if lm < lmin:
+            lmin = lm
+        _store_cell(w, c, A, P, n)
         k = 0.5 * K[c] * (A - A0[c])
         gp = G[c] * (P - P0[c])
         if n <= cap:
@@ -219,13 +278,11 @@ def _geometry_forces(pos, he_origin, he_next, he_off, cell_he, box, area, perim,
                 F[b, 0] -= ax + g * dx
                 F[b, 1] -= ay + g * dy
         else:
+            h0 = m.cell_he[c]
             h = h0
             while True:
-                a = he_origin[h]
-                nh = he_next[h]
-                b = he_origin[nh]
-                dx = pos[b, 0] + he_off[h, 0] * Lx - pos[a, 0]
-                dy = pos[b, 1] + he_off[h, 1] * Ly - pos[a, 1]
+                a, nh, dx, dy = _edge(m, m.box[0], m.box[1], h)
+                b = m.he_origin[nh]
                 ln = math.sqrt(dx * dx + dy * dy)
                 g = gp / ln if ln > 0.0 else 0.0
                 ax = k * dy
@@ -241,7 +298,9 @@ def _geometry_forces(pos, he_origin, he_next, he_off, cell_he, box, area, perim,
 
 
 @njit(cache=True)
-def _energy(area, perim, K, A0, G, P0):
+def _energy(area, perim, p):
+    """Total energy of per-cell ``area``, ``perim`` (C,) under :class:`CellParams` ``p``."""
+    K, A0, G, P0 = p.K, p.A0, p.G, p.P0
     e = 0.0
     for c in range(area.shape[0]):
         da = area[c] - A0[c]
@@ -251,13 +310,16 @@ def _energy(area, perim, K, A0, G, P0):
 
 
 @njit(cache=True)
-def _prev(he_next, he_twin, h):
+def _prev(m, h):
+    """The half-edge before ``h`` in its cell (three-valent vertices: two twin hops)."""
+    he_next, he_twin = m.he_next, m.he_twin
     return he_twin[he_next[he_twin[he_next[he_twin[h]]]]]
 
 
 @njit(cache=True)
-def _shift_vertex(v, sx, sy, pos, box, he_next, he_twin, he_off, vert_he):
+def _shift_vertex(m, v, sx, sy):
     """Move the stored position of ``v`` by (sx, sy) box images without changing geometry."""
+    pos, box, he_next, he_twin, he_off, vert_he = m.pos, m.box, m.he_next, m.he_twin, m.he_off, m.vert_he
     pos[v, 0] += sx * box[0]
     pos[v, 1] += sy * box[1]
     h0 = vert_he[v]
@@ -273,42 +335,15 @@ def _shift_vertex(v, sx, sy, pos, box, he_next, he_twin, he_off, vert_he):
             break
 
 
-@njit(cache=True)
-def _cell_geometry(c, pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen):
+@njit(**_WALK)
+def _cell_geometry(m, w, c):
     """Geometry of one cell (its half-edges' vectors and lengths, area, perimeter, sides)."""
-    h0 = cell_he[c]
-    h = h0
-    px = 0.0
-    py = 0.0
-    A = 0.0
-    P = 0.0
-    n = 0
-    while True:
-        a = he_origin[h]
-        nh = he_next[h]
-        b = he_origin[nh]
-        dx = pos[b, 0] + he_off[h, 0] * box[0] - pos[a, 0]
-        dy = pos[b, 1] + he_off[h, 1] * box[1] - pos[a, 1]
-        A += px * dy - py * dx
-        px += dx
-        py += dy
-        ln = math.sqrt(dx * dx + dy * dy)
-        dvec[h, 0] = dx
-        dvec[h, 1] = dy
-        elen[h] = ln
-        P += ln
-        n += 1
-        h = nh
-        if h == h0:
-            break
-    area[c] = 0.5 * A
-    perim[c] = P
-    nsides[c] = n
+    A, P, n, lm = _walk_cell(m, c, _keep_edges, w)
+    _store_cell(w, c, A, P, n)
 
 
 @njit(cache=True)
-def _t1(h, new_len, pos, box, he_origin, he_twin, he_next, he_cell, he_off, cell_he, vert_he,
-        area, perim, nsides, dvec, elen):
+def _t1(m, w, h, new_len):
     """T1 on the edge of half-edge ``h``; returns False (and changes nothing) if it would
     leave a cell with fewer than three sides, the four cells are not distinct, or one of
     the four cells would turn inside out (area from > 0 to <= 0: the new edge crossing the
@@ -321,12 +356,15 @@ def _t1(h, new_len, pos, box, he_origin, he_twin, he_next, he_cell, he_off, cell
     a is placed on the c1 side. The geometry arrays of the four cells are updated (no other
     cell changes), so no global geometry pass is needed after a T1.
     """
+    pos, he_origin, he_twin, he_next, he_cell = m.pos, m.he_origin, m.he_twin, m.he_next, m.he_cell
+    he_off, cell_he, vert_he = m.he_off, m.cell_he, m.vert_he
+    area, nsides, dvec, elen = w.area, w.nsides, w.dvec, w.elen
     t = he_twin[h]
     c1 = he_cell[h]
     c2 = he_cell[t]
-    p1 = _prev(he_next, he_twin, h)
+    p1 = _prev(m, h)
     n1 = he_next[h]
-    p2 = _prev(he_next, he_twin, t)
+    p2 = _prev(m, t)
     n2 = he_next[t]
     tp1 = he_twin[p1]
     tn1 = he_twin[n1]
@@ -388,7 +426,7 @@ def _t1(h, new_len, pos, box, he_origin, he_twin, he_next, he_cell, he_off, cell
     sx = he_off[h, 0]
     sy = he_off[h, 1]
     if sx != 0 or sy != 0:
-        _shift_vertex(b, sx, sy, pos, box, he_next, he_twin, he_off, vert_he)
+        _shift_vertex(m, b, sx, sy)
     mx = pos[a, 0] + 0.5 * dx
     my = pos[a, 1] + 0.5 * dy
     # rewire: n1 leaves a, n2 leaves b
@@ -411,10 +449,10 @@ def _t1(h, new_len, pos, box, he_origin, he_twin, he_next, he_cell, he_off, cell
     pos[a, 1] = my + half * ny
     pos[b, 0] = mx - half * nx
     pos[b, 1] = my - half * ny
-    _cell_geometry(c1, pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen)
-    _cell_geometry(c2, pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen)
-    _cell_geometry(c3, pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen)
-    _cell_geometry(c4, pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen)
+    _cell_geometry(m, w, c1)
+    _cell_geometry(m, w, c2)
+    _cell_geometry(m, w, c3)
+    _cell_geometry(m, w, c4)
     if ((A1 > 0.0 and not area[c1] > 0.0) or (A2 > 0.0 and not area[c2] > 0.0)
             or (A3 > 0.0 and not area[c3] > 0.0) or (A4 > 0.0 and not area[c4] > 0.0)):
         he_origin[n1] = o_n1
@@ -432,22 +470,23 @@ def _t1(h, new_len, pos, box, he_origin, he_twin, he_next, he_cell, he_off, cell
         vert_he[a] = va
         vert_he[b] = vb
         if sx != 0 or sy != 0:  # the offsets back (integers: exact), then the positions
-            _shift_vertex(b, -sx, -sy, pos, box, he_next, he_twin, he_off, vert_he)
+            _shift_vertex(m, b, -sx, -sy)
         pos[a, 0] = ax0
         pos[a, 1] = ay0
         pos[b, 0] = bx0
         pos[b, 1] = by0
-        _cell_geometry(c1, pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen)
-        _cell_geometry(c2, pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen)
-        _cell_geometry(c3, pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen)
-        _cell_geometry(c4, pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen)
+        _cell_geometry(m, w, c1)
+        _cell_geometry(m, w, c2)
+        _cell_geometry(m, w, c3)
+        _cell_geometry(m, w, c4)
         return False
     return True
 
 
 @njit(cache=True)
-def _collect_short(elen, threshold, short, nshort):
+def _collect_short(w, threshold):
     """T1 candidate list from a full ``elen``: half-edges shorter than ``threshold``."""
+    elen, short, nshort = w.elen, w.short, w.nshort
     n = 0
     for h in range(elen.shape[0]):
         if elen[h] < threshold:
@@ -457,7 +496,7 @@ def _collect_short(elen, threshold, short, nshort):
 
 
 @njit(cache=True)
-def _vertex_folded(h, he_next, he_twin, dvec):
+def _vertex_folded(m, w, h):
     """True when the vertex at the origin of ``h`` is folded (two of its cells overlap).
 
     Each of the vertex's three cells has a corner there, between the cell's incoming
@@ -468,10 +507,11 @@ def _vertex_folded(h, he_next, he_twin, dvec):
     angles sum to 4 pi and at most one corner is convex. (Equivalent to testing the
     counter-clockwise order of the three outgoing edges; no trigonometry.)
     """
+    he_twin, dvec = m.he_twin, w.dvec
     pos_count = 0
     g = h
     for _ in range(3):
-        p = _prev(he_next, he_twin, g)
+        p = _prev(m, g)
         if dvec[p, 0] * dvec[g, 1] - dvec[p, 1] * dvec[g, 0] > 0.0:
             pos_count += 1
         g = he_twin[p]
@@ -479,7 +519,9 @@ def _vertex_folded(h, he_next, he_twin, dvec):
 
 
 @njit(cache=True)
-def _log(events, nev, step, kind, cell_id, c1, c2, c3, c4):
+def _log(m, w, step, kind, c1, c2, c3, c4):
+    """Append an event (step, kind, the ids of cells c1..c4) if the buffer has room."""
+    events, nev, cell_id = w.events, w.nev, m.cell_id
     k = nev[0]
     if k < events.shape[0]:
         events[k, 0] = step
@@ -492,9 +534,7 @@ def _log(events, nev, step, kind, cell_id, c1, c2, c3, c4):
 
 
 @njit(cache=True)
-def _switch_vertex(v, new_len, step, pos, box, he_origin, he_twin, he_next, he_cell, he_off,
-                   cell_he, vert_he, area, perim, nsides, dvec, elen, stamp, pass_id, cell_id,
-                   events, nev, use_stamp):
+def _switch_vertex(m, w, v, new_len, step, pass_id, use_stamp):
     """Node switch at folded vertex ``v``: a forced T1 on one of its edges. Returns 1 if done.
 
     The edge is the shorter of the two that bound the cell angle that turned inside out
@@ -502,49 +542,48 @@ def _switch_vertex(v, new_len, step, pos, box, he_origin, he_twin, he_next, he_c
     when a cell angle has closed through zero); when a short edge has been inverted (its
     ends crossed), it is that edge.
     """
+    he_twin, he_next, he_cell, vert_he = m.he_twin, m.he_next, m.he_cell, m.vert_he
+    dvec, elen, stamp = w.dvec, w.elen, w.stamp
     h0 = vert_he[v]
     best = -1
     big = -1.0
     g = h0
     for _ in range(3):
-        w = he_twin[_prev(he_next, he_twin, g)]
+        u = he_twin[_prev(m, g)]
         ux = dvec[g, 0]
         uy = dvec[g, 1]
-        wx = dvec[w, 0]
-        wy = dvec[w, 1]
+        wx = dvec[u, 0]
+        wy = dvec[u, 1]
         ang = math.atan2(ux * wy - uy * wx, ux * wx + uy * wy)
         if ang < 0.0:
             ang += 2.0 * math.pi
         if ang > big:
             big = ang
-            best = g if elen[g] <= elen[w] else w
-        g = w
+            best = g if elen[g] <= elen[u] else u
+        g = u
     h = best
     if elen[h] > MAX_SWITCH * new_len:
         return 0
     t = he_twin[h]
     c1 = he_cell[h]
     c2 = he_cell[t]
-    c3 = he_cell[he_twin[_prev(he_next, he_twin, h)]]
+    c3 = he_cell[he_twin[_prev(m, h)]]
     c4 = he_cell[he_twin[he_next[h]]]
     if use_stamp and (stamp[c1] == pass_id or stamp[c2] == pass_id or stamp[c3] == pass_id
                       or stamp[c4] == pass_id):
         return 0
-    if _t1(h, new_len, pos, box, he_origin, he_twin, he_next, he_cell, he_off, cell_he,
-           vert_he, area, perim, nsides, dvec, elen):
+    if _t1(m, w, h, new_len):
         stamp[c1] = pass_id
         stamp[c2] = pass_id
         stamp[c3] = pass_id
         stamp[c4] = pass_id
-        _log(events, nev, step, NODE_SWITCH_EVENT, cell_id, c1, c2, c3, c4)
+        _log(m, w, step, NODE_SWITCH_EVENT, c1, c2, c3, c4)
         return 1
     return 0
 
 
 @njit(cache=True)
-def _t1_pass(threshold, new_len, step, pos, box, he_origin, he_twin, he_next, he_cell, he_off,
-             cell_he, vert_he, area, perim, nsides, dvec, elen, stamp, pass_id, cell_id, events,
-             nev, counts, short, nshort):
+def _t1_pass(m, w, threshold, new_len, step, pass_id, counts):
     """T1s on the candidate half-edges ``short[:nshort[0]]`` shorter than ``threshold``
     (geometry current), at most one per cell per pass, in candidate order.
 
@@ -555,6 +594,8 @@ def _t1_pass(threshold, new_len, step, pos, box, he_origin, he_twin, he_next, he
     than a neighbouring edge can fold a vertex) and repaired by a node switch on the spot.
     ``counts[0] += T1s``, ``counts[1] += node switches``; returns the number of T1s.
     """
+    he_origin, he_twin, he_next, he_cell, vert_he = m.he_origin, m.he_twin, m.he_next, m.he_cell, m.vert_he
+    elen, stamp, short, nshort = w.elen, w.stamp, w.short, w.nshort
     count = 0
     for k in range(nshort[0]):
         h = short[k]
@@ -565,17 +606,16 @@ def _t1_pass(threshold, new_len, step, pos, box, he_origin, he_twin, he_next, he
             continue
         c1 = he_cell[h]
         c2 = he_cell[t]
-        c3 = he_cell[he_twin[_prev(he_next, he_twin, h)]]
+        c3 = he_cell[he_twin[_prev(m, h)]]
         c4 = he_cell[he_twin[he_next[h]]]
         if stamp[c1] == pass_id or stamp[c2] == pass_id or stamp[c3] == pass_id or stamp[c4] == pass_id:
             continue
-        if _t1(h, new_len, pos, box, he_origin, he_twin, he_next, he_cell, he_off, cell_he,
-               vert_he, area, perim, nsides, dvec, elen):
+        if _t1(m, w, h, new_len):
             stamp[c1] = pass_id
             stamp[c2] = pass_id
             stamp[c3] = pass_id
             stamp[c4] = pass_id
-            _log(events, nev, step, T1_EVENT, cell_id, c1, c2, c3, c4)
+            _log(m, w, step, T1_EVENT, c1, c2, c3, c4)
             count += 1
             # local fold check: a, b and their neighbours
             a = he_origin[h]
@@ -584,24 +624,22 @@ def _t1_pass(threshold, new_len, step, pos, box, he_origin, he_twin, he_next, he
                 g = vert_he[v0]
                 for _ in range(3):
                     for v in (v0, he_origin[he_twin[g]]):
-                        if _vertex_folded(vert_he[v], he_next, he_twin, dvec):
-                            counts[1] += _switch_vertex(v, new_len, step, pos, box, he_origin,
-                                                        he_twin, he_next, he_cell, he_off,
-                                                        cell_he, vert_he, area, perim, nsides,
-                                                        dvec, elen, stamp, pass_id, cell_id,
-                                                        events, nev, False)
+                        if _vertex_folded(m, w, vert_he[v]):
+                            counts[1] += _switch_vertex(m, w, v, new_len, step, pass_id, False)
                     g = he_next[he_twin[g]]
     counts[0] += count
     return count
 
 
 @njit(cache=True)
-def _convex_corners(he_origin, he_next, he_twin, cell_he, dvec, nv):
+def _convex_corners(m, w):
     """Per vertex, how many of its three cell corners are convex in the sense of
     :func:`_vertex_folded` (same floating-point operands, so ``convex[v] <= 1`` exactly
     when ``_vertex_folded`` is true): one walk along each cell, no ``prev`` walks or twin
-    lookups (about 3x cheaper than testing every vertex)."""
-    convex = np.zeros(nv, np.int64)
+    lookups (about 3x cheaper than testing every vertex). Returns ``convex`` (V,) int64
+    (allocated)."""
+    he_origin, he_next, cell_he, dvec = m.he_origin, m.he_next, m.cell_he, w.dvec
+    convex = np.zeros(m.pos.shape[0], np.int64)
     for c in range(cell_he.shape[0]):
         h0 = cell_he[c]
         p = h0
@@ -616,37 +654,37 @@ def _convex_corners(he_origin, he_next, he_twin, cell_he, dvec, nv):
 
 
 @njit(cache=True)
-def _node_switch_pass(new_len, step, pos, box, he_origin, he_twin, he_next, he_cell, he_off,
-                      cell_he, vert_he, area, perim, nsides, dvec, elen, stamp, pass_id, cell_id,
-                      events, nev):
+def _node_switch_pass(m, w, new_len, step, pass_id):
     """Repair folded vertices (overlaps) by a node switch: a forced T1 on the shortest edge
     at the vertex regardless of the threshold (still never producing a two-sided cell), at
     most one per cell per pass. Returns the number of repairs."""
+    vert_he = m.vert_he
     count = 0
-    convex = _convex_corners(he_origin, he_next, he_twin, cell_he, dvec, pos.shape[0])
-    for v in range(pos.shape[0]):
+    convex = _convex_corners(m, w)
+    for v in range(m.pos.shape[0]):
         # the scan flags the vertices folded before this pass; the exact test is repeated
         # because a switch earlier in the pass changes its neighbourhood
-        if convex[v] <= 1 and _vertex_folded(vert_he[v], he_next, he_twin, dvec):
-            count += _switch_vertex(v, new_len, step, pos, box, he_origin, he_twin, he_next,
-                                    he_cell, he_off, cell_he, vert_he, area, perim, nsides,
-                                    dvec, elen, stamp, pass_id, cell_id, events, nev, True)
+        if convex[v] <= 1 and _vertex_folded(m, w, vert_he[v]):
+            count += _switch_vertex(m, w, v, new_len, step, pass_id, True)
     return count
 
 
 @njit(cache=True)
-def _rewrap(pos, box, he_next, he_twin, he_off, vert_he):
+def _rewrap(m):
     """Wrap every vertex into the box (adjusting offsets; geometry unchanged)."""
+    pos, box = m.pos, m.box
     for v in range(pos.shape[0]):
         sx = -math.floor(pos[v, 0] / box[0])
         sy = -math.floor(pos[v, 1] / box[1])
         if sx != 0.0 or sy != 0.0:
-            _shift_vertex(v, np.int64(sx), np.int64(sy), pos, box, he_next, he_twin, he_off, vert_he)
+            _shift_vertex(m, v, np.int64(sx), np.int64(sy))
 
 
 @njit(cache=True)
-def _centroids(pos, he_origin, he_next, cell_he, dvec, area, box, out):
-    """Polygon centroids (C, 2), wrapped into the box (uses ``dvec`` and ``area``)."""
+def _centroids(m, w, out):
+    """Polygon centroids ``out`` (C, 2), wrapped into the box (uses ``w.dvec``, ``w.area``)."""
+    pos, box, he_origin, he_next, cell_he = m.pos, m.box, m.he_origin, m.he_next, m.cell_he
+    dvec, area = w.dvec, w.area
     for c in range(cell_he.shape[0]):
         h0 = cell_he[c]
         h = h0
@@ -673,10 +711,12 @@ def _centroids(pos, he_origin, he_next, cell_he, dvec, area, box, out):
 
 
 @njit(cache=True)
-def _centroids_folds(pos, he_origin, he_next, cell_he, dvec, area, box, out, convex):
+def _centroids_folds(m, w, out):
     """:func:`_centroids` and :func:`_convex_corners` in one walk along the cells (the
-    periodic upkeep); ``convex`` (V,) int64 is overwritten. Returns the number of folded
+    periodic upkeep); ``w.convex`` (V,) int64 is overwritten. Returns the number of folded
     vertices (``convex <= 1``)."""
+    pos, box, he_origin, he_next, cell_he = m.pos, m.box, m.he_origin, m.he_next, m.cell_he
+    dvec, area, convex = w.dvec, w.area, w.convex
     convex[:] = 0
     for c in range(cell_he.shape[0]):
         h0 = cell_he[c]
@@ -742,8 +782,7 @@ def _cheap_invariants(area, box, rtol):
 
 
 @njit(cache=True)
-def _relocate_vertex(v, step, pos, box, he_origin, he_twin, he_next, he_cell, he_off, cell_he,
-                     vert_he, area, perim, nsides, dvec, elen, cell_id, events, nev):
+def _relocate_vertex(m, w, v, step):
     """Move vertex ``v`` to the mean of its three neighbours (topology unchanged) and update
     the geometry of its three cells; logs a RELOCATE event with those cells.
 
@@ -755,6 +794,8 @@ def _relocate_vertex(v, step, pos, box, he_origin, he_twin, he_next, he_cell, he
     below pi, so the vertex is unfolded whenever that triangle is counter-clockwise. The
     move is refused (position and geometry restored, returns 0) if the vertex stays folded
     or one of its cells would have a non-positive area; returns 1 when done."""
+    pos, he_twin, he_next, he_cell, vert_he = m.pos, m.he_twin, m.he_next, m.he_cell, m.vert_he
+    area, dvec = w.area, w.dvec
     g = vert_he[v]
     sx = 0.0
     sy = 0.0
@@ -769,52 +810,51 @@ def _relocate_vertex(v, step, pos, box, he_origin, he_twin, he_next, he_cell, he
     c1 = he_cell[g]
     c2 = he_cell[he_next[he_twin[g]]]
     c3 = he_cell[he_next[he_twin[he_next[he_twin[g]]]]]
-    _cell_geometry(c1, pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen)
-    _cell_geometry(c2, pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen)
-    _cell_geometry(c3, pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen)
+    _cell_geometry(m, w, c1)
+    _cell_geometry(m, w, c2)
+    _cell_geometry(m, w, c3)
     if not (area[c1] > 0.0 and area[c2] > 0.0 and area[c3] > 0.0
-            and not _vertex_folded(vert_he[v], he_next, he_twin, dvec)):
+            and not _vertex_folded(m, w, vert_he[v])):
         pos[v, 0] = x0  # refused: a cell would turn inside out or v stays folded; undo
         pos[v, 1] = y0
-        _cell_geometry(c1, pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen)
-        _cell_geometry(c2, pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen)
-        _cell_geometry(c3, pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec, elen)
+        _cell_geometry(m, w, c1)
+        _cell_geometry(m, w, c2)
+        _cell_geometry(m, w, c3)
         return 0
-    _log(events, nev, step, RELOCATE_EVENT, cell_id, c1, c2, c3, c3)
+    _log(m, w, step, RELOCATE_EVENT, c1, c2, c3, c3)
     return 1
 
 
 @njit(cache=True)
-def _repair(new_len, step, pos, box, he_origin, he_twin, he_next, he_cell, he_off, cell_he,
-            vert_he, area, perim, nsides, dvec, elen, stamp, pass_base, cell_id, events, nev,
-            max_passes):
+def _repair(m, w, new_len, step, pass_base, max_passes):
     """Node-switch passes until no vertex is folded or ``max_passes`` passes were made
     (geometry must be current; it stays current). Returns the number of repairs."""
     total = 0
     for k in range(max_passes):
-        n = _node_switch_pass(new_len, step, pos, box, he_origin, he_twin, he_next, he_cell,
-                              he_off, cell_he, vert_he, area, perim, nsides, dvec, elen, stamp,
-                              pass_base - k, cell_id, events, nev)
+        n = _node_switch_pass(m, w, new_len, step, pass_base - k)
         if n == 0:
             return total
         total += n
     # folds the switches did not undo: relocate the vertex (see _relocate_vertex)
-    convex = _convex_corners(he_origin, he_next, he_twin, cell_he, dvec, pos.shape[0])
-    for v in range(pos.shape[0]):
-        if convex[v] <= 1 and _vertex_folded(vert_he[v], he_next, he_twin, dvec):
-            total += _relocate_vertex(v, step, pos, box, he_origin, he_twin, he_next, he_cell,
-                                      he_off, cell_he, vert_he, area, perim, nsides, dvec,
-                                      elen, cell_id, events, nev)
+    convex = _convex_corners(m, w)
+    for v in range(m.pos.shape[0]):
+        if convex[v] <= 1 and _vertex_folded(m, w, m.vert_he[v]):
+            total += _relocate_vertex(m, w, v, step)
     return total
 
 
 # --- threaded variants (run.threads > 1) -------------------------------------------------
 
 @njit(cache=True, parallel=True)
-def _geometry_par(pos, he_origin, he_next, he_off, cell_he, box, area, perim, nsides, dvec,
-                  elen, cell_lmin):
+def _geometry_par(m, w):
     """Threaded twin of :func:`_geometry` (cells are independent: each writes only its own
-    half-edges). ``cell_lmin`` (C,) is a work array; returns the shortest edge."""
+    half-edges). ``w.cell_lmin`` (C,) is a work array; returns the shortest edge."""
+    # written out, not with _walk_cell: inside a prange body numba 0.68 dropped the stores
+    # that the inlined walk makes through the bundle (areas and edge arrays stayed zero;
+    # tests/test_model_mesh.py::test_threaded_kernels_match_serial), so the arrays are
+    # taken out of the bundles before the loop
+    pos, box, he_origin, he_next, he_off, cell_he = m.pos, m.box, m.he_origin, m.he_next, m.he_off, m.cell_he
+    area, perim, nsides, dvec, elen, cell_lmin = w.area, w.perim, w.nsides, w.dvec, w.elen, w.cell_lmin
     for c in prange(cell_he.shape[0]):
         h0 = cell_he[c]
         h = h0
@@ -852,12 +892,14 @@ def _geometry_par(pos, he_origin, he_next, he_off, cell_he, box, area, perim, ns
 
 
 @njit(cache=True, parallel=True)
-def _vm_forces_par(he_origin, he_next, he_twin, he_cell, vert_he, dvec, elen, area, perim, K,
-                   A0, G, P0, ka, gp, F):
+def _vm_forces_par(m, w, p):
     """Threaded twin of :func:`_vm_forces` in gather form: each vertex sums the terms of
     its three outgoing half-edges (as their origin) and of their twins (as their target),
     so no two threads write the same vertex (no races, no per-thread buffers, and the
     result does not depend on the thread count)."""
+    he_next, he_twin, he_cell, vert_he = m.he_next, m.he_twin, m.he_cell, m.vert_he
+    dvec, elen, area, perim, ka, gp, F = w.dvec, w.elen, w.area, w.perim, w.ka, w.gp, w.F
+    K, A0, G, P0 = p.K, p.A0, p.G, p.P0
     for c in prange(area.shape[0]):
         ka[c] = 0.5 * K[c] * (area[c] - A0[c])
         gp[c] = G[c] * (perim[c] - P0[c])

@@ -2,6 +2,9 @@
 
 Energy (SI eq. S46): ``E = sum_c K_c/2 (A_c - A0_c)^2 + G_c/2 (P_c - P0_c)^2`` with per-cell
 arrays ``K, A0, G, P0`` (C,) float64. Forces are ``-dE/dr`` on each vertex, (V, 2).
+
+The kernels take the mesh and the work arrays as two bundles (:func:`mesh_arrays`,
+:meth:`Workspace.arrays`; the named tuples of :mod:`epimodel.kernels`).
 """
 
 from __future__ import annotations
@@ -12,8 +15,18 @@ from . import kernels as _k
 from .mesh import Mesh
 
 
+def mesh_arrays(mesh: Mesh) -> _k.MeshArrays:
+    """The kernels' bundle of the arrays of ``mesh`` (the same arrays, not copies)."""
+    return _k.MeshArrays(mesh.pos, mesh.box, mesh.he_origin, mesh.he_twin, mesh.he_next,
+                         mesh.he_cell, mesh.he_off, mesh.cell_he, mesh.vert_he, mesh.cell_id)
+
+
 class Workspace:
-    """Work arrays sized for a mesh (allocated once; the kernels never allocate)."""
+    """Work arrays sized for a mesh (allocated once; the kernels never allocate).
+
+    The attributes are the fields of :class:`epimodel.kernels.WorkArrays` (see there for
+    shapes); :meth:`arrays` bundles them for the kernels.
+    """
 
     def __init__(self, mesh: Mesh, events: int | None = None):
         C, V, H = mesh.n_cells, mesh.n_vertices, mesh.n_half_edges
@@ -34,35 +47,42 @@ class Workspace:
         self.cell_lmin = np.zeros(C)
         self.short = np.zeros(H, dtype=np.int32)     # T1 candidates (half-edges)
         self.nshort = np.zeros(1, dtype=np.int64)
+        self.wbuf = np.empty((32, 3))                # one cell's edges (fused kernel)
+        self.wv = np.empty(32, dtype=np.int64)
+        self.convex = np.zeros(V, dtype=np.int64)    # convex corners per vertex (upkeep)
+        self.hot = np.zeros(1, dtype=np.int64)       # classic steps left after a T1
+
+    def arrays(self) -> _k.WorkArrays:
+        """The kernels' bundle of these arrays (the same arrays, not copies)."""
+        return _k.WorkArrays(*(getattr(self, f) for f in _k.WorkArrays._fields))
 
 
 def geometry(mesh: Mesh, ws: Workspace | None = None):
     """Cell areas (C,), perimeters (C,) and side counts (C,) of ``mesh``."""
     ws = ws or Workspace(mesh)
-    _k._geometry(mesh.pos, mesh.he_origin, mesh.he_next, mesh.he_off, mesh.cell_he, mesh.box,
-                 ws.area, ws.perim, ws.nsides, ws.dvec, ws.elen)
+    _k._geometry(mesh_arrays(mesh), ws.arrays())
     return ws.area, ws.perim, ws.nsides
 
 
-def _params(mesh, K, A0, G, P0):
+def _params(mesh, K, A0, G, P0) -> _k.CellParams:
     C = mesh.n_cells
-    return [np.broadcast_to(np.asarray(x, dtype=np.float64), (C,)).copy() for x in (K, A0, G, P0)]
+    return _k.CellParams(*(np.broadcast_to(np.asarray(x, dtype=np.float64), (C,)).copy()
+                           for x in (K, A0, G, P0)))
 
 
 def energy(mesh: Mesh, K, A0, G, P0) -> float:
     """Total energy (float). ``K, A0, G, P0``: scalars or (C,) arrays."""
-    K, A0, G, P0 = _params(mesh, K, A0, G, P0)
+    p = _params(mesh, K, A0, G, P0)
     area, perim, _ = geometry(mesh)
-    return float(_k._energy(area, perim, K, A0, G, P0))
+    return float(_k._energy(area, perim, p))
 
 
 def forces(mesh: Mesh, K, A0, G, P0, ws: Workspace | None = None) -> np.ndarray:
     """Vertex forces ``-dE/dr`` (V, 2)."""
-    K, A0, G, P0 = _params(mesh, K, A0, G, P0)
+    p = _params(mesh, K, A0, G, P0)
     ws = ws or Workspace(mesh)
     geometry(mesh, ws)
-    _k._vm_forces(mesh.he_origin, mesh.he_next, mesh.he_cell, ws.dvec, ws.elen, ws.area,
-                  ws.perim, K, A0, G, P0, ws.ka, ws.gp, ws.F)
+    _k._vm_forces(mesh_arrays(mesh), ws.arrays(), p)
     return ws.F.copy()
 
 
@@ -84,16 +104,11 @@ def t1_transitions(mesh: Mesh, threshold: float, new_length: float | None = None
     geometry(mesh, ws)
     ws.nev[0] = 0
     counts = np.zeros(2, dtype=np.int64)
-    _k._collect_short(ws.elen, threshold, ws.short, ws.nshort)
-    _k._t1_pass(threshold, new_length, step, mesh.pos, mesh.box, mesh.he_origin, mesh.he_twin,
-                mesh.he_next, mesh.he_cell, mesh.he_off, mesh.cell_he, mesh.vert_he, ws.area,
-                ws.perim, ws.nsides, ws.dvec, ws.elen, ws.stamp, step, mesh.cell_id, ws.events,
-                ws.nev, counts, ws.short, ws.nshort)
+    m, w = mesh_arrays(mesh), ws.arrays()
+    _k._collect_short(w, threshold)
+    _k._t1_pass(m, w, threshold, new_length, step, step, counts)
     if repair and ws.nev[0]:
-        _k._repair(new_length, step, mesh.pos, mesh.box, mesh.he_origin, mesh.he_twin,
-                   mesh.he_next, mesh.he_cell, mesh.he_off, mesh.cell_he, mesh.vert_he, ws.area,
-                   ws.perim, ws.nsides, ws.dvec, ws.elen, ws.stamp, -8 * step - 1,
-                   mesh.cell_id, ws.events, ws.nev, 4)
+        _k._repair(m, w, new_length, step, -8 * step - 1, 4)
     return ws.events[: ws.nev[0]].copy()
 
 
@@ -101,17 +116,15 @@ def force_t1(mesh: Mesh, h: int, new_length: float) -> bool:
     """T1 on the edge of half-edge ``h`` regardless of its length (False if not allowed)."""
     ws = Workspace(mesh)
     geometry(mesh, ws)
-    return bool(_k._t1(h, new_length, mesh.pos, mesh.box, mesh.he_origin, mesh.he_twin,
-                       mesh.he_next, mesh.he_cell, mesh.he_off, mesh.cell_he, mesh.vert_he,
-                       ws.area, ws.perim, ws.nsides, ws.dvec, ws.elen))
+    return bool(_k._t1(mesh_arrays(mesh), ws.arrays(), h, new_length))
 
 
 def folded_vertices(mesh: Mesh) -> np.ndarray:
     """Indices of vertices whose three cell angles do not sum to 2 pi (overlaps)."""
     ws = Workspace(mesh)
     geometry(mesh, ws)
-    return np.array([v for v in range(mesh.n_vertices)
-                     if _k._vertex_folded(mesh.vert_he[v], mesh.he_next, mesh.he_twin, ws.dvec)],
+    m, w = mesh_arrays(mesh), ws.arrays()
+    return np.array([v for v in range(mesh.n_vertices) if _k._vertex_folded(m, w, mesh.vert_he[v])],
                     dtype=np.int64)
 
 
@@ -124,13 +137,10 @@ def node_switch(mesh: Mesh, new_length: float, step: int = 0, max_passes: int = 
     ws = Workspace(mesh)
     geometry(mesh, ws)
     ws.nev[0] = 0
-    _k._repair(new_length, step, mesh.pos, mesh.box, mesh.he_origin, mesh.he_twin,
-               mesh.he_next, mesh.he_cell, mesh.he_off, mesh.cell_he, mesh.vert_he, ws.area,
-               ws.perim, ws.nsides, ws.dvec, ws.elen, ws.stamp, -8 * step - 5, mesh.cell_id,
-               ws.events, ws.nev, max_passes)
+    _k._repair(mesh_arrays(mesh), ws.arrays(), new_length, step, -8 * step - 5, max_passes)
     return ws.events[: ws.nev[0]].copy()
 
 
 def rewrap(mesh: Mesh) -> None:
     """Wrap all vertex positions into the box in place (geometry unchanged)."""
-    _k._rewrap(mesh.pos, mesh.box, mesh.he_next, mesh.he_twin, mesh.he_off, mesh.vert_he)
+    _k._rewrap(mesh_arrays(mesh))

@@ -25,11 +25,11 @@ import numpy as np
 from epitool.errors import InputError
 
 from . import kernels as _k
-from .mechanics import Workspace
+from .mechanics import Workspace, mesh_arrays
 from .mesh import Mesh, check_invariants, hexagonal_mesh, voronoi_mesh
 from .observables import cell_observables, polygon_distribution
 from .scene import Scene
-from .stepper import get_stepper
+from .stepper import effect_args, get_stepper
 from .store import FrameWriter, Trajectory, _atomic_savez
 
 
@@ -78,8 +78,7 @@ class State:
 
         geometry(self.mesh, self.ws)
         self.cen_prev = np.empty((C, 2))
-        _k._centroids(self.mesh.pos, self.mesh.he_origin, self.mesh.he_next, self.mesh.cell_he,
-                      self.ws.dvec, self.ws.area, self.mesh.box, self.cen_prev)
+        _k._centroids(mesh_arrays(self.mesh), self.ws.arrays(), self.cen_prev)
         self.cen0 = self.cen_prev.copy()
         self.disp = np.zeros((C, 2))
 
@@ -120,7 +119,7 @@ def _record(st: State, scene: Scene) -> dict:
     q = perim / np.sqrt(area)
     # centroid tracking up to now (the kernel tracks at check steps; refresh here)
     _k._track(obs["centroid"], st.cen_prev, st.disp, mesh.box)
-    energy = float(_k._energy(area, perim, st.K, st.A0, st.G, st.P0))
+    energy = float(_k._energy(area, perim, _k.CellParams(st.K, st.A0, st.G, st.P0)))
     n_t1 = int(st.counters[0] - st.last_counters[0])
     n_ns = int(st.counters[1] - st.last_counters[1])
     st.last_counters[:] = st.counters[:2]
@@ -148,20 +147,16 @@ def _record(st: State, scene: Scene) -> dict:
 
 
 def _run_args(st: State, scene: Scene, step0: int, nsteps: int, noise):
-    m, ws = st.mesh, st.ws
+    """The arguments of the stepper's ``run_block`` (``stepper.RUN_BLOCK_ARGS``)."""
+    ws = st.ws
     top, run = scene.topology, scene.run
-    args = [m.pos, m.box, m.he_origin, m.he_twin, m.he_next, m.he_cell, m.he_off, m.cell_he,
-            m.vert_he, m.cell_id, st.K, st.A0, st.G, st.P0, 1.0 / scene.mechanics.zeta,
-            float(run.dt), np.int64(step0), np.int64(nsteps), noise,
-            ws.area, ws.perim, ws.nsides, ws.dvec, ws.elen, ws.ka, ws.gp, ws.F, ws.F2, ws.pos0,
-            ws.stamp, ws.events, ws.nev, float(top.t1_threshold), float(scene.t1_length),
-            np.int64(top.t1_every), np.int64(top.check_every), 1e-9,
-            float(run.guard * top.t1_threshold), ws.cen, st.cen_prev, st.disp, st.counters,
-            ws.cell_lmin, ws.short, ws.nshort, np.int64(run.substeps)]
-    for i, (name, eff) in enumerate(scene.effects.items()):
-        args += [st.fields[f"e{i}_{f}"] for f in eff.fields]
-        args += list(eff.params())
-    return args
+    rp = _k.run_params(mob=1.0 / scene.mechanics.zeta, dt=run.dt, step0=step0, nsteps=nsteps,
+                       t1_threshold=top.t1_threshold, t1_len=scene.t1_length,
+                       t1_every=top.t1_every, check_every=top.check_every, rtol=1e-9,
+                       guard=run.guard * top.t1_threshold, max_sub=run.substeps)
+    return (mesh_arrays(st.mesh), ws.arrays(), _k.CellParams(st.K, st.A0, st.G, st.P0),
+            _k.Tracking(st.cen_prev, st.disp, st.counters), rp, noise,
+            effect_args(list(scene.effects.values()), st.fields))
 
 
 def _hook_limit(scene: Scene, step: int, n: int) -> int:

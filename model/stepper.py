@@ -30,6 +30,23 @@ early, geometry current, at a step that needs a T1 pass or trips the guard, and
 ``run_block`` handles those, the periodic upkeep (``_steps`` is never asked to run past the
 next check step) and the event-buffer room, then resumes it.
 
+Arguments. ``run_block(m, w, p, trk, rp, noise, eff)`` (:data:`RUN_BLOCK_ARGS`): the
+bundles of :mod:`epimodel.kernels` -- ``m`` :class:`~epimodel.kernels.MeshArrays`, ``w``
+:class:`~epimodel.kernels.WorkArrays`, ``p`` :class:`~epimodel.kernels.CellParams`, ``trk``
+:class:`~epimodel.kernels.Tracking`, ``rp`` :class:`~epimodel.kernels.RunParams` -- the
+normals ``noise`` (nsteps, C, k) and ``eff``, one tuple per listed effect of its field
+arrays then its parameters (:func:`effect_args`). The kernels take the same bundles, so the
+generated source names no array: only the effect calls and the integration method are
+generated.
+
+Why generated and not composed. Passing the effect kernels as arguments to one fixed
+numba function (as esda's ``crand.compute_chunk`` takes its statistic), or closing over
+them, gives the same machine code, but numba 0.68 never loads such a function from its
+on-disk cache (measured: a cache miss and a full compile in every new process, for a
+dispatcher argument and for a closure alike), and the stepper takes ~10 s to compile.
+A generated module is an ordinary file that numba caches, and its source embeds a hash of
+the kernel and effect modules, which numba's cache does not track.
+
 Returns ``(status, steps_done)``; state arrays are modified in place.
 """
 
@@ -43,11 +60,27 @@ from pathlib import Path
 
 _CACHE: dict = {}
 
-_FIXED = ("pos, box, he_origin, he_twin, he_next, he_cell, he_off, cell_he, vert_he, cell_id, "
-          "K, A0, G, P0, mob, dt, step0, nsteps, noise, "
-          "area, perim, nsides, dvec, elen, ka, gp, F, F2, pos0, stamp, events, nev, "
-          "t1_threshold, t1_len, t1_every, check_every, rtol, guard, cen, cen_prev, disp, counters, "
-          "cell_lmin, short, nshort, max_sub")
+#: the arguments of the generated ``run_block`` (see the module docstring)
+RUN_BLOCK_ARGS = ("m", "w", "p", "trk", "rp", "noise", "eff")
+
+# the arguments an effect's force kernel receives before its fields and parameters (the
+# protocol of :class:`epimodel.effects.Effect`), and its update kernel after dt, the step's
+# normals and its first noise column
+_EFFECT_FORCE_ARGS = "w.F, m.pos, m.he_origin, m.he_next, m.he_cell, m.cell_he, w.dvec, w.elen, w.area, w.perim"
+_EFFECT_UPDATE_ARGS = "w.area, w.perim, p.A0, p.P0"
+
+# names the generated run_block and _steps bind from the bundles, so that the loops below
+# read like the hand-written kernels
+_UNPACK = """    pos, box = m.pos, m.box
+    F, F2, pos0, area = w.F, w.F2, w.pos0, w.area
+    mob, dt, step0, nsteps, t1_threshold, t1_len, t1_every, check_every, rtol, guard, max_sub = rp"""
+
+
+def effect_args(effects, fields: dict) -> tuple:
+    """The stepper's ``eff`` argument: per effect (in scene order) a tuple of its field
+    arrays ``fields[f"e{i}_{name}"]`` then its parameters (``eff.params()``)."""
+    return tuple(tuple([fields[f"e{i}_{f}"] for f in eff.fields] + list(eff.params()))
+                 for i, eff in enumerate(effects))
 
 
 def _cache_dir() -> Path:
@@ -141,7 +174,7 @@ _SUBSTEPS = """
             for k in range(nsub):
                 if k > 0:
                     __GEOMETRY__
-                    _forces(pos, he_origin, he_next, he_twin, he_cell, cell_he, vert_he, dvec, elen, area, perim, K, A0, G, P0, ka, gp, F__EXTRA__)
+                    _forces(m, w, p, eff)
                     nbad = 0
                     for v in range(nv):
                         nbad += not ((F[v, 0] * F[v, 0] + F[v, 1] * F[v, 1]) * cs * cs <= guard * guard)
@@ -151,7 +184,7 @@ _SUBSTEPS = """
                 for v in range(nv):
                     pos[v, 0] += cs * F[v, 0]
                     pos[v, 1] += cs * F[v, 1]
-            _updates(dt, s, noise, area, perim, A0, P0__EXTRA__)
+            _updates(dt, s, noise, m, w, p, eff)
             counters[4] += 1
             s += 1
             geometry_first = True
@@ -163,51 +196,42 @@ _NO_SUBSTEPS = """
 
 
 def stepper_source(method: str, effects, threads: int = 1) -> str:
-    imports, eargs, eforce, eupdate = [], [], [], []
+    """Source of the stepper module for ``method`` ("euler" or "heun"), the effect
+    instances (or classes) in scene order, and ``threads`` (1 or more)."""
+    imports, eforce, eupdate = [], [], []
     k0 = 0
     for i, eff in enumerate(effects):
-        names = [f"e{i}_{f}" for f in eff.fields] + [f"e{i}_{p}" for p in eff.param_names()]
-        eargs.extend(names)
         if eff.force:
             imports.append(f"from {eff.module} import {eff.force} as _e{i}_force")
-            eforce.append(f"    _e{i}_force(F, pos, he_origin, he_next, he_cell, cell_he, dvec, elen, area, perim, "
-                          f"{', '.join(names)})")
+            eforce.append(f"    _e{i}_force({_EFFECT_FORCE_ARGS}, *eff[{i}])")
         if eff.update:
             imports.append(f"from {eff.module} import {eff.update} as _e{i}_update")
-            eupdate.append(f"    _e{i}_update(dt, noise[s], {k0}, area, perim, A0, P0, {', '.join(names)})")
+            eupdate.append(f"    _e{i}_update(dt, noise[s], {k0}, {_EFFECT_UPDATE_ARGS}, *eff[{i}])")
         k0 += eff.noise
-    extra = (", " + ", ".join(eargs)) if eargs else ""
     force_body = "\n".join(eforce) or "    pass"
     update_body = "\n".join(eupdate) or "    pass"
     if threads > 1:
-        geometry = ("_geometry_par(pos, he_origin, he_next, he_off, cell_he, box, area, perim, "
-                    "nsides, dvec, elen, cell_lmin)")
-        vmforces = ("_vm_forces_par(he_origin, he_next, he_twin, he_cell, vert_he, dvec, elen, "
-                    "area, perim, K, A0, G, P0, ka, gp, F)")
+        geometry = "_geometry_par(m, w)"
+        vmforces = "_vm_forces_par(m, w, p)"
     else:
-        geometry = ("_geometry(pos, he_origin, he_next, he_off, cell_he, box, area, perim, "
-                    "nsides, dvec, elen)")
-        vmforces = "_vm_forces(he_origin, he_next, he_cell, dvec, elen, area, perim, K, A0, G, P0, ka, gp, F)"
+        geometry = "_geometry(m, w)"
+        vmforces = "_vm_forces(m, w, p)"
     # the hot loop's geometry + forces: one fused walk per cell (no per-half-edge arrays
     # written) when serial and no effect reads the edge arrays in its force
     fused = threads == 1 and not any(e.uses_edges for e in effects)
-    ecall = ("_eforces(F, pos, he_origin, he_next, he_cell, cell_he, dvec, elen, area, perim"
-             "__EXTRA__)")
-    classic_f = ("_forces(pos, he_origin, he_next, he_twin, he_cell, cell_he, vert_he, dvec, elen, "
-                 "area, perim, K, A0, G, P0, ka, gp, F__EXTRA__)")
+    ecall = "_eforces(m, w, eff)"
+    classic_f = "_forces(m, w, p, eff)"
     t1_due = "lmin < t1_threshold and t1_every > 0 and (step0 + s) % t1_every == 0"
     if threads > 1:
         burst_geometry = geometry
     else:  # the T1 candidates listed in the same pass
-        burst_geometry = ("_geometry_short(pos, he_origin, he_next, he_off, cell_he, box, area, "
-                          "perim, nsides, dvec, elen, t1_threshold, short, nshort)")
+        burst_geometry = "_geometry_short(m, w, t1_threshold)"
     classic_block = f"""            lmin = {burst_geometry}
             if {t1_due}:
                 return NEED_T1, s
             {classic_f}"""
     if fused:
-        hot_gf = ("_geometry_forces(pos, he_origin, he_next, he_off, cell_he, box, area, perim, "
-                  "nsides, K, A0, G, P0, F, wbuf, wv)")
+        hot_gf = "_geometry_forces(m, w, p)"
         hot_f = ecall if eforce else "pass"
         # a T1 needs the edge arrays, which the fused kernel does not write: right after a
         # T1 the next CLASSIC_AFTER_T1 steps use the two kernels (T1s come in bursts; in a
@@ -232,27 +256,29 @@ def stepper_source(method: str, effects, threads: int = 1) -> str:
         move, guarded = _GUARD_CHECK + _HEUN_MOVE, _NO_SUBSTEPS
     else:
         raise ValueError(f"unknown integration method {method!r}")
-    src = _template(imports, extra, force_body, move, guarded, update_body, threads, effects)
+    src = _template(imports, force_body, move, guarded, update_body, threads, effects)
     return (src.replace("__HOT_BLOCK__", hot_block).replace("__BURST_GEOMETRY__", burst_geometry)
-            .replace("__COLLECT__", "_collect_short(elen, t1_threshold, short, nshort)"
+            .replace("__COLLECT__", "_collect_short(w, t1_threshold)"
                      if threads > 1 else "pass  # listed by _geometry_short")
             .replace("__HOT_GF__", hot_gf).replace("__HOT_F__", hot_f)
             .replace("__GEOMETRY__", geometry)
-            .replace("__VMFORCES__", vmforces).replace("__ECALL__", ecall)
-            .replace("__EXTRA__", extra))
+            .replace("__VMFORCES__", vmforces).replace("__ECALL__", ecall))
 
 
 def _t1_call(indent: int, collect: bool = True) -> str:
     """The T1 pass on the edges below the threshold (candidates listed in half-edge order
     by ``_collect_short``, or already listed)."""
     pad = " " * indent
-    return ((f"_collect_short(elen, t1_threshold, short, nshort)\n{pad}" if collect else "") +
-            f"_t1_pass(t1_threshold, t1_len, step, pos, box, he_origin, he_twin, he_next, "
-            f"he_cell, he_off, cell_he, vert_he, area, perim, nsides, dvec, elen, stamp, step, "
-            f"cell_id, events, nev, counters, short, nshort)")
+    return ((f"_collect_short(w, t1_threshold)\n{pad}" if collect else "") +
+            "_t1_pass(m, w, t1_threshold, t1_len, step, step, counters)")
 
 
-def _template(imports, extra, force_body, move, guarded, update_body, threads, effects):
+def _template(imports, force_body, move, guarded, update_body, threads, effects):
+    args = ", ".join(RUN_BLOCK_ARGS)
+    # serial: the hot-loop functions allocate nothing and are compiled without reference
+    # counting (with it each call increfs and decrefs every array of the bundles it gets);
+    # threaded: they call parallel kernels, which need the runtime
+    hot_opts = ", _nrt=False" if threads == 1 else ""
     return f'''# generated by epimodel.stepper -- do not edit (threads: {'many' if threads > 1 else 'one'})
 # dependency sources: {_dependency_hash(effects)} (numba's cache does not track callees)
 import numpy as np
@@ -269,29 +295,31 @@ NEED_T1_STALE = 103  # NEED_T1 after the fused kernel: the edge arrays must be r
 CLASSIC_AFTER_T1 = 16  # steps on the two classic kernels after a T1 (see stepper_source)
 
 
-@njit(cache=True)
-def _eforces(F, pos, he_origin, he_next, he_cell, cell_he, dvec, elen, area, perim{extra}):
+@njit(cache=True{hot_opts})
+def _eforces(m, w, eff):
 {force_body}
 
 
-@njit(cache=True)
-def _forces(pos, he_origin, he_next, he_twin, he_cell, cell_he, vert_he, dvec, elen, area, perim, K, A0, G, P0, ka, gp, F{extra}):
+@njit(cache=True{hot_opts})
+def _forces(m, w, p, eff):
     __VMFORCES__
     __ECALL__
 
 
-@njit(cache=True)
-def _updates(dt, s, noise, area, perim, A0, P0{extra}):
+@njit(cache=True{hot_opts})
+def _updates(dt, s, noise, m, w, p, eff):
 {update_body}
 
 
-@njit(cache=True)
-def _steps(s, s_end, geometry_first, pos, box, he_origin, he_twin, he_next, he_cell, he_off, cell_he, vert_he, K, A0, G, P0, mob, dt, step0, noise, area, perim, nsides, dvec, elen, ka, gp, F, F2, pos0, t1_threshold, t1_every, guard, cell_lmin, wbuf, wv, hot, short, nshort{extra}):
+@njit(cache=True{hot_opts})
+def _steps(s, s_end, geometry_first, m, w, p, rp, noise, eff):
     """The hot loop: steps s .. s_end - 1 of geometry, forces, move and effect updates.
     Stops early at a step that needs a T1 pass (NEED_T1; areas and perimeters current,
     the edge arrays only if the geometry is not fused with the forces) or whose move would
     trip the guard (NEED_GUARD; not moved, F current). With ``geometry_first`` false the
     first step starts at the forces (geometry current after a T1 pass or the upkeep)."""
+{_UNPACK}
+    hot = w.hot
     nv = pos.shape[0]
     c = dt * mob
     lim2 = (guard / c) ** 2 if c > 0.0 else np.inf
@@ -299,23 +327,23 @@ def _steps(s, s_end, geometry_first, pos, box, he_origin, he_twin, he_next, he_c
         if geometry_first:
 __HOT_BLOCK__
         else:
-            _forces(pos, he_origin, he_next, he_twin, he_cell, cell_he, vert_he, dvec, elen, area, perim, K, A0, G, P0, ka, gp, F{extra})
+            _forces(m, w, p, eff)
         geometry_first = True
 {move}
-        _updates(dt, s, noise, area, perim, A0, P0{extra})
+        _updates(dt, s, noise, m, w, p, eff)
         s += 1
     return OK, s
 
 
 @njit(cache=True)
-def run_block({_FIXED}{extra}):
+def run_block({args}):
+{_UNPACK}
+    events, nev, cen, hot = w.events, w.nev, w.cen, w.hot
+    cen_prev, disp, counters = trk.cen_prev, trk.disp, trk.counters
     nv = pos.shape[0]
     cap = events.shape[0]
     ncell = area.shape[0]
-    convex = np.zeros(nv, np.int64)
-    wbuf = np.empty((32, 3))
-    wv = np.empty(32, np.int64)
-    hot = np.zeros(1, np.int64)  # classic steps left (fused serial stepper only)
+    hot[0] = 0  # classic steps left (fused serial stepper only); a block starts fused
     c = dt * mob
     s = 0
     geometry_first = True
@@ -331,13 +359,11 @@ def run_block({_FIXED}{extra}):
                 {_t1_call(16)}
             # one walk gives the centroids and flags folded vertices; the repair (which
             # changes topology, so the centroids are redone) runs only when one is folded
-            _rewrap(pos, box, he_next, he_twin, he_off, vert_he)
-            if _centroids_folds(pos, he_origin, he_next, cell_he, dvec, area, box, cen, convex) > 0:
-                counters[1] += _repair(t1_len, step, pos, box, he_origin, he_twin, he_next,
-                                       he_cell, he_off, cell_he, vert_he, area, perim, nsides,
-                                       dvec, elen, stamp, -8 * step - 5, cell_id, events, nev, 4)
-                _rewrap(pos, box, he_next, he_twin, he_off, vert_he)
-                _centroids(pos, he_origin, he_next, cell_he, dvec, area, box, cen)
+            _rewrap(m)
+            if _centroids_folds(m, w, cen) > 0:
+                counters[1] += _repair(m, w, t1_len, step, -8 * step - 5, 4)
+                _rewrap(m)
+                _centroids(m, w, cen)
             bad = _cheap_invariants(area, box, rtol)
             if bad != 0:
                 counters[2] = step
@@ -348,7 +374,7 @@ def run_block({_FIXED}{extra}):
         s_end = nsteps
         if check_every > 0:
             s_end = min(nsteps, s + check_every - step % check_every)
-        status, s = _steps(s, s_end, geometry_first, pos, box, he_origin, he_twin, he_next, he_cell, he_off, cell_he, vert_he, K, A0, G, P0, mob, dt, step0, noise, area, perim, nsides, dvec, elen, ka, gp, F, F2, pos0, t1_threshold, t1_every, guard, cell_lmin, wbuf, wv, hot, short, nshort{extra})
+        status, s = _steps(s, s_end, geometry_first, m, w, p, rp, noise, eff)
         geometry_first = True
         step = step0 + s
         if status == NEED_T1 or status == NEED_T1_STALE:

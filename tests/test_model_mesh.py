@@ -5,7 +5,7 @@ import pytest
 
 import epimodel as em
 from epimodel import kernels as K_
-from epimodel.mechanics import Workspace, geometry
+from epimodel.mechanics import Workspace, geometry, mesh_arrays
 from epimodel.observables import cell_observables
 
 from epimodel._reference import kernels as nm
@@ -69,7 +69,7 @@ def test_forces_match_naive_and_finite_differences(seed):
     r = np.random.default_rng(seed)
     for v in range(m.n_vertices):
         s = r.integers(-1, 2, 2)
-        K_._shift_vertex(v, s[0], s[1], m.pos, m.box, m.he_next, m.he_twin, m.he_off, m.vert_he)
+        K_._shift_vertex(mesh_arrays(m), v, s[0], s[1])
     em.check_invariants(m)
     assert (m.he_off != 0).sum() > 10
     p = _random_params(m, seed)
@@ -143,7 +143,7 @@ def test_t1_single_geometry_and_topology():
     ws = Workspace(m)
     em.geometry(m, ws)
     c1, c2 = m.he_cell[h], m.he_cell[m.he_twin[h]]
-    c3 = m.he_cell[m.he_twin[K_._prev(m.he_next, m.he_twin, h)]]
+    c3 = m.he_cell[m.he_twin[K_._prev(mesh_arrays(m), h)]]
     c4 = m.he_cell[m.he_twin[m.he_next[h]]]
     ns = ws.nsides.copy()
     before = _neighbours(m)
@@ -338,17 +338,16 @@ def test_convex_corner_scan_flags_exactly_the_folded_vertices():
         m.pos += np.random.default_rng(seed).normal(0, kick, m.pos.shape)
         ws = Workspace(m)
         geometry(m, ws)
-        convex = K_._convex_corners(m.he_origin, m.he_next, m.he_twin, m.cell_he, ws.dvec, m.n_vertices)
+        convex = K_._convex_corners(mesh_arrays(m), ws.arrays())
         assert convex.sum() <= 3 * m.n_vertices and convex.max() <= 3
-        per_vertex = np.array([K_._vertex_folded(m.vert_he[v], m.he_next, m.he_twin, ws.dvec)
+        per_vertex = np.array([K_._vertex_folded(mesh_arrays(m), ws.arrays(), m.vert_he[v])
                                for v in range(m.n_vertices)])
         np.testing.assert_array_equal(convex <= 1, per_vertex)
         # the fused walk of the periodic upkeep: same centroids, same flags
         cen, cen2 = np.zeros((m.n_cells, 2)), np.zeros((m.n_cells, 2))
         conv2 = np.full(m.n_vertices, 7, np.int64)
-        K_._centroids(m.pos, m.he_origin, m.he_next, m.cell_he, ws.dvec, ws.area, m.box, cen)
-        nf = K_._centroids_folds(m.pos, m.he_origin, m.he_next, m.cell_he, ws.dvec, ws.area,
-                                 m.box, cen2, conv2)
+        K_._centroids(mesh_arrays(m), ws.arrays(), cen)
+        nf = K_._centroids_folds(mesh_arrays(m), ws.arrays()._replace(convex=conv2), cen2)
         np.testing.assert_array_equal(cen2, cen)
         np.testing.assert_array_equal(conv2, convex)
         assert nf == per_vertex.sum()
@@ -368,12 +367,10 @@ def test_relocation_unfolds_a_vertex_pushed_across_its_neighbours():
     d = m.pos[nb] + m.he_off[g] * m.box - m.pos[v]
     m.pos[v] += 1.6 * d
     geometry(m, ws)
-    assert K_._vertex_folded(m.vert_he[v], m.he_next, m.he_twin, ws.dvec)
+    assert K_._vertex_folded(mesh_arrays(m), ws.arrays(), m.vert_he[v])
     ev, nev = np.zeros((8, 6), np.int64), np.zeros(1, np.int64)
-    assert K_._relocate_vertex(v, 7, m.pos, m.box, m.he_origin, m.he_twin, m.he_next, m.he_cell,
-                               m.he_off, m.cell_he, m.vert_he, ws.area, ws.perim, ws.nsides,
-                               ws.dvec, ws.elen, m.cell_id, ev, nev) == 1
-    assert not K_._vertex_folded(m.vert_he[v], m.he_next, m.he_twin, ws.dvec)
+    assert K_._relocate_vertex(mesh_arrays(m), ws.arrays()._replace(events=ev, nev=nev), v, 7) == 1
+    assert not K_._vertex_folded(mesh_arrays(m), ws.arrays(), m.vert_he[v])
     A, P, n = em.geometry(m)
     np.testing.assert_array_equal(A, ws.area)   # local update = full recompute
     assert (A > 0).all()
@@ -387,11 +384,9 @@ def test_relocation_unfolds_a_vertex_pushed_across_its_neighbours():
     nb = m2.he_origin[m2.he_next[g]]
     m2.pos[nb] -= 1.6 * (m2.pos[nb] + m2.he_off[g] * m2.box - m2.pos[v])
     geometry(m2, ws2)
-    assert K_._vertex_folded(m2.vert_he[v], m2.he_next, m2.he_twin, ws2.dvec)
+    assert K_._vertex_folded(mesh_arrays(m2), ws2.arrays(), m2.vert_he[v])
     pos0, area0, dvec0 = m2.pos.copy(), ws2.area.copy(), ws2.dvec.copy()
-    assert K_._relocate_vertex(v, 7, m2.pos, m2.box, m2.he_origin, m2.he_twin, m2.he_next,
-                               m2.he_cell, m2.he_off, m2.cell_he, m2.vert_he, ws2.area,
-                               ws2.perim, ws2.nsides, ws2.dvec, ws2.elen, m2.cell_id, ev, nev) == 0
+    assert K_._relocate_vertex(mesh_arrays(m2), ws2.arrays()._replace(events=ev, nev=nev), v, 7) == 0
     np.testing.assert_array_equal(m2.pos, pos0)
     np.testing.assert_array_equal(ws2.area, area0)
     np.testing.assert_array_equal(ws2.dvec, dvec0)
@@ -403,8 +398,7 @@ def test_local_geometry_after_t1_equals_full_recompute():
     ws = Workspace(m)
     em.geometry(m, ws)
     for h in (0, 17, 33, 80):
-        K_._t1(h, 0.2, m.pos, m.box, m.he_origin, m.he_twin, m.he_next, m.he_cell, m.he_off,
-               m.cell_he, m.vert_he, ws.area, ws.perim, ws.nsides, ws.dvec, ws.elen)
+        K_._t1(mesh_arrays(m), ws.arrays(), h, 0.2)
     A, P, ns = (x.copy() for x in (ws.area, ws.perim, ws.nsides))
     d = ws.dvec.copy()
     em.geometry(m, ws)
@@ -429,8 +423,7 @@ def test_t1_that_would_invert_a_cell_is_refused_and_undone_exactly():
     tried = 0
     for h in [0, 17, 33] + crossing:
         before = arrays()
-        ok = K_._t1(h, 6.0, m.pos, m.box, m.he_origin, m.he_twin, m.he_next, m.he_cell,
-                    m.he_off, m.cell_he, m.vert_he, ws.area, ws.perim, ws.nsides, ws.dvec, ws.elen)
+        ok = K_._t1(mesh_arrays(m), ws.arrays(), h, 6.0)
         if not ok:
             tried += 1
             for x, y in zip(arrays(), before):
@@ -438,8 +431,7 @@ def test_t1_that_would_invert_a_cell_is_refused_and_undone_exactly():
         em.check_invariants(m)
     assert tried >= 4
     # an ordinary T1 still goes through
-    assert K_._t1(5, 0.06, m.pos, m.box, m.he_origin, m.he_twin, m.he_next, m.he_cell,
-                  m.he_off, m.cell_he, m.vert_he, ws.area, ws.perim, ws.nsides, ws.dvec, ws.elen)
+    assert K_._t1(mesh_arrays(m), ws.arrays(), 5, 0.06)
     em.check_invariants(m)
 
 
@@ -448,7 +440,7 @@ def test_tracking_centroid_kernel_matches_naive():
     ws = Workspace(m)
     em.geometry(m, ws)
     out = np.empty((m.n_cells, 2))
-    K_._centroids(m.pos, m.he_origin, m.he_next, m.cell_he, ws.dvec, ws.area, m.box, out)
+    K_._centroids(mesh_arrays(m), ws.arrays(), out)
     d = out - nm.centroids(m)
     d -= np.round(d / m.box) * m.box
     assert np.abs(d).max() < 1e-12
@@ -464,15 +456,12 @@ def test_fused_geometry_forces_match_the_two_kernels(cap):
     assert (m.he_off != 0).any()
     p = _random_params(m, 6)
     ws = Workspace(m)
-    lmin = K_._geometry(m.pos, m.he_origin, m.he_next, m.he_off, m.cell_he, m.box, ws.area,
-                        ws.perim, ws.nsides, ws.dvec, ws.elen)
-    K_._vm_forces(m.he_origin, m.he_next, m.he_cell, ws.dvec, ws.elen, ws.area, ws.perim, *p,
-                  ws.ka, ws.gp, ws.F)
+    lmin = K_._geometry(mesh_arrays(m), ws.arrays())
+    K_._vm_forces(mesh_arrays(m), ws.arrays(), K_.CellParams(*p))
     ws2 = Workspace(m)
     F2 = np.full_like(ws.F, np.nan)
-    lmin2 = K_._geometry_forces(m.pos, m.he_origin, m.he_next, m.he_off, m.cell_he, m.box,
-                                ws2.area, ws2.perim, ws2.nsides, *p, F2, np.zeros((cap, 3)),
-                                np.zeros(cap, np.int64))
+    lmin2 = K_._geometry_forces(mesh_arrays(m), ws2.arrays()._replace(
+        F=F2, wbuf=np.zeros((cap, 3)), wv=np.zeros(cap, np.int64)), K_.CellParams(*p))
     assert lmin2 == lmin
     np.testing.assert_array_equal(ws2.area, ws.area)
     np.testing.assert_array_equal(ws2.perim, ws.perim)
@@ -486,15 +475,12 @@ def test_threaded_kernels_match_serial():
     m = em.voronoi_mesh(80, seed=14)
     p = _random_params(m, 5)
     ws = Workspace(m)
-    lmin = K_._geometry(m.pos, m.he_origin, m.he_next, m.he_off, m.cell_he, m.box, ws.area,
-                        ws.perim, ws.nsides, ws.dvec, ws.elen)
+    lmin = K_._geometry(mesh_arrays(m), ws.arrays())
     F = em.forces(m, *p)
     ws2 = Workspace(m)
-    lmin2 = K_._geometry_par(m.pos, m.he_origin, m.he_next, m.he_off, m.cell_he, m.box, ws2.area,
-                             ws2.perim, ws2.nsides, ws2.dvec, ws2.elen, ws2.cell_lmin)
+    lmin2 = K_._geometry_par(mesh_arrays(m), ws2.arrays())
     assert lmin2 == lmin
     np.testing.assert_array_equal(ws2.area, ws.area)
     np.testing.assert_array_equal(ws2.dvec, ws.dvec)
-    K_._vm_forces_par(m.he_origin, m.he_next, m.he_twin, m.he_cell, m.vert_he, ws2.dvec, ws2.elen,
-                      ws2.area, ws2.perim, *p, ws2.ka, ws2.gp, ws2.F)
+    K_._vm_forces_par(mesh_arrays(m), ws2.arrays(), K_.CellParams(*p))
     np.testing.assert_allclose(ws2.F, F, rtol=0, atol=1e-13 * np.abs(F).max())

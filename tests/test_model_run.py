@@ -67,9 +67,9 @@ def test_stepper_contains_exactly_the_listed_effects():
     assert "_motility_force" in mot and "_motility_update" in mot
     # Heun re-evaluates the geometry for its corrector inside the hot loop
     hot = stepper_source("heun", []).split("def _steps")[1].split("def run_block")[0]
-    assert hot.count("_geometry_forces(pos") == 2
+    assert hot.count("_geometry_forces(m, w") == 2
     hot = stepper_source("heun", [], threads=2).split("def _steps")[1].split("def run_block")[0]
-    assert hot.count("_geometry_par(pos") == 2
+    assert hot.count("_geometry_par(m, w") == 2
 
 
 def test_an_effect_reading_edge_arrays_gets_the_unfused_kernels():
