@@ -208,36 +208,6 @@ def _small_movie(folder):
     return str(lab), str(img)
 
 
-def test_analyze_reuses_the_cell_table_with_identical_results(tmp_path):
-    """lisa and dynamics inside analyze read measure's table (--cells): same tables as alone."""
-    import pandas as pd
-
-    from epitool.pipeline import analyze
-
-    lab, img = _small_movie(tmp_path / "m")
-    cfg = {"lisa": {"permutations": 99, "no_maps": True}, "dynamics": {"no_plots": True},
-           "oscillations": {"skip": True}}
-    analyze(lab, tmp_path / "a", config=cfg, calibration={"images": img}, quiet=True)
-    state = json.loads((tmp_path / "a" / "stages.json").read_text())
-    assert "--cells" in state["lisa"]["argv"] and "--cells" in state["dynamics"]["argv"]
-    assert main(["lisa", lab, "--images", img, "--value", "mean_actin", "--permutations", "99",
-                 "--no-maps", "--out", str(tmp_path / "l")]) == 0
-    assert main(["dynamics", lab, "--images", img, "--no-plots", "--out", str(tmp_path / "d")]) == 0
-    for name in ("cells", "lisa", "moran", "correlogram"):
-        pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "a" / "lisa" / f"{name}.parquet"),
-                                      pd.read_parquet(tmp_path / "l" / f"{name}.parquet"))
-    for name in ("tracks", "lag_statistics", "velocities"):
-        a = pd.read_parquet(tmp_path / "a" / "dynamics" / f"{name}.parquet")
-        b = pd.read_parquet(tmp_path / "d" / f"{name}.parquet")
-        pd.testing.assert_frame_equal(a, b)
-        assert a.attrs == b.attrs
-    # a different min_area in lisa than in measure: lisa measures for itself
-    cfg2 = {**cfg, "lisa": {**cfg["lisa"], "min_area": 5.0}}
-    analyze(lab, tmp_path / "a2", config=cfg2, calibration={"images": img}, quiet=True)
-    state = json.loads((tmp_path / "a2" / "stages.json").read_text())
-    assert "--cells" not in state["lisa"]["argv"] and "--cells" in state["dynamics"]["argv"]
-
-
 def test_cells_option_rejects_a_foreign_table(tmp_path, capsys):
     import pandas as pd
 

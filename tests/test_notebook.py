@@ -18,4 +18,8 @@ def test_quickstart_notebook_runs(tmp_path):
     NotebookClient(nb, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}).execute()
     outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]
     assert not [o for o in outputs if o.get("output_type") == "error"]
-    assert (tmp_path / "lisa_frame0.png").is_file()
+    # the LISA map, MSD + Q(t) and a wavelet spectrum are shown inline
+    images = [o for o in outputs if "image/png" in o.get("data", {})]
+    assert len(images) >= 3
+    # and nothing is written: the scratch folder holds only the link to sample_data
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["sample_data"]

@@ -200,3 +200,47 @@ def test_analyze_config_object_and_skip(movie_path, tmp_path):
                             "oscillations": "skipped"}
     assert a.dynamics is None and a["stages"]["dynamics"]["reason"] == "skip = true in the config"
     assert AnalysisConfig.from_tables(cfg.tables()) == cfg
+
+
+def _parquet(df):
+    import io
+
+    buf = io.BytesIO()
+    df.to_parquet(buf, index=False)
+    return pd.read_parquet(buf)
+
+
+def test_analyze_reuses_the_cell_table_with_the_standalone_results(tmp_path):
+    """lisa and dynamics inside analyze use the measure stage's table: the same tables as the
+    subcommands give alone; a larger lisa min_area filters that table (same LISA as
+    `epitool lisa --min-area`)."""
+    from epitool.benchmarks.bench_e2e import make_movie
+
+    lab, img, _ = make_movie(tmp_path / "m", (96, 96), 20, 4, seed=3)
+    lab, img = str(lab), str(img)
+    cfg = {"input": {"images": img}, "lisa": {"permutations": 99, "maps": False},
+           "dynamics": {"plots": False}, "oscillations": {"skip": True}}
+    a = analyze(lab, tmp_path / "a", config=cfg)
+    state = json.loads((tmp_path / "a" / "stages.json").read_text())
+    assert state["lisa"]["settings"]["value"] == "mean_actin"
+    assert main(["lisa", lab, "--images", img, "--value", "mean_actin", "--permutations", "99",
+                 "--no-maps", "--out", str(tmp_path / "l")]) == 0
+    assert main(["dynamics", lab, "--images", img, "--no-plots", "--out", str(tmp_path / "d")]) == 0
+    for name in ("cells", "lisa", "moran", "correlogram"):
+        pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "a" / "lisa" / f"{name}.parquet"),
+                                      pd.read_parquet(tmp_path / "l" / f"{name}.parquet"))
+    for name in ("tracks", "lag_statistics", "velocities"):
+        x = pd.read_parquet(tmp_path / "a" / "dynamics" / f"{name}.parquet")
+        y = pd.read_parquet(tmp_path / "d" / f"{name}.parquet")
+        pd.testing.assert_frame_equal(x, y)
+    # in memory against disk, through the same parquet round trip (string dtype, missing = NaN)
+    pd.testing.assert_frame_equal(_parquet(a.lisa.lisa), pd.read_parquet(tmp_path / "l" / "lisa.parquet"))
+    # a larger min_area in lisa than in measure: the measure table, filtered
+    cfg2 = {**cfg, "lisa": {**cfg["lisa"], "min_area": 40.0}}
+    b = analyze(lab, tmp_path / "a2", config=cfg2)
+    assert main(["lisa", lab, "--images", img, "--value", "mean_actin", "--permutations", "99",
+                 "--no-maps", "--min-area", "40", "--out", str(tmp_path / "l2")]) == 0
+    assert b.lisa.cells["area"].min() >= 40.0 and len(b.lisa.cells) < len(a.cells)
+    for name in ("lisa", "moran", "correlogram"):
+        pd.testing.assert_frame_equal(_parquet(getattr(b.lisa, name)),
+                                      pd.read_parquet(tmp_path / "l2" / f"{name}.parquet"))
