@@ -49,6 +49,9 @@ from pathlib import Path
 import numpy as np
 
 #: every benchmark module, in the order of the report
+#: the peer libraries benchmarks compare with (the ``bench`` extra; not needed to analyse)
+PEERS = ("esda", "libpysal", "pyboat", "tyssue", "laptrack", "dask", "distributed")
+
 MODULES = ("measure", "segment", "render", "spatial", "tracking", "dynamics", "oscillations",
            "model", "effects", "e2e")
 SPEED = ("measure", "spatial", "tracking", "dynamics", "oscillations", "model", "e2e")
@@ -536,6 +539,14 @@ def run_suite(suite: str = "all", quick: bool = False, out="bench-results", *,
                 except Exception as exc:  # a plot must not fail the benchmark
                     entry["plot_error"] = f"{type(exc).__name__}: {exc}"
                 entry["headline"], sections[name] = _section(name, entry)
+        except ModuleNotFoundError as exc:   # a peer library of the comparison is not installed
+            if exc.name not in PEERS:
+                raise
+            entry = {"status": "missing", "error": f"needs the peer library {exc.name}: "
+                                                   'pip install "epitool[bench]"'}
+            sections[name] = f"## {name}\n\nNot run: {entry['error']}.\n"
+            if not quiet:
+                print(f"epitool bench: {name}: {entry['error']}", flush=True)
         except Exception as exc:  # noqa: BLE001 - a failing benchmark is reported, the rest run
             entry = {"status": "failed", "error": f"{type(exc).__name__}: {exc}"}
             summary["failed"].append(name)
