@@ -133,10 +133,15 @@ def _unknown_options_message(command: str | None, extra: list[str]) -> str:
     return msg + ("; " + "; ".join(hints) if hints else "")
 
 
+def warning_text(message) -> str:
+    """A warning as one line in command-line syntax (options as flags)."""
+    text = message.render("cli", flag_of=_flag_of) if hasattr(message, "render") else str(message)
+    return " ".join(text.split())
+
+
 def _warning_printer(command: str):
     def show(message, category, filename, lineno, file=None, line=None):
-        text = " ".join(str(message).split())
-        print(f"epitool {command}: warning: {text}", file=sys.stderr)
+        print(f"epitool {command}: warning: {warning_text(message)}", file=sys.stderr)
 
     return show
 

@@ -48,6 +48,9 @@ def opt(name: str, *values) -> str:
 def _python_value(v: str) -> str:
     if v in ("True", "False", "None"):
         return v
+    if "=" in v:      # NAME=VALUE on the command line is a mapping in Python
+        key, _, val = v.partition("=")
+        return "{" + repr(key) + ": " + repr(val) + "}"
     try:
         float(v)
         return v
@@ -68,6 +71,7 @@ def _render_ref(name: str, values, style: str, section: str | None, flag_of) -> 
     if style == "set" and section:
         if vals is None:
             return f"[{section}] {name}"
+        vals = [v.lower() if v in ("True", "False") else v for v in vals]   # TOML booleans
         return " or ".join(f"--set {section}.{name}={v}" for v in vals) if vals else \
             f"--set {section}.{name}=..."
     flag = flag_of(name) if flag_of is not None else _default_flag(name)
@@ -78,6 +82,16 @@ def _render_ref(name: str, values, style: str, section: str | None, flag_of) -> 
     if vals in (["False"], ["false"]):
         return "--no-" + flag[2:]
     return f"{flag} " + " or ".join(vals)
+
+
+def _render(template, style, stage, flag_of, input_style=None, input_options=()) -> str:
+    def sub(m):
+        name, values = m.group(1), m.group(2)
+        st = input_style if (input_style and name in input_options) else style
+        return _render_ref(name, values, st, stage, flag_of)
+
+    text = _REF.sub(sub, template)
+    return f"[{stage}] {text}" if stage else text
 
 
 class InputError(ValueError):
@@ -115,13 +129,7 @@ class InputError(ValueError):
         :attr:`stage`; options listed in ``input_options`` are rendered in ``input_style``
         instead (``epitool analyze`` takes its input options as flags).
         """
-        def sub(m):
-            name, values = m.group(1), m.group(2)
-            st = input_style if (input_style and name in input_options) else style
-            return _render_ref(name, values, st, self.stage, flag_of)
-
-        text = _REF.sub(sub, self.template)
-        return f"[{self.stage}] {text}" if self.stage else text
+        return _render(self.template, style, self.stage, flag_of, input_style, input_options)
 
     def in_stage(self, stage: str) -> "InputError":
         """This error as raised inside ``stage`` of ``epitool analyze`` (``[stage] ...``)."""
@@ -135,4 +143,16 @@ class InputError(ValueError):
 
 
 class EpitoolWarning(UserWarning):
-    """A result is valid but deserves attention (e.g. an empty frame, a constant signal)."""
+    """A result is valid but deserves attention (e.g. an empty frame, a constant signal).
+
+    Like :class:`InputError`, its message may name options with :func:`opt`: ``str()``
+    reads them the Python way, :meth:`render` the way of a front end.
+    """
+
+    def __init__(self, message="", *args):
+        self.template = str(message)
+        super().__init__(_render(self.template, "python", None, None), *args)
+
+    def render(self, style: str = "python", flag_of=None) -> str:
+        """The message with option references in ``style`` (see :meth:`InputError.render`)."""
+        return _render(self.template, style, None, flag_of)

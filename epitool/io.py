@@ -450,6 +450,9 @@ def _read_tiff(path: Path, axes, kind, z_project, channel_names, warn):
         elif r.n_c != 1 or r.n_z != 1:
             kind = "images"                         # labels have one channel, one plane
             decided["kind_from"] = f"content: it has {r.n_c} channels and {r.n_z} Z slices"
+            if r.n_c == 1 and (_LABEL_NAME.search(path.stem)
+                               or content_kind(r._plane(0, 0, 0))[0] == "labels"):
+                kind = "labels"                     # refused below: labels are not projected
             if _LABEL_NAME.search(path.stem) and r.n_c != 1:
                 raise InputError(f"{path}: named like label masks but has {r.n_c} channels "
                                  f"(axes {r.axes}); pass {opt('kind', 'images')} to analyse it "
@@ -682,6 +685,13 @@ def frame_numbers(files: list[Path]) -> tuple[list[int], dict]:
     order = {"frame_numbers": "name order"}
     if n == 1 or not all(groups) or len({len(g) for g in groups}) != 1:
         return list(range(n)), order
+    seen: dict[tuple, Path] = {}
+    for f, g in zip(files, groups):
+        key = tuple(int(v) for v in g)
+        if key in seen:
+            raise InputError(f"{f}: has frame number {key[-1] if len(key) == 1 else key}, as "
+                             f"{seen[key].name} has; one file per frame expected")
+        seen[key] = f
     columns = [[int(g[i]) for g in groups] for i in range(len(groups[0]))]
     varying = [i for i, col in enumerate(columns) if len(set(col)) > 1]
     if len(varying) != 1:
@@ -690,12 +700,6 @@ def frame_numbers(files: list[Path]) -> tuple[list[int], dict]:
                                       "names)")
         return list(range(n)), order
     nums = columns[varying[0]]
-    seen: dict[int, Path] = {}
-    for f, k in zip(files, nums):
-        if k in seen:
-            raise InputError(f"{f}: has frame number {k}, as {seen[k].name} has; one file per "
-                             "frame expected")
-        seen[k] = f
     srt = sorted(nums)
     step = int(np.gcd.reduce(np.diff(srt)))
     pos = [(k - srt[0]) // step for k in nums]
@@ -1020,8 +1024,9 @@ def read_movie(path, *, kind: str = "auto", axes: str | None = None, pixel_size:
     issued: list[str] = []
 
     def warn(message: str) -> None:
-        issued.append(InputError(message).render("python"))
-        warnings.warn(EpitoolWarning(issued[-1]), stacklevel=3)
+        w = EpitoolWarning(message)
+        issued.append(str(w))
+        warnings.warn(w, stacklevel=3)
 
     px = fi = None
     if path.is_dir():

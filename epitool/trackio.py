@@ -20,7 +20,7 @@ import numpy as np
 import pandas as pd
 
 from . import columns as C
-from .errors import InputError
+from .errors import InputError, opt
 
 
 def _segments(frames: np.ndarray, src: np.ndarray, tgt: np.ndarray):
@@ -103,6 +103,16 @@ def read_trackmate_xml(path, include_untracked: bool = False) -> pd.DataFrame:
     except (ET.ParseError, OSError) as exc:
         raise InputError(f"{path}: cannot read as XML ({exc})") from None
     model = root.find("Model")
+    if root.tag == "Tracks" and root.find("particle") is not None:
+        raise InputError(f"{path}: a TrackMate 'Export tracks to XML' file (<Tracks> of <particle>), "
+                         "which has no spot ids or divisions; save the session with TrackMate's "
+                         "File > Save (root <TrackMate>) or export the spots as CSV")
+    if root.tag == "TrackMate" and model is None and (root.find("AllSpots") is not None
+                                                      or root.find("TrackCollection") is not None
+                                                      or root.find("SpotCollection") is not None):
+        raise InputError(f"{path}: a TrackMate file in an old format (version "
+                         f"{root.get('version', 'before 2.0')}, no <Model>), which epitool does not "
+                         "read; open it in a current TrackMate and save it again")
     if root.tag != "TrackMate" or model is None:
         raise InputError(f"{path}: not a TrackMate XML file (root <{root.tag}>, no <Model>)")
     spots = model.findall("./AllSpots/SpotsInFrame/Spot")
@@ -144,6 +154,13 @@ def read_trackmate_xml(path, include_untracked: bool = False) -> pd.DataFrame:
     else:
         s_i = t_i = np.zeros(0, np.int64)
     keep = tm_track >= 0 if not include_untracked else np.ones(len(ids), bool)
+    if not keep.any():
+        n_tracks = len(model.findall("./AllTracks/Track"))
+        why = ("it has no tracks" if n_tracks == 0 else
+               f"none of its {n_tracks} tracks passed TrackMate's track filters")
+        raise InputError(f"{path}: {len(ids)} spots but {why}: link them in TrackMate (LAP or "
+                         f"overlap tracker) and save again, or pass {opt('include_untracked', True)} "
+                         "(epitool.read_trackmate_xml) to take every spot as a track of its own")
     seg, par, gen = _segments(fr, s_i, t_i)
     df = pd.DataFrame({C.FRAME: fr, C.TRACK_ID: seg + 1, C.Y: ys, C.X: xs,
                        C.PARENT_TRACK_ID: np.where(par[seg] >= 0, par[seg] + 1, -1),
@@ -191,11 +208,12 @@ def read_tracks_csv(path, columns: dict | None = None, frame_interval: float | N
         A required column is not found (the message lists the columns seen), or values
         are not numbers.
     """
+    from .io import read_table_file
+
     path = Path(path)
-    try:
-        raw = pd.read_parquet(path) if path.suffix == ".parquet" else pd.read_csv(path)
-    except (OSError, ValueError) as exc:
-        raise InputError(f"{path}: cannot read the tracks table ({exc})") from None
+    if not path.is_file():
+        raise InputError(f"{path}: no such tracks table")
+    raw = read_table_file(path, f"{path} (tracks table)")
     lower = {str(c).lower(): c for c in raw.columns}
     found = {}
     for name, al in ALIASES.items():
@@ -212,8 +230,7 @@ def read_tracks_csv(path, columns: dict | None = None, frame_interval: float | N
     missing = [n for n in (C.FRAME, C.TRACK_ID, C.Y, C.X) if n not in found]
     if missing:
         raise InputError(f"{path}: no column for {missing}; columns are {list(raw.columns)}. "
-                         f"Name them, e.g. columns={{'{missing[0]}': '<column>'}} "
-                         f"(--columns {missing[0]}=<column> on the command line)")
+                         f"Name them with {opt('columns', missing[0] + '=COLUMN')}")
     df = raw.rename(columns={v: k for k, v in found.items()})
     f = pd.to_numeric(df[C.FRAME], errors="coerce")
     df = df[f.notna()].copy()          # TrackMate's description/unit rows

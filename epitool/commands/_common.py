@@ -52,7 +52,9 @@ def _collecting():
 
 
 def _messages(caught) -> list[str]:
-    return [" ".join(str(w.message).split()) for w in caught]
+    from ..cli import warning_text
+
+    return [warning_text(w.message) for w in caught]
 
 
 def print_warnings(name: str, messages) -> None:
