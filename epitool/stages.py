@@ -40,7 +40,7 @@ import pandas as pd
 
 from . import columns as C
 from .contacts import DEFAULT_GAP
-from .errors import InputError
+from .errors import InputError, opt
 from .settings import SettingsError, option, settings_dataclass, to_dict
 
 __all__ = [
@@ -79,8 +79,9 @@ def _box(text: str):
 class ReadSettings:
     """How the input movie is read (``epitool.read_movie``'s options)."""
 
-    kind: str = option("auto", "what a TIFF INPUT holds: auto (labels if written by epitool as "
-                       "labels or named *mask*/*label*/*seg*), labels or images",
+    kind: str = option("auto", "what INPUT (file or folder) holds: auto (from the content: label "
+                       "masks are integer and piecewise constant; an image named *mask*/*label*/"
+                       "*seg* is refused), labels or images",
                        choices=("auto", "labels", "images"))
     axes: Optional[str] = option(None, "axes of the TIFF, e.g. TYX, TCYX, TZCYX (default: from metadata)")
     pixel_size: Optional[float] = option(None, "pixel size in µm (default: from ImageJ/OME metadata, "
@@ -371,8 +372,10 @@ def run_measure(movie, settings: MeasureSettings = MeasureSettings()) -> Measure
     """Measure every cell (:func:`epitool.measure_cells`)."""
     from .measure import measure_cells
 
+    _need_labels(movie)
     with _Collect() as w:
         cells = measure_cells(movie, min_area=settings.min_area, gap=settings.gap)
+    cells.attrs.update(cells_record(movie))
     return MeasureResult(cells, settings, w.messages)
 
 
@@ -938,26 +941,78 @@ def _read_table(folder, name) -> pd.DataFrame:
     return pd.read_parquet(p) if p.suffix == ".parquet" else pd.read_csv(p)
 
 
-def read_cells_table(path, movie, option_name: str = "--cells") -> pd.DataFrame:
-    """A cell table written by ``epitool measure`` for ``movie``, validated.
+def cells_record(movie) -> dict:
+    """What a cell table records of the movie it was measured from (its ``attrs``, kept in
+    the parquet file): ``input_shape`` ``"T,Y,X"``, ``labels_checksum`` (SHA-256 of the
+    labels, :func:`epitool.io.labels_checksum`) and ``input_path``."""
+    from .io import labels_checksum
 
+    return {"input_shape": ",".join(str(n) for n in movie.shape),
+            "labels_checksum": labels_checksum(movie),
+            "input_path": str(dict(movie.source).get("path", ""))}
+
+
+def _need_labels(movie) -> None:
+    """A stage that measures cells needs label masks: say why the movie has none."""
+    if movie.labels is not None:
+        return
+    src = dict(movie.source)
+    where = f"{src['path']}: " if src.get("path") else ""
+    why = str(src.get("kind_from", ""))
+    why = f" because {why[len('content: '):]}" if why.startswith("content: ") else ""
+    raise InputError(f"{where}no label masks: it was read as images{why}; "
+                     f"pass {opt('kind', 'labels')} if it holds masks, or segment it first "
+                     "(epitool segment, or epitool analyze with --cell-diameter)")
+
+
+def read_cells_table(path, movie, option_name: str = "--cells") -> pd.DataFrame:
+    """A cell table written by ``epitool measure`` for ``movie``, checked against it.
+
+    A table that records its movie (:func:`cells_record`, parquet) must match the movie's
+    shape and label checksum. A table without that record (CSV, which has no metadata) must
+    fit the movie: its frames exist and every (frame, label) is a cell of that frame.
     CSV loses the table's unit metadata (``attrs``): it is taken from the movie, as
     :func:`epitool.measure_cells` sets it.
     """
+    from .io import labels_checksum, read_table_file
+
     p = Path(path)
+    src = dict(movie.source).get("path")
+    of_input = f"INPUT {src}" if src else "the movie"
     if not p.is_file():
         raise InputError(f"{option_name} {p}: file not found (a cells.parquet/.csv from `epitool measure`)")
-    try:
-        cells = pd.read_parquet(p) if p.suffix.lower() == ".parquet" else pd.read_csv(p)
-    except Exception as exc:
-        raise InputError(f"{option_name} {p}: not a readable parquet/CSV table ({exc})") from None
+    cells = read_table_file(p, f"{option_name} {p}")
     missing = [c for c in (C.FRAME, C.LABEL, C.AREA) if c not in cells.columns]
     if missing:
         raise InputError(f"{option_name} {p}: missing column(s) {missing}; give the cells table that "
-                         "`epitool measure` wrote for this INPUT")
-    if len(cells) and (cells[C.FRAME].min() < 0 or cells[C.FRAME].max() >= movie.n_frames):
-        raise InputError(f"{option_name} {p}: frames {int(cells[C.FRAME].min())}..{int(cells[C.FRAME].max())} "
-                         f"do not fit the movie's {movie.n_frames} frames; was it measured from this INPUT?")
+                         f"`epitool measure` wrote for {of_input}")
+    _need_labels(movie)
+    shape = ",".join(str(n) for n in movie.shape)
+    rec_shape, rec_sum = cells.attrs.get("input_shape"), cells.attrs.get("labels_checksum")
+    measured = cells.attrs.get("input_path")
+    origin = f" (measured from {measured})" if measured else ""
+    if rec_shape is not None and str(rec_shape) != shape:
+        raise InputError(f"{option_name} {p}: this table was measured from a movie of shape "
+                         f"{rec_shape.replace(',', ' x ')}{origin}, but {of_input} has shape "
+                         f"{shape.replace(',', ' x ')}; give the cells table of {of_input}")
+    if rec_sum is not None:
+        if rec_sum != labels_checksum(movie):
+            raise InputError(f"{option_name} {p}: this table was measured from other masks{origin} "
+                             f"than those of {of_input} (label checksums differ); give the cells "
+                             f"table of {of_input}, or leave {option_name} out to measure again")
+    elif len(cells):
+        frames = cells[C.FRAME].to_numpy()
+        if frames.min() < 0 or frames.max() >= movie.n_frames:
+            raise InputError(f"{option_name} {p}: frames {int(frames.min())}..{int(frames.max())} do "
+                             f"not fit the {movie.n_frames} frames of {of_input}; was it measured "
+                             "from this INPUT?")
+        for t, labs in cells.groupby(C.FRAME)[C.LABEL]:
+            absent = np.setdiff1d(labs.to_numpy(), np.unique(movie.frame_labels(int(t))))
+            if absent.size:
+                raise InputError(f"{option_name} {p}: frame {int(t)} has no cell labelled "
+                                 f"{int(absent[0])} in {of_input}"
+                                 f"{f' ({absent.size} labels of the table are missing there)' if absent.size > 1 else ''}"
+                                 "; was the table measured from this INPUT?")
     meta = {"space_unit": movie.length_unit, "time_unit": movie.duration_unit,
             "pixel_size": movie.pixel_size, "frame_interval": movie.frame_interval}
     for k, v in meta.items():
