@@ -381,7 +381,7 @@ def _relax(m, K, A0, Gamma, P0, gtol):
     return float(r.fun)
 
 
-def simulated_moduli(density: float, Ahat: float, cells: int = 16, h: float = 1e-3,
+def simulated_moduli(density: float, Ahat: float, cells: int = 16, h: float = 1e-4,
                      relax: bool = True, gtol: float = 1e-12, a0=1.0, qhat0=3.9, K=1.2,
                      Gamma=0.38) -> dict:
     """G and B measured on the simulator's energy (:func:`epimodel.energy`) of a regular

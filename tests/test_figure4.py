@@ -64,7 +64,7 @@ def test_printed_theory_numbers(fig4):
         assert v == float(th.rigidity_density(float(h)))
         assert rec["n_J"][h] == float(th.jamming_density(float(h)))
     worst = rec["simulated_moduli_worst_relative"]
-    assert max(worst.values()) < 5e-5
+    assert max(worst.values()) < 1e-6
     assert int(p["points"]) == 12 and rec["points_done"] + rec["points_failed"] == 12
 
 

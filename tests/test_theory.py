@@ -186,8 +186,9 @@ def test_phase_diagram_grid_and_markers():
 #: 5 densities per Ahat, each Ahat with G < 0 and B < 0 points (see the sign columns)
 SIM_POINTS = {0.9: [1.0, 1.25, 2.0, 2.5, 3.0], 1.1: [0.8, 1.2, 2.0, 2.5, 3.0],
               1.5: [0.6, 1.0, 1.5, 2.5, 3.0]}
-#: central differences with h = 1e-3 (truncation ~h^2): relative to max(|value|, 1)
-SIM_TOL = 5e-5
+#: central differences with the default h = 1e-4 (worst 8e-8 in bench_theory table 1):
+#: relative to max(|value|, 1)
+SIM_TOL = 1e-6
 
 
 @pytest.mark.parametrize("Ahat", sorted(SIM_POINTS))
