@@ -211,6 +211,9 @@ def _normalise_axes(axes: str, shape: tuple, path, explicit: bool) -> str:
         raise InputError(f"{path}: axes {axes!r} do not match the data's {len(shape)} dimensions "
                          f"{tuple(shape)}")
     if len(set(axes)) != len(axes):
+        if not explicit:     # tifffile's generic letters (QQYX): the file does not say
+            raise InputError(f"{path}: cannot tell what the dimensions of axes {axes!r} (shape "
+                             f"{tuple(shape)}) are; pass {_axes_hint(shape)}")
         raise InputError(f"{path}: axes {axes!r} repeat a letter")
     if not axes.endswith("YX") and not axes.endswith("YXS"):
         raise InputError(f"{path}: axes {axes!r} must end with YX (or YXS)")

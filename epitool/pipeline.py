@@ -302,7 +302,7 @@ class _Runner:
                 rec.data["stages"][stage] = round(time.perf_counter() - t0, 6)
                 rec.write(staging)
         except InputError as exc:
-            raise InputError(f"[{stage}] {exc}") from None
+            raise exc.in_stage(stage) from None   # keeps option references: --set stage.option on the CLI
         dt, cpu = time.perf_counter() - t0, time.process_time() - c0
         self.state[stage] = {"key": key, "settings": to_dict(settings), "seconds": round(dt, 3),
                              "finished": time.strftime("%Y-%m-%d %H:%M:%S")}

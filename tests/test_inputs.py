@@ -272,3 +272,174 @@ def test_a_mask_folder_with_a_missing_frame_keeps_its_frame_numbers(tmp_path, ca
     assert cli("segment", imgs, "--cell-diameter", 20, "--out", tmp_path / "s") == 2
     one_line_error(capsys, "frame number(s) 3 are missing between the image files")
     no_output_left(tmp_path, tmp_path / "s")
+
+
+# --------------------------------------------------------------------------- part 6: --cells tables
+@pytest.fixture
+def two_movies(tmp_path):
+    a = moving_tissue((64, 64), 12, 3, seed=1, noise=0.02).labels
+    b = moving_tissue((64, 64), 12, 3, seed=2, noise=0.02).labels   # same shape, other cells
+    pa = write_tiff(tmp_path / "a_masks.tif", a, pixel_size=0.5, frame_interval=2.0, kind="labels")
+    pb = write_tiff(tmp_path / "b_masks.tif", b, pixel_size=0.5, frame_interval=2.0, kind="labels")
+    pc = write_tiff(tmp_path / "c_masks.tif", a[:2], pixel_size=0.5, frame_interval=2.0, kind="labels")
+    return pa, pb, pc
+
+
+def test_a_cell_table_records_its_movie_and_another_movies_table_is_refused(tmp_path, two_movies, capsys):
+    pa, pb, pc = two_movies
+    assert cli("measure", pa, "--out", tmp_path / "ma") == 0
+    assert cli("measure", pa, "--csv", "--out", tmp_path / "mc") == 0
+    table = tmp_path / "ma" / "cells.parquet"
+    cells = pd.read_parquet(table)
+    # the record: the movie's shape and the SHA-256 of its labels (independent twin below)
+    import hashlib
+
+    labels = np.asarray(read_movie(pa).labels)
+    h = hashlib.sha256(repr(labels.shape).encode())
+    for f in labels:
+        h.update(f.astype("<i8").tobytes())
+    assert cells.attrs["labels_checksum"] == f"sha256:{h.hexdigest()}"
+    assert cells.attrs["input_shape"] == "3,64,64"
+    assert labels_checksum(read_movie(pa)) == cells.attrs["labels_checksum"]
+    rec = json.loads((tmp_path / "ma" / "run.json").read_text())
+    assert rec["movie"]["labels_checksum"] == cells.attrs["labels_checksum"]
+    capsys.readouterr()
+    # the movie's own table is accepted, parquet and CSV
+    for t in (table, tmp_path / "mc" / "cells.csv"):
+        assert cli("lisa", pa, "--cells", t, "--permutations", 9, "--correlogram-permutations", 9,
+                   "--no-maps", "--out", tmp_path / f"ok_{t.suffix[1:]}") == 0, capsys.readouterr().err
+    capsys.readouterr()
+    cases = [(pb, table, "this table was measured from other masks"),
+             (pc, table, "measured from a movie of shape 3 x 64 x 64"),
+             (pb, tmp_path / "mc" / "cells.csv", "has no cell labelled"),
+             (pc, tmp_path / "mc" / "cells.csv", "frames 0..2 do not fit the 2 frames of INPUT")]
+    for i, (movie, t, fragment) in enumerate(cases):
+        out = tmp_path / f"bad{i}"
+        assert cli("dynamics", movie, "--cells", t, "--no-plots", "--out", out) == 2, fragment
+        err = one_line_error(capsys, fragment)
+        assert f"--cells {t}:" in err and f"INPUT {movie}" in err    # the table and the movie
+        no_output_left(tmp_path, out)
+
+
+def test_a_semicolon_csv_gets_a_delimiter_hint(tmp_path, two_movies, capsys):
+    pa = two_movies[0]
+    assert cli("measure", pa, "--csv", "--out", tmp_path / "m") == 0
+    semi = tmp_path / "cells_excel.csv"
+    pd.read_csv(tmp_path / "m" / "cells.csv").to_csv(semi, sep=";", index=False, decimal=",")
+    capsys.readouterr()
+    assert cli("dynamics", pa, "--cells", semi, "--out", tmp_path / "o") == 2
+    one_line_error(capsys, "the columns are separated by semicolons, not commas")
+    tracks = tmp_path / "tracks.csv"
+    tracks.write_text("frame;track_id;y;x\n0;1;2,5;3,0\n1;1;2,7;3,1\n")
+    assert cli("dynamics", tracks, "--out", tmp_path / "o") == 2
+    one_line_error(capsys, "tracks.csv (tracks table): the columns are separated by semicolons")
+    no_output_left(tmp_path, tmp_path / "o")
+
+
+# --------------------------------------------------------------------------- part 7: messages, files
+def test_errors_name_options_in_the_syntax_of_the_front_end():
+    exc = InputError(f"x.tif: pass {opt('z_project', 'max', 'mean')} or {opt('kind', 'images')}; "
+                     f"{opt('trust_pickle', True)}, {opt('axes', '')}")
+    assert str(exc) == "x.tif: pass z_project='max' or 'mean' or kind='images'; trust_pickle=True, axes="
+    assert exc.render("cli") == "x.tif: pass --z-project max or mean or --kind images; --trust-pickle, --axes"
+    staged = InputError(f"several channels; choose one with {opt('channel', 'actin')}").in_stage("segment")
+    assert str(staged) == "[segment] several channels; choose one with channel='actin'"
+    assert staged.render("set") == "[segment] several channels; choose one with --set segment.channel=actin"
+
+
+def test_unknown_axes_say_which_axes_to_pass(tmp_path, capsys):
+    p = tmp_path / "stack.tif"
+    tifffile.imwrite(p, np.zeros((2, 3, 16, 16), np.uint16), photometric="minisblack")  # axes QQYX
+    assert cli("measure", p, "--out", tmp_path / "o") == 2
+    one_line_error(capsys, "cannot tell what the dimensions of axes 'QQYX' (shape (2, 3, 16, 16)) are; "
+                           "pass --axes TZYX or TCYX")
+    with pytest.raises(InputError, match=r"pass axes='TZYX' or 'TCYX'"):
+        read_movie(p)
+
+
+def test_analyze_explains_where_stage_options_go(tmp_path, two_movies, capsys):
+    assert cli("analyze", two_movies[0], "--out", tmp_path / "r", "--min-area", 20) == 2
+    err = one_line_error(capsys, "--min-area is an option of the stages segment, measure, lisa, "
+                                 "dynamics: in analyze give it as --set segment.min_area=20 or "
+                                 "--set measure.min_area=20 or")
+    assert "[segment] table of --config" in err
+    no_output_left(tmp_path, tmp_path / "r")
+    assert cli("measure", two_movies[0], "--out", tmp_path / "m", "--bogus") == 2
+    one_line_error(capsys, "epitool measure: error: unrecognized arguments: --bogus")
+
+
+def test_out_pointing_at_a_file_is_one_line_and_exit_2(tmp_path, two_movies, capsys):
+    f = tmp_path / "results.txt"
+    f.write_text("keep me")
+    for cmd in (["measure"], ["analyze"]):
+        assert cli(*cmd, two_movies[0], "--out", f) == 2, cmd
+        one_line_error(capsys, f"{f}")
+        assert f.read_text() == "keep me"
+
+
+@pytest.mark.parametrize("umask,file_mode,dir_mode", [(0o022, 0o644, 0o755), (0o077, 0o600, 0o700)])
+def test_outputs_respect_the_umask(tmp_path, two_movies, umask, file_mode, dir_mode):
+    old = os.umask(umask)
+    try:
+        assert cli("measure", two_movies[0], "--out", tmp_path / "o") == 0
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE((tmp_path / "o").stat().st_mode) == dir_mode
+    for name in ("cells.parquet", "run.json"):
+        assert stat.S_IMODE((tmp_path / "o" / name).stat().st_mode) == file_mode, name
+
+
+_TRACKMATE_SPOTS = """<?xml version="1.0" encoding="UTF-8"?>
+<TrackMate version="7.11.1">
+  <Model spatialunits="micron" timeunits="min">
+    <AllSpots nspots="3">
+      <SpotsInFrame frame="0">
+        <Spot ID="1" FRAME="0" POSITION_X="10.0" POSITION_Y="12.0" POSITION_T="0.0" RADIUS="3.0" />
+        <Spot ID="2" FRAME="0" POSITION_X="30.0" POSITION_Y="12.5" POSITION_T="0.0" RADIUS="3.0" />
+      </SpotsInFrame>
+      <SpotsInFrame frame="1">
+        <Spot ID="3" FRAME="1" POSITION_X="10.5" POSITION_Y="12.2" POSITION_T="2.0" RADIUS="3.0" />
+      </SpotsInFrame>
+    </AllSpots>
+    <AllTracks />
+    <FilteredTracks />
+  </Model>
+  <Settings><ImageData filename="movie.tif" pixelwidth="0.5" timeinterval="2.0" /></Settings>
+</TrackMate>
+"""
+
+_TRACKMATE_V12 = """<?xml version="1.0" encoding="UTF-8"?>
+<TrackMate version="1.2">
+  <AllSpots>
+    <SpotsInFrame frame="0"><Spot ID="1" name="ID1" POSITION_X="1.0" POSITION_Y="2.0" FRAME="0" /></SpotsInFrame>
+  </AllSpots>
+  <TrackCollection />
+</TrackMate>
+"""
+
+
+def test_trackmate_files_without_tracks_or_in_an_old_format(tmp_path, capsys):
+    from epitool.trackio import read_trackmate_xml
+
+    spots = tmp_path / "spots_only.xml"
+    spots.write_text(_TRACKMATE_SPOTS)
+    assert cli("dynamics", spots, "--out", tmp_path / "o") == 2
+    one_line_error(capsys, "spots_only.xml: 3 spots but it has no tracks: link them in TrackMate")
+    with pytest.raises(InputError, match=r"include_untracked=True"):
+        read_trackmate_xml(spots)
+    assert len(read_trackmate_xml(spots, include_untracked=True)) == 3
+    old = tmp_path / "old.xml"
+    old.write_text(_TRACKMATE_V12)
+    assert cli("dynamics", old, "--out", tmp_path / "o") == 2
+    one_line_error(capsys, "old.xml: a TrackMate file in an old format (version 1.2, no <Model>)")
+    no_output_left(tmp_path, tmp_path / "o")
+
+
+def test_analyze_shows_a_stage_error_with_its_stage_and_option(tmp_path, two_movies, capsys):
+    out = tmp_path / "r"
+    assert cli("analyze", two_movies[0], "--set", "lisa.value=nope", "--out", out) == 2
+    err = one_line_error(capsys, "epitool analyze: error: [lisa] value: 'nope' is no column of the "
+                                 "cell table")
+    assert "--value" not in err          # not a flag of analyze: the [lisa] key is named
+    # the stages computed before the failure are kept only on a re-run; a first run leaves nothing
+    no_output_left(tmp_path, out)
