@@ -31,7 +31,7 @@ Decisions made here, once (each was in a subcommand before):
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
 
@@ -41,7 +41,7 @@ import pandas as pd
 from . import columns as C
 from .contacts import DEFAULT_GAP
 from .errors import InputError, opt
-from .settings import SettingsError, option, settings_dataclass, to_dict
+from .settings import SettingsError, option, settings_dataclass
 
 __all__ = [
     "ReadSettings", "SegmentSettings", "MeasureSettings", "LisaSettings", "TrackSettings",
@@ -1018,17 +1018,3 @@ def read_cells_table(path, movie, option_name: str = "--cells") -> pd.DataFrame:
     for k, v in meta.items():
         cells.attrs.setdefault(k, v)
     return cells
-
-
-def settings_record(settings) -> dict:
-    """The settings as the ``run.json`` records them."""
-    return to_dict(settings)
-
-
-def replace_settings(settings, **changes):
-    """``dataclasses.replace`` with validation (the settings are frozen)."""
-    return replace(settings, **changes)
-
-
-def settings_fields(cls) -> tuple[str, ...]:
-    return tuple(f.name for f in fields(cls))
