@@ -82,7 +82,7 @@ def run(quick: bool = False, out: Path | None = None) -> dict:
         n = len(serial)
 
         cl, t_start = _timed(lambda: LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                                  host="127.0.0.1", dashboard_address=None,
+                                                  host="127.0.0.1", dashboard_address="127.0.0.1:0",
                                                   silence_logs=logging.ERROR,
                                                   env={"NUMBA_NUM_THREADS": "1"}))
         client = Client(cl)

@@ -635,9 +635,12 @@ def _connect(distributed, scheduler, workers):
         old = signal.signal(signal.SIGINT, signal.SIG_IGN)
     except ValueError:  # not the main thread: nothing to hand on
         old = None
+    # dashboard_address: the scheduler's HTTP server (health, metrics; the dashboard when
+    # bokeh is installed) on a free loopback port -- None means port 8787, and a warning
+    # when another cluster on this machine holds it
     try:
         cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                           host="127.0.0.1", dashboard_address=None,
+                                           host="127.0.0.1", dashboard_address="127.0.0.1:0",
                                            silence_logs=logging.ERROR,
                                            env={"NUMBA_NUM_THREADS": "1"})
     finally:

@@ -43,7 +43,7 @@ def scene_file(tmp_path_factory):
 def cluster():
     """A scheduler and two single-threaded worker processes on 127.0.0.1."""
     cl = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      dashboard_address=None, silence_logs=logging.ERROR,
+                      dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR,
                       env={"NUMBA_NUM_THREADS": "1"})
     client = Client(cl)
     client.wait_for_workers(2)
