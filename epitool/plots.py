@@ -527,7 +527,7 @@ def theory_phase_diagram(diagram: dict, ax=None, title: str | None = None):
 def theory_moduli(moduli: pd.DataFrame, measured: pd.DataFrame | None = None, ax=None):
     """SI Fig. T8: G (S44), B (the SI's), M = B + G (solid) and B_mech, M_mech (dashed)
     against n, one panel per Ahat of ``moduli`` (columns Ahat, density, G, B, M, B_mech,
-    M_mech); ``measured`` (columns density, Ahat, G_affine, G_relaxed, B, B_mech) adds the
+    M_mech, optionally n_J: a dotted line); ``measured`` (columns density, Ahat, G_affine, G_relaxed, B, B_mech) adds the
     moduli measured on the simulator's energy as markers. Returns the array of Axes."""
     ah = sorted(moduli["Ahat"].unique())
     if ax is None:
@@ -540,10 +540,8 @@ def theory_moduli(moduli: pd.DataFrame, measured: pd.DataFrame | None = None, ax
         for k, (c, ls) in style.items():
             a.plot(d["density"], d[k], color=c, ls=ls, lw=1.2, label=k)
         a.axhline(0.0, color="0.5", lw=0.6)
-        from epimodel import theory as _th
-
-        nj = float(_th.jamming_density(h))
-        a.axvline(nj, color="0.3", lw=0.8, ls=":", label="n_J")
+        if "n_J" in d:
+            a.axvline(float(d["n_J"].iloc[0]), color="0.3", lw=0.8, ls=":", label="n_J")
         if measured is not None and len(measured):
             m = measured[np.isclose(measured["Ahat"], h)]
             a.plot(m["density"], m["G_affine"], "ko", mfc="none", ms=6, label="G affine (sim.)")

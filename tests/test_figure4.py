@@ -86,7 +86,10 @@ def test_hexagonal_ground_states_follow_n_R_not_n_J(fig4):
 def test_contractile_instability_where_m_mech_is_negative(fig4):
     """Hexagonal IC: the tissue splits into large and small cells (area CV > 0.1, large
     pressure fluctuations) exactly where the simulator's M_mech < 0 (region 4 with B_mech),
-    also where the SI's M > 0 calls it a solid; elsewhere the areas stay equal."""
+    also where the SI's M > 0 calls it a solid; elsewhere the areas stay equal (the 36-cell
+    quick crystals relax defect-free; in the 100-cell full run the rigid states keep area
+    heterogeneity from their defects and the instability shows as crushed cells:
+    docs/theory.md)."""
     s = fig4["states"]
     hexa = s[(s.initial == "hexagonal") & (s.status == "done")]
     unstable = hexa.region_mech == 4

@@ -163,7 +163,7 @@ def run(out, *, quick: bool = False, scheduler=None, workers=None) -> dict:
                   "region_mech": pdm["region"].ravel(),
                   **{k: pdg[k].ravel() for k in th.MODULI}}).to_parquet(out / "phase_diagram.parquet")
     n8 = np.linspace(0.4, 4.0, 400)
-    mod = pd.concat([pd.DataFrame({"Ahat": h, "density": n8,
+    mod = pd.concat([pd.DataFrame({"Ahat": h, "density": n8, "n_J": float(th.jamming_density(h)),
                                    **{k: v for k, v in th.hexagon_moduli(n8, h)._asdict().items()}})
                      for h in T8_AHAT], ignore_index=True)
     mod.to_parquet(out / "moduli.parquet")
