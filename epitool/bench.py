@@ -53,8 +53,8 @@ import numpy as np
 PEERS = ("esda", "libpysal", "pyboat", "tyssue", "laptrack", "dask", "distributed")
 
 MODULES = ("measure", "segment", "render", "spatial", "tracking", "dynamics", "oscillations",
-           "model", "effects", "e2e")
-SPEED = ("measure", "spatial", "tracking", "dynamics", "oscillations", "model", "e2e")
+           "model", "effects", "e2e", "sweep")
+SPEED = ("measure", "spatial", "tracking", "dynamics", "oscillations", "model", "e2e", "sweep")
 ACCURACY = ("measure", "render", "segment", "spatial", "tracking", "oscillations", "model", "effects")
 SUITES = {"speed": SPEED, "accuracy": ACCURACY, "all": MODULES}
 

@@ -459,4 +459,107 @@ def _write_summary(out: Path, movie, results: dict) -> None:
     write_table(table, folder / "summary")
 
 
-__all__ = ["analyze", "Analysis", "AnalysisConfig", "load_config", "config_help", "STAGES"]
+# --------------------------------------------------------------------------- many movies
+def _movie_names(inputs) -> list[str]:
+    """A folder name per input: its file stem (``_masks``/``_labels`` dropped), numbered when
+    two inputs would share one."""
+    names, seen = [], {}
+    for p in inputs:
+        stem = Path(p).name.split(".")[0]
+        for tail in ("_masks", "_labels", "_mask", "_label"):
+            if stem.endswith(tail) and len(stem) > len(tail):
+                stem = stem[:-len(tail)]
+        k = seen.get(stem, 0)
+        seen[stem] = k + 1
+        names.append(stem if k == 0 else f"{stem}-{k + 1}")
+    return names
+
+
+def _analyze_one(task: dict) -> dict:
+    """One movie of :func:`analyze_many` (a Dask task: plain data in, plain data out)."""
+    import time as _time
+
+    t0, c0 = _time.perf_counter(), _time.process_time()
+    row = {"movie": task["name"], "input": task["input"], "status": "done", "error": ""}
+    try:
+        a = analyze(task["input"], task["out"], config=task["config"], overrides=task["overrides"],
+                    overwrite=task["overwrite"], quiet=True)
+        row["stages"] = ", ".join(f"{k} {v['status']}" for k, v in a.stages.items())
+    except (InputError, OSError, ValueError) as exc:   # one bad movie does not stop the others
+        row.update(status="failed", error=" ".join(str(exc).split())[:300])
+    row["seconds"] = round(_time.perf_counter() - t0, 3)
+    row["cpu_seconds"] = round(_time.process_time() - c0, 3)
+    return row
+
+
+def analyze_many(inputs, out, config=None, *, overrides=(), scheduler: str | None = None,
+                 workers: int | None = None, overwrite: bool = False, quiet: bool = True):
+    """:func:`analyze` of several movies, one report each in ``out/<movie>/``, in parallel
+    on Dask; writes ``out/movies.parquet`` (one row per movie: status, timings and the
+    headline ``number`` of every summary quantity as a column) and ``out/index.html``.
+
+    ``scheduler`` is a Dask scheduler address; otherwise a local cluster of ``workers``
+    processes (default: the cores; ``workers=0``: serially in this process, as without
+    ``dask.distributed``). A movie that fails is recorded with its one-line error and the
+    others go on; re-running recomputes only what changed in each report. Returns the table.
+    """
+    import pandas as pd
+
+    from .cluster import close, connect, import_distributed
+    from .output import write_table
+
+    inputs = [str(p) for p in inputs]
+    if not inputs:
+        raise InputError("INPUT: give at least one movie")
+    cfg = config
+    if isinstance(config, (str, Path)):
+        cfg = load_config(config)
+    if not isinstance(cfg, AnalysisConfig):   # every value checked before anything runs
+        AnalysisConfig.from_tables(cfg or {}, overrides)
+    out = Path(out)
+    if out.exists() and any(out.iterdir()) and not (out / "movies.parquet").is_file() and not overwrite:
+        check_output_dir(out, overwrite)
+    out.mkdir(parents=True, exist_ok=True)
+    tasks = [{"name": n, "input": p, "out": str(out / n), "config": cfg, "overrides": list(overrides),
+              "overwrite": overwrite} for n, p in zip(_movie_names(inputs), inputs)]
+    distributed = import_distributed() if workers != 0 or scheduler else None
+    if distributed is None and scheduler:
+        raise InputError("--scheduler needs dask.distributed: pip install \"epitool[dask]\"")
+    rows = []
+    if distributed is None or workers == 0:
+        engine = "serial (this process)"
+        if workers != 0 and not quiet:
+            print("epitool analyze: dask.distributed is not installed: movies run one after another")
+        for t in tasks:
+            rows.append(_analyze_one(t))
+            if not quiet:
+                print(f"epitool analyze: {rows[-1]['movie']}: {rows[-1]['status']} "
+                      f"({len(rows)}/{len(tasks)})", flush=True)
+    else:
+        client, cluster, engine = connect(distributed, scheduler, workers)
+        try:
+            futures = client.map(_analyze_one, tasks, pure=False)
+            for fut in distributed.as_completed(futures):
+                rows.append(fut.result())
+                if not quiet:
+                    print(f"epitool analyze: {rows[-1]['movie']}: {rows[-1]['status']} "
+                          f"({len(rows)}/{len(tasks)})", flush=True)
+        finally:
+            close(client, cluster)
+    order = {t["name"]: i for i, t in enumerate(tasks)}
+    rows.sort(key=lambda r: order[r["movie"]])
+    for r in rows:
+        summ = out / r["movie"] / "summary" / "summary.parquet"
+        if r["status"] == "done" and summ.is_file():
+            for q in pd.read_parquet(summ).itertuples():
+                r[q.quantity] = q.number
+    table = pd.DataFrame(rows)
+    write_table(table, out / "movies.parquet")
+    from .report import write_movies_page
+
+    write_movies_page(out, table, engine)
+    return table
+
+
+__all__ = ["analyze", "analyze_many", "Analysis", "AnalysisConfig", "load_config", "config_help",
+           "STAGES"]

@@ -214,5 +214,36 @@ def write_report(out: Path, summary: dict) -> Path:
     return path
 
 
+def write_movies_page(out: Path, table, engine: str = "") -> Path:
+    """``out/index.html`` of :func:`epitool.pipeline.analyze_many`: one row per movie with
+    its status, a link to its report and the headline number of every summary quantity."""
+    from ._version import __version__
+    from .output import atomic_write
+
+    out = Path(out)
+    fixed = ["movie", "status", "seconds"]
+    quantities = [c for c in table.columns if c not in fixed + ["input", "error", "stages", "cpu_seconds"]]
+    head = "".join(f"<th>{html.escape(c)}</th>" for c in fixed + quantities)
+    rows = []
+    for r in table.to_dict("records"):
+        name = html.escape(str(r["movie"]))
+        link = f"<a href='{name}/index.html'>{name}</a>" if r["status"] == "done" else name
+        status = r["status"] if r["status"] == "done" else f"{r['status']}: {r.get('error', '')}"
+        cells = [link, html.escape(str(status)), f"{r['seconds']:.1f}"]
+        cells += [("" if r.get(q) is None or r.get(q) != r.get(q) else f"{r[q]:.4g}") for q in quantities]
+        rows.append("<tr>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
+    doc = ("<!doctype html><html><head><meta charset='utf-8'><title>epitool: movies</title><style>"
+           "body{font-family:sans-serif;margin:2em} .tbl{border-collapse:collapse;font-size:12px}"
+           ".tbl td,.tbl th{padding:2px 6px;border-bottom:1px solid #eee}</style></head><body>"
+           f"<h1>epitool: {len(table)} movies</h1><p>epitool {__version__}; ran on {html.escape(engine)}; "
+           "numbers are the headline value of each report's summary (units and definitions in "
+           "each report); table: <a href='movies.parquet'>movies.parquet</a></p>"
+           f"<table class='tbl'><tr>{head}</tr>{''.join(rows)}</table></body></html>\n")
+    path = out / "index.html"
+    with atomic_write(path, "w") as fh:
+        fh.write(doc)
+    return path
+
+
 def read_json(p: Path) -> dict:
     return json.loads(Path(p).read_text()) if Path(p).is_file() else {}

@@ -80,53 +80,55 @@ def speed_by_class(velocities: pd.DataFrame, lisa: pd.DataFrame) -> tuple[pd.Dat
 
 def summary_table(*, movie_info: dict, cells=None, moran=None, lisa=None, lag_statistics=None,
                   tiles=None, speed_classes=None) -> pd.DataFrame:
-    """The report's summary rows ``quantity, value, unit, definition`` from whatever tables
-    exist (a skipped stage leaves its rows out)."""
+    """The report's summary rows ``quantity, value, number, unit, definition`` from whatever
+    tables exist (a skipped stage leaves its rows out); ``value`` is the text shown, ``number``
+    its headline number (the mean, the fraction, the exponent) for tables across movies."""
     su = movie_info.get("space_unit", "px")
     tu = movie_info.get("time_unit", "frame")
     rows = []
 
-    def add(q, v, unit, definition):
-        rows.append({"quantity": q, "value": v, "unit": unit, "definition": definition})
+    def add(q, v, unit, definition, number=float("nan")):
+        rows.append({"quantity": q, "value": v, "number": float(number), "unit": unit,
+                     "definition": definition})
 
     if cells is not None and len(cells):
         per = cells.groupby(C.FRAME).size()
         add("cells per frame", f"{per.mean():.1f} ({per.min()}-{per.max()})", "cells",
-            f"mean (min-max) over {len(per)} frames")
+            f"mean (min-max) over {len(per)} frames", per.mean())
         shape = movie_info.get("shape")
         px = movie_info.get("pixel_size") or 1.0
         if shape:
             area = shape[1] * shape[2] * px * px
             add("density", f"{per.mean() / area:.4g}", f"cells per {su}²",
-                "cells per frame / field of view")
+                "cells per frame / field of view", per.mean() / area)
         if C.SHAPE_INDEX in cells.columns:
             q = cells.groupby(C.FRAME)[C.SHAPE_INDEX].mean()
             add("mean shape index q", f"{q.mean():.3f} ± {q.std(ddof=0):.3f}", "",
-                "P/sqrt(A) averaged over cells; mean ± SD over frames")
+                "P/sqrt(A) averaged over cells; mean ± SD over frames", q.mean())
     if moran is not None and len(moran):
         m = moran[C.MORAN_I]
         add("Moran's I", f"{m.mean():.3f} ({m.min():.3f} to {m.max():.3f})", "",
-            "global Moran's I per frame: mean (min to max)")
+            "global Moran's I per frame: mean (min to max)", m.mean())
     if lisa is not None and len(lisa):
         ok = lisa[lisa[C.STATUS] == "ok"]
         for cl in ("HH", "LL"):
             frac = float((ok[C.CLUSTER] == cl).mean()) if len(ok) else float("nan")
-            add(f"{cl} fraction", f"{frac:.3f}", "", f"share of valid cells in {cl} clusters, pooled")
+            add(f"{cl} fraction", f"{frac:.3f}", "", f"share of valid cells in {cl} clusters, pooled", frac)
     if lag_statistics is not None and len(lag_statistics):
         e, lo, hi = msd_exponent(lag_statistics)
-        add("MSD exponent", f"{e:.3f}", "", f"slope of log MSD vs log lag over lags {lo}-{hi} frames")
+        add("MSD exponent", f"{e:.3f}", "", f"slope of log MSD vs log lag over lags {lo}-{hi} frames", e)
         ta = tau_alpha(lag_statistics)
         add("tau_alpha", "not reached" if not np.isfinite(ta) else f"{ta:.4g}", tu,
-            "lag where Q(lag) first falls to 1/e")
+            "lag where Q(lag) first falls to 1/e", ta)
     if tiles is not None and "class" in tiles.columns:
         for cl, g in tiles.groupby("class"):
             p = g[C.DOMINANT_PERIOD].dropna()
             if len(p):
                 add(f"dominant period, {cl} tiles", f"{p.median():.4g}", tu,
-                    f"median over {len(p)} tiles of class {cl}")
+                    f"median over {len(p)} tiles of class {cl}", p.median())
     if speed_classes is not None and len(speed_classes):
         for _, r in speed_classes.iterrows():
             if r["class"] in ("HH", "LL"):
                 add(f"speed of {r['class']} cells", f"{r['mean']:.4g}", f"{su}/{tu}",
-                    "mean drift-removed cell speed in that LISA class")
-    return pd.DataFrame(rows, columns=["quantity", "value", "unit", "definition"])
+                    "mean drift-removed cell speed in that LISA class", r["mean"])
+    return pd.DataFrame(rows, columns=["quantity", "value", "number", "unit", "definition"])

@@ -165,7 +165,8 @@ class Scene:
         d = copy.deepcopy(d)
         for ov in overrides:
             _apply_override(d, ov, source)
-        unknown = set(d) - set(SECTIONS) - {"effects"}
+        # [sweep] names the summaries of `epitool sweep` (model/sweep.py); a run ignores it
+        unknown = set(d) - set(SECTIONS) - {"effects", "sweep"}
         if unknown:
             raise InputError(f"{source}: unknown scene section(s) {sorted(unknown)}; "
                              f"expected {sorted(SECTIONS) + ['effects']}")

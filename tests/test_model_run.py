@@ -159,7 +159,9 @@ def test_cli_simulate(tmp_path, capsys):
                    "--set", "tissue.cells=36", "--set", "run.steps=200", "--set", "record.every=100"])
     assert rc == 0
     err = capsys.readouterr().err
-    assert "step 200/200" in err and "cells 36" in err and "steps/s" in err and "ETA" in err
+    # not a terminal: plain progress lines (no carriage returns), the last one says done
+    assert "\r" not in err and "simulate: 200/200 steps, 36 cells" in err and "steps/s" in err
+    assert err.strip().splitlines()[-1].endswith("done)")
     tr = em.Trajectory(out)
     assert len(tr) == 3 and (out / "run.json").exists()
     rc = cli_main(["simulate", str(SCENES / "mechanics.toml"), "--out", str(tmp_path / "c2"),

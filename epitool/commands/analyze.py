@@ -16,6 +16,8 @@ def add_arguments(p) -> None:
     from ..pipeline import config_help
 
     add_input_arguments(p)
+    p.add_argument("more", nargs="*", metavar="INPUT2", help="more movies: one report each in "
+                   "DIR/<movie>/, in parallel on Dask, and a table of all (DIR/movies.parquet)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (re-run to update)")
     p.add_argument("--overwrite", action="store_true",
                    help="start from scratch (delete DIR first); needed for a non-analyze folder")
@@ -27,6 +29,11 @@ def add_arguments(p) -> None:
                         "applied after --config; values are TOML, bare words are strings)")
     p.add_argument("--cell-diameter", type=float, default=None, metavar="D",
                    help="the same as --set segment.cell_diameter=D (for inputs without masks)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="several movies: run them on an existing Dask scheduler (tcp://host:port)")
+    g.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="several movies: local Dask worker processes (default: the cores; 0 = serial)")
     p.formatter_class = argparse.RawDescriptionHelpFormatter
     p.epilog = "config keys (TOML tables, or --set TABLE.KEY=VALUE):\n" + config_help()
 
@@ -46,6 +53,25 @@ def run(args) -> int:
     overrides = list(args.overrides)
     if args.cell_diameter is not None:
         overrides.append(f"segment.cell_diameter={args.cell_diameter!r}")
+    if args.more:
+        from ..errors import InputError
+        from ..pipeline import analyze_many
+
+        if args.images:   # one --images cannot belong to several movies
+            raise InputError("--images applies to one INPUT; with several, give movies that hold "
+                             "their images (TIFF channels, or images beside Cellpose masks)")
+
+        table = analyze_many([args.input, *args.more], args.out, config=tables, overrides=overrides,
+                             scheduler=args.scheduler, workers=args.workers, overwrite=args.overwrite,
+                             quiet=False)
+        failed = int((table["status"] != "done").sum())
+        print(f"epitool analyze: {len(table) - failed} of {len(table)} movies done -> "
+              f"{Path(args.out) / 'index.html'}")
+        return 2 if failed else 0
+    if args.scheduler or args.workers is not None:
+        from ..errors import InputError
+
+        raise InputError("--scheduler/--workers apply to several INPUTs")
     res = analyze(args.input, args.out, config=tables, overrides=overrides, overwrite=args.overwrite,
                   quiet=False)
     done = ", ".join(f"{s} {v['status']}" for s, v in res.stages.items())
