@@ -194,30 +194,162 @@ def _lisa_counts(z, lagsum, deg, ids, prefix, offsets, strides, perms, tol):
     return ge, le
 
 
-@njit(cache=True)
-def _moran_sims(z, indptr, indices, perms, seed):
-    """Global Moran numerators ``Σ_i z_i lag_i`` of ``perms`` total permutations of z."""
+#: permutations evaluated together by the global Moran kernel: the permuted values of a
+#: batch sit side by side in memory, so an edge loads one short contiguous row
+_SIM_LANES = 16
+
+
+@njit(cache=True, nogil=True)
+def _bfs_order(indptr, indices):  # pragma: no cover - compiled
+    """Breadth-first visiting order of a CSR graph (every component): ``pos[i]`` is the
+    rank of cell ``i``. Cells that are close in the graph get close ranks."""
+    n = indptr.shape[0] - 1
+    pos = np.full(n, -1, dtype=np.int64)
+    queue = np.empty(n, dtype=np.int64)
+    tail = 0
+    for r in range(n):
+        if pos[r] >= 0:
+            continue
+        pos[r] = tail
+        queue[tail] = r
+        head = tail
+        tail += 1
+        while head < tail:
+            u = queue[head]
+            head += 1
+            for e in range(indptr[u], indptr[u + 1]):
+                v = indices[e]
+                if pos[v] < 0:
+                    pos[v] = tail
+                    queue[tail] = v
+                    tail += 1
+    return pos
+
+
+@njit(cache=True, nogil=True)
+def _moran_sims_into(z, indptr, indices, perms, seed, lanes, out):  # pragma: no cover - compiled
+    """Global Moran numerators ``Σ_i z_i lag_i`` of ``perms`` total permutations of z.
+
+    The permutations are cumulative Fisher-Yates shuffles of one copy of ``z`` driven by
+    splitmix64 from ``seed`` (the stream of every epitool release), and the numerators are
+    bit-identical to the one-permutation-at-a-time loop that defines them
+    (``epitool._reference.spatial.moran_sims_loop``): ``lanes`` successive shuffles are
+    copied into the columns of an (n, lanes) block, and every lane repeats exactly that
+    loop's operations in its order (edge sums from 0 in CSR order, then
+    ``zp_i * acc / k_i`` added over i in order), so the lanes vectorise (a run-time lane
+    count keeps LLVM's loop vectoriser on) without any change of rounding. The block's rows
+    are stored, and the cell terms computed, in breadth-first order of the graph (the rows
+    a cell reads were mostly read by the cells just before it); the terms are then added
+    in cell order.
+    """
     n = z.shape[0]
+    pos = _bfs_order(indptr, indices)
+    inv = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        inv[pos[i]] = i
+    # the graph with rows and columns renumbered by rank (each row's edges keep their order)
+    ptr = np.empty(n + 1, dtype=np.int64)
+    nbr = np.empty(indices.shape[0], dtype=np.int64)
+    ptr[0] = 0
+    for r in range(n):
+        i = inv[r]
+        o = ptr[r]
+        for e in range(indptr[i], indptr[i + 1]):
+            nbr[o] = pos[indices[e]]
+            o += 1
+        ptr[r + 1] = o
+    contrib = np.empty((n, lanes), dtype=np.float64)
     zp = z.copy()
-    out = np.empty(perms, dtype=np.float64)
+    block = np.zeros((n, lanes), dtype=np.float64)
+    acc = np.empty(lanes, dtype=np.float64)
+    num = np.empty(lanes, dtype=np.float64)
     state = np.uint64(seed)
-    for p in range(perms):
-        for a in range(n - 1, 0, -1):
-            state, x = _next(state)
-            b = _below(x, a + 1)
-            tmp = zp[a]
-            zp[a] = zp[b]
-            zp[b] = tmp
-        num = 0.0
+    for p0 in range(0, perms, lanes):
+        nb = min(lanes, perms - p0)
+        for c in range(nb):
+            for a in range(n - 1, 0, -1):
+                state, x = _next(state)
+                b = _below(x, a + 1)
+                t = zp[a]
+                zp[a] = zp[b]
+                zp[b] = t
+            for r in range(n):
+                block[r, c] = zp[inv[r]]
+        # cell terms in rank order (neighbouring rows stay in cache) ...
+        for r in range(n):
+            for c in range(nb):
+                acc[c] = 0.0
+            for e in range(ptr[r], ptr[r + 1]):
+                row = block[nbr[e]]
+                for c in range(nb):
+                    acc[c] += row[c]
+            d = ptr[r + 1] - ptr[r]
+            me = block[r]
+            cr = contrib[r]
+            for c in range(nb):
+                cr[c] = me[c] * acc[c] / d
+        # ... summed in cell order, as the loop does
+        for c in range(nb):
+            num[c] = 0.0
         for i in range(n):
-            lo = indptr[i]
-            hi = indptr[i + 1]
-            acc = 0.0
-            for e in range(lo, hi):
-                acc += zp[indices[e]]
-            num += zp[i] * acc / (hi - lo)
-        out[p] = num
+            cr = contrib[pos[i]]
+            for c in range(nb):
+                num[c] += cr[c]
+        for c in range(nb):
+            out[p0 + c] = num[c]
+
+
+def _moran_sims(z, indptr, indices, perms, seed):
+    """Global Moran numerators of ``perms`` total permutations of z (one task, see
+    :func:`_moran_sims_into`)."""
+    out = np.empty(int(perms), dtype=np.float64)
+    _moran_sims_into(np.ascontiguousarray(z, dtype=np.float64), np.asarray(indptr, np.int64),
+                     np.asarray(indices, np.int64), int(perms), int(seed), _SIM_LANES, out)
     return out
+
+
+@njit(cache=True, nogil=True)
+def _ring_pass(indptr, indices, max_order, src_lo, src_hi, mark, queue, counts, offsets,
+               out_col, fill):  # pragma: no cover - compiled
+    """Breadth-first search to depth ``max_order`` from each source in [src_lo, src_hi).
+
+    ``counts[i, k-1]`` receives the number of cells at exact distance ``k`` from ``i``;
+    with ``fill`` those cells are written, sorted, to ``out_col`` from ``offsets[i, k-1]``
+    on. ``mark`` (one int per cell, -1 initially) stamps the cells
+    seen from the current source, so it is never cleared.
+    """
+    for i in range(src_lo, src_hi):
+        mark[i] = i
+        queue[0] = i
+        head = 0
+        tail = 1
+        for k in range(max_order):
+            level_start = tail
+            for q in range(head, level_start):
+                u = queue[q]
+                for e in range(indptr[u], indptr[u + 1]):
+                    v = indices[e]
+                    if mark[v] != i:
+                        mark[v] = i
+                        queue[tail] = v
+                        tail += 1
+            head = level_start
+            m = tail - level_start
+            counts[i, k] = m
+            if fill and m:
+                o = offsets[i, k]
+                # insertion sort of one (small) level into its slot
+                for q in range(m):
+                    v = queue[level_start + q]
+                    t = o + q
+                    while t > o and out_col[t - 1] > v:
+                        out_col[t] = out_col[t - 1]
+                        t -= 1
+                    out_col[t] = v
+            if m == 0:
+                for kk in range(k + 1, max_order):
+                    counts[i, kk] = 0
+                break
 
 
 # --------------------------------------------------------------------------------------
@@ -423,7 +555,11 @@ def _bh(p: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------------------
 # global Moran
 # --------------------------------------------------------------------------------------
-def _global_moran(x: np.ndarray, g: _Graph, permutations: int, rng, rule: str, frame) -> dict:
+def _global_moran(x: np.ndarray, g: _Graph, permutations: int, rng, rule: str, frame,
+                  tasks: list | None = None) -> dict:
+    """One global Moran row. Its permutation seed is drawn from ``rng`` here (so the order
+    of draws is the order of calls); with ``tasks`` the permutations themselves are only
+    queued (``_run_sims`` fills ``p_sim`` in later, on several threads)."""
     xv = x[g.valid]
     n = len(xv)
     if n < 3:
@@ -464,18 +600,78 @@ def _global_moran(x: np.ndarray, g: _Graph, permutations: int, rng, rule: str, f
         z_rand = (i_stat - ei) / math.sqrt(vi_rand) if vi_rand > 0 else float("nan")
     p_norm = 2.0 * float(ndtr(-abs(z_norm))) if np.isfinite(z_norm) else float("nan")
     p_rand = 2.0 * float(ndtr(-abs(z_rand))) if np.isfinite(z_rand) else float("nan")
-    p_sim = float("nan")
-    if permutations:
-        seed = int(rng.integers(0, 2**63 - 1))
-        sims = _moran_sims(z, g.indptr, g.indices, int(permutations), seed)
-        tol = 64 * np.finfo(float).eps * (abs(num) + float(np.sum(np.abs(z) * np.abs(lag))) + den)
-        ge = int(np.sum(sims >= num - tol))
-        le = int(np.sum(sims <= num + tol))
-        p_sim = float(_p_from_counts(np.array([ge]), np.array([le]), permutations, rule)[0])
     row.update({C.MORAN_I: i_stat, C.MORAN_EI: ei, C.VI_NORM: vi_norm, C.VI_RAND: vi_rand,
                 C.Z_NORM: z_norm, C.Z_RAND: z_rand, C.P_NORM: p_norm, C.P_RAND: p_rand,
-                C.P_SIM: p_sim})
+                C.P_SIM: float("nan")})
+    if permutations:
+        seed = int(rng.integers(0, 2**63 - 1))
+        tol = 64 * np.finfo(float).eps * (abs(num) + float(np.sum(np.abs(z) * np.abs(lag))) + den)
+        task = _SimTask(row, z, g.indptr, g.indices, seed, num, tol)
+        if tasks is None:
+            _run_sims([task], permutations, rule)
+        else:
+            tasks.append(task)
     return row
+
+
+@dataclass
+class _SimTask:
+    """Queued permutations of one global Moran (see :func:`_run_sims`)."""
+
+    row: dict
+    z: np.ndarray
+    indptr: np.ndarray
+    indices: np.ndarray
+    seed: int
+    num: float
+    tol: float
+
+
+#: queue permutation tasks up to about this many edge visits before running them
+_TASK_BUDGET = 2_000_000
+
+
+def _n_threads() -> int:
+    """Threads for independent tasks: numba's setting (NUMBA_NUM_THREADS / set_num_threads)."""
+    import numba
+
+    return max(1, int(numba.get_num_threads()))
+
+
+def _run_sims(tasks: list, permutations: int, rule: str) -> None:
+    """Run queued global Moran permutations and write each task's ``p_sim`` into its row.
+
+    Each task is one compiled, GIL-free call (its own seed, so the result does not depend
+    on which thread runs it or when); independent tasks (frames, correlogram orders) run
+    on up to ``numba.get_num_threads()`` threads, largest first. The list is emptied.
+    """
+    if not tasks:
+        return
+    perms = int(permutations)
+
+    def one(t):
+        sims = np.empty(perms, dtype=np.float64)
+        _moran_sims_into(np.ascontiguousarray(t.z, dtype=np.float64), t.indptr, t.indices,
+                         perms, t.seed, _SIM_LANES, sims)
+        ge = int(np.sum(sims >= t.num - t.tol))
+        le = int(np.sum(sims <= t.num + t.tol))
+        t.row[C.P_SIM] = float(_p_from_counts(np.array([ge]), np.array([le]), perms, rule)[0])
+
+    threads = min(_n_threads(), len(tasks))
+    if threads == 1:
+        for t in tasks:
+            one(t)
+    else:
+        from concurrent.futures import ThreadPoolExecutor
+
+        order = sorted(tasks, key=lambda t: -(len(t.indices) + len(t.z)))
+        with ThreadPoolExecutor(threads) as pool:
+            list(pool.map(one, order))
+    tasks.clear()
+
+
+def _task_cost(tasks: list) -> int:
+    return sum(len(t.indices) + len(t.z) for t in tasks)
 
 
 def moran(values, contacts, permutations: int = 999, seed=0, rule: str = "folded",
@@ -505,10 +701,13 @@ def moran(values, contacts, permutations: int = 999, seed=0, rule: str = "folded
     """
     _check_common(permutations, 0.05, rule)
     rng = _rng(seed)
-    rows = []
+    rows, tasks = [], []
     for frame, lab, x, (a, b) in _pairs(values, contacts, column):
         g = _graph(len(lab), a, b, np.isfinite(x))
-        rows.append(_global_moran(x, g, permutations, rng, rule, frame))
+        rows.append(_global_moran(x, g, permutations, rng, rule, frame, tasks))
+        if _task_cost(tasks) > _TASK_BUDGET:
+            _run_sims(tasks, permutations, rule)
+    _run_sims(tasks, permutations, rule)
     return pd.DataFrame(rows)
 
 
@@ -719,31 +918,50 @@ def lisa(values, contacts, permutations: int = 999, seed=0, alpha: float = 0.05,
 # correlogram
 # --------------------------------------------------------------------------------------
 def _order_rings(n: int, a: np.ndarray, b: np.ndarray, max_order: int):
-    """Directed edge lists of cell pairs at exact shortest-path distance k = 1..max_order."""
-    from scipy import sparse
+    """Directed edge lists of cell pairs at exact shortest-path distance k = 1..max_order.
 
-    adj = sparse.csr_matrix((np.ones(len(a), dtype=np.int8), (a, b)), shape=(n, n))
-    adj.data[:] = 1
-    seen = (adj + sparse.identity(n, dtype=np.int8, format="csr")).astype(bool).tocsr()
-    ring = adj.astype(bool).tocsr()
-    rings = [ring]
-    for _ in range(2, max_order + 1):
-        nxt = (ring.astype(np.int32) @ adj.astype(np.int32)).astype(bool).tocsr()
-        nxt = (nxt > seen).tocsr()  # reached now, not before
-        nxt.eliminate_zeros()
-        if nxt.nnz == 0:
-            rings.append(nxt)
-            ring = nxt
-            continue
-        seen = (seen + nxt).astype(bool).tocsr()
-        rings.append(nxt)
-        ring = nxt
-    out = []
-    for r in rings:
-        coo = r.tocoo()
-        order = np.lexsort((coo.col, coo.row))
-        out.append((coo.row[order].astype(np.int64), coo.col[order].astype(np.int64)))
-    return out
+    One breadth-first search to depth ``max_order`` from every cell (compiled; a counting
+    pass, then a filling pass into exactly sized arrays), sources split over threads.
+    ``a -> b`` are symmetric edges sorted by (a, b). Returns ``[(row, col), ...]``, each
+    sorted by (row, col), as ``epitool._reference.spatial.order_rings_sparse``.
+    """
+    a = np.asarray(a, dtype=np.int64)
+    b = np.asarray(b, dtype=np.int64)
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(np.bincount(a, minlength=n), out=indptr[1:])
+    k = int(max_order)
+    counts = np.zeros((n, k), dtype=np.int64)
+    threads = min(_n_threads(), max(1, n // 2000))
+    cuts = np.linspace(0, n, threads + 1).astype(np.int64)
+
+    def run(offsets, out, fill):
+        def part(t):
+            lo, hi = int(cuts[t]), int(cuts[t + 1])
+            mark = np.full(n, -1, dtype=np.int64)
+            queue = np.empty(max(n, 1), dtype=np.int64)
+            _ring_pass(indptr, b, k, lo, hi, mark, queue, counts, offsets, out, fill)
+        if threads == 1:
+            part(0)
+        else:
+            from concurrent.futures import ThreadPoolExecutor
+
+            with ThreadPoolExecutor(threads) as pool:
+                list(pool.map(part, range(threads)))
+
+    dummy = np.empty((1, 1), dtype=np.int64)
+    run(dummy, np.empty(0, dtype=np.int64), False)
+    per_order = counts.sum(axis=0)
+    base = np.zeros(k + 1, dtype=np.int64)
+    np.cumsum(per_order, out=base[1:])
+    offsets = np.empty((n, k), dtype=np.int64)
+    if n:
+        offsets[0] = base[:k]
+        np.cumsum(counts[:-1], axis=0, out=offsets[1:])
+        offsets[1:] += base[:k]
+    col = np.empty(int(base[k]), dtype=np.int64)
+    run(offsets, col, True)
+    cells = np.arange(n, dtype=np.int64)
+    return [(np.repeat(cells, counts[:, o]), col[base[o]:base[o + 1]]) for o in range(k)]
 
 
 def correlogram(values, contacts, max_order: int = 6, permutations: int = 999, seed=0,
@@ -771,7 +989,7 @@ def correlogram(values, contacts, max_order: int = 6, permutations: int = 999, s
         raise InputError(f"max_order must be an integer >= 1; got {max_order!r}")
     _check_common(permutations, 0.05, rule)
     rng = _rng(seed)
-    rows = []
+    rows, tasks, results = [], [], []
     keys = [C.N_CELLS, C.MORAN_I, C.MORAN_EI, C.VI_NORM, C.VI_RAND, C.Z_NORM, C.P_NORM, C.P_SIM]
     for frame, lab, x, (a, b) in _pairs(values, contacts, column):
         finite = np.isfinite(x)
@@ -786,7 +1004,11 @@ def correlogram(values, contacts, max_order: int = 6, permutations: int = 999, s
                 row.update({key: float("nan") for key in keys})
                 row[C.N_CELLS] = len(g.valid)
             else:
-                res = _global_moran(x, g, permutations, rng, rule, frame)
-                row.update({key: res[key] for key in keys})
+                results.append((row, _global_moran(x, g, permutations, rng, rule, frame, tasks)))
             rows.append(row)
+        if _task_cost(tasks) > _TASK_BUDGET:
+            _run_sims(tasks, permutations, rule)
+    _run_sims(tasks, permutations, rule)
+    for row, res in results:  # p_sim is known now
+        row.update({key: res[key] for key in keys})
     return pd.DataFrame(rows)

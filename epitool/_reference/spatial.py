@@ -10,7 +10,10 @@ from __future__ import annotations
 import itertools
 
 import numpy as np
+from numba import njit
 from scipy.sparse.csgraph import shortest_path
+
+from epitool.spatial import _below, _next
 
 
 def naive_close(labels: np.ndarray, periodic: bool = False) -> np.ndarray:
@@ -168,3 +171,69 @@ def exact_order_adjacency(adj: np.ndarray, k: int) -> np.ndarray:
     """Binary matrix of pairs at shortest-path distance exactly k."""
     d = shortest_path(adj, unweighted=True, directed=False)
     return (d == k).astype(float)
+
+
+# ------------------------------------------------------------------------------------
+# "before" twins: the implementations the compiled paths replaced (issue 21), kept as the
+# reference of bit-identity tests and as the "before" column of benchmarks/bench_spatial.py
+# ------------------------------------------------------------------------------------
+def order_rings_sparse(n: int, a: np.ndarray, b: np.ndarray, max_order: int):
+    """Pairs at exact shortest-path distance k = 1..max_order by sparse matrix products.
+
+    The correlogram's ring builder before issue 21: one boolean sparse product per order,
+    minus the pairs seen at lower orders. Returns ``[(row, col), ...]`` sorted by (row, col).
+    """
+    from scipy import sparse
+
+    adj = sparse.csr_matrix((np.ones(len(a), dtype=np.int8), (a, b)), shape=(n, n))
+    adj.data[:] = 1
+    seen = (adj + sparse.identity(n, dtype=np.int8, format="csr")).astype(bool).tocsr()
+    ring = adj.astype(bool).tocsr()
+    rings = [ring]
+    for _ in range(2, max_order + 1):
+        nxt = (ring.astype(np.int32) @ adj.astype(np.int32)).astype(bool).tocsr()
+        nxt = (nxt > seen).tocsr()  # reached now, not before
+        nxt.eliminate_zeros()
+        if nxt.nnz:
+            seen = (seen + nxt).astype(bool).tocsr()
+        rings.append(nxt)
+        ring = nxt
+    out = []
+    for r in rings:
+        coo = r.tocoo()
+        order = np.lexsort((coo.col, coo.row))
+        out.append((coo.row[order].astype(np.int64), coo.col[order].astype(np.int64)))
+    return out
+
+
+@njit(cache=True)
+def _moran_sims_loop(z, indptr, indices, perms, seed):  # pragma: no cover - compiled
+    """Global Moran numerators of ``perms`` cumulative Fisher-Yates shuffles of ``z``, one
+    permutation at a time (the kernel before issue 21; splitmix64 stream of epitool.spatial)."""
+    n = z.shape[0]
+    zp = z.copy()
+    out = np.empty(perms, dtype=np.float64)
+    state = np.uint64(seed)
+    for p in range(perms):
+        for a in range(n - 1, 0, -1):
+            state, x = _next(state)
+            b = _below(x, a + 1)
+            tmp = zp[a]
+            zp[a] = zp[b]
+            zp[b] = tmp
+        num = 0.0
+        for i in range(n):
+            lo = indptr[i]
+            hi = indptr[i + 1]
+            acc = 0.0
+            for e in range(lo, hi):
+                acc += zp[indices[e]]
+            num += zp[i] * acc / (hi - lo)
+        out[p] = num
+    return out
+
+
+def moran_sims_loop(z, indptr, indices, perms, seed):
+    """The "before" global Moran permutation kernel (compiled, one permutation at a time)."""
+    return _moran_sims_loop(np.asarray(z, np.float64), np.asarray(indptr, np.int64),
+                            np.asarray(indices, np.int64), int(perms), int(seed))
