@@ -15,10 +15,10 @@ import signal
 
 from .errors import InputError
 
-#: seconds to wait for a scheduler given with --scheduler
-CONNECT_TIMEOUT = 10
+#: how long to wait for a scheduler given with --scheduler (Dask's time syntax)
+CONNECT_TIMEOUT = "10s"
 
-_ADDRESS = re.compile(r"^(tcp://)?([A-Za-z0-9_.\-\[\]:]+):(\d+)$")
+_ADDRESS = re.compile(r"^(?:(tcp|tls|ws|wss|ucx|inproc)://)?(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):(\d{1,5})$")
 
 
 def check_address(address: str) -> str:

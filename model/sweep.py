@@ -69,7 +69,6 @@ SUMMARIES = {
 _STATUS = ("done", "failed", "pending", "interrupted")
 
 #: how long to wait for a Dask scheduler given by address
-CONNECT_TIMEOUT = "10s"
 
 
 # ---- grid ------------------------------------------------------------------------------
@@ -376,24 +375,11 @@ class _Printer:
 
 # ---- the sweep -------------------------------------------------------------------------
 
-_ADDRESS = re.compile(r"^(?:(tcp|tls|ws|wss|ucx|inproc)://)?(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):(\d{1,5})$")
-
-
-def _check_address(address: str) -> str:
-    m = _ADDRESS.match(address.strip()) if isinstance(address, str) else None
-    if m is None or not (0 < int(m.group(3)) < 65536):
-        raise InputError(f"--scheduler {address!r}: expected a Dask scheduler address "
-                         "tcp://host:port")
-    return address.strip() if m.group(1) else f"tcp://{address.strip()}"
-
-
-def _import_distributed():
-    """``distributed`` or None when Dask's distributed scheduler is not installed."""
-    try:
-        import distributed
-    except ImportError:
-        return None
-    return distributed
+# the Dask connection is epitool's (epitool/cluster.py), shared with `epitool analyze IN1 IN2`
+from epitool.cluster import check_address as _check_address  # noqa: E402
+from epitool.cluster import close as _close  # noqa: E402
+from epitool.cluster import connect as _connect  # noqa: E402
+from epitool.cluster import import_distributed as _import_distributed  # noqa: E402
 
 
 def _load_base(scene):
@@ -602,52 +588,6 @@ def sweep(scene, grid, *, seeds=None, out, scheduler=None, workers=None, summari
         raise
     finally:
         _close(client, cluster)
-
-
-def _close(client, cluster) -> None:
-    if client is not None:
-        client.close()
-    if cluster is not None:
-        cluster.close()
-
-
-def _connect(distributed, scheduler, workers):
-    import logging
-
-    if scheduler is not None:
-        try:
-            client = distributed.Client(scheduler, timeout=CONNECT_TIMEOUT)
-        except (OSError, TimeoutError) as exc:
-            raise InputError(f"--scheduler {scheduler}: no Dask scheduler answered "
-                             f"({' '.join(str(exc).split())[:120]})") from None
-        n = sum(client.nthreads().values())
-        return client, None, f"Dask scheduler {scheduler} ({n} worker threads)"
-    n = int(workers) if workers is not None else (os.cpu_count() or 1)
-    # one thread per process: a point is one single-threaded run, so one point per worker
-    # at a time; NUMBA_NUM_THREADS=1 keeps numba's parallel helpers (the MSD kernel) from
-    # starting a thread per core in every worker
-    # Ctrl-C in a terminal reaches the whole process group: the worker processes are
-    # spawned with SIGINT ignored (inherited), so that only this process handles it and
-    # shuts them down, instead of every worker printing its own KeyboardInterrupt
-    import signal
-
-    try:
-        old = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    except ValueError:  # not the main thread: nothing to hand on
-        old = None
-    # dashboard_address: the scheduler's HTTP server (health, metrics; the dashboard when
-    # bokeh is installed) on a free loopback port -- None means port 8787, and a warning
-    # when another cluster on this machine holds it
-    try:
-        cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                           host="127.0.0.1", dashboard_address="127.0.0.1:0",
-                                           silence_logs=logging.ERROR,
-                                           env={"NUMBA_NUM_THREADS": "1"})
-    finally:
-        if old is not None:
-            signal.signal(signal.SIGINT, old)
-    client = distributed.Client(cluster)
-    return client, cluster, f"Dask LocalCluster ({n} worker processes x 1 thread)"
 
 
 def _plan(out, base, grid, points, names, win):

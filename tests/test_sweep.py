@@ -229,7 +229,7 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(scene_file, tmp_path, c
 def test_unreachable_scheduler_is_an_input_error(scene_file, tmp_path, capsys, monkeypatch):
     import epimodel.sweep as _  # noqa: F401
 
-    monkeypatch.setattr(sys.modules["epimodel.sweep"], "CONNECT_TIMEOUT", "1s")
+    monkeypatch.setattr(sys.modules["epitool.cluster"], "CONNECT_TIMEOUT", "1s")
     out = tmp_path / "never"
     rc = cli_main(["sweep", str(scene_file), "--grid", "mechanics.p0=3.7", "--out", str(out),
                    "--scheduler", "tcp://127.0.0.1:9"])  # the discard port: nobody listens
