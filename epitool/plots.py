@@ -79,17 +79,6 @@ def cluster_code_image(labels: np.ndarray, lisa_frame: pd.DataFrame) -> np.ndarr
     return lut[lab]
 
 
-def cluster_code_image(labels: np.ndarray, lisa_frame: pd.DataFrame) -> np.ndarray:
-    """Label frame ``(Y, X)`` -> uint8 image of class codes (0 where no cell / not in the table)."""
-    lab = np.asarray(labels)
-    top = int(lab.max(initial=0))
-    lut = np.zeros(top + 1, dtype=np.uint8)
-    ids = lisa_frame[C.LABEL].to_numpy()
-    ok = (ids >= 0) & (ids <= top)
-    lut[ids[ok]] = cell_codes(lisa_frame)[ok]
-    return lut[lab]
-
-
 def cluster_map(labels: np.ndarray, lisa_frame: pd.DataFrame, ax=None,
                 title: str | None = None, scale: float | None = None, unit: str = "px"):
     """LISA cluster map of one frame: class colours, cell outlines, legend; axes in ``unit``
