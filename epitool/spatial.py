@@ -227,6 +227,28 @@ def _bfs_order(indptr, indices):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
+def _renumber(indptr, indices):  # pragma: no cover - compiled
+    """The graph renumbered by breadth-first rank: ``pos`` (cell -> rank), ``inv`` (rank ->
+    cell) and the CSR ``ptr``, ``nbr`` over ranks, each row's edges in their original order."""
+    n = indptr.shape[0] - 1
+    pos = _bfs_order(indptr, indices)
+    inv = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        inv[pos[i]] = i
+    ptr = np.empty(n + 1, dtype=np.int64)
+    nbr = np.empty(indices.shape[0], dtype=np.int64)
+    ptr[0] = 0
+    for r in range(n):
+        i = inv[r]
+        o = ptr[r]
+        for e in range(indptr[i], indptr[i + 1]):
+            nbr[o] = pos[indices[e]]
+            o += 1
+        ptr[r + 1] = o
+    return pos, inv, ptr, nbr
+
+
+@njit(cache=True, nogil=True)
 def _moran_sims_into(z, indptr, indices, perms, seed, lanes, out):  # pragma: no cover - compiled
     """Global Moran numerators ``Σ_i z_i lag_i`` of ``perms`` total permutations of z.
 
@@ -243,21 +265,7 @@ def _moran_sims_into(z, indptr, indices, perms, seed, lanes, out):  # pragma: no
     in cell order.
     """
     n = z.shape[0]
-    pos = _bfs_order(indptr, indices)
-    inv = np.empty(n, dtype=np.int64)
-    for i in range(n):
-        inv[pos[i]] = i
-    # the graph with rows and columns renumbered by rank (each row's edges keep their order)
-    ptr = np.empty(n + 1, dtype=np.int64)
-    nbr = np.empty(indices.shape[0], dtype=np.int64)
-    ptr[0] = 0
-    for r in range(n):
-        i = inv[r]
-        o = ptr[r]
-        for e in range(indptr[i], indptr[i + 1]):
-            nbr[o] = pos[indices[e]]
-            o += 1
-        ptr[r + 1] = o
+    pos, inv, ptr, nbr = _renumber(indptr, indices)
     contrib = np.empty((n, lanes), dtype=np.float64)
     zp = z.copy()
     block = np.zeros((n, lanes), dtype=np.float64)
@@ -309,38 +317,43 @@ def _moran_sims(z, indptr, indices, perms, seed):
 
 
 @njit(cache=True, nogil=True)
-def _ring_pass(indptr, indices, max_order, src_lo, src_hi, mark, queue, counts, offsets,
+def _ring_pass(ptr, nbr, inv, max_order, src_lo, src_hi, mark, queue, counts, offsets,
                out_col, fill):  # pragma: no cover - compiled
-    """Breadth-first search to depth ``max_order`` from each source in [src_lo, src_hi).
+    """Breadth-first search to depth ``max_order`` from the sources of rank [src_lo, src_hi).
 
-    ``counts[i, k-1]`` receives the number of cells at exact distance ``k`` from ``i``;
-    with ``fill`` those cells are written, sorted, to ``out_col`` from ``offsets[i, k-1]``
-    on. ``mark`` (one int per cell, -1 initially) stamps the cells
+    The graph is given renumbered by breadth-first rank (``ptr``, ``nbr``; ``inv`` maps a
+    rank back to its cell), so consecutive sources explore overlapping, cached parts of it.
+    ``counts[i, k-1]`` receives the number of cells at exact distance ``k`` from cell
+    ``i``; with ``fill`` those cells (their own numbers, sorted) are written to ``out_col``
+    from ``offsets[i, k-1]`` on. ``mark`` (one int per rank, -1 initially) stamps the ranks
     seen from the current source, so it is never cleared.
     """
-    for i in range(src_lo, src_hi):
-        mark[i] = i
-        queue[0] = i
+    for r in range(src_lo, src_hi):
+        i = inv[r]
+        mark[r] = r
+        queue[0] = r
         head = 0
         tail = 1
         for k in range(max_order):
             level_start = tail
             for q in range(head, level_start):
                 u = queue[q]
-                for e in range(indptr[u], indptr[u + 1]):
-                    v = indices[e]
-                    if mark[v] != i:
-                        mark[v] = i
-                        queue[tail] = v
-                        tail += 1
+                for e in range(ptr[u], ptr[u + 1]):
+                    # branch-free (a cell is reached from several parents: the test would
+                    # be mispredicted about half the time); queue has room for one more
+                    v = nbr[e]
+                    new = mark[v] != r
+                    queue[tail] = v
+                    mark[v] = r
+                    tail += new
             head = level_start
             m = tail - level_start
             counts[i, k] = m
             if fill and m:
                 o = offsets[i, k]
-                # insertion sort of one (small) level into its slot
+                # insertion sort of one (small) level, by cell number, into its slot
                 for q in range(m):
-                    v = queue[level_start + q]
+                    v = inv[queue[level_start + q]]
                     t = o + q
                     while t > o and out_col[t - 1] > v:
                         out_col[t] = out_col[t - 1]
@@ -921,7 +934,8 @@ def _order_rings(n: int, a: np.ndarray, b: np.ndarray, max_order: int):
     """Directed edge lists of cell pairs at exact shortest-path distance k = 1..max_order.
 
     One breadth-first search to depth ``max_order`` from every cell (compiled; a counting
-    pass, then a filling pass into exactly sized arrays), sources split over threads.
+    pass, then a filling pass into exactly sized arrays), on the graph renumbered by
+    breadth-first rank for locality, sources split over threads.
     ``a -> b`` are symmetric edges sorted by (a, b). Returns ``[(row, col), ...]``, each
     sorted by (row, col), as ``epitool._reference.spatial.order_rings_sparse``.
     """
@@ -929,6 +943,7 @@ def _order_rings(n: int, a: np.ndarray, b: np.ndarray, max_order: int):
     b = np.asarray(b, dtype=np.int64)
     indptr = np.zeros(n + 1, dtype=np.int64)
     np.cumsum(np.bincount(a, minlength=n), out=indptr[1:])
+    _, inv, ptr, nbr = _renumber(indptr, b)
     k = int(max_order)
     counts = np.zeros((n, k), dtype=np.int64)
     threads = min(_n_threads(), max(1, n // 2000))
@@ -938,8 +953,8 @@ def _order_rings(n: int, a: np.ndarray, b: np.ndarray, max_order: int):
         def part(t):
             lo, hi = int(cuts[t]), int(cuts[t + 1])
             mark = np.full(n, -1, dtype=np.int64)
-            queue = np.empty(max(n, 1), dtype=np.int64)
-            _ring_pass(indptr, b, k, lo, hi, mark, queue, counts, offsets, out, fill)
+            queue = np.empty(n + 1, dtype=np.int64)
+            _ring_pass(ptr, nbr, inv, k, lo, hi, mark, queue, counts, offsets, out, fill)
         if threads == 1:
             part(0)
         else:
