@@ -507,6 +507,90 @@ def test_correlogram_matches_shortest_path_twin_and_esda():
     assert pe.p_sim[0] == 0.01  # strong order-1 autocorrelation: no permutation beats it
 
 
+# ------------------------------------------- compiled paths against the old ones (issue 21)
+@pytest.mark.parametrize("periodic,max_order", [(False, 6), (True, 9)])
+def test_bfs_rings_equal_sparse_product_rings(periodic, max_order):
+    """The breadth-first ring builder gives exactly the old sparse-product rings (same
+    pairs, same (row, col) order), here with missing cells and two components."""
+    lab, ct, vals = _tissue(n=200, seed=7, periodic=periodic)
+    # a second, disjoint copy of the tissue: two components
+    labels = np.r_[vals.index, vals.index + lab.max()]
+    ct2 = pd.concat([ct, ct.assign(focal=ct.focal + lab.max(), neighbor=ct.neighbor + lab.max())])
+    a, b = spatial._edges(labels, ct2.focal.to_numpy(), ct2.neighbor.to_numpy())
+    finite = np.ones(len(labels), bool)
+    finite[::13] = False
+    ok = finite[a] & finite[b]
+    new = spatial._order_rings(len(labels), a[ok], b[ok], max_order)
+    old = naive.order_rings_sparse(len(labels), a[ok], b[ok], max_order)
+    assert len(new) == len(old) == max_order
+    for (r1, c1), (r0, c0) in zip(new, old):
+        np.testing.assert_array_equal(r1, r0)
+        np.testing.assert_array_equal(c1, c0)
+    assert len(new[-1][0]) > 0
+
+
+@pytest.mark.parametrize("perms", [1, 15, 16, 17, 203])
+def test_batched_moran_permutations_bit_identical_to_loop(perms):
+    """Lanes, breadth-first storage and the counter-based stream change no bit."""
+    _, ct, vals = _tissue(n=300, seed=8)
+    a, b = spatial._edges(vals.index.to_numpy(), ct.focal.to_numpy(), ct.neighbor.to_numpy())
+    g = spatial._graph(len(vals), a, b, np.ones(len(vals), bool))
+    z = vals.to_numpy() - vals.mean()
+    new = spatial._moran_sims(z, g.indptr, g.indices, perms, 2**62 + 12345)
+    old = naive.moran_sims_loop(z, g.indptr, g.indices, perms, 2**62 + 12345)
+    assert np.array_equal(new, old)
+
+
+def _old_paths(monkeypatch):
+    """Run moran/correlogram through the kernels they had before issue 21."""
+    def run_old(tasks, permutations, rule):
+        for t in tasks:
+            sims = naive.moran_sims_loop(t.z, t.indptr, t.indices, permutations, t.seed)
+            ge, le = np.sum(sims >= t.num - t.tol), np.sum(sims <= t.num + t.tol)
+            t.row["p_sim"] = float(spatial._p_from_counts(np.array([ge]), np.array([le]),
+                                                          permutations, rule)[0])
+        tasks.clear()
+    monkeypatch.setattr(spatial, "_run_sims", run_old)
+    monkeypatch.setattr(spatial, "_order_rings", naive.order_rings_sparse)
+
+
+def test_moran_and_correlogram_bit_identical_to_old_paths(monkeypatch):
+    """Several frames (tasks on threads), missing values, both rules: every number equal."""
+    import numba
+
+    frames = []
+    cts = []
+    for t in range(3):
+        _, ct, vals = _tissue(n=150, seed=10 + t)
+        v = vals.copy()
+        v.iloc[::11] = np.nan
+        frames.append(pd.DataFrame({"frame": t, "label": v.index, "x": v.to_numpy()}))
+        cts.append(ct.assign(frame=t))
+    cells = pd.concat(frames, ignore_index=True)
+    ct = pd.concat(cts, ignore_index=True)
+    runs = {}
+    for name in ("new", "new 1 thread", "old"):
+        with monkeypatch.context() as m:
+            if name == "old":
+                _old_paths(m)
+            threads = numba.get_num_threads()
+            if name == "new 1 thread":
+                numba.set_num_threads(1)
+            try:
+                rng = np.random.default_rng(5)
+                runs[name] = (moran(cells, ct, column="x", seed=rng, permutations=333),
+                              correlogram(cells, ct, column="x", seed=rng, max_order=5,
+                                          permutations=77),
+                              correlogram(cells, ct, column="x", seed=3, max_order=3,
+                                          permutations=40, rule="two-sided"))
+            finally:
+                numba.set_num_threads(threads)
+    for name in ("new", "new 1 thread"):
+        for got, want in zip(runs[name], runs["old"]):
+            pd.testing.assert_frame_equal(got, want, check_exact=True)
+    assert runs["old"][1].p_sim.notna().all()
+
+
 # --------------------------------------------------------------------------- inputs
 def test_bad_inputs():
     _, ct, vals = _tissue(n=30)
