@@ -24,6 +24,7 @@ length that cannot wrap around), which agrees with pyBOAT to ~1e-13 of the peak 
 
 from __future__ import annotations
 
+import threading
 import warnings
 from dataclasses import dataclass, field
 
@@ -48,6 +49,11 @@ _FASTMATH = {"reassoc", "contract", "nsz", "arcp"}
 #: the transform runs in blocks of at most this many periods x this many bytes of scratch
 _BLOCK_PERIODS = 32
 _BLOCK_BYTES = 2 * 2**20
+#: signals of at most this many samples are transformed by direct convolution, as one
+#: matrix product (BLAS) per chunk of signals: at such lengths n² multiply-adds per
+#: period and signal at BLAS speed beat an FFT of n + L/2 points and its spectrum product
+DIRECT_MAX_N = 128
+_DIRECT_BYTES = 8 * 2**20
 
 
 # --------------------------------------------------------------------------- validation
@@ -310,8 +316,8 @@ def _fft_size(m: int) -> int:
     return best
 
 
-def _morlet_kernels(periods: np.ndarray, dt: float, n: int) -> list[_KernelGroup]:
-    """Sampled, clipped Morlet wavelets on pyBOAT's grid, FFT'd in groups of equal size."""
+def _morlet_lengths(periods: np.ndarray, dt: float, n: int):
+    """Scales, clipped support lengths ``L`` and 'same'-mode offsets of the sampled wavelets."""
     scales = scales_from_periods(periods, dt)
     lengths = np.empty(scales.size, dtype=np.int64)
     for k, s in enumerate(scales):
@@ -321,6 +327,22 @@ def _morlet_kernels(periods: np.ndarray, dt: float, n: int) -> list[_KernelGroup
         x_max = int(s * np.sqrt(-2 * np.log((y0 / _PEAK_FRACTION) / a)))
         lengths[k] = n if 2 * x_max > n else 2 * x_max
     offs = (lengths - 1) // 2                 # numpy 'same' mode keeps full[off:off + n]
+    return scales, lengths, offs
+
+
+def _morlet_samples(scales: np.ndarray, L: int, n: int) -> np.ndarray:
+    """(len(scales), L) sampled wavelets of support length L on pyBOAT's grid."""
+    s = scales[:, None]
+    # pyBOAT: full support arange(-n/2, n/2) (half-integers for odd n), else
+    # arange(-x_max, x_max); both coincide when 2 * x_max == n
+    vec = (np.arange(-n / 2, n / 2) if L == n else np.arange(-(L // 2), L // 2))[None, :]
+    return 1 / np.sqrt(s) * (np.pi ** (-0.25) * np.exp(OMEGA0 * 1j * vec / s)
+                             * np.exp(-0.5 * (vec / s) ** 2))
+
+
+def _morlet_kernels(periods: np.ndarray, dt: float, n: int) -> list[_KernelGroup]:
+    """Sampled, clipped Morlet wavelets on pyBOAT's grid, FFT'd in groups of equal size."""
+    scales, lengths, offs = _morlet_lengths(periods, dt, n)
     nffts = np.array([_fft_size(int(v)) for v in n + lengths - 1 - offs])
     groups = []
     i = 0
@@ -333,12 +355,7 @@ def _morlet_kernels(periods: np.ndarray, dt: float, n: int) -> list[_KernelGroup
         spectra = np.zeros((j - i + 1, nfft), dtype=complex)
         for L in np.unique(lengths[i:j + 1]):
             rr = np.flatnonzero(lengths[i:j + 1] == L)
-            s = scales[i + rr][:, None]
-            # pyBOAT: full support arange(-n/2, n/2) (half-integers for odd n), else
-            # arange(-x_max, x_max); both coincide when 2 * x_max == n
-            vec = (np.arange(-n / 2, n / 2) if L == n else np.arange(-(L // 2), L // 2))[None, :]
-            w = 1 / np.sqrt(s) * (np.pi ** (-0.25) * np.exp(OMEGA0 * 1j * vec / s)
-                                  * np.exp(-0.5 * (vec / s) ** 2))
+            w = _morlet_samples(scales[i + rr], int(L), n)
             pos = (np.arange(L) - (L - 1) // 2) % nfft
             spectra[rr[:, None], pos[None, :]] = w
         groups.append(_KernelGroup(np.arange(i, j + 1), nfft, sfft.fft(spectra, axis=1)))
@@ -346,7 +363,29 @@ def _morlet_kernels(periods: np.ndarray, dt: float, n: int) -> list[_KernelGroup
     return groups
 
 
-@numba.njit(cache=True)
+def _direct_matrix(periods: np.ndarray, dt: float, n: int) -> np.ndarray:
+    """The whole transform of length-n signals as one real (n, 2 n_periods n) matrix.
+
+    ``W[s, p, t] = Σ_u x[s, u] w_p[t + off_p - u]`` (the 'same' linear convolution, terms
+    outside the support ``0 <= t + off_p - u < L_p`` are zero): column ``2 (p n + t)`` holds
+    the real part and the next one the imaginary part of that coefficient, so ``x @ K``
+    viewed as complex is the (n_signals, n_periods, n) transform.
+    """
+    scales, lengths, offs = _morlet_lengths(periods, dt, n)
+    K = np.zeros((n, periods.size, n), dtype=complex)
+    u = np.arange(n)[:, None]
+    t = np.arange(n)[None, :]
+    for L in np.unique(lengths):
+        rr = np.flatnonzero(lengths == L)
+        w = _morlet_samples(scales[rr], int(L), n)
+        for q, k in enumerate(rr):
+            j = t + offs[k] - u
+            inside = (j >= 0) & (j < L)
+            K[:, k, :][inside] = w[q][j[inside]]
+    return K.reshape(n, -1).view(np.float64)
+
+
+@numba.njit(cache=True, nogil=True)
 def _product_kernel(xf, sp, out):  # pragma: no cover - compiled
     """out[s, j, k] = xf[s, k] * sp[j, k] (signal spectra times kernel spectra)."""
     c, g, m = out.shape
@@ -356,7 +395,7 @@ def _product_kernel(xf, sp, out):  # pragma: no cover - compiled
                 out[s, j, k] = xf[s, k] * sp[j, k]
 
 
-@numba.njit(cache=True, fastmath=_FASTMATH)
+@numba.njit(cache=True, fastmath=_FASTMATH, nogil=True)
 def _ridge_kernel(y, n, inv_var, p0, masked, t_lo, t_hi, keep, mod,
                   best, idx, z, nb, prev, spec, spec_out):  # pragma: no cover - compiled
     """Fold one block of period rows into the running ridge and spectra.
@@ -846,7 +885,10 @@ def wavelet(signals, dt: float, periods, T_c: float | None = None, *,
     signal_ids : sequence, optional
         Identifiers carried into tables (default 0..n-1).
     workers : int, optional
-        Threads for scipy.fft (default: scipy's default, one).
+        Threads: chunks of signals are transformed in parallel (each chunk's FFTs and
+        compiled passes release the GIL). Default ``numba.get_num_threads()`` (all cores,
+        or ``NUMBA_NUM_THREADS``). The results do not depend on it: every chunk is computed
+        by the same operations whichever thread runs it.
 
     Returns
     -------
@@ -947,10 +989,15 @@ def _transform_group(xm, var, p, dt, workers, live, lo, hi, nt, modulus, transfo
     Per chunk of signals and block of periods sharing an FFT size: product of the signal
     spectra with the kernel spectra, one batched inverse FFT in place, then one compiled
     pass that folds the block into the running ridge and spectra (and the stored power).
-    The scratch buffer is allocated once and reused.
+    Chunks run on ``workers`` threads (default ``numba.get_num_threads()``); the chunking
+    does not depend on it, so neither do the results.
     """
     n = hi - lo + 1
     n_p = p.size
+    if n <= DIRECT_MAX_N:
+        return _transform_direct(xm, var, p, dt, workers, live, lo, hi, nt, modulus, transform,
+                                 spectrum, spectrum_out, ridge_index, ridge_z, ridge_nb, masked,
+                                 keep_modulus)
     groups = _morlet_kernels(p, dt, n)
     blocks = []
     for g in groups:
@@ -959,11 +1006,20 @@ def _transform_group(xm, var, p, dt, workers, live, lo, hi, nt, modulus, transfo
     t_lo, t_hi = _coi_intervals(p, n, dt)
     biggest = max(sp.shape[0] * sp.shape[1] for _, _, sp in blocks) * 16
     chunk = int(max(1, min(live.size, _BLOCK_BYTES // biggest)))
-    scratch = np.empty(chunk * biggest // 16, dtype=complex)
     full = lo == 0 and hi == nt - 1
     inv_var = 1.0 / var
     dummy = np.empty((1, 1, 1))
-    for a in range(0, live.size, chunk):
+    if workers is None:
+        workers = numba.get_num_threads()
+    starts = list(range(0, live.size, chunk))
+    threads = int(max(1, min(int(workers), len(starts))))
+    local = threading.local()
+
+    def one(a):
+        # the scratch buffer is allocated once per thread and reused
+        scratch = getattr(local, "scratch", None)
+        if scratch is None:
+            scratch = local.scratch = np.empty(chunk * biggest // 16, dtype=complex)
         rows = live[a:a + chunk]
         c = rows.size
         contiguous = keep_modulus and full and rows[-1] - rows[0] + 1 == c
@@ -986,11 +1042,11 @@ def _transform_group(xm, var, p, dt, workers, live, lo, hi, nt, modulus, transfo
         xf, xf_n = None, -1
         for g, p0, sp in blocks:
             if g.nfft != xf_n:
-                xf, xf_n = sfft.fft(xc, n=g.nfft, axis=1, workers=workers), g.nfft
+                xf, xf_n = sfft.fft(xc, n=g.nfft, axis=1), g.nfft
             y = scratch[:c * sp.size].reshape(c, sp.shape[0], sp.shape[1])
             _product_kernel(xf, sp, y)
             # in place for contiguous complex input; use the returned array regardless
-            y = sfft.ifft(y, axis=2, overwrite_x=True, workers=workers)
+            y = sfft.ifft(y, axis=2, overwrite_x=True)
             _ridge_kernel(y, n, iv, p0, m_rows, t_lo, t_hi, keep_modulus, mod,
                           best, idx, z, nb, prev, spec, spec_o)
             if transform is not None:
@@ -1002,6 +1058,95 @@ def _transform_group(xm, var, p, dt, workers, live, lo, hi, nt, modulus, transfo
         ridge_nb[rows, :, lo:hi + 1] = nb
         if keep_modulus and not contiguous:
             modulus[rows, :, lo:hi + 1] = mod
+
+    if threads == 1:
+        for a in starts:
+            one(a)
+    else:
+        # chunks write disjoint rows of the outputs
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(threads) as pool:
+            list(pool.map(one, starts))
+
+
+def _transform_direct(xm, var, p, dt, workers, live, lo, hi, nt, modulus, transform, spectrum,
+                      spectrum_out, ridge_index, ridge_z, ridge_nb, masked, keep_modulus):
+    """:func:`_transform_group` for short signals: direct convolution as one real matrix
+    product per chunk of signals (``x @ K``, :func:`_direct_matrix`), then the same
+    compiled ridge pass over all periods at once. Chunks run on ``workers`` threads, each
+    product on one BLAS thread (when threadpoolctl is installed): nested BLAS threads only
+    contend for the same cores."""
+    n = hi - lo + 1
+    n_p = p.size
+    K = _direct_matrix(p, dt, n)
+    t_lo, t_hi = _coi_intervals(p, n, dt)
+    chunk = int(max(1, min(live.size, _DIRECT_BYTES // (16 * n_p * n))))
+    full = lo == 0 and hi == nt - 1
+    inv_var = 1.0 / var
+    dummy = np.empty((1, 1, 1))
+    if workers is None:
+        workers = numba.get_num_threads()
+    starts = list(range(0, live.size, chunk))
+    threads = int(max(1, min(int(workers), len(starts))))
+    local = threading.local()
+
+    def one(a):
+        buf = getattr(local, "buf", None)
+        if buf is None:
+            buf = local.buf = np.empty((chunk, 2 * n_p * n))
+        rows = live[a:a + chunk]
+        c = rows.size
+        contiguous = keep_modulus and full and rows[-1] - rows[0] + 1 == c
+        if contiguous:
+            mod = modulus[rows[0]:rows[-1] + 1]
+        elif keep_modulus:
+            mod = np.empty((c, n_p, n))
+        else:
+            mod = dummy
+        y = np.matmul(xm[a:a + chunk], K, out=buf[:c]).view(complex).reshape(c, n_p, n)
+        best = np.full((c, n), -np.inf)
+        idx = np.full((c, n), -1, dtype=np.int64)
+        z = np.full((c, n), np.nan + 0j)
+        nb = np.full((c, 3, n), np.nan)
+        prev = np.full((c, n), np.nan)
+        spec = np.empty((c, n_p))
+        spec_o = np.empty((c, n_p))
+        _ridge_kernel(y, n, inv_var[a:a + chunk], 0, np.ascontiguousarray(masked[rows, lo:hi + 1]),
+                      t_lo, t_hi, keep_modulus, mod, best, idx, z, nb, prev, spec, spec_o)
+        if transform is not None:
+            transform[rows, :, lo:hi + 1] = y
+        spectrum[rows] = spec
+        spectrum_out[rows] = spec_o
+        ridge_index[rows, lo:hi + 1] = idx
+        ridge_z[rows, lo:hi + 1] = z
+        ridge_nb[rows, :, lo:hi + 1] = nb
+        if keep_modulus and not contiguous:
+            modulus[rows, :, lo:hi + 1] = mod
+
+    with _one_blas_thread(threads > 1):
+        if threads == 1:
+            for a in starts:
+                one(a)
+        else:
+            from concurrent.futures import ThreadPoolExecutor
+
+            with ThreadPoolExecutor(threads) as pool:
+                list(pool.map(one, starts))
+
+
+def _one_blas_thread(active: bool):
+    """Context: BLAS on one thread while our own threads run (no-op without threadpoolctl)."""
+    import contextlib
+
+    if active:
+        try:
+            from threadpoolctl import threadpool_limits
+        except ImportError:  # pragma: no cover - optional
+            pass
+        else:
+            return threadpool_limits(1, user_api="blas")
+    return contextlib.nullcontext()
 
 
 # --------------------------------------------------------------------------- Fourier

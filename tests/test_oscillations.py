@@ -182,6 +182,48 @@ def test_lean_mode_and_chunking_give_identical_readouts(rng, monkeypatch):
     np.testing.assert_allclose(full.spectrum_outside_coi, ref, rtol=1e-12)
 
 
+@pytest.mark.parametrize("N", [60, 97, 128])
+def test_direct_convolution_matches_fft_path(rng, N, monkeypatch):
+    """Short signals take the direct (matrix product) path: same transform as the FFT path
+    to 1e-12 of its peak, same ridge, with gaps, leading NaN and a constant signal."""
+    import epitool.wavelets as W
+
+    X = _signals(rng, 7, N, "synthetic")
+    X[2, 10:12] = np.nan
+    X[3, :9] = np.nan
+    X[4] = 3.0
+    periods = np.linspace(2, N / 2, 53)
+    with pytest.warns(EpitoolWarning):
+        d = W.wavelet(X, 1.0, periods, T_c=N, keep_transform=True)
+    monkeypatch.setattr(W, "DIRECT_MAX_N", 0)
+    with pytest.warns(EpitoolWarning):
+        f = W.wavelet(X, 1.0, periods, T_c=N, keep_transform=True)
+    live = ~f.constant
+    peak = np.nanmax(np.abs(f.transform[live]), axis=(1, 2))
+    err = np.nanmax(np.abs(d.transform[live] - f.transform[live]), axis=(1, 2))
+    assert np.all(err < 1e-12 * peak)
+    np.testing.assert_array_equal(np.isnan(d.modulus), np.isnan(f.modulus))
+    np.testing.assert_array_equal(d.ridge_index, f.ridge_index)
+    np.testing.assert_allclose(d.spectrum[live], f.spectrum[live], rtol=1e-12)
+
+
+@pytest.mark.parametrize("N", [60, 200])
+def test_threads_give_bit_identical_results(rng, N, monkeypatch):
+    """Chunks on 1 or 3 threads (direct and FFT paths): every output array equal."""
+    import epitool.wavelets as W
+
+    monkeypatch.setattr(W, "_BLOCK_BYTES", 64 * 1024)   # several chunks
+    monkeypatch.setattr(W, "_DIRECT_BYTES", 64 * 1024)
+    X = _signals(rng, 23, N, "synthetic")
+    X[5, 20:22] = np.nan
+    periods = np.linspace(2, 30, 40)
+    one = W.wavelet(X, 1.0, periods, T_c=N, keep_transform=True, workers=1)
+    three = W.wavelet(X, 1.0, periods, T_c=N, keep_transform=True, workers=3)
+    for k in ("modulus", "transform", "spectrum", "spectrum_outside_coi", "ridge_index",
+              "ridge_z", "ridge_nb", "signal"):
+        assert np.array_equal(getattr(one, k), getattr(three, k), equal_nan=True), k
+
+
 # --------------------------------------------------------------------------- kernels vs naive
 
 def test_kernels_match_naive_twins(rng):
