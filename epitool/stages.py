@@ -104,22 +104,51 @@ class ReadSettings:
             raise SettingsError("channel_names", "is empty")
 
 
+class _FloatOrAuto:
+    """Annotation of ``SegmentSettings.cell_diameter``: a number > 0 or ``"auto"``
+    (checked by the class; the name is what the option lists show)."""
+
+
+_FloatOrAuto.__name__ = "float or 'auto'"
+
+
+def _diameter(text: str):
+    """Command-line ``--cell-diameter``: ``auto`` or a number."""
+    t = str(text).strip()
+    return "auto" if t.lower() == "auto" else float(t)
+
+
 @settings_dataclass
 class SegmentSettings:
     """Label masks from membrane images (:func:`epitool.segment`)."""
 
-    cell_diameter: Optional[float] = option(None, "expected cell diameter (µm; px when the pixel "
-                                            "size is unknown); required", minimum=0,
-                                            exclusive_minimum=True, metavar="D")
+    cell_diameter: Optional[_FloatOrAuto] = option(
+        None, "median equivalent-circle diameter of the cells (µm; px when the pixel size is "
+        "unknown; 0.75-1.33 x the true value give the same cells) or 'auto' to estimate it "
+        "from the image; required except for --method skeleton", minimum=0,
+        exclusive_minimum=True, metavar="D|auto", parse=_diameter)
     channel: Optional[str] = option(None, "channel to segment (default: membrane, or the only one)")
-    method: str = option("watershed", "built-in watershed or Cellpose (optional extra: "
-                         'pip install "epitool[cellpose]")', choices=("watershed", "cellpose"))
+    method: str = option("watershed", "built-in watershed, 'skeleton' for binary 1-px membrane "
+                         "skeletons (enclosed regions are cells; detected too) or Cellpose "
+                         '(optional extra: pip install "epitool[cellpose]")',
+                         choices=("watershed", "skeleton", "cellpose"))
     boundary: str = option("bright", "cell outlines are bright lines (membrane) or dark gaps",
                            choices=("bright", "dark"))
     foreground: str = option("all", "'all' for confluent tissue, 'otsu' to leave dark background "
                              "unlabelled", choices=("all", "otsu"))
-    min_area: Optional[float] = option(None, "smallest cell kept (µm²; default 15% of a disk of the "
+    min_area: Optional[float] = option(None, "smallest cell kept (µm²; default 10% of a disk of the "
                                        "cell diameter)", minimum=0, metavar="AREA")
+
+    def __post_init__(self):
+        d = self.cell_diameter
+        if isinstance(d, str):
+            if d.strip().lower() != "auto":
+                raise SettingsError("cell_diameter", f"must be a number > 0 or 'auto'; got {d!r}")
+            object.__setattr__(self, "cell_diameter", "auto")
+        elif d is not None:
+            if isinstance(d, bool) or not isinstance(d, (int, float)) or not np.isfinite(d):
+                raise SettingsError("cell_diameter", f"must be a number > 0 or 'auto'; got {d!r}")
+            object.__setattr__(self, "cell_diameter", float(d))
 
 
 @settings_dataclass
@@ -319,6 +348,7 @@ class SegmentResult:
     movie: object
     cells_per_frame: tuple
     settings: SegmentSettings
+    warnings: tuple = ()
 
     @property
     def labels(self):
@@ -329,23 +359,31 @@ def run_segment(movie, settings: SegmentSettings) -> SegmentResult:
     """Segment every frame of ``movie`` (:func:`epitool.segment`)."""
     from .segmentation import segment
 
-    if settings.cell_diameter is None:
-        raise SettingsError("cell_diameter", "must be given to segment a movie without masks")
-    seg = segment(movie, settings.cell_diameter, channel=settings.channel, method=settings.method,
-                  boundary=settings.boundary, foreground=settings.foreground,
-                  min_area=settings.min_area)
+    if settings.cell_diameter is None and settings.method != "skeleton":
+        raise SettingsError("cell_diameter", "must be given to segment a movie without masks "
+                            "(a number, or 'auto' to estimate it)")
+    with _Collect() as caught:
+        seg = segment(movie, settings.cell_diameter, channel=settings.channel,
+                      method=settings.method, boundary=settings.boundary,
+                      foreground=settings.foreground, min_area=settings.min_area)
     counts = tuple(int(np.count_nonzero(np.unique(seg.labels[t]))) for t in range(seg.n_frames))
-    return SegmentResult(seg, counts, settings)
+    return SegmentResult(seg, counts, settings, caught.messages)
 
 
 def write_segment(result: SegmentResult, folder) -> dict:
-    """``masks.tif`` (int32 labels, zlib, calibrated ImageJ TIFF); returns the record notes."""
+    """``masks.tif`` (int32 labels, zlib, calibrated ImageJ TIFF); returns the record notes
+    (cells per frame, the method used and, for ``cell_diameter="auto"``, the estimate)."""
     from .io import write_tiff
 
     m = result.movie
     write_tiff(Path(folder) / "masks.tif", m.labels, pixel_size=m.pixel_size,
                frame_interval=m.frame_interval, kind="labels", compression="zlib")
-    return {"cells_per_frame": list(result.cells_per_frame)}
+    rec = m.source.get("segmentation", {}) if isinstance(m.source, dict) else {}
+    notes = {"cells_per_frame": list(result.cells_per_frame)}
+    for k in ("method", "cell_diameter_estimate", "median_diameter_found"):
+        if k in rec:
+            notes[k] = rec[k]
+    return notes
 
 
 def read_segment(folder, movie, settings: SegmentSettings) -> SegmentResult:

@@ -4,8 +4,10 @@ import pytest
 from epitool import InputError, Movie
 from epitool.cli import main
 from epitool.io import read_movie, write_tiff
-from epitool.segmentation import match_scores, segment, watershed_frame
-from epitool.synthetic import membrane_image, voronoi_tissue
+from epitool.segmentation import (estimate_diameter, is_skeleton, match_scores, segment,
+                                  skeleton_frame, watershed_frame)
+from epitool.synthetic import (equivalent_diameters, membrane_image, skeleton_image, varied_tissue,
+                               voronoi_tissue)
 
 
 def tissue(seed, n=150, size=320):
@@ -74,3 +76,188 @@ def test_segment_cli_round_trip(tmp_path):
     m = read_movie(out / "masks.tif")
     assert m.pixel_size == pytest.approx(0.65, rel=1e-6) and m.frame_interval == pytest.approx(3.0)
     assert match_scores(m.labels[0], lab)["f1"] >= 0.97
+
+
+# ----------------------------------------------------------------- cell_diameter = true median
+#: varied synthetic tissues (size spread, 4-8-sided cells, blur, noise, uneven illumination,
+#: debris, junctions and cytoplasm of unequal brightness), each with its true labels
+VARIED = {
+    "spread": dict(size_spread=0.35, width=2, blur=1.5, noise=0.15, junction_spread=0.4),
+    "blurred": dict(size_spread=0.25, width=3, blur=2.5, noise=0.15, junction_spread=0.3),
+    "uneven": dict(size_spread=0.25, width=2, blur=1.5, noise=0.1, illumination=0.5,
+                   interior_spread=0.5, junction_spread=0.3),
+    "debris": dict(size_spread=0.25, width=2, blur=1.5, noise=0.2, debris=8, junction_spread=0.3),
+}
+
+
+def varied_case(name, seed=1, size=256, d_true=22.0):
+    kw = dict(VARIED[name])
+    spread = kw.pop("size_spread")
+    n = int(round(size * size / (np.pi * d_true ** 2 / 4)))
+    lab = varied_tissue((size, size), n, size_spread=spread, seed=100 + seed)
+    img = membrane_image(lab, seed=200 + seed, **kw)
+    return lab, img, float(np.median(equivalent_diameters(lab)))
+
+
+def test_varied_tissue_is_varied():
+    lab = varied_tissue((256, 256), 130, size_spread=0.35, seed=3)
+    d = equivalent_diameters(lab)
+    assert lab.max() >= 120 and 0.25 <= d.std() / d.mean() <= 0.45
+    from epitool.contacts import contacts
+
+    c = contacts(lab, gap=0)
+    inner = np.setdiff1d(np.arange(1, lab.max() + 1),
+                         np.unique(np.concatenate([lab[0], lab[-1], lab[:, 0], lab[:, -1]])))
+    sides = c[c["focal"].isin(inner)].groupby("focal").size()
+    assert set(range(4, 9)) <= set(sides.unique())  # 4- to 8-sided cells all occur
+
+
+@pytest.mark.parametrize("name", sorted(VARIED))
+@pytest.mark.parametrize("ratio", [0.75, 1.0, 1.33])
+def test_f1_over_the_diameter_range(name, ratio):
+    """cell_diameter means the median equivalent diameter: anything within 0.75-1.33 x it
+    gives F1 >= 0.95 (IoU 0.5) against the true labels."""
+    lab, img, d_true = varied_case(name)
+    seg = watershed_frame(img, ratio * d_true)
+    assert match_scores(seg, lab)["f1"] >= 0.95
+
+
+def test_auto_diameter_estimate_and_record():
+    lab, img, d_true = varied_case("spread", seed=2)
+    assert estimate_diameter(img) == pytest.approx(d_true, rel=0.1)
+    movie = Movie(images={"membrane": img[None]}, pixel_size=0.5)
+    out = segment(movie, "auto")
+    rec = out.source["segmentation"]
+    assert rec["cell_diameter"] == "auto"
+    assert rec["cell_diameter_estimate"] == pytest.approx(0.5 * d_true, rel=0.1)
+    assert match_scores(out.labels[0], lab)["f1"] >= 0.95
+    with pytest.raises(InputError, match="number or 'auto'"):
+        segment(movie, "large")
+
+
+def test_far_diameter_warns():
+    lab, img, d_true = varied_case("spread")
+    with pytest.warns(UserWarning, match="median diameter"):
+        segment(Movie(images={"m": img[None]}), 4 * d_true)
+
+
+def test_settings_accept_auto_and_numbers():
+    from epitool.settings import SettingsError, build
+    from epitool.stages import SegmentSettings
+
+    assert SegmentSettings(cell_diameter="auto").cell_diameter == "auto"
+    assert SegmentSettings(cell_diameter=12).cell_diameter == 12.0
+    with pytest.raises(SettingsError, match="auto"):
+        SegmentSettings(cell_diameter="big")
+    with pytest.raises(SettingsError, match="> 0"):
+        SegmentSettings(cell_diameter=-1.0)
+    assert build(SegmentSettings, {"method": "skeleton"}).method == "skeleton"
+
+
+# ----------------------------------------------------------------- skeleton images
+def _area_of(lab):
+    return np.bincount(lab.ravel())
+
+
+def test_skeleton_route_against_voronoi_truth():
+    truth = voronoi_tissue((200, 200), 60, seed=5)
+    # a tissue patch inside an outer background: the whole cells within a circle, outside = 0
+    yy, xx = np.mgrid[0:200, 0:200]
+    outside = np.unique(truth[(yy - 100) ** 2 + (xx - 100) ** 2 >= 85 ** 2])
+    truth = np.where(np.isin(truth, outside), 0, truth)
+    from skimage.segmentation import relabel_sequential
+
+    truth = relabel_sequential(truth)[0]
+    skel = skeleton_image(truth)
+    assert skel.dtype == np.uint8 and set(np.unique(skel)) == {0, 255} and is_skeleton(skel)
+    assert not is_skeleton(membrane_image(truth, width=2, blur=1.0, noise=0.05))
+    lab = skeleton_frame(skel)
+    assert lab.max() == truth.max()  # every enclosed cell, nothing of the outside
+    assert np.all(lab[truth == 0][skel[truth == 0] == 0] == 0)  # outer background unlabelled
+    s = match_scores(lab, truth)
+    # a line pixel lies between two cells and goes to one of them: the share of pixels on
+    # lines (8 % here) bounds what the IoU can lose
+    line_share = np.count_nonzero(skel) / np.count_nonzero(lab)
+    assert s["tp"] == truth.max() and s["mean_iou"] >= 1 - 1.1 * line_share
+    # areas: the line pixels go to the neighbours, so each area is within the pixels of
+    # its own outline (4 sqrt(A) is more than a convex polygon's perimeter) of the true one
+    from epitool.tracking import pair_counts
+
+    lp, lt, c = pair_counts(lab, truth)
+    ok = (lp > 0) & (lt > 0) & (c > 0.5 * _area_of(truth)[lt])
+    a_seg, a_true = _area_of(lab)[lp[ok]], _area_of(truth)[lt[ok]]
+    perim = 4 * np.sqrt(a_true)
+    assert np.all(np.abs(a_seg - a_true) <= perim)
+    assert np.median(np.abs(a_seg - a_true) / a_true) < 0.08
+    # the lines on the patch's outer edge lie outside the true cells and are given to them
+    assert 0 <= a_seg.sum() - a_true.sum() < 2 * np.pi * 85
+
+
+def test_skeleton_contacts_across_the_lines():
+    """Neighbours across a 1-px line: with the lines given to the cells and also with the
+    lines left as 0 (the default contact gap of 2 px bridges them)."""
+    from scipy import ndimage
+
+    from epitool.contacts import contacts
+
+    truth = voronoi_tissue((160, 160), 40, seed=7)
+    skel = skeleton_image(truth)
+    pairs = lambda df: set(map(tuple, np.sort(df[["focal", "neighbor"]].to_numpy(), axis=1)))
+    lab = skeleton_frame(skel)
+    lp, lt, c = __import__("epitool.tracking", fromlist=["pair_counts"]).pair_counts(lab, truth)
+    best = {}
+    for p_, t_, n_ in zip(lp, lt, c):
+        if p_ > 0 and t_ > 0 and n_ > best.get(p_, (0, 0))[1]:
+            best[p_] = (t_, n_)
+    to_truth = np.zeros(lab.max() + 1, int)
+    for p_, (t_, _) in best.items():
+        to_truth[p_] = t_
+    want = pairs(contacts(truth, gap=0))
+    got = {tuple(sorted((to_truth[a], to_truth[b]))) for a, b in pairs(contacts(lab))}
+    assert got == want
+    enclosed, _ = ndimage.label(skel == 0, structure=ndimage.generate_binary_structure(2, 1))
+    got0 = {tuple(sorted((to_truth[lab[enclosed == a][0]], to_truth[lab[enclosed == b][0]])))
+            for a, b in pairs(contacts(enclosed))}  # default gap, lines as 0
+    assert got0 == want
+
+
+def test_watershed_on_a_skeleton_uses_the_skeleton_route():
+    truth = voronoi_tissue((120, 120), 25, seed=2)
+    movie = Movie(images={"skeleton": skeleton_image(truth)[None]})
+    with pytest.warns(UserWarning, match="skeleton"):
+        out = segment(movie, 20.0)
+    assert out.labels.max() == 25 and out.source["segmentation"]["method"] == "skeleton"
+    assert segment(movie, method="skeleton").labels.max() == 25  # no diameter needed
+    with pytest.raises(InputError, match="two values"):
+        skeleton_frame(np.arange(100).reshape(10, 10))
+
+
+def test_analyze_reports_the_enclosed_cells_of_a_skeleton_folder(tmp_path):
+    import pandas as pd
+
+    from epitool.synthetic_motion import moving_tissue
+
+    mt = moving_tissue((160, 160), 40, 3, seed=4, noise=0.03)
+    folder = tmp_path / "skeletons"
+    folder.mkdir()
+    enclosed = []
+    for t in range(3):
+        skel = skeleton_image(mt.labels[t])
+        write_tiff(folder / f"frame_{t:03d}.tif", skel[None])
+        # the cells the skeleton encloses: slivers at the image border narrower than the
+        # lines (under 5 px off the lines) vanish into them
+        inside = np.bincount(mt.labels[t][skel == 0], minlength=mt.labels[t].max() + 1)
+        enclosed.append(np.flatnonzero(inside >= 5))
+    out = tmp_path / "rep"
+    assert main(["analyze", str(folder), "--out", str(out), "--cell-diameter", "20",
+                 "--set", "segment.method=skeleton", "--set", "lisa.permutations=99",
+                 "--set", "oscillations.grid=[4]"]) == 0
+    cells = pd.read_parquet(out / "measure" / "cells.parquet")
+    for t in range(3):
+        truth = mt.truth[(mt.truth["frame"] == t) & mt.truth["label"].isin(enclosed[t])]
+        got = cells[cells["frame"] == t]
+        assert len(got) == len(truth) and len(truth) >= 45
+        assert np.sort(got["area"].to_numpy()) == pytest.approx(np.sort(truth["area"].to_numpy()),
+                                                               rel=0.25, abs=30)
+        whole = mt.truth[mt.truth["frame"] == t]["area"].sum()  # every pixel is some cell's
+        assert got["area"].sum() == pytest.approx(whole, rel=0.01)
