@@ -1,11 +1,16 @@
-"""Segmentation accuracy versus noise and versus settings (F1 at IoU 0.5, and time).
+"""Segmentation accuracy versus the cell diameter given, the tissue, noise and settings
+(F1 at IoU 0.5, and time).
 
     python benchmarks/bench_segment.py [--quick] [--out DIR]
 
-Synthetic membrane images (epitool.synthetic.membrane_image: 2-px outlines of a Voronoi
-tissue, Gaussian PSF sigma 1.5 px, Gaussian noise of sd ``noise`` relative to the outline
-brightness 1) are segmented by the built-in watershed; F1 against the true labels at
-IoU 0.5 (epitool.match_scores).
+Varied synthetic tissues (:func:`epitool.synthetic.varied_tissue`: power-diagram cells of
+unequal size, 4-8 sides; :func:`epitool.synthetic.membrane_image` with junctions and
+cytoplasm of unequal brightness, uneven illumination, bright debris spots, blur, noise)
+are segmented by the built-in watershed and, in the same run, by the peer: scikit-image's
+plain marker watershed with seeds from the diameter (the minima of the image smoothed at
+d/5, at least 0.3 d apart; smoothing d/10 -- epitool's watershed before issue 15). F1
+against the true labels at IoU 0.5 (epitool.match_scores); ``D / D_true`` is the diameter
+given over the true median equivalent-circle diameter (22 px).
 """
 
 from __future__ import annotations
@@ -23,68 +28,150 @@ except ImportError:  # as a script
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     from common import Column, Table, machine_md, report  # noqa: E402
 
+#: the tissues (varied_tissue size_spread + membrane_image options)
+CONDITIONS = {
+    "plain": dict(size_spread=0.15, width=2, blur=1.5, noise=0.1),
+    "size spread": dict(size_spread=0.35, width=2, blur=1.5, noise=0.15, junction_spread=0.4),
+    "noisy": dict(size_spread=0.25, width=2, blur=1.5, noise=0.2, junction_spread=0.3),
+    "blurred": dict(size_spread=0.25, width=3, blur=2.5, noise=0.15, junction_spread=0.3),
+    "uneven light": dict(size_spread=0.25, width=2, blur=1.5, noise=0.1, illumination=0.5,
+                         interior_spread=0.5, junction_spread=0.3),
+    "debris": dict(size_spread=0.25, width=2, blur=1.5, noise=0.15, debris=12, junction_spread=0.3),
+    "all of these": dict(size_spread=0.3, width=2, blur=2.0, noise=0.12, illumination=0.4,
+                         interior_spread=0.4, junction_spread=0.3, debris=6),
+}
+D_TRUE = 22.0
 
-def _case(seed, size, n):
-    from epitool.synthetic import voronoi_tissue
 
-    lab = voronoi_tissue((size, size), n, seed=seed)
-    return lab, np.sqrt(size * size / n) * 1.1
+def _cases(names, seeds, size):
+    from epitool.synthetic import equivalent_diameters, membrane_image, varied_tissue
+
+    out = []
+    for name in names:
+        kw = dict(CONDITIONS[name])
+        spread = kw.pop("size_spread")
+        for s in seeds:
+            n = int(round(size * size / (np.pi * D_TRUE ** 2 / 4)))
+            lab = varied_tissue((size, size), n, size_spread=spread, seed=100 + s)
+            img = membrane_image(lab, seed=200 + s, **kw)
+            out.append((name, lab, img, float(np.median(equivalent_diameters(lab)))))
+    return out
+
+
+def plain_watershed(img, d):
+    """The peer: scikit-image's marker watershed, seeds and smoothing from the diameter."""
+    from scipy import ndimage
+    from skimage.feature import peak_local_max
+    from skimage.segmentation import watershed
+
+    a = np.asarray(img, float)
+    lo, hi = np.percentile(a, [0.5, 99.5])
+    a = (a - lo) / (hi - lo)
+    coarse = ndimage.gaussian_filter(a, max(1.0, d / 5))
+    peaks = peak_local_max(-coarse, min_distance=max(1, int(round(0.3 * d))), exclude_border=False)
+    markers = np.zeros(a.shape, np.int32)
+    markers[tuple(peaks.T)] = np.arange(1, len(peaks) + 1)
+    return watershed(ndimage.gaussian_filter(a, max(1.0, d / 10)), markers)
+
+
+def _score(fn, cases, ratio):
+    from epitool.segmentation import match_scores
+
+    f1, t = [], 0.0
+    for _, lab, img, d_true in cases:
+        t0 = time.perf_counter()
+        seg = fn(img, ratio * d_true)
+        t += time.perf_counter() - t0
+        f1.append(match_scores(seg, lab)["f1"])
+    return f1, t / len(cases)
 
 
 def run(quick: bool = False, out: Path | None = None) -> dict:
     import epitool.segmentation as sg
-    from epitool.synthetic import membrane_image
 
-    size, n = (256, 100) if quick else (768, 900)
-    seeds = [21] if quick else [21, 22, 23]
-    noises = [0.0, 0.1, 0.2, 0.3, 0.5] if not quick else [0.0, 0.2, 0.4]
-    cases = [_case(s, size, n) for s in seeds]
-    rows, res = [], {"noise": {}, "settings": {}}
-    def score(noise):
-        """F1 of every case at ``noise`` and the total segmentation time."""
-        f1, t = [], 0.0
-        for lab, d in cases:
-            img = membrane_image(lab, width=2, blur=1.5, noise=noise, seed=1)
-            t0 = time.perf_counter()
-            seg = sg.watershed_frame(img, d)
-            t += time.perf_counter() - t0
-            f1.append(sg.match_scores(seg, lab)["f1"])
-        return f1, t
+    size = 192 if quick else 320
+    seeds = [1] if quick else [1, 2]
+    names = ["size spread", "noisy", "all of these"] if quick else list(CONDITIONS)
+    ratios = [0.5, 1.0, 1.5] if quick else [0.5, 0.75, 0.9, 1.0, 1.15, 1.33, 1.5]
+    cases = _cases(names, seeds, size)
+    sg.watershed_frame(cases[0][2][:64, :64], 20.0)  # compile the numba helper first
+    res = {"ratio": {}, "conditions": {}, "noise": {}, "settings": {}}
+    methods = {"epitool watershed": sg.watershed_frame, "plain watershed (peer)": plain_watershed}
 
-    for noise in noises:
-        f1, t = score(noise)
-        rows.append([noise, float(np.mean(f1)), float(np.min(f1)), t / len(cases)])
-        res["noise"][noise] = rows[-1][1:]
-    tables = [Table(f"Watershed F1 (IoU 0.5) versus noise, {size}x{size} px, {n} cells, cell diameter "
-                    f"~{cases[0][1]:.0f} px", ["noise sd", "F1 mean", "F1 min", Column("s/frame", "s")], rows,
-                    kind="accuracy_vs_time", time=["s/frame"], accuracy=["F1 mean", "F1 min"],
-                    labels=["noise sd"])]
+    rows = []
+    for r in ratios:
+        for label, fn in methods.items():
+            f1, t = _score(fn, cases, r)
+            rows.append([r, label, float(np.mean(f1)), float(np.min(f1)), t])
+            res["ratio"][f"{label}@{r}"] = rows[-1][2:]
+    tables = [Table(
+        f"F1 (IoU 0.5) versus the diameter given, D / D_true, {size}x{size} px, "
+        f"{len(names)} tissues x {len(seeds)} seeds", ["D / D_true", "method", "F1 mean", "F1 min",
+                                                       Column("s/frame", "s")], rows,
+        kind="accuracy_vs_time", time=["s/frame"], accuracy=["F1 mean", "F1 min"],
+        labels=["D / D_true", "method"],
+        intro=("D_true = the true median equivalent-circle diameter; the bar is F1 >= 0.95 "
+               "for D within 0.75-1.33 x D_true. Tissues: " + ", ".join(names) + "."))]
 
-    # settings: smoothing and seed spacing factors versus F1 and time, at noise 0.2
-    orig = sg._params
-    grid = [(16, 5, 0.4), (10, 5, 0.3), (10, 6, 0.3), (7, 5, 0.25), (10, 4, 0.3), (10, 8, 0.3)]
+    crow = []
+    for name in names:
+        sub = [c for c in cases if c[0] == name]
+        for label, fn in methods.items():
+            f1, t = _score(fn, sub, 1.0)
+            crow.append([name, label, float(np.min(f1)), t])
+            res["conditions"][f"{label}@{name}"] = crow[-1][2:]
+    tables.append(Table("F1 per tissue at D = D_true (minimum over seeds)",
+                        ["tissue", "method", "F1 min", Column("s/frame", "s")], crow,
+                        kind="accuracy_vs_time", time=["s/frame"], accuracy=["F1 min"],
+                        labels=["tissue", "method"]))
+
+    # noise beyond the tissues above (the limit of the method), D = D_true
+    from epitool.synthetic import equivalent_diameters, membrane_image, varied_tissue
+
+    nrows = []
+    n = int(round(size * size / (np.pi * D_TRUE ** 2 / 4)))
+    for noise in ([0.1, 0.3] if quick else [0.1, 0.2, 0.3, 0.4]):
+        ncases = []
+        for s in seeds:
+            lab = varied_tissue((size, size), n, size_spread=0.25, seed=300 + s)
+            img = membrane_image(lab, width=2, blur=1.5, noise=noise, junction_spread=0.3, seed=400 + s)
+            ncases.append(("noise", lab, img, float(np.median(equivalent_diameters(lab)))))
+        for label, fn in methods.items():
+            f1, t = _score(fn, ncases, 1.0)
+            nrows.append([noise, label, float(np.min(f1)), t])
+            res["noise"][f"{label}@{noise}"] = nrows[-1][2:]
+    tables.append(Table("F1 versus noise (sd relative to the membrane brightness 1; junctions "
+                        "0.7-1.3, PSF sigma 1.5 px), D = D_true",
+                        ["noise sd", "method", "F1 min", Column("s/frame", "s")], nrows,
+                        kind="accuracy_vs_time", time=["s/frame"], accuracy=["F1 min"],
+                        labels=["noise sd", "method"]))
+
+    # the knobs: merging threshold and the h of the over-segmentation's minima
+    grid = [(0.30, 0.05), (0.25, 0.05), (0.35, 0.05), (0.40, 0.05), (0.30, 0.02), (0.30, 0.10)]
     if quick:
         grid = grid[:3]
+    sub = [c for c in cases if c[0] in ("size spread", "noisy", "all of these")]
     srows = []
+    saved = sg._MERGE_COST, sg._H_MIN
     try:
-        for fs, fseed, fmd in grid:
-            def params(d_px, m, fs=fs, fseed=fseed, fmd=fmd):
-                return (max(1.0, d_px / fs), max(1.0, d_px / fseed), max(1, int(round(fmd * d_px))),
-                        0.15 * np.pi * d_px ** 2 / 4 if m is None else m)
-
-            sg._params = params
-            (f1a, ta), (f1b, tb) = score(0.2), score(0.3)
-            f1, t = f1a + f1b, ta + tb
-            default = (fs, fseed, fmd) == (10, 5, 0.3)
-            srows.append([f"d/{fs}", f"d/{fseed}", f"{fmd} d", float(np.mean(f1)), t / len(f1),
-                          "default" if default else ""])
-            res["settings"][f"{fs},{fseed},{fmd}"] = srows[-1][3:5]
+        for cost, h in grid:
+            sg._MERGE_COST, sg._H_MIN = cost, h
+            f1 = []
+            t = 0.0
+            for r in (0.75, 1.33):
+                f, tt = _score(sg.watershed_frame, sub, r)
+                f1 += f
+                t += tt / 2
+            default = (cost, h) == (0.30, 0.05)
+            srows.append([cost, h, float(np.min(f1)), float(np.mean(f1)), t, "default" if default else ""])
+            res["settings"][f"{cost},{h}"] = srows[-1][2:5]
     finally:
-        sg._params = orig
-    tables.append(Table("Watershed settings versus F1 (noise 0.2 and 0.3) and time",
-                        ["smoothing sigma", "seed smoothing", "seed spacing", "F1 mean",
-                         Column("s/frame", "s"), ""], srows, kind="accuracy_vs_time", time=["s/frame"],
-                        accuracy=["F1 mean"], labels=["smoothing sigma", "seed smoothing", "seed spacing"]))
+        sg._MERGE_COST, sg._H_MIN = saved
+    tables.append(Table("Watershed settings versus F1 (D = 0.75 and 1.33 x D_true; size spread, "
+                        "noisy, all of these) and time",
+                        ["merge cost", "h-minima h", "F1 min", "F1 mean", Column("s/frame", "s"), ""],
+                        srows, kind="accuracy_vs_time", time=["s/frame"], accuracy=["F1 min", "F1 mean"],
+                        labels=["merge cost", "h-minima h"]))
     res.update(title="Segmentation", intro=machine_md(), tables=tables)
     return report(res, out, "bench_segment")
 
