@@ -10,7 +10,8 @@ pyBOAT runs its documented per-signal loop (``WAnalyzer.compute_spectrum`` +
 batch and builds the ridge table. Both are single threaded. pyBOAT is timed in short
 slices of signals (best of repeats per slice, summed), epitool's batch between the slices
 (best of the runs), after a warm-up (numba compilation and first touch of memory
-excluded); ``--quick`` uses fewer signals and times pyBOAT on a subset, scaled per signal
+excluded). The implementation before issue 21 (FFT path only, one thread) is timed the
+same way (``epitool_before_s``). ``--quick`` uses fewer signals and times pyBOAT on a subset, scaled per signal
 (its loop is linear).
 
 Accuracy: sines of random period (and noisy sines with a linear trend, sigma = 0.5 of the
@@ -68,6 +69,20 @@ def _ours(X, dt, periods, T_c, keep_modulus):
     return r, table
 
 
+def _ours_before(X, dt, periods, T_c):
+    """The implementation before issue 21: FFT path for every length, one thread (the
+    same code with the direct path switched off and ``workers=1``)."""
+    import epitool.wavelets as W
+
+    saved = W.DIRECT_MAX_N
+    W.DIRECT_MAX_N = 0
+    try:
+        r = W.wavelet(X, dt, periods, T_c=T_c, keep_modulus=False, workers=1)
+        return r, r.to_frame()
+    finally:
+        W.DIRECT_MAX_N = saved
+
+
 def speed(quick: bool) -> list[dict]:
     logging.getLogger("pyboat").setLevel(logging.ERROR)
     logging.disable(logging.WARNING)
@@ -94,7 +109,8 @@ def speed(quick: bool) -> list[dict]:
         every = max(1, len(starts) // 3)
         best_slice = [np.inf] * len(starts)
         pb = [None] * n_pb
-        t_lean, t_mod = np.inf, np.inf
+        t_lean, t_mod, t_before = np.inf, np.inf, np.inf
+        _ours_before(X[:8], 1.0, periods, N)
         for _ in range(rep_pb):
             for k, a in enumerate(starts):
                 tp, res = _best(lambda: _pyboat_loop(X[a:a + slice_n], 1.0, periods, N), 1)
@@ -102,6 +118,7 @@ def speed(quick: bool) -> list[dict]:
                 pb[a:a + slice_n] = res
                 if k % every == 0:
                     t_lean = min(t_lean, _best(lambda: _ours(X, 1.0, periods, N, False), 1)[0])
+                    t_before = min(t_before, _best(lambda: _ours_before(X, 1.0, periods, N), 1)[0])
             if time_modulus:
                 # back to back: the first run may pay the VM's first touch of ~1 GB
                 tm = _best(lambda: _ours(X, 1.0, periods, N, True), 1 if quick else 2)[0]
@@ -122,7 +139,8 @@ def speed(quick: bool) -> list[dict]:
                      / pb[i][1]["power"].to_numpy()).max() for i in range(n_pb))
         e_det = max(np.abs(r.signal[i] - pb[i][3]).max() / np.abs(pb[i][3]).max() for i in range(n_pb))
         rows.append(dict(case=f"{n} x {N} x {periods.size}", pyboat_s=t_pb_full,
-                         pyboat_signals_timed=n_pb, epitool_s=t_lean, epitool_modulus_s=t_mod,
+                         pyboat_signals_timed=n_pb, epitool_before_s=t_before, epitool_s=t_lean,
+                         epitool_modulus_s=t_mod, speedup_before=t_pb_full / t_before,
                          speedup=t_pb_full / t_lean, speedup_modulus=t_pb_full / t_mod,
                          touch_modulus_array_s=t_touch,
                          max_rel_modulus=e_mod, max_abs_ridge_period=e_per,
@@ -195,9 +213,13 @@ def run(quick: bool = False, out: Path | None = None) -> dict:
     acc = accuracy(quick)
     tables = [
         _table("Oscillations: epitool.wavelet vs pyBOAT per-signal loop (same run)", sp,
-               {"pyboat_s": "{:.3f}", "epitool_s": "{:.3f}", "epitool_modulus_s": "{:.3f}",
-                "speedup": "{:.1f}", "speedup_modulus": "{:.1f}"},
-               kind="ratio", ratio=["speedup", "speedup_modulus"], labels=["case"]),
+               {"pyboat_s": "{:.3f}", "epitool_before_s": "{:.3f}", "epitool_s": "{:.3f}",
+                "epitool_modulus_s": "{:.3f}", "speedup_before": "{:.1f}", "speedup": "{:.1f}",
+                "speedup_modulus": "{:.1f}"},
+               kind="ratio", ratio=["speedup", "speedup_modulus"], labels=["case"],
+               notes="epitool_before: the implementation before issue 21 (FFT path for every "
+                     "length, one thread), timed in the same run between the same slices. Bars: "
+                     "speedup >= 40x at 400 x 60 x 200, >= 25x at 1000 x 600 x 200."),
         _table("Accuracy versus time (period grid 2..30, dt = 1)", acc, {"time_s": "{:.3f}"},
                kind="accuracy_vs_time", time=["time_s"],
                accuracy=["dom_median_rel", "dom_max_rel", "dom_frac_within_2pct"],

@@ -16,7 +16,10 @@ DIR/bench_spatial.json):
    ``skimage.graph.RAG``, on the same frames: same edges, time ratio);
 5. null false-positive rates (random values on a real contact graph) of the folded and
    two-sided rules, with and without FDR, and of esda's p_sim;
-6. LISA analytic moments (conditional and total) against esda: agreement and cost.
+6. LISA analytic moments (conditional and total) against esda: agreement and cost;
+0. (first) the LISA stage per part at 2048 x 2048 / 8,000 cells, before and after issue 21
+   (sparse-product rings and the one-permutation Moran loop kept as twins in
+   epitool._reference.spatial), alternating turns, outputs checked equal bit for bit.
 
 Timings on a shared machine are noisy: each is the best of a few repeats, and speed is
 always stated as a ratio to the peer measured in the same run. ``--quick`` (< 30 s) uses
@@ -391,9 +394,106 @@ def bench_moments(quick: bool) -> tuple[Table, dict]:
     return table, raw
 
 
+def _before_paths():
+    """Context manager: moran/correlogram through the kernels they had before issue 21
+    (sparse-product rings, one-permutation-at-a-time Moran loop, one task after another);
+    the twins live in epitool._reference.spatial."""
+    import contextlib
+
+    from epitool import spatial as S
+    from epitool._reference import spatial as R
+
+    def run_old(tasks, permutations, rule):
+        for t in tasks:
+            sims = R.moran_sims_loop(t.z, t.indptr, t.indices, permutations, t.seed)
+            ge, le = np.sum(sims >= t.num - t.tol), np.sum(sims <= t.num + t.tol)
+            t.row["p_sim"] = float(S._p_from_counts(np.array([ge]), np.array([le]), permutations, rule)[0])
+        tasks.clear()
+
+    @contextlib.contextmanager
+    def ctx():
+        saved = S._order_rings, S._run_sims
+        S._order_rings, S._run_sims = R.order_rings_sparse, run_old
+        try:
+            yield
+        finally:
+            S._order_rings, S._run_sims = saved
+
+    return ctx()
+
+
+def bench_stage(quick: bool) -> tuple[Table, dict]:
+    """Per-part split of the LISA stage at the paper's scale (2048 x 2048, ~8,000 cells):
+    contacts, LISA (999), global Moran (999), correlogram (order 6, 199 per order), before
+    and after issue 21, in alternating turns (best of N) in the same run; the outputs of
+    both paths are checked equal bit for bit."""
+    from epitool import contacts, correlogram, lisa, moran
+    from epitool import spatial as S
+    from epitool._reference import spatial as R
+    from epitool.synthetic import voronoi_tissue
+
+    shape, n = ((1024, 1024), 2000) if quick else ((2048, 2048), 8000)
+    reps = 2 if quick else 4
+    lab = voronoi_tissue(shape, n, seed=3)
+    vals = _structured_values(lab)
+    _warm()
+    ct = contacts(lab)
+    a, b = S._edges(vals.index.to_numpy(), ct.focal.to_numpy(), ct.neighbor.to_numpy())
+    parts = {
+        "contacts (gap 2)": (lambda: contacts(lab, gap=2), None),
+        "LISA, 999 perm.": (lambda: lisa(vals, ct, permutations=999, seed=1), None),
+        "global Moran, 999 perm.": (lambda: moran(vals, ct, permutations=999, seed=1), "swap"),
+        "correlogram, order 6, 199 perm.": (lambda: correlogram(vals, ct, max_order=6, permutations=199,
+                                                                seed=1), "swap"),
+        "  of which neighbour-order rings": (lambda: S._order_rings(len(vals), a, b, 6),
+                                             lambda: R.order_rings_sparse(len(vals), a, b, 6)),
+    }
+    best = {k: [np.inf, np.inf] for k in parts}
+    outs = {}
+    load0 = os.getloadavg()[0]
+    for _ in range(reps):
+        for k, (new, old) in parts.items():
+            for side in ((0, 1) if old is not None else (0,)):
+                if side == 0:
+                    fn = new
+                elif old == "swap":
+                    def fn(new=new):
+                        with _before_paths():
+                            return new()
+                else:
+                    fn = old
+                t, res = _best(fn, 1)
+                best[k][side] = min(best[k][side], t)
+                outs.setdefault((k, side), res)
+    for k in ("global Moran, 999 perm.", "correlogram, order 6, 199 perm."):
+        pd.testing.assert_frame_equal(outs[(k, 0)], outs[(k, 1)], check_exact=True)
+    load1 = os.getloadavg()[0]
+    rows, raw = [], {}
+    for k, (t_new, t_old) in best.items():
+        before = t_old if np.isfinite(t_old) else t_new    # unchanged parts: the same code
+        rows.append([k, before, t_new, before / t_new])
+        raw[k] = {"before_s": before, "after_s": t_new}
+    total_new = sum(v[0] for k, v in best.items() if not k.startswith(" "))
+    total_old = sum((v[1] if np.isfinite(v[1]) else v[0]) for k, v in best.items() if not k.startswith(" "))
+    rows.append(["total (without maps)", total_old, total_new, total_old / total_new])
+    raw.update(total_before_s=total_old, total_after_s=total_new, load_avg=(load0, load1),
+               threads=S._n_threads())
+    table = Table(f"LISA stage per part, {shape[0]}x{shape[1]}, {n} cells, one frame "
+                  "(bar: the stage incl. maps <= 0.3 s per frame)",
+                  ["part", _sec("before (s)"), _sec("after (s)"), Column("speed-up", "x", "{:.1f}x")],
+                  rows, kind="ratio", ratio=["speed-up"], labels=["part"],
+                  notes=f"Before = the kernels replaced in issue 21 (epitool._reference.spatial twins), "
+                        f"run in the same process in alternating turns, best of {reps}; outputs equal "
+                        f"bit for bit. Contacts and LISA are unchanged (same code both columns). "
+                        f"{S._n_threads()} threads; load average {load0:.1f} -> {load1:.1f} on "
+                        f"{os.cpu_count()} cores during the run.")
+    return table, raw
+
+
 def run(quick: bool = False, out: Path | None = None) -> dict:
     """Run every section; print and (with ``out``) write the Markdown and JSON results."""
-    sections = [("contacts", bench_contacts), ("rag", bench_rag), ("lisa", bench_lisa), ("cold_start", bench_cold),
+    sections = [("stage", bench_stage), ("contacts", bench_contacts), ("rag", bench_rag), ("lisa", bench_lisa),
+                ("cold_start", bench_cold),
                 ("accuracy", bench_accuracy), ("null", bench_null), ("moments", bench_moments)]
     results, tables = {}, []
     t0 = time.perf_counter()

@@ -1075,8 +1075,9 @@ def _transform_direct(xm, var, p, dt, workers, live, lo, hi, nt, modulus, transf
     """:func:`_transform_group` for short signals: direct convolution as one real matrix
     product per chunk of signals (``x @ K``, :func:`_direct_matrix`), then the same
     compiled ridge pass over all periods at once. Chunks run on ``workers`` threads, each
-    product on one BLAS thread (when threadpoolctl is installed): nested BLAS threads only
-    contend for the same cores."""
+    product on one BLAS thread (when threadpoolctl is installed): BLAS threads on top of
+    ours, or on a busy machine, only contend for the same cores (measured: 2 BLAS threads
+    at half the rate of one on a loaded 2-core machine)."""
     n = hi - lo + 1
     n_p = p.size
     K = _direct_matrix(p, dt, n)
@@ -1124,7 +1125,7 @@ def _transform_direct(xm, var, p, dt, workers, live, lo, hi, nt, modulus, transf
         if keep_modulus and not contiguous:
             modulus[rows, :, lo:hi + 1] = mod
 
-    with _one_blas_thread(threads > 1):
+    with _one_blas_thread(True):
         if threads == 1:
             for a in starts:
                 one(a)
