@@ -136,7 +136,9 @@ def cluster_indexed(labels: np.ndarray, codes: np.ndarray, step: int = 1) -> np.
     16 on cell outlines (label changes to the right or below); ``step`` subsamples both images
     (nearest pixel: a class is never blended). Colours: :func:`_cluster_palette`."""
     lab = np.ascontiguousarray(np.asarray(labels)[::step, ::step])
-    out = np.ascontiguousarray(np.asarray(codes, dtype=np.uint8)[::step, ::step])
+    # a copy always: with step 1 ascontiguousarray would hand back the caller's codes, and the
+    # outline offset below must not reach them (they are also written to cluster_codes.tif)
+    out = np.array(np.asarray(codes, dtype=np.uint8)[::step, ::step], order="C", copy=True)
     edge = np.zeros(lab.shape, bool)
     np.not_equal(lab[:, 1:], lab[:, :-1], out=edge[:, 1:])
     edge[1:, :] |= lab[1:, :] != lab[:-1, :]

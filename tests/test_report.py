@@ -137,3 +137,15 @@ def test_cluster_codes_tif_opens_calibrated_with_the_report_colours(movie_path, 
     for t in (0, 4):
         want = plots.cluster_code_image(lab[t], lisa[lisa["frame"] == t])
         np.testing.assert_array_equal(codes[t], want)
+
+
+def test_map_rendering_leaves_the_codes_alone():
+    from epitool import plots
+    from epitool.synthetic import voronoi_tissue
+
+    lab = voronoi_tissue((40, 40), 6, seed=2)
+    codes = (lab % 5 + 1).astype(np.uint8)
+    before = codes.copy()
+    idx = plots.cluster_indexed(lab, codes, 1)
+    np.testing.assert_array_equal(codes, before)
+    assert set(np.unique(idx)) <= set(range(1, 6)) | set(range(17, 22))
