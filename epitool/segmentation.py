@@ -13,13 +13,11 @@ F1 against ``d / d_true`` on varied synthetic tissues). ``cell_diameter="auto"``
 ``d`` from the image (:func:`estimate_diameter`). The steps:
 
 * intensities scaled to the 0.5-99.5 percentiles, inverted for ``boundary="dark"``;
-  Gaussian smoothing at ``sigma = max(1, 0.43 sqrt(d))`` px (2 px at d = 22 px: the
-  optimum on the synthetic tissues was nearly the same for thin and for blurred membranes,
-  and a square-root law keeps the smoothing within ±15 % over the 0.75-1.33 x range);
+  Gaussian smoothing at ``sigma = max(1, 0.43 sqrt(s))`` px, ``s`` the cell spacing seen
+  in the image's power spectrum (kept within 0.5-2 x ``d``): 2 px at 22 px, the optimum on
+  the synthetic tissues, nearly the same for thin and for blurred membranes;
 * uneven illumination removed: the smoothed image is rescaled by its local 5th and 95th
-  percentiles (blocks of ``max(8, d)`` px -- here and for the smoothing ``d`` is the cell
-  spacing measured in the image's spectrum, kept within 0.5-2 x the given ``d``, so that
-  only ``min_area`` follows the given diameter -- smoothed over neighbouring blocks and
+  percentiles (blocks of ``max(8, s)`` px -- so only ``min_area`` follows the given ``d`` -- smoothed over neighbouring blocks and
   interpolated), so membranes are ~1 and interiors ~0 everywhere;
 * over-segmentation: the watershed of that image from its h-minima (``h = 0.05``), one or
   more basins per cell;
