@@ -215,7 +215,8 @@ def analyze(input_path, out, config=None, *, overrides=(), overwrite: bool = Fal
         check_output_dir(out, overwrite)  # raises: not an analyze folder
 
     movie = S.read_input(input_path, cfg.input)
-    if movie.labels is None and "segment" not in cfg.skip and cfg.segment.cell_diameter is None:
+    if (movie.labels is None and "segment" not in cfg.skip and cfg.segment.cell_diameter is None
+            and cfg.segment.method != "skeleton"):
         raise InputError(f"{input_path}: the movie has no masks; give [segment] cell_diameter "
                          "in --config (or --cell-diameter) so it can be segmented")
     if not fresh and overwrite and not adopt:

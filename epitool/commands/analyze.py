@@ -27,8 +27,9 @@ def add_arguments(p) -> None:
     p.add_argument("--set", action="append", default=[], metavar="STAGE.OPTION=VALUE", dest="overrides",
                    help="override one config key, e.g. --set lisa.permutations=99 (repeatable; "
                         "applied after --config; values are TOML, bare words are strings)")
-    p.add_argument("--cell-diameter", type=float, default=None, metavar="D",
-                   help="the same as --set segment.cell_diameter=D (for inputs without masks)")
+    p.add_argument("--cell-diameter", default=None, metavar="D",
+                   help="the same as --set segment.cell_diameter=D (for inputs without masks; "
+                        "a number or auto)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="several movies: run them on an existing Dask scheduler (tcp://host:port)")
@@ -52,7 +53,7 @@ def run(args) -> int:
     tables = {**tables, "input": {**tables.get("input", {}), **given}}
     overrides = list(args.overrides)
     if args.cell_diameter is not None:
-        overrides.append(f"segment.cell_diameter={args.cell_diameter!r}")
+        overrides.append(f"segment.cell_diameter={args.cell_diameter}")
     if args.more:
         from ..errors import InputError
         from ..pipeline import analyze_many

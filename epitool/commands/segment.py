@@ -13,7 +13,8 @@ def add_arguments(p) -> None:
 
     add_input_arguments(p)
     add_output_arguments(p, tables=False)
-    add_settings_arguments(p, SegmentSettings, group_title="segmentation", required=("cell_diameter",))
+    # --cell-diameter is needed by the watershed and Cellpose (run_segment says so), not by skeletons
+    add_settings_arguments(p, SegmentSettings, group_title="segmentation")
 
 
 def run(args) -> int:
