@@ -8,6 +8,7 @@ still be measured frame by frame.
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass, field, replace
 from typing import Callable, Mapping, Sequence
 
@@ -200,3 +201,40 @@ class Movie:
         fi = "unknown" if self.frame_interval is None else f"{self.frame_interval:g} {self.time_unit}"
         return (f"Movie(shape={self.shape}, labels={'yes' if self.labels is not None else 'no'}, "
                 f"channels={sorted(self.images)}, pixel_size={ps}, frame_interval={fi})")
+
+
+# fingerprints of label stacks (the record of a cell table, epitool.stages.cells_record)
+_CHECKSUMS: dict = {}   # id(labels) -> (weak reference, checksum): computed once per stack
+
+
+def labels_checksum(movie) -> str | None:
+    """SHA-256 of a movie's labels, ``"sha256:..."`` (``None`` without labels).
+
+    The labels, not the file: every frame as little-endian int64 with its shape, so the
+    same masks give the same checksum from a TIFF, a folder or memory. One pass over the
+    frames, remembered for the same label stack.
+    """
+    import hashlib
+
+    labels = movie.labels
+    if labels is None:
+        return None
+    known = _CHECKSUMS.get(id(labels))
+    if known is not None and known[0]() is labels:
+        return known[1]
+    h = hashlib.sha256(repr(tuple(labels.shape)).encode())
+    for t in range(labels.shape[0]):
+        h.update(np.ascontiguousarray(labels[t], dtype="<i8").tobytes())
+    digest = f"sha256:{h.hexdigest()}"
+    try:
+        key = id(labels)
+        _CHECKSUMS[key] = (weakref.ref(labels, lambda _r, k=key: _CHECKSUMS.pop(k, None)), digest)
+    except TypeError:   # an object without weak references: not remembered
+        pass
+    return digest
+
+
+def known_labels_checksum(movie) -> str | None:
+    """The checksum :func:`labels_checksum` computed for this movie's labels, if any."""
+    known = _CHECKSUMS.get(id(movie.labels)) if movie.labels is not None else None
+    return known[1] if known is not None and known[0]() is movie.labels else None

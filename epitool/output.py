@@ -211,7 +211,7 @@ class RunRecord:
                               "frame_interval": movie.frame_interval,
                               "space_unit": movie.length_unit, "time_unit": movie.duration_unit,
                               "periodic": movie.periodic, "source": dict(movie.source)}
-        from .io import known_labels_checksum
+        from .movie import known_labels_checksum
 
         checksum = known_labels_checksum(movie)
         if checksum is not None:     # computed for the cell table's record: say it here too

@@ -1042,8 +1042,8 @@ def read_cells_table(path, movie, option_name: str = "--cells") -> pd.DataFrame:
         frames = cells[C.FRAME].to_numpy()
         if frames.min() < 0 or frames.max() >= movie.n_frames:
             raise InputError(f"{option_name} {p}: frames {int(frames.min())}..{int(frames.max())} do "
-                             f"not fit the {movie.n_frames} frames of {of_input}; was it measured "
-                             "from this INPUT?")
+                             f"not fit the movie's {movie.n_frames} frames ({of_input}); was it "
+                             "measured from this INPUT?")
         for t, labs in cells.groupby(C.FRAME)[C.LABEL]:
             absent = np.setdiff1d(labs.to_numpy(), np.unique(movie.frame_labels(int(t))))
             if absent.size:

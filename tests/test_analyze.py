@@ -141,5 +141,5 @@ def test_z_stack_from_the_cli(tmp_path):
     p = tmp_path / "tz_masks.tif"
     tifffile.imwrite(p, z, imagej=True, metadata={"axes": "TZYX"})
     assert main(["measure", str(p), "--out", str(tmp_path / "a")]) == 2
-    assert main(["measure", str(p), "--z-project", "max", "--out", str(tmp_path / "b")]) == 0
-    assert len(pd.read_parquet(tmp_path / "b" / "cells.parquet")) == 16
+    # labels of different slices cannot be merged: a label Z stack is refused (issue 14)
+    assert main(["measure", str(p), "--z-project", "max", "--out", str(tmp_path / "b")]) == 2

@@ -312,7 +312,7 @@ def test_a_cell_table_records_its_movie_and_another_movies_table_is_refused(tmp_
     cases = [(pb, table, "this table was measured from other masks"),
              (pc, table, "measured from a movie of shape 3 x 64 x 64"),
              (pb, tmp_path / "mc" / "cells.csv", "has no cell labelled"),
-             (pc, tmp_path / "mc" / "cells.csv", "frames 0..2 do not fit the 2 frames of INPUT")]
+             (pc, tmp_path / "mc" / "cells.csv", "frames 0..2 do not fit the movie's 2 frames (INPUT")]
     for i, (movie, t, fragment) in enumerate(cases):
         out = tmp_path / f"bad{i}"
         assert cli("dynamics", movie, "--cells", t, "--no-plots", "--out", out) == 2, fragment

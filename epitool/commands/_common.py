@@ -18,7 +18,10 @@ from ._options import from_namespace
 
 def add_input_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("input", metavar="INPUT",
-                   help="TIFF stack/image, or a folder of masks (TIFF/PNG/.npy, Cellpose *_masks)")
+                   help="TIFF stack/image (ImageJ/OME hyperstack), PNG, .npy, or a folder with one "
+                        "frame per file (masks or images, TIFF/PNG/.npy, Cellpose *_masks; the "
+                        "number in the names is the frame); labels or images is decided from the "
+                        "content (--kind to say it)")
     add_settings_arguments(p, ReadSettings, group_title="input and calibration")
 
 
