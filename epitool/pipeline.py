@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import sys
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -291,7 +292,7 @@ class _Runner:
             result = compute()
             for msg in getattr(result, "warnings", ()):
                 if not self.quiet:
-                    print(f"epitool analyze: [{stage}] warning: {msg}")
+                    print(f"epitool analyze: [{stage}] warning: {msg}", file=sys.stderr)
             rec = RunRecord(stage, {"input": str(self.input_path), "read": to_dict(self.cfg.input),
                                     stage: to_dict(settings)}, seed=getattr(settings, "seed", None))
             rec.data["inputs"] = self.base["input"]["files"]
