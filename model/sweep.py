@@ -521,7 +521,8 @@ def sweep(scene, grid, *, seeds=None, out, scheduler=None, workers=None, summari
         pending, interrupted), ``error`` (one line), ``wall_seconds``, ``cpu_seconds`` (of
         the attempt that finished the point), ``worker`` (the Dask worker's address),
         ``start_step`` (0, or the checkpoint step a resumed point started from), the
-        summaries, ``path``. ``attrs["engine"]`` says where the points ran.
+        summaries, ``path``. ``DIR/sweep.json`` says where the points ran (``engine``;
+        also in ``attrs`` as metadata).
     """
     base, opts = _load_base(scene)
     grid = parse_grid(grid, seeds)

@@ -60,8 +60,13 @@ def run(args) -> int:
               "(sweep.parquet is up to date); re-run the same command to resume", file=sys.stderr)
         return 130
     counts = table["status"].value_counts().to_dict()
+    import json
+    from pathlib import Path
+
+    record = Path(args.out) / "sweep.json"   # where the points ran, as the sweep recorded it
+    engine = json.loads(record.read_text()).get("engine", "") if record.is_file() else ""
     print(f"{len(table)} points: {counts.get('done', 0)} done, {counts.get('failed', 0)} failed "
-          f"({table.attrs.get('engine', '')}); table {args.out}/sweep.parquet")
+          f"({engine}); table {args.out}/sweep.parquet")
     show = [c for c in table.columns if c not in ("path", "worker", "cpu_seconds", "start_step")]
     with __import__("pandas").option_context("display.width", 200, "display.max_columns", 30,
                                              "display.max_colwidth", 60):
