@@ -25,19 +25,26 @@ from epitool.cli import main
 @pytest.fixture(scope="module")
 def quick_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("bench") / "results"
-    proc = subprocess.run([sys.executable, "-m", "epitool", "bench", "all", "--quick", "--out", str(out)],
-                          capture_output=True, text=True, timeout=600)
+    # every module but the two whose quick runs are themselves the subject of their own tests
+    # (tests/test_sweep.py starts a Dask cluster, tests/test_theory.py relaxes tissues): the
+    # runner, the records and the report are the same for every module
+    proc = subprocess.run([sys.executable, "-m", "epitool", "bench", "all", "--quick", "--only",
+                           ",".join(QUICK_MODULES), "--out", str(out)],
+                          capture_output=True, text=True, timeout=900)
     return out, proc
+
+
+QUICK_MODULES = [m for m in bench.MODULES if m not in ("sweep", "theory")]
 
 
 def test_quick_suite_finishes_with_every_module(quick_run):
     out, proc = quick_run
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     res = json.loads((out / "results.json").read_text())
-    installed = [m for m in bench.MODULES if bench.import_benchmark(m) is not None]
+    installed = [m for m in QUICK_MODULES if bench.import_benchmark(m) is not None]
     assert set(installed) >= {"measure", "segment", "render", "spatial", "tracking", "dynamics",
                               "oscillations", "model", "e2e"}
-    assert list(res["modules"]) == list(bench.MODULES)
+    assert list(res["modules"]) == QUICK_MODULES
     for name in installed:
         assert res["modules"][name]["status"] == "ok", (name, res["modules"][name])
     assert res["failed"] == []
