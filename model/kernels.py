@@ -95,11 +95,13 @@ def run_params(mob, dt, step0, nsteps, t1_threshold, t1_len, t1_every, check_eve
 # inlined: no indirect call is left). Same operations in the same order as the hand-written
 # loops it replaced, so results are bit-identical.
 #
-# The kernels that walk are compiled without numba's reference-counting runtime
-# (``_nrt=False``; they create no arrays). With it, every inlined call that receives the
-# bundles increfs and decrefs each array in them (atomic operations: 31 pairs per cell and
-# 3 per edge), which made _geometry_forces 8x slower; refcount pruning removes such pairs
-# only inside one basic block, and a walk is a loop.
+# The serial kernels that create no arrays are compiled without numba's reference-counting
+# runtime (``_nrt=False``). With it, every call that receives the bundles increfs and
+# decrefs each array in them (atomic operations; an inlined walk: 31 pairs per cell and 3
+# per edge, which made _geometry_forces 8x slower; the T1 pass: 10-31 pairs per _prev,
+# _t1 or _log call); refcount pruning removes such pairs only inside one basic block.
+# Kernels that allocate (_convex_corners) or receive an allocated array (_node_switch_pass,
+# _repair) and the parallel ones keep the runtime.
 _WALK = dict(cache=True, _nrt=False)
 
 @njit(inline="always")
@@ -297,7 +299,7 @@ def _geometry_forces(m, w, p):
     return lmin
 
 
-@njit(cache=True)
+@njit(**_WALK)
 def _energy(area, perim, p):
     """Total energy of per-cell ``area``, ``perim`` (C,) under :class:`CellParams` ``p``."""
     K, A0, G, P0 = p.K, p.A0, p.G, p.P0
@@ -309,14 +311,14 @@ def _energy(area, perim, p):
     return e
 
 
-@njit(cache=True)
+@njit(**_WALK)
 def _prev(m, h):
     """The half-edge before ``h`` in its cell (three-valent vertices: two twin hops)."""
     he_next, he_twin = m.he_next, m.he_twin
     return he_twin[he_next[he_twin[he_next[he_twin[h]]]]]
 
 
-@njit(cache=True)
+@njit(**_WALK)
 def _shift_vertex(m, v, sx, sy):
     """Move the stored position of ``v`` by (sx, sy) box images without changing geometry."""
     pos, box, he_next, he_twin, he_off, vert_he = m.pos, m.box, m.he_next, m.he_twin, m.he_off, m.vert_he
@@ -342,7 +344,7 @@ def _cell_geometry(m, w, c):
     _store_cell(w, c, A, P, n)
 
 
-@njit(cache=True)
+@njit(**_WALK)
 def _t1(m, w, h, new_len):
     """T1 on the edge of half-edge ``h``; returns False (and changes nothing) if it would
     leave a cell with fewer than three sides, the four cells are not distinct, or one of
@@ -483,7 +485,7 @@ def _t1(m, w, h, new_len):
     return True
 
 
-@njit(cache=True)
+@njit(**_WALK)
 def _collect_short(w, threshold):
     """T1 candidate list from a full ``elen``: half-edges shorter than ``threshold``."""
     elen, short, nshort = w.elen, w.short, w.nshort
@@ -495,7 +497,7 @@ def _collect_short(w, threshold):
     nshort[0] = n
 
 
-@njit(cache=True)
+@njit(**_WALK)
 def _vertex_folded(m, w, h):
     """True when the vertex at the origin of ``h`` is folded (two of its cells overlap).
 
@@ -518,7 +520,7 @@ def _vertex_folded(m, w, h):
     return pos_count <= 1
 
 
-@njit(cache=True)
+@njit(**_WALK)
 def _log(m, w, step, kind, c1, c2, c3, c4):
     """Append an event (step, kind, the ids of cells c1..c4) if the buffer has room."""
     events, nev, cell_id = w.events, w.nev, m.cell_id
@@ -533,7 +535,7 @@ def _log(m, w, step, kind, c1, c2, c3, c4):
         nev[0] = k + 1
 
 
-@njit(cache=True)
+@njit(**_WALK)
 def _switch_vertex(m, w, v, new_len, step, pass_id, use_stamp):
     """Node switch at folded vertex ``v``: a forced T1 on one of its edges. Returns 1 if done.
 
@@ -582,7 +584,7 @@ def _switch_vertex(m, w, v, new_len, step, pass_id, use_stamp):
     return 0
 
 
-@njit(cache=True)
+@njit(**_WALK)
 def _t1_pass(m, w, threshold, new_len, step, pass_id, counts):
     """T1s on the candidate half-edges ``short[:nshort[0]]`` shorter than ``threshold``
     (geometry current), at most one per cell per pass, in candidate order.
@@ -669,7 +671,7 @@ def _node_switch_pass(m, w, new_len, step, pass_id):
     return count
 
 
-@njit(cache=True)
+@njit(**_WALK)
 def _rewrap(m):
     """Wrap every vertex into the box (adjusting offsets; geometry unchanged)."""
     pos, box = m.pos, m.box
@@ -680,7 +682,7 @@ def _rewrap(m):
             _shift_vertex(m, v, np.int64(sx), np.int64(sy))
 
 
-@njit(cache=True)
+@njit(**_WALK)
 def _centroids(m, w, out):
     """Polygon centroids ``out`` (C, 2), wrapped into the box (uses ``w.dvec``, ``w.area``)."""
     pos, box, he_origin, he_next, cell_he = m.pos, m.box, m.he_origin, m.he_next, m.cell_he
@@ -710,7 +712,7 @@ def _centroids(m, w, out):
         out[c, 1] = y - math.floor(y / box[1]) * box[1]
 
 
-@njit(cache=True)
+@njit(**_WALK)
 def _centroids_folds(m, w, out):
     """:func:`_centroids` and :func:`_convex_corners` in one walk along the cells (the
     periodic upkeep); ``w.convex`` (V,) int64 is overwritten. Returns the number of folded
@@ -752,7 +754,7 @@ def _centroids_folds(m, w, out):
     return nf
 
 
-@njit(cache=True)
+@njit(**_WALK)
 def _track(cen, prev, disp, box):
     """Accumulate minimum-image centroid displacements into ``disp``; prev <- cen."""
     for c in range(cen.shape[0]):
@@ -766,7 +768,7 @@ def _track(cen, prev, disp, box):
         prev[c, 1] = cen[c, 1]
 
 
-@njit(cache=True)
+@njit(**_WALK)
 def _cheap_invariants(area, box, rtol):
     """0 if all areas are positive and finite and sum to the box area within rtol."""
     s = 0.0
@@ -781,7 +783,7 @@ def _cheap_invariants(area, box, rtol):
     return 0
 
 
-@njit(cache=True)
+@njit(**_WALK)
 def _relocate_vertex(m, w, v, step):
     """Move vertex ``v`` to the mean of its three neighbours (topology unchanged) and update
     the geometry of its three cells; logs a RELOCATE event with those cells.
