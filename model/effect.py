@@ -121,8 +121,8 @@ class Effect:
         Returns
         -------
         tuple of str
-            The dataclass field names; the generated stepper names the kernels' parameter
-            arguments ``e{i}_{name}`` after them.
+            The dataclass field names, in the order :meth:`params` passes their values to
+            the kernels (after the effect's field arrays, ``stepper.effect_args``).
         """
         return tuple(f.name for f in dc_fields(cls))
 
