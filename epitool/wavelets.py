@@ -1059,15 +1059,7 @@ def _transform_group(xm, var, p, dt, workers, live, lo, hi, nt, modulus, transfo
         if keep_modulus and not contiguous:
             modulus[rows, :, lo:hi + 1] = mod
 
-    if threads == 1:
-        for a in starts:
-            one(a)
-    else:
-        # chunks write disjoint rows of the outputs
-        from concurrent.futures import ThreadPoolExecutor
-
-        with ThreadPoolExecutor(threads) as pool:
-            list(pool.map(one, starts))
+    _run_chunks(one, starts, threads)
 
 
 def _transform_direct(xm, var, p, dt, workers, live, lo, hi, nt, modulus, transform, spectrum,
@@ -1126,14 +1118,20 @@ def _transform_direct(xm, var, p, dt, workers, live, lo, hi, nt, modulus, transf
             modulus[rows, :, lo:hi + 1] = mod
 
     with _one_blas_thread(True):
-        if threads == 1:
-            for a in starts:
-                one(a)
-        else:
-            from concurrent.futures import ThreadPoolExecutor
+        _run_chunks(one, starts, threads)
 
-            with ThreadPoolExecutor(threads) as pool:
-                list(pool.map(one, starts))
+
+def _run_chunks(one, starts, threads: int) -> None:
+    """``one(start)`` for every chunk start, on ``threads`` threads (chunks write disjoint rows
+    of the outputs, so the order does not matter and results equal the serial loop)."""
+    if threads == 1:
+        for a in starts:
+            one(a)
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(threads) as pool:
+        list(pool.map(one, starts))
 
 
 def _one_blas_thread(active: bool):
