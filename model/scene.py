@@ -207,13 +207,7 @@ class Scene:
             The file is missing or not valid TOML, or :meth:`from_dict` refuses its content.
         """
         path = Path(path)
-        try:
-            d = tomllib.loads(path.read_text())
-        except FileNotFoundError:
-            raise InputError(f"scene file {path} does not exist") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise InputError(f"{path}: not valid TOML ({exc})") from None
-        return cls.from_dict(d, source=str(path), overrides=overrides)
+        return cls.from_dict(read_scene_table(path), source=str(path), overrides=overrides)
 
     def to_dict(self) -> dict:
         """The scene as a scene-file dict (the inverse of :meth:`from_dict`).
@@ -383,3 +377,14 @@ def _toml_value(v) -> str:
     if isinstance(v, str):
         return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
     return repr(v)
+
+
+def read_scene_table(path) -> dict:
+    """The TOML tables of a scene file (one-line errors for a missing file or bad TOML)."""
+    path = Path(path)
+    try:
+        return tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise InputError(f"scene file {path} does not exist") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"{path}: not valid TOML ({exc})") from None

@@ -386,17 +386,12 @@ def _load_base(scene):
     """(Scene, TOML text, [sweep] table) of a Scene or a scene file; a ``[sweep]`` table
     in the file (``summaries = [...]``, ``msd_window = [lo, hi]``) is read here and not
     passed to the scene."""
-    from .scene import Scene
+    from .scene import Scene, read_scene_table
 
     if isinstance(scene, Scene):
         return scene, {}
     path = Path(scene)
-    try:
-        d = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise InputError(f"scene file {path} does not exist") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"{path}: not valid TOML ({exc})") from None
+    d = read_scene_table(path)
     opts = d.pop("sweep", {}) or {}
     if not isinstance(opts, dict) or set(opts) - {"summaries", "msd_window"}:
         raise InputError(f"{path}: [sweep] may hold summaries = [...] and msd_window = [lo, hi] only")
