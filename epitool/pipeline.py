@@ -173,9 +173,6 @@ class Analysis:
         """The JSON summary written to ``analyze.json``."""
         return _record(self.input, self.movie, self.stages)
 
-    def __getitem__(self, key):   # a = analyze(...); a["stages"] as the summary dict had it
-        return self.summary()[key]
-
 
 # --------------------------------------------------------------------------- running
 def analyze(input_path, out, config=None, *, overrides=(), overwrite: bool = False,

@@ -46,9 +46,9 @@ def test_single_frame_skips_time_stages(tmp_path):
     lab = voronoi_tissue((80, 80), 20, seed=1)
     p = write_tiff(tmp_path / "one_masks.tif", lab[None], kind="labels")
     s = analyze(p, tmp_path / "o", config={"lisa": {"permutations": 99}}, quiet=True)
-    assert s["stages"]["dynamics"]["status"] == "skipped"
-    assert "at least 2 frames" in s["stages"]["dynamics"]["reason"]
-    assert s["stages"]["lisa"]["status"] == "computed"
+    assert s.stages["dynamics"]["status"] == "skipped"
+    assert "at least 2 frames" in s.stages["dynamics"]["reason"]
+    assert s.stages["lisa"]["status"] == "computed"
 
 
 def test_images_only_input_is_segmented(tmp_path):
@@ -60,7 +60,7 @@ def test_images_only_input_is_segmented(tmp_path):
     d = float(np.sqrt(160 * 160 / 40) * 1.1)
     s = analyze(p, tmp_path / "o2", config={"segment": {"cell_diameter": d}, "lisa": {"permutations": 99}},
                 quiet=True)
-    assert s["stages"]["segment"]["status"] == "computed"
+    assert s.stages["segment"]["status"] == "computed"
     cells = pd.read_parquet(tmp_path / "o2" / "measure" / "cells.parquet")
     assert 35 <= cells.groupby("frame").size().iloc[0] <= 45
 

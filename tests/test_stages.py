@@ -198,7 +198,7 @@ def test_analyze_config_object_and_skip(movie_path, tmp_path):
     a = analyze(movie_path, tmp_path / "o", config=cfg)
     assert _statuses(a) == {"measure": "computed", "lisa": "computed", "dynamics": "skipped",
                             "oscillations": "skipped"}
-    assert a.dynamics is None and a["stages"]["dynamics"]["reason"] == "skip = true in the config"
+    assert a.dynamics is None and a.stages["dynamics"]["reason"] == "skip = true in the config"
     assert AnalysisConfig.from_tables(cfg.tables()) == cfg
 
 
