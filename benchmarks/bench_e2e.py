@@ -140,7 +140,7 @@ def _child(spec_path: str) -> int:
         total = time.perf_counter() - t0
         stages = {}
         for st in STAGES:
-            info = summary["stages"].get(st, {})
+            info = summary.stages.get(st, {})
             rj = Path(job["out"]) / st / "run.json"
             inner = json.loads(rj.read_text()).get("stages", {}) if rj.is_file() else {}
             stages[st] = {"seconds": info.get("seconds", float("nan")), "status": info.get("status"),
