@@ -106,16 +106,23 @@ def _read(p: Path):
     return pd.read_parquet(p) if p.suffix == ".parquet" else pd.read_csv(p)
 
 
+def _duration(seconds: float) -> str:
+    """A wall time a reader can use: milliseconds below 0.1 s (never a bare "0.0 s")."""
+    if seconds < 0.0995:
+        return f"{max(seconds, 0.0) * 1e3:.0f} ms" if seconds >= 0.0005 else "< 1 ms"
+    return f"{seconds:.1f} s"
+
+
 def _stage_label(stage: str, rec: dict, out: Path) -> str:
     st = rec.get("status", "not run")
     if st == "computed":
-        return f"computed in this run ({rec.get('seconds', 0):.1f} s)"
+        return f"computed in this run ({_duration(rec.get('seconds', 0))})"
     if st == "cached":
         earlier = rec.get("earlier", {})
         when = earlier.get("finished", "an earlier run")
         secs = earlier.get("seconds")
         return (f"unchanged: read back from the run of {when}"
-                + (f" (computed in {secs:.1f} s)" if secs is not None else ""))
+                + (f" (computed in {_duration(secs)})" if secs is not None else ""))
     if st == "skipped":
         return f"skipped: {rec.get('reason', '')}"
     if st == "failed":

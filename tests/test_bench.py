@@ -84,7 +84,7 @@ def test_quick_suite_writes_its_tables(quick_run):
     assert "contact graph" in report.lower() and "rag" in report.lower()
     # accuracy versus time, every knob
     for knob in ("dt", "t1_threshold", "permutations", "n_periods", "ridge", "px per diameter",
-                 "min_iou", "mode", "smoothing sigma"):
+                 "min_iou", "mode", "d / d_true", "merge cost", "h-minima h"):
         assert knob in heads, knob
     # the end-to-end split by stage and the fitted scaling exponents
     e2e = [t for t in tables if [c.name for c in t.columns[:2]] == ["stage", "seconds"]]

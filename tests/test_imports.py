@@ -82,9 +82,15 @@ def all_modules() -> tuple:
 
 
 def _python(code: str, timeout: float = 300) -> subprocess.CompletedProcess:
-    # the test's own interpreter and environment (an install through PYTHONPATH included)
+    # the test's own interpreter and environment (an install through PYTHONPATH included),
+    # started outside the source tree: ``python -c`` puts its working directory first on
+    # sys.path, and from the project root that would import the source folder ``epitool/``
+    # (which has no ``benchmarks`` subpackage: the wheel maps it from ``benchmarks/``)
+    # instead of the installed package that the test process itself imported
+    import tempfile
+
     return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          timeout=timeout, cwd=str(ROOT))
+                          timeout=timeout, cwd=tempfile.gettempdir())
 
 
 def test_discovery_finds_both_packages():
