@@ -86,12 +86,11 @@ def _cli_message(exc: InputError, command: str | None = None) -> str:
 
     Option references (:func:`epitool.errors.opt`) become flags; in ``epitool analyze``
     those of a stage become ``--set stage.option=value`` (the input options stay flags,
-    analyze has them). A settings error raised at run time names its field the Python way
-    (``min_area``); on the command line it is the flag (``--min-area``).
+    analyze has them). A settings error (:class:`epitool.settings.SettingsError`) begins with
+    a reference to its field, so it reads ``--min-area: ...`` here like any other message.
     """
     from dataclasses import fields
 
-    from .settings import SettingsError
     from .stages import ReadSettings
 
     if command == "analyze" and getattr(exc, "stage", None):
@@ -99,8 +98,6 @@ def _cli_message(exc: InputError, command: str | None = None) -> str:
                          input_options={f.name for f in fields(ReadSettings)})
     else:
         msg = exc.render("cli", flag_of=_flag_of)
-    if isinstance(exc, SettingsError) and msg.startswith(exc.field + ":"):
-        msg = _flag_of(exc.field) + msg[len(exc.field):]
     return msg
 
 

@@ -88,6 +88,10 @@ def _render(template, style, stage, flag_of, input_style=None, input_options=())
     def sub(m):
         name, values = m.group(1), m.group(2)
         st = input_style if (input_style and name in input_options) else style
+        if st == "set" and stage and values is None and m.start() == 0:
+            # the message begins with the option it is about ("min_area: must be >= 0"):
+            # after the "[stage] " prefix the bare name is the TOML key of that table
+            return name
         return _render_ref(name, values, st, stage, flag_of)
 
     text = _REF.sub(sub, template)

@@ -47,7 +47,7 @@ from pathlib import Path
 from . import stages as S
 from .errors import InputError
 from .output import RunRecord, check_output_dir, input_checksums, staged_output, write_json
-from .settings import build, from_mapping, parse_override, settings_key, to_dict
+from .settings import SettingsError, build, from_mapping, parse_override, settings_key, to_dict
 
 STAGES = ("segment", "measure", "lisa", "dynamics", "oscillations")
 SECTIONS = ("input",) + STAGES
@@ -93,6 +93,9 @@ class AnalysisConfig:
             table = {**tables.get(sec, {}), key: value}
             try:
                 values[sec] = build(_settings_class(sec), table, style="python")
+            except SettingsError as exc:   # about this key: its reason after the --set given
+                why = exc.reason if exc.field == key else str(exc)
+                raise InputError(f"--set {text}: {why}") from None
             except InputError as exc:
                 raise InputError(f"--set {text}: {exc}") from None
             tables.setdefault(sec, {})[key] = value

@@ -31,7 +31,7 @@ import typing
 from dataclasses import MISSING, dataclass, field, fields
 from typing import Any, Callable
 
-from .errors import InputError
+from .errors import InputError, opt
 
 __all__ = ["option", "SettingsError", "build", "from_mapping", "describe", "settings_key", "to_dict", "parse_override", "flag"]
 
@@ -83,7 +83,9 @@ class SettingsError(InputError):
     def __init__(self, field_name: str, reason: str, display: str | None = None):
         self.field = field_name
         self.reason = reason
-        super().__init__(f"{display or field_name}: {reason}")
+        # without a display name the field is an option reference (epitool.errors.opt), so
+        # every front end spells it its own way: min_area, --min-area, [lisa] min_area
+        super().__init__(f"{display if display is not None else opt(field_name)}: {reason}")
 
     def rename(self, display: str) -> "SettingsError":
         return SettingsError(self.field, self.reason, display)

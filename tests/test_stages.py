@@ -87,11 +87,16 @@ def test_bad_values_name_the_option_in_each_interface(movie_path, tmp_path, caps
     assert main(["analyze", str(movie_path), "--out", str(tmp_path / "a"),
                  "--set", "dynamics.min_iou=2"]) == 2
     err = capsys.readouterr().err
-    assert "--set dynamics.min_iou=2: min_iou: must be <= 1" in err
+    assert "--set dynamics.min_iou=2: must be <= 1; got 2" in err
     assert not (tmp_path / "a").exists() and not (tmp_path / "t").exists()
     # a run-time settings error on the CLI names the flag too
     assert main(["lisa", str(movie_path), "--out", str(tmp_path / "l"), "--value", "nope"]) == 2
     assert "--value: 'nope' is no column" in capsys.readouterr().err
+    # ... and in analyze it is the stage's TOML key after the stage, once
+    assert main(["analyze", str(movie_path), "--out", str(tmp_path / "v"),
+                 "--set", "lisa.value=nope"]) == 2
+    err = capsys.readouterr().err
+    assert "error: [lisa] value: 'nope' is no column" in err and "[lisa] [lisa]" not in err
 
 
 def test_settings_key_ignores_order_and_follows_values():
