@@ -55,6 +55,7 @@ class Mechanics:
     A0: float = 1.0
     p0: float = 3.9
     zeta: float = 1.0
+    t2_area: float | None = None  # T2 extrusion below this area; None: 0.05 with division, else off (epimodel.simulate.t2_area)
 
 
 @dataclass
