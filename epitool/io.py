@@ -31,6 +31,14 @@ Decisions recorded here (docs/design.md leaves them to the reader):
   same ``z_project``.
 * **Large stacks** are memory-mapped when the TIFF is uncompressed and contiguous and read
   page by page otherwise; nothing is loaded until a frame is asked for.
+* **Untrusted sizes** (:mod:`epitool.limits`): before anything is allocated, the size a
+  file declares (frames x height x width x channels x bytes) is checked against the file's
+  own size (uncompressed data; compressed data by its codec's largest ratio) and what is
+  held at once (one frame of every channel with the stage's float64 work arrays; a whole
+  PNG, ``.npy`` or Cellpose file) against the memory budget (``max_memory``, default half
+  of the available memory). A violation is one line naming the file, the shape and the
+  budget. Labels keep their integer dtype (float masks of whole numbers become int64,
+  never float64).
 * **Label values**: any integer dtype; float masks are accepted only when every value is a
   whole number. Negative labels and values of 2**63 or more are errors. Labels above 2**31
   are kept as they are (int64 in tables).
@@ -38,6 +46,9 @@ Decisions recorded here (docs/design.md leaves them to the reader):
 
 from __future__ import annotations
 
+import contextvars
+import logging
+import os
 import re
 import warnings
 import weakref
@@ -46,8 +57,23 @@ from pathlib import Path
 
 import numpy as np
 
+from . import limits
 from .errors import EpitoolWarning, InputError, opt
 from .movie import FrameStack, Movie, known_labels_checksum, labels_checksum  # noqa: F401
+
+# tifffile reports damaged tags through logging; without a handler Python prints them on
+# stderr, around the one-line error. A NullHandler keeps them for applications that
+# configure logging and out of the command line's output.
+logging.getLogger("tifffile").addHandler(logging.NullHandler())
+
+#: the memory budget of the read in progress (:func:`read_movie` sets it; lazy stacks keep
+#: the one they were made with)
+_BUDGET: contextvars.ContextVar = contextvars.ContextVar("epitool_read_budget", default=None)
+
+
+def _budget() -> limits.Budget:
+    b = _BUDGET.get()
+    return b if b is not None else limits.memory_budget(None)
 
 TIFF_SUFFIXES = (".tif", ".tiff")
 MASK_SUFFIXES = TIFF_SUFFIXES + (".png", ".npy")
@@ -149,9 +175,13 @@ def _tiff_calibration(tf) -> tuple[float | None, float | None, dict]:
     """(pixel size µm, frame interval min, raw metadata found) of an open TiffFile."""
     found: dict = {}
     pixel_size = frame_interval = None
-    if tf.is_ome and tf.ome_metadata:
+    try:
+        ome = tf.ome_metadata if tf.is_ome else None
+    except Exception:   # a damaged OME description
+        ome, found["ome_error"] = None, "unreadable OME-XML"
+    if ome:
         try:
-            root = ET.fromstring(tf.ome_metadata)
+            root = ET.fromstring(ome)
             pix = next(el for el in root.iter() if el.tag.endswith("Pixels"))
             if "PhysicalSizeX" in pix.attrib:
                 unit = pix.attrib.get("PhysicalSizeXUnit", "µm")
@@ -163,37 +193,51 @@ def _tiff_calibration(tf) -> tuple[float | None, float | None, dict]:
                 found["ome_TimeIncrement"] = f"{pix.attrib['TimeIncrement']} {unit}"
                 if unit in _TIME_TO_MIN:
                     frame_interval = float(pix.attrib["TimeIncrement"]) * _TIME_TO_MIN[unit]
-        except (ET.ParseError, StopIteration, ValueError):
+        except (ET.ParseError, StopIteration, ValueError, TypeError, OverflowError):
             found["ome_error"] = "unreadable OME-XML"
-    ij = tf.imagej_metadata if tf.is_imagej else None
-    if ij:
-        page = tf.pages[0]
-        raw_unit = str(ij.get("unit", "")).strip().replace("\\u00b5", "µ")
-        unit = raw_unit.lower()
-        xres = page.tags.get("XResolution")
-        if xres is not None and pixel_size is None:
-            num, den = xres.value
-            found["imagej_unit"] = raw_unit or None
-            if num > 0 and unit in _LENGTH_TO_UM:
-                pixel_size = den / num * _LENGTH_TO_UM[unit]
-            elif num > 0 and unit not in ("", "pixel", "pixels", "inch", "cm") and ij.get("epitool"):
-                # a non-physical unit written by epitool (e.g. "model length" of a simulation)
-                pixel_size = den / num
-                found["space_unit"] = raw_unit
-        fi = ij.get("finterval")
-        if fi is not None and frame_interval is None:
-            raw_t = str(ij.get("tunit", "sec")).strip()
-            tunit = raw_t.lower()
-            found["imagej_finterval"] = f"{fi} {raw_t}"
-            if tunit in _TIME_TO_MIN and float(fi) > 0:
-                frame_interval = float(fi) * _TIME_TO_MIN[tunit]
-            elif float(fi) > 0 and ij.get("epitool"):
-                frame_interval = float(fi)
-                found["time_unit"] = raw_t
-        if str(ij.get("epitool_periodic", "")).lower() == "true":
-            found["periodic"] = True
-        if ij.get("epitool_channels"):
-            found["channels"] = str(ij["epitool_channels"]).split(",")
+    try:
+        ij = tf.imagej_metadata if tf.is_imagej else None
+    except Exception:   # a damaged ImageJ description
+        ij = None
+    if not isinstance(ij, dict):
+        ij = None
+    try:
+        if ij:
+            page = tf.pages[0]
+            raw_unit = str(ij.get("unit", "")).strip().replace("\\u00b5", "µ")
+            unit = raw_unit.lower()
+            xres = page.tags.get("XResolution")
+            if xres is not None and pixel_size is None:
+                num, den = xres.value
+                found["imagej_unit"] = raw_unit or None
+                if num > 0 and unit in _LENGTH_TO_UM:
+                    pixel_size = den / num * _LENGTH_TO_UM[unit]
+                elif num > 0 and unit not in ("", "pixel", "pixels", "inch", "cm") and ij.get("epitool"):
+                    # a non-physical unit written by epitool (e.g. "model length" of a simulation)
+                    pixel_size = den / num
+                    found["space_unit"] = raw_unit
+            fi = ij.get("finterval")
+            if fi is not None and frame_interval is None:
+                raw_t = str(ij.get("tunit", "sec")).strip()
+                tunit = raw_t.lower()
+                found["imagej_finterval"] = f"{fi} {raw_t}"
+                if tunit in _TIME_TO_MIN and float(fi) > 0:
+                    frame_interval = float(fi) * _TIME_TO_MIN[tunit]
+                elif float(fi) > 0 and ij.get("epitool"):
+                    frame_interval = float(fi)
+                    found["time_unit"] = raw_t
+            if str(ij.get("epitool_periodic", "")).lower() == "true":
+                found["periodic"] = True
+            if ij.get("epitool_channels"):
+                found["channels"] = str(ij["epitool_channels"]).split(",")
+    except (TypeError, ValueError, ZeroDivisionError, AttributeError, IndexError, KeyError,
+            OverflowError):
+        found["imagej_error"] = "unreadable ImageJ calibration (ignored)"
+    # a damaged value (0, negative, inf, NaN) is unknown, not an error: it is recorded in ``found``
+    if pixel_size is not None and not (np.isfinite(pixel_size) and pixel_size > 0):
+        found["invalid_pixel_size"], pixel_size = str(pixel_size), None
+    if frame_interval is not None and not (np.isfinite(frame_interval) and frame_interval > 0):
+        found["invalid_frame_interval"], frame_interval = str(frame_interval), None
     return pixel_size, frame_interval, found
 
 
@@ -271,9 +315,15 @@ class _TiffReader:
             dtype = s.dtype
         except InputError:
             raise
+        except MemoryError:
+            raise InputError(f"{self.path}: not a readable TIFF (its header asks for more memory "
+                             "than there is; the file is damaged)") from None
         except Exception as exc:  # tifffile raises many types for broken files
-            raise InputError(f"{self.path}: not a readable TIFF ({type(exc).__name__}: {exc})") from None
+            raise InputError(f"{self.path}: not a readable TIFF ({type(exc).__name__}: "
+                             f"{_one_line(exc)})") from None
         weakref.finalize(self, self.tf.close)
+        self.budget = _budget()
+        _check_series_size(self.tf, s, self.path, self.budget, whole=False)
         _check_complete(self.tf, shape, self.path)
         self.calibration = _tiff_calibration(self.tf)
         explicit = axes is not None
@@ -326,12 +376,16 @@ class _TiffReader:
         try:
             page = self.series.pages[page_index]
             arr = page.asarray()
+            if "S" in self.axes:
+                arr = arr[..., c]
+            return arr.reshape(self.frame_shape)
+        except MemoryError:
+            raise InputError(f"{self.path}: frame {t} (page {page_index}) does not fit in memory "
+                             f"({self.budget.describe()})") from None
         except Exception as exc:
             raise InputError(f"{self.path}: frame {t} (page {page_index}) cannot be read "
-                             f"({type(exc).__name__}: {exc}); the file may be truncated") from None
-        if "S" in self.axes:
-            arr = arr[..., c]
-        return arr.reshape(self.frame_shape)
+                             f"({type(exc).__name__}: {_one_line(exc)}); the file may be truncated "
+                             "or damaged") from None
 
     def frame(self, t: int, c: int = 0) -> np.ndarray:
         if self.n_z == 1:
@@ -343,6 +397,54 @@ class _TiffReader:
         dtype = self.dtype if (self.n_z == 1 or self.z_project == "max") else np.float64
         names = [f"{self.path.name} frame {t}" for t in range(self.n_t)]
         return FrameStack(self.n_t, self.frame_shape, dtype, lambda t: self.frame(t, c), names)
+
+
+def _series_pages(tf, series):
+    """(first page, compression code, bits per sample, samples per pixel) of a series."""
+    page = None
+    try:
+        page = series.pages[0] if series.pages else None
+    except Exception:
+        page = None
+    if page is None:
+        page = tf.pages[0]
+    page = getattr(page, "keyframe", page)
+    return (page, int(getattr(page, "compression", 1)), int(getattr(page, "bitspersample", 8) or 8),
+            int(getattr(page, "samplesperpixel", 1) or 1))
+
+
+def _check_series_size(tf, series, path, budget, whole: bool) -> None:
+    """Refuse a TIFF series whose declared size the file cannot hold or the budget cannot
+    take (:func:`epitool.limits.check_declared`).
+
+    ``whole``: the caller reads the whole series at once (a folder's file); otherwise one
+    plane at a time (the lazy reader), held with the smallest stage's work arrays.
+    """
+    shape = tuple(int(n) for n in series.shape)
+    dtype = np.dtype(series.dtype)
+    try:
+        _, code, bits, _ = _series_pages(tf, series)
+    except Exception:
+        code, bits = 1, dtype.itemsize * 8
+    # stored bits per element (1-bit masks are packed 8 to a byte)
+    stored = int(np.prod(shape)) * (min(bits, dtype.itemsize * 8) / 8 if bits > 0 else dtype.itemsize)
+    try:
+        file_size = os.path.getsize(path)
+    except OSError:
+        file_size = None
+    axes = getattr(series, "axes", None)
+    frame_px = int(np.prod([n for a, n in zip(axes or "", shape) if a in "YX"] or shape[-2:]))
+    per_px = dtype.itemsize * (int(np.prod([n for a, n in zip(axes or "", shape) if a in "SZ"] or [1])))
+    if whole:
+        held = int(np.prod(shape)) * dtype.itemsize
+        what = "the whole file"
+    else:
+        held = frame_px * (per_px + limits.MEASURE_BYTES_PER_PIXEL)
+        what = (f"one frame of {frame_px} px with the measure stage's float64 work arrays, "
+                f"{limits.MEASURE_BYTES_PER_PIXEL} B/px")
+    limits.check_declared(path, shape, dtype.itemsize, budget=budget, file_size=file_size,
+                          expansion=limits.MAX_EXPANSION.get(code), stored=stored, axes=axes,
+                          dtype=dtype, held=held, what=what)
 
 
 def _is_compressed(series) -> bool:
@@ -493,17 +595,67 @@ def _channel_names(r: _TiffReader, channel_names, path) -> list[str]:
 
 # --------------------------------------------------------------------------- folders
 
-def _load_plain(path: Path, trust_pickle: bool) -> np.ndarray:
-    """Load one mask/image file (TIFF, PNG, .npy, Cellpose *_seg.npy); colour in RGB order."""
+def _npy_header(path: Path):
+    """(shape, dtype, offset of the data) from a ``.npy`` header, without reading the data."""
+    with open(path, "rb") as fh:
+        version = np.lib.format.read_magic(fh)
+        read_header = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+                       else np.lib.format.read_array_header_2_0)
+        shape, _, dtype = read_header(fh, max_header_size=100_000)
+        return tuple(shape), dtype, fh.tell()
+
+
+#: channels OpenCV decodes per PNG colour type (grey, RGB, palette -> BGR, grey+alpha -> BGRA, RGBA)
+_PNG_CHANNELS = {0: 1, 2: 3, 3: 3, 4: 4, 6: 4}
+#: samples stored per pixel per colour type
+_PNG_STORED = {0: 1, 2: 3, 3: 1, 4: 2, 6: 4}
+
+
+def _png_header(path: Path):
+    """(decoded shape, bytes per decoded sample, stored bytes) a PNG declares in its IHDR
+    chunk, read without decoding; InputError for a damaged header."""
+    with open(path, "rb") as fh:
+        head = fh.read(33)
+    if len(head) < 33 or head[:8] != b"\x89PNG\r\n\x1a\n" or head[12:16] != b"IHDR":
+        raise InputError(f"{path}: not a PNG (no PNG signature and IHDR header)")
+    w, h = int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+    depth, colour = head[24], head[25]
+    if colour not in _PNG_CHANNELS or depth not in (1, 2, 4, 8, 16) or w == 0 or h == 0:
+        raise InputError(f"{path}: damaged PNG header (width {w}, height {h}, bit depth {depth}, "
+                         f"colour type {colour})")
+    ch = _PNG_CHANNELS[colour]
+    stored = h * (1 + -(-w * _PNG_STORED[colour] * depth // 8))
+    return ((h, w) if ch == 1 else (h, w, ch)), (2 if depth == 16 else 1), stored
+
+
+#: PNG (zlib) cannot expand beyond Deflate's ratio; the filter byte per row aside
+_PNG_EXPANSION = limits.MAX_EXPANSION[8]
+
+
+def _load_plain(path: Path, trust_pickle: bool, budget: limits.Budget | None = None) -> np.ndarray:
+    """Load one mask/image file (TIFF, PNG, .npy, Cellpose *_seg.npy); colour in RGB order.
+
+    The size the file declares is checked (:mod:`epitool.limits`) before it is read: a
+    whole file is held at once.
+    """
+    budget = budget if budget is not None else _budget()
     suffix = path.suffix.lower()
     try:
+        size = os.path.getsize(path)
         if suffix in TIFF_SUFFIXES:
             import tifffile
 
-            return tifffile.imread(path)
+            with tifffile.TiffFile(path) as tf:
+                series = tf.series[0]
+                _check_series_size(tf, series, path, budget, whole=True)
+                return series.asarray()
         if suffix == ".png":
             import cv2
 
+            shape, bps, stored = _png_header(path)
+            limits.check_declared(path, shape, bps, budget=budget, file_size=size,
+                                  expansion=_PNG_EXPANSION, stored=stored,
+                                  dtype=f"{8 * bps}-bit", what="the whole image")
             a = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
             if a is None:
                 raise InputError(f"{path}: not a readable PNG")
@@ -512,15 +664,14 @@ def _load_plain(path: Path, trust_pickle: bool) -> np.ndarray:
             return a
         if suffix == ".npy":
             if _CELLPOSE_SEG.match(path.stem):
-                if not trust_pickle:
-                    raise InputError(
-                        f"{path}: Cellpose *_seg.npy files are Python pickles, which can run "
-                        f"arbitrary code when loaded; pass {opt('trust_pickle', True)} if the file "
-                        "comes from a source you trust, or export *_masks.tif from Cellpose")
-                d = np.load(path, allow_pickle=True).item()
-                if not isinstance(d, dict) or "masks" not in d:
-                    raise InputError(f"{path}: no 'masks' entry in this Cellpose _seg.npy")
-                return np.asarray(d["masks"])
+                return _load_cellpose_seg(path, trust_pickle, budget, size)
+            shape, dtype, offset = _npy_header(path)
+            if dtype.hasobject:
+                raise InputError(f"{path}: .npy holds Python objects (a pickle) and is not loaded; "
+                                 "save a plain integer array instead")
+            limits.check_declared(path, shape, dtype.itemsize, budget=budget,
+                                  file_size=max(0, size - offset), dtype=dtype,
+                                  what="the whole array")
             try:
                 return np.load(path, allow_pickle=False)
             except ValueError as exc:
@@ -528,13 +679,53 @@ def _load_plain(path: Path, trust_pickle: bool) -> np.ndarray:
                                  f"save a plain integer array instead ({exc})") from None
     except InputError:
         raise
+    except MemoryError:
+        raise InputError(f"{path}: not enough memory to read it (within {budget.describe()}); "
+                         f"pass {opt('max_memory', '')} lower to be told before reading") from None
     except Exception as exc:
-        raise InputError(f"{path}: cannot read ({type(exc).__name__}: {exc}); the file may be corrupt") from None
+        raise InputError(f"{path}: cannot read ({type(exc).__name__}: {_one_line(exc)}); the file "
+                         "may be corrupt") from None
     raise InputError(f"{path}: unsupported file type {suffix!r}")
 
 
+def _one_line(exc) -> str:
+    """An exception's message on one line, at most 200 characters."""
+    text = " ".join(str(exc).split())
+    return text if len(text) <= 200 else text[:197] + "..."
+
+
+def _load_cellpose_seg(path: Path, trust_pickle: bool, budget, size: int) -> np.ndarray:
+    """The ``masks`` of a Cellpose ``*_seg.npy`` (a pickled dict), only when trusted."""
+    if not trust_pickle:
+        raise InputError(
+            f"{path}: Cellpose *_seg.npy files are Python pickles, which can run "
+            f"arbitrary code when loaded; pass {opt('trust_pickle', True)} if the file "
+            "comes from a source you trust, or export *_masks.tif from Cellpose")
+    try:
+        obj = np.load(path, allow_pickle=True)
+        d = obj.item() if isinstance(obj, np.ndarray) and obj.dtype == object and obj.size == 1 else obj
+    except InputError:
+        raise
+    except MemoryError:
+        raise InputError(f"{path}: not enough memory to unpickle this Cellpose _seg.npy") from None
+    except Exception as exc:
+        raise InputError(f"{path}: not a readable Cellpose _seg.npy ({type(exc).__name__}: "
+                         f"{_one_line(exc)})") from None
+    if not isinstance(d, dict) or "masks" not in d:
+        what = f"a {type(d).__name__}" if not isinstance(d, dict) else f"keys {sorted(map(str, d))[:8]}"
+        raise InputError(f"{path}: no 'masks' entry in this Cellpose _seg.npy (it holds {what})")
+    masks = d["masks"]
+    if not isinstance(masks, np.ndarray) or masks.dtype.hasobject or masks.dtype.kind not in "biuf":
+        raise InputError(f"{path}: the 'masks' entry of this Cellpose _seg.npy is "
+                         f"{type(masks).__name__}{'' if not isinstance(masks, np.ndarray) else ' of ' + str(masks.dtype)}; "
+                         "an integer label array expected")
+    limits.check_declared(path, masks.shape, masks.dtype.itemsize, budget=budget,
+                          dtype=masks.dtype, what="the masks")
+    return masks
+
+
 def _file_shape(path: Path, trust_pickle: bool) -> tuple:
-    """Shape of a file's array, from its header where possible."""
+    """Shape of a file's array, from its header where possible (nothing decoded)."""
     suffix = path.suffix.lower()
     try:
         if suffix in TIFF_SUFFIXES:
@@ -543,25 +734,18 @@ def _file_shape(path: Path, trust_pickle: bool) -> tuple:
             with tifffile.TiffFile(path) as tf:
                 return tuple(tf.series[0].shape)
         if suffix == ".npy" and not _CELLPOSE_SEG.match(path.stem):
-            with open(path, "rb") as fh:
-                version = np.lib.format.read_magic(fh)
-                read_header = (np.lib.format.read_array_header_1_0 if version == (1, 0)
-                               else np.lib.format.read_array_header_2_0)
-                shape, _, dtype = read_header(fh)
+            shape, dtype, _ = _npy_header(path)
             if dtype.hasobject:
                 raise InputError(f"{path}: .npy holds Python objects (a pickle) and is not loaded; "
                                  "save a plain integer array instead")
             return tuple(shape)
         if suffix == ".png":
-            from PIL import Image
-
-            with Image.open(path) as im:
-                w, h = im.size
-                return (h, w) if im.mode in ("L", "I", "I;16", "I;16B", "1", "P", "F") else (h, w, len(im.getbands()))
+            return _png_header(path)[0]
     except InputError:
         raise
     except Exception as exc:
-        raise InputError(f"{path}: cannot read ({type(exc).__name__}: {exc}); the file may be corrupt") from None
+        raise InputError(f"{path}: cannot read ({type(exc).__name__}: {_one_line(exc)}); the file "
+                         "may be corrupt") from None
     return tuple(_load_plain(path, trust_pickle).shape)
 
 
@@ -592,12 +776,13 @@ def _file_shapes(files: list[Path], trust_pickle: bool, what: str, colour_ok: bo
 
 def _file_stack(files: list[Path], trust_pickle: bool, shape: tuple, first=None) -> FrameStack:
     """The files as a lazy stack of their arrays (each of ``shape``), one file per frame."""
+    budget = _budget()
     if first is None:
-        first = _load_plain(files[0], trust_pickle)
+        first = _load_plain(files[0], trust_pickle, budget)
     first = first.reshape(shape)
 
     def read(t):
-        a = first if t == 0 else _load_plain(files[t], trust_pickle)
+        a = first if t == 0 else _load_plain(files[t], trust_pickle, budget)
         if a.shape != shape and a.size == int(np.prod(shape)):
             a = a.reshape(shape)
         if a.shape != shape:
@@ -920,7 +1105,7 @@ def read_movie(path, *, kind: str = "auto", axes: str | None = None, pixel_size:
                frame_interval: float | None = None, images=None, channel_names=None,
                trust_pickle: bool = False, z_project: str | None = None,
                space_unit: str | None = None, time_unit: str | None = None,
-               periodic: bool | None = None) -> Movie:
+               periodic: bool | None = None, max_memory=None) -> Movie:
     """Open a TIFF stack, image, or mask folder as a :class:`~epitool.Movie` (lazily).
 
     Parameters
@@ -959,6 +1144,11 @@ def read_movie(path, *, kind: str = "auto", axes: str | None = None, pixel_size:
     periodic : bool, optional
         The movie is a render of a periodic box (default: as recorded by
         :func:`write_tiff`, else False).
+    max_memory : str or float, optional
+        Memory budget of the read (:mod:`epitool.limits`): a size (``"4GiB"``, ``"500MB"``)
+        or a fraction of the available memory (``0.25``); default
+        :data:`epitool.limits.DEFAULT_FRACTION` of it. What the file declares is checked
+        against it (and against the file's size) before anything is allocated.
 
     Returns
     -------
@@ -972,7 +1162,8 @@ def read_movie(path, *, kind: str = "auto", axes: str | None = None, pixel_size:
     InputError
         Missing path, unreadable or truncated file, axes that cannot be inferred, frames of
         different shapes, invalid label values (named by file and frame), an intensity
-        image named like masks, an image folder with missing frames.
+        image named like masks, an image folder with missing frames, a declared size larger
+        than the file or than the memory budget.
 
     Warns
     -----
@@ -986,12 +1177,44 @@ def read_movie(path, *, kind: str = "auto", axes: str | None = None, pixel_size:
         raise InputError(f"{opt('kind')} must be 'auto', 'labels' or 'images', not {kind!r}")
     if z_project not in (None, "max", "mean"):
         raise InputError(f"{opt('z_project')} must be None, 'max' or 'mean', not {z_project!r}")
+    budget = limits.memory_budget(max_memory)
+    token = _BUDGET.set(budget)
+    try:
+        movie = _read_movie(path, kind, axes, pixel_size, frame_interval, images, channel_names,
+                            trust_pickle, z_project, space_unit, time_unit, periodic)
+    finally:
+        _BUDGET.reset(token)
+    _check_working_set(movie, path, budget)
+    return movie
+
+
+def _check_working_set(movie: Movie, path, budget: limits.Budget) -> None:
+    """Refuse a movie whose one frame of every channel, with the stage's float64 work
+    arrays, exceeds the budget: labels are measured (:data:`limits.MEASURE_BYTES_PER_PIXEL`
+    plus a float64 copy per channel), images without labels are segmented
+    (:data:`limits.SEGMENT_BYTES_PER_PIXEL`)."""
+    _, ny, nx = movie.shape
+    px = int(ny) * int(nx)
+    stacks = ([movie.labels] if movie.labels is not None else []) + list(movie.images.values())
+    per_px = sum(np.dtype(st.dtype).itemsize for st in stacks)
+    if movie.labels is not None:
+        work, stage = limits.MEASURE_BYTES_PER_PIXEL + 8 * len(movie.images), "measure"
+    else:
+        work, stage = limits.SEGMENT_BYTES_PER_PIXEL, "segment"
+    limits.check_declared(path, movie.shape, 1, budget=budget, file_size=None, axes="TYX",
+                          held=px * (per_px + work),
+                          what=f"one frame of {len(stacks)} stack(s) with the {stage} stage's "
+                               f"float64 work arrays, {per_px + work} B/px")
+
+
+def _read_movie(path, kind, axes, pixel_size, frame_interval, images, channel_names, trust_pickle,
+                z_project, space_unit, time_unit, periodic) -> Movie:
     issued: list[str] = []
 
     def warn(message: str) -> None:
         w = EpitoolWarning(message)
         issued.append(str(w))
-        warnings.warn(w, stacklevel=3)
+        warnings.warn(w, stacklevel=4)
 
     px = fi = None
     if path.is_dir():

@@ -74,6 +74,23 @@ def _box(text: str):
     return vals
 
 
+class _MemorySize:
+    """Annotation of ``ReadSettings.max_memory``: a size such as ``"4GiB"`` or a fraction
+    of the available memory (checked by the class; the name is what the option lists show)."""
+
+
+_MemorySize.__name__ = "size (4GiB) or fraction (0.5)"
+
+
+def _memory_text(text: str):
+    """Command-line ``--max-memory``: a size or a fraction, checked by
+    :func:`epitool.limits.parse_memory`."""
+    from .limits import parse_memory
+
+    parse_memory(str(text))
+    return str(text).strip()
+
+
 # =========================================================================== settings
 @settings_dataclass
 class ReadSettings:
@@ -98,10 +115,27 @@ class ReadSettings:
                                       choices=("max", "mean"))
     trust_pickle: bool = option(False, "allow loading Cellpose *_seg.npy files (pickles: only from "
                                 "trusted sources)")
+    max_memory: Optional[_MemorySize] = option(
+        None, "memory budget for reading: a size (4GiB, 500MB) or a fraction of the available "
+        "memory (0.25); what a file declares is checked against it and against the file's size "
+        "before anything is allocated (default 0.5 of the available memory)", metavar="SIZE",
+        parse=_memory_text, key=False)
 
     def __post_init__(self):
         if self.channel_names is not None and not self.channel_names:
             raise SettingsError("channel_names", "is empty")
+        if self.max_memory is not None:
+            from .limits import parse_memory
+
+            v = self.max_memory
+            if isinstance(v, bool) or not isinstance(v, (str, int, float)):
+                raise SettingsError("max_memory", f"must be a size (e.g. 4GiB) or a fraction "
+                                    f"(e.g. 0.5); got {v!r}")
+            try:
+                parse_memory(v)
+            except ValueError as exc:
+                raise SettingsError("max_memory", str(exc)) from None
+            object.__setattr__(self, "max_memory", v.strip() if isinstance(v, str) else float(v))
 
 
 class _FloatOrAuto:
@@ -314,7 +348,8 @@ def read_input(path, settings: ReadSettings = ReadSettings()):
     return read_movie(path, kind=s.kind, axes=s.axes, pixel_size=s.pixel_size,
                       frame_interval=s.frame_interval, images=s.images,
                       channel_names=list(s.channel_names) if s.channel_names else None,
-                      trust_pickle=s.trust_pickle, z_project=s.z_project)
+                      trust_pickle=s.trust_pickle, z_project=s.z_project,
+                      max_memory=s.max_memory)
 
 
 def _warnings_to_list(caught) -> tuple[str, ...]:
