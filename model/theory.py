@@ -41,6 +41,14 @@ floppy/rigid boundary of the hexagonal tissue at fixed density), and the sign ch
 modulus (:func:`zero_densities`). :func:`phase_diagram` classifies points into the five
 regions of SI Fig. T7; :func:`zero_line_tip` gives its markers; :func:`critical_ahat` the
 ``Ahat*`` of Fig. 4d. :func:`simulated_moduli` measures G and B on an epimodel mesh.
+
+MCFL-II (Fig. 4e): :func:`mcfl2_steady_state` is the uniform fixed point of SI S51 at
+density ``n`` (every cell at ``A = 1/n``): ``D = D0 / (1 + beta (A - 1))`` (no fixed point
+for ``A <= 1 - 1/beta``: D grows without bound and E -> 0), the Brusselator's fixed point
+``E*(D)``, and ``A0 = A0_I(A) - alpha (E* - E0)``, ``P0 = P0_I(A) - alpha (E* - E0) /
+(2 sqrt(A0))``. :func:`mcfl2_crossings` finds where its ``q0 = P0/sqrt(A0)`` crosses 3.722
+(the paper's criterion, its ``n_J`` with MCFL-II) and where ``P0/sqrt(A)`` crosses the
+hexagon's 3.7224 (the ``n_R`` criterion).
 """
 
 from __future__ import annotations
@@ -493,3 +501,100 @@ def simulated_moduli(density: float, Ahat: float, cells: int = 16, h: float = 1e
     return {"G_affine": float(G_aff), "G_relaxed": float(G_rel), "B": float(B),
             "B_mech": float(B_mech), "perimeter_energy": pe, "max_force_dilated": fmax,
             "cells": C, "h": float(h)}
+
+
+# ---- MCFL-II: the uniform steady state (Fig. 4e) -----------------------------------------
+
+#: MCFL-II parameters of the model (epimodel.feedback.Mcfl2 defaults: the paper's alpha,
+#: beta; a, b, c, D0 calibrated for an 18-min period, benchmarks/calibrate_mcfl2.py)
+MCFL2 = {"alpha": 2.25, "beta": 2.88, "a": 1.12088, "b": 3.0, "c": 1.0, "D0": 0.1}
+
+
+class Mcfl2State(NamedTuple):
+    """Uniform fixed point of MCFL-I + MCFL-II (SI S51) at a density (arrays)."""
+
+    D: np.ndarray     #: degrader, D0 / (1 + beta (A - 1)); inf where that is <= 0
+    M: np.ndarray     #: Brusselator regulator at the fixed point
+    E: np.ndarray     #: ERK at the fixed point (0 where D is inf)
+    A0: np.ndarray    #: A0_I(A) - alpha (E - E0)
+    P0: np.ndarray    #: P0_I(A) - alpha (E - E0) / (2 sqrt(A0)); NaN where A0 <= 0
+    q0: np.ndarray    #: P0 / sqrt(A0) (the paper's criterion)
+    q_A: np.ndarray   #: P0 / sqrt(A) (floppy above the hexagon's 3.7224 at fixed density)
+
+
+def mcfl2_steady_state(density, Ahat, alpha=2.25, beta=2.88, a=1.12088, b=3.0, c=1.0,
+                       D0=0.1, E0=None, a0=1.0, qhat0=3.9) -> Mcfl2State:
+    """The uniform steady state of MCFL-I + MCFL-II (SI S51) with every cell at
+    ``A = 1/density``: the fixed point of the D, M, E, A0, P0 equations at frozen area.
+
+    Parameters
+    ----------
+    density, Ahat : float or array_like
+        Broadcast against each other.
+    alpha, beta, a, b, c, D0 : float
+        MCFL-II parameters (defaults: :data:`MCFL2`, those of :class:`epimodel.feedback.Mcfl2`).
+    E0 : float, optional
+        ERK's homeostatic value; default the Brusselator's fixed point at ``D0`` (as the
+        model's default).
+    a0, qhat0 : float
+        MCFL-I parameters.
+
+    Returns
+    -------
+    Mcfl2State
+        Where ``1 + beta (A - 1) <= 0`` the degrader has no fixed point (it grows
+        exponentially): ``D = inf``, ``E = 0``, ``M = a / (b + 1)``, the limit the
+        simulated cells approach. Whether the fixed point is stable is not checked here
+        (for an isolated cell it is for ``A`` below the Hopf point 0.9116 with the
+        defaults, docs/model_effects.md).
+    """
+    n = _positive("density", density)
+    Ah = _positive("Ahat", Ahat)
+    for name, v in (("a", a), ("b", b), ("c", c)):
+        _positive(name, v)
+    for name, v in (("alpha", alpha), ("beta", beta), ("D0", D0)):
+        if not (math.isfinite(v) and v >= 0):
+            raise InputError(f"{name} must be finite and >= 0 (got {v!r})")
+    if E0 is None:
+        E0 = _fb.brusselator_fixed_point(a, b, c, D0)[1]
+    n, Ah = np.broadcast_arrays(n, Ah)
+    A = 1.0 / n
+    k = 1.0 + beta * (A - 1.0)
+    with np.errstate(divide="ignore"):
+        D = np.where(k > 0, D0 / np.where(k > 0, k, 1.0), np.inf)
+
+    def fp(d):
+        if not math.isfinite(d):
+            return a / (b + 1.0), 0.0
+        return _fb.brusselator_fixed_point(a, b, c, float(d))
+
+    M, E = np.vectorize(fp, otypes=[float, float])(D)
+    tA, tP = _fb.mcfl1_targets(A, Ah, a0, qhat0)
+    A0 = tA - alpha * (E - E0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        P0 = np.where(A0 > 0, tP - alpha * (E - E0) / (2.0 * np.sqrt(np.where(A0 > 0, A0, 1.0))),
+                      np.nan)
+        q0 = P0 / np.sqrt(np.where(A0 > 0, A0, np.nan))
+    return Mcfl2State(D, M, E, A0, P0, q0, P0 / np.sqrt(A))
+
+
+def mcfl2_crossings(Ahat: float, quantity: str = "q0", level: float | None = None,
+                    n_range=(0.5, 3.0), points: int = 2000, **params) -> np.ndarray:
+    """Densities in ``n_range`` where ``quantity`` (``"q0"`` = P0/sqrt(A0), default level
+    3.722; ``"q_A"`` = P0/sqrt(A), default level the hexagon's 3.7224) of
+    :func:`mcfl2_steady_state` crosses ``level``: bracketed on ``points`` log-spaced
+    densities, refined by :func:`scipy.optimize.brentq` (xtol 1e-12). Ascending."""
+    from scipy.optimize import brentq
+
+    if quantity not in ("q0", "q_A"):
+        raise InputError(f"quantity {quantity!r}: choose 'q0' or 'q_A'")
+    lev = (Q_J if quantity == "q0" else Q_HEX) if level is None else float(level)
+    Ah = float(_positive("Ahat", Ahat))
+
+    def f(d):
+        return float(getattr(mcfl2_steady_state(d, Ah, **params), quantity)) - lev
+
+    n = np.geomspace(float(n_range[0]), float(n_range[1]), int(points))
+    v = getattr(mcfl2_steady_state(n, Ah, **params), quantity) - lev
+    ok = np.isfinite(v[:-1]) & np.isfinite(v[1:]) & (np.sign(v[:-1]) * np.sign(v[1:]) < 0)
+    return np.array(sorted(brentq(f, n[i], n[i + 1], xtol=1e-12) for i in np.flatnonzero(ok)))

@@ -232,3 +232,76 @@ def test_simulated_moduli_do_not_depend_on_the_mesh_size():
     b = th.simulated_moduli(2.0, 1.1, cells=64, relax=False)
     for k in ("G_affine", "B", "B_mech"):
         assert a[k] == pytest.approx(b[k], rel=1e-6)
+
+
+# ---- MCFL-II uniform steady state (Figure 4e) ---------------------------------------------
+
+def test_mcfl2_steady_state_solves_si_s51():
+    """The right-hand sides of SI S51 vanish at the returned state (k > 0 densities)."""
+    p = th.MCFL2
+    n = np.array([0.8, 1.0, 1.1, 1.2, 1.3, 1.45])
+    s = th.mcfl2_steady_state(n, 0.9)
+    E0 = fb.brusselator_fixed_point(p["a"], p["b"], p["c"], p["D0"])[1]
+    A = 1 / n
+    a, b, c, D0, al, be = p["a"], p["b"], p["c"], p["D0"], p["alpha"], p["beta"]
+    tA, tP = fb.mcfl1_targets(A, 0.9)
+    res = [a - (b + 1) * s.M + c * s.M ** 2 * s.E,
+           b * s.M - c * s.M ** 2 * s.E - s.D * s.E,
+           -(s.D - D0) - be * s.D * (A - 1),
+           -(s.A0 - tA) - al * (s.E - E0),
+           -(s.P0 - tP) - al * (s.E - E0) / (2 * np.sqrt(s.A0))]
+    assert np.max(np.abs(res)) < 1e-12
+    assert np.allclose(s.q0, s.P0 / np.sqrt(s.A0), rtol=0, atol=0)
+    # at A = 1 the degrader sits at D0, E at E0: MCFL-II changes nothing
+    one = th.mcfl2_steady_state(1.0, 0.9)
+    assert float(one.A0) == pytest.approx(float(fb.mcfl1_targets(1.0, 0.9)[0]), abs=1e-12)
+    # alpha = 0: the MCFL-I targets exactly
+    z = th.mcfl2_steady_state(n, 0.9, alpha=0.0)
+    assert np.array_equal(z.A0, tA) and np.array_equal(z.P0, tP)
+
+
+def test_mcfl2_steady_state_is_where_the_model_kernels_go():
+    """The model's own update kernels (MCFL-I then MCFL-II, as the stepper calls them) for
+    one cell at a frozen area below the Hopf point converge to the steady state."""
+    p = th.MCFL2
+    E0 = fb.brusselator_fixed_point(p["a"], p["b"], p["c"], p["D0"])[1]
+    for A in (0.8, 0.87):
+        area, perim = np.array([A]), np.array([3.0])
+        A0, P0 = np.array([1.0]), np.array([3.9])
+        M, E, D = np.array([0.5]), np.array([3.0]), np.array([p["D0"]])
+        noise = np.zeros((1, 1))
+        for _ in range(20000):
+            fb._mcfl1_update(0.01, noise, 0, area, perim, A0, P0, 0.9, 1.0, 3.9, 1.0, 1.0)
+            fb._mcfl2_update(0.01, noise, 0, area, perim, A0, P0, M, E, D, p["alpha"], p["beta"],
+                             1.0, p["a"], p["b"], p["c"], p["D0"], E0, 0.2, 1.0, 1.0)
+        s = th.mcfl2_steady_state(1 / A, 0.9)
+        for got, want in ((D, s.D), (E, s.E), (M, s.M), (A0, s.A0), (P0, s.P0)):
+            assert float(got[0]) == pytest.approx(float(want), rel=1e-7, abs=1e-9)
+
+
+def test_mcfl2_without_degrader_fixed_point():
+    # A <= 1 - 1/beta (n >= 1.532 for beta = 2.88): D grows without bound, E -> 0
+    s = th.mcfl2_steady_state(np.array([1.6, 2.0]), 0.9)
+    assert np.all(np.isinf(s.D)) and np.all(s.E == 0)
+    assert np.allclose(s.M, th.MCFL2["a"] / (th.MCFL2["b"] + 1))
+
+
+def test_mcfl2_crossings():
+    nj = th.mcfl2_crossings(0.9, "q0")
+    nr = th.mcfl2_crossings(0.9, "q_A")
+    for roots, q, lev in ((nj, "q0", th.Q_J), (nr, "q_A", th.Q_HEX)):
+        for r in roots:
+            assert float(getattr(th.mcfl2_steady_state(r, 0.9), q)) == pytest.approx(lev, abs=1e-9)
+        # an independent bracket scan at 10x the resolution finds the same number of crossings
+        n = np.linspace(0.5, 3.0, 20001)
+        v = getattr(th.mcfl2_steady_state(n, 0.9), q) - lev
+        ok = np.isfinite(v[:-1]) & np.isfinite(v[1:])
+        assert int(np.sum(ok & (np.sign(v[:-1]) != np.sign(v[1:])))) == len(roots)
+    # measured: q0 = 3.722 at n = 1.2094 (MCFL-I: n_J = 1.1461); P0/sqrt(A) = 3.7224 at
+    # 1.0956 and 1.2008 (MCFL-I: n_R = 1.3168, one crossing)
+    assert nj == pytest.approx([1.2094088], abs=1e-6)
+    assert nr == pytest.approx([1.0956053, 1.2007579], abs=1e-6)
+    with pytest.raises(InputError):
+        th.mcfl2_crossings(0.9, "G")
+    with pytest.raises(InputError):
+        th.mcfl2_steady_state(1.0, 0.9, alpha=-1.0)

@@ -16,6 +16,13 @@ Panels written into ``out``:
   perimeter energy (open markers: hexagonal IC; filled: Voronoi IC; crosses: runs that
   failed -- a cell collapsed), over the theory's ``n_J`` (the paper's line) and ``n_R``.
 * ``fig4d_G_at_nJ.png``: S44 at ``n_J(Ahat)`` against Ahat and ``Ahat*``.
+* ``fig4e_mcfl2.png``: Ahat = 0.9 with MCFL-II against MCFL-I alone in the density range
+  above ``n_J``: mean shape index, mean asphericity, shape-index spread and pressure
+  fluctuation (protocol :data:`FIG4E`), with the uniform MCFL-II steady state of
+  :func:`epimodel.theory.mcfl2_steady_state`.
+* ``T9_motility.png``: pressure fluctuation against n with motility coupled to MCFL-I
+  (``effects.motility_mcfl1``, speed ``2 v0 (1 - p_b)``) for several v0 and Ahat
+  (protocol :data:`T9`).
 
 Simulations (one :func:`epimodel.sweep`, density x Ahat x initial condition): the paper's
 quasistatic protocol -- no motility, no division, MCFL-I with ``tau_A = tau_P = 1`` (A0, P0
@@ -28,7 +35,7 @@ fluctuation decays to zero as well (docs/theory.md). ``sweep`` has no perimeter-
 summary, so it is computed here from each point's last recorded frame.
 
 Tables: ``ground_states.parquet`` (one row per simulated point, with the theory's
-prediction), ``phase_diagram.parquet`` (the theory grid, long form), ``moduli.parquet``
+prediction), ``fig4e_mcfl2.parquet``, ``T9_motility.parquet`` (one row per point), ``phase_diagram.parquet`` (the theory grid, long form), ``moduli.parquet``
 (T8 curves), ``simulated_moduli.parquet``; ``figure.json`` records the run.
 """
 
@@ -56,6 +63,40 @@ SIZES = {
             "moduli_points": [(n, h) for h in (0.9, 1.1, 1.5) for n in (0.8, 1.0, 1.2, 1.5, 2.0, 2.5, 3.0)]},
 }
 T8_AHAT = (0.7, 0.9, 1.1, 1.5)
+#: the panel groups of :func:`run`
+PANELS = ("main", "4e", "T9")
+
+#: Figure 4e protocol, fixed before the runs were looked at. Hexagonal IC (noise 0.15,
+#: tissue.seed as listed), Ahat = 0.9 (< Ahat*), no motility, no division, MCFL-I + MCFL-II
+#: with the paper's parameters (SI V: alpha = 2.25, beta = 2.88, tau_D = tau_A = tau_P =
+#: 120; Brusselator a, b, c, D0 of epimodel.feedback.Mcfl2), Euler dt = 0.01, for
+#: ``steps``; ``alpha = 0`` is MCFL-I alone with the same time constants (ERK decoupled from
+#: the mechanics: the same run bit for bit as without [effects.mcfl2]). tau_A = tau_P = 1
+#: (the MCFL-I protocol of 4b) and 10 crush a cell within 5 and 80 time units at n = 1.2-1.5
+#: (the ERK swings of the random initial phases drive A0 below the cell area), so the
+#: paper's 120 is used. Measured over the frames with t >= t_end / 2 (frame averages):
+#: mean shape index <P/sqrt(A)>, mean asphericity <kappa> (SI S57), the spread of the shape
+#: index over cells (std), the pressure fluctuation (std of the cell pressure over cells);
+#: in the last frame: area CV, mean A0, perimeter energy per cell.
+FIG4E = {
+    True: {"cells": 36, "steps": 40000, "Ahat": 0.9, "density": [1.2],
+           "alpha": [0.0, 2.25], "seeds": [16]},
+    False: {"cells": 100, "steps": 120000, "Ahat": 0.9,
+            "density": [round(1.0 + 0.05 * i, 2) for i in range(13)],
+            "alpha": [0.0, 2.25], "seeds": [16, 17]},
+}
+#: SI T9 protocol, fixed before the runs were looked at: the quasistatic MCFL-I scene of 4b
+#: (hexagonal IC, noise 0.15, tau_A = tau_P = 1, the same cells and steps as 4b) plus
+#: ``[effects.motility_mcfl1]`` (speed 2 v0 (1 - p_b(A)), the paper's motility, Dr = 0.5);
+#: v0 = 0 is the 4b run bit for bit. Measured: the pressure fluctuation of the sweep
+#: (frame average over t >= t_end / 2) and the mean shape index. One sweep per Ahat (the
+#: motility inherits mcfl1's Ahat; a swept mcfl1.Ahat would conflict with the inherited
+#: value when the sweep re-validates the scene).
+T9 = {
+    True: {"density": [0.75, 1.23], "Ahat": [0.9], "v0": [0.0, 0.03, 0.1], "Dr": 0.5},
+    False: {"density": [round(0.6 + 0.2 * i, 2) for i in range(10)], "Ahat": [0.9, 1.1, 1.5],
+            "v0": [0.0, 0.03, 0.1, 0.3], "Dr": 0.5},
+}
 
 SCENE = """# epitool figure 4: quasistatic MCFL-I ground state (no motility, no division)
 [tissue]
@@ -126,31 +167,177 @@ def _ground_states(out: Path, size: dict, scheduler, workers) -> pd.DataFrame:
     return gs
 
 
-def run(out, *, quick: bool = False, scheduler=None, workers=None) -> dict:
-    """Regenerate Figure 4 (b-d) and SI T7-T8 into ``out`` (module docstring).
+MCFL2_SCENE = """
+[effects.mcfl2]
+alpha = 2.25
+beta = 2.88
+tau_D = 120.0
+"""
 
-    Parameters
-    ----------
-    out : path
-        Output folder (created).
-    quick : bool
-        The small version (2 Ahat x 3 densities x 2 initial conditions, 36 cells, 6,000
-        steps; 2 simulated-moduli points).
-    scheduler, workers
-        Where the sweep runs (:func:`epimodel.sweep`).
+MOTILITY_SCENE = """
+[effects.motility_mcfl1]
+v0 = 0.1
+Dr = {Dr}
+"""
 
-    Returns
-    -------
-    dict
-        Summary figures: ``Ahat_star``, the markers, ``n_J``/``n_R`` per Ahat, how many
-        simulated states agree with the ``n_R`` and with the ``n_J`` prediction, the worst
-        relative difference of the simulated moduli from the theory, the files, seconds.
-    """
+
+def _scene_text(cells, steps, every, Ahat=0.9, tau=1.0, extra=""):
+    text = SCENE.format(cells=cells, steps=steps, every=every)
+    text = text.replace("Ahat = 0.9", f"Ahat = {Ahat!r}")
+    text = text.replace("tau_A = 1.0\ntau_P = 1.0", f"tau_A = {tau!r}\ntau_P = {tau!r}")
+    # the effect tables go after [effects.mcfl1] (mcfl2 must follow it), before [run]
+    return text.replace("\n[run]", extra + "\n[run]")
+
+
+def window_stats(traj) -> dict:
+    """The 4e/T9 measurements of one finished run (:data:`FIG4E`): frame averages over
+    ``t >= t_end / 2`` of the mean asphericity, the spread (std over cells) of the shape
+    index and the pressure fluctuation recomputed from the cells table; last-frame area
+    CV, mean A0, mean P0 and perimeter energy per cell."""
+    c = traj.cells
+    fr = traj.frames
+    t_end = float(fr.time.iloc[-1])
+    late = set(fr.frame[fr.time >= t_end / 2].tolist())
+    w = c[c.frame.isin(late)]
+    g = w.groupby("frame")
+    last = c[c.frame == c.frame.max()]
+    return {"asphericity": float(g.asphericity.mean().mean()),
+            "shape_index_std": float(g.shape_index.std(ddof=0).mean()),
+            "pressure_std_cells": float(g.pressure.std(ddof=0).mean()),
+            "window_frames": int(len(late)), "t_end": t_end,
+            "area_cv": float(last.area.std(ddof=0) / last.area.mean()),
+            "A0_mean": float(last.A0.mean()), "P0_mean": float(last.P0.mean()),
+            "perimeter_energy": float((0.5 * 0.38 * (last.perimeter - last.P0) ** 2).mean())}
+
+
+def _fig4e(out: Path, quick: bool, scheduler, workers) -> pd.DataFrame:
+    import epimodel as em
+
+    p = FIG4E[bool(quick)]
+    scene = out / "fig4e_scene.toml"
+    scene.write_text(_scene_text(p["cells"], p["steps"], max(1, p["steps"] // 20), p["Ahat"],
+                                 tau=120.0, extra=MCFL2_SCENE))
+    grid = {"tissue.density": p["density"], "effects.mcfl2.alpha": p["alpha"],
+            "tissue.seed": p["seeds"]}
+    table = em.sweep(scene, grid, out=out / "sweep_4e", scheduler=scheduler, workers=workers,
+                     summaries=["pressure_fluctuation", "mean_shape_index", "final_n_cells"],
+                     progress=False)
+    rows = []
+    for d in table.to_dict("records"):
+        row = {"density": float(d["tissue.density"]), "alpha": float(d["effects.mcfl2.alpha"]),
+               "seed": int(d["tissue.seed"]), "Ahat": p["Ahat"], "status": d["status"],
+               "error": d["error"], "pressure_fluctuation": d["pressure_fluctuation"],
+               "mean_shape_index": d["mean_shape_index"], "wall_seconds": d["wall_seconds"],
+               "path": d["path"]}
+        if d["status"] == "done":
+            row.update(window_stats(em.Trajectory(out / "sweep_4e" / d["path"])))
+        rows.append(row)
+    e = pd.DataFrame(rows)
+    e["feedback"] = np.where(e.alpha > 0, "MCFL-I + II", "MCFL-I")
+    st = th.mcfl2_steady_state(e.density.to_numpy(), p["Ahat"])
+    e["theory_A0_II"], e["theory_q0_II"], e["theory_qA_II"] = st.A0, st.q0, st.q_A
+    return e
+
+
+def _t9(out: Path, quick: bool, scheduler, workers) -> pd.DataFrame:
+    import epimodel as em
+
+    p, size = T9[bool(quick)], SIZES[bool(quick)]
+    parts = []
+    for h in p["Ahat"]:
+        scene = out / f"T9_scene_Ahat_{h:g}.toml"
+        scene.write_text(_scene_text(size["cells"], size["steps"], max(1, size["steps"] // 10), h,
+                                     extra=MOTILITY_SCENE.format(Dr=p["Dr"])))
+        folder = out / "sweep_T9" / f"Ahat_{h:g}"
+        t = em.sweep(scene, {"tissue.density": p["density"], "effects.motility_mcfl1.v0": p["v0"]},
+                     out=folder, scheduler=scheduler, workers=workers,
+                     summaries=["pressure_fluctuation", "mean_shape_index", "final_n_cells",
+                                "t1_rate"], progress=False)
+        parts.append(pd.DataFrame({
+            "density": t["tissue.density"].astype(float), "Ahat": h,
+            "v0": t["effects.motility_mcfl1.v0"].astype(float), "status": t["status"],
+            "error": t["error"], "pressure_fluctuation": t["pressure_fluctuation"],
+            "mean_shape_index": t["mean_shape_index"], "t1_rate": t["t1_rate"],
+            "wall_seconds": t["wall_seconds"],
+            "path": [str(Path("sweep_T9") / f"Ahat_{h:g}" / x) for x in t["path"]]}))
+    m = pd.concat(parts, ignore_index=True)
+    m["n_J"] = th.jamming_density(m.Ahat.to_numpy())
+    m["n_R"] = th.rigidity_density(m.Ahat.to_numpy())
+    return m
+
+
+def _plot_4e(e: pd.DataFrame, path: Path):
     from epitool import plots
 
-    t0 = time.perf_counter()
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    fig, ax = plots.figure((11.0, 3.3), 1, 4)
+    h = float(e.Ahat.iloc[0])
+    nJ, nR = float(th.jamming_density(h)), float(th.rigidity_density(h))
+    nJ2 = th.mcfl2_crossings(h, "q0")
+    nR2 = th.mcfl2_crossings(h, "q_A")
+    d = e[e.status == "done"]
+    cols = {"MCFL-I": "#2b7bba", "MCFL-I + II": "#b2182b"}
+    for k, (col, lab) in enumerate((("mean_shape_index", "mean shape index <P/sqrt(A)>"),
+                                    ("asphericity", "mean asphericity <kappa>"),
+                                    ("shape_index_std", "shape-index spread over cells"),
+                                    ("pressure_fluctuation", "pressure fluctuation"))):
+        a = ax[k]
+        for fb, g in d.groupby("feedback"):
+            m = g.groupby("density")[col].agg(["mean", "min", "max"]).reset_index()
+            a.plot(m.density, m["mean"], "o-", ms=3.5, color=cols[fb], label=fb)
+            if len(g) > len(m):
+                a.fill_between(m.density, m["min"], m["max"], color=cols[fb], alpha=0.2, lw=0)
+        for x, ls in ((nJ, "-"), (nR, "--")):
+            a.axvline(x, color="k", ls=ls, lw=0.8)
+        for x in nJ2:
+            a.axvline(x, color="#b2182b", ls="-", lw=0.8)
+        for x in nR2:
+            a.axvline(x, color="#b2182b", ls=":", lw=0.8)
+        if col == "pressure_fluctuation":
+            a.set_yscale("log")
+        a.set_xlabel("cell density n")
+        a.set_title(lab, fontsize=8.5)
+    f = e[e.status != "done"]
+    if len(f):
+        ax[3].plot(f.density, np.full(len(f), d.pressure_fluctuation.min()), "kx", ms=6,
+                   label="failed (a cell collapsed)")
+    ax[0].legend(fontsize=7, title=f"Ahat = {h:g}; black: n_J -, n_R -- (MCFL-I);\n"
+                 "red: MCFL-II steady state q0=3.722 -, P0/sqrt(A)=3.7224 :", title_fontsize=6)
+    return plots.save(ax, path)
+
+
+def _plot_t9(m: pd.DataFrame, path: Path):
+    from epitool import plots
+
+    hs = sorted(m.Ahat.unique())
+    fig, ax = plots.figure((3.6 * len(hs) + 0.6, 3.4), 1, len(hs), squeeze=False)
+    ax = ax[0]
+    d = m[m.status == "done"]
+    floor = 1e-12
+    for a, h in zip(ax, hs):
+        for v0, g in d[d.Ahat == h].groupby("v0"):
+            g = g.sort_values("density")
+            a.plot(g.density, np.maximum(g.pressure_fluctuation, floor), "o-", ms=3.5,
+                   label=f"v0 = {v0:g}")
+        f = m[(m.Ahat == h) & (m.status != "done")]
+        if len(f):
+            a.plot(f.density, np.full(len(f), floor * 10), "kx", ms=6, label="failed")
+        a.axvline(float(th.jamming_density(h)), color="k", lw=0.8)
+        nR = float(th.rigidity_density(h))
+        if np.isfinite(nR):
+            a.axvline(nR, color="k", ls="--", lw=0.8)
+        a.set_yscale("log")
+        a.set_xlabel("cell density n")
+        a.set_title(f"Ahat = {h:g} (n_J -, n_R --)", fontsize=9)
+    ax[0].set_ylabel("pressure fluctuation")
+    ax[-1].legend(fontsize=7, title="motility_mcfl1", title_fontsize=7)
+    return plots.save(ax, path)
+
+
+def _main_panels(out: Path, quick: bool, scheduler, workers, files: dict):
+    """T7, T8 and Figure 4b-d (the theory tables, the simulated moduli, the ground-state
+    sweep); adds the PNGs to ``files``; returns (summary, protocol)."""
+    from epitool import plots
+
     size = SIZES[bool(quick)]
 
     # theory: T7 grid, markers, Ahat*, T8 curves
@@ -188,7 +375,6 @@ def run(out, *, quick: bool = False, scheduler=None, workers=None) -> dict:
     gs.to_parquet(out / "ground_states.parquet")
 
     # panels
-    files = {}
     ax = plots.theory_phase_diagram(pdg, title="SI T7: regions from S44 and the SI's B")
     files["T7"] = plots.save(ax, out / "T7_phase_diagram.png")
     ax = plots.theory_phase_diagram(pdm, title="T7 with the simulator's stress stiffness B_mech")
@@ -223,14 +409,95 @@ def run(out, *, quick: bool = False, scheduler=None, workers=None) -> dict:
         "points_failed": int((gs.status != "done").sum()),
         "agree_n_R": agree_R, "agree_n_J": agree_J,
         "simulated_moduli_worst_relative": worst,
-        "files": {k: str(Path(v).name) for k, v in files.items()},
         "simulation_seconds": round(t_sim, 2),
+    }
+    protocol = {"threshold_perimeter_energy": RIGID_PERIMETER_ENERGY,
+                "grid": {"density": size["density"], "Ahat": size["Ahat"],
+                         "initial": ["hexagonal", "voronoi"]}}
+    return summary, protocol
+
+
+def _summary_4e(e: pd.DataFrame) -> dict:
+    """Per (density, feedback): the seed means of the window measurements, as nested dicts
+    ``{"MCFL-I": {n: value}, ...}`` for the record."""
+    d = e[e.status == "done"]
+    out = {"points_4e": int(len(e)), "points_4e_failed": int((e.status != "done").sum())}
+    for col in ("pressure_fluctuation", "mean_shape_index", "asphericity", "shape_index_std"):
+        out[f"4e_{col}"] = {fb: {float(n): float(v) for n, v in g.groupby("density")[col].mean().items()}
+                            for fb, g in d.groupby("feedback")}
+    h = float(e.Ahat.iloc[0])
+    out["4e_n_J_II"] = [float(x) for x in th.mcfl2_crossings(h, "q0")]
+    out["4e_n_R_II"] = [float(x) for x in th.mcfl2_crossings(h, "q_A")]
+    return out
+
+
+def _summary_t9(m: pd.DataFrame) -> dict:
+    d = m[m.status == "done"]
+    pf = {f"{h:g}": {f"{v:g}": {float(n): float(x) for n, x in zip(g.density, g.pressure_fluctuation)}
+                     for v, g in gh.groupby("v0")} for h, gh in d.groupby("Ahat")}
+    return {"points_T9": int(len(m)), "points_T9_failed": int((m.status != "done").sum()),
+            "T9_pressure_fluctuation": pf}
+
+
+def run(out, *, quick: bool = False, scheduler=None, workers=None, panels=None) -> dict:
+
+    """Regenerate Figure 4 (b-d) and SI T7-T8 into ``out`` (module docstring).
+
+    Parameters
+    ----------
+    out : path
+        Output folder (created).
+    quick : bool
+        The small version (2 Ahat x 3 densities x 2 initial conditions, 36 cells, 6,000
+        steps; 2 simulated-moduli points).
+    scheduler, workers
+        Where the sweep runs (:func:`epimodel.sweep`).
+    panels : collection of str, optional
+        Only these of ``"main"`` (T7, T8, 4b-d), ``"4e"``, ``"T9"``; default all (the
+        CLI). For re-running one panel's sweep at full size.
+
+    Returns
+    -------
+    dict
+        Summary figures: ``Ahat_star``, the markers, ``n_J``/``n_R`` per Ahat, how many
+        simulated states agree with the ``n_R`` and with the ``n_J`` prediction, the worst
+        relative difference of the simulated moduli from the theory, the files, seconds.
+    """
+    from epitool.errors import InputError
+
+    panels = set(PANELS if panels is None else panels)
+    if panels - set(PANELS) or not panels:
+        raise InputError(f"panels {sorted(panels)}: choose from {', '.join(PANELS)}")
+    t0 = time.perf_counter()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    files, summary, protocol = {}, {}, {}
+    if "main" in panels:
+        s, protocol["main"] = _main_panels(out, quick, scheduler, workers, files)
+        summary.update(s)
+    if "4e" in panels:
+        t = time.perf_counter()
+        e = _fig4e(out, quick, scheduler, workers)
+        e.to_parquet(out / "fig4e_mcfl2.parquet")
+        files["4e"] = _plot_4e(e, out / "fig4e_mcfl2.png")
+        summary.update(_summary_4e(e))
+        summary["seconds_4e"] = round(time.perf_counter() - t, 2)
+        protocol["4e"] = FIG4E[bool(quick)]
+    if "T9" in panels:
+        t = time.perf_counter()
+        m = _t9(out, quick, scheduler, workers)
+        m.to_parquet(out / "T9_motility.parquet")
+        files["T9"] = _plot_t9(m, out / "T9_motility.png")
+        summary.update(_summary_t9(m))
+        summary["seconds_T9"] = round(time.perf_counter() - t, 2)
+        protocol["T9"] = {**T9[bool(quick)], "cells": SIZES[bool(quick)]["cells"],
+                          "steps": SIZES[bool(quick)]["steps"]}
+    size = SIZES[bool(quick)]
+    summary.update({
+        "files": {k: str(Path(v).name) for k, v in files.items()},
         "seconds": round(time.perf_counter() - t0, 2),
         "quick": bool(quick), "cells": size["cells"], "steps": size["steps"],
-    }
+    })
     (out / "figure.json").write_text(json.dumps(
-        {"figure": 4, **summary, "protocol": {"threshold_perimeter_energy": RIGID_PERIMETER_ENERGY,
-                                             "grid": {"density": size["density"], "Ahat": size["Ahat"],
-                                                      "initial": ["hexagonal", "voronoi"]}}},
-        indent=1, default=float) + "\n")
+        {"figure": 4, **summary, "protocol": protocol}, indent=1, default=float) + "\n")
     return summary
