@@ -27,6 +27,7 @@ OK = 0
 GUARD = 1          # a vertex would move more than the guard distance in one step
 INVARIANT = 2      # area sum / positivity / finiteness violated
 EVENTS_FULL = 3    # event buffer full: flush and continue
+T2_NEEDED = 4      # a cell's area is below RunParams.t2_area at an upkeep: the driver extrudes it
 
 #: a folded vertex is switched only when the edge to flip is at most this many new-edge
 #: lengths long. Measured (N = 400, 10^4 steps): limiting it to 1 cuts node switches ~10x
@@ -74,18 +75,21 @@ CellParams = namedtuple("CellParams", ("K", "A0", "G", "P0"))
 #: error kind, sub-stepped steps).
 Tracking = namedtuple("Tracking", ("cen_prev", "disp", "counters"))
 
-#: the stepper's scalars (see :func:`run_params` for their types).
+#: the stepper's scalars (see :func:`run_params` for their types); ``t2_area`` > 0: the
+#: upkeep stops the block (status T2_NEEDED) when a cell's area is below it or not positive,
+#: for the driver to extrude the cell (T2, :func:`epimodel.mesh.extrude_cells`); 0: off.
 RunParams = namedtuple("RunParams", ("mob", "dt", "step0", "nsteps", "t1_threshold", "t1_len",
-                                     "t1_every", "check_every", "rtol", "guard", "max_sub"))
+                                     "t1_every", "check_every", "rtol", "guard", "max_sub",
+                                     "t2_area"))
 
 
 def run_params(mob, dt, step0, nsteps, t1_threshold, t1_len, t1_every, check_every, rtol,
-               guard, max_sub) -> RunParams:
+               guard, max_sub, t2_area=0.0) -> RunParams:
     """The :class:`RunParams` bundle with fixed scalar types (float64 or int64): a field
     whose type changed between calls would compile the stepper again."""
     f, i = float, np.int64
     return RunParams(f(mob), f(dt), i(step0), i(nsteps), f(t1_threshold), f(t1_len),
-                     i(t1_every), i(check_every), f(rtol), f(guard), i(max_sub))
+                     i(t1_every), i(check_every), f(rtol), f(guard), i(max_sub), f(t2_area))
 
 
 # --- the cell walk ------------------------------------------------------------------
@@ -769,14 +773,24 @@ def _track(cen, prev, disp, box):
 
 
 @njit(**_WALK)
-def _cheap_invariants(area, box, rtol):
-    """0 if all areas are positive and finite and sum to the box area within rtol."""
+def _cheap_invariants(area, box, rtol, t2_area=0.0):
+    """0 if all areas are positive and finite and sum to the box area within rtol; else 1
+    (an area <= 0 or NaN) or 2 (the sum). With ``t2_area`` > 0 (T2 on), an area below it
+    or <= 0 (a cell turned inside out) gives 3 (T2_NEEDED: the driver extrudes it) unless
+    an area is NaN (1). The same loop as without T2: the comparison is against t2_area
+    instead of 0, so T2 off costs nothing."""
     s = 0.0
+    small = False
     for c in range(area.shape[0]):
         a = area[c]
-        if not (a > 0.0):
-            return 1
+        if not (a > t2_area):
+            if t2_area > 0.0 and a == a:
+                small = True
+            else:
+                return 1
         s += a
+    if small:
+        return 3
     ba = box[0] * box[1]
     if not (abs(s - ba) <= rtol * ba):
         return 2

@@ -562,3 +562,241 @@ def polygon_areas(m: Mesh) -> np.ndarray:
         r = p - p[0]
         out[c] = 0.5 * (r[:, 0] * q[:, 1] - q[:, 0] * r[:, 1]).sum()
     return out
+
+
+# ---------------------------------------------------------------------------------------
+# T2: extrusion of a cell (NumPy; rare, between step blocks)
+# ---------------------------------------------------------------------------------------
+
+#: event kind of a T2 extrusion: ``(step, 5, extruded id, the ids of the three cells that
+#: meet at the new vertex)``
+T2_EVENT = 5
+
+
+class _T2Work:
+    """Mutable int64/float64 copies of a mesh's arrays, with alive masks, for T2s."""
+
+    def __init__(self, m: Mesh):
+        self.box = m.box
+        self.pos = m.pos.astype(np.float64, copy=True)
+        self.ho = m.he_origin.astype(np.int64)
+        self.ht = m.he_twin.astype(np.int64)
+        self.hn = m.he_next.astype(np.int64)
+        self.hc = m.he_cell.astype(np.int64)
+        self.hoff = m.he_off.astype(np.int64)
+        self.che = m.cell_he.astype(np.int64)
+        self.vhe = m.vert_he.astype(np.int64)
+        self.sides = np.bincount(self.hc, minlength=m.n_cells).astype(np.int64)
+        self.alive_c = np.ones(m.n_cells, bool)
+        self.alive_v = np.ones(m.n_vertices, bool)
+        self.alive_h = np.ones(m.n_half_edges, bool)
+
+    _FIELDS = ("pos", "ho", "ht", "hn", "hc", "hoff", "che", "vhe", "sides", "alive_c",
+               "alive_v", "alive_h")
+
+    def snapshot(self) -> dict:
+        return {k: getattr(self, k).copy() for k in self._FIELDS}
+
+    def restore(self, snap: dict) -> None:
+        for k, v in snap.items():
+            setattr(self, k, v)
+
+    def prev(self, h: int) -> int:
+        ht, hn = self.ht, self.hn
+        return int(ht[hn[ht[hn[ht[h]]]]])
+
+    def cell_edges(self, c: int) -> list[int]:
+        h0 = h = int(self.che[c])
+        out = []
+        while True:
+            out.append(h)
+            h = int(self.hn[h])
+            if h == h0:
+                return out
+
+    def vec(self, h: int) -> np.ndarray:
+        return (self.pos[self.ho[self.hn[h]]] + self.hoff[h] * self.box) - self.pos[self.ho[h]]
+
+    def area(self, c: int) -> float:
+        """Shoelace area of cell ``c`` in the frame of its first vertex (as the kernels)."""
+        px = py = a = 0.0
+        for h in self.cell_edges(c):
+            dx, dy = self.vec(h)
+            a += px * dy - py * dx
+            px += dx
+            py += dy
+        return 0.5 * a
+
+    def shift_vertex(self, v: int, s) -> None:
+        """Store ``v`` ``s`` box images further (offsets adjusted; geometry unchanged)."""
+        self.pos[v] += s * self.box
+        h0 = h = int(self.vhe[v])
+        while True:
+            self.hoff[h] += s
+            self.hoff[self.ht[h]] -= s
+            h = int(self.hn[self.ht[h]])
+            if h == h0:
+                break
+
+    def flip_out(self, h: int) -> None:
+        """T1 on the edge of half-edge ``h`` (cell c1 = he_cell[h]) with both new vertices
+        placed at the edge's midpoint: c1 and its neighbour across ``h`` lose the edge,
+        the cells at its two ends gain the new (zero-length) edge. The origin of ``h``
+        stays a vertex of c1; its target leaves c1. Same rewiring as kernels._t1."""
+        ho, ht, hn, hc, che, vhe = self.ho, self.ht, self.hn, self.hc, self.che, self.vhe
+        t = int(ht[h])
+        c1, c2 = int(hc[h]), int(hc[t])
+        p1, n1, p2, n2 = self.prev(h), int(hn[h]), self.prev(t), int(hn[t])
+        tp1, tn1, tp2, tn2 = int(ht[p1]), int(ht[n1]), int(ht[p2]), int(ht[n2])
+        c3, c4 = int(hc[tp1]), int(hc[tn1])
+        a, b = int(ho[h]), int(ho[t])
+        mid = self.pos[a] + 0.5 * self.vec(h)
+        if self.hoff[h].any():  # b into a's periodic frame
+            self.shift_vertex(b, self.hoff[h].copy())
+        ho[n1], ho[n2] = a, b
+        hn[p1], hn[p2] = n1, n2
+        hn[tn2], hn[t], hn[tn1], hn[h] = t, tp1, h, tp2
+        hc[t], hc[h] = c3, c4
+        che[c1], che[c2] = p1, p2
+        vhe[a], vhe[b] = h, t
+        self.pos[a] = mid
+        self.pos[b] = mid
+        self.sides[[c1, c2]] -= 1
+        self.sides[[c3, c4]] += 1
+
+    def collapse_triangle(self, c: int):
+        """Collapse the 3-sided cell ``c`` to one vertex at the mean of its corners; its
+        three neighbours each lose the edge they shared with it. Returns the neighbours, or
+        None (nothing changed) if they are not three distinct cells of >= 4 sides."""
+        ho, ht, hn, hc = self.ho, self.ht, self.hn, self.hc
+        g = self.cell_edges(c)
+        tw = [int(ht[x]) for x in g]
+        nb = [int(hc[x]) for x in tw]
+        if len(set(nb)) != 3 or c in nb or min(self.sides[nb]) < 4:
+            return None
+        t = [int(ho[x]) for x in g]
+        x = [int(hn[y]) for y in tw]          # the external edge leaving each corner
+        d0, d1 = self.vec(g[0]), self.vec(g[1])
+        X = self.pos[t[0]] + (2.0 * d0 + d1) / 3.0
+        s = [np.zeros(2, np.int64), self.hoff[g[0]].copy(), self.hoff[g[0]] + self.hoff[g[1]]]
+        for i in range(3):
+            hn[ht[x[(i + 1) % 3]]] = x[i]      # neighbour i: skip the shared edge
+        for i in (1, 2):
+            ho[x[i]] = t[0]
+            self.hoff[x[i]] += s[i]
+            self.hoff[ht[x[i]]] -= s[i]
+        self.pos[t[0]] = X
+        self.vhe[t[0]] = x[0]
+        for i in range(3):
+            if self.che[nb[i]] == tw[i]:
+                self.che[nb[i]] = x[i]
+        self.sides[nb] -= 1
+        self.sides[c] = 0
+        self.alive_c[c] = False
+        self.alive_v[[t[1], t[2]]] = False
+        self.alive_h[g + tw] = False
+        return nb
+
+    def extrude(self, c: int, shortest_first: bool):
+        """Reduce ``c`` to a triangle by flips, then collapse it. Returns the three cells of
+        the new vertex, or None (the arrays may be half-changed: restore a snapshot)."""
+        ht, hc = self.ht, self.hc
+        nbs = [int(hc[ht[h]]) for h in self.cell_edges(c)]
+        if len(set(nbs)) != len(nbs) or c in nbs:
+            return None  # a neighbour across two edges (tiny tissues only)
+        while self.sides[c] > 3:
+            cand = [h for h in self.cell_edges(c) if self.sides[hc[ht[h]]] >= 4]
+            if not cand:
+                return None
+            if shortest_first:
+                h = min(cand, key=lambda e: (float(np.hypot(*self.vec(e))), e))
+            else:  # the neighbour with the most sides loses one (others may need theirs)
+                h = min(cand, key=lambda e: (-int(self.sides[hc[ht[e]]]), e))
+            self.flip_out(h)
+        nb = self.collapse_triangle(c)
+        if nb is None or not all(self.area(n) > 0.0 for n in nbs):
+            return None
+        return nb
+
+
+def extrude_cells(mesh: Mesh, cells, step: int = 0, below: float | None = None):
+    """T2 transitions: remove the cells with indices ``cells`` from ``mesh``.
+
+    Each cell is first reduced to a triangle by T1s on its own edges (shortest first; the
+    neighbour across the edge loses it, the two cells at its ends gain the new edge, whose
+    two vertices are placed at the old edge's midpoint, so only the cell's own corners
+    move), then the triangle is collapsed to one vertex at the mean of its corners: its
+    three neighbours lose the edge they shared with it and meet at the new vertex. Only the
+    extruded cell's vertices move, so the cells that are not its neighbours keep their
+    areas exactly and its area goes to its neighbours (the tiling still covers the box).
+    The cell may have any area, a non-positive one included (a cell turned inside out by
+    a repair). A T2 is refused (that cell left unchanged) when it would leave a neighbour
+    with fewer than three sides or a non-positive area (then the flips are tried again
+    taking first the edge whose neighbour has the most sides), or when the cell touches
+    one neighbour across two edges. The new vertex is not relaxed here; the stepper's
+    next upkeep repairs any fold it leaves.
+
+    Parameters
+    ----------
+    mesh : Mesh
+        Not modified.
+    cells : sequence of int
+        Cell indices, extruded in this order.
+    step : int
+        Step number written into the events.
+    below : float, optional
+        Extrude a listed cell only if its area, recomputed just before its T2 (an earlier
+        T2 in the same call may have given it area), is still below this value.
+
+    Returns
+    -------
+    new_mesh : Mesh
+        The mesh without the extruded cells (the other cells keep their order and ids;
+        vertices and half-edges renumbered in order).
+    keep : numpy.ndarray
+        (C',) int64 indices (in ``mesh``) of the cells of ``new_mesh``, ascending.
+    events : numpy.ndarray
+        (k, 6) int64 ``(step, T2_EVENT, extruded id, ids of the three cells at the new
+        vertex)``.
+    refused : numpy.ndarray
+        int64 indices (in ``mesh``) of the listed cells whose T2 was refused.
+    """
+    w = _T2Work(mesh)
+    events, refused = [], []
+    for c in (int(x) for x in cells):
+        if not w.alive_c[c]:
+            continue
+        if below is not None and w.area(c) >= below:
+            continue
+        nb = None
+        for shortest_first in (True, False):
+            snap = w.snapshot()
+            nb = w.extrude(c, shortest_first)
+            if nb is not None:
+                break
+            w.restore(snap)
+        if nb is None:
+            refused.append(c)
+            continue
+        events.append((step, T2_EVENT, int(mesh.cell_id[c]), *(int(mesh.cell_id[n]) for n in nb)))
+    keep = np.flatnonzero(w.alive_c)
+    ev = np.array(events, dtype=np.int64).reshape(-1, 6)
+    if len(keep) == mesh.n_cells:
+        return mesh.copy(), keep, ev, np.array(refused, dtype=np.int64)
+    vkeep, hkeep = np.flatnonzero(w.alive_v), np.flatnonzero(w.alive_h)
+    cmap = np.full(mesh.n_cells, -1, np.int64)
+    cmap[keep] = np.arange(len(keep))
+    vmap = np.full(mesh.n_vertices, -1, np.int64)
+    vmap[vkeep] = np.arange(len(vkeep))
+    hmap = np.full(mesh.n_half_edges, -1, np.int64)
+    hmap[hkeep] = np.arange(len(hkeep))
+    i32 = mesh.he_origin.dtype
+    out = Mesh(box=mesh.box.copy(), pos=np.ascontiguousarray(w.pos[vkeep]),
+               he_origin=vmap[w.ho[hkeep]].astype(i32), he_twin=hmap[w.ht[hkeep]].astype(i32),
+               he_next=hmap[w.hn[hkeep]].astype(i32), he_cell=cmap[w.hc[hkeep]].astype(i32),
+               he_off=w.hoff[hkeep].astype(mesh.he_off.dtype),
+               cell_he=hmap[w.che[keep]].astype(mesh.cell_he.dtype),
+               cell_id=mesh.cell_id[keep].copy(), vert_he=hmap[w.vhe[vkeep]].astype(mesh.vert_he.dtype),
+               next_id=mesh.next_id, meta=dict(mesh.meta))
+    return out, keep, ev, np.array(refused, dtype=np.int64)
+

@@ -248,12 +248,45 @@ def render_frames(frames, box, pixels_per_unit: float = 8.0, channels=("inv_area
     return movie, pd.concat(truth, ignore_index=True), stats
 
 
+def _frame_interval(times: np.ndarray, idx: list) -> float | None:
+    """The time between consecutive rendered frames (recorded frames ``idx`` of a run whose
+    frame times are ``times``): ``frames=range(0, 7, 2)`` of a run recorded every 2 time
+    units is a movie with frames 4 apart. A Movie has one frame interval: frames not evenly
+    spaced in time are refused, except a last recorded frame that ends a run between two
+    recording times (``run.steps`` not a multiple of ``record.every``), which is left out of
+    the spacing (a warning says so)."""
+    if len(idx) and (min(idx) < 0 or max(idx) >= len(times)):
+        raise InputError(f"render: frames must be recorded frame numbers 0..{len(times) - 1} "
+                         f"(got {min(idx)}..{max(idx)})")
+    if len(idx) < 2:
+        return None
+    d = np.diff(times[np.asarray(idx)])
+    step = d[0]
+    uneven = ~np.isclose(d, step, rtol=1e-9, atol=0.0)
+    short_end = uneven[-1] and idx[-1] == len(times) - 1 and 0 < d[-1] < step
+    if uneven[:-1].any() or (uneven[-1] and not short_end) or not step > 0:
+        raise InputError("render: the frames must be in time order and evenly spaced (a movie "
+                         f"has one frame interval); their times are {times[np.asarray(idx)][:8].tolist()}"
+                         f"{' ...' if len(idx) > 8 else ''}")
+    if uneven[-1]:
+        import warnings
+
+        from epitool.errors import EpitoolWarning
+
+        warnings.warn(EpitoolWarning(
+            f"render: the last frame (time {times[idx[-1]]:g}) is {d[-1]:g} after the one before, "
+            f"not the frame interval {step:g} (the run ended between two recording times)"))
+    return float(step)
+
+
 def render(trajectory, pixels_per_unit: float = 8.0, channels=("inv_area",), effects=None,
            frames=None, seed=0, membrane_width: float = 1.0):
     """Render a recorded :class:`epimodel.store.Trajectory` to an :class:`epitool.Movie`.
 
     Returns ``(movie, truth, stats)`` as :func:`render_frames`; the frame interval is the
-    trajectory's recording interval in model time units, and ``truth`` also has the
+    time between the rendered frames in model time units (the recording interval times the
+    stride of ``frames``: ``frames=range(0, 7, 2)`` of a run recorded every 2 time units
+    gives 4; frames not evenly spaced in time are refused with an InputError), and ``truth`` also has the
     simulation's ``x, y`` (centroid), ``n_neighbors`` and ``parent_id`` (the mother's cell id
     for daughters of a division, -1 otherwise) of every cell; :func:`true_contacts` gives the
     true neighbour pairs.
@@ -262,8 +295,8 @@ def render(trajectory, pixels_per_unit: float = 8.0, channels=("inv_area",), eff
 
     cells = trajectory.cells
     fr = trajectory.frames
-    idx = range(len(fr)) if frames is None else list(frames)
-    dt = float(np.diff(fr["time"]).mean()) if len(fr) > 1 else None
+    idx = list(range(len(fr))) if frames is None else [int(f) for f in frames]
+    dt = _frame_interval(fr["time"].to_numpy(), idx)
 
     def gen():
         for f in idx:

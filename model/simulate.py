@@ -43,6 +43,35 @@ class SimulationError(RuntimeError):
 
 _MAX_NOISE = 4_000_000  # normals drawn per block at most (memory bound)
 
+#: ``mechanics.t2_area`` of a scene with division that does not set it: a cell whose area
+#: falls below this (5 % of the preferred area at A0 = 1; cells of the crowded Figure 1
+#: tissues have areas ~0.3-0.5) is extruded. Scenes without division default to 0 (off).
+DEFAULT_T2_AREA = 0.05
+
+
+def t2_area(scene: Scene) -> float:
+    """The T2 extrusion threshold of ``scene``: ``mechanics.t2_area`` if set, else
+    :data:`DEFAULT_T2_AREA` for a scene with division and 0 (off) for one without.
+
+    At every upkeep (every ``topology.check_every`` steps) a cell whose area is below it, or
+    not positive (turned inside out by a repair), is removed by a T2 transition
+    (:func:`epimodel.mesh.extrude_cells`): collapsed to a vertex, its neighbours joined there
+    and sharing its area; event kind ``t2``, per-frame count ``n_t2``.
+
+    Raises
+    ------
+    epitool.errors.InputError
+        The value is negative or not finite.
+    """
+    v = getattr(scene.mechanics, "t2_area", None)
+    if v is None:
+        return DEFAULT_T2_AREA if any(e.name == "division" for e in scene.effects.values()) else 0.0
+    v = float(v)
+    if not (math.isfinite(v) and v >= 0):
+        raise InputError(f"{scene.source}: mechanics.t2_area must be a finite number >= 0 "
+                         f"(0 = no T2 extrusion; got {v})")
+    return v
+
 
 def initial_mesh(scene: Scene) -> Mesh:
     t = scene.tissue
@@ -74,6 +103,7 @@ class State:
         self.ws = Workspace(self.mesh)
         self.counters = np.zeros(5, dtype=np.int64)  # T1s, node switches, error step, error kind, sub-stepped steps
         self.last_counters = np.zeros(2, dtype=np.int64)
+        self.t2 = np.zeros(2, dtype=np.int64)  # T2 extrusions: total, total at the last frame
         from .mechanics import geometry
 
         geometry(self.mesh, self.ws)
@@ -86,7 +116,7 @@ class State:
         d = {f"mesh:{k}": v for k, v in self.mesh.to_dict().items()}
         d.update({"K": self.K, "A0": self.A0, "G": self.G, "P0": self.P0, "box": self.mesh.box,
                   "step": np.array(self.step), "frame": np.array(self.frame),
-                  "counters": self.counters, "last_counters": self.last_counters,
+                  "counters": self.counters, "last_counters": self.last_counters, "t2": self.t2,
                   "cen_prev": self.cen_prev, "cen0": self.cen0, "disp": self.disp,
                   "chunk_index": np.array(chunk_index),
                   "rng": np.array(json.dumps(self.rng.bit_generator.state))})
@@ -100,6 +130,8 @@ class State:
             st = cls(scene, mesh)
             for k in ("K", "A0", "G", "P0", "counters", "last_counters", "cen_prev", "cen0", "disp"):
                 setattr(st, k, z[k].copy())
+            if "t2" in z.files:  # checkpoints written before T2 existed have none
+                st.t2 = z["t2"].copy()
             st.step = int(z["step"])
             st.frame = int(z["frame"])
             st.fields = {k[6:]: z[k].copy() for k in z.files if k.startswith("field:")}
@@ -123,9 +155,11 @@ def _record(st: State, scene: Scene) -> dict:
     n_t1 = int(st.counters[0] - st.last_counters[0])
     n_ns = int(st.counters[1] - st.last_counters[1])
     st.last_counters[:] = st.counters[:2]
+    n_t2 = int(st.t2[0] - st.t2[1])
+    st.t2[1] = st.t2[0]
     fr = {"frame": st.frame, "step": st.step, "time": st.step * scene.run.dt, "energy": energy,
           "mean_shape_index": float(q.mean()), "pressure_std": float(obs["pressure"].std()),
-          "n_cells": mesh.n_cells, "n_t1": n_t1, "n_node_switch": n_ns,
+          "n_cells": mesh.n_cells, "n_t1": n_t1, "n_node_switch": n_ns, "n_t2": n_t2,
           "polygon_distribution": polygon_distribution(ws.nsides)}
     cen = obs["centroid"]
     un = st.cen0 + st.disp
@@ -146,14 +180,14 @@ def _record(st: State, scene: Scene) -> dict:
     return fr
 
 
-def _run_args(st: State, scene: Scene, step0: int, nsteps: int, noise):
+def _run_args(st: State, scene: Scene, step0: int, nsteps: int, noise, t2: float = 0.0):
     """The arguments of the stepper's ``run_block`` (``stepper.RUN_BLOCK_ARGS``)."""
     ws = st.ws
     top, run = scene.topology, scene.run
     rp = _k.run_params(mob=1.0 / scene.mechanics.zeta, dt=run.dt, step0=step0, nsteps=nsteps,
                        t1_threshold=top.t1_threshold, t1_len=scene.t1_length,
                        t1_every=top.t1_every, check_every=top.check_every, rtol=1e-9,
-                       guard=run.guard * top.t1_threshold, max_sub=run.substeps)
+                       guard=run.guard * top.t1_threshold, max_sub=run.substeps, t2_area=t2)
     return (mesh_arrays(st.mesh), ws.arrays(), _k.CellParams(st.K, st.A0, st.G, st.P0),
             _k.Tracking(st.cen_prev, st.disp, st.counters), rp, noise,
             effect_args(list(scene.effects.values()), st.fields))
@@ -194,15 +228,29 @@ def advance(st: State, scene: Scene, nsteps: int, stepper=None) -> np.ndarray:
     C = st.mesh.n_cells
     k = sum(e.noise for e in scene.effects.values())
     noise = st.rng.standard_normal((nsteps, C, k)) if k else np.zeros((nsteps, C, 0))
+    t2 = t2_area(scene)
     events = []
     done = 0
+    skip_t2 = False
     while done < nsteps:
         st.ws.nev[0] = 0
-        status, n = stepper.run_block(*_run_args(st, scene, st.step, nsteps - done, noise[done:]))
+        # after a refused T2: this upkeep again without the T2 test, and one step
+        todo, t2_now = (1, 0.0) if skip_t2 else (nsteps - done, t2)
+        status, n = stepper.run_block(*_run_args(st, scene, st.step, todo, noise, t2_now))
+        skip_t2 = False
         st.step += n
         done += n
+        noise = noise[n:]
         if st.ws.nev[0]:
             events.append(st.ws.events[: st.ws.nev[0]].copy())
+        if status == _k.T2_NEEDED:
+            keep, ev, _ = _extrude(st, scene, t2)
+            if len(ev):
+                events.append(ev)
+                noise = np.ascontiguousarray(noise[:, keep])  # the extruded cells' normals go
+            else:
+                skip_t2 = True
+            continue
         if status == _k.GUARD:
             F = st.ws.F
             f2 = (F ** 2).sum(1)
@@ -226,15 +274,48 @@ def advance(st: State, scene: Scene, nsteps: int, stepper=None) -> np.ndarray:
             if st.counters[3] == 1:
                 bad = np.flatnonzero(~(area > 0))
                 c = int(bad[0])
+                if not np.isfinite(area[c]):
+                    why = "the run diverged: lower run.dt or the activity"
+                elif t2 > 0:
+                    why = ("its T2 extrusion was refused (it would leave a neighbour with fewer "
+                           "than three sides or inside out): raise mechanics.K, lower the activity, "
+                           "or lower run.dt")
+                else:
+                    why = ("a cell crushed to zero area means the active forces beat the area "
+                           "elasticity; T2 extrusion is off (mechanics.t2_area = 0): set "
+                           "mechanics.t2_area (e.g. 0.05) to extrude such cells, or raise "
+                           "mechanics.K, lower the activity, or lower run.dt")
                 what = (f"cell id {int(st.mesh.cell_id[c])} has area {area[c]:.3g} ({len(bad)} cell(s) "
-                        "with area <= 0 or NaN). A cell crushed to zero area means the active forces "
-                        "beat the area elasticity (this model has no T2 extrusion): raise "
-                        "mechanics.K, lower the activity, or lower run.dt")
+                        f"with area <= 0 or NaN); {why}")
             else:
                 what = (f"the sum of cell areas {area.sum():.15g} differs from the box area "
                         f"{st.mesh.box.prod():.15g} (overlapping cells)")
             raise SimulationError(f"{scene.source}: mesh invariant violated at step {st.step}: {what}")
     return np.concatenate(events) if events else np.zeros((0, 6), np.int64)
+
+
+def _extrude(st: State, scene: Scene, t2: float):
+    """T2 of every cell whose area is below ``t2`` or not positive (geometry recomputed),
+    smallest first; the state's per-cell arrays follow the new mesh. Returns ``(keep,
+    events, refused)`` as :func:`epimodel.mesh.extrude_cells`."""
+    from .mechanics import geometry
+    from .mesh import extrude_cells
+
+    mesh = st.mesh
+    area = geometry(mesh, st.ws)[0]
+    small = np.flatnonzero(~(area > t2))
+    small = small[np.argsort(area[small], kind="stable")]
+    new, keep, ev, refused = extrude_cells(mesh, small, step=st.step, below=t2)
+    if len(ev) == 0:
+        return keep, ev, refused
+    for k in ("K", "A0", "G", "P0", "cen_prev", "cen0", "disp"):
+        setattr(st, k, np.ascontiguousarray(getattr(st, k)[keep]))
+    for k in list(st.fields):
+        st.fields[k] = np.ascontiguousarray(st.fields[k][keep])
+    st.mesh = new
+    st.ws = Workspace(new)
+    st.t2[0] += len(ev)
+    return keep, ev, refused
 
 
 def _full_check(st: State, scene: Scene) -> None:
@@ -248,18 +329,74 @@ def _full_check(st: State, scene: Scene) -> None:
         raise SimulationError(f"{scene.source}: mesh invariant violated at step {st.step}: {exc}") from None
 
 
-def simulate(scene: Scene, out=None, resume: bool = False, overwrite: bool = False,
+def _flat(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+#: the scene keys a resumed run may change: run.steps, to extend (or end sooner) a run
+RESUMABLE_KEYS = ("run.steps",)
+
+
+def scene_changes(recorded: Scene, scene: Scene) -> list[tuple[str, object, object]]:
+    """The keys whose values differ between two scenes, as ``(key, recorded, new)`` with
+    ``key`` written ``section.key`` or ``effects.name.key`` (an effect only in one of them:
+    ``(effects.name, listed or None, ...)``), sorted."""
+    a, b = _flat(recorded.to_dict()), _flat(scene.to_dict())
+    for name in set(recorded.effects) ^ set(scene.effects):
+        for d, sc in ((a, recorded), (b, scene)):
+            d[f"effects.{name}"] = "listed" if name in sc.effects else None
+    return sorted((k, a.get(k), b.get(k)) for k in set(a) | set(b) if a.get(k) != b.get(k))
+
+
+def resume_scene(out, scene: Scene | None = None) -> Scene:
+    """The scene a resumed run in ``out`` continues: the recorded ``out/scene.toml``, with
+    ``run.steps`` from ``scene`` when given. Any other difference is refused: a resumed run
+    is the recorded run continued (bit-identical to an uninterrupted run), so it cannot
+    change physics, integration, seeds or recording.
+
+    Raises
+    ------
+    epitool.errors.InputError
+        ``out`` has no recorded scene, or ``scene`` differs from it in a key other than
+        :data:`RESUMABLE_KEYS` (one line naming every such key with both values).
+    """
+    out = Path(out)
+    if not (out / "scene.toml").exists():
+        raise InputError(f"cannot resume: {out}/scene.toml does not exist (not a simulate run folder)")
+    recorded = Scene.from_toml(out / "scene.toml")
+    if scene is None:
+        return recorded
+    bad = [c for c in scene_changes(recorded, scene) if c[0] not in RESUMABLE_KEYS]
+    if bad:
+        what = ", ".join(f"{k} = {new!r} (the run has {old!r})" for k, old, new in bad)
+        raise InputError(f"cannot resume {out} with a changed scene: {what}; a resumed run "
+                         f"continues {out}/scene.toml and may change only "
+                         f"{', '.join(RESUMABLE_KEYS)} (to extend it)")
+    return recorded.with_overrides(f"run.steps={scene.run.steps}")
+
+
+def simulate(scene: Scene | None, out=None, resume: bool = False, overwrite: bool = False,
              progress=None, stop_after: int | None = None) -> Trajectory:
     """Run ``scene`` and record it to the folder ``out``.
 
     Parameters
     ----------
-    scene : Scene
+    scene : Scene or None
+        The scene (None only with ``resume``: the recorded one).
     out : path, optional
         Run folder (created). Default: a new temporary folder.
     resume : bool
         Continue from ``out/checkpoint.npz`` (frames after the checkpoint are discarded and
-        recomputed); the result is bit-identical to an uninterrupted run.
+        recomputed); the result is bit-identical to an uninterrupted run. The run continues
+        the recorded ``out/scene.toml`` (:func:`resume_scene`): ``scene`` may change only
+        ``run.steps`` (to extend the run; not below the checkpoint's step), any other
+        change is an InputError.
     overwrite : bool
         Replace a non-empty ``out`` (otherwise an existing run is an error unless ``resume``).
     progress : callable, optional
@@ -275,13 +412,23 @@ def simulate(scene: Scene, out=None, resume: bool = False, overwrite: bool = Fal
     import tempfile
 
     if out is None:
+        if resume:
+            raise InputError("cannot resume: no run folder given (out)")
         out = Path(tempfile.mkdtemp(prefix="epimodel-"))
     out = Path(out)
-    rec, run = scene.record, scene.run
     if resume:
         if not (out / "checkpoint.npz").exists():
             raise InputError(f"cannot resume: {out}/checkpoint.npz does not exist")
+        scene = resume_scene(out, scene)
+    elif scene is None:
+        raise InputError("simulate: a scene is needed (None only with resume=True)")
+    t2_area(scene)  # a bad mechanics.t2_area is refused before anything runs
+    rec, run = scene.record, scene.run
+    if resume:
         st, chunk = State.load(scene, out / "checkpoint.npz")
+        if st.step > run.steps:
+            raise InputError(f"cannot resume {out} with run.steps = {run.steps}: its checkpoint "
+                             f"is at step {st.step}")
         for kind in ("frames", "events"):
             for p in sorted((out / kind).glob("chunk_*.npz")):
                 if int(p.stem.split("_")[1]) >= chunk:

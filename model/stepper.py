@@ -13,7 +13,10 @@ One call ``run_block(...)`` advances up to ``nsteps`` steps. Per step, in order:
    once by a node switch);
 3. every ``check_every`` steps: node-switch repair of all folded vertices, the cheap invariants
    (all areas > 0 and finite, sum of areas = box area to ``rtol``), re-wrapping of vertex
-   positions into the box, and the centroid tracking of the unwrapped displacement;
+   positions into the box, and the centroid tracking of the unwrapped displacement; with T2
+   on (``rp.t2_area`` > 0) a cell whose area is below ``t2_area`` or not positive stops the
+   block there (status T2_NEEDED): the driver extrudes it (it changes the array sizes, which
+   a kernel cannot) and calls ``run_block`` again at the same step, which repeats the upkeep;
 4. forces: vertex model plus each effect's force;
 5. step-size guard: if any vertex would move more than ``guard`` (a length), the step is
    not taken: it is split into sub-steps (single-threaded Euler with ``run.substeps``) or
@@ -73,7 +76,7 @@ _EFFECT_UPDATE_ARGS = "w.area, w.perim, p.A0, p.P0"
 # read like the hand-written kernels
 _UNPACK = """    pos, box = m.pos, m.box
     F, F2, pos0, area = w.F, w.F2, w.pos0, w.area
-    mob, dt, step0, nsteps, t1_threshold, t1_len, t1_every, check_every, rtol, guard, max_sub = rp"""
+    mob, dt, step0, nsteps, t1_threshold, t1_len, t1_every, check_every, rtol, guard, max_sub, t2_area = rp"""
 
 
 def effect_args(effects, fields: dict) -> tuple:
@@ -286,7 +289,7 @@ from numba import njit
 from epimodel.kernels import (_geometry, _geometry_short, _geometry_forces, _collect_short, _vm_forces, _geometry_par,
                               _vm_forces_par, _euler_move_par, _t1_pass, _rewrap, _centroids,
                               _track, _cheap_invariants, _repair, _centroids_folds, OK, GUARD, INVARIANT,
-                              EVENTS_FULL)
+                              EVENTS_FULL, T2_NEEDED)
 {chr(10).join(imports)}
 
 NEED_T1 = 101     # _steps stopped at a step whose geometry has an edge below the T1 threshold
@@ -364,7 +367,10 @@ def run_block({args}):
                 counters[1] += _repair(m, w, t1_len, step, -8 * step - 5, 4)
                 _rewrap(m)
                 _centroids(m, w, cen)
-            bad = _cheap_invariants(area, box, rtol)
+            bad = _cheap_invariants(area, box, rtol, t2_area)
+            if bad == 3:  # a cell to extrude (T2 on): the driver does it, then this upkeep again
+                counters[2] = step
+                return T2_NEEDED, s
             if bad != 0:
                 counters[2] = step
                 counters[3] = bad

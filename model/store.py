@@ -24,7 +24,7 @@ import pandas as pd
 from epitool import columns as col
 
 FRAME_KEYS = ("frame", "step", "time", "energy", "mean_shape_index", "pressure_std", "n_cells",
-              "n_t1", "n_node_switch", "polygon_distribution")
+              "n_t1", "n_node_switch", "n_t2", "polygon_distribution")
 
 
 def _atomic_savez(path: Path, **arrays) -> None:
@@ -91,16 +91,18 @@ class Trajectory:
     path : Path
     frames : DataFrame
         One row per recorded frame: frame, step, time, energy, mean_shape_index,
-        pressure_std, n_cells, n_t1, n_node_switch, and p3 ... p12 (polygon fractions).
+        pressure_std, n_cells, n_t1, n_node_switch, n_t2 (T2 extrusions since the previous
+        frame), and p3 ... p12 (polygon fractions).
     cells : DataFrame
         One row per (frame, cell): frame, cell_id, label (= cell_id + 1), x, y,
         x_unwrapped, y_unwrapped, area, perimeter, shape_index, asphericity, n_neighbors,
         pressure, sigma_xx/xy/yx/yy, A0, P0 and every effect field (e.g. theta).
     events : DataFrame
-        step, kind ("t1", "node_switch", "division" or "relocate"), cells (t1 and
+        step, kind ("t1", "node_switch", "division", "relocate" or "t2"), cells (t1 and
         node_switch: the four cell ids, the first two lost the edge; division: mother and
         daughters; relocate: the three cells of a folded vertex moved to the mean of its
-        neighbours, the last one repeated).
+        neighbours, the last one repeated; t2: the extruded cell, then the three cells that
+        meet at the vertex it was collapsed to).
     """
 
     def __init__(self, path):
@@ -119,7 +121,9 @@ class Trajectory:
             parts = []
             for p in self._chunks("frames"):
                 with np.load(p) as z:
-                    d = {k: z[k] for k in FRAME_KEYS if k != "polygon_distribution"}
+                    # n_t2: absent in runs recorded before T2 existed (none happened)
+                    d = {k: z[k] if k in z.files else np.zeros(len(z["frame"]), np.int64)
+                         for k in FRAME_KEYS if k != "polygon_distribution"}
                     pd_ = z["polygon_distribution"]
                     for i in range(pd_.shape[1]):
                         d[f"p{i + 3}"] = pd_[:, i]
@@ -151,7 +155,7 @@ class Trajectory:
         if self._events is None:
             ev = [np.load(p)["events"] for p in self._chunks("events")]
             ev = np.concatenate(ev) if ev else np.zeros((0, 6), np.int64)
-            kinds = np.array(["", "t1", "node_switch", "division", "relocate"])
+            kinds = np.array(["", "t1", "node_switch", "division", "relocate", "t2"])
             self._events = pd.DataFrame({col.STEP: ev[:, 0], col.EVENT_KIND: kinds[ev[:, 1]],
                                          "cell_1": ev[:, 2], "cell_2": ev[:, 3],
                                          "cell_3": ev[:, 4], "cell_4": ev[:, 5]})

@@ -315,7 +315,7 @@ def test_inverted_cell_stops_the_run_with_a_clear_error():
     verts = m.he_origin[hs]
     cx = m.pos[verts, 0].mean()
     m.pos[verts, 0] = 2 * cx - m.pos[verts, 0]
-    with pytest.raises(em.SimulationError, match=r"cell id \d+ has area -.*no T2"):
+    with pytest.raises(em.SimulationError, match=r"cell id \d+ has area -.*T2 extrusion is off"):
         advance(st, sc, 5)
 
 
@@ -370,3 +370,102 @@ def test_non_finite_forces_stop_the_run_naming_the_vertex(method, substeps, thre
         advance(st, sc, 10)
     np.testing.assert_array_equal(st.mesh.pos, before)
     assert st.step == 5
+
+
+# ---- resume semantics, failures, interrupts (issue 19) ---------------------------------
+
+def _cli_run(tmp_path, *extra, out="r"):
+    return cli_main(["simulate", str(SCENES / "mechanics.toml"), "--out", str(tmp_path / out), "--quiet",
+                     "--set", "tissue.cells=36", "--set", "run.steps=400", "--set", "record.every=100",
+                     "--set", "record.chunk=2", *extra])
+
+
+def test_cli_resume_uses_the_recorded_scene_and_refuses_changed_physics(tmp_path, capsys):
+    import json
+
+    assert _cli_run(tmp_path) == 0
+    out = capsys.readouterr().out
+    # a finished run prints a one-line summary
+    assert out.count("\n") == 1 and out.startswith("epitool simulate: 400 steps (t = 4), 36 -> 36 cells")
+    assert "T2 extrusions" in out and str(tmp_path / "r") in out
+    r = tmp_path / "r"
+    full = em.Trajectory(r).cells.to_numpy()
+    # changed physics: refused in one line, nothing touched
+    before = {p.name: p.read_bytes() for p in r.rglob("*") if p.is_file()}
+    rc = cli_main(["simulate", "--out", str(r), "--resume", "--set", "mechanics.p0=3.5"])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1
+    assert "mechanics.p0 = 3.5 (the run has 3.9)" in err and "only run.steps" in err
+    assert {p.name: p.read_bytes() for p in r.rglob("*") if p.is_file()} == before
+    assert "p0 = 3.9" in (r / "scene.toml").read_text()
+    # the library refuses it too
+    with pytest.raises(InputError, match=r"mechanics.p0 = 3.5 \(the run has 3.9\)"):
+        em.simulate(em.Scene.from_toml(r / "scene.toml", overrides=["mechanics.p0=3.5"]), out=r, resume=True)
+    # --resume without the original --set: continues the recorded scene (36 cells, 400
+    # steps), does not stop early nor rewrite run.steps
+    assert cli_main(["simulate", str(SCENES / "mechanics.toml"), "--out", str(r), "--resume", "--quiet"]) == 0
+    assert "steps = 400" in (r / "scene.toml").read_text()
+    np.testing.assert_array_equal(em.Trajectory(r).cells.to_numpy(), full)
+    # extending: run.steps may change; the extended run equals a 600-step run from the start
+    assert cli_main(["simulate", "--out", str(r), "--resume", "--quiet", "--set", "run.steps=600"]) == 0
+    capsys.readouterr()
+    assert _cli_run(tmp_path, "--set", "run.steps=600", out="r600") == 0
+    a, b = em.Trajectory(r), em.Trajectory(tmp_path / "r600")
+    np.testing.assert_array_equal(a.cells.to_numpy(), b.cells.to_numpy())
+    np.testing.assert_array_equal(a.frames.to_numpy(), b.frames.to_numpy())
+    # the record states every override: the first run's, then each resume's
+    rec = json.loads((r / "run.json").read_text())
+    assert rec["overrides"] == ["tissue.cells=36", "run.steps=400", "record.every=100",
+                                "record.chunk=2", "run.steps=600"]
+    assert [x["set"] for x in rec["resumes"]] == [[], ["run.steps=600"]]
+    assert rec["status"] == "finished" and rec["arguments"]["scene"] == str(SCENES / "mechanics.toml")
+    # run.steps below the checkpoint is refused
+    assert cli_main(["simulate", "--out", str(r), "--resume", "--set", "run.steps=100"]) == 2
+    assert "checkpoint is at step 600" in capsys.readouterr().err
+
+
+def test_cli_failed_run_is_one_line_keeps_its_checkpoint_and_exits_3(tmp_path, capsys):
+    import json
+
+    from epitool.commands.simulate import EXIT_FAILED
+
+    # the crushed-cell scene of test_v0_1_with_seed_stiffness_crushes_a_cell_with_a_clear_error
+    out = tmp_path / "f"
+    rc = cli_main(["simulate", str(SCENES / "motile.toml"), "--out", str(out), "--quiet",
+                   "--set", "effects.motility.v0=1.0", "--set", "effects.motility.Dr=1.0",
+                   "--set", "topology.check_every=1", "--set", "run.guard=4.0", "--set", "run.seed=5",
+                   "--set", "tissue.seed=5", "--set", "run.steps=3000", "--set", "record.every=50",
+                   "--set", "record.chunk=1"])
+    err = capsys.readouterr().err
+    assert rc == EXIT_FAILED == 3
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert err.startswith("epitool simulate: error: ") and "mesh invariant violated at step" in err
+    step = int(err.split("mesh invariant violated at step ")[1].split(":")[0])
+    with np.load(out / "checkpoint.npz") as z:
+        ck = int(z["step"])
+    assert 0 < ck <= step and f"checkpoint at step {ck}" in err
+    rec = json.loads((out / "run.json").read_text())
+    assert rec["status"] == "failed" and rec["checkpoint_step"] == ck
+    assert len(em.Trajectory(out).frames) == ck // 50 + 1  # the frames up to the checkpoint
+
+
+def test_cli_interrupt_says_what_was_saved_and_how_to_resume(tmp_path, capsys, monkeypatch):
+    from epitool.commands import simulate as cmd
+
+    def interrupt(self, step, total, cells, rate):
+        if step >= 200:  # frame 2 buffered, the last checkpoint at step 100
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(cmd._Progress, "__call__", interrupt)
+    out = tmp_path / "i"
+    rc = cli_main(["simulate", str(SCENES / "mechanics.toml"), "--out", str(out), "--set", "tissue.cells=36",
+                   "--set", "run.steps=400", "--set", "record.every=100", "--set", "record.chunk=2"])
+    err = capsys.readouterr().err
+    assert rc == 130 and err.count("\n") == 1
+    assert "checkpoint at step 100 of 400" in err
+    assert f"epitool simulate --resume --out {out}" in err and "no output" not in err
+    monkeypatch.undo()
+    assert cli_main(["simulate", "--out", str(out), "--resume", "--quiet"]) == 0
+    assert _cli_run(tmp_path, out="ref") == 0
+    np.testing.assert_array_equal(em.Trajectory(out).cells.to_numpy(),
+                                  em.Trajectory(tmp_path / "ref").cells.to_numpy())

@@ -112,3 +112,32 @@ def test_pixel_grid_fits_the_box():
         image_shape((10.0, 0.31), 1.0)
     with pytest.raises(InputError, match="positive"):
         image_shape((10.0, 10.0), 0)
+
+
+def test_render_frame_interval_follows_the_selected_frames(tmp_path):
+    import warnings
+
+    import epimodel as em
+    from epimodel.render import render
+
+    # recorded every 200 steps of 0.01: frames 2 time units apart (frames 0..6)
+    sc = em.Scene.from_dict({"tissue": {"cells": 16}, "run": {"steps": 1200, "seed": 1},
+                             "record": {"every": 200}})
+    tr = em.simulate(sc, out=tmp_path / "r")
+    assert len(tr.frames) == 7
+    assert render(tr, pixels_per_unit=4)[0].frame_interval == 2.0
+    movie, truth, _ = render(tr, pixels_per_unit=4, frames=range(0, 7, 2))
+    assert movie.frame_interval == 4.0 and movie.n_frames == 4
+    assert sorted(truth.frame.unique()) == [0, 1, 2, 3]
+    assert render(tr, pixels_per_unit=4, frames=[5])[0].frame_interval is None
+    with pytest.raises(InputError, match="evenly spaced"):
+        render(tr, pixels_per_unit=4, frames=[0, 1, 3])
+    with pytest.raises(InputError, match="recorded frame numbers 0..6"):
+        render(tr, pixels_per_unit=4, frames=[0, 7])
+    # a run that ends between two recording times: its last frame is left out of the spacing
+    tr2 = em.simulate(sc.with_overrides("run.steps=1100"), out=tmp_path / "r2")
+    assert list(tr2.frames.time) == [0.0, 2.0, 4.0, 6.0, 8.0, 10.0, 11.0]
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        assert render(tr2, pixels_per_unit=4)[0].frame_interval == 2.0
+    assert len(w) == 1 and "run ended between two recording times" in str(w[0].message)
