@@ -13,6 +13,9 @@ Definitions (docs/design.md §4, the paper's Methods and SI IV)
 * Centre-of-mass drift: for each (t, Δ) the mean displacement of those same cells is
   subtracted, ``d_i - <d>``. This removes any uniform translation exactly; for N cells
   moving independently it lowers the MSD by the factor ``1 - 1/N`` (0.1 % at N = 1,000).
+  Where a single cell is present (N = 1) the removal would set its displacement to zero:
+  there it is skipped, with an :class:`~epitool.errors.EpitoolWarning` (the same for
+  the velocities of a frame with one cell, :func:`velocities`).
 * Time-origin average: a statistic is computed per origin ``t`` (an average over the
   cells), then averaged over origins with equal weight; ``*_std`` is the population
   standard deviation over origins.
@@ -27,6 +30,7 @@ Definitions (docs/design.md §4, the paper's Methods and SI IV)
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 
 import numba
@@ -34,7 +38,7 @@ import numpy as np
 import pandas as pd
 
 from . import columns as C
-from .errors import InputError
+from .errors import EpitoolWarning, InputError
 
 TRACK_COLUMNS = (C.FRAME, C.TRACK_ID, C.Y, C.X)
 
@@ -315,8 +319,21 @@ def lag_statistics(tracks: pd.DataFrame, a: float | None = None, k: float | str 
     if origins is not None:
         t_lo, t_hi = int(origins[0]) - f0, int(origins[1]) - f0
     out = np.zeros((4, len(lg), T))
-    _lag_kernel(pos, lg, max(t_lo, 0), min(t_hi, T), 0.0 if a is None else float(a),
-                0.0 if k is None else float(k), bool(remove_drift), out, _j0_table())
+    args = (max(t_lo, 0), min(t_hi, T), 0.0 if a is None else float(a), 0.0 if k is None else float(k))
+    _lag_kernel(pos, lg, *args, bool(remove_drift), out, _j0_table())
+    if remove_drift:
+        single = out[3] == 1
+        if single.any():
+            # the mean displacement of one cell is its own: removing it would make the cell
+            # stand still (MSD 0, Q 1); those (origin, lag) pairs keep the drift
+            raw = np.zeros_like(out)
+            _lag_kernel(pos, lg, *args, False, raw, _j0_table())
+            out[:, single] = raw[:, single]
+            n_pairs = int((out[3] > 0).sum())
+            warnings.warn(EpitoolWarning(
+                f"drift removal skipped for {int(single.sum())} of {n_pairs} (time origin, lag) "
+                "pairs that hold a single tracked cell (removing the mean motion of one cell sets "
+                "its displacement to 0); their MSD, Q and Fs keep the drift"), stacklevel=2)
     return _aggregate(out, lg, dt, a, k)
 
 
@@ -541,8 +558,20 @@ def velocities(tracks: pd.DataFrame, frame_interval=None, remove_drift: bool = F
         with np.errstate(invalid="ignore", divide="ignore"):
             out[vc] = np.where(span > 0, (v[inext] - v[ip]) / np.where(span > 0, span, 1.0), np.nan)
     if remove_drift:
+        finite = np.isfinite(out[C.VY].to_numpy())
+        n_in_frame = pd.Series(finite).groupby(out[C.FRAME].to_numpy()).transform("sum").to_numpy()
+        lone = finite & (n_in_frame == 1)
         for vc in (C.VY, C.VX):
-            out[vc] = out[vc] - out.groupby(C.FRAME)[vc].transform("mean")
+            mean = out.groupby(C.FRAME)[vc].transform("mean").to_numpy()
+            # a frame with one velocity keeps it: its mean is the cell's own velocity
+            out[vc] = out[vc].to_numpy() - np.where(lone, 0.0, mean)
+        if lone.any():
+            frames = np.unique(out[C.FRAME].to_numpy()[lone])
+            shown = ", ".join(str(int(f)) for f in frames[:10]) + (" ..." if len(frames) > 10 else "")
+            warnings.warn(EpitoolWarning(
+                f"drift removal skipped in {len(frames)} frame(s) with a single cell velocity "
+                f"(frame {shown}): removing the mean velocity of one cell would set it to 0"),
+                stacklevel=2)
     out[C.SPEED] = np.hypot(out[C.VY], out[C.VX])
     out.attrs.update(tracks.attrs)
     return out

@@ -363,6 +363,78 @@ def summarize(result: WaveletResult, info: pd.DataFrame | None = None, *,
     return df
 
 
+def coverage(result: WaveletResult, dominant=None, *, exclude_coi: bool = True,
+             time_unit: str = "", warn: bool = True) -> dict:
+    """How much of the period grid and of the ridges the movie's length supports.
+
+    The cone of influence of a Morlet transform of ``n`` samples ends at the period
+    ``ceiling = max(cone_of_influence)`` (about 0.35 x the duration): a longer period is
+    edge-affected at every time. Three numbers, each with an
+    :class:`~epitool.errors.EpitoolWarning` when it says the result is mostly edge effect:
+
+    - ``grid_fraction_in_coi``: the fraction of the grid's periods above the ceiling;
+      warned when more than half (the movie is too short for its period grid);
+    - ``tiles_at_ceiling``: signals whose ``dominant`` period (default: the peak of the
+      spectrum, outside the cone with ``exclude_coi``) lies within one grid step of the
+      longest period considered (the ceiling with ``exclude_coi``, else the end of the
+      grid): their spectrum rises to the edge, a trend rather than a measured period;
+      warned when a quarter or more of the signals with a period;
+    - ``ridge_fraction_in_coi``: the fraction of ridge points inside the cone; warned when
+      more than half.
+
+    Returns the three numbers and the ceiling (``coi_ceiling``, time units).
+    """
+    import warnings
+
+    from .errors import EpitoolWarning, opt
+
+    p = result.periods
+    dur = result.n_times * result.dt
+    ceiling = float(np.max(result.coi)) if result.n_times else 0.0
+    u = f" {time_unit}" if time_unit else ""
+    span = f"{result.n_times} frames, {dur:g}{u}" if time_unit else f"{result.n_times} frames"
+    out = {"coi_ceiling": ceiling}
+    above = int(np.sum(p >= ceiling))
+    out["grid_fraction_in_coi"] = above / p.size if p.size else float("nan")
+    if warn and p.size and above > p.size / 2:
+        warnings.warn(EpitoolWarning(
+            f"the movie ({span}) is too short for its period grid "
+            f"{p[0]:g}-{p[-1]:g}{u}: {above} of its {p.size} periods are longer than "
+            f"{ceiling:.3g}{u}, the longest period outside the cone of influence, and are "
+            f"edge-affected at every time; use a longer movie or a shorter period grid "
+            f"({opt('periods', 'START:STOP:COUNT')})"),
+            stacklevel=2)
+    if dominant is None:
+        dominant = result.dominant_period(exclude_coi=exclude_coi)
+    dominant = np.asarray(dominant, float)
+    top = ceiling if exclude_coi else float(p[-1])
+    usable = p[p <= top]
+    ok = np.isfinite(dominant)
+    n_ok = int(ok.sum())
+    at = 0
+    if usable.size >= 2 and n_ok:
+        at = int(np.sum(dominant[ok] >= usable[-2]))
+    out["tiles_at_ceiling"] = at
+    if warn and n_ok and at >= 0.25 * n_ok:
+        where = ("the cone-of-influence ceiling" if exclude_coi else "the end of the period grid")
+        warnings.warn(EpitoolWarning(
+            f"{at} of {n_ok} signals have their dominant period at {where} ({top:.3g}{u}, the "
+            f"longest period considered): their spectra rise to the edge -- a slow trend or a "
+            f"period longer than the movie resolves, not a measured one; use a longer movie, or "
+            f"detrend with a shorter cut-off ({opt('T_c')})"), stacklevel=2)
+    r = result.ridge()
+    valid = np.isfinite(r.period)
+    frac = float(r.in_coi[valid].mean()) if valid.any() else float("nan")
+    out["ridge_fraction_in_coi"] = frac
+    if warn and valid.any() and frac > 0.5:
+        warnings.warn(EpitoolWarning(
+            f"{frac:.0%} of the ridge points lie inside the cone of influence (edge-affected): "
+            f"the periods found are long for a movie of {span}"
+            + (f"; they are left out of the per-tile summaries ({opt('exclude_coi')})"
+               if exclude_coi else "")), stacklevel=2)
+    return out
+
+
 def _q(a, q):
     out = np.full(a.shape[0], np.nan)
     ok = np.isfinite(a).any(axis=1)

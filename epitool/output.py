@@ -220,3 +220,101 @@ class RunRecord:
     def write(self, folder) -> Path:
         self.data["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
         return write_json(self.data, Path(folder) / "run.json")
+
+
+# --------------------------------------------------------------------------- ImageJ/Fiji display
+def _srgb_to_lab(rgb) -> "np.ndarray":
+    """CIE L*a*b* (D65, 2° observer) of sRGB colours ``(..., 3)`` in 0-255.
+
+    The sRGB transfer curve and matrix of IEC 61966-2-1 and the CIE 1976 L*a*b* formulas
+    (checked against ``skimage.color.rgb2lab`` in the tests)."""
+    import numpy as np
+
+    c = np.asarray(rgb, dtype=np.float64) / 255.0
+    lin = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+    m = np.array([[0.412453, 0.357580, 0.180423],
+                  [0.212671, 0.715160, 0.072169],
+                  [0.019334, 0.119193, 0.950227]])
+    xyz = lin @ m.T / np.array([0.95047, 1.0, 1.08883])
+    eps = (6 / 29) ** 3
+    f = np.where(xyz > eps, np.cbrt(xyz), xyz / (3 * (6 / 29) ** 2) + 4 / 29)
+    L = 116 * f[..., 1] - 16
+    a = 500 * (f[..., 0] - f[..., 1])
+    b = 200 * (f[..., 1] - f[..., 2])
+    return np.stack([L, a, b], axis=-1)
+
+
+_LABEL_LUT = None
+
+
+def label_lut() -> "np.ndarray":
+    """A categorical ImageJ LUT ``(3, 256)`` uint8 for label images, label 0 black.
+
+    Glasbey's idea, computed here: colours are picked one at a time from a 24 x 24 x 24 grid
+    of sRGB colours, each the one farthest (CIE76 distance in L*a*b*) from every colour
+    picked before it, starting from black (the background). So neighbouring indices, and
+    any few labels, get colours far apart in a perceptual space; the first picks are the
+    most distinct. Deterministic (ties go to the first grid colour).
+    """
+    import numpy as np
+
+    global _LABEL_LUT
+    if _LABEL_LUT is None:
+        levels = np.round(np.linspace(0, 255, 24)).astype(np.uint8)
+        grid = np.stack(np.meshgrid(levels, levels, levels, indexing="ij"), axis=-1).reshape(-1, 3)
+        lab = _srgb_to_lab(grid)
+        chosen = [0]                               # grid[0] is black
+        dist = np.linalg.norm(lab - lab[0], axis=1)
+        for _ in range(255):
+            i = int(np.argmax(dist))
+            chosen.append(i)
+            np.minimum(dist, np.linalg.norm(lab - lab[i], axis=1), out=dist)
+        _LABEL_LUT = np.ascontiguousarray(grid[chosen].T)
+    return _LABEL_LUT.copy()
+
+
+def label_display_range(max_label: int) -> tuple[float, float]:
+    """ImageJ display range of a label image so that :func:`label_lut` colours it.
+
+    ImageJ shows a 16-bit image through its 256-entry LUT as index
+    ``round((v - min) * 256 / (max - min + 1))``: with ``(0, 255)`` label ``v`` gets LUT
+    entry ``v``. A movie with more than 255 labels gets ``(0, 256 m - 1)``, ``m =
+    ceil((max_label + 1) / 256)``: ``m`` consecutive labels share a colour (ImageJ has no
+    larger LUTs; napari colours every label itself)."""
+    m = max(1, -(-(int(max_label) + 1) // 256))
+    return 0.0, float(256 * m - 1)
+
+
+def imagej_display(kind: str, shape, channel_names=None, max_label: int | None = None) -> dict:
+    """ImageJ metadata that makes an epitool TIFF display well in Fiji (tifffile keys).
+
+    Label images (``kind="labels"``) get the categorical :func:`label_lut` and
+    :func:`label_display_range`; a stack with channels (``(T, C, Y, X)``) gets its
+    channel names as ImageJ slice labels (``Labels``: one per plane, channel fastest, as
+    ImageJ orders hyperstacks), which Fiji shows as the channel names.
+    """
+    meta: dict = {}
+    if kind == "labels":
+        meta["LUTs"] = [label_lut()]
+        meta["Ranges"] = label_display_range(0 if max_label is None else max_label)
+    if channel_names is not None and len(shape) == 4:
+        names = [str(c) for c in channel_names]
+        meta["Labels"] = [names[c] for _ in range(int(shape[0])) for c in range(int(shape[1]))]
+    return meta
+
+
+def imagej_calibration(movie) -> tuple[dict, tuple | None]:
+    """``(metadata, resolution)`` for ``tifffile.imwrite(..., imagej=True)``: the movie's
+    pixel size and unit, frame interval and unit, and its periodic flag, written as
+    :func:`epitool.io.write_tiff` writes them (so :func:`epitool.read_movie` reads them
+    back and Fiji shows them)."""
+    meta: dict = {}
+    res = None
+    if movie.pixel_size is not None:
+        meta["unit"] = "um" if movie.space_unit in ("µm", "um", "micron") else movie.space_unit
+        res = (1.0 / movie.pixel_size, 1.0 / movie.pixel_size)
+    if movie.frame_interval is not None:
+        meta.update(finterval=float(movie.frame_interval), tunit=movie.time_unit)
+    if movie.periodic:
+        meta["epitool_periodic"] = "true"
+    return meta, res

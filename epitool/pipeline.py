@@ -152,8 +152,9 @@ class Analysis:
     """Everything :func:`analyze` computed or read back, in memory.
 
     ``stages`` maps each stage to its record (``status``: computed, cached or skipped;
-    ``seconds``, ``cpu_seconds``; ``reason`` when skipped). A stage's result is ``None``
-    when it was skipped.
+    ``seconds``, ``cpu_seconds``; ``reason`` when skipped; ``warnings``: what the stage
+    warned about, for a cached stage those of the run that computed it). A stage's result is
+    ``None`` when it was skipped. ``input_warnings`` are those of reading the input.
     """
 
     input: str
@@ -166,6 +167,7 @@ class Analysis:
     lisa: S.LisaResult | None = None
     dynamics: S.DynamicsResult | None = None
     oscillations: S.OscillationResult | None = None
+    input_warnings: tuple = ()
 
     @property
     def cells(self):
@@ -174,7 +176,7 @@ class Analysis:
 
     def summary(self) -> dict:
         """The JSON summary written to ``analyze.json``."""
-        return _record(self.input, self.movie, self.stages)
+        return _record(self.input, self.movie, self.stages, input_warnings=self.input_warnings)
 
 
 # --------------------------------------------------------------------------- running
@@ -215,7 +217,9 @@ def analyze(input_path, out, config=None, *, overrides=(), overwrite: bool = Fal
     if not fresh and not overwrite and not state_path.is_file() and not adopt:
         check_output_dir(out, overwrite)  # raises: not an analyze folder
 
-    movie = S.read_input(input_path, cfg.input)
+    with _caught() as caught:
+        movie = S.read_input(input_path, cfg.input)
+    read_warnings = _unique(caught)
     if (movie.labels is None and "segment" not in cfg.skip and cfg.segment.cell_diameter is None
             and cfg.segment.method != "skeleton"):
         raise InputError(f"{input_path}: the movie has no masks; give [segment] cell_diameter "
@@ -225,7 +229,7 @@ def analyze(input_path, out, config=None, *, overrides=(), overwrite: bool = Fal
         fresh = True
     out.mkdir(parents=True, exist_ok=True)
     try:
-        return _run(input_path, out, movie, cfg, quiet)
+        return _run(input_path, out, movie, cfg, quiet, read_warnings)
     except BaseException as exc:
         # a first run that failed leaves nothing behind (bad input: no partial output); an
         # interrupted one keeps the stages that had finished (they are valid and cached)
@@ -278,9 +282,12 @@ class _Runner:
         folder = self.out / stage
         if self.cached(stage, key):
             prev = self.state[stage]
+            # the warnings of the run that computed it (its run.json): still true of its result
+            earlier = json.loads((folder / "run.json").read_text()).get("warnings", [])
             self.records[stage] = {"status": "cached", "seconds": 0.0, "cpu_seconds": 0.0,
                                    "earlier": {"finished": prev.get("finished"),
-                                               "seconds": prev.get("seconds")}}
+                                               "seconds": prev.get("seconds")},
+                                   "warnings": list(earlier)}
             if not self.quiet:
                 print(f"epitool analyze: {stage}: unchanged, not recomputed")
             return read_back(folder)
@@ -289,17 +296,22 @@ class _Runner:
         if not self.quiet:
             print(f"epitool analyze: {stage}: running ...", flush=True)
         try:
-            result = compute()
-            for msg in getattr(result, "warnings", ()):
-                if not self.quiet:
-                    print(f"epitool analyze: [{stage}] warning: {msg}", file=sys.stderr)
+            with _caught() as caught:     # warnings the stage did not collect itself
+                result = compute()
+            found = _unique([*getattr(result, "warnings", ()), *caught])
+            self.warn(stage, found)
             rec = RunRecord(stage, {"input": str(self.input_path), "read": to_dict(self.cfg.input),
                                     stage: to_dict(settings)}, seed=getattr(settings, "seed", None))
             rec.data["inputs"] = self.base["input"]["files"]
             rec.note_movie(movie)
-            rec.note("warnings", list(getattr(result, "warnings", ())))
             with staged_output(folder, overwrite=True) as staging:
-                for k, v in write(result, staging).items():
+                with _caught() as caught:
+                    notes = write(result, staging)
+                later = [m for m in _unique(caught) if m not in found]
+                self.warn(stage, later)
+                found += later
+                rec.note("warnings", list(found))
+                for k, v in notes.items():
                     rec.note(k, v)
                 rec.data["stages"][stage] = round(time.perf_counter() - t0, 6)
                 rec.write(staging)
@@ -309,8 +321,57 @@ class _Runner:
         self.state[stage] = {"key": key, "settings": to_dict(settings), "seconds": round(dt, 3),
                              "finished": time.strftime("%Y-%m-%d %H:%M:%S")}
         write_json(self.state, self.state_path)
-        self.records[stage] = {"status": "computed", "seconds": round(dt, 3), "cpu_seconds": round(cpu, 3)}
+        self.records[stage] = {"status": "computed", "seconds": round(dt, 3), "cpu_seconds": round(cpu, 3),
+                               "warnings": list(found)}
         return result
+
+    def warn(self, stage, messages) -> None:
+        """Each warning once on stderr, ``epitool analyze: warning: [stage] ...``, options in
+        the syntax of ``epitool analyze`` (nothing when quiet)."""
+        if not self.quiet:
+            for msg in messages:
+                print(f"epitool analyze: warning: {warning_line(msg, stage)}", file=sys.stderr)
+
+
+def _caught():
+    """Record every warning of a block (``always``: a repeated warning is seen each time)."""
+    import warnings
+
+    class _Catch:
+        def __enter__(self):
+            self._cm = warnings.catch_warnings(record=True)
+            self.list = self._cm.__enter__()
+            warnings.simplefilter("always")
+            return self.list
+
+        def __exit__(self, *exc):
+            return self._cm.__exit__(*exc)
+
+    return _Catch()
+
+
+def _unique(items) -> list:
+    """Warnings (``warnings.WarningMessage``, warnings or texts) as :class:`~epitool.stages.StageWarning`
+    texts, each once, in order."""
+    out: list = []
+    for it in items:
+        m = S.StageWarning(getattr(it, "message", it))
+        if m not in out:
+            out.append(m)
+    return out
+
+
+def warning_line(message, stage: str | None = None) -> str:
+    """A warning as one line in the syntax of ``epitool analyze``: ``[stage]`` first, the
+    stage's options as ``--set stage.option=value``, the input's as flags."""
+    from dataclasses import fields
+
+    from .cli import _flag_of   # the flags of the settings (front-end spelling, decided there)
+
+    msg = message if isinstance(message, S.StageWarning) else S.StageWarning(message)
+    text = msg.render("set", flag_of=_flag_of, stage=stage,
+                      input_options={f.name for f in fields(S.ReadSettings)})
+    return " ".join(text.split())
 
 
 def _movie_info(movie) -> dict:
@@ -321,21 +382,24 @@ def _movie_info(movie) -> dict:
             "periodic": bool(movie.periodic)}
 
 
-def _record(input_path, movie, records, state="complete", error=None) -> dict:
+def _record(input_path, movie, records, state="complete", error=None, input_warnings=()) -> dict:
     rec = {"input": str(input_path), "stages": records, "movie": repr(movie),
            "movie_info": _movie_info(movie), "state": state,
-           "finished": time.strftime("%Y-%m-%d %H:%M:%S")}
+           "finished": time.strftime("%Y-%m-%d %H:%M:%S"), "input_warnings": list(input_warnings)}
     if error:
         rec["error"] = error
     return rec
 
 
-def _run(input_path, out: Path, movie, cfg: AnalysisConfig, quiet: bool) -> Analysis:
+def _run(input_path, out: Path, movie, cfg: AnalysisConfig, quiet: bool, read_warnings=()) -> Analysis:
     """Run every stage; on a failure or an interrupt, the report and ``analyze.json`` say
-    which stages completed, which failed and which did not run, then the error goes on."""
+    which stages completed, which failed and which did not run, then the error goes on.
+    ``read_warnings`` (those of reading the input) are printed and recorded with them."""
     from .report import write_report
 
     r = _Runner(input_path, out, cfg, quiet)
+    r.input_warnings = list(read_warnings)
+    r.warn(None, r.input_warnings)
     try:
         analysis = _run_stages(r, input_path, out, movie, cfg)
     except BaseException as exc:
@@ -346,7 +410,7 @@ def _run(input_path, out: Path, movie, cfg: AnalysisConfig, quiet: bool) -> Anal
         for stage in STAGES:
             r.records.setdefault(stage, {"status": "not run"})
         rec = _record(input_path, movie, r.records, "was interrupted" if interrupted else "failed",
-                      None if interrupted else str(exc))
+                      None if interrupted else str(exc), r.input_warnings)
         if any(v.get("status") in ("computed", "cached") for v in r.records.values()):
             write_report(out, rec)
             write_json(rec, out / "analyze.json")
@@ -416,7 +480,8 @@ def _run_stages(r, input_path, out: Path, movie, cfg: AnalysisConfig) -> "Analys
             dep["measure"] = uses["measure"]
         key = r.key("dynamics", s, dep)
         results["dynamics"] = r.run("dynamics", s, key, lambda: S.run_dynamics(movie, s, cells=cells),
-                                    S.write_dynamics, lambda f: S.read_dynamics(f, s), movie)
+                                    lambda res, f: S.write_dynamics(res, f, movie=movie),
+                                    lambda f: S.read_dynamics(f, s), movie)
 
     if not skip_for_frames("oscillations"):
         s = cfg.oscillations
@@ -427,7 +492,8 @@ def _run_stages(r, input_path, out: Path, movie, cfg: AnalysisConfig) -> "Analys
                                         S.write_oscillations, lambda f: S.read_oscillations(f, s), movie)
 
     _write_summary(out, movie, results)
-    return Analysis(str(input_path), out, movie, cfg, r.records, **results)
+    return Analysis(str(input_path), out, movie, cfg, r.records, **results,
+                    input_warnings=tuple(r.input_warnings))
 
 
 def _write_summary(out: Path, movie, results: dict) -> None:

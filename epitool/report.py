@@ -6,7 +6,8 @@ a caption saying what it shows, and links every table with its row count and the
 its columns. A stage that was not computed in this run is labelled for what it is: read back
 from an earlier run (with that run's date and time), skipped (with the reason; an earlier
 run's folder is not shown), failed, or not run because an earlier stage failed or the run
-was interrupted. The summary table at the top is :func:`epitool.summary.summary_table` of
+was interrupted. The warnings of reading the input and of each stage (for a stage read back,
+those of the run that computed it) are listed with it, and counted in the stage table. The summary table at the top is :func:`epitool.summary.summary_table` of
 the tables on disk.
 """
 
@@ -130,6 +131,12 @@ def _stage_label(stage: str, rec: dict, out: Path) -> str:
     return st
 
 
+def _warnings_html(messages, title: str) -> str:
+    """A stage's (or the input's) warnings: a titled list, one item each."""
+    items = "".join(f"<li>{html.escape(str(m))}</li>" for m in messages)
+    return f"<div class='warn'><b>{html.escape(title)}</b><ul>{items}</ul></div>"
+
+
 def _movie_text(movie: dict) -> str:
     if not movie:
         return ""
@@ -159,6 +166,8 @@ def write_report(out: Path, summary: dict) -> Path:
              f"<p>Input: <code>{html.escape(str(summary['input']))}</code><br>"
              f"{html.escape(_movie_text(movie))}<br>epitool {__version__}, "
              f"{html.escape(summary.get('finished', ''))}</p>"]
+    if summary.get("input_warnings"):
+        parts.append(_warnings_html(summary["input_warnings"], "Reading the input"))
     if state != "complete":
         parts.append(f"<p class='banner'>This run {html.escape(state)}"
                      + (f": {html.escape(summary.get('error', ''))}" if summary.get("error") else "")
@@ -171,9 +180,11 @@ def write_report(out: Path, summary: dict) -> Path:
                        for r in df.itertuples())
         parts.append("<h2>Summary</h2><table class='tbl'><tr><th>quantity</th><th>value</th>"
                      f"<th>unit</th><th>definition</th></tr>{rows}</table>")
-    rows = "".join(f"<tr><td><a href='#{s}'>{s}</a></td><td>{html.escape(_stage_label(s, r, out))}</td></tr>"
+    rows = "".join(f"<tr><td><a href='#{s}'>{s}</a></td><td>{html.escape(_stage_label(s, r, out))}</td>"
+                   f"<td>{len(r.get('warnings') or []) or ''}</td></tr>"
                    for s, r in summary["stages"].items())
-    parts.append(f"<h2>Stages</h2><table class='tbl'><tr><th>stage</th><th>status</th></tr>{rows}</table>")
+    parts.append("<h2>Stages</h2><table class='tbl'><tr><th>stage</th><th>status</th><th>warnings</th>"
+                 f"</tr>{rows}</table>")
     shown = {s for s, r in summary["stages"].items() if r.get("status") in ("computed", "cached")}
     if state == "complete":
         shown.add("summary")
@@ -182,6 +193,10 @@ def write_report(out: Path, summary: dict) -> Path:
         if folder not in shown or not f.is_dir():
             continue
         parts.append(f"<h2 id='{folder}'>{html.escape(title)}</h2>")
+        rec = summary["stages"].get(folder, {})
+        if rec.get("warnings"):
+            parts.append(_warnings_html(rec["warnings"], "Warnings" + (
+                " (of the run that computed this stage)" if rec.get("status") == "cached" else "")))
         tables = sorted([p for p in f.iterdir() if p.suffix in (".parquet", ".csv")], key=_natural)
         if tables:
             items = []
@@ -214,6 +229,7 @@ def write_report(out: Path, summary: dict) -> Path:
            "vertical-align:top} figcaption{font-size:12px;color:#333}"
            ".tbl{border-collapse:collapse;font-size:12px} .tbl td,.tbl th{padding:2px 6px;border-bottom:1px solid #eee}"
            ".def{color:#555} .banner{background:#fee;border:1px solid #c66;padding:0.5em}"
+           ".warn{background:#fff8e1;border:1px solid #e0b040;padding:0.3em 0.6em;font-size:13px}"
            "</style></head><body>" + "\n".join(parts) + "</body></html>\n")
     path = out / "index.html"
     with atomic_write(path, "w") as fh:

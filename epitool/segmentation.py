@@ -59,7 +59,7 @@ import warnings
 import numpy as np
 from numba import njit
 
-from .errors import InputError
+from .errors import EpitoolWarning, InputError, opt
 from .movie import Movie
 
 _METHODS = ("watershed", "skeleton", "cellpose")
@@ -357,6 +357,46 @@ def estimate_diameter(img: np.ndarray, boundary: str = "bright", foreground: str
     return d
 
 
+def _check_diameter(frames, stack, d_px, auto, movie, boundary, foreground, rec) -> None:
+    """Warn when the cells found do not fit the diameter they were segmented with.
+
+    Two signs of a diameter far off the cells (the watershed tolerates 0.75-1.33 x): fewer
+    than 3 cells per frame (a too-large diameter merges the tissue into 0-2 regions), or a
+    median equivalent diameter of the cells found outside 0.5-2 x ``cell_diameter``. The
+    warning gives the diameter :func:`estimate_diameter` reads off the first frame (one
+    more segmentation, only then) and names the option to set. Records
+    ``median_diameter_found`` and ``cells_per_frame_median``.
+    """
+    counts = [int(np.count_nonzero(np.bincount(fr.ravel())[1:])) for fr in frames]
+    found = [np.bincount(fr.ravel())[1:] for fr in frames]
+    areas = np.concatenate([x[x > 0] for x in found]) if found else np.zeros(0)
+    per_frame = float(np.median(counts)) if counts else 0.0
+    rec["cells_per_frame_median"] = per_frame
+    med = float(np.median(np.sqrt(4 * areas / np.pi))) if len(areas) else float("nan")
+    if len(areas):
+        rec["median_diameter_found"] = med * movie.scale
+    few = per_frame < 3
+    off = len(areas) >= 5 and not 0.5 <= med / d_px <= 2.0
+    if not (few or off) or not len(frames):
+        return
+    unit = movie.length_unit
+    what = (f"{per_frame:g} cell(s) per frame (median)" if few else
+            f"cells of median diameter {med * movie.scale:.3g} {unit}")
+    given = "the estimated" if auto else "the given"
+    try:
+        est = estimate_diameter(stack[0], boundary, foreground) * movie.scale
+    except InputError:
+        est = None
+    rec["cell_diameter_suggested"] = est
+    if est is not None and not auto:
+        hint = (f"the image suggests about {est:.3g} {unit}: pass {opt('cell_diameter', f'{est:.3g}', 'auto')}")
+    else:
+        hint = f"check {opt('cell_diameter')} (the median cell diameter in {unit})"
+    warnings.warn(EpitoolWarning(
+        f"segmentation found {what} with {given} cell diameter {d_px * movie.scale:.3g} {unit}, "
+        f"far off the cells; {hint}"), stacklevel=3)
+
+
 def _cellpose_frames(frames, d_px, model_type):
     try:
         from cellpose import models
@@ -422,8 +462,9 @@ def segment(movie: Movie, cell_diameter: float | str | None = None, *, channel: 
         raise InputError(f"no image channel {channel!r}; available: {sorted(movie.images)}")
     stack = movie.images[channel]
     if method == "watershed" and movie.n_frames and is_skeleton(stack[0]):
-        warnings.warn("the frames are binary 1-px skeletons: segmented as method='skeleton' "
-                      "(enclosed regions are cells)", stacklevel=2)
+        warnings.warn(EpitoolWarning(f"the frames are binary 1-px skeletons: segmented as "
+                                     f"{opt('method', 'skeleton')} (enclosed regions are cells)"),
+                      stacklevel=2)
         method = "skeleton"
     src = dict(movie.source)
     rec = {"method": method, "channel": channel, "cell_diameter": cell_diameter,
@@ -449,15 +490,7 @@ def segment(movie: Movie, cell_diameter: float | str | None = None, *, channel: 
         else:
             frames = [watershed_frame(stack[t], d_px, boundary, foreground, min_area_px)
                       for t in range(movie.n_frames)]
-            found = [np.bincount(fr.ravel())[1:] for fr in frames]
-            areas = np.concatenate([x[x > 0] for x in found]) if found else np.zeros(0)
-            if len(areas) >= 5:
-                med = float(np.median(np.sqrt(4 * areas / np.pi)))
-                rec["median_diameter_found"] = med * movie.scale
-                if not 0.5 <= med / d_px <= 2.0:
-                    warnings.warn(f"the cells found have a median diameter of {med * movie.scale:.3g} "
-                                  f"(cell_diameter {d_px * movie.scale:.3g}); check cell_diameter "
-                                  "(or use 'auto')", stacklevel=2)
+            _check_diameter(frames, stack, d_px, auto, movie, boundary, foreground, rec)
     labels = np.stack(frames).astype(np.int32) if frames else np.zeros((0,) + stack.shape[1:], np.int32)
     src["segmentation"] = rec
     from dataclasses import replace

@@ -50,7 +50,7 @@ __all__ = [
     "run_measure", "run_lisa", "run_track", "run_dynamics", "run_oscillations", "write_segment",
     "write_measure", "write_lisa", "write_track", "write_dynamics", "write_oscillations",
     "read_measure", "read_lisa", "read_dynamics", "read_oscillations", "read_segment",
-    "default_value", "default_signal", "STAGE_SETTINGS",
+    "default_value", "default_signal", "STAGE_SETTINGS", "StageWarning",
 ]
 
 
@@ -234,6 +234,8 @@ class TrackSettings:
     min_area: Optional[float] = option(None, "ignore labels smaller than AREA (µm², or px² when the "
                                        "pixel size is unknown)", minimum=0, metavar="AREA")
     movie: bool = option(True, "write the tracked-label movie (labels replaced by track ids)")
+    trackmate_xml: bool = option(False, "also write tracks.xml: the tracks as a TrackMate file "
+                                 "(Fiji: File > Load a TrackMate file; divisions are splits)")
 
 
 _TRACKING_FIELDS = ("min_iou", "mode", "max_gap", "min_area")
@@ -268,6 +270,7 @@ class DynamicsSettings:
                                               "when it is periodic)", metavar="LY,LX", parse=_box,
                                               nargs=None)
     drift_removal: bool = option(True, "remove the centre-of-mass drift in MSD, Q and Fs")
+    trackmate_xml: bool = TrackSettings.__dataclass_fields__["trackmate_xml"].default
     plots: bool = option(True, "draw the MSD and Q figures")
     speed_clusters: bool = option(False, "fast (HH) / slow (LL) clusters: LISA of cell speed over "
                                   "the contact graph (movie input only)")
@@ -283,7 +286,7 @@ class DynamicsSettings:
 
 
 # the tracking fields of DynamicsSettings carry TrackSettings' declarations (help, limits)
-for _name in _TRACKING_FIELDS:
+for _name in _TRACKING_FIELDS + ("trackmate_xml",):
     DynamicsSettings.__dataclass_fields__[_name].metadata = TrackSettings.__dataclass_fields__[_name].metadata
 
 
@@ -352,8 +355,42 @@ def read_input(path, settings: ReadSettings = ReadSettings()):
                       max_memory=s.max_memory)
 
 
+class StageWarning(str):
+    """The text of a warning a stage raised, as kept in its result's ``warnings``.
+
+    A ``str`` (the library's wording: options named the Python way, ``cell_diameter=12``)
+    that keeps the option references of an :class:`~epitool.errors.EpitoolWarning`, so each
+    front end can show it in its own syntax (:meth:`render`: ``--cell-diameter 12`` on the
+    command line, ``--set segment.cell_diameter=12`` in ``epitool analyze``). JSON writes
+    it as the plain string.
+    """
+
+    template: str
+
+    def __new__(cls, message):
+        obj = super().__new__(cls, str(message))
+        obj.template = getattr(message, "template", str(message))
+        return obj
+
+    def render(self, style: str = "python", flag_of=None, stage: str | None = None,
+               input_options=()) -> str:
+        """The message in ``style`` (see :meth:`epitool.errors.InputError.render`); with a
+        ``stage``, prefixed ``[stage]`` and the stage's options as ``--set stage.option``."""
+        if stage is None:
+            from .errors import EpitoolWarning
+
+            return EpitoolWarning(self.template).render(style, flag_of=flag_of)
+        return InputError(self.template, stage=stage).render(
+            style, flag_of=flag_of, input_style="cli", input_options=input_options)
+
+
 def _warnings_to_list(caught) -> tuple[str, ...]:
-    return tuple(str(w.message) for w in caught)
+    out = []
+    for w in caught:
+        m = StageWarning(w.message)
+        if m not in out:        # the same warning from several calls (e.g. ageing windows): once
+            out.append(m)
+    return tuple(out)
 
 
 class _Collect:
@@ -406,13 +443,17 @@ def run_segment(movie, settings: SegmentSettings) -> SegmentResult:
 
 
 def write_segment(result: SegmentResult, folder) -> dict:
-    """``masks.tif`` (int32 labels, zlib, calibrated ImageJ TIFF); returns the record notes
+    """``masks.tif``: the labels as an ImageJ TIFF (uint16, or float32 above 65535; zlib)
+    with the input's calibration in its own units (pixel size and space unit, frame interval
+    and time unit -- a simulation's model units stay model units), its periodic flag and a
+    categorical LUT for Fiji (:func:`epitool.output.label_lut`); returns the record notes
     (cells per frame, the method used and, for ``cell_diameter="auto"``, the estimate)."""
     from .io import write_tiff
 
     m = result.movie
     write_tiff(Path(folder) / "masks.tif", m.labels, pixel_size=m.pixel_size,
-               frame_interval=m.frame_interval, kind="labels", compression="zlib")
+               frame_interval=m.frame_interval, kind="labels", compression="zlib",
+               space_unit=m.space_unit, time_unit=m.time_unit, periodic=bool(m.periodic))
     rec = m.source.get("segmentation", {}) if isinstance(m.source, dict) else {}
     notes = {"cells_per_frame": list(result.cells_per_frame)}
     for k in ("method", "cell_diameter_estimate", "median_diameter_found"):
@@ -617,14 +658,11 @@ def write_lisa(result: LisaResult, folder, movie=None, fmt: str = "parquet", pro
                 yield codes
 
         # calibrated for Fiji, with the report's colours as an indexed LUT over 0-255
-        meta = {"axes": "TYX", "LUTs": [plots.cluster_lut()], "Ranges": (0.0, 255.0),
-                "epitool": "cluster_codes"}
-        res = None
-        if movie.pixel_size is not None:
-            meta["unit"] = "um" if movie.space_unit in ("µm", "um", "micron") else movie.space_unit
-            res = (1.0 / movie.pixel_size, 1.0 / movie.pixel_size)
-        if movie.frame_interval is not None:
-            meta.update(finterval=float(movie.frame_interval), tunit=movie.time_unit)
+        from .output import imagej_calibration
+
+        meta, res = imagej_calibration(movie)
+        meta.update({"axes": "TYX", "LUTs": [plots.cluster_lut()], "Ranges": (0.0, 255.0),
+                     "epitool": "cluster_codes"})
         tifffile.imwrite(folder / "cluster_codes.tif", codes_and_gif(), shape=movie.shape,
                          dtype=np.uint8, imagej=True, resolution=res, metadata=meta)
         plots.cluster_movie(gif_frames, folder / "cluster_movie.gif")
@@ -666,7 +704,23 @@ def run_track(movie, settings: TrackSettings = TrackSettings(), cells: pd.DataFr
     return TrackResult(tracks, lineage(tracks, n_frames=movie.n_frames), s)
 
 
+def _write_trackmate(tracks, folder, movie=None) -> Path:
+    """``tracks.xml`` (:func:`epitool.trackmate_export.write_trackmate_xml`): on the movie's
+    frame size and calibration, naming its file when it is one TIFF (TrackMate opens it)."""
+    from .trackmate_export import write_trackmate_xml
+
+    kw = {}
+    if movie is not None:
+        src = Path(str(dict(movie.source).get("path", "") or ""))
+        kw = dict(shape=movie.shape, pixel_size=movie.pixel_size, frame_interval=movie.frame_interval,
+                  space_unit=movie.length_unit, time_unit=movie.duration_unit,
+                  image_path=src if src.suffix.lower() in (".tif", ".tiff") and src.is_file() else None)
+    return write_trackmate_xml(tracks, Path(folder) / "tracks.xml", **kw)
+
+
 def write_track(result: TrackResult, folder, movie=None, fmt: str = "parquet") -> dict:
+    """``tracks`` and ``lineage`` tables, ``tracked_labels.tif`` (labels replaced by track ids,
+    with ``movie``) and, with ``trackmate_xml``, ``tracks.xml`` for TrackMate."""
     from .output import write_table
     from .tracking import write_tracked_labels
 
@@ -675,6 +729,8 @@ def write_track(result: TrackResult, folder, movie=None, fmt: str = "parquet") -
     write_table(result.lineage, folder / "lineage", fmt)
     if movie is not None and result.settings.movie:
         write_tracked_labels(folder / "tracked_labels.tif", movie, result.tracks)
+    if result.settings.trackmate_xml:
+        _write_trackmate(result.tracks, folder, movie)
     lin = result.lineage
     return {"summary": {"cells": len(result.tracks), "tracks": len(lin),
                         "divisions": int((lin["fate"] == "divided").sum())}}
@@ -709,6 +765,7 @@ class DynamicsResult:
     time_unit: str
     from_movie: bool
     settings: DynamicsSettings
+    warnings: tuple = ()
 
     def parameters(self) -> dict:
         s = self.settings
@@ -734,69 +791,71 @@ def run_dynamics(tracks_or_movie, settings: DynamicsSettings = DynamicsSettings(
 
     s = settings
     movie = tracks_or_movie if isinstance(tracks_or_movie, Movie) else None
-    if movie is not None:
-        if movie.n_frames < 2:
-            raise InputError("the movie has a single frame; dynamics need at least 2 frames")
-        tracks = run_track(movie, s.tracking(), cells=cells).tracks
-        su, tu = movie.length_unit, movie.duration_unit
-        dt = movie.dt if frame_interval is None else frame_interval
-    else:
-        tracks = tracks_or_movie
-        su = space_unit or tracks.attrs.get("space_unit", "")
-        tu = time_unit or tracks.attrs.get("time_unit", "")
-        dt = frame_interval
-    tracks = D.validate_tracks(tracks, what="tracks")
-    box = s.box
-    if box is None and movie is not None and movie.periodic:
-        box = (movie.shape[1] * movie.scale, movie.shape[2] * movie.scale)
-    periodic = s.periodic if s.periodic is not None else bool(movie is not None and movie.periodic)
-    T = int(tracks[C.FRAME].max() - tracks[C.FRAME].min() + 1)
-    lags = None if s.max_lag is None else np.arange(1, min(s.max_lag, T - 1) + 1)
-    sk_box = box
-    if sk_box is None and movie is not None:     # the field of view: k on its grid
-        sk_box = (movie.shape[1] * movie.scale, movie.shape[2] * movie.scale)
-    sk = D.structure_factor(tracks, box=sk_box)
-    k = s.k if s.k is not None else sk.k_peak
-    a = s.a if s.a is not None else 0.3 * sk.spacing
-    if not np.isfinite(k):
-        k = None
-    drift = s.drift_removal
-    stats = D.lag_statistics(tracks, a=a, k=k, lags=lags, remove_drift=drift, box=box, frame_interval=dt)
-    ag = None
-    if s.ageing_windows > 0:
-        ag = D.ageing(tracks, windows=s.ageing_windows, a=a, k=k, lags=lags, remove_drift=drift,
-                      box=box, frame_interval=dt)
-    vel = D.velocities(tracks, remove_drift=True, box=box, frame_interval=dt)
-    # the grid covers the periodic box or the field of view of a movie, else the centroids
-    extent = None
-    if box is not None:
-        extent = (0.0, box[0], 0.0, box[1])
-    elif movie is not None:
-        extent = (0.0, movie.shape[1] * movie.scale, 0.0, movie.shape[2] * movie.scale)
-    fld = D.velocity_field(vel, grid=s.grid, extent=extent)
-    dh = D.heterogeneity_size(vel, grid=s.grid, top=s.top, periodic=periodic, extent=extent)
-    clusters = None
-    if s.speed_clusters:
-        if movie is None:
-            raise SettingsError("speed_clusters", "needs a label movie as input (contacts come from "
-                                                  "the masks), not a tracks table")
-        from .contacts import contacts
+    with _Collect() as w:
+        if movie is not None:
+            if movie.n_frames < 2:
+                raise InputError("the movie has a single frame; dynamics need at least 2 frames")
+            tracks = run_track(movie, s.tracking(), cells=cells).tracks
+            su, tu = movie.length_unit, movie.duration_unit
+            dt = movie.dt if frame_interval is None else frame_interval
+        else:
+            tracks = tracks_or_movie
+            su = space_unit or tracks.attrs.get("space_unit", "")
+            tu = time_unit or tracks.attrs.get("time_unit", "")
+            dt = frame_interval
+        tracks = D.validate_tracks(tracks, what="tracks")
+        box = s.box
+        if box is None and movie is not None and movie.periodic:
+            box = (movie.shape[1] * movie.scale, movie.shape[2] * movie.scale)
+        periodic = s.periodic if s.periodic is not None else bool(movie is not None and movie.periodic)
+        T = int(tracks[C.FRAME].max() - tracks[C.FRAME].min() + 1)
+        lags = None if s.max_lag is None else np.arange(1, min(s.max_lag, T - 1) + 1)
+        sk_box = box
+        if sk_box is None and movie is not None:     # the field of view: k on its grid
+            sk_box = (movie.shape[1] * movie.scale, movie.shape[2] * movie.scale)
+        sk = D.structure_factor(tracks, box=sk_box)
+        k = s.k if s.k is not None else sk.k_peak
+        a = s.a if s.a is not None else 0.3 * sk.spacing
+        if not np.isfinite(k):
+            k = None
+        drift = s.drift_removal
+        stats = D.lag_statistics(tracks, a=a, k=k, lags=lags, remove_drift=drift, box=box, frame_interval=dt)
+        ag = None
+        if s.ageing_windows > 0:
+            ag = D.ageing(tracks, windows=s.ageing_windows, a=a, k=k, lags=lags, remove_drift=drift,
+                          box=box, frame_interval=dt)
+        vel = D.velocities(tracks, remove_drift=True, box=box, frame_interval=dt)
+        # the grid covers the periodic box or the field of view of a movie, else the centroids
+        extent = None
+        if box is not None:
+            extent = (0.0, box[0], 0.0, box[1])
+        elif movie is not None:
+            extent = (0.0, movie.shape[1] * movie.scale, 0.0, movie.shape[2] * movie.scale)
+        fld = D.velocity_field(vel, grid=s.grid, extent=extent)
+        dh = D.heterogeneity_size(vel, grid=s.grid, top=s.top, periodic=periodic, extent=extent)
+        clusters = None
+        if s.speed_clusters:
+            if movie is None:
+                raise SettingsError("speed_clusters", "needs a label movie as input (contacts come from "
+                                                      "the masks), not a tracks table")
+            from .contacts import contacts
 
-        clusters = D.speed_clusters(vel, contacts(movie), permutations=s.permutations, seed=s.seed)
+            clusters = D.speed_clusters(vel, contacts(movie), permutations=s.permutations, seed=s.seed)
     return DynamicsResult(tracks, stats, sk.table, ag, vel, fld, dh, clusters, float(a),
                           None if k is None else float(k), float(sk.spacing), float(sk.k_peak),
                           None if box is None else tuple(float(v) for v in box),
-                          extent, periodic, su, tu, movie is not None, s)
+                          extent, periodic, su, tu, movie is not None, s, w.messages)
 
 
 _DYN_TABLES = ("lag_statistics", "structure_factor", "ageing", "velocities", "velocity_field",
                "heterogeneity", "speed_clusters")
 
 
-def write_dynamics(result: DynamicsResult, folder, fmt: str = "parquet") -> dict:
-    """Tables (``tracks`` too when the input was a movie) and the figures ``msd.png``,
+def write_dynamics(result: DynamicsResult, folder, fmt: str = "parquet", movie=None) -> dict:
+    """Tables (``tracks`` too when the input was a movie), the figures ``msd.png``,
     ``q.png``, ``velocity_field.png`` (box-mean velocities of the middle frame) and
-    ``tracks.png`` (trajectories, divisions marked)."""
+    ``tracks.png`` (trajectories, divisions marked) and, with ``trackmate_xml``,
+    ``tracks.xml`` for TrackMate (on ``movie``'s frame size and calibration when given)."""
     from . import plots
     from .output import write_table
 
@@ -815,6 +874,8 @@ def write_dynamics(result: DynamicsResult, folder, fmt: str = "parquet") -> dict
         plots.save(plots.velocity_arrows(result.velocity_field, space_unit=result.space_unit,
                                          time_unit=result.time_unit), folder / "velocity_field.png")
         plots.save(plots.tracks_overlay(result.tracks, space_unit=result.space_unit), folder / "tracks.png")
+    if result.settings.trackmate_xml:
+        _write_trackmate(result.tracks, folder, movie)
     tr = result.tracks
     dh = result.heterogeneity
     return {"parameters": result.parameters(),
@@ -895,8 +956,8 @@ def run_oscillations(movie, settings: OscillationSettings = OscillationSettings(
     The (tiles x periods x frames) power is not kept: ridges and spectra are folded in while
     transforming (figures recompute their few example tiles).
     """
-    from .oscillations import (compare_classes, ensemble_dynamics, fourier_peak_ratio, grid_signals,
-                               summarize, wavelet)
+    from .oscillations import (compare_classes, coverage, ensemble_dynamics, fourier_peak_ratio,
+                               grid_signals, summarize, wavelet)
 
     s = settings
     grid = (s.grid[0], s.grid[-1])
@@ -917,6 +978,8 @@ def run_oscillations(movie, settings: OscillationSettings = OscillationSettings(
         periods, params = _osc_params(s, sig)
         res = wavelet(sig.values, sig.dt, periods, keep_modulus=False, signal_ids=sig.ids, **params)
         tiles = summarize(res, sig.info, interpolate=s.interpolate, exclude_coi=s.exclude_coi)
+        cover = coverage(res, tiles[C.DOMINANT_PERIOD].to_numpy(), exclude_coi=s.exclude_coi,
+                         time_unit=sig.time_unit)
         # Fourier oscillation strength (peak / mean power), the paper's SI comparison
         with np.errstate(invalid="ignore"):
             tiles["fourier_peak_ratio"] = fourier_peak_ratio(res.signal, sig.dt)
@@ -937,7 +1000,7 @@ def run_oscillations(movie, settings: OscillationSettings = OscillationSettings(
     analysis = {"signal": sig.name, "grid_shape": list(sig.grid_shape) if sig.grid_shape else None,
                 "periods": [float(res.periods[0]), float(res.periods[-1]), int(res.periods.size)],
                 "T_c": params["T_c"], "dt": sig.dt, "n_frames": sig.n_frames,
-                "n_constant": int(res.constant.sum()), "time_unit": sig.time_unit}
+                "n_constant": int(res.constant.sum()), "time_unit": sig.time_unit, **cover}
     return OscillationResult(tiles, ridge, spectra, sig_df, dyn, comparison, analysis, s,
                              signals=sig, wavelet=res, warnings=w.messages)
 

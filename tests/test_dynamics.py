@@ -6,7 +6,7 @@ import pytest
 from scipy.special import j0
 
 from epitool import dynamics as D
-from epitool.errors import InputError
+from epitool.errors import EpitoolWarning, InputError
 
 from epitool._reference.dynamics import naive_lag_kernel, naive_msd_table
 
@@ -164,11 +164,38 @@ def test_daughters_start_new_tracks_only_overlapping_pairs_count():
     # mother 1 in frames 0-4, daughters 2, 3 from frame 5; all still
     rows = [(f, 1, 0.0, 0.0) for f in range(5)] + [(f, d, 5.0 * d, 0.0) for f in range(5, 10) for d in (2, 3)]
     df = pd.DataFrame(rows, columns=["frame", "track_id", "y", "x"]).assign(parent_track_id=lambda d: np.where(d.track_id > 1, 1, -1))
-    r = D.msd(df)
+    # the mother is alone in frames 0-4: its 4 + 3 + 2 + 1 = 10 (origin, lag) pairs keep the drift
+    with pytest.warns(EpitoolWarning, match=r"drift removal skipped for 10 of 20 \(time origin, lag\)"):
+        r = D.msd(df)
     got = dict(zip(r["lag"], r["n_pairs"]))
     assert got[1] == 4 + 2 * 4   # mother 4 pairs, each daughter 4 pairs; no pair crosses the division
     assert 5 not in got or got[5] == 0
     assert np.all(r["msd"] == 0)
+
+
+def test_drift_removal_is_skipped_where_a_single_cell_is_tracked():
+    """Issue 14: one track in a frame had zero velocity and zero displacement after the drift
+    removal. A lone cell moving 1.5 px/frame in y keeps MSD = (1.5 lag)^2 (analytic) and its
+    velocity; where two cells move, their common drift is still removed."""
+    lone = [(f, 1, 1.5 * f, 0.0) for f in range(6)]                      # frames 0-5: alone
+    pair = [(f, t, 1.5 * f + 10 * t, 0.5 * f * (t - 2.5)) for f in range(6, 10) for t in (2, 3)]
+    df = pd.DataFrame(lone + pair, columns=["frame", "track_id", "y", "x"])
+    # lags 1, 2, 5: 5 + 4 + 1 lone (origin, lag) pairs, 3 + 2 + 0 with both cells
+    with pytest.warns(EpitoolWarning, match=r"drift removal skipped for 10 of 15 \(time origin"):
+        r = D.lag_statistics(df, lags=[1, 2, 5])
+    with pytest.warns(EpitoolWarning, match="drift removal skipped for 10 of 10"):
+        alone = D.lag_statistics(df[df.frame < 6], lags=[1, 2, 5])
+    np.testing.assert_allclose(alone["msd"], (1.5 * np.array([1, 2, 5])) ** 2, rtol=1e-12)
+    # in frames 6-9 the two cells move apart along x at +-0.25 px/frame once their drift is gone
+    both = D.lag_statistics(df[df.frame >= 6], lags=[1, 2])
+    np.testing.assert_allclose(both["msd"], (0.25 * np.array([1, 2])) ** 2, rtol=1e-12)
+    # the pooled table: each origin weighs equally (lag 1: 5 lone origins, 3 with the pair)
+    np.testing.assert_allclose(r["msd"].iloc[0], (5 * 1.5**2 + 3 * 0.25**2) / 8, rtol=1e-12)
+    with pytest.warns(EpitoolWarning, match=r"skipped in 6 frame\(s\) with a single cell velocity \(frame 0, 1"):
+        v = D.velocities(df, remove_drift=True)
+    np.testing.assert_allclose(v.loc[v.frame < 6, "vy"], 1.5, rtol=1e-12)
+    np.testing.assert_allclose(v.loc[v.frame >= 6, "vy"], 0.0, atol=1e-12)
+    np.testing.assert_allclose(np.abs(v.loc[v.frame >= 6, "vx"]), 0.25, rtol=1e-12)
 
 
 # ----------------------------------------------------------------- velocities and DH size
@@ -180,8 +207,10 @@ def test_velocities_physical_units_with_gaps():
     np.testing.assert_allclose(t1["vy"], 1.0)
     np.testing.assert_allclose(t1["vx"], -0.5)
     np.testing.assert_allclose(v[v.track_id == 2]["vx"], 1.5)
-    d = D.velocities(df, frame_interval=2.0, remove_drift=True)
+    with pytest.warns(EpitoolWarning, match=r"skipped in 2 frame\(s\) with a single cell velocity \(frame 3, 4\)"):
+        d = D.velocities(df, frame_interval=2.0, remove_drift=True)
     np.testing.assert_allclose(d[d.frame == 0]["vx"].sum(), 0.0, atol=1e-12)
+    np.testing.assert_allclose(d[d.frame >= 3][["vy", "vx"]], [[1.0, -0.5]] * 2)   # kept: alone
     single = pd.DataFrame({"frame": [0, 1], "track_id": [1, 2], "y": [0.0, 1.0], "x": [0.0, 0.0]})
     assert D.velocities(single)["speed"].isna().all()
 
@@ -349,6 +378,7 @@ def test_velocities_keep_wrapped_positions_in_a_periodic_box():
     np.testing.assert_allclose(v["y"], df["y"])           # still inside the box for gridding
 
 
+@pytest.mark.filterwarnings("ignore:drift removal skipped")   # lone cells: tested above
 def test_no_floating_point_errors_on_hard_tables(strict_numpy):
     # gaps, a one-row track, an empty origin, a frozen cell: nothing may divide by zero
     df = pd.DataFrame({"frame": [0, 1, 3, 0, 5, 2, 3], "track_id": [1, 1, 1, 2, 3, 4, 4],

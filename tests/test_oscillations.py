@@ -584,3 +584,77 @@ def test_random_shapes_match_pyboat():
             np.testing.assert_array_equal(r.ridge().period[i], rd["periods"].to_numpy())
 
     check()
+
+
+# ----------------------------------------------------------------- coverage warnings (issue 14)
+def test_coverage_ceiling_grid_and_ridge_fractions(rng):
+    """The COI ceiling is the analytic m * dt * max(h - 1, n - 1 - h), h = n // 2 (pyBOAT's two
+    branches); a short movie, a trend and a well-sampled sine give the warnings they should."""
+    from epitool.oscillations import coverage
+    from epitool.wavelets import coi_slope
+
+    w0 = 2 * np.pi
+    m = 4 * np.pi / (np.sqrt(2) * (w0 + np.sqrt(2 + w0 ** 2)))
+    assert coi_slope() == pytest.approx(m, rel=1e-15)
+    # 16 frames, dt = 1.5, periods 3-11: the ceiling is 0.698 x 10.5 = 7.33
+    x = np.sin(2 * np.pi * np.arange(16) / 5.0) + 0.1 * rng.standard_normal(16)
+    periods = np.linspace(3, 11, 40)
+    res = wavelet(x[None], 1.5, periods, keep_modulus=False)
+    ceiling = m * 1.5 * 7
+    with pytest.warns(EpitoolWarning) as got:
+        cov = coverage(res, time_unit="min")
+    assert cov["coi_ceiling"] == pytest.approx(ceiling, rel=1e-12)
+    above = int(np.sum(periods >= ceiling))
+    assert above == 18 and cov["grid_fraction_in_coi"] == pytest.approx(above / 40)
+    text = [str(w.message) for w in got]
+    assert not any("too short" in t for t in text)             # 18 of 40: not most of the grid
+    # a grid reaching twice as far: most of it is inside the cone everywhere
+    with pytest.warns(EpitoolWarning) as got:
+        wide = wavelet(x[None], 1.5, np.linspace(3, 20, 40), keep_modulus=False)
+        cov = coverage(wide, time_unit="min")
+    msg = next(str(w.message) for w in got if "too short" in str(w.message))
+    n_above = int(np.sum(np.linspace(3, 20, 40) >= ceiling))
+    assert n_above > 20 and f"{n_above} of its 40 periods are longer than {ceiling:.3g} min" in msg
+    assert "periods='START:STOP:COUNT'" in msg
+    # a slow trend: 50 tiles of noisy ramps peak at the ceiling of the periods outside the cone
+    t = np.arange(40.0)
+    ramps = t[None] * rng.uniform(0.5, 1.5, (50, 1)) + 0.2 * rng.standard_normal((50, 40))
+    res = wavelet(ramps, 1.0, np.linspace(2, 20, 60), T_c=None, keep_modulus=False)
+    dom = res.dominant_period(exclude_coi=True)
+    with pytest.warns(EpitoolWarning) as got:
+        cov = coverage(res, dom, exclude_coi=True)
+    assert any("signals have their dominant period at the cone-of-influence ceiling (13.3"
+               in str(w.message) for w in got), [str(w.message) for w in got]
+    usable = np.linspace(2, 20, 60)[np.linspace(2, 20, 60) <= cov["coi_ceiling"]]
+    assert cov["tiles_at_ceiling"] == int(np.sum(dom >= usable[-2])) >= 40
+    # a sine of period 10 over 200 samples: nothing to warn about
+    sines = np.sin(2 * np.pi * np.arange(200) / 10.0)[None] + 0.05 * rng.standard_normal((3, 200))
+    res = wavelet(sines, 1.0, np.linspace(2, 60, 80), keep_modulus=False)
+    cov = coverage(res)                        # filterwarnings = error: a warning would fail
+    assert cov["grid_fraction_in_coi"] == 0 and cov["tiles_at_ceiling"] == 0
+    # the cone ends at P = m t: the points within 10 / m samples of either end are inside
+    assert cov["ridge_fraction_in_coi"] == pytest.approx(2 * np.ceil(10 / m) / 200, abs=0.02)
+
+
+def test_oscillations_cli_warns_once_in_cli_syntax(tmp_path, capsys):
+    import json
+
+    from epitool.cli import main
+    from epitool.io import write_tiff
+
+    rng = np.random.default_rng(4)
+    t = np.arange(10)
+    img = (np.sin(2 * np.pi * t / 4.0)[:, None, None] + 0.1 * rng.standard_normal((10, 32, 32)))
+    src = write_tiff(tmp_path / "short.tif", img.astype(np.float32), frame_interval=1.0)
+    out = tmp_path / "osc"
+    assert main(["oscillations", str(src), "--grid", "2", "--periods", "2:9:30", "--no-lisa",
+                 "--no-figures", "--out", str(out)]) == 0
+    err = capsys.readouterr().err.splitlines()
+    short = [ln for ln in err if "too short for its period grid" in ln]
+    assert len(short) == 1 and short[0].startswith("epitool oscillations: warning: the movie (10 frames")
+    assert "--periods START:STOP:COUNT" in short[0]
+    rec = json.loads((out / "run.json").read_text())
+    assert sum("too short" in w for w in rec["warnings"]) == 1
+    a = rec["analysis"]
+    assert a["coi_ceiling"] == pytest.approx(0.6981 * 4, rel=1e-3)   # m dt max(h - 1, n - 1 - h), h = 5
+    assert a["grid_fraction_in_coi"] > 0.5

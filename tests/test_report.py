@@ -149,3 +149,79 @@ def test_map_rendering_leaves_the_codes_alone():
     idx = plots.cluster_indexed(lab, codes, 1)
     np.testing.assert_array_equal(codes, before)
     assert set(np.unique(idx)) <= set(range(1, 6)) | set(range(17, 22))
+
+
+# ----------------------------------------------------------------- Fiji: label LUT, channel names
+def test_label_lut_is_categorical_and_deterministic():
+    """label 0 black, 256 distinct colours picked farthest-first in CIE L*a*b* (our sRGB ->
+    Lab against scikit-image's), so any few labels are far apart."""
+    from skimage.color import rgb2lab
+
+    from epitool.output import _srgb_to_lab, label_lut
+
+    lut = label_lut()
+    assert lut.shape == (3, 256) and lut.dtype == np.uint8
+    assert tuple(lut[:, 0]) == (0, 0, 0)
+    assert len({tuple(c) for c in lut.T}) == 256
+    np.testing.assert_array_equal(label_lut(), lut)                 # deterministic
+    lab = _srgb_to_lab(lut.T)
+    np.testing.assert_allclose(lab, rgb2lab(lut.T[None] / 255.0)[0], atol=1e-3)
+    d = np.linalg.norm(lab[:, None] - lab[None], axis=-1)
+    np.fill_diagonal(d, np.inf)
+    # farthest-point order: each colour's distance to those before it never grows
+    nearest_earlier = np.array([d[i, :i].min() for i in range(1, 256)])
+    assert np.all(np.diff(nearest_earlier) <= 1e-9)
+    # measured: the first 16 colours are >= 51 apart, all 256 >= 14 (a just-noticeable step ~2.3)
+    assert d[:16, :16].min() > 50 and d.min() > 14
+
+
+def test_label_tiffs_carry_the_lut_units_and_channel_names(tmp_path):
+    """Issue 14 (masks.tif keeps the input's units and periodic flag) and issue 16 (label
+    TIFFs with a categorical LUT; channel names as ImageJ labels), read back with tifffile."""
+    import tifffile
+
+    from epitool.cli import main
+    from epitool.io import read_movie
+    from epitool.output import label_display_range, label_lut
+    from epitool.synthetic import membrane_image
+
+    lab = voronoi_tissue((64, 64), 16, seed=1)
+    img = np.stack([membrane_image(lab, seed=s) for s in (1, 2)])
+    src = write_tiff(tmp_path / "sim.tif", img, pixel_size=0.25, frame_interval=0.5,
+                     space_unit="model length", time_unit="model time", periodic=True)
+    assert main(["segment", str(src), "--cell-diameter", "4", "--out", str(tmp_path / "seg")]) == 0
+    masks = tmp_path / "seg" / "masks.tif"
+    with tifffile.TiffFile(masks) as tf:
+        ij = tf.imagej_metadata
+        xres = tf.pages[0].tags["XResolution"].value
+        n = int(tf.asarray().max())
+    assert ij["unit"] == "model length" and ij["tunit"] == "model time"
+    assert ij["finterval"] == pytest.approx(0.5) and xres[0] / xres[1] == pytest.approx(4.0)
+    assert str(ij["epitool_periodic"]).lower() == "true"
+    np.testing.assert_array_equal(np.asarray(ij["LUTs"]).reshape(-1, 3, 256)[0], label_lut())
+    assert 10 <= n <= 255 and tuple(ij["Ranges"]) == (0.0, 255.0)    # label v -> LUT entry v
+    back = read_movie(masks)
+    assert (back.pixel_size, back.frame_interval) == (0.25, 0.5)
+    assert (back.space_unit, back.time_unit, back.periodic) == ("model length", "model time", True)
+    # more than 255 labels: m = 2 consecutive labels per LUT entry, ImageJ's
+    # index = round(v * 256 / (max - min + 1)) = round(v / 2)
+    assert label_display_range(255) == (0.0, 255.0) and label_display_range(300) == (0.0, 511.0)
+    big = np.arange(300, dtype=np.int32).reshape(1, 15, 20)
+    write_tiff(tmp_path / "big.tif", big, kind="labels")
+    with tifffile.TiffFile(tmp_path / "big.tif") as tf:
+        lo, hi = tf.imagej_metadata["Ranges"]
+    index = np.minimum(np.floor(big.ravel() * 256.0 / (hi - lo + 1) + 0.5), 255).astype(int)
+    np.testing.assert_array_equal(index[:8], [0, 1, 1, 2, 2, 3, 3, 4])
+    # tracked labels are label TIFFs too
+    tracks = S.run_track(back, S.TrackSettings()).tracks
+    S.write_track(S.TrackResult(tracks, pd.DataFrame({"fate": []}), S.TrackSettings()),
+                  tmp_path / "tr", movie=back)
+    with tifffile.TiffFile(tmp_path / "tr" / "tracked_labels.tif") as tf:
+        np.testing.assert_array_equal(np.asarray(tf.imagej_metadata["LUTs"]).reshape(-1, 3, 256)[0],
+                                      label_lut())
+    # channel names of a multichannel TIFF: one ImageJ label per plane, channel fastest
+    write_tiff(tmp_path / "ch.tif", np.zeros((3, 2, 8, 8), np.float32), channel_names=["actin", "membrane"])
+    with tifffile.TiffFile(tmp_path / "ch.tif") as tf:
+        assert tf.imagej_metadata["Labels"] == ["actin", "membrane"] * 3
+        assert tf.imagej_metadata["channels"] == 2
+    assert sorted(read_movie(tmp_path / "ch.tif", kind="images").images) == ["actin", "membrane"]

@@ -94,7 +94,8 @@ def run_stage(name: str, args, settings, compute, write, *, load=None, extra_inp
         with rec.stage(name):
             result = compute(movie)
     messages = _messages(caught)
-    messages += [m for m in getattr(result, "warnings", ()) if m not in messages]
+    from ..cli import warning_text   # the stage's own warnings, in command-line syntax too
+    messages += [m for m in map(warning_text, getattr(result, "warnings", ())) if m not in messages]
     print_warnings(name, messages)
     if isinstance(movie, Movie):
         rec.note_movie(movie)

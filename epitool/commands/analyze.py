@@ -30,6 +30,9 @@ def add_arguments(p) -> None:
     p.add_argument("--cell-diameter", default=None, metavar="D",
                    help="the same as --set segment.cell_diameter=D (for inputs without masks; "
                         "a number or auto)")
+    p.add_argument("--trackmate-xml", action="store_true",
+                   help="the same as --set dynamics.trackmate_xml=true: also write dynamics/tracks.xml "
+                        "for TrackMate")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="several movies: run them on an existing Dask scheduler (tcp://host:port)")
@@ -54,6 +57,8 @@ def run(args) -> int:
     overrides = list(args.overrides)
     if args.cell_diameter is not None:
         overrides.append(f"segment.cell_diameter={args.cell_diameter}")
+    if args.trackmate_xml:
+        overrides.append("dynamics.trackmate_xml=true")
     if args.more:
         from ..errors import InputError
         from ..pipeline import analyze_many
