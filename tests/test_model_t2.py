@@ -150,11 +150,11 @@ def test_resume_across_a_t2_is_bit_identical(tmp_path):
     full = em.simulate(sc, out=tmp_path / "full")
     ev = full.events
     t2 = ev[ev.kind == "t2"]
-    assert (t2.step > 500).any() and (t2.step <= 500).any(), t2  # T2s on both sides of 500
+    assert (t2.step > 550).any() and (t2.step <= 550).any(), t2  # T2s on both sides of 550
     assert full.frames.n_t2.sum() == len(t2)
-    em.simulate(sc, out=tmp_path / "part", stop_after=520)  # checkpoint at step 500
+    em.simulate(sc, out=tmp_path / "part", stop_after=520)  # checkpoint at step 550 (chunk end)
     with np.load(tmp_path / "part" / "checkpoint.npz") as z:
-        assert int(z["step"]) == 500
+        assert int(z["step"]) == 550
     res = em.simulate(None, out=tmp_path / "part", resume=True)
     np.testing.assert_array_equal(full.cells.to_numpy(), res.cells.to_numpy())
     np.testing.assert_array_equal(full.frames.to_numpy(), res.frames.to_numpy())
