@@ -118,37 +118,73 @@ def read_trackmate_xml(path, include_untracked: bool = False) -> pd.DataFrame:
     spots = model.findall("./AllSpots/SpotsInFrame/Spot")
     if not spots:
         raise InputError(f"{path}: the TrackMate model has no spots")
+    def integer(el, key, what, default=None):
+        """An integer attribute (ids, frames: within int64), one-line error otherwise."""
+        v = el.get(key)
+        if v is None and default is not None:
+            return default
+        try:
+            f = float(v)
+            if not (np.isfinite(f) and f == round(f) and abs(f) < 2**62):
+                raise ValueError
+            return int(f) if abs(f) < 2**53 else int(v)
+        except (TypeError, ValueError):
+            raise InputError(f"{path}: {what} has {key}={v!r}; an integer expected") from None
+
+    def number(el, key, what, default="nan"):
+        v = el.get(key, default)
+        try:
+            return float(v)
+        except (TypeError, ValueError):
+            raise InputError(f"{path}: {what} has {key}={v!r}; a number expected") from None
+
     ids, fr, ys, xs, area, radius = [], [], [], [], [], []
     for s in spots:
         a = s.attrib
-        try:
-            ids.append(int(a["ID"]))
-            fr.append(int(float(a["FRAME"])))
-            ys.append(float(a["POSITION_Y"]))
-            xs.append(float(a["POSITION_X"]))
-        except (KeyError, ValueError):
-            raise InputError(f"{path}: spot {a.get('ID', '?')} lacks ID/FRAME/POSITION_X/POSITION_Y") from None
-        area.append(float(a.get("AREA", "nan")))
-        radius.append(float(a.get("RADIUS", "nan")))
+        what = f"spot {a.get('ID', '?')}"
+        if any(k not in a for k in ("ID", "FRAME", "POSITION_X", "POSITION_Y")):
+            raise InputError(f"{path}: {what} lacks ID/FRAME/POSITION_X/POSITION_Y")
+        ids.append(integer(s, "ID", what))
+        fr.append(integer(s, "FRAME", what))
+        ys.append(number(s, "POSITION_Y", what))
+        xs.append(number(s, "POSITION_X", what))
+        area.append(number(s, "AREA", what))
+        radius.append(number(s, "RADIUS", what))
     ids = np.asarray(ids, np.int64)
-    order = np.argsort(ids)
-    idx_of = lambda v: order[np.searchsorted(ids[order], v)]  # noqa: E731
-    filtered = {int(e.get("TRACK_ID")) for e in model.findall("./FilteredTracks/TrackID")}
+    order = np.argsort(ids, kind="stable")
+    dup = np.flatnonzero(np.diff(ids[order]) == 0)
+    if dup.size:
+        raise InputError(f"{path}: spot ID {int(ids[order][dup[0]])} is used by more than one spot; "
+                         "spot IDs must be unique")
+    sorted_ids = ids[order]
+
+    def idx_of(v, what):
+        v = np.atleast_1d(np.asarray(v, np.int64))
+        k = np.minimum(np.searchsorted(sorted_ids, v), len(sorted_ids) - 1)
+        bad = sorted_ids[k] != v
+        if bad.any():
+            raise InputError(f"{path}: {what} links spot ID {int(v[bad][0])}, which is not among "
+                             "the spots")
+        return order[k]
+
+    filtered = {integer(e, "TRACK_ID", "a FilteredTracks/TrackID")
+                for e in model.findall("./FilteredTracks/TrackID")}
     src, tgt, tm_track = [], [], np.full(len(ids), -1, np.int64)
     for trk in model.findall("./AllTracks/Track"):
-        tmid = int(trk.get("TRACK_ID", -1))
+        tmid = integer(trk, "TRACK_ID", f"track {trk.get('name', '?')}", default=-1)
         if filtered and tmid not in filtered:
             continue
         edges = trk.findall("Edge")
         for e in edges:
-            a_, b_ = int(e.get("SPOT_SOURCE_ID")), int(e.get("SPOT_TARGET_ID"))
+            what = f"an edge of track {tmid}"
+            a_, b_ = integer(e, "SPOT_SOURCE_ID", what), integer(e, "SPOT_TARGET_ID", what)
             src.append(a_)
             tgt.append(b_)
-            tm_track[idx_of(a_)] = tmid
-            tm_track[idx_of(b_)] = tmid
+            tm_track[idx_of(a_, what)] = tmid
+            tm_track[idx_of(b_, what)] = tmid
     fr = np.asarray(fr, np.int64)
     if src:
-        s_i, t_i = idx_of(np.asarray(src)), idx_of(np.asarray(tgt))
+        s_i, t_i = idx_of(src, "an edge"), idx_of(tgt, "an edge")
         flip = fr[s_i] > fr[t_i]                 # TrackMate edges may point backwards
         s_i, t_i = np.where(flip, t_i, s_i), np.where(flip, s_i, t_i)
     else:
@@ -173,7 +209,11 @@ def read_trackmate_xml(path, include_untracked: bool = False) -> pd.DataFrame:
     if img is not None:
         for key, name in (("pixelwidth", "pixel_size"), ("timeinterval", "frame_interval")):
             if img.get(key) is not None:
-                attrs[name] = float(img.get(key))
+                v = number(img, key, "Settings/ImageData")
+                if not (np.isfinite(v) and v > 0):
+                    raise InputError(f"{path}: Settings/ImageData has {key}={img.get(key)!r}; a "
+                                     "number > 0 expected")
+                attrs[name] = v
     return _finish(df, attrs)
 
 
