@@ -1122,6 +1122,16 @@ def read_cells_table(path, movie, option_name: str = "--cells") -> pd.DataFrame:
     if missing:
         raise InputError(f"{option_name} {p}: missing column(s) {missing}; give the cells table that "
                          f"`epitool measure` wrote for {of_input}")
+    for c in (C.FRAME, C.LABEL):   # integers, or the checks below compare strings with frames
+        if pd.api.types.is_integer_dtype(cells[c]):
+            continue
+        v = pd.to_numeric(cells[c], errors="coerce").to_numpy(dtype=float)
+        bad = ~np.isfinite(v) | (v != np.round(v)) | (np.abs(v) >= 2.0**53)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise InputError(f"{option_name} {p}: column {c!r} must hold integers; row {i} has "
+                             f"{cells[c].iloc[i]!r}")
+        cells[c] = v.astype(np.int64)
     _need_labels(movie)
     shape = ",".join(str(n) for n in movie.shape)
     rec_shape, rec_sum = cells.attrs.get("input_shape"), cells.attrs.get("labels_checksum")
