@@ -308,7 +308,7 @@ class _TiffReader:
 
         self.path = Path(path)
         try:
-            self.tf = tifffile.TiffFile(self.path)
+            self.tf = _open_tiff(self.path)
             s = self.tf.series[series]
             shape = tuple(s.shape)
             file_axes = s.axes
@@ -397,6 +397,24 @@ class _TiffReader:
         dtype = self.dtype if (self.n_z == 1 or self.z_project == "max") else np.float64
         names = [f"{self.path.name} frame {t}" for t in range(self.n_t)]
         return FrameStack(self.n_t, self.frame_shape, dtype, lambda t: self.frame(t, c), names)
+
+
+def _open_tiff(path):
+    """``tifffile.TiffFile(path)`` with its chain of IFDs walked first.
+
+    ``len(tf.pages)`` follows the IFD links with tifffile's check for circular references;
+    asking for ``tf.series`` first iterates the pages without it, and an IFD that links back
+    to an earlier one (a damaged file) then loops forever (tifffile 2026.3).
+    """
+    import tifffile
+
+    tf = tifffile.TiffFile(path)
+    try:
+        len(tf.pages)
+    except BaseException:
+        tf.close()
+        raise
+    return tf
 
 
 def _series_pages(tf, series):
@@ -628,6 +646,45 @@ def _png_header(path: Path):
     return ((h, w) if ch == 1 else (h, w, ch)), (2 if depth == 16 else 1), stored
 
 
+def _decode_png(path: Path, shape: tuple, bps: int) -> np.ndarray:
+    """Decode a PNG as OpenCV's ``IMREAD_UNCHANGED`` does, in RGB(A) order: grey (8 or 16
+    bit) stays one channel, a palette becomes RGB, grey+alpha RGBA, 1-bit 0/255.
+
+    Pillow decodes (it raises on damaged data, where libpng inside OpenCV prints its
+    complaints on stderr, around the one-line error); 16-bit colour, which Pillow reduces to
+    8 bits, is decoded by OpenCV after Pillow has checked the data.
+    """
+    from PIL import Image
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")      # the decompression-bomb warning: sizes checked already
+        with Image.open(path) as im:
+            im.load()
+            mode = im.mode
+            if len(shape) == 3 and bps == 2:
+                a = None
+            elif mode == "1":
+                a = np.asarray(im.convert("L"))
+            elif mode in ("P", "PA"):
+                a = np.asarray(im.convert("RGBA" if len(shape) == 3 and shape[2] == 4 else "RGB"))
+            elif mode == "LA":
+                a = np.asarray(im.convert("RGBA"))
+            elif mode in ("I", "I;16", "I;16B", "I;16L"):
+                a = np.asarray(im).astype(np.uint16, copy=False)
+            else:
+                a = np.asarray(im)
+    if a is None:
+        import cv2
+
+        a = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if a is None:
+            raise InputError(f"{path}: not a readable PNG")
+        a = a[..., [2, 1, 0, 3][:a.shape[-1]]]       # OpenCV's BGR(A) -> RGB(A)
+    if a.shape[:2] != tuple(shape[:2]):
+        raise InputError(f"{path}: decoded shape {a.shape} differs from the declared {tuple(shape)}")
+    return np.ascontiguousarray(a)
+
+
 #: PNG (zlib) cannot expand beyond Deflate's ratio; the filter byte per row aside
 _PNG_EXPANSION = limits.MAX_EXPANSION[8]
 
@@ -643,25 +700,16 @@ def _load_plain(path: Path, trust_pickle: bool, budget: limits.Budget | None = N
     try:
         size = os.path.getsize(path)
         if suffix in TIFF_SUFFIXES:
-            import tifffile
-
-            with tifffile.TiffFile(path) as tf:
+            with _open_tiff(path) as tf:
                 series = tf.series[0]
                 _check_series_size(tf, series, path, budget, whole=True)
                 return series.asarray()
         if suffix == ".png":
-            import cv2
-
             shape, bps, stored = _png_header(path)
             limits.check_declared(path, shape, bps, budget=budget, file_size=size,
                                   expansion=_PNG_EXPANSION, stored=stored,
                                   dtype=f"{8 * bps}-bit", what="the whole image")
-            a = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-            if a is None:
-                raise InputError(f"{path}: not a readable PNG")
-            if a.ndim == 3 and a.shape[-1] in (3, 4):   # OpenCV's BGR(A) -> RGB(A)
-                a = a[..., [2, 1, 0, 3][:a.shape[-1]]]
-            return a
+            return _decode_png(path, shape, bps)
         if suffix == ".npy":
             if _CELLPOSE_SEG.match(path.stem):
                 return _load_cellpose_seg(path, trust_pickle, budget, size)
@@ -729,9 +777,7 @@ def _file_shape(path: Path, trust_pickle: bool) -> tuple:
     suffix = path.suffix.lower()
     try:
         if suffix in TIFF_SUFFIXES:
-            import tifffile
-
-            with tifffile.TiffFile(path) as tf:
+            with _open_tiff(path) as tf:
                 return tuple(tf.series[0].shape)
         if suffix == ".npy" and not _CELLPOSE_SEG.match(path.stem):
             shape, dtype, _ = _npy_header(path)
@@ -1334,8 +1380,6 @@ def write_tiff(path, stack, *, pixel_size: float | None = None, frame_interval: 
         if len(shape) != 4 or len(names) != shape[1] or any("," in c for c in names):
             raise InputError(f"write_tiff: {len(names)} channel names (no commas) for shape {shape}")
         meta["epitool_channels"] = ",".join(names)
-    from .output import imagej_display  # Fiji: label LUT and display range, channel names
-    meta.update(imagej_display(kind, shape, channel_names, top if kind == "labels" else None))
     path = Path(path)
     with atomic_target(path) as tmp:
         if lazy:  # frame by frame: memory stays at one frame
