@@ -143,3 +143,50 @@ def test_z_stack_from_the_cli(tmp_path):
     assert main(["measure", str(p), "--out", str(tmp_path / "a")]) == 2
     # labels of different slices cannot be merged: a label Z stack is refused (issue 14)
     assert main(["measure", str(p), "--z-project", "max", "--out", str(tmp_path / "b")]) == 2
+
+
+def test_warnings_are_recorded_per_stage_shown_in_the_report_and_printed_once(tmp_path, capsys):
+    """Issue 14: warnings of reading and of the stages go to stderr once each, in the one format
+    (``epitool analyze: warning: [stage] ...``, stage options as --set), into analyze.json (per
+    stage; a cached stage keeps those of the run that computed it) and into the report."""
+    import tifffile
+
+    from epitool.synthetic_motion import moving_tissue
+
+    folder = tmp_path / "masks"
+    folder.mkdir()
+    mt = moving_tissue((64, 64), 12, 11, seed=5, noise=0.02, shuffle_labels=False)
+    for k in [1, 2, 3, 4, 6, 7, 8, 9, 10, 11]:             # frame_005 is missing
+        tifffile.imwrite(folder / f"frame_{k:03d}_masks.tif", mt.labels[k - 1].astype(np.uint16))
+    out = tmp_path / "rep"
+    args = ["analyze", str(folder), "--out", str(out), "--set", "lisa.skip=true",
+            "--set", "dynamics.skip=true", "--set", "oscillations.grid=[2]",
+            "--set", "oscillations.figures=false"]
+    assert main(args) == 0
+    err = capsys.readouterr().err.splitlines()
+    warned = [ln for ln in err if "warning" in ln]
+    assert all(ln.startswith("epitool analyze: warning: ") for ln in warned), warned
+    gap = [ln for ln in warned if "have no file" in ln]
+    short = [ln for ln in warned if "too short for its period grid" in ln]
+    assert len(gap) == 1 and "frame number(s) 5 have no file" in gap[0]
+    assert len(short) == 1 and short[0].startswith("epitool analyze: warning: [oscillations] the movie (11 frames")
+    assert "--set oscillations.periods=START:STOP:COUNT" in short[0]
+    rec = json.loads((out / "analyze.json").read_text())
+    assert any("have no file" in w for w in rec["input_warnings"])
+    osc = rec["stages"]["oscillations"]["warnings"]
+    assert sum("too short" in w for w in osc) == 1 and "periods='START:STOP:COUNT'" in osc[0]
+    # the missing frame is an empty frame of the movie: the measure stage says so, once
+    assert rec["stages"]["measure"]["warnings"] == ["1 frame(s) without any cell: [4]"]
+    assert [ln for ln in warned if "without any cell" in ln] == [
+        "epitool analyze: warning: [measure] 1 frame(s) without any cell: [4]"]
+    html = (out / "index.html").read_text()
+    assert "Reading the input" in html and "frame number(s) 5 have no file" in html
+    assert html.count("too short for its period grid") == 1
+    # re-run: nothing recomputed, nothing printed again, the record and the report keep them
+    assert main(args) == 0
+    err = capsys.readouterr().err
+    assert err.count("have no file") == 1 and "too short" not in err   # read again; stage cached
+    rec = json.loads((out / "analyze.json").read_text())
+    assert rec["stages"]["oscillations"]["status"] == "cached"
+    assert sum("too short" in w for w in rec["stages"]["oscillations"]["warnings"]) == 1
+    assert "(of the run that computed this stage)" in (out / "index.html").read_text()

@@ -1,3 +1,5 @@
+import re
+
 import numpy as np
 import pytest
 
@@ -135,10 +137,30 @@ def test_auto_diameter_estimate_and_record():
         segment(movie, "large")
 
 
-def test_far_diameter_warns():
-    lab, img, d_true = varied_case("spread")
-    with pytest.warns(UserWarning, match="median diameter"):
+def test_far_diameter_warns_with_the_estimate(tmp_path, capsys):
+    """Issue 14: a diameter far off the cells is warned about, with the diameter the image
+    suggests (estimate_diameter) and the option to set -- also at 0-2 cells per frame."""
+    import json
+
+    from epitool.cli import main
+    from epitool.errors import EpitoolWarning
+    from epitool.io import write_tiff
+
+    lab, img, d_true = varied_case("spread", size=128)
+    with pytest.warns(EpitoolWarning, match=r"cells of median diameter .* with the given cell "
+                                            r"diameter 86.5 px.*pass cell_diameter=(\d+\.?\d*) or 'auto'"):
         segment(Movie(images={"m": img[None]}), 4 * d_true)
+    src = write_tiff(tmp_path / "m.tif", img[None], pixel_size=0.5)
+    out = tmp_path / "seg"
+    assert main(["segment", str(src), "--cell-diameter", str(10 * 0.5 * d_true), "--out", str(out)]) == 0
+    err = [ln for ln in capsys.readouterr().err.splitlines() if "warning" in ln]
+    assert len(err) == 1 and err[0].startswith("epitool segment: warning: segmentation found ")
+    m = re.search(r"found (\d+) cell\(s\) per frame .* suggests about ([\d.]+) µm: pass "
+                  r"--cell-diameter ([\d.]+) or auto", err[0])
+    assert m and int(m.group(1)) <= 2, err[0]
+    assert float(m.group(3)) == pytest.approx(0.5 * d_true, rel=0.25)    # the true median diameter
+    rec = json.loads((out / "run.json").read_text())
+    assert rec["warnings"] == [err[0][len("epitool segment: warning: "):]]
 
 
 def test_settings_accept_auto_and_numbers():
