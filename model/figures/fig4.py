@@ -1,4 +1,4 @@
-"""The paper's Figure 4 (b-d) and SI Figs. T7-T8: ground states of the vertex model with
+"""The paper's Figure 4 (b-e) and SI Figs. T7-T9: ground states of the vertex model with
 MCFL-I, from :mod:`epimodel.theory` and quasistatic simulations (``epitool figure 4``).
 
 Panels written into ``out``:
@@ -299,9 +299,12 @@ def _plot_4e(e: pd.DataFrame, path: Path):
     f = e[e.status != "done"]
     if len(f):
         ax[3].plot(f.density, np.full(len(f), d.pressure_fluctuation.min()), "kx", ms=6,
-                   label="failed (a cell collapsed)")
-    ax[0].legend(fontsize=7, title=f"Ahat = {h:g}; black: n_J -, n_R -- (MCFL-I);\n"
-                 "red: MCFL-II steady state q0=3.722 -, P0/sqrt(A)=3.7224 :", title_fontsize=6)
+                   label="failed run")
+        ax[3].legend(fontsize=7, loc="lower left")
+    ax[0].legend(fontsize=7, loc="upper right")
+    fig.suptitle(f"Fig. 4e: Ahat = {h:g}, hexagonal IC. Black: n_J (-), n_R (--) of MCFL-I; red: "
+                 "the uniform MCFL-II steady state's q0 = 3.722 (-) and P0/sqrt(A) = 3.7224 (:)",
+                 fontsize=8)
     return plots.save(ax, path)
 
 
@@ -449,7 +452,8 @@ def run(out, *, quick: bool = False, scheduler=None, workers=None, panels=None) 
         Output folder (created).
     quick : bool
         The small version (2 Ahat x 3 densities x 2 initial conditions, 36 cells, 6,000
-        steps; 2 simulated-moduli points).
+        steps; 2 simulated-moduli points; 4e: 2 points of 40,000 steps; T9: 6 points of
+        6,000 steps).
     scheduler, workers
         Where the sweep runs (:func:`epimodel.sweep`).
     panels : collection of str, optional
