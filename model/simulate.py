@@ -318,6 +318,19 @@ def _extrude(st: State, scene: Scene, t2: float):
     return keep, ev, refused
 
 
+def _t2_at_frame(st: State, scene: Scene, t2: float) -> np.ndarray:
+    """Before a frame is recorded (and checkpointed): extrude any cell below ``t2`` or
+    inside out. The upkeep catches such cells every ``check_every`` steps; a cell crushed
+    since the last upkeep would otherwise be recorded with a non-positive area and stop
+    the run at the checkpoint's full invariant check. Frames are at fixed steps, so this
+    keeps resumed runs bit-identical. Returns the T2 events."""
+    from .mechanics import geometry
+
+    if (geometry(st.mesh, st.ws)[0] > t2).all():
+        return np.zeros((0, 6), np.int64)
+    return _extrude(st, scene, t2)[1]
+
+
 def _full_check(st: State, scene: Scene) -> None:
     """All mesh invariants (half-edge consistency, 3-valence, Euler characteristic, areas),
     checked at every checkpoint; the kernels check the cheap ones every check_every steps."""
@@ -422,7 +435,7 @@ def simulate(scene: Scene | None, out=None, resume: bool = False, overwrite: boo
         scene = resume_scene(out, scene)
     elif scene is None:
         raise InputError("simulate: a scene is needed (None only with resume=True)")
-    t2_area(scene)  # a bad mechanics.t2_area is refused before anything runs
+    t2 = t2_area(scene)  # a bad mechanics.t2_area is refused before anything runs
     rec, run = scene.record, scene.run
     if resume:
         st, chunk = State.load(scene, out / "checkpoint.npz")
@@ -464,6 +477,10 @@ def simulate(scene: Scene | None, out=None, resume: bool = False, overwrite: boo
             if len(ev):
                 pending.append(ev)
         if st.step % rec.every == 0 or st.step == run.steps:
+            if t2 > 0:
+                ev = _t2_at_frame(st, scene, t2)
+                if len(ev):
+                    pending.append(ev)
             ev = np.concatenate(pending) if pending else np.zeros((0, 6), np.int64)
             pending = []
             wrote = writer.add(_record(st, scene), ev)
