@@ -182,7 +182,10 @@ def rounding_table(quick: bool):
                     tot = dict.fromkeys(keys, 0)
                     el = 0.0
                     for mt in mts:
-                        dt, tr = _time(lambda: track(mt.labels, mode=mode, min_area=30, divisions=rule))
+                        # a periodic tissue goes in as a periodic Movie: as arrays the edge
+                        # rule for cells entering the field of view would be applied to it
+                        inp = mt.to_movie() if mt.periodic else mt.labels
+                        dt, tr = _time(lambda: track(inp, mode=mode, min_area=30, divisions=rule))
                         el += dt / (T - 1)
                         sc = score_tracking(tr, mt.truth, min_area=30)
                         for k in keys:
