@@ -102,6 +102,21 @@ class Effect:
     update: ClassVar[str | None] = None
     changes_topology: ClassVar[bool] = False
 
+    def inherit(self, name: str, value: float) -> None:
+        """Set parameter ``name`` from another effect of the scene (e.g. ``Ahat`` of MCFL-I).
+
+        The value is used by the run, but :meth:`scene_params` leaves it out, so a scene
+        written back and re-read (``Scene.with_overrides``, a sweep over the other effect's
+        parameter) inherits it again instead of keeping the old value.
+        """
+        setattr(self, name, float(value))
+        self.__dict__.setdefault("_inherited", set()).add(name)
+
+    def scene_params(self) -> dict:
+        """The parameters as written to a scene file: every field but the inherited ones."""
+        skip = self.__dict__.get("_inherited", ())
+        return {f.name: getattr(self, f.name) for f in dc_fields(self) if f.name not in skip}
+
     def params(self) -> tuple:
         """The parameter values passed to the kernels, in field order.
 

@@ -235,7 +235,7 @@ class FeedbackMotility(Motility):
             if m1 is None:
                 raise InputError(f"{scene.source}: [effects.motility_mcfl1] takes Ahat from "
                                  "[effects.mcfl1]; add mcfl1 or set motility_mcfl1.Ahat")
-            self.Ahat = float(m1.Ahat)
+            self.inherit("Ahat", m1.Ahat)
         elif m1 is not None and self.Ahat != m1.Ahat:
             raise InputError(f"{scene.source}: motility_mcfl1.Ahat = {self.Ahat} differs from "
                              f"mcfl1.Ahat = {m1.Ahat}; leave it out to inherit it")
@@ -394,7 +394,7 @@ class Mcfl2(Effect):
         for k in ("tau_A", "tau_P"):
             mine, theirs = getattr(self, k), getattr(m1, k)
             if math.isnan(mine):
-                setattr(self, k, float(theirs))
+                self.inherit(k, theirs)
             elif mine != theirs:
                 raise InputError(f"{scene.source}: mcfl2.{k} = {mine} differs from mcfl1.{k} = "
                                  f"{theirs}; leave it out to inherit it")

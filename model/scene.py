@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import copy
 import math
+import os
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
@@ -221,7 +222,7 @@ class Scene:
         """
         d = {name: {k: v for k, v in asdict(getattr(self, name)).items() if v is not None}
              for name in SECTIONS}
-        d["effects"] = {n: asdict(e) for n, e in self.effects.items()}
+        d["effects"] = {n: e.scene_params() for n, e in self.effects.items()}
         return d
 
     def to_toml(self) -> str:
@@ -312,10 +313,88 @@ class Scene:
         for name, v in (("run.steps", r.steps), ("record.every", rec.every), ("record.chunk", rec.chunk)):
             if v < (0 if name == "run.steps" else 1):
                 raise InputError(f"{src}: {name} must be a positive integer (got {v})")
+        self._validate_limits()
         for e in self.effects.values():
             e.validate()
         for e in self.effects.values():  # cross-effect checks and inherited parameters
             e.validate_scene(self)
+
+    def _validate_limits(self) -> None:
+        """Values at and beyond their limits, refused before the run (issue 22): negative
+        counts and seeds, a box too thin or cells too small for the T1 threshold, forces
+        that overflow float64, more threads than cores, and a tissue whose estimated memory
+        exceeds the budget (:func:`estimated_memory`, :mod:`epitool.limits`)."""
+        t, m, top, r, rec = self.tissue, self.mechanics, self.topology, self.run, self.record
+        src = self.source
+        for name, v, lo in (("tissue.lloyd", t.lloyd, 0), ("topology.t1_every", top.t1_every, 0),
+                            ("topology.check_every", top.check_every, 0), ("run.seed", r.seed, 0)):
+            if v < lo:
+                raise InputError(f"{src}: {name} must be an integer >= {lo} (got {v})")
+        if t.seed is not None and t.seed < 0:
+            raise InputError(f"{src}: tissue.seed must be an integer >= 0 (got {t.seed})")
+        if t.lloyd > MAX_LLOYD:
+            raise InputError(f"{src}: tissue.lloyd = {t.lloyd} Lloyd iterations; at most {MAX_LLOYD} "
+                             "(a few already make the tissue regular)")
+        if self.t1_length is not None and not math.isfinite(self.t1_length):
+            raise InputError(f"{src}: topology.t1_length must be finite (got {self.t1_length})")
+        # the periodic box must hold >= 2 cells across each side (a cell may not touch its
+        # own periodic image): Ly / d = sqrt(N / aspect), Lx / d = sqrt(N aspect)
+        if t.cells / t.aspect < 4 or t.cells * t.aspect < 4:
+            raise InputError(f"{src}: tissue.aspect = {t.aspect:g} with {t.cells} cells makes a box "
+                             "less than 2 cells across; use an aspect between "
+                             f"{4 / t.cells:.3g} and {t.cells / 4:.3g}, or more cells")
+        # the edge of a regular hexagon of area 1/density; T1s need edges longer than t1_length
+        edge = math.sqrt(2.0 / (3.0 * math.sqrt(3.0) * t.density))
+        if not edge > self.t1_length:
+            raise InputError(f"{src}: at tissue.density = {t.density:g} the cells' edges are ~{edge:.3g} "
+                             f"long, not longer than the T1 edge topology.t1_length = {self.t1_length:g} "
+                             "(threshold {0:g}): every edge would flip; lower the density or the "
+                             "threshold".format(top.t1_threshold))
+        # forces: K A0^(3/2) + Gamma P0 per vertex (their squares must stay finite too)
+        force = m.K * m.A0 ** 1.5 + m.Gamma * self.P0
+        step = r.dt * force / m.zeta
+        if not (math.isfinite(force) and force < MAX_FORCE and math.isfinite(step)):
+            raise InputError(f"{src}: mechanics K = {m.K:g}, Gamma = {m.Gamma:g}, A0 = {m.A0:g}, "
+                             f"p0 = {m.p0:g} make forces of ~{force:.3g}, beyond float64 arithmetic "
+                             f"(at most {MAX_FORCE:g}); rescale the units")
+        if not math.isfinite(r.dt / m.zeta) or r.dt / m.zeta > 1e100:
+            raise InputError(f"{src}: run.dt / mechanics.zeta = {r.dt / m.zeta:.3g} is beyond float64 "
+                             "arithmetic; rescale the units")
+        cores = os.cpu_count() or 1
+        if r.threads > cores:
+            raise InputError(f"{src}: run.threads = {r.threads} exceeds the {cores} CPU cores of this "
+                             f"machine (more threads only slow the run); use run.threads <= {cores}")
+        need = estimated_memory(self)
+        from epitool.limits import format_bytes, memory_budget
+
+        budget = memory_budget(None)
+        if need > budget.bytes:
+            raise InputError(f"{src}: tissue.cells = {t.cells} needs an estimated {format_bytes(need)} "
+                             f"({SIM_BYTES_PER_CELL} B per cell, {RECORD_BYTES_PER_CELL_FRAME} B per "
+                             f"cell and recorded frame of a chunk of {rec.chunk}), over "
+                             f"{budget.describe()}; use fewer cells")
+
+
+#: memory of a run per cell: mesh, per-cell state, workspace and stepping (marginal VmHWM
+#: between 20,000 and 80,000 cells with motility: 1.85 KB per cell), rounded up
+SIM_BYTES_PER_CELL = 2048
+#: memory per cell and frame of a recording chunk held before it is written (outlines of
+#: ~6 vertices x 2 coordinates x 8 B, centroid, ids and per-cell fields), rounded up
+RECORD_BYTES_PER_CELL_FRAME = 160
+#: at most this many Lloyd iterations (each one a periodic Voronoi tessellation)
+MAX_LLOYD = 1000
+#: forces beyond this overflow float64 when squared and summed
+MAX_FORCE = 1e100
+
+
+def estimated_memory(scene: "Scene") -> int:
+    """Bytes a run of ``scene`` is expected to hold at its peak: the tissue
+    (:data:`SIM_BYTES_PER_CELL`) and one recording chunk
+    (:data:`RECORD_BYTES_PER_CELL_FRAME` per cell and frame). Divisions grow the tissue; the
+    estimate is of the initial one."""
+    n = int(scene.tissue.cells)
+    frames = max(1, min(int(scene.record.chunk), int(scene.run.steps) // max(1, int(scene.record.every)) + 1))
+    return n * (SIM_BYTES_PER_CELL + RECORD_BYTES_PER_CELL_FRAME * frames)
 
 
 def _build(klass, values: dict, where: str):
