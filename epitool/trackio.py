@@ -100,8 +100,9 @@ def read_trackmate_xml(path, include_untracked: bool = False) -> pd.DataFrame:
     path = Path(path)
     try:
         root = ET.parse(path).getroot()
-    except (ET.ParseError, OSError) as exc:
-        raise InputError(f"{path}: cannot read as XML ({exc})") from None
+    except (ET.ParseError, OSError, LookupError, UnicodeError, ValueError) as exc:
+        # LookupError: an unknown encoding in the XML declaration
+        raise InputError(f"{path}: cannot read as XML ({' '.join(str(exc).split())[:200]})") from None
     model = root.find("Model")
     if root.tag == "Tracks" and root.find("particle") is not None:
         raise InputError(f"{path}: a TrackMate 'Export tracks to XML' file (<Tracks> of <particle>), "
