@@ -53,7 +53,7 @@ import numpy as np
 PEERS = ("esda", "libpysal", "pyboat", "tyssue", "laptrack", "dask", "distributed")
 
 MODULES = ("measure", "segment", "render", "spatial", "tracking", "dynamics", "oscillations",
-           "model", "effects", "e2e", "sweep", "theory")
+           "model", "effects", "e2e", "sweep", "theory", "fuzz")
 SPEED = ("measure", "spatial", "tracking", "dynamics", "oscillations", "model", "e2e", "sweep")
 ACCURACY = ("measure", "render", "segment", "spatial", "tracking", "oscillations", "model", "effects",
             "theory")

@@ -501,12 +501,17 @@ def _run_analysis(path: Path, work: Path) -> str:
     return f"config, skipping {sorted(cfg.skip)}"
 
 
+_MOVIES: dict = {}   # the seed movie of the cell tables, read once per work folder
+
+
 def _run_cells(path: Path, work: Path) -> str:
     from .io import read_movie
     from .stages import read_cells_table
 
-    movie = read_movie(work / "seed" / "masks.tif")
-    return f"{len(read_cells_table(path, movie))} cells"
+    key = str(work / "seed" / "masks.tif")
+    if key not in _MOVIES:      # one Movie object: its label checksum is computed once
+        _MOVIES[key] = read_movie(key)
+    return f"{len(read_cells_table(path, _MOVIES[key]))} cells"
 
 
 @dataclass(frozen=True)

@@ -307,24 +307,31 @@ class _TiffReader:
         import tifffile
 
         self.path = Path(path)
+        self.tf = None
         try:
             self.tf = _open_tiff(self.path)
             s = self.tf.series[series]
             shape = tuple(s.shape)
             file_axes = s.axes
             dtype = s.dtype
-        except InputError:
-            raise
-        except MemoryError:
-            raise InputError(f"{self.path}: not a readable TIFF (its header asks for more memory "
-                             "than there is; the file is damaged)") from None
-        except Exception as exc:  # tifffile raises many types for broken files
+        except BaseException as exc:
+            if self.tf is not None:
+                self.tf.close()
+            if isinstance(exc, (InputError, KeyboardInterrupt, SystemExit)) or not isinstance(exc, Exception):
+                raise
+            if isinstance(exc, MemoryError):
+                raise InputError(f"{self.path}: not a readable TIFF (its header asks for more "
+                                 "memory than there is; the file is damaged)") from None
             raise InputError(f"{self.path}: not a readable TIFF ({type(exc).__name__}: "
                              f"{_one_line(exc)})") from None
         weakref.finalize(self, self.tf.close)
         self.budget = _budget()
-        _check_series_size(self.tf, s, self.path, self.budget, whole=False)
-        _check_complete(self.tf, shape, self.path)
+        try:
+            _check_series_size(self.tf, s, self.path, self.budget, whole=False)
+            _check_complete(self.tf, shape, self.path)
+        except BaseException:
+            self.tf.close()
+            raise
         self.calibration = _tiff_calibration(self.tf)
         explicit = axes is not None
         raw_axes = axes if explicit else file_axes
@@ -825,6 +832,9 @@ def _file_stack(files: list[Path], trust_pickle: bool, shape: tuple, first=None)
     budget = _budget()
     if first is None:
         first = _load_plain(files[0], trust_pickle, budget)
+    if first.size != int(np.prod(shape)):
+        raise InputError(f"{files[0]}: holds an array of shape {first.shape}, but its header "
+                         f"declares {shape}; the file is damaged")
     first = first.reshape(shape)
 
     def read(t):
@@ -995,7 +1005,11 @@ def _gapped(stack: FrameStack, pos: list[int], n_frames: int, fill) -> FrameStac
 def _folder_images(files, trust_pickle, what="image"):
     """Image channels of a list of files (grey, or colour by :func:`colour_channels`)."""
     shape = _file_shapes(files, trust_pickle, what, colour_ok=True)
-    first = _load_plain(files[0], trust_pickle).reshape(shape)
+    first = _load_plain(files[0], trust_pickle)
+    if first.size != int(np.prod(shape)):
+        raise InputError(f"{files[0]}: holds an array of shape {first.shape}, but its header "
+                         f"declares {shape}; the file is damaged")
+    first = first.reshape(shape)
     raw = _file_stack(files, trust_pickle, shape, first)
     if len(shape) == 2:
         return {"intensity": raw}
