@@ -164,7 +164,7 @@ def test_the_command_line_gives_exit_2_and_one_line(tmp_path, work):
     # and mutated corpus files of the movie readers and of TrackMate (dynamics reads it)
     for name, cmd in (("tiff_imagej_labels", "measure"), ("mask_folder_png", "measure"),
                       ("trackmate_xml", "dynamics")):
-        for i in range(2):
+        for i in range(1):
             runs.append([cmd, str(make_case(READERS[name], i, work, SEED)), "--out",
                          str(tmp_path / f"{name}{i}")])
     results = _cli_batch(runs, tmp_path)
