@@ -23,9 +23,10 @@ EPILOG = ("Resuming: --resume continues the run recorded in DIR (its scene.toml;
           "be left out) from its last checkpoint, bit-identical to an uninterrupted run; "
           "--set may change only run.steps (to extend the run), any other change is refused. "
           "Exit status: 0 finished (one-line summary); 2 bad input; "
-          f"{EXIT_FAILED} the run failed on the way (e.g. a mesh invariant violated; one line, "
-          "the last checkpoint is kept: --resume continues from it); 130 interrupted (Ctrl-C; "
-          "the last checkpoint is kept).")
+          f"{EXIT_FAILED} the run failed on the way (e.g. a mesh invariant violated; one line; the "
+          "last checkpoint and the frames up to it are kept for inspection -- a resume would "
+          "repeat the failure, rerun with changed settings, e.g. mechanics.t2_area); 130 "
+          "interrupted (Ctrl-C; the last checkpoint is kept, --resume continues from it).")
 
 
 def add_arguments(p) -> None:
