@@ -205,7 +205,7 @@ def _as_kernel_labels(frame, where: str) -> np.ndarray:
     return np.ascontiguousarray(lab)
 
 
-def contacts(labels, gap: int = DEFAULT_GAP, periodic: bool | None = None) -> pd.DataFrame:
+def contacts(labels, gap: int = DEFAULT_GAP, periodic: bool | None = None, *, frames=None) -> pd.DataFrame:
     """Contact table of a label image, stack or movie.
 
     Parameters
@@ -219,6 +219,9 @@ def contacts(labels, gap: int = DEFAULT_GAP, periodic: bool | None = None) -> pd
     periodic : bool, optional
         Wrap contacts around the image borders (renders of a periodic simulation box).
         Default: ``movie.periodic`` for a Movie, False for arrays.
+    frames : iterable of int, optional
+        Only these frames (default all), read one at a time; the ``frame`` column keeps
+        their numbers (a frame-parallel run computes one frame per task).
 
     Returns
     -------
@@ -261,22 +264,43 @@ def contacts(labels, gap: int = DEFAULT_GAP, periodic: bool | None = None) -> pd
         where = "labels"
     periodic = bool(periodic) if periodic is not None else False
 
+    todo = range(n_frames) if frames is None else [int(t) for t in frames]
+    parts = []
+    for t in todo:
+        if not 0 <= t < n_frames:
+            raise InputError(f"frame {t} out of range: {n_frames} frames")
+        parts.append((t, *frame_contacts(get(t), gap, periodic, f"{where}, frame {t}")))
+    return contact_table(parts, gap, periodic, scale, unit)
+
+
+def frame_contacts(frame, gap: int, periodic: bool, where: str = "labels"):
+    """``(focal, neighbor, length_px)`` of one label frame, sorted by (focal, neighbor):
+    the rows :func:`contacts` gives that frame (lengths in pixels, as counted)."""
+    lab = _as_kernel_labels(frame, where)
+    lo, hi, cnt = _frame_pairs(lab, int(gap), bool(periodic))
+    if len(lo) == 0:
+        e = np.empty(0, dtype=np.int64)
+        return e, e, np.empty(0, dtype=cnt.dtype)
+    # symmetric, ordered by (focal, neighbor): lo-side rows are already sorted by
+    # (lo, hi); the mirrored rows need one lexsort over the unique pairs only
+    foc = np.concatenate([lo, hi])
+    nei = np.concatenate([hi, lo])
+    ln = np.concatenate([cnt, cnt])
+    order = np.lexsort((nei, foc))
+    return foc[order], nei[order], ln[order]
+
+
+def contact_table(parts, gap: int, periodic: bool, scale: float = 1.0, unit: str = "px") -> pd.DataFrame:
+    """The contact table of per-frame ``(frame, focal, neighbor, length_px)`` parts, in the
+    order given (:func:`contacts` and the frame-parallel runs build it here)."""
     parts_f, parts_a, parts_b, parts_l = [], [], [], []
-    for t in range(n_frames):
-        lab = _as_kernel_labels(get(t), f"{where}, frame {t}")
-        lo, hi, cnt = _frame_pairs(lab, int(gap), periodic)
-        if len(lo) == 0:
+    for t, foc, nei, ln in parts:
+        if len(foc) == 0:
             continue
-        # symmetric, ordered by (focal, neighbor): lo-side rows are already sorted by
-        # (lo, hi); the mirrored rows need one lexsort over the unique pairs only
-        foc = np.concatenate([lo, hi])
-        nei = np.concatenate([hi, lo])
-        ln = np.concatenate([cnt, cnt])
-        order = np.lexsort((nei, foc))
         parts_f.append(np.full(len(foc), t, dtype=np.int64))
-        parts_a.append(foc[order])
-        parts_b.append(nei[order])
-        parts_l.append(ln[order])
+        parts_a.append(foc)
+        parts_b.append(nei)
+        parts_l.append(ln)
     if parts_f:
         frame = np.concatenate(parts_f)
         foc = np.concatenate(parts_a)

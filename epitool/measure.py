@@ -383,6 +383,14 @@ def measure_cells(movie, *, channels=None, min_area: float | None = None, gap: i
         frame contributes no rows and an :class:`~epitool.EpitoolWarning`.
     """
     movie = _as_movie(movie, pixel_size)
+    channels = _check_measure(movie, channels, min_area)
+    frame_iter = range(movie.n_frames) if frames is None else [int(f) for f in frames]
+    tables = [measure_frame(movie, t, channels=channels, min_area=min_area, gap=gap,
+                            neighbors=neighbors) for t in frame_iter]
+    return cell_table(tables, [t for t, df in zip(frame_iter, tables) if df is None], movie, channels)
+
+
+def _check_measure(movie, channels, min_area) -> list:
     if movie.labels is None:
         raise InputError("the movie has no label masks (a TIFF not named *mask*/*label*/*seg* is "
                          "read as images): pass --kind labels (kind='labels') if it holds masks, "
@@ -393,24 +401,29 @@ def measure_cells(movie, *, channels=None, min_area: float | None = None, gap: i
             raise InputError(f"no image channel {ch!r}; available: {sorted(movie.images)}")
     if min_area is not None and not (min_area >= 0):
         raise InputError(f"min_area must be >= 0; got {min_area!r}")
+    return channels
+
+
+def measure_frame(movie, t: int, *, channels, min_area=None, gap: int = DEFAULT_GAP,
+                  neighbors: bool = True):
+    """The rows of frame ``t`` of :func:`measure_cells` (``None`` for a frame without cells):
+    one frame read, measured and forgotten (a frame-parallel run measures one per task)."""
+    if not 0 <= t < movie.n_frames:
+        raise InputError(f"frame {t} out of range: the movie has {movie.n_frames} frames")
     min_area_px = None if min_area is None else float(min_area) / movie.scale ** 2
     contacts_fn = None
     if neighbors:
         from .contacts import contacts as contacts_fn
     names = getattr(movie.labels, "names", None)
-    tables = []
-    empty = []
-    frame_iter = range(movie.n_frames) if frames is None else [int(f) for f in frames]
-    for t in frame_iter:
-        if not 0 <= t < movie.n_frames:
-            raise InputError(f"frame {t} out of range: the movie has {movie.n_frames} frames")
-        where = names[t] if names is not None else f"frame {t}"
-        df = _frame_table(movie.labels[t], t, where, movie, channels, min_area_px, gap,
-                          movie.periodic, contacts_fn)
-        if df is None:
-            empty.append(t)
-        else:
-            tables.append(df)
+    where = names[t] if names is not None else f"frame {t}"
+    return _frame_table(movie.labels[t], t, where, movie, channels, min_area_px, gap,
+                        movie.periodic, contacts_fn)
+
+
+def cell_table(tables, empty, movie, channels) -> pd.DataFrame:
+    """The cell table of per-frame tables (``None`` entries skipped), in the order given;
+    ``empty`` lists the frames without cells (one warning names them)."""
+    tables = [df for df in tables if df is not None]
     if empty:
         warnings.warn(f"{len(empty)} frame(s) without any cell: {empty[:10]}"
                       f"{' ...' if len(empty) > 10 else ''}", EpitoolWarning, stacklevel=2)

@@ -155,6 +155,8 @@ class Analysis:
     ``seconds``, ``cpu_seconds``; ``reason`` when skipped; ``warnings``: what the stage
     warned about, for a cached stage those of the run that computed it). A stage's result is
     ``None`` when it was skipped. ``input_warnings`` are those of reading the input.
+    ``engine`` says what ran the per-frame stages (serial, or the Dask cluster and the frames
+    each worker ran per stage).
     """
 
     input: str
@@ -168,6 +170,7 @@ class Analysis:
     dynamics: S.DynamicsResult | None = None
     oscillations: S.OscillationResult | None = None
     input_warnings: tuple = ()
+    engine: dict | None = None
 
     @property
     def cells(self):
@@ -176,12 +179,14 @@ class Analysis:
 
     def summary(self) -> dict:
         """The JSON summary written to ``analyze.json``."""
-        return _record(self.input, self.movie, self.stages, input_warnings=self.input_warnings)
+        return _record(self.input, self.movie, self.stages, input_warnings=self.input_warnings,
+                       engine=self.engine)
 
 
 # --------------------------------------------------------------------------- running
 def analyze(input_path, out, config=None, *, overrides=(), overwrite: bool = False,
-            quiet: bool = True, adopt: bool = False) -> Analysis:
+            quiet: bool = True, adopt: bool = False, scheduler: str | None = None,
+            workers: int | None = None) -> Analysis:
     """Run the pipeline on ``input_path`` into folder ``out``; return the :class:`Analysis`.
 
     Parameters
@@ -204,6 +209,16 @@ def analyze(input_path, out, config=None, *, overrides=(), overwrite: bool = Fal
     adopt : bool
         Write into a non-empty folder that is not (yet) an analyze folder (``epitool demo``
         puts its simulation and movie there first).
+    scheduler, workers : optional
+        Run the per-frame stages (measure; contacts, LISA, Moran, correlogram; class codes
+        and cluster maps) frame-parallel on Dask: on the scheduler at ``tcp://host:port``, or
+        on a local cluster of ``workers`` processes of one thread each
+        (:mod:`epitool.frame_parallel`: results bit-identical to the serial run, the frames
+        read lazily by the workers, peak memory bounded by a function of the frame size and
+        the cells, not of the number of frames). Default (and ``workers=0``): serially in this
+        process; serially too, said on stdout and in ``analyze.json`` ("engine"), when
+        ``dask.distributed`` is not installed. Tracking, dynamics and oscillations run in
+        this process either way.
     """
     if isinstance(config, AnalysisConfig):
         cfg = config if not overrides else AnalysisConfig.from_tables(config.tables(), overrides)
@@ -228,8 +243,16 @@ def analyze(input_path, out, config=None, *, overrides=(), overwrite: bool = Fal
         shutil.rmtree(out)
         fresh = True
     out.mkdir(parents=True, exist_ok=True)
+    engine = None
     try:
-        return _run(input_path, out, movie, cfg, quiet, read_warnings)
+        from .frame_parallel import start_engine
+
+        engine, engine_text = start_engine(scheduler, workers, movie=movie,
+                                           source=(str(input_path), cfg.input))
+        if not quiet and (scheduler is not None or workers):
+            print(f"epitool analyze: frames on {engine_text}", flush=True)
+        return _run(input_path, out, movie, cfg, quiet, read_warnings, engine=engine,
+                    engine_text=engine_text)
     except BaseException as exc:
         # a first run that failed leaves nothing behind (bad input: no partial output); an
         # interrupted one keeps the stages that had finished (they are valid and cached)
@@ -237,6 +260,9 @@ def analyze(input_path, out, config=None, *, overrides=(), overwrite: bool = Fal
         if fresh and not (isinstance(exc, KeyboardInterrupt) and done):
             shutil.rmtree(out, ignore_errors=True)
         raise
+    finally:
+        if engine is not None:
+            engine.close()
 
 
 def _input_key(input_path, read: S.ReadSettings) -> dict:
@@ -382,16 +408,20 @@ def _movie_info(movie) -> dict:
             "periodic": bool(movie.periodic)}
 
 
-def _record(input_path, movie, records, state="complete", error=None, input_warnings=()) -> dict:
+def _record(input_path, movie, records, state="complete", error=None, input_warnings=(),
+            engine=None) -> dict:
     rec = {"input": str(input_path), "stages": records, "movie": repr(movie),
            "movie_info": _movie_info(movie), "state": state,
            "finished": time.strftime("%Y-%m-%d %H:%M:%S"), "input_warnings": list(input_warnings)}
+    if engine is not None:   # what ran the per-frame stages (and, on Dask, which worker ran what)
+        rec["engine"] = engine
     if error:
         rec["error"] = error
     return rec
 
 
-def _run(input_path, out: Path, movie, cfg: AnalysisConfig, quiet: bool, read_warnings=()) -> Analysis:
+def _run(input_path, out: Path, movie, cfg: AnalysisConfig, quiet: bool, read_warnings=(),
+         engine=None, engine_text: str = "serial (this process)") -> Analysis:
     """Run every stage; on a failure or an interrupt, the report and ``analyze.json`` say
     which stages completed, which failed and which did not run, then the error goes on.
     ``read_warnings`` (those of reading the input) are printed and recorded with them."""
@@ -400,8 +430,11 @@ def _run(input_path, out: Path, movie, cfg: AnalysisConfig, quiet: bool, read_wa
     r = _Runner(input_path, out, cfg, quiet)
     r.input_warnings = list(read_warnings)
     r.warn(None, r.input_warnings)
+
+    def engine_record():
+        return engine.record() if engine is not None else {"engine": engine_text}
     try:
-        analysis = _run_stages(r, input_path, out, movie, cfg)
+        analysis = _run_stages(r, input_path, out, movie, cfg, engine)
     except BaseException as exc:
         interrupted = isinstance(exc, KeyboardInterrupt)
         for stage, rec in r.records.items():
@@ -410,17 +443,18 @@ def _run(input_path, out: Path, movie, cfg: AnalysisConfig, quiet: bool, read_wa
         for stage in STAGES:
             r.records.setdefault(stage, {"status": "not run"})
         rec = _record(input_path, movie, r.records, "was interrupted" if interrupted else "failed",
-                      None if interrupted else str(exc), r.input_warnings)
+                      None if interrupted else str(exc), r.input_warnings, engine_record())
         if any(v.get("status") in ("computed", "cached") for v in r.records.values()):
             write_report(out, rec)
             write_json(rec, out / "analyze.json")
         raise
+    analysis = replace(analysis, engine=engine_record())
     write_report(out, analysis.summary())
     write_json(analysis.summary(), out / "analyze.json")
     return analysis
 
 
-def _run_stages(r, input_path, out: Path, movie, cfg: AnalysisConfig) -> "Analysis":
+def _run_stages(r, input_path, out: Path, movie, cfg: AnalysisConfig, engine=None) -> "Analysis":
     results: dict = {}
     uses: dict = {}          # stage -> key, for the stages downstream
     if movie.labels is None:
@@ -447,7 +481,7 @@ def _run_stages(r, input_path, out: Path, movie, cfg: AnalysisConfig) -> "Analys
     if not skip_for_frames("measure"):
         s = cfg.measure
         key = r.key("measure", s, upstream)
-        meas = r.run("measure", s, key, lambda: S.run_measure(movie, s), S.write_measure,
+        meas = r.run("measure", s, key, lambda: S.run_measure(movie, s, engine=engine), S.write_measure,
                      lambda f: S.read_measure(f, movie, s), movie)
         results["measure"] = meas
         uses["measure"] = key
@@ -464,9 +498,10 @@ def _run_stages(r, input_path, out: Path, movie, cfg: AnalysisConfig) -> "Analys
         key = r.key("lisa", s, dep)
         results["lisa"] = r.run("lisa", s, key,
                                 lambda: S.run_lisa(movie, cells, s, cells_min_area=cells_min,
-                                                   progress=r.progress("lisa")),
+                                                   progress=r.progress("lisa"), engine=engine),
                                 lambda res, f: S.write_lisa(res, f, movie=movie,
-                                                            progress=r.progress("lisa: writing")),
+                                                            progress=r.progress("lisa: writing"),
+                                                            engine=engine),
                                 lambda f: S.read_lisa(f, movie, s), movie)
 
     if not skip_for_frames("dynamics"):

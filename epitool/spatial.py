@@ -508,8 +508,54 @@ def _pairs(values, contacts, column):
         yield frame, lab, x, _edges(lab, *cfr.get(frame, empty))
 
 
+#: the one call that draws a kernel's 63-bit seed: ``rng.integers(0, 2**63 - 1)``
+_SEED_CALL = (0, 2**63 - 1, None)
+
+
+def _draw(rng, call):
+    """``rng.integers(low, high[, size])`` for ``call = (low, high, size)``: every draw of
+    the statistics goes through here, so a frame's draws can be listed before they are made
+    (:func:`frame_draw_plan`) and made elsewhere in the same order (:class:`Replay`)."""
+    low, high, size = call
+    return rng.integers(low, high) if size is None else rng.integers(low, high, size=size)
+
+
+class Replay:
+    """Stand-in for a :class:`numpy.random.Generator` that hands out numbers drawn before.
+
+    Frame-parallel runs (:mod:`epitool.frame_parallel`): the driver makes every frame's draws
+    from the one seeded generator, in the serial order (:func:`frame_draw_plan` lists them),
+    and a worker computes the frame with ``Replay(draws)`` as its ``seed`` -- so its results
+    are bit-identical to the serial run's. ``draws`` is a list of ``(call, value)``; a call
+    that is not the next one listed is an internal error (the plan is out of step).
+    """
+
+    def __init__(self, draws):
+        self._draws = list(draws)
+        self._next = 0
+
+    def integers(self, low, high=None, size=None):
+        if self._next >= len(self._draws):
+            raise RuntimeError("frame-parallel draw plan: more draws than planned")
+        call, value = self._draws[self._next]
+        if tuple(call) != (low, high, size):
+            raise RuntimeError(f"frame-parallel draw plan out of step: planned {call}, "
+                               f"drawn {(low, high, size)}")
+        self._next += 1
+        return value
+
+    @property
+    def exhausted(self) -> bool:
+        return self._next == len(self._draws)
+
+
+def make_draws(rng, calls) -> list:
+    """``[(call, value), ...]``: the draws of ``calls`` from ``rng``, in order (for :class:`Replay`)."""
+    return [(call, _draw(rng, call)) for call in calls]
+
+
 def _rng(seed) -> np.random.Generator:
-    if isinstance(seed, np.random.Generator):
+    if isinstance(seed, (np.random.Generator, Replay)):
         return seed
     try:
         return np.random.default_rng(seed)
@@ -617,7 +663,7 @@ def _global_moran(x: np.ndarray, g: _Graph, permutations: int, rng, rule: str, f
                 C.Z_NORM: z_norm, C.Z_RAND: z_rand, C.P_NORM: p_norm, C.P_RAND: p_rand,
                 C.P_SIM: float("nan")})
     if permutations:
-        seed = int(rng.integers(0, 2**63 - 1))
+        seed = int(_draw(rng, _SEED_CALL))
         tol = 64 * np.finfo(float).eps * (abs(num) + float(np.sum(np.abs(z) * np.abs(lag))) + den)
         task = _SimTask(row, z, g.indptr, g.indices, seed, num, tol)
         if tasks is None:
@@ -850,15 +896,21 @@ def _lisa_pvalues(z, lagsum, deg, permutations, rng, rule):
     return _p_from_counts(ge, le, permutations, rule)
 
 
+def _lisa_draw_calls(n: int, deg: np.ndarray, permutations: int) -> tuple[int, int, list]:
+    """``(width, rows, calls)`` of one frame's conditional permutations: the pool's row width
+    and number of rows and the draws made for them (pool seed, per-cell offsets and strides)."""
+    width = int(deg.max()) + 1  # <= n: ids of a row are distinct; id k+1 replaces i if drawn
+    rows = _pool_rows(int(permutations), width + 1)
+    return width, rows, [_SEED_CALL, (0, rows, n), (1, rows, n)]
+
+
 def _lisa_tail_counts(z, lagsum, deg, permutations, rng):
     """Numbers of conditional permutations with I_i >= / <= the observed I_i, per cell."""
     n = len(z)
-    kmax = int(deg.max())
-    width = kmax + 1  # <= n: ids of a row are distinct; id k+1 replaces i if drawn
-    rows = _pool_rows(int(permutations), width + 1)
-    seed = int(rng.integers(0, 2**63 - 1))
-    offsets = rng.integers(0, rows, size=n).astype(np.int64)
-    strides = rng.integers(1, rows, size=n).astype(np.int64)
+    width, rows, calls = _lisa_draw_calls(n, deg, permutations)
+    seed = int(_draw(rng, calls[0]))
+    offsets = _draw(rng, calls[1]).astype(np.int64)
+    strides = _draw(rng, calls[2]).astype(np.int64)
     ids = _draw_pool(n, rows, width, seed)
     prefix = np.zeros((rows, width + 1), dtype=np.float64)
     np.cumsum(z[ids], axis=1, out=prefix[:, 1:])
@@ -930,8 +982,11 @@ def lisa(values, contacts, permutations: int = 999, seed=0, alpha: float = 0.05,
 # --------------------------------------------------------------------------------------
 # correlogram
 # --------------------------------------------------------------------------------------
-def _order_rings(n: int, a: np.ndarray, b: np.ndarray, max_order: int):
+def _order_rings(n: int, a: np.ndarray, b: np.ndarray, max_order: int, counts_only: bool = False):
     """Directed edge lists of cell pairs at exact shortest-path distance k = 1..max_order.
+
+    With ``counts_only``: the ``(n, max_order)`` numbers of cells at each exact distance
+    from each cell (the counting pass alone, half the work).
 
     One breadth-first search to depth ``max_order`` from every cell (compiled; a counting
     pass, then a filling pass into exactly sized arrays), on the graph renumbered by
@@ -965,6 +1020,8 @@ def _order_rings(n: int, a: np.ndarray, b: np.ndarray, max_order: int):
 
     dummy = np.empty((1, 1), dtype=np.int64)
     run(dummy, np.empty(0, dtype=np.int64), False)
+    if counts_only:
+        return counts
     per_order = counts.sum(axis=0)
     base = np.zeros(k + 1, dtype=np.int64)
     np.cumsum(per_order, out=base[1:])
@@ -1027,3 +1084,43 @@ def correlogram(values, contacts, max_order: int = 6, permutations: int = 999, s
     for row, res in results:  # p_sim is known now
         row.update({key: res[key] for key in keys})
     return pd.DataFrame(rows)
+
+
+# --------------------------------------------------------------------------------------
+# the draws of one frame (frame-parallel runs)
+# --------------------------------------------------------------------------------------
+def frame_draw_plan(lab, x, foc, nei, *, frame, permutations: int, correlogram_permutations: int,
+                    max_order: int) -> dict:
+    """The random draws :func:`lisa`, :func:`moran` and :func:`correlogram` make for one
+    frame, without making them: ``{"lisa": calls, "moran": calls, "correlogram": calls}``,
+    each call ``(low, high, size)`` of ``Generator.integers``.
+
+    ``lab`` (sorted labels) and ``x`` are the frame's values, ``foc``/``nei`` its contacts
+    (labels). A frame draws only where the statistic permutes: LISA and Moran unless the
+    valid values are constant, the correlogram once per order with >= 3 cells and
+    non-constant values (the ring counts decide, without listing the rings). The same
+    checks as the statistics raise the same errors (fewer than 3 valid cells).
+    """
+    lab = np.asarray(lab, dtype=np.int64)
+    x = np.asarray(x, dtype=np.float64)
+    a, b = _edges(lab, np.asarray(foc, dtype=np.int64), np.asarray(nei, dtype=np.int64))
+    finite = np.isfinite(x)
+    g = _graph(len(lab), a, b, finite)
+    n = len(g.valid)
+    if n < 3:
+        _too_few(frame, n)
+    const = _is_constant(x[g.valid])
+    plan = {"lisa": [], "moran": [], "correlogram": []}
+    if permutations and not const:
+        plan["lisa"] = _lisa_draw_calls(n, g.deg, permutations)[2]
+        plan["moran"] = [_SEED_CALL]
+    if correlogram_permutations:
+        ok = finite[a] & finite[b]
+        counts = _order_rings(len(lab), a[ok], b[ok], int(max_order), counts_only=True)
+        for k in range(int(max_order)):
+            # ring cells all have finite values: the order-k graph's valid cells are those
+            # with a partner at distance k (as _graph finds them in correlogram)
+            valid = np.flatnonzero(counts[:, k] > 0)
+            if len(valid) >= 3 and not _is_constant(x[valid]):
+                plan["correlogram"].append(_SEED_CALL)
+    return plan

@@ -407,6 +407,10 @@ class _Collect:
         self.messages = _warnings_to_list(self.caught)
         return False
 
+    def messages_so_far(self) -> tuple:
+        """The messages caught up to now (for a result returned inside the block)."""
+        return _warnings_to_list(self.caught)
+
 
 def _frames_of_table(df) -> int:
     return int(df[C.FRAME].nunique()) if len(df) else 0
@@ -482,13 +486,19 @@ class MeasureResult:
     warnings: tuple = ()
 
 
-def run_measure(movie, settings: MeasureSettings = MeasureSettings()) -> MeasureResult:
-    """Measure every cell (:func:`epitool.measure_cells`)."""
+def run_measure(movie, settings: MeasureSettings = MeasureSettings(), *, engine=None) -> MeasureResult:
+    """Measure every cell (:func:`epitool.measure_cells`); with ``engine`` (a
+    :class:`epitool.frame_parallel.FrameEngine`) one frame per Dask task, same table."""
     from .measure import measure_cells
 
     _need_labels(movie)
     with _Collect() as w:
-        cells = measure_cells(movie, min_area=settings.min_area, gap=settings.gap)
+        if engine is None:
+            cells = measure_cells(movie, min_area=settings.min_area, gap=settings.gap)
+        else:
+            from . import frame_parallel
+
+            cells = frame_parallel.measure_cells(engine, movie, settings.min_area, settings.gap)
     cells.attrs.update(cells_record(movie))
     return MeasureResult(cells, settings, w.messages)
 
@@ -559,14 +569,16 @@ def _filter_area(cells, min_area, have, what):
 
 def run_lisa(movie, cells: pd.DataFrame | None = None,
              settings: LisaSettings = LisaSettings(), *, cells_min_area: float | None = None,
-             progress=None) -> LisaResult:
+             progress=None, engine=None) -> LisaResult:
     """Contacts, LISA, global Moran and correlogram of one per-cell value.
 
     ``cells`` is the movie's cell table (:func:`run_measure`); it is measured here when
     not given. ``cells_min_area`` is the ``min_area`` it was measured with: the stage's own
     ``min_area`` may only drop more cells. The three statistics draw their permutations
     from one generator seeded with ``settings.seed``, in the order LISA, Moran, correlogram.
-    ``progress(done, total, note)`` is called after each of the five steps.
+    ``progress(done, total, note)`` is called after each of the five steps. With ``engine``
+    (a :class:`epitool.frame_parallel.FrameEngine`) the frames run in parallel on Dask and
+    the results are bit-identical (that module's notes: the draws are replayed).
     """
     from .contacts import contacts
     from .measure import measure_cells
@@ -576,13 +588,23 @@ def run_lisa(movie, cells: pd.DataFrame | None = None,
     step = progress or (lambda done, total, note="": None)
     with _Collect() as w:
         if cells is None:
-            cells = measure_cells(movie, min_area=s.min_area, gap=s.gap)
+            if engine is None:
+                cells = measure_cells(movie, min_area=s.min_area, gap=s.gap)
+            else:
+                from . import frame_parallel
+
+                cells = frame_parallel.measure_cells(engine, movie, s.min_area, s.gap)
         else:
             cells = _filter_area(cells, s.min_area, cells_min_area, "cell table")
         if len(cells) == 0:
             raise InputError("no cells found in any frame")
         values, column = value_series(cells, s.value or default_value(movie))
         step(1, 5, "cells")
+        if engine is not None:
+            from . import frame_parallel
+
+            con, lt, mt, ct = frame_parallel.lisa_statistics(engine, movie, values, s, step)
+            return LisaResult(cells, con, lt, mt, ct, column, s, w.messages_so_far())
         con = contacts(movie, gap=s.gap)
         step(2, 5, "contacts")
         rng = np.random.default_rng(s.seed)
@@ -596,11 +618,13 @@ def run_lisa(movie, cells: pd.DataFrame | None = None,
     return LisaResult(cells, con, lt, mt, ct, column, s, w.messages)
 
 
-def write_lisa(result: LisaResult, folder, movie=None, fmt: str = "parquet", progress=None) -> dict:
+def write_lisa(result: LisaResult, folder, movie=None, fmt: str = "parquet", progress=None,
+               engine=None) -> dict:
     """Tables, ``cluster_codes.tif`` (uint8 class codes of every pixel, every frame: overlay
     in Fiji/napari; needs ``movie``), ``cluster_movie.gif`` (the codes of every frame, at most
     200 frames and 360 px a side), cluster maps ``maps/cluster_map_tNNNN.png`` for at most
-    ``map_frames`` frames, and ``moran_scatter.png``."""
+    ``map_frames`` frames, and ``moran_scatter.png``. With ``engine`` the class codes and maps
+    of each frame are made by a Dask task (the same bytes), the TIFF written here in order."""
     from .output import write_table
     from .spatial import CLUSTER_CODES
 
@@ -627,7 +651,22 @@ def write_lisa(result: LisaResult, folder, movie=None, fmt: str = "parquet", pro
                                               np.searchsorted(frames, all_t, side="right"))))
         moran_by_frame = mt.set_index(C.FRAME)
 
+        def title(t):
+            row = moran_by_frame.loc[t]
+            return (f"LISA {result.value}, frame {t}: Moran's I = "
+                    f"{row[C.MORAN_I]:.3f} (p_sim = {row[C.P_SIM]:.3g})")
+
         def code_frames():
+            if engine is not None:
+                from . import frame_parallel
+
+                titles = {t: title(t) for t in drawn}
+                for t, (codes, png) in enumerate(frame_parallel.code_frames(engine, movie, lt, bounds,
+                                                                           titles)):
+                    if png is not None:
+                        (folder / "maps" / f"cluster_map_t{t:04d}.png").write_bytes(png)
+                    yield codes
+                return
             # one frame at a time: the class-code stack never sits in memory whole
             for t in range(movie.n_frames):
                 if t not in bounds:
@@ -638,11 +677,8 @@ def write_lisa(result: LisaResult, folder, movie=None, fmt: str = "parquet", pro
                 lab = movie.frame_labels(t)
                 codes = plots.cluster_code_image(lab, part)
                 if t in drawn:   # straight from the codes through the palette, no matplotlib
-                    row = moran_by_frame.loc[t]
                     plots.write_cluster_png(folder / "maps" / f"cluster_map_t{t:04d}.png", lab, codes,
-                                            scale=movie.scale, unit=movie.length_unit,
-                                            title=f"LISA {result.value}, frame {t}: Moran's I = "
-                                                  f"{row[C.MORAN_I]:.3f} (p_sim = {row[C.P_SIM]:.3g})")
+                                            scale=movie.scale, unit=movie.length_unit, title=title(t))
                 yield codes
 
         gif_frames = []

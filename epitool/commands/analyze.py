@@ -35,9 +35,11 @@ def add_arguments(p) -> None:
                         "for TrackMate")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                   help="several movies: run them on an existing Dask scheduler (tcp://host:port)")
+                   help="run on an existing Dask scheduler (tcp://host:port): several movies one "
+                        "per task; one movie frame-parallel (measure, LISA, cluster maps)")
     g.add_argument("--workers", type=int, default=None, metavar="N",
-                   help="several movies: local Dask worker processes (default: the cores; 0 = serial)")
+                   help="local Dask worker processes: several movies in parallel (default: the "
+                        "cores); one movie frame-parallel (default: serial); 0 = serial")
     p.formatter_class = argparse.RawDescriptionHelpFormatter
     p.epilog = "config keys (TOML tables, or --set TABLE.KEY=VALUE):\n" + config_help()
 
@@ -74,12 +76,12 @@ def run(args) -> int:
         print(f"epitool analyze: {len(table) - failed} of {len(table)} movies done -> "
               f"{Path(args.out) / 'index.html'}")
         return 2 if failed else 0
-    if args.scheduler or args.workers is not None:
+    if args.workers is not None and args.workers < 0:
         from ..errors import InputError
 
-        raise InputError("--scheduler/--workers apply to several INPUTs")
+        raise InputError(f"--workers {args.workers}: give a number of worker processes >= 0")
     res = analyze(args.input, args.out, config=tables, overrides=overrides, overwrite=args.overwrite,
-                  quiet=False)
+                  quiet=False, scheduler=args.scheduler, workers=args.workers)
     done = ", ".join(f"{s} {v['status']}" for s, v in res.stages.items())
     print(f"epitool analyze: {done} -> {Path(args.out) / 'index.html'}")
     return 0
