@@ -149,7 +149,7 @@ def test_errors_of_a_frame_are_those_of_the_serial_run(cluster):
 def test_without_dask_it_runs_serially_and_says_so(tmp_path, monkeypatch, capsys):
     import epitool.cluster
 
-    lp, ip = _movie_files(tmp_path, n_frames=2)
+    lp, ip = _movie_files(tmp_path, n_frames=3)
     monkeypatch.setattr(epitool.cluster, "import_distributed", lambda: None)
     cfg = {"lisa": {"skip": True}, **SKIP}
     a = analyze(lp, tmp_path / "o", cfg, workers=2, quiet=False)

@@ -1,0 +1,343 @@
+"""One big movie frame-parallel: ``epitool analyze`` of a generated 2048 x 2048 movie with
+~8,000 cells per frame on a local Dask cluster of 2 single-threaded worker processes
+(issue 17 part 3; the bars are for 300 frames on 2 cores: <= 8 min, <= 4 GB).
+
+    python benchmarks/bench_bigmovie.py [--quick] [--out DIR] [--frames 8,16,24] [--cells-series 2000,4000,8000] [--no-serial]
+
+The full 300-frame run is ``python benchmarks/bench_bigmovie.py --frames 300 --cells-series none --no-serial``.
+
+The movie: periodic Voronoi tissues (:func:`epitool.synthetic.voronoi_tissue`, seamless
+under periodic shifts; two base tissues per cell count, generated once), each frame one of
+them shifted by a drift of (3, 2) px per frame, written frame by frame (a lazy
+:class:`~epitool.FrameStack`, never the whole stack in memory) as a uint16 label TIFF in a
+temporary folder; pixel size 0.5 µm, 5 min per frame. No image channel: LISA and the
+oscillations use 1/area.
+
+Each ``analyze`` runs in a child process of its own, which starts its ``LocalCluster``
+(2 workers x 1 thread; its start-up and a warm-up analyze of a small movie through it --
+worker imports and numba cache loading -- are timed apart, not in the run), so that the
+memory figures are the run's: the peak of the summed resident memory (VmRSS) of the
+child, its Dask nannies and workers, sampled every 0.2 s and attributed to the stage
+running (an upper bound: pages shared between the processes count once per process), and
+each process's own peak (VmHWM). Reported per run: wall seconds and peak memory per stage;
+the growth exponents ``t ∝ size^b`` (least squares in log-log over >= 3 sizes) with frames
+(fixed cells) and with cells (fixed frames and frame size); and the extrapolation to 300
+frames with the fitted exponents of each stage. The machine's load average is printed with
+the numbers (``os.getloadavg``): other jobs on the machine slow every figure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+try:  # as the package module epitool.benchmarks.bench_bigmovie
+    from .common import Column, Table, machine_md, report
+except ImportError:  # as a script
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from common import Column, Table, machine_md, report  # noqa: E402
+
+STAGES = ("measure", "lisa", "dynamics", "oscillations")
+FULL = {"shape": (2048, 2048), "cells": 8000, "frames": [8, 16, 24], "cells_series": [2000, 4000, 8000],
+        "cells_frames": 8}
+QUICK = {"shape": (192, 192), "cells": 70, "frames": [8, 10, 12], "cells_series": [20, 40, 70],
+         "cells_frames": 8}
+TARGET_FRAMES = 300
+BAR_SECONDS, BAR_GB = 480.0, 4.0
+WORKERS = 2
+
+
+# --------------------------------------------------------------------------- movies
+def write_movie(path: Path, shape, n_cells: int, n_frames: int, seed: int = 0) -> Path:
+    """The drifting periodic Voronoi movie (module notes) as a uint16 label TIFF."""
+    from epitool.io import write_tiff
+    from epitool.movie import FrameStack
+    from epitool.synthetic import voronoi_tissue
+
+    bases = [voronoi_tissue(tuple(shape), int(n_cells), seed=seed + k, periodic=True).astype(np.uint16)
+             for k in range(2)]
+
+    def frame(t):
+        return np.roll(bases[t % 2], (3 * t, 2 * t), axis=(0, 1))
+
+    stack = FrameStack(n_frames, tuple(shape), np.uint16, frame)
+    return write_tiff(path, stack, kind="labels", pixel_size=0.5, frame_interval=5.0)
+
+
+# --------------------------------------------------------------------------- child process
+def _status_kb(pid: int, key: str) -> int:
+    try:
+        with open(f"/proc/{pid}/status") as fh:
+            for line in fh:
+                if line.startswith(key):
+                    return int(line.split()[1])
+    except OSError:
+        pass
+    return 0
+
+
+def _tree(root: int) -> list[int]:
+    """``root`` and its descendants (from /proc)."""
+    parent = {}
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                with open(f"/proc/{d}/stat") as fh:
+                    parent[int(d)] = int(fh.read().rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                pass
+    out, todo = [], [root]
+    while todo:
+        p = todo.pop()
+        out.append(p)
+        todo += [c for c, pp in parent.items() if pp == p]
+    return out
+
+
+class _Sampler(threading.Thread):
+    """Peak of the summed VmRSS of this process tree, per stage (``self.stage``)."""
+
+    def __init__(self):
+        super().__init__(daemon=True)
+        self.stage, self.peak, self.stop = "start", {}, threading.Event()
+
+    def run(self):
+        me = os.getpid()
+        pids, last = _tree(me), 0.0
+        while not self.stop.is_set():
+            if time.monotonic() - last > 2.0:     # workers may be restarted: refresh the tree
+                pids, last = _tree(me), time.monotonic()
+            mb = sum(_status_kb(p, "VmRSS") for p in pids) / 1024.0
+            self.peak[self.stage] = max(self.peak.get(self.stage, 0.0), mb)
+            self.stop.wait(0.2)
+
+
+def _child(spec_path: str) -> int:
+    import logging
+
+    from epitool import pipeline
+    from epitool.cluster import connect, import_distributed
+
+    spec = json.loads(Path(spec_path).read_text())
+    sampler = _Sampler()
+    original = pipeline._Runner.run
+
+    def run(self, stage, *a, **k):       # which stage the memory samples belong to
+        sampler.stage = stage
+        try:
+            return original(self, stage, *a, **k)
+        finally:
+            sampler.stage = "between stages"
+
+    pipeline._Runner.run = run
+    logging.getLogger("distributed").setLevel(logging.ERROR)
+    res = {"load_before": os.getloadavg()}
+    client = cluster = None
+    kw = {}
+    t0 = time.perf_counter()
+    if spec["workers"]:
+        client, cluster, _ = connect(import_distributed(), None, spec["workers"])
+        kw = {"scheduler": cluster.scheduler_address}
+    res["cluster_start_seconds"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    pipeline.analyze(spec["warmup"], spec["out"] + "-warmup", quiet=True, overwrite=True, **kw)
+    res["warmup_seconds"] = time.perf_counter() - t0
+    sampler.peak.clear()
+    sampler.start()
+    t0 = time.perf_counter()
+    a = pipeline.analyze(spec["labels"], spec["out"], quiet=True, overwrite=True, **kw)
+    res["total"] = time.perf_counter() - t0
+    sampler.stop.set()
+    sampler.join()
+    res["stages"] = {st: {"seconds": a.stages.get(st, {}).get("seconds", float("nan")),
+                          "cpu_seconds": a.stages.get(st, {}).get("cpu_seconds", float("nan")),
+                          "status": a.stages.get(st, {}).get("status"),
+                          "peak_mb": sampler.peak.get(st, float("nan"))} for st in STAGES}
+    res["peak_total_mb"] = max(sampler.peak.values())
+    res["driver_vmhwm_mb"] = _status_kb(os.getpid(), "VmHWM") / 1024.0
+    res["cells"] = int(len(a.cells)) if a.cells is not None else 0
+    if client is not None:
+        res["worker_vmhwm_mb"] = sorted(v / 1024.0 for v in client.run(
+            lambda: _status_kb(os.getpid(), "VmHWM")).values())
+        res["engine"] = a.engine
+        client.close()
+        cluster.close()
+    res["load_after"] = os.getloadavg()
+    Path(spec["result"]).write_text(json.dumps(res))
+    return 0
+
+
+def _run_child(labels, warmup, out, workers, workdir) -> dict:
+    workdir = Path(workdir)
+    spec = {"labels": str(labels), "warmup": str(warmup), "out": str(out), "workers": workers,
+            "result": str(workdir / f"result-{Path(out).name}.json")}
+    sp = workdir / f"spec-{Path(out).name}.json"
+    sp.write_text(json.dumps(spec))
+    proc = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--child", str(sp)],
+                          capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"analyze child failed (exit {proc.returncode}):\n{proc.stderr[-3000:]}")
+    return json.loads(Path(spec["result"]).read_text())
+
+
+# --------------------------------------------------------------------------- report
+def _fit(x, y) -> float:
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    ok = (x > 0) & (y > 0) & np.isfinite(y)
+    if ok.sum() < 2:
+        return float("nan")
+    return float(np.polyfit(np.log(x[ok]), np.log(y[ok]), 1)[0])
+
+
+def _same_tables(a: Path, b: Path) -> bool:
+    import pandas as pd
+
+    for t in ("measure/cells", "lisa/contacts", "lisa/lisa", "lisa/moran", "lisa/correlogram"):
+        pd.testing.assert_frame_equal(pd.read_parquet(a / f"{t}.parquet"), pd.read_parquet(b / f"{t}.parquet"),
+                                      check_exact=True)
+    return True
+
+
+def _load() -> str:
+    one, five, fifteen = os.getloadavg()
+    return f"load average {one:.1f} / {five:.1f} / {fifteen:.1f} (1 / 5 / 15 min) on {os.cpu_count()} cores"
+
+
+def run(quick: bool = False, out: Path | None = None, frames=None, cells_series=None,
+        serial: bool | None = None) -> dict:
+    cfg = dict(QUICK if quick else FULL)
+    if frames:
+        cfg["frames"] = list(frames)
+    if cells_series is not None:
+        cfg["cells_series"] = list(cells_series)
+    serial = True if serial is None else serial
+    shape, n_main = cfg["shape"], cfg["cells"]
+    results: dict = {"config": {**cfg, "shape": list(shape)}, "load_start": _load()}
+    runs: dict = {}
+    with tempfile.TemporaryDirectory(prefix="epitool-bench-bigmovie-") as tmp:
+        tmp = Path(tmp)
+        warm = write_movie(tmp / "warm.tif", (128, 128), 30, 8, seed=9)
+        t0 = time.perf_counter()
+        longest = max(cfg["frames"])
+        main_path = write_movie(tmp / f"main_{longest}.tif", shape, n_main, longest, seed=0)
+        results["movie_seconds"] = time.perf_counter() - t0
+        for nf in cfg["frames"]:
+            p = main_path if nf == longest else write_movie(tmp / f"frames_{nf}.tif", shape, n_main, nf, seed=0)
+            runs[f"frames={nf}"] = _run_child(p, warm, tmp / f"out_f{nf}", WORKERS, tmp)
+        for n in cfg["cells_series"]:
+            name = f"cells={n}"
+            if n == n_main and cfg["cells_frames"] in cfg["frames"]:
+                runs[name] = runs[f"frames={cfg['cells_frames']}"]
+                continue
+            p = write_movie(tmp / f"cells_{n}.tif", shape, n, cfg["cells_frames"], seed=3)
+            runs[name] = _run_child(p, warm, tmp / f"out_c{n}", WORKERS, tmp)
+        if serial:
+            runs["serial"] = _run_child(main_path, warm, tmp / "out_serial", 0, tmp)
+            results["equal_to_serial"] = _same_tables(tmp / "out_serial", tmp / f"out_f{longest}")
+    results["load_end"] = _load()
+    results["runs"] = runs
+    main = runs[f"frames={longest}"]
+    cells_per_frame = main["cells"] / longest
+
+    # ---- table 1: the main run, per stage
+    rows = []
+    for st in STAGES:
+        r = main["stages"][st]
+        row = [st, r["seconds"], r["seconds"] / longest, r["cpu_seconds"], r["peak_mb"], r["status"]]
+        if serial:
+            row.insert(2, runs["serial"]["stages"][st]["seconds"])
+        rows.append(row)
+    tot = ["**total (analyze)**", main["total"], main["total"] / longest,
+           sum(main["stages"][s]["cpu_seconds"] for s in STAGES), main["peak_total_mb"], ""]
+    if serial:
+        tot.insert(2, runs["serial"]["total"])
+    rows.append(tot)
+    cols = ["stage", Column(f"seconds, {WORKERS} workers", "s"), Column("seconds per frame", "s"),
+            Column("driver CPU seconds", "s"), Column("peak memory (all processes)", "MB"), "status"]
+    if serial:
+        cols.insert(2, Column("seconds, serial", "s"))
+    notes = [f"Cluster start {main['cluster_start_seconds']:.1f} s and warm-up analyze "
+             f"{main['warmup_seconds']:.1f} s (worker imports, numba caches) not in the run. "
+             f"Peak VmHWM: driver {main['driver_vmhwm_mb']:.0f} MB, workers "
+             + ", ".join(f"{v:.0f}" for v in main.get("worker_vmhwm_mb", [])) + " MB.",
+             f"Load during the run: {tuple(round(v, 1) for v in main['load_before'])} before, "
+             f"{tuple(round(v, 1) for v in main['load_after'])} after (1/5/15-min averages, "
+             f"{os.cpu_count()} cores).",
+             "Driver CPU seconds are the analyze process's own: the frames' work is in the workers."]
+    if serial:
+        notes.append(f"Tables (cells, contacts, LISA, Moran, correlogram) of the frame-parallel run "
+                     f"equal the serial run's bit for bit: **{results['equal_to_serial']}**. "
+                     f"Speed-up of the whole analyze: {runs['serial']['total'] / main['total']:.2f}x.")
+    tables = [Table(f"`epitool analyze --workers {WORKERS}` of {longest} frames x ~{cells_per_frame:.0f} cells, "
+                    f"{shape[0]}x{shape[1]} px", cols, rows, level=2,
+                    intro=machine_md() + f"\nAt the start: {results['load_start']}; at the end: "
+                    f"{results['load_end']}. Making the movie took {results['movie_seconds']:.1f} s (not counted)."
+                    + (" --quick: small movies." if quick else ""), notes="\n\n".join(notes))]
+
+    # ---- tables 2-3: growth with frames and with cells
+    expo = {}
+    for key, sizes, names in (("frames", cfg["frames"], [f"frames={n}" for n in cfg["frames"]]),
+                              ("cells", cfg["cells_series"], [f"cells={n}" for n in cfg["cells_series"]])):
+        if len(sizes) < 2:
+            continue
+        secs = {st: [runs[n]["stages"][st]["seconds"] for n in names] for st in STAGES}
+        secs["total"] = [runs[n]["total"] for n in names]
+        mem = [runs[n]["peak_total_mb"] for n in names]
+        expo[key] = {st: _fit(sizes, v) for st, v in secs.items()}
+        expo[key]["memory"] = _fit(sizes, mem)
+        trows = [[sz] + [secs[st][i] for st in secs] + [mem[i]] for i, sz in enumerate(sizes)]
+        trows.append(["**exponent b**"] + [expo[key][st] for st in secs] + [expo[key]["memory"]])
+        intro = (f"{shape[0]}² px, ~{n_main} cells per frame, frames:" if key == "frames" else
+                 f"{shape[0]}² px, {cfg['cells_frames']} frames, cells per frame:")
+        tables.append(Table(f"Growth with {key} (power law t ∝ {key}^b)",
+                            [key, *(Column(st, "s") for st in secs), Column("peak memory", "MB")], trows,
+                            level=0, intro=intro, kind="scaling", size=key, time=list(secs)))
+    results["exponents"] = expo
+
+    # ---- table 4: extrapolation to 300 frames with the frames exponents
+    if "frames" in expo and longest < TARGET_FRAMES:
+        f = TARGET_FRAMES / longest
+        erows, total = [], 0.0
+        for st in STAGES:
+            b = expo["frames"][st]
+            t = main["stages"][st]["seconds"] * f ** b if np.isfinite(b) else float("nan")
+            total += t
+            erows.append([st, b, t])
+        bm = expo["frames"]["memory"]
+        mem300 = main["peak_total_mb"] * f ** bm
+        erows.append(["**total**", expo["frames"]["total"], total])
+        results["extrapolated"] = {"seconds": total, "peak_mb": mem300}
+        tables.append(Table(f"Extrapolated to {TARGET_FRAMES} frames (from {longest} with each stage's exponent)",
+                            ["stage", "exponent b", Column(f"seconds at {TARGET_FRAMES} frames", "s")], erows,
+                            level=0, notes=f"Peak memory at {TARGET_FRAMES} frames: ~{mem300:.0f} MB "
+                            f"(exponent {bm:.2f}). Bars: ≤ {BAR_SECONDS:.0f} s and ≤ {BAR_GB:.0f} GB on 2 cores; "
+                            f"measured under the load stated above. The full run: `python "
+                            f"benchmarks/bench_bigmovie.py --frames {TARGET_FRAMES} --cells-series none --no-serial`."))
+    results["tables"] = tables
+    return report(results, out, "bench_bigmovie")
+
+
+def _ints(text):
+    return [] if text in ("none", "") else [int(v) for v in text.split(",")]
+
+
+if __name__ == "__main__":
+    if len(sys.argv) == 3 and sys.argv[1] == "--child":
+        sys.exit(_child(sys.argv[2]))
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--frames", type=_ints, default=None, help="frame counts, e.g. 8,16,24")
+    ap.add_argument("--cells-series", type=_ints, default=None, help="cells per frame, e.g. 2000,4000,8000 or none")
+    ap.add_argument("--no-serial", action="store_true", help="leave out the serial run of the longest movie")
+    a = ap.parse_args()
+    run(a.quick, a.out, frames=a.frames, cells_series=a.cells_series, serial=not a.no_serial)
