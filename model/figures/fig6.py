@@ -162,7 +162,7 @@ seed = {seed}
 
 [record]
 every = {every}
-chunk = 50
+chunk = 16
 polygons = true
 """
 
@@ -437,8 +437,9 @@ def _ode_periods(D: np.ndarray, nodes: int = 7) -> np.ndarray:
     y = np.array([ode_period(v) for v in x])
     if np.isfinite(y).all():
         out[ok] = np.interp(D[ok], x, y)
-    else:  # the range straddles the Hopf point: no interpolation across it
+    elif np.isfinite(y).any():  # the range straddles the Hopf point: no interpolation across it
         out[ok] = [ode_period(v) for v in D[ok]]
+    # no node oscillates: the whole range is past the Hopf point (NaN)
     return out
 
 
