@@ -1394,6 +1394,8 @@ def write_tiff(path, stack, *, pixel_size: float | None = None, frame_interval: 
         if len(shape) != 4 or len(names) != shape[1] or any("," in c for c in names):
             raise InputError(f"write_tiff: {len(names)} channel names (no commas) for shape {shape}")
         meta["epitool_channels"] = ",".join(names)
+    from .output import imagej_display  # Fiji: label LUT and display range, channel names
+    meta.update(imagej_display(kind, shape, channel_names, top if kind == "labels" else None))
     path = Path(path)
     with atomic_target(path) as tmp:
         if lazy:  # frame by frame: memory stays at one frame
