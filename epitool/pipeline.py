@@ -269,7 +269,9 @@ def _input_key(input_path, read: S.ReadSettings) -> dict:
     inputs = dict(input_checksums(input_path))
     if read.images:
         inputs.update({f"images/{k}": v for k, v in input_checksums(read.images).items()})
-    return {"files": inputs, "read": to_dict(read)}
+    # the memory budget decides whether a stage may run, never what it computes: changing
+    # it must not invalidate finished stages
+    return {"files": inputs, "read": {k: v for k, v in to_dict(read).items() if k != "max_memory"}}
 
 
 class _Runner:
