@@ -225,3 +225,13 @@ def test_label_tiffs_carry_the_lut_units_and_channel_names(tmp_path):
         assert tf.imagej_metadata["Labels"] == ["actin", "membrane"] * 3
         assert tf.imagej_metadata["channels"] == 2
     assert sorted(read_movie(tmp_path / "ch.tif", kind="images").images) == ["actin", "membrane"]
+
+
+def test_a_new_memory_budget_keeps_finished_stages(movie_path, tmp_path):
+    # max_memory decides whether a stage may run, not what it computes
+    out = tmp_path / "mem"
+    quick = QUICK + ["dynamics.skip=true", "oscillations.skip=true"]
+    analyze(movie_path, out, overrides=quick + ["input.max_memory=8GiB"])
+    again = analyze(movie_path, out, overrides=quick + ["input.max_memory=4GiB"])
+    assert {k: v["status"] for k, v in again.stages.items()
+            if k in ("measure", "lisa")} == {"measure": "cached", "lisa": "cached"}
