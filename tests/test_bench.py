@@ -25,16 +25,17 @@ from epitool.cli import main
 @pytest.fixture(scope="module")
 def quick_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("bench") / "results"
-    # every module but the two whose quick runs are themselves the subject of their own tests
-    # (tests/test_sweep.py starts a Dask cluster, tests/test_theory.py relaxes tissues): the
-    # runner, the records and the report are the same for every module
+    # every module but those whose quick runs are themselves the subject of their own tests
+    # (tests/test_sweep.py starts a Dask cluster, tests/test_theory.py relaxes tissues,
+    # tests/test_fuzz.py runs the mutation corpus): the runner, the records and the report
+    # are the same for every module
     proc = subprocess.run([sys.executable, "-m", "epitool", "bench", "all", "--quick", "--only",
                            ",".join(QUICK_MODULES), "--out", str(out)],
                           capture_output=True, text=True, timeout=900)
     return out, proc
 
 
-QUICK_MODULES = [m for m in bench.MODULES if m not in ("sweep", "theory")]
+QUICK_MODULES = [m for m in bench.MODULES if m not in ("sweep", "theory", "fuzz")]
 
 
 def test_quick_suite_finishes_with_every_module(quick_run):
