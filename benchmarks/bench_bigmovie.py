@@ -16,10 +16,13 @@ oscillations use 1/area.
 Each ``analyze`` runs in a child process of its own, which starts its ``LocalCluster``
 (2 workers x 1 thread; its start-up and a warm-up analyze of a small movie through it --
 worker imports and numba cache loading -- are timed apart, not in the run), so that the
-memory figures are the run's: the peak of the summed resident memory (VmRSS) of the
-child, its Dask nannies and workers, sampled every 0.2 s and attributed to the stage
-running (an upper bound: pages shared between the processes count once per process), and
-each process's own peak (VmHWM). Reported per run: wall seconds and peak memory per stage;
+memory figures are the run's: the peak, sampled every 0.2 s and attributed to the stage
+running, of the summed *allocations* (``Pss_Anon + Pss_Shmem`` of /proc/PID/smaps_rollup)
+of the child, its Dask nannies and workers -- the memory the run must hold -- and of the
+summed PSS (the allocations plus file pages: shared libraries counted once, and the page
+cache of the memory-mapped input TIFF, which the kernel reclaims when memory is short; VmRSS
+counts both once per process, so it grows by ~8 MB per 2048² uint16 frame read in every
+process that read it), and each process's own VmHWM. Reported per run: wall seconds and peak memory per stage;
 the growth exponents ``t ∝ size^b`` (least squares in log-log over >= 3 sizes) with frames
 (fixed cells) and with cells (fixed frames and frame size); and the extrapolation to 300
 frames with the fitted exponents of each stage. The machine's load average is printed with
@@ -49,8 +52,12 @@ except ImportError:  # as a script
 STAGES = ("measure", "lisa", "dynamics", "oscillations")
 FULL = {"shape": (2048, 2048), "cells": 8000, "frames": [8, 16, 24], "cells_series": [2000, 4000, 8000],
         "cells_frames": 8}
-QUICK = {"shape": (192, 192), "cells": 70, "frames": [8, 10, 12], "cells_series": [20, 40, 70],
-         "cells_frames": 8}
+QUICK = {"shape": (192, 192), "cells": 70, "frames": [4, 6, 8], "cells_series": [20, 40, 70],
+         "cells_frames": 4}
+#: --quick: the per-frame stages only, no figures, no warm-up (a smoke test of the machinery;
+#: its seconds are mostly the cluster's start and the workers' first imports)
+QUICK_CONFIG = {"lisa": {"maps": False}, "dynamics": {"skip": True}, "oscillations": {"skip": True}}
+_BASES: dict = {}
 TARGET_FRAMES = 300
 BAR_SECONDS, BAR_GB = 480.0, 4.0
 WORKERS = 2
@@ -63,8 +70,11 @@ def write_movie(path: Path, shape, n_cells: int, n_frames: int, seed: int = 0) -
     from epitool.movie import FrameStack
     from epitool.synthetic import voronoi_tissue
 
-    bases = [voronoi_tissue(tuple(shape), int(n_cells), seed=seed + k, periodic=True).astype(np.uint16)
-             for k in range(2)]
+    key = (tuple(shape), int(n_cells), seed)
+    if key not in _BASES:   # generated once per size (a 2048² Voronoi tissue takes seconds)
+        _BASES[key] = [voronoi_tissue(tuple(shape), int(n_cells), seed=seed + k, periodic=True)
+                       .astype(np.uint16) for k in range(2)]
+    bases = _BASES[key]
 
     def frame(t):
         return np.roll(bases[t % 2], (3 * t, 2 * t), axis=(0, 1))
@@ -103,12 +113,30 @@ def _tree(root: int) -> list[int]:
     return out
 
 
+def _pss_kb(pid: int) -> tuple[int, int]:
+    """``(Pss_Anon + Pss_Shmem, Pss)`` of a process in kB (/proc/PID/smaps_rollup): its
+    allocations, and everything it maps with shared pages (libraries, the page cache of a
+    memory-mapped input) divided among the processes that share them."""
+    anon = total = 0
+    try:
+        with open(f"/proc/{pid}/smaps_rollup") as fh:
+            for line in fh:
+                if line.startswith(("Pss_Anon:", "Pss_Shmem:")):
+                    anon += int(line.split()[1])
+                elif line.startswith("Pss:"):
+                    total = int(line.split()[1])
+    except OSError:
+        pass
+    return anon, total
+
+
 class _Sampler(threading.Thread):
-    """Peak of the summed VmRSS of this process tree, per stage (``self.stage``)."""
+    """Peaks of the summed memory of this process tree, per stage (``self.stage``):
+    ``peak`` of the allocations (Pss_Anon + Pss_Shmem), ``peak_pss`` of the PSS."""
 
     def __init__(self):
         super().__init__(daemon=True)
-        self.stage, self.peak, self.stop = "start", {}, threading.Event()
+        self.stage, self.peak, self.peak_pss, self.stop = "start", {}, {}, threading.Event()
 
     def run(self):
         me = os.getpid()
@@ -116,71 +144,116 @@ class _Sampler(threading.Thread):
         while not self.stop.is_set():
             if time.monotonic() - last > 2.0:     # workers may be restarted: refresh the tree
                 pids, last = _tree(me), time.monotonic()
-            mb = sum(_status_kb(p, "VmRSS") for p in pids) / 1024.0
-            self.peak[self.stage] = max(self.peak.get(self.stage, 0.0), mb)
+            anon = total = 0
+            for p in pids:
+                a, t = _pss_kb(p)
+                anon, total = anon + a, total + t
+            st = self.stage
+            self.peak[st] = max(self.peak.get(st, 0.0), anon / 1024.0)
+            self.peak_pss[st] = max(self.peak_pss.get(st, 0.0), total / 1024.0)
             self.stop.wait(0.2)
 
 
 def _child(spec_path: str) -> int:
+    """Run the spec's jobs in this process: one cluster (when a job has workers) and one
+    warm-up for all of them, then each job in turn (``--quick``: all jobs in one child)."""
     import logging
 
     from epitool import pipeline
     from epitool.cluster import connect, import_distributed
 
     spec = json.loads(Path(spec_path).read_text())
+    jobs = spec.get("jobs") or [{k: spec[k] for k in ("labels", "out", "workers")}]
+    config = spec.get("config")
     sampler = _Sampler()
     original = pipeline._Runner.run
+    held = {"client": None, "cpu": {}}
 
-    def run(self, stage, *a, **k):       # which stage the memory samples belong to
+    def cpu_now() -> float:
+        """CPU seconds of this process and of every worker process."""
+        c = time.process_time()
+        if held["client"] is not None:
+            c += sum(held["client"].run(time.process_time).values())
+        return c
+
+    def run(self, stage, *a, **k):       # which stage the memory samples and CPU belong to
         sampler.stage = stage
+        c0 = cpu_now()
         try:
             return original(self, stage, *a, **k)
         finally:
+            held["cpu"][stage] = cpu_now() - c0
             sampler.stage = "between stages"
 
     pipeline._Runner.run = run
     logging.getLogger("distributed").setLevel(logging.ERROR)
-    res = {"load_before": os.getloadavg()}
     client = cluster = None
-    kw = {}
     t0 = time.perf_counter()
-    if spec["workers"]:
-        client, cluster, _ = connect(import_distributed(), None, spec["workers"])
-        kw = {"scheduler": cluster.scheduler_address}
-    res["cluster_start_seconds"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    pipeline.analyze(spec["warmup"], spec["out"] + "-warmup", quiet=True, overwrite=True, **kw)
-    res["warmup_seconds"] = time.perf_counter() - t0
-    sampler.peak.clear()
+    if any(j["workers"] for j in jobs):
+        client, cluster, _ = connect(import_distributed(), None, max(j["workers"] for j in jobs))
+        held["client"] = client
+    started = time.perf_counter() - t0
+    warm = {}
+    for w in sorted({bool(j["workers"]) for j in jobs}):
+        warm[w] = 0.0
+        if not spec["warmup"]:
+            continue
+        t0 = time.perf_counter()
+        kw = {"scheduler": cluster.scheduler_address} if w else {}
+        pipeline.analyze(spec["warmup"], jobs[0]["out"] + f"-warmup{int(w)}", quiet=True,
+                         overwrite=True, **kw)
+        warm[w] = time.perf_counter() - t0
     sampler.start()
-    t0 = time.perf_counter()
-    a = pipeline.analyze(spec["labels"], spec["out"], quiet=True, overwrite=True, **kw)
-    res["total"] = time.perf_counter() - t0
+    out = {}
+    for job in jobs:
+        held["cpu"].clear()
+        out[job["out"]] = _job(pipeline, sampler, job, client, cluster, started, warm[bool(job["workers"])],
+                               config)
+        for st, c in held["cpu"].items():
+            if st in out[job["out"]]["stages"]:
+                out[job["out"]]["stages"][st]["cpu_all"] = c
     sampler.stop.set()
     sampler.join()
+    if client is not None:
+        client.close()
+        cluster.close()
+    Path(spec["result"]).write_text(json.dumps(out if spec.get("jobs") else out[jobs[0]["out"]]))
+    return 0
+
+
+def _job(pipeline, sampler, spec, client, cluster, started, warm, config) -> dict:
+    res = {"load_before": os.getloadavg(), "cluster_start_seconds": started if spec["workers"] else 0.0,
+           "warmup_seconds": warm}
+    kw = {"scheduler": cluster.scheduler_address} if spec["workers"] else {}
+    sampler.peak.clear()
+    sampler.peak_pss.clear()
+    t0 = time.perf_counter()
+    a = pipeline.analyze(spec["labels"], spec["out"], config, quiet=True, overwrite=True, **kw)
+    res["total"] = time.perf_counter() - t0
+    sampler.stage = "after"
     res["stages"] = {st: {"seconds": a.stages.get(st, {}).get("seconds", float("nan")),
                           "cpu_seconds": a.stages.get(st, {}).get("cpu_seconds", float("nan")),
                           "status": a.stages.get(st, {}).get("status"),
                           "peak_mb": sampler.peak.get(st, float("nan"))} for st in STAGES}
-    res["peak_total_mb"] = max(sampler.peak.values())
+    res["peak_total_mb"] = max(v for k, v in sampler.peak.items() if k != "after")
+    res["peak_pss_mb"] = max(v for k, v in sampler.peak_pss.items() if k != "after")
     res["driver_vmhwm_mb"] = _status_kb(os.getpid(), "VmHWM") / 1024.0
     res["cells"] = int(len(a.cells)) if a.cells is not None else 0
-    if client is not None:
+    if spec["workers"]:
         res["worker_vmhwm_mb"] = sorted(v / 1024.0 for v in client.run(
             lambda: _status_kb(os.getpid(), "VmHWM")).values())
         res["engine"] = a.engine
-        client.close()
-        cluster.close()
     res["load_after"] = os.getloadavg()
-    Path(spec["result"]).write_text(json.dumps(res))
-    return 0
+    return res
 
 
-def _run_child(labels, warmup, out, workers, workdir) -> dict:
+def _run_child(jobs, warmup, workdir, config=None) -> dict:
+    """Run ``jobs`` (``{"labels", "out", "workers"}``) in one child; ``{out: result}``."""
     workdir = Path(workdir)
-    spec = {"labels": str(labels), "warmup": str(warmup), "out": str(out), "workers": workers,
-            "result": str(workdir / f"result-{Path(out).name}.json")}
-    sp = workdir / f"spec-{Path(out).name}.json"
+    tag = Path(jobs[0]["out"]).name
+    spec = {"jobs": jobs, "warmup": str(warmup) if warmup else None, "config": config,
+            "result": str(workdir / f"result-{tag}.json")}
+    sp = workdir / f"spec-{tag}.json"
     sp.write_text(json.dumps(spec))
     proc = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--child", str(sp)],
                           capture_output=True, text=True)
@@ -230,18 +303,27 @@ def run(quick: bool = False, out: Path | None = None, frames=None, cells_series=
         longest = max(cfg["frames"])
         main_path = write_movie(tmp / f"main_{longest}.tif", shape, n_main, longest, seed=0)
         results["movie_seconds"] = time.perf_counter() - t0
+        jobs = {}      # name -> job; the same movie and settings are run once
         for nf in cfg["frames"]:
             p = main_path if nf == longest else write_movie(tmp / f"frames_{nf}.tif", shape, n_main, nf, seed=0)
-            runs[f"frames={nf}"] = _run_child(p, warm, tmp / f"out_f{nf}", WORKERS, tmp)
+            jobs[f"frames={nf}"] = {"labels": str(p), "out": str(tmp / f"out_f{nf}"), "workers": WORKERS}
         for n in cfg["cells_series"]:
-            name = f"cells={n}"
             if n == n_main and cfg["cells_frames"] in cfg["frames"]:
-                runs[name] = runs[f"frames={cfg['cells_frames']}"]
                 continue
             p = write_movie(tmp / f"cells_{n}.tif", shape, n, cfg["cells_frames"], seed=3)
-            runs[name] = _run_child(p, warm, tmp / f"out_c{n}", WORKERS, tmp)
+            jobs[f"cells={n}"] = {"labels": str(p), "out": str(tmp / f"out_c{n}"), "workers": WORKERS}
         if serial:
-            runs["serial"] = _run_child(main_path, warm, tmp / "out_serial", 0, tmp)
+            jobs["serial"] = {"labels": str(main_path), "out": str(tmp / "out_serial"), "workers": 0}
+        if quick:   # one child, one cluster, one warm-up: seconds, memory figures upper bounds
+            done = _run_child(list(jobs.values()), None, tmp, QUICK_CONFIG)
+        else:       # a child per run: its memory is its own
+            done = {}
+            for job in jobs.values():
+                done.update(_run_child([job], warm, tmp))
+        runs = {name: done[job["out"]] for name, job in jobs.items()}
+        for n in cfg["cells_series"]:
+            runs.setdefault(f"cells={n}", runs.get(f"frames={cfg['cells_frames']}"))
+        if serial:
             results["equal_to_serial"] = _same_tables(tmp / "out_serial", tmp / f"out_f{longest}")
     results["load_end"] = _load()
     results["runs"] = runs
@@ -252,21 +334,27 @@ def run(quick: bool = False, out: Path | None = None, frames=None, cells_series=
     rows = []
     for st in STAGES:
         r = main["stages"][st]
-        row = [st, r["seconds"], r["seconds"] / longest, r["cpu_seconds"], r["peak_mb"], r["status"]]
+        if r["status"] not in ("computed", "cached"):
+            continue
+        row = [st, r["seconds"], r["seconds"] / longest, r["cpu_seconds"], r.get("cpu_all", float("nan")),
+               r["peak_mb"], r["status"]]
         if serial:
             row.insert(2, runs["serial"]["stages"][st]["seconds"])
         rows.append(row)
     tot = ["**total (analyze)**", main["total"], main["total"] / longest,
-           sum(main["stages"][s]["cpu_seconds"] for s in STAGES), main["peak_total_mb"], ""]
+           float(np.nansum([main["stages"][s]["cpu_seconds"] for s in STAGES])),
+           float(np.nansum([main["stages"][s].get("cpu_all", np.nan) for s in STAGES])), main["peak_total_mb"], ""]
     if serial:
         tot.insert(2, runs["serial"]["total"])
     rows.append(tot)
     cols = ["stage", Column(f"seconds, {WORKERS} workers", "s"), Column("seconds per frame", "s"),
-            Column("driver CPU seconds", "s"), Column("peak memory (all processes)", "MB"), "status"]
+            Column("driver CPU seconds", "s"), Column("CPU seconds, driver + workers", "s"),
+            Column("peak allocations (all processes)", "MB"), "status"]
     if serial:
         cols.insert(2, Column("seconds, serial", "s"))
     notes = [f"Cluster start {main['cluster_start_seconds']:.1f} s and warm-up analyze "
              f"{main['warmup_seconds']:.1f} s (worker imports, numba caches) not in the run. "
+             f"Peak PSS (allocations + file pages, all processes): {main.get('peak_pss_mb', float('nan')):.0f} MB. "
              f"Peak VmHWM: driver {main['driver_vmhwm_mb']:.0f} MB, workers "
              + ", ".join(f"{v:.0f}" for v in main.get("worker_vmhwm_mb", [])) + " MB.",
              f"Load during the run: {tuple(round(v, 1) for v in main['load_before'])} before, "
@@ -289,7 +377,8 @@ def run(quick: bool = False, out: Path | None = None, frames=None, cells_series=
                               ("cells", cfg["cells_series"], [f"cells={n}" for n in cfg["cells_series"]])):
         if len(sizes) < 2:
             continue
-        secs = {st: [runs[n]["stages"][st]["seconds"] for n in names] for st in STAGES}
+        secs = {st: [runs[n]["stages"][st]["seconds"] for n in names] for st in STAGES
+                if main["stages"][st]["status"] in ("computed", "cached")}
         secs["total"] = [runs[n]["total"] for n in names]
         mem = [runs[n]["peak_total_mb"] for n in names]
         expo[key] = {st: _fit(sizes, v) for st, v in secs.items()}
@@ -306,21 +395,44 @@ def run(quick: bool = False, out: Path | None = None, frames=None, cells_series=
     # ---- table 4: extrapolation to 300 frames with the frames exponents
     if "frames" in expo and longest < TARGET_FRAMES:
         f = TARGET_FRAMES / longest
-        erows, total = [], 0.0
+        names = [f"frames={n}" for n in cfg["frames"]]
+        T = np.asarray(cfg["frames"], float)
+
+        def linear(vals):   # t = alpha + beta T (a per-frame stage is linear by construction)
+            v = np.asarray(vals, float)
+            if not np.isfinite(v).all() or len(v) < 2:
+                return float("nan")
+            beta, alpha = np.polyfit(T, v, 1)
+            return float(alpha + beta * TARGET_FRAMES)
+
+        erows, tot = [], np.zeros(4)
         for st in STAGES:
+            if main["stages"][st]["status"] not in ("computed", "cached"):
+                continue
             b = expo["frames"][st]
-            t = main["stages"][st]["seconds"] * f ** b if np.isfinite(b) else float("nan")
-            total += t
-            erows.append([st, b, t])
+            t_pow = main["stages"][st]["seconds"] * f ** b if np.isfinite(b) else float("nan")
+            t_lin = linear([runs[n]["stages"][st]["seconds"] for n in names])
+            c_lin = linear([runs[n]["stages"][st].get("cpu_all", np.nan) for n in names])
+            # on 2 idle cores: the frame-parallel stages' CPU shared by the 2 workers, the
+            # driver's stages (tracking, dynamics, oscillations) on one process
+            idle = c_lin / (WORKERS if st in ("measure", "lisa") else 1)
+            erows.append([st, b, t_pow, t_lin, c_lin, idle])
+            tot += np.array([t_pow, t_lin, c_lin, idle])
         bm = expo["frames"]["memory"]
-        mem300 = main["peak_total_mb"] * f ** bm
-        erows.append(["**total**", expo["frames"]["total"], total])
-        results["extrapolated"] = {"seconds": total, "peak_mb": mem300}
-        tables.append(Table(f"Extrapolated to {TARGET_FRAMES} frames (from {longest} with each stage's exponent)",
-                            ["stage", "exponent b", Column(f"seconds at {TARGET_FRAMES} frames", "s")], erows,
-                            level=0, notes=f"Peak memory at {TARGET_FRAMES} frames: ~{mem300:.0f} MB "
-                            f"(exponent {bm:.2f}). Bars: ≤ {BAR_SECONDS:.0f} s and ≤ {BAR_GB:.0f} GB on 2 cores; "
-                            f"measured under the load stated above. The full run: `python "
+        mem_lin = linear([runs[n]["peak_total_mb"] for n in names])
+        erows.append(["**total**", expo["frames"]["total"], *tot])
+        results["extrapolated"] = {"seconds_power": tot[0], "seconds_linear": tot[1], "cpu_seconds": tot[2],
+                                   "idle_seconds": tot[3], "peak_mb_linear": mem_lin,
+                                   "peak_mb_power": main["peak_total_mb"] * f ** bm}
+        tables.append(Table(f"Extrapolated to {TARGET_FRAMES} frames (fits over {cfg['frames']} frames)",
+                            ["stage", "exponent b", Column("wall, power law", "s"), Column("wall, linear", "s"),
+                             Column("CPU, linear", "s"), Column("wall on 2 idle cores (from CPU)", "s")], erows,
+                            level=0, notes=f"Peak allocations at {TARGET_FRAMES} frames: ~{mem_lin:.0f} MB "
+                            f"(linear in frames; power law, exponent {bm:.2f}: "
+                            f"~{results['extrapolated']['peak_mb_power']:.0f} MB). Wall times are measured under "
+                            f"the load stated above (other jobs share the 2 cores); the CPU seconds (driver and "
+                            f"workers) are what the run itself costs. Bars: ≤ {BAR_SECONDS:.0f} s and "
+                            f"≤ {BAR_GB:.0f} GB on 2 cores. The full run: `python "
                             f"benchmarks/bench_bigmovie.py --frames {TARGET_FRAMES} --cells-series none --no-serial`."))
     results["tables"] = tables
     return report(results, out, "bench_bigmovie")
