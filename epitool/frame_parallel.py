@@ -26,20 +26,26 @@ Results equal the serial run's
     are raised again in the driver, in frame order.
 
 Memory
-    Peak resident memory, summed over the driver and ``W`` worker processes, is bounded by
+    Peak memory (allocations, summed over the driver and its ``W`` worker processes) is
+    bounded by
 
-    ``M ≈ M0 + W·(a·P + b·n) + w·(c·P) + r·R``
+    ``M ≈ (W + 2)·M0 + W·a·P + w·c·P + q·n·T``
 
-    with ``P = Y·X`` pixels per frame, ``n`` cells per frame, ``R`` the rows of the result
-    tables the run returns (cells, contacts, LISA: about ``8·n·T`` rows for ``T`` frames),
-    ``w = 2W + 1`` frames in flight, ``M0`` the processes' start-up size (Python, NumPy,
-    numba's compiled kernels: ~0.25 GB per process). Measured (``benchmarks/bench_bigmovie.py``,
-    2048 x 2048 px, 8,000 cells): ``a`` ≈ 40 B per pixel (one label frame, its compact
-    relabelling and the float64 moment images of :mod:`epitool.measure`), ``b`` ≈ 8 kB per
-    cell (the correlogram's neighbour rings and the permutation pool of LISA), ``c`` ≈ 5 B
-    per pixel (a frame's class codes and label page in flight in the driver), ``r`` ≈ 60-150 B
-    per table row. Nothing in the per-frame stages grows with ``T`` except the returned tables
-    (``r·R``): the stack of frames is never in memory, in the driver or in a worker.
+    with ``P = Y·X`` pixels per frame, ``w = 2W + 1`` frames in flight, ``n`` cells per
+    frame and ``T`` frames (``n·T`` cells in the movie: the last term is the tables the run
+    keeps and returns -- cells, contacts (~6 rows per cell), LISA), and ``M0`` a process's
+    start-up size (Python, NumPy, pandas, numba's kernels; the ``+ 2``: the driver and the
+    Dask nannies and scheduler). Measured (``docs/analyze.md``): ``a`` ≈ 50 B per pixel (a
+    worker's working set for one frame: the label frame, its compact relabelling, the
+    float64 moment images of :mod:`epitool.measure`; 208 MB at 2048², 51 MB at 1024², the
+    same with 2,000 or 8,000 cells: the LISA permutation pool, <= ~50 MB, and the
+    correlogram's rings, ~20 MB at 8,000 cells, come after and are smaller), ``c`` <= 5 B per
+    pixel (class codes in flight; shipped label frames for a movie held in memory), ``q`` ≈ 430 B
+    per cell and frame (pandas ``memory_usage(deep=True)``: cell table 105, contacts 190, LISA
+    135). Nothing in the per-frame stages grows with ``T`` except the returned tables (``q·n·T``):
+    no stack of frames is in memory, in the driver or in a worker. (A memory-mapped input
+    TIFF also leaves its read pages in each reader's *resident* size -- page cache, ~8 MB per
+    2048² uint16 frame, which the kernel reclaims when memory runs short.)
 """
 
 from __future__ import annotations
