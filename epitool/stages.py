@@ -30,6 +30,7 @@ Decisions made here, once (each was in a subcommand before):
 
 from __future__ import annotations
 
+import math
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -180,9 +181,13 @@ class SegmentSettings:
                 raise SettingsError("cell_diameter", f"must be a number > 0 or 'auto'; got {d!r}")
             object.__setattr__(self, "cell_diameter", "auto")
         elif d is not None:
-            if isinstance(d, bool) or not isinstance(d, (int, float)) or not np.isfinite(d):
+            try:   # an integer beyond float range (fuzzing: 2**64) overflows here
+                v = float(d) if isinstance(d, (int, float)) and not isinstance(d, bool) else None
+            except OverflowError:
+                v = None
+            if v is None or not math.isfinite(v) or v <= 0:
                 raise SettingsError("cell_diameter", f"must be a number > 0 or 'auto'; got {d!r}")
-            object.__setattr__(self, "cell_diameter", float(d))
+            object.__setattr__(self, "cell_diameter", v)
 
 
 @settings_dataclass
