@@ -193,10 +193,8 @@ def _movie(handle):
         if key not in _OPENED:
             from dataclasses import replace
 
-            from .stages import read_input
-
             _OPENED.clear()   # one input at a time per worker
-            _OPENED[key] = replace(read_input(path, read), source=source)
+            _OPENED[key] = replace(read.open(path), source=source)   # ReadSettings.open
         return _OPENED[key]
     return _sparse_movie(handle)
 

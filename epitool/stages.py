@@ -138,6 +138,18 @@ class ReadSettings:
                 raise SettingsError("max_memory", str(exc)) from None
             object.__setattr__(self, "max_memory", v.strip() if isinstance(v, str) else float(v))
 
+    def open(self, path):
+        """Open ``path`` as a :class:`~epitool.Movie` with these settings
+        (:func:`read_input`; a method, so Dask workers given the settings need no import of
+        this module to reopen the input)."""
+        from .io import read_movie
+
+        return read_movie(path, kind=self.kind, axes=self.axes, pixel_size=self.pixel_size,
+                          frame_interval=self.frame_interval, images=self.images,
+                          channel_names=list(self.channel_names) if self.channel_names else None,
+                          trust_pickle=self.trust_pickle, z_project=self.z_project,
+                          max_memory=self.max_memory)
+
 
 class _FloatOrAuto:
     """Annotation of ``SegmentSettings.cell_diameter``: a number > 0 or ``"auto"``
@@ -350,14 +362,7 @@ STAGE_SETTINGS = {"segment": SegmentSettings, "measure": MeasureSettings, "lisa"
 # =========================================================================== reading
 def read_input(path, settings: ReadSettings = ReadSettings()):
     """Open ``path`` as a :class:`~epitool.Movie` with the read settings."""
-    from .io import read_movie
-
-    s = settings
-    return read_movie(path, kind=s.kind, axes=s.axes, pixel_size=s.pixel_size,
-                      frame_interval=s.frame_interval, images=s.images,
-                      channel_names=list(s.channel_names) if s.channel_names else None,
-                      trust_pickle=s.trust_pickle, z_project=s.z_project,
-                      max_memory=s.max_memory)
+    return settings.open(path)
 
 
 class StageWarning(str):
