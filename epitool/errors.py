@@ -84,7 +84,10 @@ def _render_ref(name: str, values, style: str, section: str | None, flag_of) -> 
     return f"{flag} " + " or ".join(vals)
 
 
-def _render(template, style, stage, flag_of, input_style=None, input_options=()) -> str:
+def _render(template, style, stage, flag_of, input_style=None, input_options=(),
+            section_of=None) -> str:
+    """``section_of(name)``, if given, names the section of each option (None: a flag);
+    otherwise every option is ``stage``'s."""
     def sub(m):
         name, values = m.group(1), m.group(2)
         st = input_style if (input_style and name in input_options) else style
@@ -92,7 +95,10 @@ def _render(template, style, stage, flag_of, input_style=None, input_options=())
             # the message begins with the option it is about ("min_area: must be >= 0"):
             # after the "[stage] " prefix the bare name is the TOML key of that table
             return name
-        return _render_ref(name, values, st, stage, flag_of)
+        sec = section_of(name) if section_of is not None else stage
+        if st == "set" and sec is None:
+            st = input_style or "cli"
+        return _render_ref(name, values, st, sec, flag_of)
 
     text = _REF.sub(sub, template)
     return f"[{stage}] {text}" if stage else text

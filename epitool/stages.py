@@ -387,9 +387,20 @@ class StageWarning(str):
         """The message in ``style`` (see :meth:`epitool.errors.InputError.render`); with a
         ``stage``, prefixed ``[stage]`` and the stage's options as ``--set stage.option``."""
         if stage is None:
-            from .errors import EpitoolWarning
+            from .errors import _render
 
-            return EpitoolWarning(self.template).render(style, flag_of=flag_of)
+            if style != "set":
+                return _render(self.template, style, None, flag_of)
+            # a warning of no stage (reading the input) naming a stage's option: that
+            # stage's --set; the input's own options stay flags
+            def section_of(name):
+                if name in input_options:
+                    return None
+                return next((st for st, cls in STAGE_SETTINGS.items()
+                             if name in cls.__dataclass_fields__), None)
+
+            return _render(self.template, style, None, flag_of, input_style="cli",
+                           input_options=input_options, section_of=section_of)
         return InputError(self.template, stage=stage).render(
             style, flag_of=flag_of, input_style="cli", input_options=input_options)
 

@@ -249,3 +249,17 @@ def test_analyze_reuses_the_cell_table_with_the_standalone_results(tmp_path):
     for name in ("lisa", "moran", "correlogram"):
         pd.testing.assert_frame_equal(_parquet(getattr(b.lisa, name)),
                                       pd.read_parquet(tmp_path / "l2" / f"{name}.parquet"))
+
+
+def test_an_input_warning_names_a_stage_option_as_that_stages_set():
+    from epitool.errors import EpitoolWarning, opt
+    from epitool.pipeline import warning_line
+
+    w = S.StageWarning(EpitoolWarning(f"frames 3-4 are missing; {opt('max_gap', 1)} closes gaps; "
+                                      f"or {opt('kind', 'labels')}"))
+    assert str(w) == "frames 3-4 are missing; max_gap=1 closes gaps; or kind='labels'"
+    assert w.render("cli") == "frames 3-4 are missing; --max-gap 1 closes gaps; or --kind labels"
+    # epitool analyze: the reading warning has no stage; max_gap is the dynamics stage's
+    assert warning_line(w) == ("frames 3-4 are missing; --set dynamics.max_gap=1 closes gaps; "
+                               "or --kind labels")
+    assert warning_line(w, "dynamics").startswith("[dynamics] frames 3-4")
