@@ -34,7 +34,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import tempfile
 import threading
@@ -44,10 +43,10 @@ from pathlib import Path
 import numpy as np
 
 try:  # as the package module epitool.benchmarks.bench_bigmovie
-    from .common import Column, Table, machine_md, report
+    from .common import Column, Table, fit_exponent, machine_md, report, run_child
 except ImportError:  # as a script
     sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from common import Column, Table, machine_md, report  # noqa: E402
+    from common import Column, Table, fit_exponent, machine_md, report, run_child  # noqa: E402
 
 STAGES = ("measure", "lisa", "dynamics", "oscillations")
 FULL = {"shape": (2048, 2048), "cells": 8000, "frames": [8, 16, 24], "cells_series": [2000, 4000, 8000],
@@ -249,28 +248,11 @@ def _job(pipeline, sampler, spec, client, cluster, started, warm, config) -> dic
 
 def _run_child(jobs, warmup, workdir, config=None) -> dict:
     """Run ``jobs`` (``{"labels", "out", "workers"}``) in one child; ``{out: result}``."""
-    workdir = Path(workdir)
-    tag = Path(jobs[0]["out"]).name
-    spec = {"jobs": jobs, "warmup": str(warmup) if warmup else None, "config": config,
-            "result": str(workdir / f"result-{tag}.json")}
-    sp = workdir / f"spec-{tag}.json"
-    sp.write_text(json.dumps(spec))
-    proc = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--child", str(sp)],
-                          capture_output=True, text=True)
-    if proc.returncode != 0:
-        raise RuntimeError(f"analyze child failed (exit {proc.returncode}):\n{proc.stderr[-3000:]}")
-    return json.loads(Path(spec["result"]).read_text())
+    spec = {"jobs": jobs, "warmup": str(warmup) if warmup else None, "config": config}
+    return run_child(__file__, spec, workdir, tag="-" + Path(jobs[0]["out"]).name)
 
 
 # --------------------------------------------------------------------------- report
-def _fit(x, y) -> float:
-    x, y = np.asarray(x, float), np.asarray(y, float)
-    ok = (x > 0) & (y > 0) & np.isfinite(y)
-    if ok.sum() < 2:
-        return float("nan")
-    return float(np.polyfit(np.log(x[ok]), np.log(y[ok]), 1)[0])
-
-
 def _same_tables(a: Path, b: Path) -> bool:
     import pandas as pd
 
@@ -381,8 +363,8 @@ def run(quick: bool = False, out: Path | None = None, frames=None, cells_series=
                 if main["stages"][st]["status"] in ("computed", "cached")}
         secs["total"] = [runs[n]["total"] for n in names]
         mem = [runs[n]["peak_total_mb"] for n in names]
-        expo[key] = {st: _fit(sizes, v) for st, v in secs.items()}
-        expo[key]["memory"] = _fit(sizes, mem)
+        expo[key] = {st: fit_exponent(sizes, v) for st, v in secs.items()}
+        expo[key]["memory"] = fit_exponent(sizes, mem)
         trows = [[sz] + [secs[st][i] for st in secs] + [mem[i]] for i, sz in enumerate(sizes)]
         trows.append(["**exponent b**"] + [expo[key][st] for st in secs] + [expo[key]["memory"]])
         intro = (f"{shape[0]}² px, ~{n_main} cells per frame, frames:" if key == "frames" else

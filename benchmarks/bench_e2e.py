@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
 import sys
 import tempfile
 import time
@@ -31,10 +30,10 @@ from pathlib import Path
 import numpy as np
 
 try:  # as the package module epitool.benchmarks.bench_e2e
-    from .common import Column, Table, machine_md, report
+    from .common import Column, Table, fit_exponent, machine_md, report, run_child
 except ImportError:  # as a script
     sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from common import Column, Table, machine_md, report  # noqa: E402
+    from common import Column, Table, fit_exponent, machine_md, report, run_child  # noqa: E402
 
 STAGES = ("measure", "lisa", "dynamics", "oscillations")
 #: the end-to-end figure (full run) and its quick stand-in
@@ -153,26 +152,10 @@ def _child(spec_path: str) -> int:
 
 
 def _run_child(jobs, warmup, workdir, config=None) -> dict:
-    workdir = Path(workdir)
-    spec = {"warmup": warmup, "jobs": jobs, "result": str(workdir / "result.json"), "config": config}
-    sp = workdir / "spec.json"
-    sp.write_text(json.dumps(spec))
-    proc = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--child", str(sp)],
-                          capture_output=True, text=True)
-    if proc.returncode != 0:
-        raise RuntimeError(f"analyze child failed (exit {proc.returncode}):\n{proc.stderr[-3000:]}")
-    return json.loads((workdir / "result.json").read_text())
+    return run_child(__file__, {"warmup": warmup, "jobs": jobs, "config": config}, workdir)
 
 
 # --------------------------------------------------------------------------- report
-
-def _fit_exponent(x, y) -> float:
-    x, y = np.asarray(x, float), np.asarray(y, float)
-    ok = (x > 0) & (y > 0)
-    if ok.sum() < 2:
-        return float("nan")
-    return float(np.polyfit(np.log(x[ok]), np.log(y[ok]), 1)[0])
-
 
 def _inner_rows(res) -> list:
     rows = []
@@ -300,7 +283,7 @@ def run(quick: bool = False, out: Path | None = None) -> dict:
                                   ("frames", frame_counts, [f"frames={nf}" for nf in frame_counts])):
             secs = {st: [by[nm]["stages"][st]["seconds"] for nm in names] for st in STAGES}
             secs["total"] = [by[nm]["total"] for nm in names]
-            expo = {st: _fit_exponent(sizes, v) for st, v in secs.items()}
+            expo = {st: fit_exponent(sizes, v) for st, v in secs.items()}
             table_rows = [[sz] + [secs[st][i] for st in secs] for i, sz in enumerate(sizes)]
             table_rows.append(["**exponent b**"] + [expo[st] for st in secs])
             tables.append(Table(columns=[key, *(Column(st, "s") for st in secs)], rows=table_rows,

@@ -91,3 +91,33 @@ def scenes_dir() -> Path:
             return folder
     raise FileNotFoundError(f"no example scenes in {here.parent / 'sample_data' / 'scenes'} "
                             f"nor in {here / 'scenes'}")
+
+
+def fit_exponent(x, y) -> float:
+    """Exponent b of ``y ~ x**b`` (least squares in log-log) over the positive, finite
+    points; NaN with fewer than two."""
+    import numpy as np
+
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    ok = (x > 0) & (y > 0) & np.isfinite(y)
+    if ok.sum() < 2:
+        return float("nan")
+    return float(np.polyfit(np.log(x[ok]), np.log(y[ok]), 1)[0])
+
+
+def run_child(script, spec: dict, workdir, tag: str = "") -> dict:
+    """Run ``script --child SPEC`` in a fresh interpreter (its memory is its own) and return
+    the JSON it wrote to ``spec["result"]`` (set here, under ``workdir``)."""
+    import json
+    import subprocess
+    import sys
+
+    workdir = Path(workdir)
+    spec = {**spec, "result": str(workdir / f"result{tag}.json")}
+    sp = workdir / f"spec{tag}.json"
+    sp.write_text(json.dumps(spec))
+    proc = subprocess.run([sys.executable, str(Path(script).resolve()), "--child", str(sp)],
+                          capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"analyze child failed (exit {proc.returncode}):\n{proc.stderr[-3000:]}")
+    return json.loads(Path(spec["result"]).read_text())
