@@ -373,6 +373,8 @@ def figure1_case(name: str, seed: int, quick: bool = True, protocol: dict | None
     msd = m.set_index("lag_time").msd
     return {"scene": name, "seed": seed, "cells": cells, "T": T, "steps": steps,
             "n_stop": int(fr.n_cells.iloc[half]), "n_end": int(fr.n_cells.iloc[-1]),
+            # cells extruded (T2) in the frames after the one at t_stop: n_stop - n_end exactly
+            "t2_after_stop": int(fr.n_t2.iloc[half + 1:].sum()) if "n_t2" in fr else 0,
             "exponent": a, "window": (lo, hi), "exponent_5_50": a550,
             "msd_20": float(msd.get(20.0, np.nan)), "wall": el}
 

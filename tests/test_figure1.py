@@ -40,9 +40,9 @@ def runs():
 def test_division_without_feedback_is_fluid(runs, seed):
     r = runs[("fig1_a_division", seed)]
     assert r["cells"] == 100 and r["n_stop"] > 300  # crowded from density 0.7 to ~2.4
-    # no division after t_stop; T2 extrusion (on by default with division, issue 19) may
-    # remove cells of the crowded no-feedback tissue after it (exact count: crowded() below)
-    assert r["n_end"] <= r["n_stop"]
+    # no division after t_stop: the count falls by exactly the cells T2 extrusion (on by
+    # default with division, issue 19) removed after it
+    assert r["n_stop"] - r["n_end"] == r["t2_after_stop"]
     assert r["window"] == (2.0, 20.0)
     assert r["exponent"] >= 1.0, r
 
@@ -51,7 +51,7 @@ def test_division_without_feedback_is_fluid(runs, seed):
 def test_mcfl1_with_division_is_subdiffusive(runs, seed):
     r = runs[("fig1_c_mcfl1_division", seed)]
     assert r["cells"] == 100 and r["n_stop"] > 300
-    assert r["n_end"] <= r["n_stop"]  # no division after t_stop (T2s may remove cells)
+    assert r["n_stop"] - r["n_end"] == r["t2_after_stop"]  # no division after t_stop
     assert r["exponent"] < 1.0, r
     assert r["exponent_5_50"] < 1.0, r
     # caged: the rms displacement over 20 time units is a small fraction of a cell size,
