@@ -68,17 +68,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _flag_of(name: str) -> str:
-    """The flag of a settings field (its declared ``flag_name``, else ``--name-with-dashes``)."""
-    from dataclasses import fields
+    """The flag of a settings field (:func:`epitool.stages.flag_of`)."""
+    from .stages import flag_of
 
-    from .settings import flag
-    from .stages import STAGE_SETTINGS, ReadSettings
-
-    for cls in (ReadSettings, *STAGE_SETTINGS.values()):
-        for f in fields(cls):
-            if f.name == name:
-                return flag(f)
-    return "--" + name.replace("_", "-")
+    return flag_of(name)
 
 
 def _cli_message(exc: InputError, command: str | None = None) -> str:

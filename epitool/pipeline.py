@@ -394,10 +394,8 @@ def warning_line(message, stage: str | None = None) -> str:
     stage's options as ``--set stage.option=value``, the input's as flags."""
     from dataclasses import fields
 
-    from .cli import _flag_of   # the flags of the settings (front-end spelling, decided there)
-
     msg = message if isinstance(message, S.StageWarning) else S.StageWarning(message)
-    text = msg.render("set", flag_of=_flag_of, stage=stage,
+    text = msg.render("set", flag_of=S.flag_of, stage=stage,
                       input_options={f.name for f in fields(S.ReadSettings)})
     return " ".join(text.split())
 

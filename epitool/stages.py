@@ -365,6 +365,20 @@ def read_input(path, settings: ReadSettings = ReadSettings()):
     return settings.open(path)
 
 
+def flag_of(name: str) -> str:
+    """The command-line flag of a settings field of any stage (its declared flag, else
+    ``--name-with-dashes``): how front ends spell an option reference."""
+    from dataclasses import fields
+
+    from .settings import flag
+
+    for cls in (ReadSettings, *STAGE_SETTINGS.values()):
+        for f in fields(cls):
+            if f.name == name:
+                return flag(f)
+    return "--" + name.replace("_", "-")
+
+
 class StageWarning(str):
     """The text of a warning a stage raised, as kept in its result's ``warnings``.
 
