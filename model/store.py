@@ -111,6 +111,8 @@ class Trajectory:
 
         self.scene = Scene.from_toml(self.path / "scene.toml")
         self._frames = self._cells = self._events = None
+        self._index = None      # chunk frame ranges, see _frame_index
+        self._cached = None     # (path, arrays) of the last chunk polygons() read
 
     def _chunks(self, kind):
         return sorted((self.path / kind).glob("chunk_*.npz"))
@@ -166,18 +168,51 @@ class Trajectory:
         with np.load(self.path / "checkpoint.npz") as z:
             return z["box"].copy()
 
+    def _frame_index(self, refresh: bool = False) -> list:
+        """``[(first_frame, last_frame, path), ...]`` of the frame chunks, read once.
+
+        Only each chunk's small ``frame`` array is read (``np.load`` of an ``.npz`` reads
+        members on access). ``refresh`` rebuilds it, for a run that wrote chunks since.
+        """
+        if self._index is None or refresh:
+            idx = []
+            for p in self._chunks("frames"):
+                with np.load(p) as z:
+                    fr = z["frame"]
+                    idx.append((int(fr[0]), int(fr[-1]), p))
+            self._index = idx
+        return self._index
+
+    def _chunk_arrays(self, path: Path) -> dict:
+        """The outline arrays of one chunk, kept for the next call (renders go frame by frame,
+        so consecutive calls hit the same chunk; before this cache every call re-opened and
+        re-decoded the chunk, 65 s of a Figure 6 profile). Read-only, so a caller cannot
+        change what the next call returns."""
+        if self._cached is None or self._cached[0] != path:
+            with np.load(path) as z:
+                arrs = {k: z[k] for k in ("frame", "cell_ptr", "cell:cell_id", "poly_ptr", "poly_xy")}
+            for a in arrs.values():
+                a.setflags(write=False)
+            self._cached = (path, arrs)
+        return self._cached[1]
+
     def polygons(self, frame: int) -> tuple[np.ndarray, list[np.ndarray]]:
-        """(cell_ids, outlines) of recorded frame number ``frame``."""
-        for p in self._chunks("frames"):
-            with np.load(p) as z:
-                fr = z["frame"]
-                if fr[0] <= frame <= fr[-1]:
-                    i = int(np.searchsorted(fr, frame))
+        """(cell_ids, outlines) of recorded frame number ``frame``.
+
+        The outlines are read-only views into the chunk's arrays (one chunk is cached).
+        """
+        for refresh in (False, True):
+            for first, last, p in self._frame_index(refresh):
+                if first <= frame <= last:
+                    z = self._chunk_arrays(p)
+                    i = int(np.searchsorted(z["frame"], frame))
+                    if z["frame"][i] != frame:
+                        break
                     cp = z["cell_ptr"]
-                    ids = z["cell:cell_id"][cp[i]:cp[i + 1]]
                     pp = z["poly_ptr"]
                     xy = z["poly_xy"]
-                    return ids, [xy[pp[j]:pp[j + 1]] for j in range(cp[i], cp[i + 1])]
+                    return (z["cell:cell_id"][cp[i]:cp[i + 1]],
+                            [xy[pp[j]:pp[j + 1]] for j in range(cp[i], cp[i + 1])])
         raise KeyError(f"frame {frame} is not in {self.path}")
 
     def __len__(self) -> int:
