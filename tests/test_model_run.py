@@ -469,3 +469,24 @@ def test_cli_interrupt_says_what_was_saved_and_how_to_resume(tmp_path, capsys, m
     assert _cli_run(tmp_path, out="ref") == 0
     np.testing.assert_array_equal(em.Trajectory(out).cells.to_numpy(),
                                   em.Trajectory(tmp_path / "ref").cells.to_numpy())
+
+
+def test_polygons_cached_chunk_gives_the_same_outlines_in_any_order(tmp_path):
+    """polygons() caches the last chunk it read; any visiting order gives the outlines read
+    straight from the chunk file, and the cached arrays cannot be changed by a caller."""
+    sc = _scene(effects={"motility": {"v0": 0.3}})
+    tr = em.simulate(sc, out=tmp_path / "run")
+    order = [8, 0, 4, 5, 1, 8, 3]
+    got = {f: tr.polygons(f) for f in order}
+    for f in order:
+        chunk = sorted((tmp_path / "run" / "frames").glob("chunk_*.npz"))[f // 3]
+        with np.load(chunk) as z:
+            i = int(np.searchsorted(z["frame"], f))
+            cp, pp, xy = z["cell_ptr"], z["poly_ptr"], z["poly_xy"]
+            np.testing.assert_array_equal(got[f][0], z["cell:cell_id"][cp[i]:cp[i + 1]])
+            for j, p in zip(range(cp[i], cp[i + 1]), got[f][1]):
+                np.testing.assert_array_equal(p, xy[pp[j]:pp[j + 1]])
+    with pytest.raises(ValueError):
+        got[8][1][0][0, 0] = 1.0
+    with pytest.raises(KeyError):
+        tr.polygons(9)
