@@ -274,3 +274,19 @@ def _single_piece(lab, ids):
         n = ndimage.label(lab == k, structure=np.ones((3, 3)))[1]
         out.append(n == 1)
     return np.array(out, bool)
+
+
+@pytest.mark.parametrize("shape, n", [((128, 160), 60), ((301, 257), 400)])
+def test_moment_kernel_equals_the_bincount_reference(shape, n):
+    """The one-pass-per-moment kernel adds in raster order like ``bincount``, with the same
+    IEEE operations per pixel, so its sums are the reference's bit for bit (no tolerance:
+    neither numba without fastmath nor ``bincount`` reorders the additions)."""
+    from epitool.measure import _moments, _moments_reference, compact_labels
+
+    lab = voronoi_tissue(shape, n, seed=3)
+    lab[:7] = 0                                  # background and an empty label id
+    compact, ids = compact_labels(lab)
+    got = _moments(compact, len(ids) - 1)
+    ref = _moments_reference(compact, len(ids) - 1)
+    for g, r in zip(got, ref):
+        np.testing.assert_array_equal(g, r)
