@@ -6,11 +6,16 @@
 
 The full 300-frame run is ``python benchmarks/bench_bigmovie.py --frames 300 --cells-series none --no-serial``.
 
-The movie: periodic Voronoi tissues (:func:`epitool.synthetic.voronoi_tissue`, seamless
-under periodic shifts; two base tissues per cell count, generated once), each frame one of
-them shifted by a drift of (3, 2) px per frame, written frame by frame (a lazy
-:class:`~epitool.FrameStack`, never the whole stack in memory) as a uint16 label TIFF in a
-temporary folder; pixel size 0.5 µm, 5 min per frame. No image channel: LISA and the
+The movie: a moving, deforming Voronoi tissue seen through a window (cells enter and leave;
+:func:`epitool.synthetic_motion.moving_tissue`, seed noise 0.04 spacings per frame plus a swirl
+of 0.05 spacings per frame), of which ``BASE_FRAMES`` frames are generated once per cell count
+(~4 s per 2048² frame, not counted) and played forwards and backwards (0, 1, ..., K-1, K-2,
+..., 1, 0, 1, ...), so every frame follows from the previous one by a small continuous
+motion and the tracks run through the whole movie, as in a real recording (until
+2026-12-17 the frames alternated between two unrelated tissues, which broke every track at
+every frame and made tracking and dynamics unrealistically cheap). Written frame by frame (a
+lazy :class:`~epitool.FrameStack`, never the whole stack in memory) as a uint16 label TIFF in
+a temporary folder; pixel size 0.5 µm, 5 min per frame. No image channel: LISA and the
 oscillations use 1/area.
 
 Each ``analyze`` runs in a child process of its own, which starts its ``LocalCluster``
@@ -57,26 +62,39 @@ QUICK = {"shape": (192, 192), "cells": 70, "frames": [4, 6, 8], "cells_series": 
 #: its seconds are mostly the cluster's start and the workers' first imports)
 QUICK_CONFIG = {"lisa": {"maps": False}, "dynamics": {"skip": True}, "oscillations": {"skip": True}}
 _BASES: dict = {}
+#: frames generated per movie (then played back and forth); --quick sizes use fewer
+BASE_FRAMES, BASE_FRAMES_QUICK = 24, 6
 TARGET_FRAMES = 300
 BAR_SECONDS, BAR_GB = 480.0, 4.0
 WORKERS = 2
 
 
 # --------------------------------------------------------------------------- movies
+def _pingpong(t: int, k: int) -> int:
+    """Frame ``t`` of the sequence 0, 1, ..., k-1, k-2, ..., 1, 0, 1, ... (k >= 2)."""
+    i = t % (2 * k - 2)
+    return i if i < k else 2 * k - 2 - i
+
+
 def write_movie(path: Path, shape, n_cells: int, n_frames: int, seed: int = 0) -> Path:
-    """The drifting periodic Voronoi movie (module notes) as a uint16 label TIFF."""
+    """The moving tissue of the module notes, played back and forth, as a uint16 label TIFF."""
     from epitool.io import write_tiff
     from epitool.movie import FrameStack
-    from epitool.synthetic import voronoi_tissue
+    from epitool.synthetic_motion import moving_tissue
 
+    k = max(2, min(int(n_frames), BASE_FRAMES_QUICK if shape[0] <= 256 else BASE_FRAMES))
     key = (tuple(shape), int(n_cells), seed)
-    if key not in _BASES:   # generated once per size (a 2048² Voronoi tissue takes seconds)
-        _BASES[key] = [voronoi_tissue(tuple(shape), int(n_cells), seed=seed + k, periodic=True)
-                       .astype(np.uint16) for k in range(2)]
+    if key not in _BASES or len(_BASES[key]) < k:
+        mt = moving_tissue(tuple(shape), int(n_cells), k, seed=seed, noise=0.04, flow=0.05,
+                           periodic=False, shuffle_labels=False)
+        if mt.labels.max() >= 2 ** 16:
+            raise ValueError("more labels than uint16 holds")
+        _BASES[key] = [f.astype(np.uint16) for f in mt.labels]
     bases = _BASES[key]
+    kk = len(bases)
 
     def frame(t):
-        return np.roll(bases[t % 2], (3 * t, 2 * t), axis=(0, 1))
+        return bases[_pingpong(t, kk) if kk < n_frames else t]
 
     stack = FrameStack(n_frames, tuple(shape), np.uint16, frame)
     return write_tiff(path, stack, kind="labels", pixel_size=0.5, frame_interval=5.0)
