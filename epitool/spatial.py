@@ -398,8 +398,87 @@ def _graph(n_cells: int, a: np.ndarray, b: np.ndarray, finite: np.ndarray) -> _G
     return _Graph(valid, indptr, cb.astype(np.int64), deg, status, nvn)
 
 
+@njit(cache=True, nogil=True)
+def _edges_kernel(labels, foc, nei):  # pragma: no cover - compiled
+    """Symmetric unique edges ``a -> b`` sorted by (a, b) over positions in sorted ``labels``.
+
+    One counting sort by row over both directions of every kept contact, then each (short)
+    row sorted and its repeats dropped: O(m) where ``np.unique`` of packed keys sorts all
+    2m keys. The same arrays as :func:`_edges_unique`.
+    """
+    n = labels.shape[0]
+    m = foc.shape[0]
+    pi = np.empty(m, dtype=np.int64)
+    pj = np.empty(m, dtype=np.int64)
+    kept = 0
+    cnt = np.zeros(n + 1, dtype=np.int64)
+    for e in range(m):
+        f = foc[e]
+        g = nei[e]
+        if f == g:
+            continue
+        i = np.searchsorted(labels, f)
+        if i >= n or labels[i] != f:
+            continue
+        j = np.searchsorted(labels, g)
+        if j >= n or labels[j] != g:
+            continue
+        pi[kept] = i
+        pj[kept] = j
+        kept += 1
+        cnt[i + 1] += 1
+        cnt[j + 1] += 1
+    for r in range(n):
+        cnt[r + 1] += cnt[r]
+    col = np.empty(cnt[n], dtype=np.int64)
+    fill = cnt[:n].copy()
+    for e in range(kept):
+        i = pi[e]
+        j = pj[e]
+        col[fill[i]] = j
+        fill[i] += 1
+        col[fill[j]] = i
+        fill[j] += 1
+    a = np.empty(cnt[n], dtype=np.int64)
+    out = 0
+    for r in range(n):
+        lo = cnt[r]
+        hi = cnt[r + 1]
+        if hi - lo > 32:
+            col[lo:hi] = np.sort(col[lo:hi])
+        else:
+            for q in range(lo + 1, hi):
+                v = col[q]
+                t = q
+                while t > lo and col[t - 1] > v:
+                    col[t] = col[t - 1]
+                    t -= 1
+                col[t] = v
+        last = -1
+        for q in range(lo, hi):
+            v = col[q]
+            if v != last:
+                a[out] = r
+                col[out] = v     # out <= q: compaction in place never overtakes the reads
+                out += 1
+                last = v
+    return a[:out].copy(), col[:out].copy()
+
+
 def _edges(labels: np.ndarray, foc: np.ndarray, nei: np.ndarray):
-    """Map contact labels to positions in sorted ``labels``; symmetric unique edges."""
+    """Map contact labels to positions in sorted ``labels``; symmetric unique edges
+    ``a -> b`` sorted by (a, b) (compiled; equal to :func:`_edges_unique`)."""
+    if len(labels) == 0 or len(foc) == 0:
+        e = np.empty(0, dtype=np.int64)
+        return e, e
+    return _edges_kernel(np.ascontiguousarray(labels, dtype=np.int64),
+                         np.ascontiguousarray(foc, dtype=np.int64),
+                         np.ascontiguousarray(nei, dtype=np.int64))
+
+
+def _edges_unique(labels: np.ndarray, foc: np.ndarray, nei: np.ndarray):
+    """The NumPy definition of :func:`_edges` (``np.unique`` of packed keys; the path before
+    issue 21 point 1, kept as the reference of its test and benchmark)."""
     n = len(labels)
     if n == 0 or len(foc) == 0:
         e = np.empty(0, dtype=np.int64)
@@ -636,13 +715,18 @@ def _global_moran(x: np.ndarray, g: _Graph, permutations: int, rng, rule: str, f
     z = xv - xv.mean()
     den = float(z @ z)
     deg = g.deg.astype(np.float64)
-    src = np.repeat(np.arange(n), g.deg)
-    lag = np.bincount(src, weights=z[g.indices], minlength=n) / deg
+    inv = 1.0 / deg
+    if _NUMPY_MORAN_TERMS:
+        src = np.repeat(np.arange(n), g.deg)
+        lagsum = np.bincount(src, weights=z[g.indices], minlength=n)
+        pair2 = (inv[src] + inv[g.indices]) ** 2
+        colsum = np.bincount(g.indices, weights=inv[src], minlength=n)
+    else:
+        lagsum, pair2, colsum = _moran_terms(g.indptr, g.indices, z, inv)
+    lag = lagsum / deg
     num = float(z @ lag)
     s0 = float(n)
-    inv = 1.0 / deg
-    s1 = 0.5 * float(np.sum((inv[src] + inv[g.indices]) ** 2))
-    colsum = np.bincount(g.indices, weights=inv[src], minlength=n)
+    s1 = 0.5 * float(np.sum(pair2))
     s2 = float(np.sum((1.0 + colsum) ** 2))
     i_stat = n / s0 * num / den
     n2, s02 = n * n, s0 * s0
@@ -671,6 +755,35 @@ def _global_moran(x: np.ndarray, g: _Graph, permutations: int, rng, rule: str, f
         else:
             tasks.append(task)
     return row
+
+
+#: compute the global Moran edge terms with NumPy (repeat / bincount) instead of the
+#: compiled :func:`_moran_terms` (the path before issue 21 point 1; tests and benchmark)
+_NUMPY_MORAN_TERMS = False
+
+
+@njit(cache=True, nogil=True)
+def _moran_terms(indptr, indices, z, inv):  # pragma: no cover - compiled
+    """Edge terms of one global Moran, in one pass over the CSR graph: the lag sums
+    ``Σ_j z_j`` per row, ``(1/k_i + 1/k_j)²`` per edge (in edge order) and the column sums
+    ``Σ_i 1/k_i`` per cell. Each sum is made in edge order from 0, the order of
+    ``np.bincount``, and the squares as ``x * x`` (NumPy's ``** 2``), so the results are
+    bit-identical to the NumPy expressions they replace."""
+    n = indptr.shape[0] - 1
+    lagsum = np.empty(n, dtype=np.float64)
+    pair2 = np.empty(indices.shape[0], dtype=np.float64)
+    colsum = np.zeros(n, dtype=np.float64)
+    for i in range(n):
+        acc = 0.0
+        wi = inv[i]
+        for e in range(indptr[i], indptr[i + 1]):
+            j = indices[e]
+            acc += z[j]
+            t = wi + inv[j]
+            pair2[e] = t * t
+            colsum[j] += wi
+        lagsum[i] = acc
+    return lagsum, pair2, colsum
 
 
 @dataclass
@@ -983,6 +1096,17 @@ def lisa(values, contacts, permutations: int = 999, seed=0, alpha: float = 0.05,
 # correlogram
 # --------------------------------------------------------------------------------------
 def _order_rings(n: int, a: np.ndarray, b: np.ndarray, max_order: int, counts_only: bool = False):
+    """Directed edge lists of cell pairs at exact shortest-path distance k = 1..max_order
+    (``[(row, col), ...]``; the list view of :func:`_order_rings_csr`), or with
+    ``counts_only`` the ``(n, max_order)`` ring sizes."""
+    if counts_only:
+        return _order_rings_csr(n, a, b, max_order, counts_only=True)
+    counts, col, base = _order_rings_csr(n, a, b, max_order)
+    cells = np.arange(n, dtype=np.int64)
+    return [(np.repeat(cells, counts[:, o]), col[base[o]:base[o + 1]]) for o in range(int(max_order))]
+
+
+def _order_rings_csr(n: int, a: np.ndarray, b: np.ndarray, max_order: int, counts_only: bool = False):
     """Directed edge lists of cell pairs at exact shortest-path distance k = 1..max_order.
 
     With ``counts_only``: the ``(n, max_order)`` numbers of cells at each exact distance
@@ -991,8 +1115,10 @@ def _order_rings(n: int, a: np.ndarray, b: np.ndarray, max_order: int, counts_on
     One breadth-first search to depth ``max_order`` from every cell (compiled; a counting
     pass, then a filling pass into exactly sized arrays), on the graph renumbered by
     breadth-first rank for locality, sources split over threads.
-    ``a -> b`` are symmetric edges sorted by (a, b). Returns ``[(row, col), ...]``, each
-    sorted by (row, col), as ``epitool._reference.spatial.order_rings_sparse``.
+    ``a -> b`` are symmetric edges sorted by (a, b). Returns ``(counts, col, base)``: order
+    ``k``'s pairs are, row by row in cell order, ``counts[i, k-1]`` columns of cell ``i``
+    (sorted) in ``col[base[k-1]:base[k]]`` -- the pairs of
+    ``epitool._reference.spatial.order_rings_sparse``, sorted by (row, col).
     """
     a = np.asarray(a, dtype=np.int64)
     b = np.asarray(b, dtype=np.int64)
@@ -1032,8 +1158,40 @@ def _order_rings(n: int, a: np.ndarray, b: np.ndarray, max_order: int, counts_on
         offsets[1:] += base[:k]
     col = np.empty(int(base[k]), dtype=np.int64)
     run(offsets, col, True)
-    cells = np.arange(n, dtype=np.int64)
-    return [(np.repeat(cells, counts[:, o]), col[base[o]:base[o + 1]]) for o in range(k)]
+    return counts, col, base
+
+
+def _order_graphs(n_cells: int, a: np.ndarray, b: np.ndarray, finite: np.ndarray, max_order: int):
+    """``[(graph, directed pairs), ...]`` of orders 1..max_order: the :class:`_Graph` that
+    ``_graph(n_cells, row, col, finite)`` makes of each order's ring pairs (the correlogram
+    before issue 21 point 1, ``_order_rings`` then ``_graph``), built from the compact ring
+    arrays without listing the pairs twice. Ring cells all have finite values, so each
+    order's valid cells are those with a partner at that distance."""
+    ok = finite[a] & finite[b]
+    if _LIST_RINGS:   # the path before issue 21 point 1 (tests and benchmark)
+        return [(_graph(n_cells, ra, rb, finite), len(ra))
+                for ra, rb in _order_rings(n_cells, a[ok], b[ok], max_order)]
+    counts, col, base = _order_rings_csr(n_cells, a[ok], b[ok], max_order)
+    out = []
+    for o in range(max_order):
+        nvn = counts[:, o]
+        status = np.zeros(n_cells, dtype=np.int8)
+        status[~finite] = 1
+        status[finite & (nvn == 0)] = 2
+        valid = np.flatnonzero(status == 0)
+        cmap = np.full(n_cells, -1, dtype=np.int64)
+        cmap[valid] = np.arange(len(valid))
+        deg = nvn[valid]
+        indptr = np.zeros(len(valid) + 1, dtype=np.int64)
+        np.cumsum(deg, out=indptr[1:])
+        ring = col[base[o]:base[o + 1]]
+        out.append((_Graph(valid, indptr, cmap[ring], deg, status, nvn), len(ring)))
+    return out
+
+
+#: list every ring's pairs and build its graph with :func:`_graph` (the path before issue
+#: 21 point 1; tests and benchmark)
+_LIST_RINGS = False
 
 
 def correlogram(values, contacts, max_order: int = 6, permutations: int = 999, seed=0,
@@ -1068,10 +1226,8 @@ def correlogram(values, contacts, max_order: int = 6, permutations: int = 999, s
         g1 = _graph(len(lab), a, b, finite)
         if len(g1.valid) < 3:
             _too_few(frame, len(g1.valid))
-        ok = finite[a] & finite[b]
-        for k, (ra, rb) in enumerate(_order_rings(len(lab), a[ok], b[ok], int(max_order)), 1):
-            g = _graph(len(lab), ra, rb, finite)
-            row = {C.FRAME: frame, C.ORDER: k, C.N_PAIRS: len(ra) // 2}
+        for k, (g, n_dir) in enumerate(_order_graphs(len(lab), a, b, finite, int(max_order)), 1):
+            row = {C.FRAME: frame, C.ORDER: k, C.N_PAIRS: n_dir // 2}
             if len(g.valid) < 3:
                 row.update({key: float("nan") for key in keys})
                 row[C.N_CELLS] = len(g.valid)
