@@ -27,7 +27,8 @@ def quick_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("bench") / "results"
     # every module but those whose quick runs are themselves the subject of their own tests
     # (tests/test_sweep.py starts a Dask cluster, tests/test_theory.py relaxes tissues,
-    # tests/test_fuzz.py runs the mutation corpus): the runner, the records and the report
+    # tests/test_fuzz.py runs the mutation corpus, tests/test_bigmovie.py runs the bigmovie
+    # benchmark's quick mode through the runner): the runner, the records and the report
     # are the same for every module
     proc = subprocess.run([sys.executable, "-m", "epitool", "bench", "all", "--quick", "--only",
                            ",".join(QUICK_MODULES), "--out", str(out)],
@@ -35,7 +36,7 @@ def quick_run(tmp_path_factory):
     return out, proc
 
 
-QUICK_MODULES = [m for m in bench.MODULES if m not in ("sweep", "theory", "fuzz")]
+QUICK_MODULES = [m for m in bench.MODULES if m not in ("sweep", "theory", "fuzz", "bigmovie")]
 
 
 def test_quick_suite_finishes_with_every_module(quick_run):

@@ -158,3 +158,29 @@ def test_without_dask_it_runs_serially_and_says_so(tmp_path, monkeypatch, capsys
     assert a.stages["measure"]["status"] == "computed"
     with pytest.raises(InputError, match="--scheduler needs dask.distributed"):
         analyze(lp, tmp_path / "o2", cfg, scheduler="tcp://127.0.0.1:1")
+
+
+def test_benchmark_quick_mode_through_the_bench_runner(tmp_path):
+    """``epitool bench --quick --only bigmovie`` (the benchmark runs in the speed suite but not
+    in test_bench's quick suite, which would wait for its cluster): every per-frame stage has a
+    row, the frame-parallel tables equal the serial run's, the growth exponents and the
+    300-frame extrapolation are reported."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "bench"
+    proc = subprocess.run([sys.executable, "-m", "epitool", "bench", "speed", "--quick", "--only",
+                           "bigmovie", "--out", str(out)], capture_output=True, text=True, timeout=600,
+                          cwd=tmp_path)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    entry = json.loads((out / "results.json").read_text())["modules"]["bigmovie"]
+    assert entry["status"] == "ok", entry
+    res = entry["result"]
+    assert res["equal_to_serial"] is True
+    titles = [t["title"] for t in res["tables"]]
+    assert any(t.startswith("Extrapolated to 300 frames") for t in titles)
+    main_table = res["tables"][0]
+    stages = [r[0] for r in main_table["rows"]]
+    assert stages[:2] == ["measure", "lisa"] and stages[-1].startswith("**total")
+    assert all(np.isfinite(r[1]) and r[1] > 0 for r in main_table["rows"])
+    assert res["extrapolated"]["peak_mb_linear"] > 0
