@@ -70,7 +70,9 @@ Randomness
 
 from __future__ import annotations
 
+import contextlib
 import math
+import threading
 import warnings
 from dataclasses import dataclass
 
@@ -90,6 +92,32 @@ CLUSTER_CODES = {"NS": 1, "HH": 2, "LL": 3, "LH": 4, "HL": 5, "excluded": 6,
 
 _STATUS = np.array(["ok", "missing", "island"], dtype=object)
 _QUAD = np.array(["HH", "LH", "LL", "HL"], dtype=object)
+
+_SINK = threading.local()
+
+
+def _warn(message: str, stacklevel: int) -> None:
+    """An :class:`EpitoolWarning`, or, inside :func:`collect_warnings` on this thread, one
+    more message of its list (frame-parallel runs re-raise them in the serial order)."""
+    sink = getattr(_SINK, "messages", None)
+    if sink is not None:
+        sink.append(EpitoolWarning(message))
+    else:
+        warnings.warn(message, EpitoolWarning, stacklevel=stacklevel + 1)
+
+
+@contextlib.contextmanager
+def collect_warnings():
+    """Within the block, the statistics' warnings raised on *this thread* are appended to
+    the list it yields instead of being raised (``warnings.catch_warnings`` is process-wide,
+    so threads that compute frames side by side cannot use it)."""
+    saved = getattr(_SINK, "messages", None)
+    _SINK.messages = out = []
+    try:
+        yield out
+    finally:
+        _SINK.messages = saved
+
 
 # --------------------------------------------------------------------------------------
 # random numbers inside kernels: splitmix64, deterministic from one 63-bit seed
@@ -123,7 +151,7 @@ def _below(x, n):
 # --------------------------------------------------------------------------------------
 # kernels
 # --------------------------------------------------------------------------------------
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _draw_pool(n, rows, width, seed):
     """``rows`` x ``width`` distinct uniform indices in [0, n) per row (width <= n)."""
     ids = np.empty((rows, width), dtype=np.int32)
@@ -144,7 +172,7 @@ def _draw_pool(n, rows, width, seed):
     return ids
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, nogil=True)
 def _lisa_counts(z, lagsum, deg, ids, prefix, offsets, strides, perms, tol):
     """Conditional-permutation counts ``ge``, ``le`` of every cell (see module notes).
 
@@ -191,6 +219,86 @@ def _lisa_counts(z, lagsum, deg, ids, prefix, offsets, strides, perms, tol):
         else:
             ge[i] = below
             le[i] = above
+    return ge, le
+
+
+@njit(cache=True, nogil=True)
+def _pool_hits(ids, n):  # pragma: no cover - compiled
+    """Where each cell sits in the pool: ``start[i]:start[i+1]`` of ``hit_row`` / ``hit_pos``
+    are the rows ``r`` and positions ``t`` with ``ids[r, t] == i`` (one counting sort)."""
+    rows, width = ids.shape
+    start = np.zeros(n + 1, dtype=np.int64)
+    for r in range(rows):
+        for t in range(width):
+            start[ids[r, t] + 1] += 1
+    for i in range(n):
+        start[i + 1] += start[i]
+    fill = start[:n].copy()
+    hit_row = np.empty(rows * width, dtype=np.int64)
+    hit_pos = np.empty(rows * width, dtype=np.int64)
+    for r in range(rows):
+        for t in range(width):
+            i = ids[r, t]
+            hit_row[fill[i]] = r
+            hit_pos[fill[i]] = t
+            fill[i] += 1
+    return start, hit_row, hit_pos
+
+
+@njit(cache=True, parallel=True, nogil=True)
+def _lisa_counts_marked(z, lagsum, deg, prefix_t, start, hit_row, hit_pos, offsets, strides,
+                        perms, tol):  # pragma: no cover - compiled
+    """:func:`_lisa_counts` with the same comparisons in a cache-friendlier layout (equal
+    counts): ``prefix_t[m, r]`` is ``prefix[r, m]`` (the cells of one degree read one
+    contiguous row of it), and instead of scanning the first ``k`` ids of every drawn row for
+    cell ``i``, the rows where ``i`` is among them are marked beforehand (from the pool's
+    inverted index ``start``/``hit_row``/``hit_pos``, :func:`_pool_hits`) in a byte per row."""
+    n = z.shape[0]
+    rows = prefix_t.shape[1]
+    ge = np.empty(n, dtype=np.int64)
+    le = np.empty(n, dtype=np.int64)
+    nchunk = min(n, 64)
+    for c in prange(nchunk):
+        mark = np.zeros(rows, dtype=np.uint8)
+        for i in range(c * n // nchunk, (c + 1) * n // nchunk):
+            k = deg[i]
+            zi = z[i]
+            s_obs = lagsum[i]
+            if zi == 0.0:
+                ge[i] = perms
+                le[i] = perms
+                continue
+            for h in range(start[i], start[i + 1]):
+                if hit_pos[h] < k:
+                    mark[hit_row[h]] = 1
+            t_i = tol * (k + 2)
+            base = prefix_t[k]
+            alt = prefix_t[k + 1]
+            r = offsets[i]
+            st = strides[i]
+            above = 0
+            below = 0
+            for p in range(perms):
+                if mark[r]:
+                    s = alt[r] - zi
+                else:
+                    s = base[r]
+                d = s - s_obs
+                if d >= -t_i:
+                    above += 1
+                if d <= t_i:
+                    below += 1
+                r += st
+                if r >= rows:
+                    r -= rows
+            for h in range(start[i], start[i + 1]):
+                mark[hit_row[h]] = 0
+            if zi > 0.0:
+                ge[i] = above
+                le[i] = below
+            else:
+                ge[i] = below
+                le[i] = above
     return ge, le
 
 
@@ -706,8 +814,8 @@ def _global_moran(x: np.ndarray, g: _Graph, permutations: int, rng, rule: str, f
            C.N_MISSING: int(np.sum(g.status == 1))}
     ei = -1.0 / (n - 1)
     if _is_constant(xv):
-        warnings.warn(f"frame {frame}: the values of all {n} cells are equal; Moran's I is "
-                      "undefined (reported as NaN)", EpitoolWarning, stacklevel=3)
+        _warn(f"frame {frame}: the values of all {n} cells are equal; Moran's I is "
+              "undefined (reported as NaN)", stacklevel=3)
         nan = float("nan")
         row.update({C.MORAN_I: nan, C.MORAN_EI: ei, C.VI_NORM: nan, C.VI_RAND: nan,
                     C.Z_NORM: nan, C.Z_RAND: nan, C.P_NORM: nan, C.P_RAND: nan, C.P_SIM: nan})
@@ -905,8 +1013,8 @@ def _lisa_frame(frame, lab, x, a, b, permutations, rng, alpha, rule, fdr, moment
     xv = x[g.valid]
     v = g.valid
     if _is_constant(xv):
-        warnings.warn(f"frame {frame}: the values of all {n} valid cells are equal; local "
-                      "Moran is undefined, no cell is in a cluster", EpitoolWarning, stacklevel=3)
+        _warn(f"frame {frame}: the values of all {n} valid cells are equal; local "
+              "Moran is undefined, no cell is in a cluster", stacklevel=3)
         cluster[v] = "NS"
         if moments == "total":  # the only moment that does not depend on the values
             out[C.EII][v] = -1.0 / n
@@ -1028,8 +1136,17 @@ def _lisa_tail_counts(z, lagsum, deg, permutations, rng):
     prefix = np.zeros((rows, width + 1), dtype=np.float64)
     np.cumsum(z[ids], axis=1, out=prefix[:, 1:])
     tol = 64 * np.finfo(float).eps * float(np.max(np.abs(z)))
-    return _lisa_counts(z, lagsum, deg.astype(np.int64), ids, prefix, offsets, strides,
-                        int(permutations), tol)
+    if _SCAN_POOL_ROWS:
+        return _lisa_counts(z, lagsum, deg.astype(np.int64), ids, prefix, offsets, strides,
+                            int(permutations), tol)
+    start, hit_row, hit_pos = _pool_hits(ids, n)
+    return _lisa_counts_marked(z, lagsum, deg.astype(np.int64), np.ascontiguousarray(prefix.T),
+                               start, hit_row, hit_pos, offsets, strides, int(permutations), tol)
+
+
+#: LISA tail counts with :func:`_lisa_counts` (scan each drawn row's ids; the kernel before
+#: issue 21 point 1, tests and benchmark) instead of :func:`_lisa_counts_marked`
+_SCAN_POOL_ROWS = False
 
 
 def lisa(values, contacts, permutations: int = 999, seed=0, alpha: float = 0.05,

@@ -640,6 +640,10 @@ def run_lisa(movie, cells: pd.DataFrame | None = None,
 
             con, lt, mt, ct = frame_parallel.lisa_statistics(engine, movie, values, s, step)
             return LisaResult(cells, con, lt, mt, ct, column, s, w.messages_so_far())
+        threads = _lisa_threads(movie, values)
+        if threads > 1:
+            con, lt, mt, ct = _lisa_statistics_threads(movie, values, s, step, threads)
+            return LisaResult(cells, con, lt, mt, ct, column, s, w.messages_so_far())
         con = contacts(movie, gap=s.gap)
         step(2, 5, "contacts")
         rng = np.random.default_rng(s.seed)
@@ -651,6 +655,130 @@ def run_lisa(movie, cells: pd.DataFrame | None = None,
                          seed=rng, rule=s.rule)
         step(5, 5, "correlogram")
     return LisaResult(cells, con, lt, mt, ct, column, s, w.messages)
+
+
+#: frames of the LISA stage computed side by side on threads (``None``: numba's thread
+#: count; 1: the serial path). The results are the serial path's bit for bit.
+LISA_FRAME_THREADS: int | None = None
+
+
+def _lisa_threads(movie, values) -> int:
+    """Threads for :func:`_lisa_statistics_threads`: several frames, several threads, and
+    every frame of the values in the movie (else the serial path, which reports the error)."""
+    import numba
+
+    t = numba.get_num_threads() if LISA_FRAME_THREADS is None else int(LISA_FRAME_THREADS)
+    if t < 2 or movie.n_frames < 2 or movie.labels is None:
+        return 1
+    if not isinstance(values.index, pd.MultiIndex):
+        return 1
+    fr = np.unique(np.asarray(values.index.get_level_values(0), dtype=np.int64))
+    if len(fr) < 2 or fr[0] < 0 or fr[-1] >= movie.n_frames:
+        return 1
+    return min(t, len(fr))
+
+
+def _lisa_frame_first(lab_img, t, vals_t, s, periodic, where):
+    """Frame ``t``'s contacts (pixels) and, for a frame with values, its draw plan."""
+    import numba
+
+    from .contacts import frame_contacts
+    from .spatial import frame_draw_plan
+
+    numba.set_num_threads(1)   # this thread's kernels: one frame per thread
+    foc, nei, ln = frame_contacts(lab_img, s.gap, periodic, f"{where}, frame {t}")
+    plan = None
+    if vals_t is not None:
+        plan = frame_draw_plan(vals_t[0], vals_t[1], foc, nei, frame=t, permutations=s.permutations,
+                               correlogram_permutations=s.correlogram_permutations,
+                               max_order=s.max_order)
+    return foc, nei, ln, plan
+
+
+def _lisa_frame_stats(t, lab, x, foc, nei, draws, s):
+    """LISA, global Moran and correlogram of frame ``t`` replaying its draws, with the
+    warnings of each statistic (raised again by the caller in the serial order)."""
+    import numba
+
+    from .spatial import Replay, collect_warnings, correlogram, lisa, moran
+
+    numba.set_num_threads(1)
+    values = pd.Series(x, index=pd.MultiIndex.from_arrays([np.full(len(lab), t, np.int64), lab],
+                                                          names=[C.FRAME, C.LABEL]))
+    con = pd.DataFrame({C.FRAME: np.full(len(foc), t, np.int64), C.FOCAL: foc, C.NEIGHBOR: nei})
+    rl, rm, rc = (Replay(draws[k]) for k in ("lisa", "moran", "correlogram"))
+    with collect_warnings() as wl:
+        lt = lisa(values, con, permutations=s.permutations, seed=rl, alpha=s.alpha, rule=s.rule,
+                  fdr=s.fdr)
+    with collect_warnings() as wm:
+        mt = moran(values, con, permutations=s.permutations, seed=rm, rule=s.rule)
+    with collect_warnings() as wc:
+        ct = correlogram(values, con, max_order=s.max_order, permutations=s.correlogram_permutations,
+                         seed=rc, rule=s.rule)
+    if not (rl.exhausted and rm.exhausted and rc.exhausted):
+        raise RuntimeError(f"frame {t}: frame-parallel draw plan not used up")
+    return lt, mt, ct, (wl, wm, wc)
+
+
+def _ordered_threads(pool, fn, arg_tuples, window: int):
+    """``fn(*args)`` of every tuple on ``pool``, at most ``window`` in flight, results in order."""
+    from collections import deque
+
+    pending = deque()
+    for args in arg_tuples:
+        pending.append(pool.submit(fn, *args))
+        if len(pending) >= window:
+            yield pending.popleft().result()
+    while pending:
+        yield pending.popleft().result()
+
+
+def _lisa_statistics_threads(movie, values, s, step, threads: int):
+    """Contacts, LISA, global Moran and correlogram as the serial :func:`run_lisa` computes
+    them, bit for bit, with ``threads`` frames at a time: the draws of every frame are planned
+    first (:func:`epitool.spatial.frame_draw_plan`), made from the one generator in the serial
+    order, and replayed by each frame (the scheme of :mod:`epitool.frame_parallel`, on threads:
+    the kernels release the GIL). Frames are read here, in order."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from .contacts import contact_table
+    from .spatial import _check_common, _frame_values, make_draws
+
+    _check_common(s.permutations, s.alpha, s.rule)
+    vals = _frame_values(values, None)
+    T = movie.n_frames
+    periodic = bool(movie.periodic)
+    where = str(movie.source.get("path", "movie")) if hasattr(movie.source, "get") else "movie"
+    window = 2 * threads
+    with ThreadPoolExecutor(threads) as pool:
+        first = list(_ordered_threads(pool, _lisa_frame_first,
+                                      ((movie.frame_labels(t), t, vals.get(t), s, periodic, where)
+                                       for t in range(T)), window))
+        con = contact_table([(t, f, n, ln) for t, (f, n, ln, _) in enumerate(first)], s.gap,
+                            periodic, movie.scale, movie.length_unit)
+        step(2, 5, "contacts")
+        rng = np.random.default_rng(s.seed)
+        draws = {t: {} for t in vals}
+        for kind in ("lisa", "moran", "correlogram"):   # the serial order of the draws
+            for t in vals:
+                draws[t][kind] = make_draws(rng, first[t][3][kind])
+        parts = list(_ordered_threads(pool, _lisa_frame_stats,
+                                      ((t, lab, x, first[t][0], first[t][1], draws[t], s)
+                                       for t, (lab, x) in vals.items()), window))
+    del first
+    for k in range(3):   # all frames' LISA warnings, then Moran's, then the correlogram's
+        for p in parts:
+            for m in p[3][k]:
+                warnings.warn(m, stacklevel=3)
+    lt = pd.concat([p[0] for p in parts], ignore_index=True)
+    lt.attrs.update(permutations=int(s.permutations), alpha=float(s.alpha), rule=s.rule,
+                    fdr=bool(s.fdr), moments="conditional")
+    mt = pd.concat([p[1] for p in parts], ignore_index=True)
+    ct = pd.concat([p[2] for p in parts], ignore_index=True)
+    step(3, 5, "local Moran")
+    step(4, 5, "global Moran")
+    step(5, 5, "correlogram")
+    return con, lt, mt, ct
 
 
 def write_lisa(result: LisaResult, folder, movie=None, fmt: str = "parquet", progress=None,
