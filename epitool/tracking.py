@@ -45,11 +45,32 @@ D. Division. Source ``a`` divides into ``b1, b2`` when (1) each got more than ha
    to ``a``'s track, whatever IoU links they had (the IoU continuation of a rounded mother
    is thereby reconciled into the division); their first ``link_iou`` is their IoU with
    the mother, which may be below ``min_iou``.
+R. Rounded mother. A small daughter moving ~2 px in a frame can leave the rounded
+   footprint: only 35-50 % of its pixels come from the mother (its plurality source is
+   often a neighbour), so rule D misses the division (measured: every miss left by rule D
+   on the rounding generator at 2 px/frame, docs/dynamics.md). The tracker therefore
+   keeps each track's area over the two frames before; a source whose area fell to
+   <= ``ROUND_SHRINK`` (0.8) of the larger of them has *rounded*, and divides into its two
+   largest-overlap targets among those that got > ``ROUND_SHARE`` (0.3) of their pixels
+   from it when the first got > 0.5, together they cover >= 0.5 of it, the smaller holds
+   >= ``ROUND_BALANCE`` (0.15) of the pair's overlap, and neither is another source's IoU
+   continuation (that would be a neighbour). Not applied on the image edge; there a
+   rounded mother passes rule D with the interior thresholds (a cell sliding out also
+   shrinks, but its pixels do not give two new cells majorities). On the rounding
+   generator 2 % of non-dividing cells shrink that much in two frames (6 % in a windowed
+   movie, mostly cells leaving the field), against every mother (median 0.45-0.49, 99th
+   percentile 0.65-0.70); they then also need an unclaimed second target with a third of
+   its pixels from them, so false divisions stay as rare as before.
+N. A cell born by a division in frame ``t`` does not divide again between ``t`` and
+   ``t + 1`` (a cell cycle is hours): when the smaller sister slides over the other in
+   its first frame, rule D would otherwise call a second division.
 C. Continuation. Otherwise the IoU linker (``mode``) decides; a source chosen by several
    targets keeps the best-IoU one as its continuation and the others start unparented
    tracks. C2: a cell still unlinked whose majority source (share > 0.5) has no successor
    continues that source's track (a small cell moving fast; its ``link_iou`` may be below
-   ``min_iou``).
+   ``min_iou``). C3: a cell still unlinked continues the successor-less source that gave
+   it the largest share, if over 0.3 (a small daughter that moved 3-4 px, whose IoU with
+   itself fell below ``min_iou`` and whose sister gave it more pixels).
 E. Entering cells. A cell that got most of its pixels from background, from below-
    ``min_area`` labels or from no single cell, or that takes a sliver (< 20 %) of a cell
    that continues, starts an unparented track. At the edge of the field of view a cell
@@ -248,16 +269,65 @@ MIN_BALANCE = 0.2
 EDGE_SHARE = 0.7
 
 
+#: rule R (a rounded mother): the mother's area is at most this fraction of its track's
+#: largest area over the two frames before ...
+ROUND_SHRINK = 0.8
+#: ... and its second daughter got more than this share of its pixels from it
+ROUND_SHARE = 0.3
+#: ... and holds at least this fraction of the pair's overlap with the mother
+ROUND_BALANCE = 0.15
+
+
+def _rounded_divisions(p: _Pairs, src, shrunk, taken_a, taken_b, at_edge):
+    """Divisions of rounded mothers whose small daughter moved off the footprint (module
+    notes, rule R).
+
+    ``src`` is the IoU linker's source per target; ``shrunk`` flags sources whose track
+    shrank (rounding); ``taken_a``/``taken_b`` are mothers/daughters of rule D already;
+    ``at_edge`` flags sources on the image edge. Returns ``(mother, d1, d2)`` index arrays
+    with ``d1`` the larger overlap.
+    """
+    e = np.zeros(0, np.int64)
+    cand_a = shrunk & ~taken_a & ~at_edge
+    # only targets with a sizable share of the mother compete (a big neighbour that took
+    # a strip of the rounded footprint is no daughter)
+    sel = cand_a[p.ia] & ~taken_b[p.ib] & (p.cnt > ROUND_SHARE * p.area_b[p.ib])
+    ia, ib, c = p.ia[sel], p.ib[sel], p.cnt[sel]
+    if len(ia) < 2:
+        return e, e, e
+    o = np.lexsort((p.ub[ib], -c, ia))
+    ia, ib, c = ia[o], ib[o], c[o]
+    first = np.ones(len(ia), bool)
+    first[1:] = ia[1:] != ia[:-1]
+    start = np.flatnonzero(first)
+    count = np.diff(np.append(start, len(ia)))
+    two = start[count >= 2]
+    m, b1, b2 = ia[two], ib[two], ib[two + 1]
+    c1, c2 = c[two].astype(float), c[two + 1].astype(float)
+    ok = ((c1 > DAUGHTER_SHARE * p.area_b[b1]) & (c2 > ROUND_SHARE * p.area_b[b2])
+          & (c1 + c2 >= MOTHER_COVER * p.area_a[m]) & (c2 >= ROUND_BALANCE * (c1 + c2))
+          # the small daughter is nobody else's continuation (else it is a neighbour)
+          & ((src[b2] < 0) | (src[b2] == m)) & ((src[b1] < 0) | (src[b1] == m)))
+    m, b1, b2 = m[ok], b1[ok], b2[ok]
+    # a target claimed by two mothers is given to neither
+    allb = np.concatenate([b1, b2])
+    u, n = np.unique(allb, return_counts=True)
+    dup = u[n > 1]
+    good = ~np.isin(b1, dup) & ~np.isin(b2, dup)
+    return m[good], b1[good], b2[good]
+
+
 def _edge_labels(img: np.ndarray) -> np.ndarray:
     """Sorted labels on the outermost rows and columns of a frame."""
     return np.unique(np.concatenate([img[0], img[-1], img[:, 0], img[:, -1]]))
 
 
-def _share_divisions(p: _Pairs, edge_a=None):
+def _share_divisions(p: _Pairs, edge_a=None, newborn=None, rounded=None):
     """Divisions by overlap relative to the daughters' areas (module notes, rule D).
 
     Returns ``(mother, d1, d2)`` index arrays over ``p.ua``/``p.ub``; ``d1`` overlaps the
-    mother more (ties: lower label).
+    mother more (ties: lower label). ``newborn`` flags sources born by a division in this
+    frame, which do not divide again.
     """
     share = p.cnt / p.area_b[p.ib]
     maj = share > DAUGHTER_SHARE             # a target has at most one such source
@@ -276,10 +346,14 @@ def _share_divisions(p: _Pairs, edge_a=None):
     b1, b2 = ib[two], ib[two + 1]
     cover = (c1 + c2) / p.area_a[m]
     ok = (cover >= MOTHER_COVER) & (c2 >= MIN_BALANCE * (c1 + c2))
+    if newborn is not None:
+        ok &= ~newborn[m]
     if edge_a is not None and len(edge_a):
         at_edge = np.isin(p.ua[m], edge_a)
         strict = ((cover >= EDGE_SHARE) & (c1 >= EDGE_SHARE * p.area_b[b1])
                   & (c2 >= EDGE_SHARE * p.area_b[b2]))
+        if rounded is not None:
+            strict |= rounded[m]
         ok &= ~at_edge | strict
     return m[ok], b1[ok], b2[ok]
 
@@ -387,6 +461,11 @@ def track(labels, min_iou: float = 0.3, mode: str = "greedy", max_gap: int = 0,
         out_frame.append(np.zeros(len(lab), np.int64)); out_label.append(lab)
         out_track.append(ids); out_iou.append(np.full(len(lab), np.nan))
     prev_lab = prev_ids = None
+    # each track's area at frames t-1 and t-2 (NaN where absent), indexed by track id:
+    # rule R tells a rounded mother by its shrinking
+    area_t1 = np.zeros(0)
+    area_t2 = np.zeros(0)
+    born_prev = np.zeros(0, np.int64)    # track ids started by a division in frame t
     for t in range(n_frames - 1):
         a, b = frame(t), frame(t + 1)
         if a.shape != b.shape:
@@ -407,7 +486,33 @@ def track(labels, min_iou: float = 0.3, mode: str = "greedy", max_gap: int = 0,
         iou_b = np.full(nb, np.nan)
         tg = np.flatnonzero(p.keep_b)
         if divisions == "overlap":
-            dm, d1, d2 = _share_divisions(p, None if periodic else _edge_labels(a))
+            newborn = np.zeros(len(lab_a), bool)
+            if len(born_prev):
+                newborn[np.isin(prev_ids, born_prev)] = True
+            edge_a = None if periodic else _edge_labels(a)
+            # a rounded mother: its area fell to ROUND_SHRINK of its track's largest over
+            # the two frames before
+            known = prev_ids >= 0
+            before = np.full(len(lab_a), np.nan)
+            hk = prev_ids[known]
+            if len(area_t1):
+                before[known] = np.fmax(area_t1[hk], area_t2[hk])
+            with np.errstate(invalid="ignore"):
+                shrunk = p.keep_a & (p.area_a <= ROUND_SHRINK * before)
+            dm, d1, d2 = _share_divisions(p, edge_a, newborn, shrunk)
+            # rule R: a rounded mother whose small daughter moved off its footprint
+            if shrunk.any():
+                taken_a = np.zeros(len(lab_a), bool)
+                taken_a[dm] = True
+                taken_a |= newborn
+                taken_b = np.zeros(nb, bool)
+                taken_b[d1] = taken_b[d2] = True
+                at_edge = (np.zeros(len(lab_a), bool) if edge_a is None
+                           else np.isin(lab_a, edge_a))
+                rm, r1, r2 = _rounded_divisions(p, src, shrunk, taken_a, taken_b, at_edge)
+                if len(rm):
+                    dm, d1, d2 = (np.concatenate([dm, rm]), np.concatenate([d1, r1]),
+                                  np.concatenate([d2, r2]))
             # daughters leave whatever the IoU linker gave them; a division source keeps
             # no continuation
             src = src.copy()
@@ -426,6 +531,7 @@ def track(labels, min_iou: float = 0.3, mode: str = "greedy", max_gap: int = 0,
         ids_b[cont] = prev_ids[src[cont]]
         iou_b[cont] = val[cont]
         ended_by_division = np.zeros(len(lab_a), bool)
+        born_now = np.zeros(0, np.int64)
         if divisions == "overlap":
             if len(dm):
                 dau = np.concatenate([d1, d2])
@@ -433,6 +539,7 @@ def track(labels, min_iou: float = 0.3, mode: str = "greedy", max_gap: int = 0,
                 o = np.argsort(dau, kind="stable")   # new track ids in target order
                 dau, mom = dau[o], mom[o]
                 ids_b[dau] = new_tracks(len(dau), prev_ids[mom])
+                born_now = ids_b[dau]
                 iou_b[dau] = _pair_iou(p, mom, dau)
                 ended_by_division[dm] = True
         else:
@@ -463,6 +570,23 @@ def track(labels, min_iou: float = 0.3, mode: str = "greedy", max_gap: int = 0,
             ca, cb = ca[o][one], cb[o][one]
             ids_b[cb] = prev_ids[ca]
             iou_b[cb] = p.iou[cand][o][one]
+            continued[ca] = True
+            # rule C3: a cell still unlinked continues the successor-less source that gave
+            # it the largest share, if over ROUND_SHARE (a small daughter that slid over
+            # its sister, whose own IoU link fell below min_iou)
+            cand = (share > ROUND_SHARE) & p.keep_b[p.ib] & (ids_b[p.ib] < 0)
+            cand &= ~continued[p.ia] & ~ended_by_division[p.ia] & p.keep_a[p.ia]
+            ca, cb, cc = p.ia[cand], p.ib[cand], p.cnt[cand]
+            o = np.lexsort((p.ua[ca], -cc, cb))          # per target: its largest source
+            one = np.ones(len(o), bool)
+            one[1:] = cb[o][1:] != cb[o][:-1]
+            ca, cb, cc, ci = ca[o][one], cb[o][one], cc[o][one], p.iou[cand][o][one]
+            o = np.lexsort((p.ub[cb], -cc, ca))          # per source: its largest target
+            one = np.ones(len(o), bool)
+            one[1:] = ca[o][1:] != ca[o][:-1]
+            ca, cb, ci = ca[o][one], cb[o][one], ci[o][one]
+            ids_b[cb] = prev_ids[ca]
+            iou_b[cb] = ci
             continued[ca] = True
         # tracks ending at t (not by division) may be gap-closed later
         ended = np.flatnonzero(p.keep_a & ~continued & ~ended_by_division)
@@ -498,7 +622,14 @@ def track(labels, min_iou: float = 0.3, mode: str = "greedy", max_gap: int = 0,
         ids_b[starts] = new_tracks(len(starts))
         out_frame.append(np.full(len(tg), t + 1, np.int64)); out_label.append(p.ub[tg])
         out_track.append(ids_b[tg]); out_iou.append(iou_b[tg])
-        prev_lab, prev_ids = p.ub, ids_b
+        if divisions == "overlap":
+            n_tr = len(parent)
+            area_t2 = np.full(n_tr, np.nan)
+            area_t2[:len(area_t1)] = area_t1
+            area_t1 = np.full(n_tr, np.nan)
+            ka = np.flatnonzero(p.keep_a & (prev_ids >= 0))
+            area_t1[prev_ids[ka]] = p.area_a[ka]
+        prev_lab, prev_ids, born_prev = p.ub, ids_b, born_now
         # forget frames and lost tracks the next pair can no longer reach
         oldest = t + 2 - (max_gap + 1)
         for k in [k for k in lost if k < oldest or not len(lost[k][0])]:
