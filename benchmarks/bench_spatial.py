@@ -17,9 +17,10 @@ DIR/bench_spatial.json):
 5. null false-positive rates (random values on a real contact graph) of the folded and
    two-sided rules, with and without FDR, and of esda's p_sim;
 6. LISA analytic moments (conditional and total) against esda: agreement and cost;
-0. (first) the LISA stage per part at 2048 x 2048 / 8,000 cells, before and after issue 21
-   (sparse-product rings and the one-permutation Moran loop kept as twins in
-   epitool._reference.spatial), alternating turns, outputs checked equal bit for bit.
+0. (first) the LISA stage per part and whole at 2048 x 2048 / 8,000 cells, as it was when
+   issue 21 was filed and now (twins in epitool._reference.spatial, private switches in
+   epitool.spatial / epitool.stages, matplotlib maps), alternating turns, wall and CPU time,
+   outputs checked equal bit for bit.
 
 Timings on a shared machine are noisy: each is the best of a few repeats, and speed is
 always stated as a ratio to the peer measured in the same run. ``--quick`` (< 30 s) uses
@@ -395,12 +396,15 @@ def bench_moments(quick: bool) -> tuple[Table, dict]:
 
 
 def _before_paths():
-    """Context manager: moran/correlogram through the kernels they had before issue 21
-    (sparse-product rings, one-permutation-at-a-time Moran loop, one task after another);
-    the twins live in epitool._reference.spatial."""
+    """Context manager: the LISA stage through the code it had when issue 21 was filed:
+    ``np.unique`` edges, sparse-product rings listed and re-graphed per order, NumPy Moran
+    edge terms, the one-permutation-at-a-time Moran loop (one task after another), the LISA
+    kernel that scans every drawn row's ids, and frames one after another. The twins live in
+    epitool._reference.spatial and as private switches of epitool.spatial / epitool.stages."""
     import contextlib
 
     from epitool import spatial as S
+    from epitool import stages
     from epitool._reference import spatial as R
 
     def run_old(tasks, permutations, rule):
@@ -410,81 +414,209 @@ def _before_paths():
             t.row["p_sim"] = float(S._p_from_counts(np.array([ge]), np.array([le]), permutations, rule)[0])
         tasks.clear()
 
+    import functools
+
+    from epitool import plots
+
     @contextlib.contextmanager
     def ctx():
-        saved = S._order_rings, S._run_sims
-        S._order_rings, S._run_sims = R.order_rings_sparse, run_old
+        saved = (S._order_rings, S._run_sims, S._edges, S._LIST_RINGS, S._NUMPY_MORAN_TERMS,
+                 S._SCAN_POOL_ROWS, stages.LISA_FRAME_THREADS, plots.write_cluster_png,
+                 plots.cluster_legend, plots.moran_scatter)
+        S._order_rings, S._run_sims, S._edges = R.order_rings_sparse, run_old, S._edges_unique
+        S._LIST_RINGS = S._NUMPY_MORAN_TERMS = S._SCAN_POOL_ROWS = True
+        stages.LISA_FRAME_THREADS = 1
+        plots.write_cluster_png, plots.cluster_legend = _matplotlib_map, _matplotlib_legend
+        plots.moran_scatter = functools.partial(saved[-1], max_points=None)
         try:
             yield
         finally:
-            S._order_rings, S._run_sims = saved
+            (S._order_rings, S._run_sims, S._edges, S._LIST_RINGS, S._NUMPY_MORAN_TERMS,
+             S._SCAN_POOL_ROWS, stages.LISA_FRAME_THREADS, plots.write_cluster_png,
+             plots.cluster_legend, plots.moran_scatter) = saved
 
     return ctx()
 
 
-def bench_stage(quick: bool) -> tuple[Table, dict]:
-    """Per-part split of the LISA stage at the paper's scale (2048 x 2048, ~8,000 cells):
-    contacts, LISA (999), global Moran (999), correlogram (order 6, 199 per order), before
-    and after issue 21, in alternating turns (best of N) in the same run; the outputs of
-    both paths are checked equal bit for bit."""
-    from epitool import contacts, correlogram, lisa, moran
-    from epitool import spatial as S
-    from epitool._reference import spatial as R
+def _matplotlib_map(path, labels, codes, *, scale=1.0, unit="px", title=""):
+    """Stand-in of ``plots.write_cluster_png`` drawing the map as when issue 21 was filed
+    (matplotlib, as :func:`epitool.plots.cluster_map`, from the class codes; 120 dpi)."""
+    from epitool import plots
+
+    plots.save(_codes_map(labels, codes, scale, unit, title), path)
+    return path
+
+
+def _matplotlib_legend(path):
+    """Stand-in of ``plots.cluster_legend`` as when issue 21 was filed (matplotlib)."""
+    from matplotlib.patches import Patch
+
+    from epitool import plots
+
+    fig, ax = plots.figure((2.2, 2.6))
+    ax.axis("off")
+    ax.legend(handles=[Patch(color=plots.CLUSTER_COLORS[c], label=plots.CLUSTER_NAMES[c])
+                       for c in range(1, len(plots.CLUSTER_COLORS))], loc="center", frameon=False, fontsize=9)
+    return plots.save(ax, path)
+
+
+def _codes_map(labels, codes, scale, unit, title):
+    """:func:`epitool.plots.cluster_map`'s drawing, from the class codes."""
+    from matplotlib.colors import ListedColormap
+    from matplotlib.patches import Patch
+
+    from epitool import plots
+
+    h, w = codes.shape
+    ax = plots.figure((7.5, 6.5 * h / max(w, 1) + 0.5))[1]
+    extent = (0, w * scale, h * scale, 0)
+    ax.imshow(codes, cmap=ListedColormap(plots.CLUSTER_COLORS), vmin=-0.5,
+              vmax=len(plots.CLUSTER_COLORS) - 0.5, interpolation="nearest", extent=extent)
+    lab = np.asarray(labels)
+    edge = np.zeros(lab.shape, bool)
+    edge[:, 1:] |= lab[:, 1:] != lab[:, :-1]
+    edge[1:, :] |= lab[1:, :] != lab[:-1, :]
+    ax.imshow(np.ma.masked_where(~edge, edge), cmap=ListedColormap(["#404040"]),
+              interpolation="nearest", alpha=0.6, extent=extent)
+    present = sorted(set(np.unique(codes).tolist()) - {0})
+    ax.legend(handles=[Patch(color=plots.CLUSTER_COLORS[c], label=plots.CLUSTER_NAMES[c]) for c in present],
+              loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False, fontsize=8)
+    ax.set_xlabel(f"x ({unit})")
+    ax.set_ylabel(f"y ({unit})")
+    ax.set_title(title, fontsize=10)
+    return ax
+
+
+def _timed(fn):
+    """``(wall s, CPU s of the process (all threads), result)`` of one call."""
+    c0, t0 = time.process_time(), time.perf_counter()
+    out = fn()
+    return time.perf_counter() - t0, time.process_time() - c0, out
+
+
+def _stage_movie(shape, n, frames):
+    """A periodic Voronoi tissue drifting by (3, 2) px per frame (as bench_bigmovie), in memory."""
+    from epitool.movie import Movie
     from epitool.synthetic import voronoi_tissue
 
-    shape, n = ((1024, 1024), 2000) if quick else ((2048, 2048), 8000)
-    reps = 2 if quick else 4
-    lab = voronoi_tissue(shape, n, seed=3)
-    vals = _structured_values(lab)
+    base = voronoi_tissue(shape, n, seed=3, periodic=True).astype(np.uint16)
+    stack = np.stack([np.roll(base, (3 * t, 2 * t), axis=(0, 1)) for t in range(frames)])
+    return Movie(labels=stack, pixel_size=0.5, frame_interval=5.0, periodic=True)
+
+
+def bench_stage(quick: bool) -> tuple[Table, dict]:
+    """The LISA stage at the paper's scale (2048 x 2048, ~8,000 cells), per part and whole,
+    as it was when issue 21 was filed (:func:`_before_paths`, matplotlib maps) and now, in
+    alternating turns in the same run (best of N). Parts on one frame: contacts (gap 2),
+    LISA (999), global Moran (999), correlogram (order 6, 199 per order), a cluster map
+    (class-code image + PNG). Whole stage: ``run_lisa`` + ``write_lisa`` of a movie (cell
+    table given, as in ``analyze``; every frame's map drawn), per frame. Outputs of both
+    paths are checked equal (tables bit for bit, class codes equal)."""
+    from scipy import ndimage
+
+    from epitool import contacts, correlogram, lisa, moran, plots
+    from epitool import spatial as S
+    from epitool.measure import measure_cells
+    from epitool.stages import LisaSettings, run_lisa, write_lisa
+
+    shape, n, frames = ((1024, 1024), 2000, 4) if quick else ((2048, 2048), 8000, 6)
+    reps = 2 if quick else 3
+    movie = _stage_movie(shape, n, frames)
+    lab = np.asarray(movie.frame_labels(0))
+    labels = np.unique(lab[lab > 0])
+    vals = pd.Series(1.0 / ndimage.sum(np.ones(lab.shape), lab, labels), index=labels)
     _warm()
-    ct = contacts(lab)
-    a, b = S._edges(vals.index.to_numpy(), ct.focal.to_numpy(), ct.neighbor.to_numpy())
+    ct = contacts(lab, gap=2)
+    lt = lisa(vals, ct, permutations=999, seed=1)
+    tmp = Path(tempfile.mkdtemp(prefix="bench-stage-"))
+
+    def new_map():
+        codes = plots.cluster_code_image(lab, lt)
+        plots.write_cluster_png(tmp / "new.png", lab, codes, scale=0.5, unit="µm", title="t")
+        return codes
+
+    def old_map():   # as when issue 21 was filed: matplotlib per frame
+        plots.save(plots.cluster_map(lab, lt, title="t", scale=0.5, unit="µm"), tmp / "old.png")
+
     parts = {
         "contacts (gap 2)": (lambda: contacts(lab, gap=2), None),
-        "LISA, 999 perm.": (lambda: lisa(vals, ct, permutations=999, seed=1), None),
+        "LISA, 999 perm.": (lambda: lisa(vals, ct, permutations=999, seed=1), "swap"),
         "global Moran, 999 perm.": (lambda: moran(vals, ct, permutations=999, seed=1), "swap"),
         "correlogram, order 6, 199 perm.": (lambda: correlogram(vals, ct, max_order=6, permutations=199,
                                                                 seed=1), "swap"),
-        "  of which neighbour-order rings": (lambda: S._order_rings(len(vals), a, b, 6),
-                                             lambda: R.order_rings_sparse(len(vals), a, b, 6)),
+        "cluster map (codes + PNG)": (new_map, old_map),
     }
-    best = {k: [np.inf, np.inf] for k in parts}
+    cells = measure_cells(movie)
+    settings = LisaSettings(map_frames=0)
+
+    def stage():
+        res = run_lisa(movie, cells, settings)
+        out = tmp / f"stage{time.perf_counter_ns()}"
+        out.mkdir()
+        write_lisa(res, out, movie=movie)
+        codes = __import__("tifffile").imread(out / "cluster_codes.tif")
+        __import__("shutil").rmtree(out)
+        return res, codes
+
+    parts[f"whole stage, {frames} frames, per frame"] = (stage, "swap")
+    best = {k: [[np.inf, np.inf], [np.inf, np.inf]] for k in parts}   # [side][wall, cpu]
     outs = {}
     load0 = os.getloadavg()[0]
-    for _ in range(reps):
-        for k, (new, old) in parts.items():
-            for side in ((0, 1) if old is not None else (0,)):
-                if side == 0:
-                    fn = new
-                elif old == "swap":
-                    def fn(new=new):
-                        with _before_paths():
-                            return new()
-                else:
-                    fn = old
-                t, res = _best(fn, 1)
-                best[k][side] = min(best[k][side], t)
-                outs.setdefault((k, side), res)
-    for k in ("global Moran, 999 perm.", "correlogram, order 6, 199 perm."):
-        pd.testing.assert_frame_equal(outs[(k, 0)], outs[(k, 1)], check_exact=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for _ in range(reps):
+            for k, (new, old) in parts.items():
+                for side in ((0, 1) if old is not None else (0,)):
+                    if side == 0:
+                        fn = new
+                    elif old == "swap":
+                        def fn(new=new):
+                            with _before_paths():
+                                return new()
+                    else:
+                        fn = old
+                    wall, cpu, res = _timed(fn)
+                    per = frames if k.startswith("whole") else 1
+                    best[k][side][0] = min(best[k][side][0], wall / per)
+                    best[k][side][1] = min(best[k][side][1], cpu / per)
+                    outs.setdefault((k, side), res)
     load1 = os.getloadavg()[0]
+    for k in ("LISA, 999 perm.", "global Moran, 999 perm.", "correlogram, order 6, 199 perm."):
+        pd.testing.assert_frame_equal(outs[(k, 0)], outs[(k, 1)], check_exact=True)
+    whole = f"whole stage, {frames} frames, per frame"
+    (r0, c0), (r1, c1) = outs[(whole, 0)], outs[(whole, 1)]
+    for name in ("contacts", "lisa", "moran", "correlogram"):
+        pd.testing.assert_frame_equal(getattr(r0, name), getattr(r1, name), check_exact=True)
+    np.testing.assert_array_equal(c0, c1)
+    __import__("shutil").rmtree(tmp, ignore_errors=True)
     rows, raw = [], {}
-    for k, (t_new, t_old) in best.items():
-        before = t_old if np.isfinite(t_old) else t_new    # unchanged parts: the same code
-        rows.append([k, before, t_new, before / t_new])
-        raw[k] = {"before_s": before, "after_s": t_new}
-    total_new = sum(v[0] for k, v in best.items() if not k.startswith(" "))
-    total_old = sum((v[1] if np.isfinite(v[1]) else v[0]) for k, v in best.items() if not k.startswith(" "))
-    rows.append(["total (without maps)", total_old, total_new, total_old / total_new])
-    raw.update(total_before_s=total_old, total_after_s=total_new, load_avg=(load0, load1),
-               threads=S._n_threads())
-    table = Table(f"LISA stage per part, {shape[0]}x{shape[1]}, {n} cells, one frame "
-                  "(bar: the stage incl. maps <= 0.3 s per frame)",
-                  ["part", _sec("before (s)"), _sec("after (s)"), Column("speed-up", "x", "{:.1f}x")],
-                  rows, kind="ratio", ratio=["speed-up"], labels=["part"],
-                  notes=f"Before = the kernels replaced in issue 21 (epitool._reference.spatial twins), "
-                        f"run in the same process in alternating turns, best of {reps}; outputs equal "
-                        f"bit for bit. Contacts and LISA are unchanged (same code both columns). "
+    for k, ((w_new, c_new), (w_old, c_old)) in best.items():
+        if not np.isfinite(w_old):        # unchanged part: the same code in both columns
+            w_old, c_old = w_new, c_new
+        rows.append([k, w_old, w_new, w_old / w_new, c_old, c_new, c_old / c_new])
+        raw[k] = {"before_wall_s": w_old, "after_wall_s": w_new, "before_cpu_s": c_old,
+                  "after_cpu_s": c_new}
+    pk = [k for k in parts if not k.startswith("whole")]
+    sw_old = sum(raw[k]["before_wall_s"] for k in pk)
+    sw_new = sum(raw[k]["after_wall_s"] for k in pk)
+    sc_old = sum(raw[k]["before_cpu_s"] for k in pk)
+    sc_new = sum(raw[k]["after_cpu_s"] for k in pk)
+    rows.insert(len(pk), ["sum of the parts, one frame", sw_old, sw_new, sw_old / sw_new,
+                          sc_old, sc_new, sc_old / sc_new])
+    raw.update(parts_before_wall_s=sw_old, parts_after_wall_s=sw_new, load_avg=(load0, load1),
+               threads=S._n_threads(), frames=frames, cells=n)
+    table = Table(f"LISA stage at {shape[0]}x{shape[1]}, {n} cells: when issue 21 was filed vs now "
+                  "(bar: <= 0.3 s per frame, all parts)",
+                  ["part", _sec("before wall (s)"), _sec("after wall (s)"), Column("wall ratio", "x", "{:.1f}x"),
+                   _sec("before CPU (s)"), _sec("after CPU (s)"), Column("CPU ratio", "x", "{:.1f}x")],
+                  rows, kind="ratio", ratio=["wall ratio"], labels=["part"],
+                  notes=f"Before = the code when issue 21 was filed (matplotlib map per frame, np.unique "
+                        f"edges, sparse-product rings, NumPy Moran terms, one-permutation Moran loop, "
+                        f"row-scanning LISA kernel, frames one after another; twins in "
+                        f"epitool._reference.spatial and private switches), in alternating turns in the "
+                        f"same process, best of {reps}; tables equal bit for bit, class codes equal. "
+                        f"CPU = process CPU time (all threads). Whole stage: run_lisa (cell table given) "
+                        f"+ write_lisa with every frame's map, divided by {frames} frames. "
                         f"{S._n_threads()} threads; load average {load0:.1f} -> {load1:.1f} on "
                         f"{os.cpu_count()} cores during the run.")
     return table, raw

@@ -187,22 +187,33 @@ def write_cluster_png(path, labels: np.ndarray, codes: np.ndarray, *, scale: flo
 
 
 def cluster_legend(path):
-    """The colour key of the cluster maps and movie (one small PNG for all frames)."""
-    from matplotlib.patches import Patch
+    """The colour key of the cluster maps and movie (one small PNG for all frames): a swatch
+    in each class colour (:data:`CLUSTER_COLORS`, codes 1-9) and its name, drawn with PIL
+    (no matplotlib; the map PNGs are drawn the same way)."""
+    from PIL import Image, ImageDraw
 
-    fig, ax = figure((2.2, 2.6))
-    ax.axis("off")
-    ax.legend(handles=[Patch(color=CLUSTER_COLORS[c], label=CLUSTER_NAMES[c])
-                       for c in range(1, len(CLUSTER_COLORS))], loc="center", frameon=False, fontsize=9)
-    return save(ax, path)
+    names = CLUSTER_NAMES[1:]
+    row, pad = 18, 6
+    im = Image.new("RGB", (150, pad * 2 + row * len(names)), (255, 255, 255))
+    draw = ImageDraw.Draw(im)
+    for q, name in enumerate(names, 1):
+        y = pad + (q - 1) * row
+        rgb = tuple(int(CLUSTER_COLORS[q][i:i + 2], 16) for i in (1, 3, 5))
+        draw.rectangle([pad, y + 2, pad + 22, y + row - 4], fill=rgb, outline=(64, 64, 64))
+        draw.text((pad + 30, y + 3), name, fill=(0, 0, 0))
+    im.save(path)
+    return path
 
 
-def moran_scatter(lisa_table: pd.DataFrame, ax=None, title: str | None = None):
+def moran_scatter(lisa_table: pd.DataFrame, ax=None, title: str | None = None,
+                  max_points: int | None = 40_000):
     """Moran scatter plot: standardised value vs its spatial lag, coloured by cluster.
 
     The slope of the least-squares line through the origin is Moran's I of a single frame
     (row-standardised weights); with several frames the points are pooled (each frame's
-    values centred and scaled by its own standard deviation).
+    values centred and scaled by its own standard deviation). The slope uses every point;
+    at most ``max_points`` of them (a fixed random subset, ``None``: all) are drawn, so a
+    long movie's plot costs what one of ~5 frames costs.
     """
     ok = (lisa_table[C.STATUS] == "ok").to_numpy() & np.isfinite(lisa_table[C.Z].to_numpy())
     df = lisa_table[ok]
@@ -213,7 +224,10 @@ def moran_scatter(lisa_table: pd.DataFrame, ax=None, title: str | None = None):
     sd = np.where(sd > 0, sd, 1.0)
     zs, ls = z / sd, lag / sd
     colors = np.array(CLUSTER_COLORS)[cell_codes(df)]
-    ax.scatter(zs, ls, c=colors, s=9, edgecolors="none")
+    show = np.arange(len(zs))
+    if max_points is not None and len(zs) > max_points:
+        show = np.sort(np.random.default_rng(0).choice(len(zs), int(max_points), replace=False))
+    ax.scatter(zs[show], ls[show], c=colors[show], s=9, edgecolors="none")
     ax.axhline(0, color="0.5", lw=0.8)
     ax.axvline(0, color="0.5", lw=0.8)
     if len(zs) and np.sum(zs ** 2) > 0:

@@ -678,6 +678,14 @@ def _lisa_threads(movie, values) -> int:
     return min(t, len(fr))
 
 
+def _lisa_threads_for(n_frames: int) -> int:
+    """Threads for per-frame work of ``n_frames`` frames (:data:`LISA_FRAME_THREADS`)."""
+    import numba
+
+    t = numba.get_num_threads() if LISA_FRAME_THREADS is None else int(LISA_FRAME_THREADS)
+    return max(1, min(t, n_frames))
+
+
 def _lisa_frame_first(lab_img, t, vals_t, s, periodic, where):
     """Frame ``t``'s contacts (pixels) and, for a frame with values, its draw plan."""
     import numba
@@ -830,19 +838,35 @@ def write_lisa(result: LisaResult, folder, movie=None, fmt: str = "parquet", pro
                         (folder / "maps" / f"cluster_map_t{t:04d}.png").write_bytes(png)
                     yield codes
                 return
-            # one frame at a time: the class-code stack never sits in memory whole
-            for t in range(movie.n_frames):
-                if t not in bounds:
-                    yield np.zeros(movie.shape[1:], dtype=np.uint8)
-                    continue
-                st, en = bounds[t]
-                part = lt.iloc[st:en]
-                lab = movie.frame_labels(t)
+            # a few frames at a time (threads: numpy indexing and PNG compression release
+            # the GIL): the class-code stack never sits in memory whole
+            def one(t, lab, part, name):
                 codes = plots.cluster_code_image(lab, part)
-                if t in drawn:   # straight from the codes through the palette, no matplotlib
+                if name is not None:   # straight from the codes through the palette, no matplotlib
                     plots.write_cluster_png(folder / "maps" / f"cluster_map_t{t:04d}.png", lab, codes,
-                                            scale=movie.scale, unit=movie.length_unit, title=title(t))
-                yield codes
+                                            scale=movie.scale, unit=movie.length_unit, title=name)
+                return codes
+
+            def args():
+                for t in range(movie.n_frames):
+                    if t not in bounds:
+                        yield None
+                        continue
+                    st, en = bounds[t]
+                    yield (t, movie.frame_labels(t), lt.iloc[st:en], title(t) if t in drawn else None)
+
+            threads = _lisa_threads_for(movie.n_frames)
+            if threads == 1:
+                for a in args():
+                    yield np.zeros(movie.shape[1:], dtype=np.uint8) if a is None else one(*a)
+                return
+            from concurrent.futures import ThreadPoolExecutor
+
+            blank = (lambda: np.zeros(movie.shape[1:], dtype=np.uint8),)
+            with ThreadPoolExecutor(threads) as pool:
+                yield from _ordered_threads(pool, lambda f, *a: f(*a),
+                                            ((one, *a) if a is not None else blank for a in args()),
+                                            2 * threads)
 
         gif_frames = []
         gif_step = max(1, int(np.ceil(movie.n_frames / 200)))   # at most 200 frames in the GIF
@@ -1018,11 +1042,14 @@ def run_dynamics(tracks_or_movie, settings: DynamicsSettings = DynamicsSettings(
         if not np.isfinite(k):
             k = None
         drift = s.drift_removal
-        stats = D.lag_statistics(tracks, a=a, k=k, lags=lags, remove_drift=drift, box=box, frame_interval=dt)
+        # one pass of the lag kernel for the statistics and the ageing windows
+        table = D.LagTable.from_tracks(tracks, a=a, k=k, lags=lags, remove_drift=drift, box=box,
+                                       frame_interval=dt)
+        stats = table.statistics()
         ag = None
         if s.ageing_windows > 0:
             ag = D.ageing(tracks, windows=s.ageing_windows, a=a, k=k, lags=lags, remove_drift=drift,
-                          box=box, frame_interval=dt)
+                          box=box, frame_interval=dt, table=table)
         vel = D.velocities(tracks, remove_drift=True, box=box, frame_interval=dt)
         # the grid covers the periodic box or the field of view of a movie, else the centroids
         extent = None
