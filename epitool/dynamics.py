@@ -82,7 +82,14 @@ def validate_tracks(tracks: pd.DataFrame, what: str = "tracks table", min_frames
                              f"(frame {df[C.FRAME].iloc[i]}, track {df[C.TRACK_ID].iloc[i]}); "
                              f"drop such rows or fill them")
         df[c] = v
-    df = df.sort_values([C.TRACK_ID, C.FRAME], kind="stable", ignore_index=True)
+    tid, fr = df[C.TRACK_ID].to_numpy(), df[C.FRAME].to_numpy()
+    dt_, df_ = np.diff(tid), np.diff(fr)
+    if np.all((dt_ > 0) | ((dt_ == 0) & (df_ >= 0))):
+        # already in (track_id, frame) order (tables made by epitool are): a stable sort
+        # would return the same rows, at ~1 s per million rows
+        df = df.reset_index(drop=True)
+    else:
+        df = df.sort_values([C.TRACK_ID, C.FRAME], kind="stable", ignore_index=True)
     dup = (np.diff(df[C.TRACK_ID].to_numpy()) == 0) & (np.diff(df[C.FRAME].to_numpy()) == 0)
     if dup.any():
         i = int(np.flatnonzero(dup)[0])
@@ -269,6 +276,77 @@ def _default_lags(T, lags):
     return lags[lags < T]
 
 
+class LagTable:
+    """Per (lag, time origin) MSD, Q, Fs and counts from one pass of the lag kernel; the
+    statistics over any window of origins are sums over its columns.
+
+    :func:`lag_statistics` (all origins or one window) and :func:`ageing` (several windows)
+    are reductions of one table, so ``epitool dynamics`` runs the kernel once for both (it
+    ran it once for the statistics and once more for the ageing windows, whose origins add up
+    to the same work). A window's numbers equal a kernel run restricted to it bit for bit:
+    each (lag, origin) is computed on its own and the other origins enter the sums as zeros,
+    as they did there.
+
+    Build it with :meth:`from_tracks`; ``out`` is ``(4, n_lags, T)``: msd, q, fs, count.
+    """
+
+    def __init__(self, out, lags, f0, dt, a, k):
+        self.out, self.lags, self.f0, self.dt, self.a, self.k = out, lags, int(f0), dt, a, k
+
+    @classmethod
+    def from_tracks(cls, tracks: pd.DataFrame, a: float | None = None, k: float | str | None = None,
+                    lags=None, frame_interval: float | None = None, remove_drift: bool = True,
+                    box=None, origins: tuple[int, int] | None = None, stacklevel: int = 2) -> "LagTable":
+        """The table of ``tracks`` (parameters as :func:`lag_statistics`; ``origins``
+        restricts the kernel to those origins)."""
+        df = _unwrap(validate_tracks(tracks), box)
+        dt = _dt(tracks, frame_interval)
+        if a is not None and not (np.isfinite(a) and a > 0):
+            raise InputError(f"overlap length a must be positive; got {a!r}")
+        if isinstance(k, str):
+            if k != "peak":
+                raise InputError(f"k must be a number, 'peak' or None; got {k!r}")
+            k = structure_factor(df, box=box).k_peak   # box-grid k: unwrapping is harmless
+        if k is not None and not (np.isfinite(k) and k > 0):
+            raise InputError(f"wavenumber k must be positive; got {k!r}")
+        pos, f0 = _dense(df)
+        T = pos.shape[0]
+        lg = _default_lags(T, lags)
+        t_lo, t_hi = 0, T
+        if origins is not None:
+            t_lo, t_hi = int(origins[0]) - f0, int(origins[1]) - f0
+        out = np.zeros((4, len(lg), T))
+        args = (max(t_lo, 0), min(t_hi, T), 0.0 if a is None else float(a), 0.0 if k is None else float(k))
+        _lag_kernel(pos, lg, *args, bool(remove_drift), out, _j0_table())
+        if remove_drift:
+            single = out[3] == 1
+            if single.any():
+                # the mean displacement of one cell is its own: removing it would make the cell
+                # stand still (MSD 0, Q 1); those (origin, lag) pairs keep the drift
+                raw = np.zeros_like(out)
+                _lag_kernel(pos, lg, *args, False, raw, _j0_table())
+                out[:, single] = raw[:, single]
+                n_pairs = int((out[3] > 0).sum())
+                warnings.warn(EpitoolWarning(
+                    f"drift removal skipped for {int(single.sum())} of {n_pairs} (time origin, lag) "
+                    "pairs that hold a single tracked cell (removing the mean motion of one cell sets "
+                    "its displacement to 0); their MSD, Q and Fs keep the drift"), stacklevel=stacklevel + 1)
+        return cls(out, lg, f0, dt, a, k)
+
+    def statistics(self, origins: tuple[int, int] | None = None) -> pd.DataFrame:
+        """The :func:`lag_statistics` table over the origins ``start <= frame < stop``
+        (absolute frame numbers; default all)."""
+        out = self.out
+        if origins is not None:
+            T = out.shape[2]
+            lo = min(max(int(origins[0]) - self.f0, 0), T)
+            hi = min(max(int(origins[1]) - self.f0, lo), T)
+            if lo > 0 or hi < T:
+                out = np.zeros_like(self.out)
+                out[:, :, lo:hi] = self.out[:, :, lo:hi]
+        return _aggregate(out, self.lags, self.dt, self.a, self.k)
+
+
 def lag_statistics(tracks: pd.DataFrame, a: float | None = None, k: float | str | None = None,
                    lags=None, frame_interval: float | None = None, remove_drift: bool = True,
                    box=None, origins: tuple[int, int] | None = None) -> pd.DataFrame:
@@ -302,39 +380,8 @@ def lag_statistics(tracks: pd.DataFrame, a: float | None = None, k: float | str 
         ``lag, lag_time, msd, msd_std, [q, q_std], [fs, fs_std], n_origins, n_pairs``;
         lags without any valid displacement are dropped. ``attrs`` has ``k``, ``a``.
     """
-    df = _unwrap(validate_tracks(tracks), box)
-    dt = _dt(tracks, frame_interval)
-    if a is not None and not (np.isfinite(a) and a > 0):
-        raise InputError(f"overlap length a must be positive; got {a!r}")
-    if isinstance(k, str):
-        if k != "peak":
-            raise InputError(f"k must be a number, 'peak' or None; got {k!r}")
-        k = structure_factor(df, box=box).k_peak   # box-grid k: unwrapping is harmless
-    if k is not None and not (np.isfinite(k) and k > 0):
-        raise InputError(f"wavenumber k must be positive; got {k!r}")
-    pos, f0 = _dense(df)
-    T = pos.shape[0]
-    lg = _default_lags(T, lags)
-    t_lo, t_hi = 0, T
-    if origins is not None:
-        t_lo, t_hi = int(origins[0]) - f0, int(origins[1]) - f0
-    out = np.zeros((4, len(lg), T))
-    args = (max(t_lo, 0), min(t_hi, T), 0.0 if a is None else float(a), 0.0 if k is None else float(k))
-    _lag_kernel(pos, lg, *args, bool(remove_drift), out, _j0_table())
-    if remove_drift:
-        single = out[3] == 1
-        if single.any():
-            # the mean displacement of one cell is its own: removing it would make the cell
-            # stand still (MSD 0, Q 1); those (origin, lag) pairs keep the drift
-            raw = np.zeros_like(out)
-            _lag_kernel(pos, lg, *args, False, raw, _j0_table())
-            out[:, single] = raw[:, single]
-            n_pairs = int((out[3] > 0).sum())
-            warnings.warn(EpitoolWarning(
-                f"drift removal skipped for {int(single.sum())} of {n_pairs} (time origin, lag) "
-                "pairs that hold a single tracked cell (removing the mean motion of one cell sets "
-                "its displacement to 0); their MSD, Q and Fs keep the drift"), stacklevel=2)
-    return _aggregate(out, lg, dt, a, k)
+    return LagTable.from_tracks(tracks, a=a, k=k, lags=lags, frame_interval=frame_interval,
+                                remove_drift=remove_drift, box=box, origins=origins).statistics()
 
 
 def _aggregate(out, lg, dt, a, k):
@@ -389,7 +436,8 @@ def self_intermediate(tracks: pd.DataFrame, k="peak", lags=None, frame_interval=
 
 
 def ageing(tracks: pd.DataFrame, windows=3, a: float | None = None, k="peak", lags=None,
-           frame_interval=None, remove_drift: bool = True, box=None) -> pd.DataFrame:
+           frame_interval=None, remove_drift: bool = True, box=None, table: LagTable | None = None
+           ) -> pd.DataFrame:
     """Q(Δ) and Fs(k, Δ) for separate windows of time origins (the paper's ageing test).
 
     Parameters
@@ -400,6 +448,10 @@ def ageing(tracks: pd.DataFrame, windows=3, a: float | None = None, k="peak", la
     a, k, lags, frame_interval, remove_drift, box
         As :func:`lag_statistics` (``k`` is fixed once, from all frames, so windows are
         comparable).
+    table : LagTable, optional
+        The kernel's table of these tracks with these parameters, when the caller has it
+        (``epitool dynamics`` makes one for the statistics and the windows); the windows
+        are sums over its origins.
 
     Returns
     -------
@@ -418,15 +470,23 @@ def ageing(tracks: pd.DataFrame, windows=3, a: float | None = None, k="peak", la
         if k != "peak":
             raise InputError(f"k must be a number, 'peak' or None; got {k!r}")
         k = structure_factor(df, box=box).k_peak
+    if table is None:
+        table = LagTable.from_tracks(df, a=a, k=k, lags=lags, frame_interval=frame_interval,
+                                     remove_drift=remove_drift, box=box)
+    return ageing_windows(table, windows)
+
+
+def ageing_windows(table: LagTable, windows) -> pd.DataFrame:
+    """The :func:`ageing` table of ``windows`` (``[(start, stop), ...]``, absolute frames)
+    from one :class:`LagTable`."""
     parts = []
     for lo, hi in windows:
-        r = lag_statistics(df, a=a, k=k, lags=lags, frame_interval=frame_interval,
-                           remove_drift=remove_drift, box=box, origins=(lo, hi))
+        r = table.statistics(origins=(lo, hi))
         r.insert(0, C.T_ORIGIN, int(lo))
         r.insert(1, "t_origin_stop", int(hi))
         parts.append(r)
     out = pd.concat(parts, ignore_index=True)
-    out.attrs.update({"a": a, "k": k})
+    out.attrs.update({"a": table.a, "k": table.k})
     return out
 
 
@@ -502,13 +562,26 @@ def structure_factor(tracks: pd.DataFrame, box=None, max_frames: int = 10,
     sel = half & (kk <= k_max)
     acc = np.zeros(kk.shape)
     f_all = tracks[C.FRAME].to_numpy()
+    kxp = kx[nx:]                                       # kx >= 0; kx < 0 by symmetry below
     for f in use:
         m = f_all == f
         y, x = y_all[m] - y0, x_all[m] - x0
-        ey = np.exp(-1j * np.outer(ky, y))
-        ex = np.exp(-1j * np.outer(kx, x))
-        rho = ey @ ex.T
-        acc += np.abs(rho) ** 2 / max(m.sum(), 1)
+        # rho(ky, ±kx) = Σ (cy - i sy)(cx ∓ i sx) in real arithmetic: one real product of
+        # [cos; sin](ky y) with [cos; sin](kx x) for kx >= 0 gives all four sums, half the
+        # operations of the complex product over every kx (which it replaced; equal to
+        # ~1e-13 relative, tests/test_dynamics.py)
+        py, px = np.outer(ky, y), np.outer(kxp, x)
+        a = np.concatenate([np.cos(py), np.sin(py)])
+        b = np.concatenate([np.cos(px), np.sin(px)])
+        p = a @ b.T
+        n1 = ny + 1
+        cc, cs = p[:n1, :nx + 1], p[:n1, nx + 1:]        # Σ cy cx, Σ cy sx
+        sc, ss = p[n1:, :nx + 1], p[n1:, nx + 1:]        # Σ sy cx, Σ sy sx
+        s_pos = (cc - ss) ** 2 + (sc + cs) ** 2           # kx >= 0
+        s_neg = (cc + ss) ** 2 + (sc - cs) ** 2           # -kx
+        inv_n = 1.0 / max(m.sum(), 1)
+        acc[:, nx:] += s_pos * inv_n
+        acc[:, :nx] += s_neg[:, :0:-1] * inv_n
     s2d = acc / len(use)
     dk = 2 * np.pi / max(Ly, Lx)
     bins = np.arange(0, k_max + dk, dk) if n_bins is None else np.linspace(0, k_max, n_bins + 1)

@@ -8,7 +8,7 @@ from scipy.special import j0
 from epitool import dynamics as D
 from epitool.errors import EpitoolWarning, InputError
 
-from epitool._reference.dynamics import naive_lag_kernel, naive_msd_table
+from epitool._reference.dynamics import naive_lag_kernel, naive_msd_table, naive_structure_factor_2d
 
 
 def table(pos, frames=None, ids=None):
@@ -128,6 +128,51 @@ def test_structure_factor_peaks_at_cell_spacing():
     assert abs(s.k_peak / (2 * np.pi / 20) - 1) < 0.05
     assert s.spacing == pytest.approx(np.sqrt(400 * 400 / 400))
     assert s.table["s"].max() > 2
+
+
+def test_structure_factor_equals_the_direct_sum_over_particles():
+    """The real-arithmetic product gives the binned S(k) of the direct complex sum over
+    particles for every k-vector (an independent twin), and the same peak."""
+    rng = np.random.default_rng(7)
+    box = (120.0, 96.0)
+    frames = [(rng.uniform(0, box[0], 90), rng.uniform(0, box[1], 90)) for _ in range(2)]
+    df = pd.concat([pd.DataFrame({"frame": t, "y": y, "x": x}) for t, (y, x) in enumerate(frames)])
+    got = D.structure_factor(df, box=box)
+    ell = np.sqrt(box[0] * box[1] / 90)
+    k_max = 3.2 * np.pi / ell
+    ky, kx, s2d = naive_structure_factor_2d(frames, box, k_max)
+    KY, KX = np.meshgrid(ky, kx, indexing="ij")
+    kk = np.hypot(KY, KX)
+    sel = ((KY > 0) | ((KY == 0) & (KX > 0))) & (kk <= k_max)
+    dk = 2 * np.pi / max(box)
+    bins = np.arange(0, k_max + dk, dk)
+    which = np.digitize(kk[sel], bins) - 1
+    n = len(bins) - 1
+    cnt = np.bincount(which, minlength=n)[:n]
+    ref = np.bincount(which, weights=s2d[sel], minlength=n)[:n][cnt > 0] / cnt[cnt > 0]
+    np.testing.assert_allclose(got.table["s"], ref, rtol=1e-10, atol=1e-12)
+    np.testing.assert_array_equal(got.table["n_modes"], cnt[cnt > 0])
+    cand = got.table["k"] > np.pi / ell
+    assert got.k_peak == got.table["k"][cand].to_numpy()[np.argmax(ref[cand.to_numpy()])]
+
+
+def test_one_lag_table_serves_statistics_and_ageing_bit_for_bit():
+    """epitool dynamics runs the lag kernel once: the statistics and the ageing windows
+    reduced from one LagTable equal separate kernel runs (all origins; one window each)
+    exactly, and validate_tracks returns the same table whether or not its input was
+    already sorted."""
+    pos = brownian(120, 45, 0.4, 21)
+    df = table(pos)
+    shuffled = df.sample(frac=1.0, random_state=3)
+    pd.testing.assert_frame_equal(D.validate_tracks(shuffled), D.validate_tracks(df))
+    tab = D.LagTable.from_tracks(df, a=0.5, k=1.3, lags=[1, 3, 10])
+    pd.testing.assert_frame_equal(tab.statistics(), D.lag_statistics(df, a=0.5, k=1.3, lags=[1, 3, 10]),
+                                  check_exact=True)
+    via_table = D.ageing(df, windows=3, a=0.5, k=1.3, lags=[1, 3, 10], table=tab)
+    for lo, hi in [(0, 15), (15, 30), (30, 45)]:
+        sep = D.LagTable.from_tracks(df, a=0.5, k=1.3, lags=[1, 3, 10], origins=(lo, hi)).statistics()
+        got = via_table[via_table["t_origin"] == lo].drop(columns=["t_origin", "t_origin_stop"])
+        pd.testing.assert_frame_equal(got.reset_index(drop=True), sep, check_exact=True)
 
 
 def test_ageing_windows_equal_origin_restricted_statistics():

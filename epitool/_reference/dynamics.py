@@ -53,3 +53,23 @@ def naive_msd_table(tracks, lags, remove_drift=True):
         m["r2"] = m["dy"] ** 2 + m["dx"] ** 2
         res.append((lag, m.groupby("frame")["r2"].mean().mean()))
     return np.array(res)
+
+
+def naive_structure_factor_2d(frames, box, k_max):
+    """``S(k_y, k_x) = <|Σ_j exp(-i k·r_j)|²> / N`` on the grid ``2π (n / Ly, m / Lx)``,
+    ``0 <= n <= ny``, ``-nx <= m <= nx``, by the direct sum over particles for every
+    k-vector (complex exponentials, no factorisation): the twin of the real-arithmetic
+    matrix product in :func:`epitool.dynamics.structure_factor`. ``frames`` is a list of
+    ``(y, x)`` arrays. Returns ``(ky, kx, S)``."""
+    Ly, Lx = box
+    ny = int(np.floor(k_max * Ly / (2 * np.pi)))
+    nx = int(np.floor(k_max * Lx / (2 * np.pi)))
+    ky = 2 * np.pi * np.arange(0, ny + 1) / Ly
+    kx = 2 * np.pi * np.arange(-nx, nx + 1) / Lx
+    s = np.zeros((len(ky), len(kx)))
+    for y, x in frames:
+        for i, a in enumerate(ky):
+            for j, b in enumerate(kx):
+                rho = np.exp(-1j * (a * y + b * x)).sum()
+                s[i, j] += abs(rho) ** 2 / len(y)
+    return ky, kx, s / len(frames)
