@@ -340,6 +340,38 @@ def _morlet_samples(scales: np.ndarray, L: int, n: int) -> np.ndarray:
                              * np.exp(-0.5 * (vec / s) ** 2))
 
 
+#: built kernels (FFT spectra or direct matrices) kept for repeated calls with the same
+#: (n, periods, dt): a few entries, none above _CACHE_MAX_BYTES
+_KERNEL_CACHE: dict = {}
+_CACHE_ENTRIES = 4
+_CACHE_MAX_BYTES = 64 * 2**20
+
+
+def _cached(kind: str, periods: np.ndarray, dt: float, n: int, build):
+    """``build(periods, dt, n)``, memoised on (kind, n, dt, periods) in :data:`_KERNEL_CACHE`.
+
+    The cached arrays are read-only; :func:`clear_kernel_cache` empties the cache.
+    """
+    key = (kind, int(n), float(dt), periods.tobytes())
+    hit = _KERNEL_CACHE.pop(key, None)
+    if hit is None:
+        hit = build(periods, dt, n)
+        arrays = [g.spectra for g in hit] if isinstance(hit, list) else [hit]
+        if sum(a.nbytes for a in arrays) > _CACHE_MAX_BYTES:
+            return hit
+        for a in arrays:
+            a.flags.writeable = False
+    _KERNEL_CACHE[key] = hit                  # most recently used last
+    while len(_KERNEL_CACHE) > _CACHE_ENTRIES:
+        del _KERNEL_CACHE[next(iter(_KERNEL_CACHE))]
+    return hit
+
+
+def clear_kernel_cache() -> None:
+    """Forget the Morlet kernels built by earlier calls (benchmarks time cold calls)."""
+    _KERNEL_CACHE.clear()
+
+
 def _morlet_kernels(periods: np.ndarray, dt: float, n: int) -> list[_KernelGroup]:
     """Sampled, clipped Morlet wavelets on pyBOAT's grid, FFT'd in groups of equal size."""
     scales, lengths, offs = _morlet_lengths(periods, dt, n)
@@ -369,7 +401,8 @@ def _direct_matrix(periods: np.ndarray, dt: float, n: int) -> np.ndarray:
     ``W[s, p, t] = Σ_u x[s, u] w_p[t + off_p - u]`` (the 'same' linear convolution, terms
     outside the support ``0 <= t + off_p - u < L_p`` are zero): column ``2 (p n + t)`` holds
     the real part and the next one the imaginary part of that coefficient, so ``x @ K``
-    viewed as complex is the (n_signals, n_periods, n) transform.
+    viewed as complex is the (n_signals, n_periods, n) transform. Built by one gather per
+    distinct support length (the offset depends on the length only).
     """
     scales, lengths, offs = _morlet_lengths(periods, dt, n)
     K = np.zeros((n, periods.size, n), dtype=complex)
@@ -378,94 +411,105 @@ def _direct_matrix(periods: np.ndarray, dt: float, n: int) -> np.ndarray:
     for L in np.unique(lengths):
         rr = np.flatnonzero(lengths == L)
         w = _morlet_samples(scales[rr], int(L), n)
-        for q, k in enumerate(rr):
-            j = t + offs[k] - u
-            inside = (j >= 0) & (j < L)
-            K[:, k, :][inside] = w[q][j[inside]]
+        j = t + (int(L) - 1) // 2 - u                       # (n, n): u rows, t columns
+        inside = (j >= 0) & (j < L)
+        vals = w[:, np.where(inside, j, 0)]                 # (len(rr), n, n)
+        vals[:, ~inside] = 0
+        K[:, rr, :] = vals.transpose(1, 0, 2)
     return K.reshape(n, -1).view(np.float64)
 
 
-@numba.njit(cache=True, nogil=True)
-def _product_kernel(xf, sp, out):  # pragma: no cover - compiled
-    """out[s, j, k] = xf[s, k] * sp[j, k] (signal spectra times kernel spectra)."""
-    c, g, m = out.shape
-    for s in range(c):
-        for j in range(g):
-            for k in range(m):
-                out[s, j, k] = xf[s, k] * sp[j, k]
+@numba.njit(cache=True, fastmath=_FASTMATH, nogil=True, inline="always")
+def _pw(w, iv):  # pragma: no cover - compiled
+    return (w.real * w.real + w.imag * w.imag) * iv
 
 
 @numba.njit(cache=True, fastmath=_FASTMATH, nogil=True)
-def _ridge_kernel(y, n, inv_var, p0, masked, t_lo, t_hi, keep, mod,
-                  best, idx, z, nb, prev, spec, spec_out):  # pragma: no cover - compiled
+def _fold_kernel(y, n, inv_var, p0, masked, t_lo, t_hi, keep, mod,
+                 best, idx, z, nb, last, spec, spec_out):  # pragma: no cover - compiled
     """Fold one block of period rows into the running ridge and spectra.
 
     ``y`` (c, g, >= n) holds the complex transform of periods ``p0 .. p0 + g - 1``; blocks
-    arrive in ascending period order. Power is ``|y|² * inv_var``. Per time point the
-    running first maximum over periods (``best``, ``idx``, transform ``z``) and the power of
-    its two period neighbours (``nb[:, 0]``, ``nb[:, 2]``; ``prev`` holds the previous row)
-    are updated; per period row the mean power over unmasked times (``spec``) and over the
-    unmasked times [t_lo, t_hi) outside the cone of influence (``spec_out``) is written.
-    With ``keep`` the power is also stored in ``mod[:, p0 + j]`` (NaN where masked).
+    arrive in ascending period order. Power is ``|y|² * inv_var``. Per period row: the mean
+    power over unmasked times (``spec``) and over the unmasked times [t_lo, t_hi) outside
+    the cone of influence (``spec_out``), and the running first maximum over periods per
+    time (``best``, ``idx``), written branch-free so the row loop vectorises. With ``keep``
+    the power is also stored in ``mod[:, p0 + j]`` (NaN where masked).
+
+    After the rows, one pass over the times whose maximum moved into this block reads the
+    transform ``z`` there and the power of its period neighbours (``nb[:, 0]``, ``nb[:, 2]``;
+    ``last`` carries the previous block's last row, and a maximum on a block's last row gets
+    its upper neighbour from the next block's first row). Same readout as the reference
+    kernel that updated the neighbours on every row (``epitool._reference.wavelets``).
     """
     c, g, _ = y.shape
-    pw = np.empty(n)
     for s in range(c):
         iv = inv_var[s]
         any_mask = False
         for t in range(n):
-            if masked[s, t]:
-                any_mask = True
+            any_mask |= masked[s, t]
+        bs = best[s]
+        ix = idx[s]
         for j in range(g):
             p = p0 + j
-            for t in range(n):
-                w = y[s, j, t]
-                pw[t] = (w.real * w.real + w.imag * w.imag) * iv
-            if any_mask:
-                for t in range(n):
-                    if masked[s, t]:
-                        pw[t] = np.nan
-            if keep:
-                for t in range(n):
-                    mod[s, p, t] = pw[t]
+            yr = y[s, j]
             lo = t_lo[p]
             hi = t_hi[p]
-            if any_mask:
-                acc = 0.0
-                cnt = 0
-                acc_o = 0.0
-                cnt_o = 0
+            acc = 0.0
+            acc_o = 0.0
+            if not any_mask:
                 for t in range(n):
-                    v = pw[t]
-                    if v == v:
-                        acc += v
-                        cnt += 1
-                        if t >= lo and t < hi:
-                            acc_o += v
-                            cnt_o += 1
-            else:
-                acc = 0.0
-                for t in range(n):
-                    acc += pw[t]
-                acc_o = 0.0
-                for t in range(lo, hi):
-                    acc_o += pw[t]
+                    v = _pw(yr[t], iv)
+                    acc += v
+                    acc_o += v if (t >= lo) & (t < hi) else 0.0
+                    b = bs[t]
+                    up = v > b
+                    bs[t] = v if up else b
+                    ix[t] = p if up else ix[t]
+                if keep:
+                    for t in range(n):
+                        mod[s, p, t] = _pw(yr[t], iv)
                 cnt = n
                 cnt_o = hi - lo
+            else:
+                cnt = 0
+                cnt_o = 0
+                for t in range(n):
+                    if masked[s, t]:
+                        if keep:
+                            mod[s, p, t] = np.nan
+                        continue
+                    v = _pw(yr[t], iv)
+                    if keep:
+                        mod[s, p, t] = v
+                    acc += v
+                    cnt += 1
+                    if t >= lo and t < hi:
+                        acc_o += v
+                        cnt_o += 1
+                    if v > bs[t]:
+                        bs[t] = v
+                        ix[t] = p
             spec[s, p] = acc / cnt if cnt > 0 else np.nan
             spec_out[s, p] = acc_o / cnt_o if cnt_o > 0 else np.nan
-            for t in range(n):
-                v = pw[t]
-                # the row after the current maximum is its upper neighbour
-                nb[s, 2, t] = v if idx[s, t] == p - 1 else nb[s, 2, t]
-                if v > best[s, t]:
-                    best[s, t] = v
-                    idx[s, t] = p
-                    z[s, t] = y[s, j, t]
-                    nb[s, 0, t] = prev[s, t] if p > 0 else v
-                    nb[s, 1, t] = v
-                    nb[s, 2, t] = v
-                prev[s, t] = v
+        for t in range(n):
+            i = ix[t]
+            if i >= p0:
+                jj = i - p0
+                z[s, t] = y[s, jj, t]
+                nb[s, 1, t] = bs[t]
+                if jj > 0:
+                    nb[s, 0, t] = _pw(y[s, jj - 1, t], iv)
+                elif i > 0:
+                    nb[s, 0, t] = last[s, t]
+                else:
+                    nb[s, 0, t] = bs[t]
+                nb[s, 2, t] = _pw(y[s, jj + 1, t], iv) if jj + 1 < g else bs[t]
+            elif p0 > 0 and i == p0 - 1:
+                # the maximum is the previous block's last row: this block's first row is
+                # its upper neighbour
+                nb[s, 2, t] = _pw(y[s, 0, t], iv)
+            last[s, t] = _pw(y[s, g - 1, t], iv)
 
 
 def _coi_intervals(periods: np.ndarray, n: int, dt: float):
@@ -984,97 +1028,93 @@ def wavelet(signals, dt: float, periods, T_c: float | None = None, *,
 
 def _transform_group(xm, var, p, dt, workers, live, lo, hi, nt, modulus, transform,
                      spectrum, spectrum_out, ridge_index, ridge_z, ridge_nb, masked, keep_modulus):
-    """Transform the live signals of one valid span [lo, hi] in cache-sized blocks.
+    """Transform the live signals of one valid span [lo, hi] in cache-sized chunks.
 
-    Per chunk of signals and block of periods sharing an FFT size: product of the signal
-    spectra with the kernel spectra, one batched inverse FFT in place, then one compiled
-    pass that folds the block into the running ridge and spectra (and the stored power).
-    Chunks run on ``workers`` threads (default ``numba.get_num_threads()``); the chunking
-    does not depend on it, so neither do the results.
+    Signals of at most :data:`DIRECT_MAX_N` samples: direct convolution as one real matrix
+    product per chunk (``x @ K``, :func:`_direct_matrix`), one BLAS thread per chunk (BLAS
+    threads on top of ours, or on a busy machine, only contend for the same cores). Longer
+    signals: per block of periods sharing an FFT size, product of the signal spectra with
+    the kernel spectra and one batched inverse FFT in place. Either way one compiled pass
+    (:func:`_fold_kernel`) folds each block into the running ridge and spectra (and the
+    stored power). Chunks run on ``workers`` threads (default ``numba.get_num_threads()``);
+    the chunking does not depend on it, so neither do the results.
     """
     n = hi - lo + 1
     n_p = p.size
     if n <= DIRECT_MAX_N:
-        return _transform_direct(xm, var, p, dt, workers, live, lo, hi, nt, modulus, transform,
-                                 spectrum, spectrum_out, ridge_index, ridge_z, ridge_nb, masked,
-                                 keep_modulus)
-    groups = _morlet_kernels(p, dt, n)
+        K = _cached("direct", p, dt, n, _direct_matrix)
+
+        def fold(xc, c, scratch, st):
+            y = np.matmul(xc, K, out=scratch[:c * n_p * n].view(np.float64).reshape(c, 2 * n_p * n))
+            y = y.view(complex).reshape(c, n_p, n)
+            st.fold(y, 0)
+
+        return _run_transform(fold, n_p * n, _DIRECT_BYTES, True, xm, var, p, dt, workers,
+                              live, lo, hi, nt, modulus, transform, spectrum, spectrum_out,
+                              ridge_index, ridge_z, ridge_nb, masked, keep_modulus)
+    groups = _cached("fft", p, dt, n, _morlet_kernels)
     blocks = []
     for g in groups:
         for k in range(0, g.index.size, _BLOCK_PERIODS):
             blocks.append((g, int(g.index[0]) + k, g.spectra[k:k + _BLOCK_PERIODS]))
-    t_lo, t_hi = _coi_intervals(p, n, dt)
-    biggest = max(sp.shape[0] * sp.shape[1] for _, _, sp in blocks) * 16
-    chunk = int(max(1, min(live.size, _BLOCK_BYTES // biggest)))
-    full = lo == 0 and hi == nt - 1
-    inv_var = 1.0 / var
-    dummy = np.empty((1, 1, 1))
-    if workers is None:
-        workers = numba.get_num_threads()
-    starts = list(range(0, live.size, chunk))
-    threads = int(max(1, min(int(workers), len(starts))))
-    local = threading.local()
+    biggest = max(sp.size for _, _, sp in blocks)
 
-    def one(a):
-        # the scratch buffer is allocated once per thread and reused
-        scratch = getattr(local, "scratch", None)
-        if scratch is None:
-            scratch = local.scratch = np.empty(chunk * biggest // 16, dtype=complex)
-        rows = live[a:a + chunk]
-        c = rows.size
-        contiguous = keep_modulus and full and rows[-1] - rows[0] + 1 == c
-        if contiguous:
-            mod = modulus[rows[0]:rows[-1] + 1]
-        elif keep_modulus:
-            mod = np.empty((c, n_p, n))
-        else:
-            mod = dummy
-        xc = xm[a:a + chunk]
-        m_rows = np.ascontiguousarray(masked[rows, lo:hi + 1])
-        best = np.full((c, n), -np.inf)
-        idx = np.full((c, n), -1, dtype=np.int64)
-        z = np.full((c, n), np.nan + 0j)
-        nb = np.full((c, 3, n), np.nan)
-        prev = np.full((c, n), np.nan)
-        spec = np.empty((c, n_p))
-        spec_o = np.empty((c, n_p))
-        iv = inv_var[a:a + chunk]
+    def fold(xc, c, scratch, st):
         xf, xf_n = None, -1
         for g, p0, sp in blocks:
             if g.nfft != xf_n:
                 xf, xf_n = sfft.fft(xc, n=g.nfft, axis=1), g.nfft
             y = scratch[:c * sp.size].reshape(c, sp.shape[0], sp.shape[1])
-            _product_kernel(xf, sp, y)
+            np.multiply(xf[:, None, :], sp[None], out=y)
             # in place for contiguous complex input; use the returned array regardless
-            y = sfft.ifft(y, axis=2, overwrite_x=True)
-            _ridge_kernel(y, n, iv, p0, m_rows, t_lo, t_hi, keep_modulus, mod,
-                          best, idx, z, nb, prev, spec, spec_o)
-            if transform is not None:
-                transform[rows, p0:p0 + sp.shape[0], lo:hi + 1] = y[:, :, :n]
-        spectrum[rows] = spec
-        spectrum_out[rows] = spec_o
-        ridge_index[rows, lo:hi + 1] = idx
-        ridge_z[rows, lo:hi + 1] = z
-        ridge_nb[rows, :, lo:hi + 1] = nb
-        if keep_modulus and not contiguous:
-            modulus[rows, :, lo:hi + 1] = mod
+            st.fold(sfft.ifft(y, axis=2, overwrite_x=True), p0)
 
-    _run_chunks(one, starts, threads)
+    return _run_transform(fold, biggest, _BLOCK_BYTES, False, xm, var, p, dt, workers, live,
+                          lo, hi, nt, modulus, transform, spectrum, spectrum_out, ridge_index,
+                          ridge_z, ridge_nb, masked, keep_modulus)
 
 
-def _transform_direct(xm, var, p, dt, workers, live, lo, hi, nt, modulus, transform, spectrum,
-                      spectrum_out, ridge_index, ridge_z, ridge_nb, masked, keep_modulus):
-    """:func:`_transform_group` for short signals: direct convolution as one real matrix
-    product per chunk of signals (``x @ K``, :func:`_direct_matrix`), then the same
-    compiled ridge pass over all periods at once. Chunks run on ``workers`` threads, each
-    product on one BLAS thread (when threadpoolctl is installed): BLAS threads on top of
-    ours, or on a busy machine, only contend for the same cores (measured: 2 BLAS threads
-    at half the rate of one on a loaded 2-core machine)."""
+class _ChunkState:
+    """The running readout of one chunk of signals (rows ``rows`` of the outputs) and the
+    fold of a block of transform rows into it."""
+
+    def __init__(self, rows, n, n_p, iv, masked, t_lo, t_hi, mod, keep, transform, lo, hi):
+        c = rows.size
+        self.rows, self.n, self.iv, self.masked = rows, n, iv, masked
+        self.t_lo, self.t_hi, self.mod, self.keep = t_lo, t_hi, mod, keep
+        self.transform, self.lo, self.hi = transform, lo, hi
+        self.best = np.full((c, n), -np.inf)
+        self.idx = np.full((c, n), -1, dtype=np.int64)
+        self.z = np.full((c, n), np.nan + 0j)
+        self.nb = np.full((c, 3, n), np.nan)
+        self.last = np.full((c, n), np.nan)
+        self.spec = np.empty((c, n_p))
+        self.spec_o = np.empty((c, n_p))
+
+    def fold(self, y, p0):
+        """Fold ``y`` (c, g, >= n), the transform of periods p0 .. p0 + g - 1."""
+        _fold_kernel(y, self.n, self.iv, p0, self.masked, self.t_lo, self.t_hi, self.keep,
+                     self.mod, self.best, self.idx, self.z, self.nb, self.last, self.spec,
+                     self.spec_o)
+        if self.transform is not None:
+            self.transform[self.rows, p0:p0 + y.shape[1], self.lo:self.hi + 1] = y[:, :, :self.n]
+
+
+def _run_transform(fold, scratch_per_signal, budget, one_blas, xm, var, p, dt, workers, live,
+                   lo, hi, nt, modulus, transform, spectrum, spectrum_out, ridge_index, ridge_z,
+                   ridge_nb, masked, keep_modulus):
+    """The chunk loop shared by the direct and FFT paths.
+
+    ``fold(x_chunk, c, scratch, state)`` transforms the ``c`` mean-free signals of a chunk
+    and folds every block into ``state`` (a :class:`_ChunkState`); ``scratch`` is a complex
+    buffer of ``chunk * scratch_per_signal`` elements, allocated once per thread. Chunks
+    hold as many signals as fit ``budget`` bytes of scratch; they run on ``workers``
+    threads and write disjoint rows of the outputs.
+    """
     n = hi - lo + 1
     n_p = p.size
-    K = _direct_matrix(p, dt, n)
     t_lo, t_hi = _coi_intervals(p, n, dt)
-    chunk = int(max(1, min(live.size, _DIRECT_BYTES // (16 * n_p * n))))
+    chunk = int(max(1, min(live.size, budget // (16 * scratch_per_signal))))
     full = lo == 0 and hi == nt - 1
     inv_var = 1.0 / var
     dummy = np.empty((1, 1, 1))
@@ -1085,9 +1125,9 @@ def _transform_direct(xm, var, p, dt, workers, live, lo, hi, nt, modulus, transf
     local = threading.local()
 
     def one(a):
-        buf = getattr(local, "buf", None)
-        if buf is None:
-            buf = local.buf = np.empty((chunk, 2 * n_p * n))
+        scratch = getattr(local, "scratch", None)
+        if scratch is None:
+            scratch = local.scratch = np.empty(chunk * scratch_per_signal, dtype=complex)
         rows = live[a:a + chunk]
         c = rows.size
         contiguous = keep_modulus and full and rows[-1] - rows[0] + 1 == c
@@ -1097,27 +1137,19 @@ def _transform_direct(xm, var, p, dt, workers, live, lo, hi, nt, modulus, transf
             mod = np.empty((c, n_p, n))
         else:
             mod = dummy
-        y = np.matmul(xm[a:a + chunk], K, out=buf[:c]).view(complex).reshape(c, n_p, n)
-        best = np.full((c, n), -np.inf)
-        idx = np.full((c, n), -1, dtype=np.int64)
-        z = np.full((c, n), np.nan + 0j)
-        nb = np.full((c, 3, n), np.nan)
-        prev = np.full((c, n), np.nan)
-        spec = np.empty((c, n_p))
-        spec_o = np.empty((c, n_p))
-        _ridge_kernel(y, n, inv_var[a:a + chunk], 0, np.ascontiguousarray(masked[rows, lo:hi + 1]),
-                      t_lo, t_hi, keep_modulus, mod, best, idx, z, nb, prev, spec, spec_o)
-        if transform is not None:
-            transform[rows, :, lo:hi + 1] = y
-        spectrum[rows] = spec
-        spectrum_out[rows] = spec_o
-        ridge_index[rows, lo:hi + 1] = idx
-        ridge_z[rows, lo:hi + 1] = z
-        ridge_nb[rows, :, lo:hi + 1] = nb
+        st = _ChunkState(rows, n, n_p, inv_var[a:a + chunk],
+                         np.ascontiguousarray(masked[rows, lo:hi + 1]), t_lo, t_hi, mod,
+                         keep_modulus, transform, lo, hi)
+        fold(xm[a:a + chunk], c, scratch, st)
+        spectrum[rows] = st.spec
+        spectrum_out[rows] = st.spec_o
+        ridge_index[rows, lo:hi + 1] = st.idx
+        ridge_z[rows, lo:hi + 1] = st.z
+        ridge_nb[rows, :, lo:hi + 1] = st.nb
         if keep_modulus and not contiguous:
             modulus[rows, :, lo:hi + 1] = mod
 
-    with _one_blas_thread(True):
+    with _one_blas_thread(one_blas):
         _run_chunks(one, starts, threads)
 
 
@@ -1134,17 +1166,26 @@ def _run_chunks(one, starts, threads: int) -> None:
         list(pool.map(one, starts))
 
 
+_BLAS_CONTROLLER = []
+
+
 def _one_blas_thread(active: bool):
-    """Context: BLAS on one thread while our own threads run (no-op without threadpoolctl)."""
+    """Context: BLAS on one thread while our own threads run (no-op without threadpoolctl).
+
+    The controller (which scans the loaded libraries, ~ms) is created once per process.
+    """
     import contextlib
 
     if active:
-        try:
-            from threadpoolctl import threadpool_limits
-        except ImportError:  # pragma: no cover - optional
-            pass
-        else:
-            return threadpool_limits(1, user_api="blas")
+        if not _BLAS_CONTROLLER:
+            try:
+                from threadpoolctl import ThreadpoolController
+            except ImportError:  # pragma: no cover - optional
+                _BLAS_CONTROLLER.append(None)
+            else:
+                _BLAS_CONTROLLER.append(ThreadpoolController())
+        if _BLAS_CONTROLLER[0] is not None:
+            return _BLAS_CONTROLLER[0].limit(limits=1, user_api="blas")
     return contextlib.nullcontext()
 
 

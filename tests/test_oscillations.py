@@ -15,12 +15,12 @@ from epitool.errors import EpitoolWarning, InputError
 from epitool.movie import Movie
 from epitool.oscillations import (compare_classes, ensemble_dynamics, grid_signals, summarize,
                                   track_signals, welch_ttest)
-from epitool.wavelets import (_coi_intervals, _product_kernel, _ridge_kernel, amplitude_envelope,
+from epitool.wavelets import (_coi_intervals, _fold_kernel, amplitude_envelope,
                               cone_of_influence, fourier_peak_ratio, fourier_power,
                               normalize_amplitude, sinc_detrend,
                               sinc_trend, wavelet)
 
-from epitool._reference.wavelets import product_naive, ridge_naive
+from epitool._reference.wavelets import ridge_naive, wavelet_before
 
 import pyboat  # noqa: E402  (test dependency: the reference implementation)
 import pyboat.core as pbcore  # noqa: E402
@@ -224,17 +224,58 @@ def test_threads_give_bit_identical_results(rng, N, monkeypatch):
         assert np.array_equal(getattr(one, k), getattr(three, k), equal_nan=True), k
 
 
+@pytest.mark.parametrize("N", [60, 97, 200, 601])
+def test_transform_matches_the_implementation_before(rng, N):
+    """The transform of issue 21 (shared chunk loop, branch-free fold, cached kernels, threads)
+    against the frozen implementation before it (``epitool._reference.wavelets``): modulus to
+    1e-12 of each signal's peak, same ridge grid indices and NaN pattern, ridge readout and
+    spectra to 1e-12, with gaps, leading NaN, a long masked gap and a constant signal."""
+    X = _signals(rng, 11, N, "synthetic")
+    X[2, 10:12] = np.nan
+    X[3, :9] = np.nan
+    X[4] = 3.0
+    X[5, 20:30] = np.nan
+    periods = np.linspace(2, min(30, N / 2), 57)
+    with pytest.warns(EpitoolWarning):
+        new = wavelet(X, 1.0, periods, T_c=N, keep_transform=True, workers=2)
+    with pytest.warns(EpitoolWarning):
+        old = wavelet_before(X, 1.0, periods, T_c=N, keep_transform=True, workers=1)
+    live = ~old.constant
+    peak = np.nanmax(old.modulus[live], axis=(1, 2))
+    err = np.nanmax(np.abs(new.modulus[live] - old.modulus[live]), axis=(1, 2))
+    assert np.all(err <= 1e-12 * peak)
+    np.testing.assert_array_equal(np.isnan(new.modulus), np.isnan(old.modulus))
+    np.testing.assert_array_equal(new.ridge_index, old.ridge_index)
+    np.testing.assert_array_equal(np.isnan(new.ridge_nb), np.isnan(old.ridge_nb))
+    a, b = new.ridge(interpolate=True), old.ridge(interpolate=True)
+    for k in ("period", "power", "amplitude", "phase"):
+        np.testing.assert_allclose(getattr(a, k), getattr(b, k), rtol=1e-12, atol=0, err_msg=k)
+    for k in ("spectrum", "spectrum_outside_coi"):
+        np.testing.assert_allclose(getattr(new, k), getattr(old, k), rtol=1e-12, err_msg=k)
+    np.testing.assert_allclose(new.dominant_period(exclude_coi=True),
+                               old.dominant_period(exclude_coi=True), rtol=1e-12)
+
+
+@pytest.mark.parametrize("N", [60, 300])
+def test_batch_size_does_not_change_results(rng, N):
+    """A signal analysed alone, in a small batch or in a large one: the same readout to 1e-12
+    (chunks differ, so the matrix products may round differently: tolerances, not bits)."""
+    X = _signals(rng, 40, N, "synthetic")
+    periods = np.linspace(2, 30, 64)
+    big = wavelet(X, 1.0, periods, T_c=N)
+    for rows in (slice(0, 1), slice(7, 10)):
+        small = wavelet(X[rows], 1.0, periods, T_c=N)
+        # relative to each signal's peak power (elementwise, tiny powers are round-off)
+        peak = big.modulus[rows].max(axis=(1, 2))
+        assert np.all(np.abs(small.modulus - big.modulus[rows]).max(axis=(1, 2)) <= 1e-12 * peak)
+        np.testing.assert_array_equal(small.ridge_index, big.ridge_index[rows])
+        np.testing.assert_allclose(small.spectrum, big.spectrum[rows], rtol=1e-12)
+
+
 # --------------------------------------------------------------------------- kernels vs naive
 
 def test_kernels_match_naive_twins(rng):
     c, n_p, n, nfft = 3, 11, 17, 25
-    xf = rng.standard_normal((c, nfft)) + 1j * rng.standard_normal((c, nfft))
-    sp = rng.standard_normal((n_p, nfft)) + 1j * rng.standard_normal((n_p, nfft))
-    out = np.empty((c, n_p, nfft), dtype=complex)
-    _product_kernel(xf, sp, out)
-    # numba may fuse the complex multiply (FMA): equal to the last bit or two
-    np.testing.assert_allclose(out, product_naive(xf, sp), rtol=1e-15, atol=1e-15)
-
     y = rng.standard_normal((c, n_p, nfft)) + 1j * rng.standard_normal((c, n_p, nfft))
     y[0, 4] = y[0, 3]                       # exact tie: the first maximum wins
     inv_var = rng.uniform(0.5, 2, c)
@@ -248,12 +289,13 @@ def test_kernels_match_naive_twins(rng):
     idx = np.full((c, n), -1, dtype=np.int64)
     z = np.full((c, n), np.nan + 0j)
     nb = np.full((c, 3, n), np.nan)
-    prev = np.full((c, n), np.nan)
+    last = np.full((c, n), np.nan)
     spec = np.empty((c, n_p))
     spec_o = np.empty((c, n_p))
-    for p0, p1 in ((0, 4), (4, 5), (5, 11)):          # blocks in ascending period order
-        _ridge_kernel(np.ascontiguousarray(y[:, p0:p1]), n, inv_var, p0, masked, t_lo, t_hi,
-                      True, mod, best, idx, z, nb, prev, spec, spec_o)
+    # blocks in ascending period order; one-row blocks and maxima on block edges included
+    for p0, p1 in ((0, 4), (4, 5), (5, 6), (6, 11)):
+        _fold_kernel(np.ascontiguousarray(y[:, p0:p1]), n, inv_var, p0, masked, t_lo, t_hi,
+                     True, mod, best, idx, z, nb, last, spec, spec_o)
     r_mod, r_idx, r_z, r_nb, r_spec, r_spec_o = ridge_naive(y, n, inv_var, masked, t_lo, t_hi)
     np.testing.assert_allclose(mod, r_mod, rtol=1e-14)
     np.testing.assert_array_equal(idx, r_idx)
