@@ -552,10 +552,17 @@ def _old_paths(monkeypatch):
         tasks.clear()
     monkeypatch.setattr(spatial, "_run_sims", run_old)
     monkeypatch.setattr(spatial, "_order_rings", naive.order_rings_sparse)
+    # issue 21 point 1: np.unique edges, rings listed and re-graphed, NumPy Moran terms,
+    # the LISA kernel that scans each drawn row
+    monkeypatch.setattr(spatial, "_edges", spatial._edges_unique)
+    monkeypatch.setattr(spatial, "_LIST_RINGS", True)
+    monkeypatch.setattr(spatial, "_NUMPY_MORAN_TERMS", True)
+    monkeypatch.setattr(spatial, "_SCAN_POOL_ROWS", True)
 
 
 def test_moran_and_correlogram_bit_identical_to_old_paths(monkeypatch):
-    """Several frames (tasks on threads), missing values, both rules: every number equal."""
+    """Several frames (tasks on threads), missing values, both rules: every number of LISA,
+    Moran and the correlogram equal to the paths before issue 21 (and before its point 1)."""
     import numba
 
     frames = []
@@ -578,7 +585,9 @@ def test_moran_and_correlogram_bit_identical_to_old_paths(monkeypatch):
                 numba.set_num_threads(1)
             try:
                 rng = np.random.default_rng(5)
-                runs[name] = (moran(cells, ct, column="x", seed=rng, permutations=333),
+                runs[name] = (lisa(cells, ct, column="x", seed=rng, permutations=199),
+                              lisa(cells, ct, column="x", seed=rng, permutations=0, fdr=True),
+                              moran(cells, ct, column="x", seed=rng, permutations=333),
                               correlogram(cells, ct, column="x", seed=rng, max_order=5,
                                           permutations=77),
                               correlogram(cells, ct, column="x", seed=3, max_order=3,
@@ -588,7 +597,66 @@ def test_moran_and_correlogram_bit_identical_to_old_paths(monkeypatch):
     for name in ("new", "new 1 thread"):
         for got, want in zip(runs[name], runs["old"]):
             pd.testing.assert_frame_equal(got, want, check_exact=True)
-    assert runs["old"][1].p_sim.notna().all()
+    assert runs["old"][3].p_sim.notna().all()
+
+
+def test_compiled_edges_equal_numpy_unique():
+    """Asymmetric, repeated, self and unknown contacts: the same arrays as np.unique."""
+    rng = np.random.default_rng(4)
+    for n, m in ((1, 3), (5, 40), (60, 500), (300, 100), (40, 5000)):
+        labels = np.sort(rng.choice(10 * n + 5, n, replace=False)).astype(np.int64)
+        pool = np.r_[labels, rng.integers(0, 10 * n + 5, 5)]      # some labels not in the frame
+        foc = rng.choice(pool, m)
+        nei = np.where(rng.random(m) < 0.05, foc, rng.choice(pool, m))   # some self contacts
+        got = spatial._edges(labels, foc, nei)
+        want = spatial._edges_unique(labels, foc, nei)
+        assert all(np.array_equal(g, w) and g.dtype == w.dtype for g, w in zip(got, want))
+    _, ct, vals = _tissue(n=200, seed=2)
+    got = spatial._edges(vals.index.to_numpy(), ct.focal.to_numpy(), ct.neighbor.to_numpy())
+    want = spatial._edges_unique(vals.index.to_numpy(), ct.focal.to_numpy(), ct.neighbor.to_numpy())
+    assert all(np.array_equal(g, w) for g, w in zip(got, want))
+    e = np.empty(0, np.int64)
+    assert all(len(x) == 0 for x in spatial._edges(vals.index.to_numpy(), e, e))
+
+
+@pytest.mark.parametrize("perms", [1, 99, 999])
+def test_marked_lisa_counts_equal_row_scan(perms):
+    """The transposed-prefix / marked-row LISA kernel gives the row-scanning kernel's counts
+    (hubs of high degree and cells at the mean included)."""
+    _, ct, vals = _tissue(n=250, seed=6)
+    a, b = spatial._edges(vals.index.to_numpy(), ct.focal.to_numpy(), ct.neighbor.to_numpy())
+    hub = np.arange(1, 41)                                           # cell 0 touches 40 more
+    a = np.r_[a, np.zeros(40, np.int64), hub]
+    b = np.r_[b, hub, np.zeros(40, np.int64)]
+    a, b = spatial._edges(np.arange(len(vals)), a, b)
+    g = spatial._graph(len(vals), a, b, np.ones(len(vals), bool))
+    z = vals.to_numpy() - vals.mean()
+    z[7] = 0.0
+    src = np.repeat(np.arange(len(z)), g.deg)
+    lagsum = np.bincount(src, weights=z[g.indices], minlength=len(z))
+    runs = []
+    for scan in (True, False):
+        spatial._SCAN_POOL_ROWS = scan
+        try:
+            runs.append(spatial._lisa_tail_counts(z, lagsum, g.deg, perms, np.random.default_rng(9)))
+        finally:
+            spatial._SCAN_POOL_ROWS = False
+    assert np.array_equal(runs[0][0], runs[1][0]) and np.array_equal(runs[0][1], runs[1][1])
+    assert g.deg.max() > 40 and runs[1][0][7] == perms
+
+
+def test_warnings_collected_per_thread():
+    """Inside collect_warnings the statistics' warnings go to the list, in order; outside
+    they are raised."""
+    _, ct, vals = _tissue(n=40)
+    const = pd.Series(1.0, index=vals.index)
+    with spatial.collect_warnings() as got:
+        lisa(const, ct, permutations=9)
+        moran(const, ct, permutations=9)
+    assert [type(w) for w in got] == [EpitoolWarning, EpitoolWarning]
+    assert "local Moran" in str(got[0]) and "Moran's I" in str(got[1])
+    with pytest.warns(EpitoolWarning, match="undefined"):
+        moran(const, ct, permutations=9)
 
 
 # --------------------------------------------------------------------------- inputs
@@ -654,3 +722,42 @@ def test_cli_lisa_end_to_end(tmp_path, capsys):
     rc = main(["lisa", str(tmp_path / "masks.tif"), "--value", "nope", "--out", str(tmp_path / "o2")])
     assert rc == 2 and "inv_area" in capsys.readouterr().err
     assert not (tmp_path / "o2").exists()
+
+
+def test_stage_frames_on_threads_equal_serial_stage(tmp_path):
+    """run_lisa with frames side by side on threads: every table bit for bit the serial
+    path's, the warnings in the serial order (a frame of constant values), and write_lisa
+    the same class codes and maps."""
+    import tifffile
+
+    from epitool import stages
+    from epitool.movie import Movie
+
+    labs = np.stack([voronoi_tissue((160, 160), 60, seed=s) for s in range(4)])
+    movie = Movie(labels=labs, pixel_size=0.5)
+    from epitool.measure import measure_cells
+
+    cells = measure_cells(movie)
+    cells.loc[cells.frame == 2, "area"] = 100.0         # frame 2: constant 1/area
+    s = stages.LisaSettings(value="inv_area", permutations=99, correlogram_permutations=19,
+                            max_order=4, map_frames=0)
+    saved = stages.LISA_FRAME_THREADS
+    runs = {}
+    try:
+        for th in (1, 2):
+            stages.LISA_FRAME_THREADS = th
+            res = stages.run_lisa(movie, cells, s)      # warnings collected into the result
+            out = tmp_path / f"t{th}"
+            out.mkdir()
+            stages.write_lisa(res, out, movie=movie)
+            runs[th] = (res, [str(w) for w in res.warnings], out)
+    finally:
+        stages.LISA_FRAME_THREADS = saved
+    (r1, w1, o1), (r2, w2, o2) = runs[1], runs[2]
+    for name in ("contacts", "lisa", "moran", "correlogram"):
+        pd.testing.assert_frame_equal(getattr(r1, name), getattr(r2, name), check_exact=True)
+    assert w1 == w2 and len(w1) >= 2 and "local Moran" in w1[0] and "Moran's I" in w1[1]
+    assert np.array_equal(tifffile.imread(o1 / "cluster_codes.tif"), tifffile.imread(o2 / "cluster_codes.tif"))
+    for t in range(4):
+        name = f"maps/cluster_map_t{t:04d}.png"
+        assert (o1 / name).read_bytes() == (o2 / name).read_bytes()
