@@ -136,21 +136,34 @@ class Trajectory:
     @property
     def cells(self) -> pd.DataFrame:
         if self._cells is None:
-            parts = []
-            for p in self._chunks("frames"):
-                with np.load(p) as z:
-                    ptr = z["cell_ptr"]
-                    d = {col.FRAME: np.repeat(z["frame"], np.diff(ptr))}
-                    for k in z.files:
-                        if k.startswith("cell:"):
-                            d[k[5:]] = z[k]
-                    parts.append(pd.DataFrame(d))
-            df = pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
-            if len(df):
-                df.insert(2, col.LABEL, df[col.CELL_ID] + 1)
-            df.attrs["space_unit"] = "model length"
-            self._cells = df
+            self._cells = self.read_cells()
         return self._cells
+
+    def read_cells(self, first_frame: int = 0, columns=None) -> pd.DataFrame:
+        """The cell table of the recorded frames ``>= first_frame``, with only ``columns``
+        (cell fields, e.g. ``["cell_id", "x_unwrapped"]``; default all) besides ``frame``
+        and ``label``: only the chunks holding those frames are read, and only those fields
+        (a long run's late window without loading the whole run; not cached)."""
+        parts = []
+        for first, last, p in self._frame_index(refresh=True):
+            if last < first_frame:
+                continue
+            with np.load(p) as z:
+                fr = z["frame"]
+                ptr = z["cell_ptr"]
+                i = int(np.searchsorted(fr, first_frame))
+                lo = int(ptr[i])
+                d = {col.FRAME: np.repeat(fr[i:], np.diff(ptr[i:]))}
+                for k in z.files:
+                    if k.startswith("cell:") and (columns is None or k[5:] in columns
+                                                  or k[5:] == col.CELL_ID):
+                        d[k[5:]] = z[k][lo:]
+                parts.append(pd.DataFrame(d))
+        df = pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
+        if len(df):
+            df.insert(2, col.LABEL, df[col.CELL_ID] + 1)
+        df.attrs["space_unit"] = "model length"
+        return df
 
     @property
     def events(self) -> pd.DataFrame:

@@ -12,10 +12,10 @@ from __future__ import annotations
 import importlib
 
 NAME = "figure"
-HELP = "regenerate one of the paper's model figures (4, 5, 6) from simulations and the epitool pipeline"
+HELP = "regenerate one of the paper's model figures (1, 4, 5, 6) from simulations and the epitool pipeline"
 
 #: figure number -> module of epimodel.figures
-FIGURES = {"4": "fig4", "5": "fig5", "6": "fig6"}
+FIGURES = {"1": "fig1", "4": "fig4", "5": "fig5", "6": "fig6"}
 
 
 def add_arguments(p) -> None:
