@@ -101,8 +101,8 @@ DT = 0.01
 PROTOCOL = {
     True: {
         "division": {"cells": 36, "n0": 0.8, "Ahat": 1.5, "r": [2e-4, 1e-3], "seeds": [1],
-                     "t_end": 240.0, "every": 200, "ppu": 12.0, "other_Ahat": [2.0],
-                     "other_r": 1e-3, "max_lag": 60, "bin": 0.5, "moran_frames": 6,
+                     "t_end": 200.0, "every": 200, "ppu": 12.0, "other_Ahat": [2.0],
+                     "other_r": 1e-3, "max_lag": 50, "bin": 0.5, "moran_frames": 5,
                      "dh_box": 0.8},
         "quasistatic": {"cells": 36, "steps": 6000, "Ahat": [1.5], "ppu": 12.0,
                         "density": [1.0, 2.0, 3.0, 4.0]},
