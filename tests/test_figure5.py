@@ -52,9 +52,11 @@ def _traj(fig5, Ahat, r, seed=1):
 
 def test_runs_quickly_and_writes_every_panel(fig5):
     assert fig5["rc"] == 0
-    # serial (--workers 0): the 120 s of the issue on the shared 2-core machine (51 s wall,
-    # 28 s CPU measured at load average 4.8)
-    assert fig5["wall"] <= 120.0, fig5["wall"]
+    # serial (--workers 0): all the work is this process's, so its CPU time is what an
+    # unloaded machine needs in wall time (the issue's limit is 120 s wall). Measured
+    # (docs/figure5.md): 24-26 s CPU; wall 119 s at load average 7, 147 s at load 9 on the
+    # shared 2-core machine. CPU is the load-independent bound.
+    assert fig5["cpu"] <= 60.0, fig5["cpu"]
     rec = fig5["record"]
     for key in ("5ab", "SI10", "T10", "5gh", "5de", "5f", "3cd"):
         assert (fig5["out"] / rec["files"][key]).stat().st_size > 10_000

@@ -502,6 +502,15 @@ def _plot_si10(bins, qs, p, path):
     return plots.save(ax, path)
 
 
+def _plain_log_ticks(ax):
+    """No labels on the minor ticks of log axes (they overlap at small figure sizes)."""
+    from matplotlib.ticker import NullFormatter
+
+    for a in np.ravel(ax):
+        a.xaxis.set_minor_formatter(NullFormatter())
+        a.yaxis.set_minor_formatter(NullFormatter())
+
+
 def _plot_de(late, windows, Ahat, path):
     from epitool import plots
 
@@ -523,6 +532,7 @@ def _plot_de(late, windows, Ahat, path):
                         ("lag", "lag", "lag", "density n")):
         a.set_title(t, fontsize=8)
         a.set_xlabel(xl)
+    _plain_log_ticks(ax)
     return plots.save(ax, path)
 
 
@@ -540,6 +550,7 @@ def _plot_ageing(ag, sk, k, path):
     for a, t in zip(ax, ("Fig. 5f / T11: Q by time origin", "T13: Fs(k_peak) by time origin",
                          "T12: S(k), time-averaged")):
         a.set_title(t, fontsize=8)
+    _plain_log_ticks(ax)
     return plots.save(ax, path)
 
 
