@@ -10,8 +10,9 @@ pyBOAT runs its documented per-signal loop (``WAnalyzer.compute_spectrum`` +
 batch and builds the ridge table. Both are single threaded. pyBOAT is timed in short
 slices of signals (best of repeats per slice, summed), epitool's batch between the slices
 (best of the runs), after a warm-up (numba compilation and first touch of memory
-excluded). The implementation before issue 21 (FFT path only, one thread) is timed the
-same way (``epitool_before_s``). ``--quick`` uses fewer signals and times pyBOAT on a subset, scaled per signal
+excluded; the Morlet kernels are rebuilt in every timed call, the cache cleared). The
+implementation before issue 21 (FFT path only, one thread; frozen in
+``epitool._reference.wavelets``) is timed the same way (``epitool_before_s``). ``--quick`` uses fewer signals and times pyBOAT on a subset, scaled per signal
 (its loop is linear).
 
 Accuracy: sines of random period (and noisy sines with a linear trend, sigma = 0.5 of the
@@ -62,25 +63,27 @@ def _pyboat_loop(X, dt, periods, T_c):
 
 
 def _ours(X, dt, periods, T_c, keep_modulus):
-    from epitool.wavelets import wavelet
+    from epitool.wavelets import clear_kernel_cache, wavelet
 
+    clear_kernel_cache()            # cold: the kernels are built in every timed call
     r = wavelet(X, dt, periods, T_c=T_c, keep_modulus=keep_modulus)
     table = r.to_frame()
     return r, table
 
 
 def _ours_before(X, dt, periods, T_c):
-    """The implementation before issue 21: FFT path for every length, one thread (the
-    same code with the direct path switched off and ``workers=1``)."""
-    import epitool.wavelets as W
+    """The implementation before issue 21: FFT path for every length, one thread (the frozen
+    transform of ``epitool._reference.wavelets`` with its direct path switched off and
+    ``workers=1``)."""
+    import epitool._reference.wavelets as R
 
-    saved = W.DIRECT_MAX_N
-    W.DIRECT_MAX_N = 0
+    saved = R.DIRECT_MAX_N
+    R.DIRECT_MAX_N = 0
     try:
-        r = W.wavelet(X, dt, periods, T_c=T_c, keep_modulus=False, workers=1)
+        r = R.wavelet_before(X, dt, periods, T_c=T_c, keep_modulus=False, workers=1)
         return r, r.to_frame()
     finally:
-        W.DIRECT_MAX_N = saved
+        R.DIRECT_MAX_N = saved
 
 
 def speed(quick: bool) -> list[dict]:

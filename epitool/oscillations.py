@@ -17,6 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from itertools import combinations
 
+import numba
 import numpy as np
 import pandas as pd
 
@@ -99,10 +100,41 @@ def _tile_edges(extent: int, n: int | None, tile_px: float | None, axis: str) ->
 
 
 def _tile_sums(img: np.ndarray, ey: np.ndarray, ex: np.ndarray):
-    sub = img[:ey[-1], :ex[-1]]
-    good = np.isfinite(sub)
-    s = np.add.reduceat(np.add.reduceat(np.where(good, sub, 0.0), ey[:-1], axis=0), ex[:-1], axis=1)
-    c = np.add.reduceat(np.add.reduceat(good.astype(np.int64), ey[:-1], axis=0), ex[:-1], axis=1)
+    """Sum and count of the finite pixels of every tile, ``(ny, nx)`` each.
+
+    One compiled pass over the pixels in the image's own dtype (no float copy, no mask
+    array; an integer image has no NaN). Integer images give exact sums (integers below
+    2^53 in float64), so the result equals the NumPy reduction bit for bit; float images
+    agree with it to rounding (the summation order differs).
+    """
+    img = np.asarray(img)
+    if img.dtype == bool:
+        img = img.view(np.uint8)
+    elif img.dtype.kind not in "iuf":
+        img = img.astype(float)
+    ry = np.repeat(np.arange(ey.size - 1), np.diff(ey))
+    cx = np.repeat(np.arange(ex.size - 1), np.diff(ex))
+    return _tile_sums_kernel(img, ry, cx, ey.size - 1, ex.size - 1)
+
+
+@numba.njit(cache=True, nogil=True)
+def _tile_sums_kernel(img, ry, cx, ny, nx):  # pragma: no cover - compiled
+    s = np.zeros((ny, nx))
+    c = np.zeros((ny, nx), dtype=np.int64)
+    row = np.zeros(nx)
+    cnt = np.zeros(nx, dtype=np.int64)
+    for y in range(ry.size):
+        row[:] = 0.0
+        cnt[:] = 0
+        for x in range(cx.size):
+            v = float(img[y, x])
+            if v == v and abs(v) != np.inf:
+                row[cx[x]] += v
+                cnt[cx[x]] += 1
+        r = ry[y]
+        for j in range(nx):
+            s[r, j] += row[j]
+            c[r, j] += cnt[j]
     return s, c
 
 
@@ -168,7 +200,7 @@ def grid_signals(movie, grid=(20, 20), tile_size: float | None = None, channel: 
             channel = next(iter(movie.images))
         name = C.mean_column(channel)
         for t in range(T):
-            s, c = _tile_sums(np.asarray(movie.frame_image(channel, t), dtype=float), ey, ex)
+            s, c = _tile_sums(movie.frame_image(channel, t), ey, ex)
             out[:, t] = _ratio(s, c, area, min_coverage).ravel()
     else:
         if movie.labels is None:
@@ -436,10 +468,31 @@ def coverage(result: WaveletResult, dominant=None, *, exclude_coi: bool = True,
 
 
 def _q(a, q):
+    """Row quantiles of the non-NaN values of ``a`` (NaN for rows without a finite one), equal to
+    ``np.nanquantile(row, q)`` ('linear' method) bit for bit: one sort of the whole array
+    instead of NumPy's per-row loop for arrays with NaN."""
+    a = np.asarray(a, dtype=float)
     out = np.full(a.shape[0], np.nan)
+    k = (~np.isnan(a)).sum(axis=1)
     ok = np.isfinite(a).any(axis=1)
-    if ok.any():
-        out[ok] = np.nanquantile(a[ok], q, axis=1)
+    if not ok.any():
+        return out
+    srt = np.sort(a[ok], axis=1)                # NaN sort last
+    kk = k[ok]
+    # NumPy's linear method: virtual index q (k - 1), neighbours floor / floor + 1 (clipped),
+    # and its two-sided lerp (from the lower value below gamma 0.5, the upper one above)
+    virtual = (kk - 1) * float(q)
+    lo = np.floor(virtual)
+    gamma = virtual - lo
+    lo = lo.astype(np.int64)
+    hi = np.minimum(lo + 1, kk - 1)
+    rows = np.arange(kk.size)
+    va, vb = srt[rows, lo], srt[rows, hi]
+    diff = vb - va
+    res = va + diff * gamma
+    upper = gamma >= 0.5
+    res[upper] = (vb - diff * (1 - gamma))[upper]
+    out[ok] = res
     return out
 
 

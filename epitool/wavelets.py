@@ -401,21 +401,27 @@ def _direct_matrix(periods: np.ndarray, dt: float, n: int) -> np.ndarray:
     ``W[s, p, t] = Σ_u x[s, u] w_p[t + off_p - u]`` (the 'same' linear convolution, terms
     outside the support ``0 <= t + off_p - u < L_p`` are zero): column ``2 (p n + t)`` holds
     the real part and the next one the imaginary part of that coefficient, so ``x @ K``
-    viewed as complex is the (n_signals, n_periods, n) transform. Built by one gather per
-    distinct support length (the offset depends on the length only).
+    viewed as complex is the (n_signals, n_periods, n) transform. Row ``u`` of period p is a
+    window of the zero-padded samples (the offset depends on the support length only), so
+    each distinct length is one strided gather.
     """
+    from numpy.lib.stride_tricks import sliding_window_view
+
     scales, lengths, offs = _morlet_lengths(periods, dt, n)
-    K = np.zeros((n, periods.size, n), dtype=complex)
-    u = np.arange(n)[:, None]
-    t = np.arange(n)[None, :]
+    K = np.empty((n, periods.size, n), dtype=complex)
+    u = np.arange(n)
     for L in np.unique(lengths):
         rr = np.flatnonzero(lengths == L)
-        w = _morlet_samples(scales[rr], int(L), n)
-        j = t + (int(L) - 1) // 2 - u                       # (n, n): u rows, t columns
-        inside = (j >= 0) & (j < L)
-        vals = w[:, np.where(inside, j, 0)]                 # (len(rr), n, n)
-        vals[:, ~inside] = 0
-        K[:, rr, :] = vals.transpose(1, 0, 2)
+        L = int(L)
+        # wpad[q, n + i] = w_q[i]: zeros cover every index outside the support
+        wpad = np.zeros((rr.size, 2 * n + L), dtype=complex)
+        wpad[:, n:n + L] = _morlet_samples(scales[rr], L, n)
+        win = sliding_window_view(wpad, n, axis=1)          # win[q, a, t] = wpad[q, a + t]
+        sel = win[:, n + (L - 1) // 2 - u]                   # (len(rr), n_u, n_t)
+        if rr[-1] - rr[0] + 1 == rr.size:
+            K[:, rr[0]:rr[-1] + 1, :] = sel.transpose(1, 0, 2)
+        else:
+            K[:, rr, :] = sel.transpose(1, 0, 2)
     return K.reshape(n, -1).view(np.float64)
 
 

@@ -700,3 +700,53 @@ def test_oscillations_cli_warns_once_in_cli_syntax(tmp_path, capsys):
     a = rec["analysis"]
     assert a["coi_ceiling"] == pytest.approx(0.6981 * 4, rel=1e-3)   # m dt max(h - 1, n - 1 - h), h = 5
     assert a["grid_fraction_in_coi"] > 0.5
+
+
+def test_tile_sums_kernel_matches_numpy_reduction(rng):
+    """The compiled tile sums against NumPy's reduceat: bit for bit for integer images (exact
+    sums), to rounding for float images with NaN and inf (not counted)."""
+    from epitool.oscillations import _tile_sums
+
+    def naive(img, ey, ex):
+        sub = np.asarray(img, float)[:ey[-1], :ex[-1]]
+        good = np.isfinite(sub)
+        s = np.add.reduceat(np.add.reduceat(np.where(good, sub, 0.0), ey[:-1], axis=0), ex[:-1], axis=1)
+        c = np.add.reduceat(np.add.reduceat(good.astype(np.int64), ey[:-1], axis=0), ex[:-1], axis=1)
+        return s, c
+
+    ey = np.round(np.linspace(0, 97, 6)).astype(int)
+    ex = np.array([0, 3, 30, 31, 80])              # uneven tiles; the last columns are dropped
+    u16 = rng.integers(0, 65535, (101, 90)).astype(np.uint16)
+    f = rng.standard_normal((101, 90))
+    f[rng.random(f.shape) < 0.2] = np.nan
+    f[5, 5], f[60, 40] = np.inf, -np.inf
+    for img in (u16, u16.astype(np.int32), u16 > 30000):
+        s, c = _tile_sums(img, ey, ex)
+        rs, rc = naive(img, ey, ex)
+        np.testing.assert_array_equal(s, rs)
+        np.testing.assert_array_equal(c, rc)
+    for img in (f, f.astype(np.float32)):
+        s, c = _tile_sums(img, ey, ex)
+        rs, rc = naive(img, ey, ex)
+        np.testing.assert_allclose(s, rs, rtol=1e-12, atol=1e-12)
+        np.testing.assert_array_equal(c, rc)
+
+
+def test_row_quantiles_equal_numpy_nanquantile(rng):
+    """The vectorised quantiles of ensemble_dynamics equal np.nanquantile bit for bit."""
+    from epitool.oscillations import _q
+
+    for trial in range(40):
+        a = rng.standard_normal((int(rng.integers(1, 20)), int(rng.integers(1, 40))))
+        a[rng.random(a.shape) < rng.uniform(0, 0.9)] = np.nan
+        a[0] = np.nan if trial % 3 == 0 else a[0]
+        if trial % 4 == 0:
+            a[rng.random(a.shape) < 0.05] = np.inf
+        for q in (0.0, 0.25, 0.5, 0.75, 0.9, 1.0):
+            ok = np.isfinite(a).any(axis=1)
+            ref = np.full(a.shape[0], np.nan)
+            with np.errstate(invalid="ignore"):
+                if ok.any():
+                    ref[ok] = np.nanquantile(a[ok], q, axis=1)
+                got = _q(a, q)
+            np.testing.assert_array_equal(got, ref)
