@@ -438,9 +438,15 @@ def tracks_overlay(tracks: pd.DataFrame, ax=None, space_unit: str = "", max_trac
     from matplotlib.collections import LineCollection
 
     segs, cols = [], []
-    for j, (_, g) in enumerate(sub.groupby(C.TRACK_ID, sort=True)):
-        if len(g) > 1:
-            segs.append(np.column_stack([g[C.X].to_numpy(), g[C.Y].to_numpy()]))
+    # tracks as slices of the sorted arrays (a groupby loop read two columns per track, and
+    # pandas deep-copies the table's attrs on every column read: ~0.4 s for 2,000 tracks)
+    tid = sub[C.TRACK_ID].to_numpy()
+    xy = np.column_stack([sub[C.X].to_numpy(), sub[C.Y].to_numpy()])
+    starts = np.flatnonzero(np.r_[True, tid[1:] != tid[:-1]])
+    ends = np.r_[starts[1:], len(tid)]
+    for j, (a, b) in enumerate(zip(starts, ends)):
+        if b - a > 1:
+            segs.append(xy[a:b])
             cols.append(f"C{j % 10}")
     if segs:
         ax.add_collection(LineCollection(segs, colors=cols, linewidths=0.8))
