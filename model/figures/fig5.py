@@ -204,8 +204,12 @@ def sliding_exponents(tracks, dt: float, density: np.ndarray, box=None, frame0: 
     lmax = int(round(ALPHA_LAGS[1] / dt))
     lags = np.arange(1, lmax + 1)
     rows = []
+    fr = tracks["frame"].to_numpy()
     for lo in range(0, T - w - lmax + 1, s):
-        st = lag_statistics(tracks, lags=lags, frame_interval=dt, box=box,
+        # only the frames this window's origins and lags reach (the same displacements; a
+        # periodic unwrap of the slice differs from the whole track's by whole boxes)
+        span = (fr >= frame0 + lo) & (fr < frame0 + lo + w + lmax)
+        st = lag_statistics(tracks[span], lags=lags, frame_interval=dt, box=box,
                             origins=(frame0 + lo, frame0 + lo + w))
         rows.append({"start": lo, "t_mid": (lo + 0.5 * (w + lmax)) * dt,
                      "density": float(np.mean(density[lo:lo + w + lmax])),
