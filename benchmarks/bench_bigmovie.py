@@ -385,6 +385,13 @@ def run(quick: bool = False, out: Path | None = None, frames=None, cells_series=
         expo[key]["memory"] = fit_exponent(sizes, mem)
         trows = [[sz] + [secs[st][i] for st in secs] + [mem[i]] for i, sz in enumerate(sizes)]
         trows.append(["**exponent b**"] + [expo[key][st] for st in secs] + [expo[key]["memory"]])
+        # the same fit on CPU seconds (driver + workers): what the run itself costs, much less
+        # sensitive than the wall time to the other jobs sharing the cores
+        cpu = {st: [runs[n]["stages"][st].get("cpu_all", np.nan) for n in names] for st in secs if st != "total"}
+        cpu["total"] = [float(np.nansum([runs[n]["stages"][st].get("cpu_all", np.nan) for st in cpu]))
+                        for n in names]
+        expo[key]["cpu"] = {st: fit_exponent(sizes, v) for st, v in cpu.items()}
+        trows.append(["**exponent b, CPU seconds**"] + [expo[key]["cpu"][st] for st in secs] + [float("nan")])
         intro = (f"{shape[0]}² px, ~{n_main} cells per frame, frames:" if key == "frames" else
                  f"{shape[0]}² px, {cfg['cells_frames']} frames, cells per frame:")
         tables.append(Table(f"Growth with {key} (power law t ∝ {key}^b)",
