@@ -61,9 +61,11 @@ R. Rounded mother. A small daughter moving ~2 px in a frame can leave the rounde
    movie, mostly cells leaving the field), against every mother (median 0.45-0.49, 99th
    percentile 0.65-0.70); they then also need an unclaimed second target with a third of
    its pixels from them, so false divisions stay as rare as before.
-N. A cell born by a division in frame ``t`` does not divide again between ``t`` and
-   ``t + 1`` (a cell cycle is hours): when the smaller sister slides over the other in
-   its first frame, rule D would otherwise call a second division.
+N. A cell born by a division in frame ``t`` whose sister has no IoU successor in
+   ``t + 1`` does not divide between ``t`` and ``t + 1``: the smaller sister slid over it
+   in its first frame (rule D would call a second division). A daughter whose sister
+   continues may divide at once (a cell cycle shorter than the frame interval, as in
+   fast vertex-model runs).
 C. Continuation. Otherwise the IoU linker (``mode``) decides; a source chosen by several
    targets keeps the best-IoU one as its continuation and the others start unparented
    tracks. C2: a cell still unlinked whose majority source (share > 0.5) has no successor
@@ -91,6 +93,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numba
 import numpy as np
 import pandas as pd
 from scipy.optimize import linear_sum_assignment
@@ -135,6 +138,19 @@ def pair_counts(a: np.ndarray, b: np.ndarray):
     if n == 0:
         z = np.zeros(0, np.int64)
         return z, z, z
+    if a.dtype.kind in "iu" and b.dtype.kind in "iu":
+        lo = min(int(a.min()), int(b.min()))
+        top_a, top_b = int(a.max()), int(b.max())
+        # labels small enough for a lookup table (as label images are): one compiled pass
+        if lo >= 0 and max(top_a, top_b) < max(1 << 22, 4 * n):
+            return _pair_counts_lut(a, b, top_a, top_b)
+    return _pair_counts_sort(a, b)
+
+
+def _pair_counts_sort(a: np.ndarray, b: np.ndarray):
+    """:func:`pair_counts` by run-length compression and sorts (any integer labels; the
+    reference the compiled path is tested against)."""
+    n = a.size
     change = np.empty(n, bool)
     change[0] = True
     np.not_equal(a[1:], a[:-1], out=change[1:])
@@ -147,6 +163,106 @@ def pair_counts(a: np.ndarray, b: np.ndarray):
     uk, inv = np.unique(key, return_inverse=True)
     count = np.bincount(inv, weights=runs).astype(np.int64)
     return ua[uk // len(ub)].astype(np.int64), ub[uk % len(ub)].astype(np.int64), count
+
+
+_SLOTS = 8   # partners kept inline per label of ``a`` (a cell overlaps a handful of cells)
+
+
+@numba.njit(cache=True, nogil=True)
+def _pair_counts_lut(a, b, top_a, top_b):
+    """:func:`pair_counts` in one pass over the pixels. Each label of ``a`` has a row of
+    ``_SLOTS`` inline partner slots (one or two cache lines; a cell overlaps a handful of
+    cells) and, past them, a linked overflow list (the background may meet many cells); a
+    pixel that continues the previous pixel's pair (most do, along raster rows) only adds
+    one to it. Output in the order of :func:`_pair_counts_sort` (by label of ``a``, then of
+    ``b``); the counts are exact integers, so the arrays are the same."""
+    n = a.size
+    W = _SLOTS
+    nslot = np.zeros(top_a + 1, np.int64)
+    sb = np.empty((top_a + 1, W), np.int64)
+    sc = np.zeros((top_a + 1, W), np.int64)
+    head = np.full(top_a + 1, -1, np.int64)
+    cap = 256
+    nxt = np.empty(cap, np.int64)
+    eb = np.empty(cap, np.int64)
+    ec = np.zeros(cap, np.int64)
+    k = 0
+    pa = -1
+    pb = -1
+    run = 0
+    for i in range(n + 1):
+        if i < n:
+            va = np.int64(a[i])
+            vb = np.int64(b[i])
+            if va == pa and vb == pb:
+                run += 1
+                continue
+        if run > 0:            # flush the run of pair (pa, pb)
+            m = nslot[pa]
+            q = 0
+            while q < m and sb[pa, q] != pb:
+                q += 1
+            if q < m:
+                sc[pa, q] += run
+            elif m < W:
+                sb[pa, m] = pb
+                sc[pa, m] = run
+                nslot[pa] = m + 1
+            else:
+                e = head[pa]
+                while e >= 0 and eb[e] != pb:
+                    e = nxt[e]
+                if e < 0:
+                    if k == cap:
+                        cap *= 2
+                        nxt2 = np.empty(cap, np.int64)
+                        eb2 = np.empty(cap, np.int64)
+                        ec2 = np.zeros(cap, np.int64)
+                        nxt2[:k] = nxt[:k]
+                        eb2[:k] = eb[:k]
+                        ec2[:k] = ec[:k]
+                        nxt = nxt2
+                        eb = eb2
+                        ec = ec2
+                    e = k
+                    k += 1
+                    eb[e] = pb
+                    ec[e] = 0
+                    nxt[e] = head[pa]
+                    head[pa] = e
+                ec[e] += run
+        if i < n:
+            pa = va
+            pb = vb
+            run = 1
+    total = k + int(nslot.sum())
+    la = np.empty(total, np.int64)
+    lb = np.empty(total, np.int64)
+    cnt = np.empty(total, np.int64)
+    j = 0
+    for va in range(top_a + 1):
+        m0 = j
+        for q in range(nslot[va] + 1):
+            e = head[va] if q == nslot[va] else -2
+            while True:
+                if e == -2:
+                    vb, c = sb[va, q], sc[va, q]
+                elif e >= 0:
+                    vb, c = eb[e], ec[e]
+                else:
+                    break
+                # insertion into this label's sorted run of partners
+                p = j
+                while p > m0 and lb[p - 1] > vb:
+                    lb[p] = lb[p - 1]
+                    cnt[p] = cnt[p - 1]
+                    p -= 1
+                lb[p] = vb
+                cnt[p] = c
+                la[j] = va
+                j += 1
+                e = -1 if e == -2 else nxt[e]
+    return la, lb, cnt
 
 
 class _Pairs:
@@ -317,17 +433,53 @@ def _rounded_divisions(p: _Pairs, src, shrunk, taken_a, taken_b, at_edge):
     return m[good], b1[good], b2[good]
 
 
+#: rule G (daughters that grew past the mother's footprint): each got more than this share
+#: of its pixels from the mother ...
+GROWN_SHARE = 0.4
+#: ... they cover at least this fraction of the mother ...
+GROWN_COVER = 0.9
+#: ... and split her as comparable halves (the smaller >= this fraction of the overlap)
+GROWN_BALANCE = 0.35
+
+
+def _grown_divisions(p: _Pairs, src, taken_a, taken_b, at_edge):
+    """Divisions whose daughters both outgrew the mother's footprint (module notes, rule
+    G). Arguments as :func:`_rounded_divisions`; returns ``(mother, d1, d2)``."""
+    e = np.zeros(0, np.int64)
+    share = p.cnt / p.area_b[p.ib]
+    sel = (share > GROWN_SHARE) & ~taken_a[p.ia] & ~at_edge[p.ia] & ~taken_b[p.ib]
+    ia, ib, c = p.ia[sel], p.ib[sel], p.cnt[sel]
+    if len(ia) < 2:
+        return e, e, e
+    # a target's largest source only (two sources can each give it > 0.4)
+    o = np.lexsort((p.ua[ia], -c, ib))
+    first = np.ones(len(o), bool)
+    first[1:] = ib[o][1:] != ib[o][:-1]
+    ia, ib, c = ia[o][first], ib[o][first], c[o][first]
+    o = np.lexsort((p.ub[ib], -c, ia))
+    ia, ib, c = ia[o], ib[o], c[o]
+    first = np.ones(len(ia), bool)
+    first[1:] = ia[1:] != ia[:-1]
+    start = np.flatnonzero(first)
+    count = np.diff(np.append(start, len(ia)))
+    two = start[count >= 2]
+    m, b1, b2 = ia[two], ib[two], ib[two + 1]
+    c1, c2 = c[two].astype(float), c[two + 1].astype(float)
+    ok = ((c1 + c2 >= GROWN_COVER * p.area_a[m]) & (c2 >= GROWN_BALANCE * (c1 + c2))
+          & ((src[b2] < 0) | (src[b2] == m)) & ((src[b1] < 0) | (src[b1] == m)))
+    return m[ok], b1[ok], b2[ok]
+
+
 def _edge_labels(img: np.ndarray) -> np.ndarray:
     """Sorted labels on the outermost rows and columns of a frame."""
     return np.unique(np.concatenate([img[0], img[-1], img[:, 0], img[:, -1]]))
 
 
-def _share_divisions(p: _Pairs, edge_a=None, newborn=None, rounded=None):
+def _share_divisions(p: _Pairs, edge_a=None, newborn=None, rounded=None, src=None):
     """Divisions by overlap relative to the daughters' areas (module notes, rule D).
 
     Returns ``(mother, d1, d2)`` index arrays over ``p.ua``/``p.ub``; ``d1`` overlaps the
-    mother more (ties: lower label). ``newborn`` flags sources born by a division in this
-    frame, which do not divide again.
+    mother more (ties: lower label). ``newborn`` flags sources that may not divide (rule N).
     """
     share = p.cnt / p.area_b[p.ib]
     maj = share > DAUGHTER_SHARE             # a target has at most one such source
@@ -348,6 +500,10 @@ def _share_divisions(p: _Pairs, edge_a=None, newborn=None, rounded=None):
     ok = (cover >= MOTHER_COVER) & (c2 >= MIN_BALANCE * (c1 + c2))
     if newborn is not None:
         ok &= ~newborn[m]
+    if src is not None:
+        # a daughter is nobody else's IoU continuation (else it is a neighbour's cell,
+        # e.g. a spreading daughter, that grew into this one)
+        ok &= ((src[b1] < 0) | (src[b1] == m)) & ((src[b2] < 0) | (src[b2] == m))
     if edge_a is not None and len(edge_a):
         at_edge = np.isin(p.ua[m], edge_a)
         strict = ((cover >= EDGE_SHARE) & (c1 >= EDGE_SHARE * p.area_b[b1])
@@ -465,7 +621,8 @@ def track(labels, min_iou: float = 0.3, mode: str = "greedy", max_gap: int = 0,
     # rule R tells a rounded mother by its shrinking
     area_t1 = np.zeros(0)
     area_t2 = np.zeros(0)
-    born_prev = np.zeros(0, np.int64)    # track ids started by a division in frame t
+    # sister pairs (track ids) born by a division in frame t
+    sis_prev = np.zeros((0, 2), np.int64)
     for t in range(n_frames - 1):
         a, b = frame(t), frame(t + 1)
         if a.shape != b.shape:
@@ -486,9 +643,17 @@ def track(labels, min_iou: float = 0.3, mode: str = "greedy", max_gap: int = 0,
         iou_b = np.full(nb, np.nan)
         tg = np.flatnonzero(p.keep_b)
         if divisions == "overlap":
+            # rule N: a daughter born in frame t whose sister has no IoU successor does not
+            # divide (the sister slid over it)
             newborn = np.zeros(len(lab_a), bool)
-            if len(born_prev):
-                newborn[np.isin(prev_ids, born_prev)] = True
+            if len(sis_prev):
+                has_succ = np.zeros(len(lab_a), bool)
+                has_succ[src[src >= 0]] = True
+                succ_of_track = dict(zip(prev_ids[p.keep_a].tolist(), has_succ[p.keep_a].tolist()))
+                both = np.concatenate([sis_prev, sis_prev[:, ::-1]])
+                lonely = np.array([succ_of_track.get(int(b), False) is False
+                                   for b in both[:, 1]], bool)
+                newborn[np.isin(prev_ids, both[lonely, 0])] = True
             edge_a = None if periodic else _edge_labels(a)
             # a rounded mother: its area fell to ROUND_SHRINK of its track's largest over
             # the two frames before
@@ -499,17 +664,21 @@ def track(labels, min_iou: float = 0.3, mode: str = "greedy", max_gap: int = 0,
                 before[known] = np.fmax(area_t1[hk], area_t2[hk])
             with np.errstate(invalid="ignore"):
                 shrunk = p.keep_a & (p.area_a <= ROUND_SHRINK * before)
-            dm, d1, d2 = _share_divisions(p, edge_a, newborn, shrunk)
+            dm, d1, d2 = _share_divisions(p, edge_a, newborn, shrunk, src)
             # rule R: a rounded mother whose small daughter moved off its footprint
-            if shrunk.any():
-                taken_a = np.zeros(len(lab_a), bool)
+            at_edge = (np.zeros(len(lab_a), bool) if edge_a is None
+                       else np.isin(lab_a, edge_a))
+            for rule in (_rounded_divisions, _grown_divisions):
+                taken_a = newborn.copy()
                 taken_a[dm] = True
-                taken_a |= newborn
                 taken_b = np.zeros(nb, bool)
                 taken_b[d1] = taken_b[d2] = True
-                at_edge = (np.zeros(len(lab_a), bool) if edge_a is None
-                           else np.isin(lab_a, edge_a))
-                rm, r1, r2 = _rounded_divisions(p, src, shrunk, taken_a, taken_b, at_edge)
+                if rule is _rounded_divisions:
+                    if not shrunk.any():
+                        continue
+                    rm, r1, r2 = rule(p, src, shrunk, taken_a, taken_b, at_edge)
+                else:
+                    rm, r1, r2 = rule(p, src, taken_a, taken_b, at_edge)
                 if len(rm):
                     dm, d1, d2 = (np.concatenate([dm, rm]), np.concatenate([d1, r1]),
                                   np.concatenate([d2, r2]))
@@ -531,7 +700,7 @@ def track(labels, min_iou: float = 0.3, mode: str = "greedy", max_gap: int = 0,
         ids_b[cont] = prev_ids[src[cont]]
         iou_b[cont] = val[cont]
         ended_by_division = np.zeros(len(lab_a), bool)
-        born_now = np.zeros(0, np.int64)
+        sis_now = np.zeros((0, 2), np.int64)
         if divisions == "overlap":
             if len(dm):
                 dau = np.concatenate([d1, d2])
@@ -539,7 +708,7 @@ def track(labels, min_iou: float = 0.3, mode: str = "greedy", max_gap: int = 0,
                 o = np.argsort(dau, kind="stable")   # new track ids in target order
                 dau, mom = dau[o], mom[o]
                 ids_b[dau] = new_tracks(len(dau), prev_ids[mom])
-                born_now = ids_b[dau]
+                sis_now = np.column_stack([ids_b[d1], ids_b[d2]])
                 iou_b[dau] = _pair_iou(p, mom, dau)
                 ended_by_division[dm] = True
         else:
@@ -629,7 +798,7 @@ def track(labels, min_iou: float = 0.3, mode: str = "greedy", max_gap: int = 0,
             area_t1 = np.full(n_tr, np.nan)
             ka = np.flatnonzero(p.keep_a & (prev_ids >= 0))
             area_t1[prev_ids[ka]] = p.area_a[ka]
-        prev_lab, prev_ids, born_prev = p.ub, ids_b, born_now
+        prev_lab, prev_ids, sis_prev = p.ub, ids_b, sis_now
         # forget frames and lost tracks the next pair can no longer reach
         oldest = t + 2 - (max_gap + 1)
         for k in [k for k in lost if k < oldest or not len(lost[k][0])]:

@@ -30,6 +30,7 @@ Conventions (decided here):
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numba as nb
 import numpy as np
@@ -118,7 +119,7 @@ def image_shape(box, pixels_per_unit: float, max_aspect_error: float = 1e-3):
     return (ny, nx), (ly / ny, lx / nx)
 
 
-def rasterize(polygons, labels, box, pixels_per_unit: float):
+def rasterize(polygons, labels, box, pixels_per_unit: float, shrunk=None):
     """Label image of one frame of polygons on the periodic box.
 
     Parameters
@@ -129,6 +130,9 @@ def rasterize(polygons, labels, box, pixels_per_unit: float):
         Label of each polygon (e.g. ``cell_id + 1``).
     box : (Lx, Ly)
     pixels_per_unit : float
+    shrunk : array of int, optional
+        Labels of polygons drawn smaller than the cell (:class:`MitoticRounding`): the
+        pixels they leave uncovered go to the nearest *other* cell, never back to them.
 
     Returns
     -------
@@ -136,7 +140,8 @@ def rasterize(polygons, labels, box, pixels_per_unit: float):
     pixel_size : float
         Pixel width (x); the pixel height differs by at most 0.1 % (see :func:`image_shape`).
     stats : dict
-        ``gaps`` (pixels no polygon covered, filled from a neighbour), ``overlaps`` (pixels
+        ``gaps`` (pixels no polygon covered, filled from a neighbour; with ``shrunk``
+        these include the pixels the shrunk polygons freed), ``overlaps`` (pixels
         covered twice), ``empty_cells`` (labels without any pixel), ``pixel_aspect``
         (height / width of a pixel).
     """
@@ -160,7 +165,17 @@ def rasterize(polygons, labels, box, pixels_per_unit: float):
     gaps = int(np.count_nonzero(writes == 0))
     overlaps = int(np.count_nonzero(writes > 1))
     if gaps:
-        out = _fill_gaps(out, writes == 0)
+        hole = writes == 0
+        if shrunk is not None and len(shrunk):
+            # a rounded cell's freed pixels go to its neighbours: take them from the
+            # nearest pixel of a cell that is not shrunk
+            away = hole | np.isin(out, np.asarray(shrunk, np.int32))
+            if not away.all():
+                out = np.where(hole, _fill_gaps(out, away), out)
+            else:
+                out = _fill_gaps(out, hole)
+        else:
+            out = _fill_gaps(out, hole)
     present = np.zeros(int(labels.max(initial=0)) + 1, bool)
     present[out.ravel()] = True
     empty = int(np.count_nonzero(~present[labels]))
@@ -203,7 +218,11 @@ def render_frames(frames, box, pixels_per_unit: float = 8.0, channels=("inv_area
                   time_unit: str = "model time"):
     """Render a sequence of frames ``[(cell_ids, polygons, areas), ...]`` to a Movie.
 
-    ``areas`` are the exact polygon areas (used by ``inv_area``). Returns
+    ``areas`` are the exact polygon areas (used by ``inv_area``). A frame may carry a fourth
+    item, ``footprint``: per cell, the fraction of its area its (already shrunk) polygon
+    covers (1 = the cell's own polygon; :class:`MitoticRounding`); the pixels a shrunk
+    polygon leaves go to its other neighbours, and ``truth`` gets a ``footprint`` column
+    when any is below 1. Returns
     ``(movie, truth, stats)``: ``truth`` is a DataFrame (frame, label, cell_id, area) of the
     rendered cells, ``stats`` a list of :func:`rasterize` stats per frame. See the module
     docstring for channels and effects.
@@ -223,16 +242,22 @@ def render_frames(frames, box, pixels_per_unit: float = 8.0, channels=("inv_area
     rng = np.random.default_rng(seed)
     labs, imgs, truth, stats = [], {c: [] for c in channels}, [], []
     ps = None
-    for t, (ids, polys, areas) in enumerate(frames):
+    any_round = False
+    for t, item in enumerate(frames):
+        ids, polys, areas = item[:3]
         ids = np.asarray(ids, dtype=np.int64)
-        lab, ps, st = rasterize(polys, ids + 1, box, pixels_per_unit)
+        foot = np.ones(len(ids)) if len(item) < 4 else np.asarray(item[3], dtype=np.float64)
+        shrunk = ids[foot < 1.0] + 1
+        any_round |= bool(len(shrunk))
+        lab, ps, st = rasterize(polys, ids + 1, box, pixels_per_unit, shrunk=shrunk)
         stats.append(st)
         if "drift" in effects:
             dy, dx = effects["drift"]
             lab = np.roll(lab, (int(round(dy * t)), int(round(dx * t))), axis=(0, 1))
         labs.append(lab)
         truth.append(pd.DataFrame({"frame": t, "label": ids + 1, "cell_id": ids,
-                                   "area": np.asarray(areas, dtype=np.float64)}))
+                                   "area": np.asarray(areas, dtype=np.float64),
+                                   "footprint": foot}))
         lut = np.zeros(int(ids.max(initial=0)) + 2)
         if "inv_area" in channels:
             lut[ids + 1] = 1.0 / np.asarray(areas, dtype=np.float64)
@@ -245,7 +270,10 @@ def render_frames(frames, box, pixels_per_unit: float = 8.0, channels=("inv_area
                   time_unit=time_unit, periodic=True,
                   source={"reader": "epimodel.render", "pixels_per_unit": 1.0 / ps,
                           "channels": list(channels), "effects": effects})
-    return movie, pd.concat(truth, ignore_index=True), stats
+    truth = pd.concat(truth, ignore_index=True)
+    if not any_round:
+        truth = truth.drop(columns="footprint")
+    return movie, truth, stats
 
 
 def _frame_interval(times: np.ndarray, idx: list) -> float | None:
@@ -279,8 +307,149 @@ def _frame_interval(times: np.ndarray, idx: list) -> float | None:
     return float(step)
 
 
+@dataclass(frozen=True)
+class MitoticRounding:
+    """Render option: mothers round up before dividing, as MDCK cells do.
+
+    The vertex model divides a cell by cutting its polygon in two; real epithelial cells
+    first round up, so their apical footprint shrinks over the last frames and the two
+    daughters appear small inside it and then spread (issue 15: the case that breaks
+    IoU-based division detection). This option reproduces that in the *rendered* movie
+    only; the simulation is unchanged. Decisions:
+
+    * A cell whose daughters first appear in rendered frame ``f`` is drawn over the
+      ``frames`` rendered frames before ``f`` with its polygon shrunk towards its centroid
+      (a similarity, so the shape is kept) to an area fraction falling linearly to ``a``
+      in frame ``f - 1``: ``1 - (1 - a) k / frames`` for the k-th of those frames. ``a`` is
+      drawn per division, uniformly from ``area``, by a generator seeded with
+      ``(seed, mother's cell id)``, so a render is reproducible and does not depend on which
+      other frames are rendered.
+    * The two daughters start in frame ``f`` inside the rounded footprint: both polygons
+      are shrunk about their *common* centroid (so they still share their cut edge) to the
+      fraction ``a_d = a A_mother / (A_1 + A_2)`` (capped at 1) that makes the pair as large
+      as the rounded mother was in ``f - 1`` (the model's daughters may already have grown
+      past her by the time they are recorded), and regrow linearly to their own polygons
+      over ``spread_frames`` frames (``a_d + (1 - a_d) j / spread_frames`` in ``f + j``).
+    * The pixels a shrunk cell leaves go to the nearest cell that is not shrunk (its
+      neighbours spread into them; the movie stays confluent, no background gap).
+    * Only the label movie and the intensity channels drawn from it change: the truth table
+      keeps each cell's model ``area`` (the ``inv_area`` channel is still 1/A of the model
+      polygon) and gets a ``footprint`` column, the rendered fraction (1 for most cells).
+      Measured areas of rounded cells and of their neighbours therefore differ from the
+      model's by design.
+    """
+
+    area: tuple = (0.4, 0.6)
+    frames: int = 2
+    spread_frames: int = 2
+    seed: int = 0
+
+    def __post_init__(self):
+        lo, hi = (float(v) for v in (self.area if np.ndim(self.area) else (self.area, self.area)))
+        if not (0.0 < lo <= hi <= 1.0):
+            raise InputError(f"MitoticRounding.area must lie in (0, 1]; got {self.area!r}")
+        for k in ("frames", "spread_frames"):
+            v = getattr(self, k)
+            if isinstance(v, bool) or int(v) != v or v < 1:
+                raise InputError(f"MitoticRounding.{k} must be an integer >= 1; got {v!r}")
+        object.__setattr__(self, "area", (lo, hi))
+
+    def plan(self, cells_per_frame: list) -> list:
+        """Footprint fractions per rendered frame: ``[{cell_id: (fraction, group)}]``.
+
+        ``cells_per_frame[t]`` is a DataFrame with ``cell_id``, ``parent_id`` and ``area`` of
+        rendered frame ``t``. ``group`` is the cell id of the mother for a pair of daughters (they
+        shrink about their common centroid), else the cell's own id.
+        """
+        n = len(cells_per_frame)
+        out = [dict() for _ in range(n)]
+        present = [set(c["cell_id"].tolist()) for c in cells_per_frame]
+        first_of, last_of = {}, {}
+        for t, ids in enumerate(present):
+            for c in ids:
+                first_of.setdefault(c, t)
+                last_of[c] = t
+        kids: dict = {}
+        for t in range(1, n):
+            c = cells_per_frame[t]
+            new = c[(c["parent_id"] >= 0) & c["cell_id"].map(lambda i: first_of[i] == t)]
+            for cid, mo in zip(new["cell_id"].tolist(), new["parent_id"].tolist()):
+                if mo in present[t - 1] and last_of[mo] == t - 1:
+                    kids.setdefault((int(mo), t), []).append(int(cid))
+        lo, hi = self.area
+
+        def put(t, cid, frac, group):
+            old = out[t].get(cid)
+            if old is None or frac < old[0]:
+                out[t][cid] = (frac, group)
+
+        area = [dict(zip(c["cell_id"].tolist(), c["area"].tolist())) for c in cells_per_frame]
+        for (mo, f), ds in sorted(kids.items()):
+            a = lo if hi == lo else float(np.random.default_rng([self.seed, mo]).uniform(lo, hi))
+            for k in range(1, self.frames + 1):
+                t = f - 1 - (self.frames - k)          # k = frames is frame f - 1
+                if t >= 0 and mo in present[t]:
+                    put(t, mo, 1.0 - (1.0 - a) * k / self.frames, mo)
+            # the daughters start inside the rounded footprint: together a x the mother's
+            # last area (the model's daughters may already have grown past her)
+            pair = sum(area[f][d] for d in ds)
+            a_d = min(1.0, a * area[f - 1][mo] / pair) if pair > 0 else a
+            for j in range(self.spread_frames):
+                t = f + j
+                if t >= n:
+                    break
+                here = [d for d in ds if d in present[t]]
+                for d in here:
+                    put(t, d, a_d + (1.0 - a_d) * j / self.spread_frames,
+                        mo if len(here) == 2 else d)
+        return out
+
+
+def _polygon_centroid(p):
+    """Centroid and |area| of polygon ``p`` (n, 2) (shoelace)."""
+    x, y = p[:, 0], p[:, 1]
+    xn, yn = np.roll(x, -1), np.roll(y, -1)
+    cr = x * yn - xn * y
+    a2 = cr.sum()
+    return np.array([((x + xn) * cr).sum(), ((y + yn) * cr).sum()]) / (3.0 * a2), abs(a2) / 2
+
+
+def _shrink_polygons(ids, polys, box, plan_t):
+    """Polygons of one frame with the planned cells shrunk (a similarity about the centroid
+    of the cell, or of the daughter pair); returns ``(polys, footprint)``."""
+    foot = np.ones(len(ids))
+    if not plan_t:
+        return polys, foot
+    box = np.asarray(box, dtype=float)
+    pos = {int(c): i for i, c in enumerate(ids)}
+    groups: dict = {}
+    for cid, (_, g) in plan_t.items():
+        if cid in pos:
+            groups.setdefault(g, []).append(cid)
+    polys = list(polys)
+    for members in groups.values():
+        shifted, cen, wts = [], [], []
+        ref = None
+        for cid in members:
+            p = np.asarray(polys[pos[cid]], dtype=float)
+            c, a = _polygon_centroid(p)
+            if ref is None:
+                ref = c
+            # the periodic image of this polygon nearest to the first member's
+            sh = np.round((c - ref) / box) * box
+            shifted.append(p - sh)
+            cen.append(c - sh)
+            wts.append(a)
+        centre = np.average(np.asarray(cen), axis=0, weights=np.asarray(wts))
+        for cid, q in zip(members, shifted):
+            frac = plan_t[cid][0]
+            polys[pos[cid]] = centre + math.sqrt(frac) * (q - centre)
+            foot[pos[cid]] = frac
+    return polys, foot
+
+
 def render(trajectory, pixels_per_unit: float = 8.0, channels=("inv_area",), effects=None,
-           frames=None, seed=0, membrane_width: float = 1.0):
+           frames=None, seed=0, membrane_width: float = 1.0, rounding=None):
     """Render a recorded :class:`epimodel.store.Trajectory` to an :class:`epitool.Movie`.
 
     Returns ``(movie, truth, stats)`` as :func:`render_frames`; the frame interval is the
@@ -290,6 +459,9 @@ def render(trajectory, pixels_per_unit: float = 8.0, channels=("inv_area",), eff
     simulation's ``x, y`` (centroid), ``n_neighbors`` and ``parent_id`` (the mother's cell id
     for daughters of a division, -1 otherwise) of every cell; :func:`true_contacts` gives the
     true neighbour pairs.
+
+    ``rounding`` (None, True or a :class:`MitoticRounding`) draws mothers rounding up before
+    they divide (see there); ``truth`` then has a ``footprint`` column.
     """
     import pandas as pd
 
@@ -297,12 +469,41 @@ def render(trajectory, pixels_per_unit: float = 8.0, channels=("inv_area",), eff
     fr = trajectory.frames
     idx = list(range(len(fr))) if frames is None else [int(f) for f in frames]
     dt = _frame_interval(fr["time"].to_numpy(), idx)
+    if rounding is True:
+        rounding = MitoticRounding()
+    elif rounding is False:
+        rounding = None
+    if rounding is not None and not isinstance(rounding, MitoticRounding):
+        raise InputError(f"rounding must be None, True or a MitoticRounding; got {rounding!r}")
+    # the cell table grouped by frame once (a boolean filter per frame was ~15 s of a
+    # Figure 6 profile): rows of one frame are contiguous after a stable sort
+    fcol = cells["frame"].to_numpy()
+    if len(fcol) > 1 and (np.diff(fcol) < 0).any():
+        order = np.argsort(fcol, kind="stable")
+        cells_sorted, fcol = cells.iloc[order], fcol[order]
+    else:
+        cells_sorted = cells
+
+    def rows_of(frame_no):
+        lo, hi = np.searchsorted(fcol, [frame_no, frame_no + 1])
+        return cells_sorted.iloc[lo:hi]
+
+    frame_nos = [int(fr["frame"].iloc[f]) for f in idx]
+    plan = None
+    if rounding is not None:
+        if "parent_id" not in cells.columns:
+            raise InputError("render: rounding needs the cells' parent_id (a run with divisions)")
+        plan = rounding.plan([rows_of(f)[["cell_id", "parent_id", "area"]] for f in frame_nos])
 
     def gen():
-        for f in idx:
-            ids, polys = trajectory.polygons(int(fr["frame"].iloc[f]))
-            area = cells[cells["frame"] == fr["frame"].iloc[f]].set_index("cell_id")["area"]
-            yield ids, polys, area.reindex(ids).to_numpy()
+        for t, f in enumerate(frame_nos):
+            ids, polys = trajectory.polygons(f)
+            area = rows_of(f).set_index("cell_id")["area"].reindex(ids).to_numpy()
+            if plan is None:
+                yield ids, polys, area
+            else:
+                polys, foot = _shrink_polygons(ids, polys, trajectory.box, plan[t])
+                yield ids, polys, area, foot
 
     movie, truth, stats = render_frames(gen(), trajectory.box, pixels_per_unit, channels, effects,
                                         seed, membrane_width, frame_interval=dt)

@@ -141,3 +141,82 @@ def test_render_frame_interval_follows_the_selected_frames(tmp_path):
         warnings.simplefilter("always")
         assert render(tr2, pixels_per_unit=4)[0].frame_interval == 2.0
     assert len(w) == 1 and "run ended between two recording times" in str(w[0].message)
+
+
+class _FakeTrajectory:
+    """A recorded run reduced to what :func:`epimodel.render.render` reads: a 4 x 4 grid of
+    unit squares in a 4 x 4 box; cell 5 divides into 20 (left half) and 21 (right half)
+    between frames 3 and 4."""
+
+    box = np.array([4.0, 4.0])
+
+    def __init__(self, n_frames=7):
+        import pandas as pd
+
+        rows, self._polys = [], {}
+        for f in range(n_frames):
+            ids, polys = [], []
+            for c in range(16):
+                x0, y0 = float(c % 4), float(c // 4)
+                sq = np.array([[x0, y0], [x0 + 1, y0], [x0 + 1, y0 + 1], [x0, y0 + 1]])
+                if c == 5 and f >= 4:
+                    for cid, lo in ((20, 0.0), (21, 0.5)):
+                        ids.append(cid)
+                        polys.append(np.array([[x0 + lo, y0], [x0 + lo + 0.5, y0],
+                                               [x0 + lo + 0.5, y0 + 1], [x0 + lo, y0 + 1]]))
+                        rows.append((f, cid, 0.5, 5))
+                    continue
+                ids.append(c)
+                polys.append(sq)
+                rows.append((f, c, 1.0, -1))
+            self._polys[f] = (np.array(ids), polys)
+        self.cells = pd.DataFrame(rows, columns=["frame", "cell_id", "area", "parent_id"])
+        self.frames = pd.DataFrame({"frame": np.arange(n_frames), "time": np.arange(n_frames, dtype=float)})
+
+    def polygons(self, frame):
+        return self._polys[frame]
+
+
+def test_mitotic_rounding_render():
+    """The mother's footprint falls to 1 - (1 - a)/2 and a of her polygon over the two
+    frames before the division, the daughters start together at a x her area inside her
+    footprint and regrow; freed pixels go to the neighbours; off by default (bit for bit)."""
+    from epimodel.render import MitoticRounding, render
+
+    tr = _FakeTrajectory()
+    ppu = 40                                             # 1600 px per unit square
+    plain, t0, _ = render(tr, pixels_per_unit=ppu)
+    assert "footprint" not in t0
+    movie, truth, stats = render(tr, pixels_per_unit=ppu, rounding=MitoticRounding(area=0.5))
+    lab = movie.labels
+    area = lambda f, c: int(np.count_nonzero(lab[f] == c + 1))   # noqa: E731 - labels are ids + 1
+    frac = [area(f, 5) / 1600 for f in range(4)]
+    assert frac[:2] == [1.0, 1.0]
+    assert frac[2] == pytest.approx(0.75, abs=0.03) and frac[3] == pytest.approx(0.5, abs=0.03)
+    # daughters (model area 0.5 each) start together at a x the mother's area, inside her
+    # rounded footprint, and regrow to their polygons (800 px each) over two frames
+    pair = (lab[4] == 21) | (lab[4] == 22)
+    assert pair.sum() / 1600 == pytest.approx(0.5, abs=0.03)
+    assert np.count_nonzero(pair & (lab[3] != 6)) <= 0.03 * pair.sum()
+    assert area(5, 20) / 800 == pytest.approx(0.75, abs=0.03) and area(6, 20) == 800
+    # the freed pixels went to the mother's 8 neighbours; the other cells are untouched
+    n3 = np.bincount(lab[3].ravel(), minlength=23)[1:17]
+    ring = [0, 1, 2, 4, 6, 8, 9, 10]
+    assert (n3[ring] >= 1600).all() and n3[ring].sum() - 8 * 1600 == 1600 - area(3, 5)
+    assert (np.delete(n3, ring + [5]) == 1600).all() and not (lab == 0).any()
+    fp = truth.set_index(["frame", "cell_id"])["footprint"]
+    assert fp[(3, 5)] == pytest.approx(0.5) and fp[(2, 5)] == pytest.approx(0.75) and fp[(1, 5)] == 1.0
+    assert fp[(4, 20)] == pytest.approx(0.5) and fp[(5, 20)] == pytest.approx(0.75) and fp[(6, 20)] == 1.0
+    assert (truth["area"] == t0["area"]).all()        # the model's areas are kept
+    # rendered frames a rounding leaves alone are those of the plain render
+    np.testing.assert_array_equal(movie.labels[0], plain.labels[0])
+    # a (lo, hi) range is drawn per division, reproducibly
+    m2, tr2, _ = render(tr, pixels_per_unit=10, rounding=MitoticRounding(seed=3))
+    m3, _, _ = render(tr, pixels_per_unit=10, rounding=MitoticRounding(seed=3))
+    np.testing.assert_array_equal(m2.labels, m3.labels)
+    assert 0.4 <= tr2.set_index(["frame", "cell_id"])["footprint"][(3, 5)] <= 0.6
+    for bad, match in (({"area": 0.0}, "area"), ({"area": (0.6, 0.4)}, "area"), ({"frames": 0}, "frames")):
+        with pytest.raises(InputError, match=match):
+            MitoticRounding(**bad)
+    with pytest.raises(InputError, match="rounding must be"):
+        render(tr, pixels_per_unit=10, rounding="yes")

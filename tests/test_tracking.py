@@ -44,6 +44,30 @@ def test_pair_counts_matches_unique_of_pixel_pairs():
     assert n.sum() == a.size
 
 
+@pytest.mark.parametrize("dtype", [np.uint16, np.int32, np.int64])
+def test_pair_counts_compiled_path_equals_unique_of_pixel_pairs(dtype):
+    """Small labels take the compiled lookup-table pass; it gives the arrays of the sorting
+    path and of np.unique over the pixel pairs exactly (integer counts), a background that
+    overlaps more cells than the inline slots hold included."""
+    from epitool.synthetic import voronoi_tissue
+    from epitool.tracking import _pair_counts_sort
+
+    a = voronoi_tissue((120, 150), 80, seed=1).astype(dtype)
+    b = np.roll(voronoi_tissue((120, 150), 90, seed=2), 7, axis=1).astype(dtype)
+    a[:40] = 0                                         # background meeting > _SLOTS cells
+    b[b == 5] = 77                                     # a label absent from one frame
+    la, lb, n = pair_counts(a, b)
+    keys, counts = np.unique(np.stack([a.ravel().astype(np.int64), b.ravel().astype(np.int64)]),
+                             axis=1, return_counts=True)
+    np.testing.assert_array_equal(la, keys[0])
+    np.testing.assert_array_equal(lb, keys[1])
+    np.testing.assert_array_equal(n, counts)
+    ref = _pair_counts_sort(a.ravel(), b.ravel())
+    for got, want in zip((la, lb, n), ref):
+        assert got.dtype == np.int64
+        np.testing.assert_array_equal(got, want)
+
+
 @pytest.mark.parametrize("mode", ["greedy", "global"])
 def test_accuracy_on_windowed_movies(windowed_movies, mode):
     link_recall, div_recall, link_precision, div_precision = pooled(windowed_movies, mode=mode)
@@ -111,11 +135,12 @@ def test_accuracy_with_mitotic_rounding(rounding_movies, mode):
     old = _pooled_rounding(rounding_movies["1 px/frame"], mode=mode, divisions="iou")
     assert old["divisions_right"] / old["divisions_true"] < 0.75
     fast = _pooled_rounding(rounding_movies["2 px/frame"], mode=mode)
-    # at 2 px/frame the windowed movie loses links at its edge (cells sliding in and out):
-    # >= 99.3 % overall; divisions whose daughters are both seen are found >= 95 %
-    assert fast["links_found"] / fast["links_true"] >= 0.993
-    assert fast["divisions_observed_right"] / fast["divisions_observed"] >= 0.95
-    assert fast["divisions_right"] / fast["divisions_predicted"] >= 0.93
+    # at 2 px/frame (rules R, N, C3, G): links 11144 / 11200 (the misses are at the window's
+    # edge, cells sliding in and out); every division whose daughters are both in view is
+    # found (60 / 60; the others have a daughter outside the field or under min_area)
+    assert fast["links_found"] / fast["links_true"] >= 0.995
+    assert fast["divisions_observed_right"] / fast["divisions_observed"] >= 0.97
+    assert fast["divisions_right"] / fast["divisions_predicted"] >= 0.95
 
 
 def test_rounded_division_with_a_small_daughter_is_reconciled():
@@ -567,3 +592,64 @@ def test_pair_counts_property(a, seed):
     keys, counts = np.unique(np.stack([a.ravel(), b.ravel()]), axis=1, return_counts=True)
     np.testing.assert_array_equal(np.stack([la, lb]), keys)
     np.testing.assert_array_equal(n, counts)
+
+
+def _grid_tissue(n_frames, size=40, block=10):
+    """Frames of a tissue of ``block``-px square cells labelled 10, 11, ... (a 4 x 4 grid)."""
+    yy, xx = np.mgrid[0:size, 0:size]
+    return np.repeat((10 + (yy // block) * (size // block) + xx // block)[None], n_frames, 0).astype(np.int32)
+
+
+def test_rounded_mother_whose_small_daughter_left_the_footprint_divides():
+    """Rule R: the mother shrinks 400 -> 256 -> 144 px; the small daughter has only half
+    its pixels from her (rule D needs more), a sizable share, and nobody else's IoU link."""
+    f = np.ones((4, 40, 40), np.int32)
+    f[0, 10:30, 10:30] = 2
+    f[1, 12:28, 12:28] = 2
+    f[2, 14:26, 14:26] = 2
+    f[3, 14:26, 14:23] = 4                         # big daughter, inside the footprint
+    f[3, 14:26, 23:29] = 5                         # small daughter: 36 of 72 px from the mother
+    for mode in ("greedy", "global"):
+        t = track(f, mode=mode).set_index(["frame", "label"])
+        mother = t.loc[(2, 2), "track_id"]
+        assert t.loc[(0, 2), "track_id"] == mother
+        assert t.loc[(3, 4), "parent_track_id"] == mother and t.loc[(3, 5), "parent_track_id"] == mother
+        np.testing.assert_allclose(t.loc[(3, 5), "link_iou"], 36 / (72 + 144 - 36))
+    # the same last two frames without the rounding history: no division (a neighbour
+    # could have slid into the footprint)
+    g = f.copy()
+    g[0], g[1] = g[2], g[2]
+    t = track(g).set_index(["frame", "label"])
+    assert t.loc[(3, 5), "parent_track_id"] == -1
+    assert t.loc[(3, 4), "track_id"] == t.loc[(2, 2), "track_id"]
+
+
+def test_sister_sliding_over_its_sister_is_no_second_division():
+    """Rule N and C3: a day-old daughter B slides 5 px over its sister A (IoU with itself
+    0.28 < min_iou, 56 % of its pixels from A). Rule D alone would call A a mother again."""
+    f = np.ones((3, 40, 40), np.int32)
+    f[0, 10:30, 10:30] = 2
+    f[1, 10:30, 10:30] = 3                        # sister A, 256 px
+    f[1, 18:30, 10:22] = 4                        # sister B, 144 px
+    f[2, 10:30, 10:30] = 5                        # A
+    f[2, 13:25, 13:25] = 6                        # B moved by (-5, +3)
+    for mode in ("greedy", "global"):
+        t = track(f, mode=mode).set_index(["frame", "label"])
+        a, b = t.loc[(1, 3), "track_id"], t.loc[(1, 4), "track_id"]
+        assert t.loc[(1, 3), "parent_track_id"] == t.loc[(0, 2), "track_id"]
+        assert t.loc[(2, 5), "track_id"] == a and t.loc[(2, 6), "track_id"] == b
+    # the tissue, the mother (two children), A and B
+    assert sorted(lineage(track(f))["n_children"].tolist()) == [0, 0, 0, 2]
+
+
+def test_daughters_that_outgrew_the_mother_are_a_division():
+    """Rule G: each daughter (448 px) got 45 % of its pixels from the mother (400 px), its
+    largest source; together they cover her and split her in halves."""
+    f = _grid_tissue(3)
+    f[:2, 10:30, 10:30] = 2
+    f[2, 6:34, 4:20] = 3
+    f[2, 6:34, 20:36] = 4
+    for mode in ("greedy", "global"):
+        t = track(f, mode=mode).set_index(["frame", "label"])
+        mother = t.loc[(1, 2), "track_id"]
+        assert t.loc[(2, 3), "parent_track_id"] == mother and t.loc[(2, 4), "parent_track_id"] == mother
