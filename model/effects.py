@@ -18,21 +18,35 @@ from numba import njit
 from epitool.errors import InputError
 
 from .effect import Effect
+from .kernels import _sincos
 
 __all__ = ["Effect", "Motility"]
 
 
 # --- motility -------------------------------------------------------------------------
 
+@njit(inline="always")
+def _motility_force_cell(c, A, P, theta, v0, Dr):
+    # each vertex belongs to exactly three cells: the mean of v0 p over them is the sum of
+    # v0 p_c / 3 over the cells c it belongs to (the stepper adds it in its own walk)
+    s = v0 / 3.0
+    sn, cs = _sincos(theta[c])
+    return s * cs, s * sn
+
+
+@njit(inline="always")
+def _motility_update_cell(c, dt, noise, k0, area, perim, A0, P0, theta, v0, Dr):
+    # the same operations as _motility_update for one cell (bit for bit)
+    amp = math.sqrt(2.0 * Dr * dt)
+    theta[c] += amp * noise[c, k0]
+
+
 @njit(cache=True)
 def _motility_force(F, pos, he_origin, he_next, he_cell, cell_he, dvec, elen, area, perim,
                     theta, v0, Dr):
-    # each vertex belongs to exactly three cells: the mean of v0 p over them is the sum of
-    # v0 p_c / 3 over the cells c it belongs to (one sincos per cell, then a walk)
-    s = v0 / 3.0
+    # the whole-array form of the protocol (the stepper uses _motility_force_cell)
     for c in range(cell_he.shape[0]):
-        fx = s * math.cos(theta[c])
-        fy = s * math.sin(theta[c])
+        fx, fy = _motility_force_cell(c, area[c], perim[c], theta, v0, Dr)
         h0 = cell_he[c]
         h = h0
         while True:
@@ -76,6 +90,9 @@ class Motility(Effect):
     noise: ClassVar[int] = 1
     force: ClassVar[str | None] = "_motility_force"
     update: ClassVar[str | None] = "_motility_update"
+    # per-cell forms for the stepper's fused walks (epimodel.stepper: "Per-cell effect hooks")
+    cell_force: ClassVar[str | None] = "_motility_force_cell"
+    cell_update: ClassVar[str | None] = "_motility_update_cell"
 
     def init_fields(self, n_cells, rng):
         return {"theta": rng.uniform(0.0, 2.0 * np.pi, n_cells)}

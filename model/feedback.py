@@ -63,6 +63,7 @@ from epitool.errors import InputError
 
 from .effect import Effect
 from .effects import Motility
+from .kernels import _sincos
 
 
 # --- MCFL-I ----------------------------------------------------------------------------
@@ -175,19 +176,31 @@ class Mcfl1(Effect):
 
 # --- motility coupled to MCFL-I --------------------------------------------------------
 
+@njit(inline="always")
+def _fmotility_cell_force(c, A, P, theta, v0, Dr, Ahat):
+    # v(A) = 2 v0 (1 - p_b) = 2 v0 x^2 / (1 + x^2), x = A / Ahat; mean over a vertex's 3 cells
+    # (v(A_c) p_c / 3 summed over them; the stepper adds it in its own walk)
+    x = A * (1.0 / Ahat)
+    x2 = x * x
+    s = 2.0 * v0 * x2 / (1.0 + x2) / 3.0
+    sn, cs = _sincos(theta[c])
+    return s * cs, s * sn
+
+
+@njit(inline="always")
+def _fmotility_cell_update(c, dt, noise, k0, area, perim, A0, P0, theta, v0, Dr, Ahat):
+    amp = math.sqrt(2.0 * Dr * dt)
+    theta[c] += amp * noise[c, k0]
+
+
 @njit(cache=True)
 def _fmotility_force(F, pos, he_origin, he_next, he_cell, cell_he, dvec, elen, area, perim,
                      theta, v0, Dr, Ahat):
-    # v(A) = 2 v0 (1 - p_b) = 2 v0 x^2 / (1 + x^2), x = A / Ahat; mean over a vertex's 3 cells.
-    # The vertex walk repeats effects._motility_force on purpose: numba's on-disk cache
-    # does not notice when a callee in another file changes, so kernels stay self-contained.
-    ih = 1.0 / Ahat
+    # the whole-array form of the protocol; the vertex walk repeats effects._motility_force
+    # on purpose: numba's on-disk cache does not notice when a callee in another file
+    # changes, so kernels stay self-contained (_sincos is inlined from epimodel.kernels)
     for c in range(cell_he.shape[0]):
-        x = area[c] * ih
-        x2 = x * x
-        s = 2.0 * v0 * x2 / (1.0 + x2) / 3.0
-        fx = s * math.cos(theta[c])
-        fy = s * math.sin(theta[c])
+        fx, fy = _fmotility_cell_force(c, area[c], perim[c], theta, v0, Dr, Ahat)
         h0 = cell_he[c]
         h = h0
         while True:
@@ -220,6 +233,8 @@ class FeedbackMotility(Motility):
     module: ClassVar[str] = "epimodel.feedback"
     force: ClassVar[str | None] = "_fmotility_force"
     update: ClassVar[str | None] = "_fmotility_update"
+    cell_force: ClassVar[str | None] = "_fmotility_cell_force"
+    cell_update: ClassVar[str | None] = "_fmotility_cell_update"
 
     def validate(self):
         super().validate()

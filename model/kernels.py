@@ -60,11 +60,12 @@ MeshArrays = namedtuple("MeshArrays", ("pos", "box", "he_origin", "he_twin", "he
 #: ``dvec`` (H, 2), ``elen``, ``short`` (T1 candidates; ``nshort[0]`` of them); per vertex
 #: ``F``, ``F2``, ``pos0`` (V, 2), ``convex``; the event buffer ``events`` (M, 6) with fill
 #: count ``nev[0]``; ``wbuf`` (S, 3) and ``wv`` (S,) hold one cell's edges in the fused
-#: kernel; ``hot[0]`` counts the classic steps left after a T1 (stepper only).
+#: kernel; ``hot[0]`` counts the classic steps left after a T1 (stepper only); ``push`` (2, C)
+#: the per-cell effect force of each cell (threaded stepper).
 WorkArrays = namedtuple("WorkArrays", ("area", "perim", "nsides", "dvec", "elen", "ka", "gp",
                                        "F", "F2", "pos0", "stamp", "events", "nev", "cen",
                                        "cell_lmin", "short", "nshort", "wbuf", "wv", "convex",
-                                       "hot"))
+                                       "hot", "push"))
 
 #: the per-cell energy parameters (C,) float64 of ``E_c = K/2 (A - A0)^2 + G/2 (P - P0)^2``
 #: (effects may change ``A0``/``P0`` in place).
@@ -246,17 +247,66 @@ def _geometry_short(m, w, threshold):
     return lmin
 
 
-@njit(**_WALK)
-def _geometry_forces(m, w, p):
-    """:func:`_geometry` and :func:`_vm_forces` in one walk per cell, for the hot loop:
-    area, perimeter and sides per cell, F = -grad E (overwritten), the shortest edge
-    returned -- but no per-half-edge ``dvec``/``elen`` written (they are left stale). The
-    cell's edge vectors are kept in the small work arrays ``wbuf`` (S, 3) and ``wv`` (S,)
-    between the two passes over its edges (a cell with more than S sides recomputes them).
-    Same terms as :func:`_vm_forces`, summed per vertex in cell order instead of half-edge
-    order (equal to rounding). Measured: as fast as the two kernels at N = 1,000 (all in
-    cache) and 12-20 % faster at 10^4-10^5 cells, where the two kernels stream the edge
-    arrays through memory twice."""
+# --- per-cell effect forces ----------------------------------------------------------
+# An effect whose vertex force is a sum over the vertex's three cells of one vector per cell
+# (motility: v0 p_c / 3) declares it as a per-cell function (``cell_force``, see
+# :mod:`epimodel.stepper`); the fused kernels add it in their own cell or vertex walk
+# instead of a separate walk of the effect. Its sine and cosine come from :func:`_sincos`
+# (libm's were ~40 % of a motile step at N = 1,000: ~20 ns per cell against ~5).
+
+# pi/2 in three parts (33, 33 and 53 significant bits: k * part is exact for |k| < 2^20),
+# computed from Machin's formula in integers (tests/test_model_mesh.py checks them)
+_PIO2_1 = float.fromhex("0x1.921fb54400000p+0")
+_PIO2_2 = float.fromhex("0x1.0b4611a600000p-34")
+_PIO2_3 = float.fromhex("0x1.3198a2e037073p-69")
+_TWO_OVER_PI = 2.0 / math.pi
+# Taylor coefficients of sin (x^3 .. x^17) and cos (x^4 .. x^18): on |r| <= pi/4 the first
+# omitted terms are < 1e-19, far below an ulp
+_S3, _S5, _S7, _S9, _S11, _S13, _S15, _S17 = [(-1) ** i / math.factorial(2 * i + 1) for i in range(1, 9)]
+_C4, _C6, _C8, _C10, _C12, _C14, _C16, _C18 = [(-1) ** i / math.factorial(2 * i) for i in range(2, 10)]
+#: beyond this |x| the reduction by three parts of pi/2 loses accuracy: libm is used instead
+_SINCOS_MAX = 1e5
+
+
+@njit(inline="always")
+def _sincos(x):
+    """(sin x, cos x) within 1 ulp of libm for |x| <= 10 (2 ulp up to 1e5; libm beyond):
+    x reduced to r in [-pi/4, pi/4] by a multiple k of pi/2 in three parts (Cody-Waite),
+    Taylor polynomials of degree 17/18 in r, the quadrant k mod 4 chosen by selects. No
+    call and no branch (but the range check), so a loop over cells vectorises; ~4x faster
+    than ``math.sin`` + ``math.cos`` here."""
+    if not (abs(x) <= _SINCOS_MAX):
+        return math.sin(x), math.cos(x)
+    kf = math.floor(x * _TWO_OVER_PI + 0.5)
+    r = ((x - kf * _PIO2_1) - kf * _PIO2_2) - kf * _PIO2_3
+    z = r * r
+    ps = _S3 + z * (_S5 + z * (_S7 + z * (_S9 + z * (_S11 + z * (_S13 + z * (_S15 + z * _S17))))))
+    sr = r + r * z * ps
+    pc = _C4 + z * (_C6 + z * (_C8 + z * (_C10 + z * (_C12 + z * (_C14 + z * (_C16 + z * _C18))))))
+    hz = 0.5 * z
+    w = 1.0 - hz
+    cr = w + (((1.0 - w) - hz) + z * z * pc)  # the rounding error of 1 - z/2 put back
+    q = np.int64(kf)
+    odd = (q & 1) == 1
+    s = cr if odd else sr
+    c = sr if odd else cr
+    s = -s if (q & 2) != 0 else s
+    c = -c if ((q + 1) & 2) != 0 else c
+    return s, c
+
+
+@njit(inline="always")
+def _no_push(c, A, P, ce):
+    """The per-cell effect force of a scene without one (the zero vector)."""
+    return 0.0, 0.0
+
+
+@njit(inline="always")
+def _gf_core(m, w, p, cellf, ce):
+    """The fused walk of :func:`_geometry_forces`, plus a per-cell effect force:
+    ``cellf(c, A, P, ce)`` (cell c's area and perimeter of this geometry) returns the vector
+    added to each of the cell's vertices (``_no_push``: none; ``x - 0.0`` is ``x`` exactly,
+    so the mechanics-only kernel is unchanged bit for bit)."""
     K, A0, G, P0 = p.K, p.A0, p.G, p.P0
     F, wbuf, wv = w.F, w.wbuf, w.wv
     lmin = np.inf
@@ -269,6 +319,7 @@ def _geometry_forces(m, w, p):
         _store_cell(w, c, A, P, n)
         k = 0.5 * K[c] * (A - A0[c])
         gp = G[c] * (P - P0[c])
+        px, py = cellf(c, A, P, ce)
         if n <= cap:
             for i in range(n):
                 dx = wbuf[i, 0]
@@ -279,8 +330,8 @@ def _geometry_forces(m, w, p):
                 b = wv[i + 1] if i + 1 < n else wv[0]
                 ax = k * dy
                 ay = -k * dx
-                F[a, 0] -= ax - g * dx
-                F[a, 1] -= ay - g * dy
+                F[a, 0] -= (ax - g * dx) - px
+                F[a, 1] -= (ay - g * dy) - py
                 F[b, 0] -= ax + g * dx
                 F[b, 1] -= ay + g * dy
         else:
@@ -293,14 +344,47 @@ def _geometry_forces(m, w, p):
                 g = gp / ln if ln > 0.0 else 0.0
                 ax = k * dy
                 ay = -k * dx
-                F[a, 0] -= ax - g * dx
-                F[a, 1] -= ay - g * dy
+                F[a, 0] -= (ax - g * dx) - px
+                F[a, 1] -= (ay - g * dy) - py
                 F[b, 0] -= ax + g * dx
                 F[b, 1] -= ay + g * dy
                 h = nh
                 if h == h0:
                     break
     return lmin
+
+
+@njit(**_WALK)
+def _geometry_forces(m, w, p):
+    """:func:`_geometry` and :func:`_vm_forces` in one walk per cell, for the hot loop:
+    area, perimeter and sides per cell, F = -grad E (overwritten), the shortest edge
+    returned -- but no per-half-edge ``dvec``/``elen`` written (they are left stale). The
+    cell's edge vectors are kept in the small work arrays ``wbuf`` (S, 3) and ``wv`` (S,)
+    between the two passes over its edges (a cell with more than S sides recomputes them).
+    Same terms as :func:`_vm_forces`, summed per vertex in cell order instead of half-edge
+    order (equal to rounding). Measured: as fast as the two kernels at N = 1,000 (all in
+    cache) and 12-20 % faster at 10^4-10^5 cells, where the two kernels stream the edge
+    arrays through memory twice. The stepper of a scene with per-cell effect forces calls
+    :func:`_gf_core` with them instead."""
+    return _gf_core(m, w, p, _no_push, 0)
+
+
+@njit(inline="always")
+def _push_walk(m, w, cellf, ce):
+    """Add the per-cell effect force ``cellf(c, area[c], perim[c], ce)`` to every vertex
+    of each cell (geometry current): the classic kernels' counterpart of :func:`_gf_core`."""
+    F, area, perim = w.F, w.area, w.perim
+    for c in range(m.cell_he.shape[0]):
+        px, py = cellf(c, area[c], perim[c], ce)
+        h0 = m.cell_he[c]
+        h = h0
+        while True:
+            a = m.he_origin[h]
+            F[a, 0] += px
+            F[a, 1] += py
+            h = m.he_next[h]
+            if h == h0:
+                break
 
 
 @njit(**_WALK)

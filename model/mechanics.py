@@ -51,6 +51,7 @@ class Workspace:
         self.wv = np.empty(32, dtype=np.int64)
         self.convex = np.zeros(V, dtype=np.int64)    # convex corners per vertex (upkeep)
         self.hot = np.zeros(1, dtype=np.int64)       # classic steps left after a T1
+        self.push = np.zeros((2, C))                 # per-cell effect force (threaded stepper)
 
     def arrays(self) -> _k.WorkArrays:
         """The kernels' bundle of these arrays (the same arrays, not copies)."""

@@ -198,31 +198,266 @@ _NO_SUBSTEPS = """
             return GUARD, s"""
 
 
+# The threaded Euler hot loop (every effect force and update in per-cell form): two OpenMP
+# regions per step instead of ~5. Region 1, over cells (_cells_par): the effect updates of
+# the previous step (deferred to here: they read only the cell's own state, and its
+# area/perimeter still hold that step's values), then the cell's geometry (edge arrays,
+# area, perimeter, sides), its force coefficients ka, gp and its effect force; the shortest
+# edge by a min reduction. Region 2, over vertices (_verts_par): the vertex-model force in
+# gather form from the edge arrays and ka/gp (no positions read, so the vertex can move in
+# the same pass), plus the effect forces of its three cells, the guard, the move (the old
+# position kept in pos0, so a tripped guard is undone exactly). A deferred update still
+# pending when the loop stops is applied by the serial whole-array kernels (same operations).
+_CELLS_PAR = """
+# (the arrays are taken out of the bundles one per line: unpacked as one tuple, numba 0.68
+# dropped the per-cell stores inside the prange -- area, perimeter, ka stayed zero)
+@njit(cache=True, parallel=True)
+def _cells_par(m, w, p, eff, dt, noise_prev, pending):
+    pos = m.pos
+    box = m.box
+    he_origin = m.he_origin
+    he_next = m.he_next
+    he_off = m.he_off
+    cell_he = m.cell_he
+    area = w.area
+    perim = w.perim
+    nsides = w.nsides
+    dvec = w.dvec
+    elen = w.elen
+    ka = w.ka
+    gp = w.gp
+    push = w.push
+    K = p.K
+    A0 = p.A0
+    G = p.G
+    P0 = p.P0
+__UNPACK_EFF__
+    lmin = np.inf
+    for c in prange(cell_he.shape[0]):
+        if pending:
+__CELL_UPDATES__
+        h0 = cell_he[c]
+        h = h0
+        px = 0.0
+        py = 0.0
+        A2 = 0.0
+        P = 0.0
+        n = 0
+        lm = np.inf
+        while True:
+            a = he_origin[h]
+            nh = he_next[h]
+            b = he_origin[nh]
+            dx = pos[b, 0] + he_off[h, 0] * box[0] - pos[a, 0]
+            dy = pos[b, 1] + he_off[h, 1] * box[1] - pos[a, 1]
+            A2 += px * dy - py * dx
+            px += dx
+            py += dy
+            ln = math.sqrt(dx * dx + dy * dy)
+            dvec[h, 0] = dx
+            dvec[h, 1] = dy
+            elen[h] = ln
+            if ln < lm:
+                lm = ln
+            P += ln
+            n += 1
+            h = nh
+            if h == h0:
+                break
+        A = 0.5 * A2
+        area[c] = A
+        perim[c] = P
+        nsides[c] = n
+        ka[c] = 0.5 * K[c] * (A - A0[c])
+        gp[c] = G[c] * (P - P0[c])
+__CELL_PUSH__
+        lmin = min(lmin, lm)
+    return lmin
+
+
+@njit(cache=True, parallel=True)
+def _coeffs_par(m, w, p, eff):
+    # ka, gp and the effect force of every cell from the current area and perimeter (the
+    # first step after a T1 pass or the upkeep, whose geometry is current)
+    area = w.area
+    perim = w.perim
+    ka = w.ka
+    gp = w.gp
+    push = w.push
+    K = p.K
+    A0 = p.A0
+    G = p.G
+    P0 = p.P0
+__UNPACK_EFF__
+    for c in prange(area.shape[0]):
+        A = area[c]
+        P = perim[c]
+        ka[c] = 0.5 * K[c] * (A - A0[c])
+        gp[c] = G[c] * (P - P0[c])
+__CELL_PUSH__
+
+
+@njit(cache=True, parallel=True)
+def _verts_par(m, w, c, lim2):
+    he_next = m.he_next
+    he_twin = m.he_twin
+    he_cell = m.he_cell
+    vert_he = m.vert_he
+    pos = m.pos
+    dvec = w.dvec
+    elen = w.elen
+    ka = w.ka
+    gp = w.gp
+    F = w.F
+    pos0 = w.pos0
+    push = w.push
+    nbad = 0
+    for v in prange(vert_he.shape[0]):
+        fx = 0.0
+        fy = 0.0
+        g = vert_he[v]
+        for _ in range(3):
+            cc = he_cell[g]
+            k = ka[cc]
+            ln = elen[g]
+            sg = gp[cc] / ln if ln > 0.0 else 0.0
+            dx = dvec[g, 0]
+            dy = dvec[g, 1]
+            fx -= k * dy - sg * dx
+            fy -= -k * dx - sg * dy
+            t = he_twin[g]
+            c2 = he_cell[t]
+            k2 = ka[c2]
+            ln2 = elen[t]
+            s2 = gp[c2] / ln2 if ln2 > 0.0 else 0.0
+            dx2 = dvec[t, 0]
+            dy2 = dvec[t, 1]
+            fx -= k2 * dy2 + s2 * dx2
+            fy -= -k2 * dx2 + s2 * dy2
+__VERT_PUSH__
+            g = he_next[t]
+        F[v, 0] = fx
+        F[v, 1] = fy
+        x = pos[v, 0]
+        y = pos[v, 1]
+        pos0[v, 0] = x
+        pos0[v, 1] = y
+        if fx * fx + fy * fy <= lim2:
+            pos[v, 0] = x + c * fx
+            pos[v, 1] = y + c * fy
+        else:  # not taken (also a NaN force)
+            nbad += 1
+    return nbad
+"""
+
+_STEPS_PAR_LOOP = """
+    pending = False
+    while s < s_end:
+        if geometry_first:
+            lmin = _cells_par(m, w, p, eff, dt, noise[max(s - 1, 0)], pending)
+            pending = False
+            if lmin < t1_threshold and t1_every > 0 and (step0 + s) % t1_every == 0:
+                return NEED_T1, s
+        else:
+            _coeffs_par(m, w, p, eff)
+        geometry_first = True
+        nbad = _verts_par(m, w, c, lim2)
+        if nbad > 0:
+            for v in range(nv):
+                pos[v, 0] = pos0[v, 0]
+                pos[v, 1] = pos0[v, 1]
+            return NEED_GUARD, s
+        pending = __ANY_UPDATE__
+        s += 1
+    if pending:
+        _updates(dt, s - 1, noise, m, w, p, eff)
+    return OK, s"""
+
+
+def _spread(i, eff, local=False) -> str:
+    """``eff[i][0], eff[i][1], ...`` (or the locals ``e{i}_0, e{i}_1, ...``): an inlined
+    function cannot be called with ``*eff[i]`` (numba 0.68: "Calling a closure with *args
+    is unsupported"), and a prange body cannot read a tuple that holds arrays (the parfor's
+    gufunc takes it for a scalar), so the parallel kernels unpack it into locals first."""
+    n = len(eff.fields) + len(eff.param_names())
+    return ", ".join((f"e{i}_{j}" if local else f"eff[{i}][{j}]") for j in range(n))
+
+
+def _unpack_eff(effects, indices) -> str:
+    """Lines binding ``e{i}_{j} = eff[i][j]`` for the effects ``indices``."""
+    out = []
+    for i in indices:
+        n = len(effects[i].fields) + len(effects[i].param_names())
+        out += [f"    e{i}_{j} = eff[{i}][{j}]" for j in range(n)]
+    return "\n".join(out)
+
+
+def _cell_hooks(effects):
+    """Per effect: its ``cell_force`` / ``cell_update`` names (None when it has none). A
+    per-cell force ``f(c, A, P, *fields, *params) -> (fx, fy)`` is the vector added to each
+    vertex of cell c (A, P its current area and perimeter); a per-cell update
+    ``u(c, dt, noise, k0, area, perim, A0, P0, *fields, *params)`` does the effect's update
+    kernel for cell c alone (the same operations, so results are bit-identical). Both are
+    ``@njit(inline="always")`` functions in the effect's module."""
+    return ([getattr(e, "cell_force", None) for e in effects],
+            [getattr(e, "cell_update", None) for e in effects])
+
+
 def stepper_source(method: str, effects, threads: int = 1) -> str:
     """Source of the stepper module for ``method`` ("euler" or "heun"), the effect
     instances (or classes) in scene order, and ``threads`` (1 or more)."""
-    imports, eforce, eupdate = [], [], []
+    cforce, cupdate = _cell_hooks(effects)
+    imports, eforce, eupdate, push, cupd, ppush, pidx = [], [], [], [], [], [], []
     k0 = 0
     for i, eff in enumerate(effects):
-        if eff.force:
+        if eff.force and cforce[i]:
+            imports.append(f"from {eff.module} import {cforce[i]} as _e{i}_cell_force")
+            push.append(f"    g{i}x, g{i}y = _e{i}_cell_force(c, A, P, {_spread(i, eff)})")
+            ppush.append(f"        g{i}x, g{i}y = _e{i}_cell_force(c, A, P, {_spread(i, eff, True)})")
+            pidx.append(i)
+        elif eff.force:
             imports.append(f"from {eff.module} import {eff.force} as _e{i}_force")
             eforce.append(f"    _e{i}_force({_EFFECT_FORCE_ARGS}, *eff[{i}])")
         if eff.update:
             imports.append(f"from {eff.module} import {eff.update} as _e{i}_update")
             eupdate.append(f"    _e{i}_update(dt, noise[s], {k0}, {_EFFECT_UPDATE_ARGS}, *eff[{i}])")
+            if cupdate[i]:
+                imports.append(f"from {eff.module} import {cupdate[i]} as _e{i}_cell_update")
+                cupd.append(f"            _e{i}_cell_update(c, dt, noise_prev, {k0}, area, perim, A0, P0, "
+                            f"{_spread(i, eff, True)})")
+                pidx.append(i)
         k0 += eff.noise
     force_body = "\n".join(eforce) or "    pass"
     update_body = "\n".join(eupdate) or "    pass"
+    # the threaded Euler loop of two regions per step, when every effect force and update
+    # has its per-cell form (else the classic threaded kernels, effects serial)
+    par_fused = (threads > 1 and method == "euler"
+                 and all(cforce[i] for i, e in enumerate(effects) if e.force)
+                 and all(cupdate[i] for i, e in enumerate(effects) if e.update))
     if threads > 1:
         geometry = "_geometry_par(m, w)"
         vmforces = "_vm_forces_par(m, w, p)"
     else:
         geometry = "_geometry(m, w)"
         vmforces = "_vm_forces(m, w, p)"
+    if push:  # the summed per-cell effect force (inlined where the kernels need it)
+        names = [ln.split(" = ")[0].strip().split(", ") for ln in push]
+        total = (" + ".join(n[0] for n in names), " + ".join(n[1] for n in names))
+        push_src = ("\n\n@njit(inline=\"always\")\ndef _cell_push(c, A, P, eff):\n" + "\n".join(push)
+                    + f"\n    return {total[0]}, {total[1]}\n")
+        # the fused serial walk with the effect forces added in it (shadows the kernel of
+        # that name imported above, so the hot loop reads the same with and without them)
+        push_src += ("\n\n@njit(cache=True, _nrt=False)\ndef _geometry_forces(m, w, p, eff):\n"
+                     "    return _gf_core(m, w, p, _cell_push, eff)\n")
+        vmforces += "\n    _push_walk(m, w, _cell_push, eff)"
+        gf_call = "_geometry_forces(m, w, p, eff)"
+    else:
+        push_src = ""
+        gf_call = "_geometry_forces(m, w, p)"
     # the hot loop's geometry + forces: one fused walk per cell (no per-half-edge arrays
     # written) when serial and no effect reads the edge arrays in its force
     fused = threads == 1 and not any(e.uses_edges for e in effects)
-    ecall = "_eforces(m, w, eff)"
+    ecall = "_eforces(m, w, eff)" if eforce else "pass"
     classic_f = "_forces(m, w, p, eff)"
     t1_due = "lmin < t1_threshold and t1_every > 0 and (step0 + s) % t1_every == 0"
     if threads > 1:
@@ -234,8 +469,8 @@ def stepper_source(method: str, effects, threads: int = 1) -> str:
                 return NEED_T1, s
             {classic_f}"""
     if fused:
-        hot_gf = "_geometry_forces(m, w, p)"
-        hot_f = ecall if eforce else "pass"
+        hot_gf = gf_call
+        hot_f = ecall
         # a T1 needs the edge arrays, which the fused kernel does not write: right after a
         # T1 the next CLASSIC_AFTER_T1 steps use the two kernels (T1s come in bursts; in a
         # T1 on nearly every step, as in a relaxing 10^5-cell tissue, the hot loop is then
@@ -259,7 +494,19 @@ def stepper_source(method: str, effects, threads: int = 1) -> str:
         move, guarded = _GUARD_CHECK + _HEUN_MOVE, _NO_SUBSTEPS
     else:
         raise ValueError(f"unknown integration method {method!r}")
-    src = _template(imports, force_body, move, guarded, update_body, threads, effects)
+    par_src = ""
+    if par_fused:
+        cell_push = ("\n".join(ppush) + f"\n        push[0, c] = {total[0]}\n        push[1, c] = {total[1]}"
+                     if push else "        pass")
+        vert_push = ("            fx += push[0, cc]\n            fy += push[1, cc]" if push else "")
+        par_src = (_CELLS_PAR.replace("__CELL_UPDATES__", "\n".join(cupd) or "            pass")
+                   .replace("__UNPACK_EFF__\n", (_unpack_eff(effects, sorted(set(pidx))) + "\n") if pidx else "")
+                   .replace("__CELL_PUSH__", cell_push).replace("__VERT_PUSH__\n", vert_push + "\n" if push else ""))
+    src = _template(imports, force_body, move, guarded, update_body, threads, effects,
+                    push_src + par_src, par_fused)
+    if par_fused:
+        src = src.replace("__PAR_LOOP__", _STEPS_PAR_LOOP.replace(
+            "__ANY_UPDATE__", "True" if eupdate else "False"))
     return (src.replace("__HOT_BLOCK__", hot_block).replace("__BURST_GEOMETRY__", burst_geometry)
             .replace("__COLLECT__", "_collect_short(w, t1_threshold)"
                      if threads > 1 else "pass  # listed by _geometry_short")
@@ -276,18 +523,32 @@ def _t1_call(indent: int, collect: bool = True) -> str:
             "_t1_pass(m, w, t1_threshold, t1_len, step, step, counters)")
 
 
-def _template(imports, force_body, move, guarded, update_body, threads, effects):
+def _template(imports, force_body, move, guarded, update_body, threads, effects, extra="", par_fused=False):
     args = ", ".join(RUN_BLOCK_ARGS)
     # serial: the hot-loop functions allocate nothing and are compiled without reference
     # counting (with it each call increfs and decrefs every array of the bundles it gets);
     # threaded: they call parallel kernels, which need the runtime
     hot_opts = ", _nrt=False" if threads == 1 else ""
+    if par_fused:
+        loop = "    pos0 = w.pos0" + "__PAR_LOOP__"
+    else:
+        loop = f"""    while s < s_end:
+        if geometry_first:
+__HOT_BLOCK__
+        else:
+            _forces(m, w, p, eff)
+        geometry_first = True
+{move}
+        _updates(dt, s, noise, m, w, p, eff)
+        s += 1
+    return OK, s"""
     return f'''# generated by epimodel.stepper -- do not edit (threads: {'many' if threads > 1 else 'one'})
 # dependency sources: {_dependency_hash(effects)} (numba's cache does not track callees)
+import math
 import numpy as np
-from numba import njit
+from numba import njit, prange
 from epimodel.kernels import (_geometry, _geometry_short, _geometry_forces, _collect_short, _vm_forces, _geometry_par,
-                              _vm_forces_par, _euler_move_par, _t1_pass, _rewrap, _centroids,
+                              _vm_forces_par, _euler_move_par, _t1_pass, _rewrap, _centroids, _gf_core, _push_walk,
                               _track, _cheap_invariants, _repair, _centroids_folds, OK, GUARD, INVARIANT,
                               EVENTS_FULL, T2_NEEDED)
 {chr(10).join(imports)}
@@ -296,7 +557,7 @@ NEED_T1 = 101     # _steps stopped at a step whose geometry has an edge below th
 NEED_GUARD = 102  # _steps stopped at a step that would move a vertex more than the guard
 NEED_T1_STALE = 103  # NEED_T1 after the fused kernel: the edge arrays must be recomputed
 CLASSIC_AFTER_T1 = 16  # steps on the two classic kernels after a T1 (see stepper_source)
-
+{extra}
 
 @njit(cache=True{hot_opts})
 def _eforces(m, w, eff):
@@ -326,16 +587,7 @@ def _steps(s, s_end, geometry_first, m, w, p, rp, noise, eff):
     nv = pos.shape[0]
     c = dt * mob
     lim2 = (guard / c) ** 2 if c > 0.0 else np.inf
-    while s < s_end:
-        if geometry_first:
-__HOT_BLOCK__
-        else:
-            _forces(m, w, p, eff)
-        geometry_first = True
-{move}
-        _updates(dt, s, noise, m, w, p, eff)
-        s += 1
-    return OK, s
+{loop}
 
 
 @njit(cache=True)
