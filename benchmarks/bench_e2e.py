@@ -30,16 +30,23 @@ from pathlib import Path
 import numpy as np
 
 try:  # as the package module epitool.benchmarks.bench_e2e
-    from .common import Column, Table, fit_exponent, machine_md, report, run_child
+    from .common import Column, Table, baseline_tree, fit_exponent, machine_md, report, run_child
 except ImportError:  # as a script
     sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from common import Column, Table, fit_exponent, machine_md, report, run_child  # noqa: E402
+    from common import (Column, Table, baseline_tree, fit_exponent, machine_md, report,  # noqa: E402
+                        run_child)
 
 STAGES = ("measure", "lisa", "dynamics", "oscillations")
 #: the end-to-end figure (full run) and its quick stand-in
 FULL = {"shape": (1024, 1024), "cells": 1500, "frames": 100}
 QUICK = {"shape": (256, 256), "cells": 94, "frames": 12}
 BAR_SECONDS = 60.0
+#: issue 21's bar for the end-to-end figure (100 frames x ~1,500 cells)
+BAR_21_SECONDS = 20.0
+#: the implementation the "before" column runs (main when the issue-21 work of 2026-12-17
+#: began): its epitool package is extracted from git and imported by a child process, so
+#: before and after are timed in the same run on the same movie (skipped outside a checkout)
+BASELINE_REV = "0306bd6"
 
 
 # --------------------------------------------------------------------------- movies
@@ -151,8 +158,8 @@ def _child(spec_path: str) -> int:
     return 0
 
 
-def _run_child(jobs, warmup, workdir, config=None) -> dict:
-    return run_child(__file__, {"warmup": warmup, "jobs": jobs, "config": config}, workdir)
+def _run_child(jobs, warmup, workdir, config=None, tag: str = "", env=None) -> dict:
+    return run_child(__file__, {"warmup": warmup, "jobs": jobs, "config": config}, workdir, tag=tag, env=env)
 
 
 # --------------------------------------------------------------------------- report
@@ -221,8 +228,17 @@ def run(quick: bool = False, out: Path | None = None) -> dict:
             main = {**both, "results": both["results"][:1]}
             sc = {**both, "results": both["results"][1:]}
         else:  # the main run alone in its process, so its VmHWM is its own
+            base_tree = baseline_tree(BASELINE_REV, tmp / "baseline")
+            before = None
+            if base_tree is not None:
+                bjob = {**main_job, "out": str(tmp / "main_out_before")}
+                bwarm = {**warm, "out": str(tmp / "warm_out_before")}
+                before = _run_child([bjob], bwarm, tmp, config, tag="_before",
+                                    env={"PYTHONPATH": str(base_tree)})
             main = _run_child([main_job], warm, tmp, config)
             sc = _run_child(jobs, warm, tmp, config)
+            if before is not None:
+                results["before"] = {"rev": BASELINE_REV, "result": before["results"][0]}
 
         res = main["results"][0]
         T = cfg["frames"]
@@ -251,6 +267,28 @@ def run(quick: bool = False, out: Path | None = None) -> dict:
                         f"Making the movie took {t_make:.1f} s (not counted)."
                         + (" --quick: figures off, one process for all runs." if quick else ""),
                         notes="\n\n".join(notes))]
+        if "before" in results:
+            b = results["before"]["result"]
+            brows = []
+            for st in STAGES + ("total",):
+                bs = b["total"] if st == "total" else b["stages"][st]["seconds"]
+                ns = res["total"] if st == "total" else res["stages"][st]["seconds"]
+                bc = (sum(b["stages"][x]["cpu_seconds"] for x in STAGES) if st == "total"
+                      else b["stages"][st]["cpu_seconds"])
+                nc = cpu_total if st == "total" else res["stages"][st]["cpu_seconds"]
+                brows.append([f"**{st}**" if st == "total" else st, bs, ns, bs / ns, bc, nc, bc / nc])
+            tables.append(Table(f"Before and after (same run): {BASELINE_REV} against this tree",
+                                ["stage", Column("before", "s"), Column("after", "s"), "speed-up",
+                                 Column("CPU before", "s"), Column("CPU after", "s"), "CPU ratio"],
+                                brows, level=0,
+                                notes=f"The same movie analysed by the epitool package of commit "
+                                      f"{BASELINE_REV} (extracted from git, imported by its own child "
+                                      f"process, warm-up excluded) and by this tree, one after the other. "
+                                      f"Issue 21's bar: ≤ {BAR_21_SECONDS:.0f} s wall for this movie — "
+                                      f"**{'meets' if res['total'] <= BAR_21_SECONDS else 'MISSES'}** "
+                                      f"({res['total']:.1f} s; {cpu_total:.1f} CPU s)."))
+            results["e2e_before"] = {"rev": BASELINE_REV, "total_seconds": b["total"],
+                                     "per_stage_seconds": {st: b["stages"][st]["seconds"] for st in STAGES}}
         slow = max(STAGES, key=lambda st: res["stages"][st]["seconds"])
         inner = res["stages"][slow]["inner"]
         top = sorted(((k, v) for k, v in inner.items() if k != "read"), key=lambda kv: -kv[1])[:3]

@@ -105,10 +105,12 @@ def fit_exponent(x, y) -> float:
     return float(np.polyfit(np.log(x[ok]), np.log(y[ok]), 1)[0])
 
 
-def run_child(script, spec: dict, workdir, tag: str = "") -> dict:
+def run_child(script, spec: dict, workdir, tag: str = "", env: dict | None = None) -> dict:
     """Run ``script --child SPEC`` in a fresh interpreter (its memory is its own) and return
-    the JSON it wrote to ``spec["result"]`` (set here, under ``workdir``)."""
+    the JSON it wrote to ``spec["result"]`` (set here, under ``workdir``). ``env`` adds to the
+    child's environment (e.g. ``PYTHONPATH`` of an earlier version, :func:`baseline_tree`)."""
     import json
+    import os
     import subprocess
     import sys
 
@@ -117,7 +119,29 @@ def run_child(script, spec: dict, workdir, tag: str = "") -> dict:
     sp = workdir / f"spec{tag}.json"
     sp.write_text(json.dumps(spec))
     proc = subprocess.run([sys.executable, str(Path(script).resolve()), "--child", str(sp)],
-                          capture_output=True, text=True)
+                          capture_output=True, text=True, env={**os.environ, **(env or {})})
     if proc.returncode != 0:
         raise RuntimeError(f"analyze child failed (exit {proc.returncode}):\n{proc.stderr[-3000:]}")
     return json.loads(Path(spec["result"]).read_text())
+
+
+def baseline_tree(rev: str, dest) -> Path | None:
+    """The ``epitool`` package of commit ``rev`` extracted under ``dest`` (``git archive``,
+    no worktree registered), for a child process to import instead of the current one
+    (``PYTHONPATH=dest``): benchmarks time the earlier implementation side by side with
+    the current one in the same run. None when this is not a git checkout or ``rev`` is
+    unknown (an installed epitool), so the benchmark reports the current code alone."""
+    import shutil
+    import subprocess
+
+    root = Path(__file__).resolve().parents[1]
+    if shutil.which("git") is None or not (root / ".git").exists():
+        return None
+    dest = Path(dest)
+    dest.mkdir(parents=True, exist_ok=True)
+    arch = subprocess.run(["git", "-C", str(root), "archive", "--format=tar", rev, "epitool"],
+                          capture_output=True)
+    if arch.returncode != 0:
+        return None
+    subprocess.run(["tar", "-x", "-C", str(dest)], input=arch.stdout, check=True)
+    return dest
