@@ -14,6 +14,8 @@ Tables (Markdown, printed and written to ``DIR/bench_tracking.md``):
 3. laptrack's accuracy on the same small movie, for reference.
 4. Accuracy with mitotic rounding (windowed and periodic, 1 and 2 px/frame): the overlap
    division rule against TrackMate's IoU rule, greedy and global.
+5. Accuracy on rendered epimodel movies with divisions, plain and with the render's
+   ``MitoticRounding`` option, against the model's lineage.
 """
 
 from __future__ import annotations
@@ -221,17 +223,89 @@ def rounding_table(quick: bool):
     return table, out
 
 
+def _pixel_truth(movie, truth):
+    """The render's truth with ``area`` in pixels (what ``score_tracking``'s min_area reads)."""
+    px = [np.bincount(lab.ravel())[g["label"].to_numpy()]
+          for (_, g), lab in zip(truth.groupby("frame", sort=True), movie.labels)]
+    out = truth[["frame", "label", "cell_id", "parent_id"]].copy()
+    out["area"] = np.concatenate(px).astype(float)
+    return out
+
+
+def epimodel_table(quick: bool, workdir: Path | None = None):
+    """Tracking accuracy on rendered vertex-model movies with divisions, plain and with
+    :class:`epimodel.render.MitoticRounding`, against the model's lineage."""
+    import tempfile
+
+    import epimodel as em
+    from epimodel.render import MitoticRounding, render
+
+    cells, steps = (100, 4000) if quick else (300, 16000)
+    ppu = 24.0
+    scene = em.Scene.from_dict({
+        "tissue": {"cells": cells}, "run": {"steps": steps, "seed": 7},
+        "record": {"every": 100, "chunk": 50},
+        "effects": {"motility": {"v0": 0.2}, "division": {"r": 2e-4, "c_th": 20.0, "A_th": 0.6}}})
+    with tempfile.TemporaryDirectory(dir=workdir) as tmp:
+        t0 = time.perf_counter()
+        traj = em.simulate(scene, Path(tmp) / "run")
+        t_sim = time.perf_counter() - t0
+        rows, out = [], []
+        for name, rnd in (("plain", None), ("mitotic rounding", MitoticRounding())):
+            movie, truth, _ = render(traj, pixels_per_unit=ppu, channels=(), rounding=rnd)
+            tt = _pixel_truth(movie, truth)
+            s = truth.sort_values(["cell_id", "frame"])
+            d = s.groupby("cell_id")[["x", "y"]].diff()
+            for c, L in (("x", traj.box[0]), ("y", traj.box[1])):
+                d[c] -= np.round(d[c] / L) * L
+            step = float(np.hypot(d["x"], d["y"]).dropna().mean() * ppu)
+            for mode in ("greedy", "global"):
+                for rule in ("overlap", "iou"):
+                    dt, tr = _time(lambda: track(movie, mode=mode, min_area=30 * movie.scale ** 2,
+                                                 divisions=rule))
+                    sc = score_tracking(tr, tt, min_area=30)
+                    r = dict(render=name, mode=mode, divisions=rule, px_per_frame=step,
+                             link_recall=sc["link_recall"], link_precision=sc["link_precision"],
+                             division_recall=sc["division_recall"],
+                             division_precision=sc["division_precision"],
+                             n_divisions=sc["divisions_true"],
+                             ms_per_pair=1e3 * dt / (movie.n_frames - 1))
+                    out.append(r)
+                    rows.append([name, mode, rule, step, r["link_recall"], r["link_precision"],
+                                 r["division_recall"], r["division_precision"], r["n_divisions"],
+                                 r["ms_per_pair"]])
+        shape = movie.labels.shape
+    table = Table(f"Accuracy on rendered epimodel movies with divisions ({cells} cells at start, "
+                  f"{shape[0]} frames of {shape[1]}x{shape[2]} px, simulated in {t_sim:.0f} s; "
+                  f"min_area 30 px, min_iou 0.3)",
+                  ["render", "mode", "division rule", Column("motion", "px/frame", "{:.2f}"),
+                   Column("link recall", fmt="{:.4f}"), Column("link precision", fmt="{:.4f}"),
+                   Column("division recall", fmt="{:.3f}"), Column("division precision", fmt="{:.3f}"),
+                   "true divisions", Column("ms per pair", "ms", "{:.1f}")], rows,
+                  kind="accuracy_vs_time", time=["ms per pair"],
+                  accuracy=["link recall", "division recall"],
+                  labels=["render", "mode", "division rule"],
+                  notes="Vertex model with motility (v0 0.2) and division (r 2e-4, c_th 20, A_th 0.6), "
+                        "a frame every model time unit, 24 px per unit length; truth = the model's "
+                        "cell ids and parent ids. 'mitotic rounding': epimodel.render.MitoticRounding() "
+                        "(mothers shrink to 40-60 % over the 2 frames before the division, the "
+                        "daughters start inside the rounded footprint and regrow over 2 frames).")
+    return table, out
+
+
 def run(quick: bool = False, out: Path | None = None) -> dict:
     t_speed, speed = speed_table(quick)
     t_acc, acc = accuracy_table(quick)
     t_round, rnd = rounding_table(quick)
+    t_epi, epi = epimodel_table(quick, out)
     if out is not None:
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
         pd.DataFrame(acc).to_csv(out / "bench_tracking_accuracy.csv", index=False)
         pd.DataFrame(rnd).to_csv(out / "bench_tracking_rounding.csv", index=False)
-    return report({"speed": speed, "accuracy": acc, "rounding": rnd,
-                   "tables": [t_speed, t_acc, t_round]}, out, "bench_tracking")
+        pd.DataFrame(epi).to_csv(out / "bench_tracking_epimodel.csv", index=False)
+    return report({"speed": speed, "accuracy": acc, "rounding": rnd, "epimodel": epi,
+                   "tables": [t_speed, t_acc, t_round, t_epi]}, out, "bench_tracking")
 
 
 def main(argv=None) -> int:
