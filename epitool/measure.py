@@ -41,6 +41,7 @@ Conventions and estimators (the decisions are made here, once):
 from __future__ import annotations
 
 import math
+import threading
 import warnings
 
 import numba as nb
@@ -339,9 +340,9 @@ def _frame_table(lab, t, where, movie, channels, min_area_px, gap, periodic, con
     perim_px = g["perim"]
     pieces = np.flatnonzero(area[1:] > g["enclosed"][1:] + 0.5) + 1
     if len(pieces):
-        warnings.warn(f"{where}: {len(pieces)} cell(s) in several disconnected pieces "
-                      f"(labels {ids[pieces][:10].tolist()}); their perimeter is that of the "
-                      "first piece in raster order", EpitoolWarning, stacklevel=4)
+        _warn(f"{where}: {len(pieces)} cell(s) in several disconnected pieces "
+              f"(labels {ids[pieces][:10].tolist()}); their perimeter is that of the "
+              "first piece in raster order")
     tr = mxx + myy
     det = mxx * myy - mxy * mxy
     disc = np.sqrt(np.maximum(tr * tr / 4.0 - det, 0.0))
@@ -420,9 +421,67 @@ def measure_cells(movie, *, channels=None, min_area: float | None = None, gap: i
     movie = _as_movie(movie, pixel_size)
     channels = _check_measure(movie, channels, min_area)
     frame_iter = range(movie.n_frames) if frames is None else [int(f) for f in frames]
-    tables = [measure_frame(movie, t, channels=channels, min_area=min_area, gap=gap,
-                            neighbors=neighbors) for t in frame_iter]
+    kw = dict(channels=channels, min_area=min_area, gap=gap, neighbors=neighbors)
+    threads = min(nb.get_num_threads(), len(frame_iter))
+    if threads > 1:
+        tables = _frames_on_threads(movie, frame_iter, threads, kw)
+    else:
+        tables = [measure_frame(movie, t, **kw) for t in frame_iter]
     return cell_table(tables, [t for t, df in zip(frame_iter, tables) if df is None], movie, channels)
+
+
+_SINK = threading.local()
+
+
+def _warn(message: str) -> None:
+    """A frame's warning: into this thread's sink when frames are measured side by side
+    (``warnings.catch_warnings`` is process-wide), raised otherwise."""
+    sink = getattr(_SINK, "messages", None)
+    if sink is None:
+        warnings.warn(message, EpitoolWarning, stacklevel=5)
+    else:
+        sink.append(message)
+
+
+def _frames_on_threads(movie, frame_iter, threads: int, kw) -> list:
+    """Frames measured ``threads`` at a time (numba's thread count: the kernels release the
+    GIL). Each frame is independent, so the tables are those of the serial loop; the frames'
+    warnings are raised here in frame order and the first frame that fails raises its error,
+    as the serial loop would (the frames after it are dropped). At most ``2 threads`` frames
+    are in flight, so memory stays that of a few frames."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    def one(t):
+        _SINK.messages = msgs = []
+        try:
+            return measure_frame(movie, t, **kw), msgs, None
+        except Exception as exc:          # re-raised in frame order below
+            return None, msgs, exc
+        finally:
+            _SINK.messages = None
+
+    out = []
+    frames = list(frame_iter)
+    with ThreadPoolExecutor(threads) as pool:
+        pending = []
+        it = iter(frames)
+        for t in it:
+            pending.append(pool.submit(one, t))
+            if len(pending) >= 2 * threads:
+                break
+        while pending:
+            df, msgs, exc = pending.pop(0).result()
+            for m in msgs:
+                warnings.warn(m, EpitoolWarning, stacklevel=3)
+            if exc is not None:
+                for f in pending:
+                    f.cancel()
+                raise exc
+            out.append(df)
+            nxt = next(it, None)
+            if nxt is not None:
+                pending.append(pool.submit(one, nxt))
+    return out
 
 
 def _check_measure(movie, channels, min_area) -> list:

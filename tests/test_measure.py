@@ -290,3 +290,40 @@ def test_moment_kernel_equals_the_bincount_reference(shape, n):
     ref = _moments_reference(compact, len(ids) - 1)
     for g, r in zip(got, ref):
         np.testing.assert_array_equal(g, r)
+
+
+def test_frames_on_threads_give_the_serial_table_warnings_and_first_error():
+    """measure_cells measures frames side by side on numba's thread count: the same table
+    bit for bit, the frames' warnings in frame order, and the error of the first bad frame
+    (the serial loop's), whatever finishes first."""
+    import numba
+
+    labs = np.stack([voronoi_tissue((90, 110), 30, seed=s) for s in range(7)]).astype(np.int32)
+    for t in (1, 4):
+        labs[t][labs[t] == 3] = 9                 # label 9 in two pieces: a warning per frame
+    movie = Movie(labels=labs, pixel_size=0.5)
+    old = numba.get_num_threads()
+    try:
+        got = {}
+        for n in (1, 2):
+            numba.set_num_threads(n)
+            with warnings.catch_warnings(record=True) as w:
+                warnings.simplefilter("always")
+                df = measure_cells(movie)
+            got[n] = (df, [str(x.message) for x in w if issubclass(x.category, EpitoolWarning)])
+        pd.testing.assert_frame_equal(got[1][0], got[2][0], check_exact=True)
+        assert got[1][1] == got[2][1] and len(got[2][1]) == 2
+        assert got[2][1][0].startswith("frame 1") and got[2][1][1].startswith("frame 4")
+        bad = labs.astype(np.int64)
+        bad[5, 3, 3] = -4                         # a negative label in frame 5
+        bad[2, 0, 0] = -1                         # ... and in frame 2: frame 2's error wins
+        errs = {}
+        for n in (1, 2):
+            numba.set_num_threads(n)
+            with warnings.catch_warnings(), pytest.raises(InputError) as e:
+                warnings.simplefilter("ignore", EpitoolWarning)
+                measure_cells(Movie(labels=bad, pixel_size=0.5))
+            errs[n] = str(e.value)
+        assert errs[1] == errs[2] and "frame 2" in errs[2]
+    finally:
+        numba.set_num_threads(old)
