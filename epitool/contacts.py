@@ -160,6 +160,185 @@ def _scan_pairs(lab, gap, periodic, out_a, out_b, fill):
     return n
 
 
+#: partners kept per cell by :func:`_contact_rows` (a cell touches a handful of cells; a
+#: frame where one touches more takes the sorting path)
+_ROW_SLOTS = 16
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _row_add(sb, sc, ns, i, j, run):
+    """Add ``run`` to partner ``j`` of row ``i`` (a new slot if needed); False when full."""
+    m = ns[i]
+    for q in range(m):
+        if sb[i, q] == j:
+            sc[i, q] += run
+            return True
+    if m == sb.shape[1]:
+        return False
+    sb[i, m] = j
+    sc[i, m] = run
+    ns[i] = m + 1
+    return True
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _hit(st, ia, ib, sb, sc, ns):
+    """One pixel pair of cells ``ia``-``ib``: extends the current run ``st`` or adds the
+    finished run to both cells' rows; False when a row is full."""
+    if ia == st[0] and ib == st[1]:
+        st[2] += 1
+        return True
+    ok = True
+    if st[2]:
+        ok = _row_add(sb, sc, ns, st[0], st[1], st[2]) and _row_add(sb, sc, ns, st[1], st[0], st[2])
+    st[0] = ia
+    st[1] = ib
+    st[2] = 1
+    return ok
+
+
+@njit(cache=True, nogil=True)
+def _contact_rows(lab, gap, periodic, top, slots):  # pragma: no cover - compiled
+    """Symmetric contact rows of one (closed) frame in one pass over the pixels, without
+    listing the pixel pairs: ``(ok, focal, neighbor, count)`` sorted by (focal, neighbor).
+
+    The pixel pairs are those of :func:`_scan_pairs` (scanning right and down over at most
+    ``gap`` background pixels); each adds its count to a row of ``slots`` partner slots of
+    both cells (cells numbered in label order through a table of ``top + 1`` entries), a run
+    of pixels continuing the same pair adding once. The counts are exact integers, so the
+    rows equal those of the sorting path (:func:`_frame_pairs` + mirroring); ``ok`` is False
+    (and the rest empty) if a cell has more than ``slots`` partners.
+    """
+    ny, nx = lab.shape
+    cid = np.full(top + 1, -1, dtype=np.int32)
+    for y in range(ny):
+        prev = -1
+        for x in range(nx):
+            v = lab[y, x]
+            if v != prev:
+                cid[v] = 0
+                prev = v
+    nl = 0
+    for v in range(1, top + 1):
+        if cid[v] == 0:
+            cid[v] = nl
+            nl += 1
+    ids = np.empty(nl, dtype=np.int64)
+    for v in range(1, top + 1):
+        if cid[v] >= 0:
+            ids[cid[v]] = v
+    sb = np.empty((nl, slots), dtype=np.int32)
+    sc = np.zeros((nl, slots), dtype=np.int64)
+    ns = np.zeros(nl, dtype=np.int32)
+    lim = gap + 1
+    ok = True
+    st = np.array([-1, -1, 0], dtype=np.int64)   # the current run: cells (a, b), length
+    if lim == 1:
+        # no gap to bridge (the common case after closing): the next pixel decides, and
+        # most pixels continue their own cell
+        for y in range(ny):
+            for x in range(nx - 1):
+                a = lab[y, x]
+                b = lab[y, x + 1]
+                if a != b and a != 0 and b != 0:
+                    ok &= _hit(st, cid[a], cid[b], sb, sc, ns)
+            if periodic and nx > 1:
+                a = lab[y, nx - 1]
+                b = lab[y, 0]
+                if a != b and a != 0 and b != 0:
+                    ok &= _hit(st, cid[a], cid[b], sb, sc, ns)
+        for y in range(ny):
+            yy = y + 1
+            if yy == ny:
+                if not periodic or ny == 1:
+                    break
+                yy = 0
+            for x in range(nx):
+                a = lab[y, x]
+                b = lab[yy, x]
+                if a != b and a != 0 and b != 0:
+                    ok &= _hit(st, cid[a], cid[b], sb, sc, ns)
+    else:
+        for pass_ in range(2):   # along rows, then along columns (as _scan_pairs)
+            for y in range(ny):
+                for x in range(nx):
+                    a = lab[y, x]
+                    if a == 0:
+                        continue
+                    b = 0
+                    for j in range(1, lim + 1):
+                        if pass_ == 0:
+                            xx = x + j
+                            if xx >= nx:
+                                if not periodic:
+                                    break
+                                xx -= nx
+                                if xx >= nx:  # image narrower than the gap
+                                    break
+                            b = lab[y, xx]
+                        else:
+                            yy = y + j
+                            if yy >= ny:
+                                if not periodic:
+                                    break
+                                yy -= ny
+                                if yy >= ny:
+                                    break
+                            b = lab[yy, x]
+                        if b != 0:
+                            break
+                    if b != 0 and b != a:
+                        ok &= _hit(st, cid[a], cid[b], sb, sc, ns)
+    if st[2]:
+        ok &= _row_add(sb, sc, ns, st[0], st[1], st[2])
+        ok &= _row_add(sb, sc, ns, st[1], st[0], st[2])
+    e = np.empty(0, dtype=np.int64)
+    if not ok:
+        return False, e, e, e
+    total = 0
+    for i in range(nl):
+        total += ns[i]
+    foc = np.empty(total, dtype=np.int64)
+    nei = np.empty(total, dtype=np.int64)
+    cnt = np.empty(total, dtype=np.int64)
+    o = 0
+    for i in range(nl):
+        m = ns[i]
+        for q in range(m):   # insertion sort of the row by partner (label order)
+            j = sb[i, q]
+            c = sc[i, q]
+            t = o + q
+            while t > o and nei[t - 1] > j:
+                nei[t] = nei[t - 1]
+                cnt[t] = cnt[t - 1]
+                t -= 1
+            nei[t] = j
+            cnt[t] = c
+        for q in range(o, o + m):
+            foc[q] = ids[i]
+            nei[q] = ids[nei[q]]
+        o += m
+    return True, foc, nei, cnt
+
+
+def _close(lab: np.ndarray, rounds: int, periodic: bool) -> np.ndarray:
+    """``rounds`` rounds of dilation into background (a new array if any)."""
+    if rounds:
+        src = lab.copy()
+        dst = np.empty_like(lab)
+        for _ in range(rounds):
+            _close_once(src, dst, periodic)
+            src, dst = dst, src
+        lab = src
+    return lab
+
+
+#: contacts through the sorting path (pixel pairs listed, ``np.unique``, mirrored and
+#: ``lexsort``-ed; the path before issue 21 point 1's last step) instead of
+#: :func:`_contact_rows` (tests and benchmark)
+_SORT_PAIRS = False
+
+
 def _frame_pairs(lab: np.ndarray, gap: int, periodic: bool):
     """Unique unordered pairs ``(lo, hi, count)`` of one 2-D frame (lo < hi)."""
     empty = np.empty(0, dtype=np.int64)
@@ -277,6 +456,13 @@ def frame_contacts(frame, gap: int, periodic: bool, where: str = "labels"):
     """``(focal, neighbor, length_px)`` of one label frame, sorted by (focal, neighbor):
     the rows :func:`contacts` gives that frame (lengths in pixels, as counted)."""
     lab = _as_kernel_labels(frame, where)
+    top = int(lab.max(initial=0))
+    if not _SORT_PAIRS and top <= max(1 << 22, lab.size):   # label table of <= 16 MB or 4 B/px
+        rounds, odd = divmod(int(gap), 2)
+        ok, foc, nei, cnt = _contact_rows(_close(lab, rounds, bool(periodic)), odd, bool(periodic),
+                                          top, _ROW_SLOTS)
+        if ok:
+            return foc, nei, cnt
     lo, hi, cnt = _frame_pairs(lab, int(gap), bool(periodic))
     if len(lo) == 0:
         e = np.empty(0, dtype=np.int64)

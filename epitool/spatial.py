@@ -415,12 +415,92 @@ def _moran_sims_into(z, indptr, indices, perms, seed, lanes, out):  # pragma: no
             out[p0 + c] = num[c]
 
 
+@njit(cache=True, nogil=True)
+def _moran_sims_pairs_into(z, indptr, indices, perms, seed, lanes, out):  # pragma: no cover - compiled
+    """Global Moran numerators of ``perms`` total permutations of z, each unordered edge
+    once: ``Σ_{i<j} zp_i zp_j (1/k_i + 1/k_j)``, which is ``Σ_i zp_i lag_i`` in exact
+    arithmetic (row-standardised weights on a symmetric graph).
+
+    The permutations are the very ones of :func:`_moran_sims_into` (the same cumulative
+    Fisher-Yates shuffles of the same splitmix64 stream, ``lanes`` at a time in a block
+    stored in breadth-first order), but each unordered edge is read once (half the loads
+    of the block, which is larger than the L2 cache at 8,000 cells) and the sum is made in
+    another order: the numerators differ from the cell-order loop's in the last bits
+    (relative differences of order 1e-15, tested to 1e-12). ``p_sim`` counts the numerators
+    at or beyond the observed one with a tolerance of 64 ulp of the sums' magnitude
+    (:func:`_global_moran`), far above those differences, so a count changes only if a
+    permuted numerator falls within rounding distance of that tolerance's edge: the test
+    data's ``p_sim`` are identical, and no such case is known.
+    """
+    n = z.shape[0]
+    pos, inv, ptr, nbr = _renumber(indptr, indices)
+    # the upper half of the graph over ranks, each edge's weight 1/k_r + 1/k_v
+    uptr = np.zeros(n + 1, dtype=np.int64)
+    for r in range(n):
+        c = 0
+        for e in range(ptr[r], ptr[r + 1]):
+            c += nbr[e] > r
+        uptr[r + 1] = uptr[r] + c
+    unbr = np.empty(uptr[n], dtype=np.int64)
+    uw = np.empty(uptr[n], dtype=np.float64)
+    for r in range(n):
+        o = uptr[r]
+        wr = 1.0 / (ptr[r + 1] - ptr[r])
+        for e in range(ptr[r], ptr[r + 1]):
+            v = nbr[e]
+            if v > r:
+                unbr[o] = v
+                uw[o] = wr + 1.0 / (ptr[v + 1] - ptr[v])
+                o += 1
+    zp = z.copy()
+    block = np.zeros((n, lanes), dtype=np.float64)
+    acc = np.empty(lanes, dtype=np.float64)
+    num = np.empty(lanes, dtype=np.float64)
+    state = np.uint64(seed)
+    for p0 in range(0, perms, lanes):
+        nb = min(lanes, perms - p0)
+        for c in range(nb):
+            for a in range(n - 1, 0, -1):
+                state, x = _next(state)
+                b = _below(x, a + 1)
+                t = zp[a]
+                zp[a] = zp[b]
+                zp[b] = t
+            for r in range(n):
+                block[r, c] = zp[inv[r]]
+        for c in range(nb):
+            num[c] = 0.0
+        for r in range(n):
+            for c in range(nb):
+                acc[c] = 0.0
+            for e in range(uptr[r], uptr[r + 1]):
+                row = block[unbr[e]]
+                w = uw[e]
+                for c in range(nb):
+                    acc[c] += w * row[c]
+            me = block[r]
+            for c in range(nb):
+                num[c] += me[c] * acc[c]
+        for c in range(nb):
+            out[p0 + c] = num[c]
+
+
+#: the global Moran permutations through :func:`_moran_sims_into` (every directed edge,
+#: the numerators bit for bit the cell-order loop's; the path before this kernel) instead
+#: of :func:`_moran_sims_pairs_into` (tests and benchmark)
+_CELL_ORDER_SIMS = False
+
+
+def _sims_kernel():
+    return _moran_sims_into if _CELL_ORDER_SIMS else _moran_sims_pairs_into
+
+
 def _moran_sims(z, indptr, indices, perms, seed):
     """Global Moran numerators of ``perms`` total permutations of z (one task, see
-    :func:`_moran_sims_into`)."""
+    :func:`_moran_sims_pairs_into`; :func:`_moran_sims_into` with ``_CELL_ORDER_SIMS``)."""
     out = np.empty(int(perms), dtype=np.float64)
-    _moran_sims_into(np.ascontiguousarray(z, dtype=np.float64), np.asarray(indptr, np.int64),
-                     np.asarray(indices, np.int64), int(perms), int(seed), _SIM_LANES, out)
+    _sims_kernel()(np.ascontiguousarray(z, dtype=np.float64), np.asarray(indptr, np.int64),
+                   np.asarray(indices, np.int64), int(perms), int(seed), _SIM_LANES, out)
     return out
 
 
@@ -928,11 +1008,12 @@ def _run_sims(tasks: list, permutations: int, rule: str) -> None:
     if not tasks:
         return
     perms = int(permutations)
+    kernel = _sims_kernel()
 
     def one(t):
         sims = np.empty(perms, dtype=np.float64)
-        _moran_sims_into(np.ascontiguousarray(t.z, dtype=np.float64), t.indptr, t.indices,
-                         perms, t.seed, _SIM_LANES, sims)
+        kernel(np.ascontiguousarray(t.z, dtype=np.float64), t.indptr, t.indices,
+               perms, t.seed, _SIM_LANES, sims)
         ge = int(np.sum(sims >= t.num - t.tol))
         le = int(np.sum(sims <= t.num + t.tol))
         t.row[C.P_SIM] = float(_p_from_counts(np.array([ge]), np.array([le]), perms, rule)[0])

@@ -1,5 +1,6 @@
 """epitool.contacts: contact tables of label images, against a NumPy twin and ground truth."""
 
+import importlib
 import numpy as np
 import pandas as pd
 import pytest
@@ -189,3 +190,44 @@ def test_random_label_images_match_numpy_twin(lab, gap, periodic):
     """Noisy images (many background pixels, split cells, 1-px images) vs the twin."""
     got = _as_dict(contacts(lab, gap=gap, periodic=periodic))
     assert got == {k: float(v) for k, v in naive_contacts(lab, gap, periodic).items()}
+
+
+def _both_paths(lab, gap, periodic, monkeypatch):
+    M = importlib.import_module("epitool.contacts")
+
+    new = M.frame_contacts(lab, gap, periodic)
+    monkeypatch.setattr(M, "_SORT_PAIRS", True)
+    old = M.frame_contacts(lab, gap, periodic)
+    monkeypatch.setattr(M, "_SORT_PAIRS", False)
+    return new, old
+
+
+@pytest.mark.parametrize("periodic", [False, True])
+@pytest.mark.parametrize("gap", [0, 1, 2, 3])
+@pytest.mark.parametrize("dtype", [np.uint16, np.int32, np.int64])
+def test_row_slots_equal_sorting_path(gap, periodic, dtype, monkeypatch):
+    """Contact rows counted in per-cell slots (one pixel pass) = pixel pairs listed, np.unique,
+    mirrored and lexsorted: the same arrays and dtypes, gapped tissue with holes too."""
+    lab = voronoi_tissue((150, 170), 120, seed=gap + 7, gap=1 if gap else 0, periodic=periodic)
+    lab = lab.astype(dtype)
+    lab[(lab % 11) == 0] = 0          # holes: background regions wider than any gap
+    for img in (lab, lab[:, :1], lab[:1, :], lab[:2, :3]):
+        new, old = _both_paths(img, gap, periodic, monkeypatch)
+        for u, v in zip(new, old):
+            assert u.dtype == v.dtype and np.array_equal(u, v)
+
+
+def test_cell_with_more_partners_than_slots_takes_sorting_path(monkeypatch):
+    """A cell touching more than _ROW_SLOTS cells (a ring of 40 small cells around it)."""
+    M = importlib.import_module("epitool.contacts")
+
+    lab = np.zeros((60, 60), np.int32)
+    lab[20:40, 20:40] = 1
+    ring = [(y, x) for y in range(18, 42) for x in range(18, 42) if lab[y, x] == 0]
+    for k, (y, x) in enumerate(ring):
+        lab[y, x] = 2 + k // 2                       # 48 cells of 2 pixels
+    assert M._contact_rows(lab, 0, False, int(lab.max()), M._ROW_SLOTS)[0] is False
+    new, old = _both_paths(lab, 0, False, monkeypatch)
+    for u, v in zip(new, old):
+        assert np.array_equal(u, v)
+    assert np.sum(new[0] == 1) > M._ROW_SLOTS

@@ -530,15 +530,40 @@ def test_bfs_rings_equal_sparse_product_rings(periodic, max_order):
 
 
 @pytest.mark.parametrize("perms", [1, 15, 16, 17, 203])
-def test_batched_moran_permutations_bit_identical_to_loop(perms):
-    """Lanes, breadth-first storage and the counter-based stream change no bit."""
+def test_batched_moran_permutations_bit_identical_to_loop(perms, monkeypatch):
+    """Cell-order kernel: lanes, breadth-first storage and the counter-based stream change
+    no bit. Pair kernel (each unordered edge once): the same permutations, the numerators
+    summed in another order, equal to 1e-12 of their scale."""
     _, ct, vals = _tissue(n=300, seed=8)
     a, b = spatial._edges(vals.index.to_numpy(), ct.focal.to_numpy(), ct.neighbor.to_numpy())
     g = spatial._graph(len(vals), a, b, np.ones(len(vals), bool))
     z = vals.to_numpy() - vals.mean()
-    new = spatial._moran_sims(z, g.indptr, g.indices, perms, 2**62 + 12345)
     old = naive.moran_sims_loop(z, g.indptr, g.indices, perms, 2**62 + 12345)
-    assert np.array_equal(new, old)
+    pairs = spatial._moran_sims(z, g.indptr, g.indices, perms, 2**62 + 12345)
+    np.testing.assert_allclose(pairs, old, rtol=0, atol=1e-12 * np.abs(old).max())
+    assert not np.array_equal(pairs, old) or perms == 1   # really the other summation
+    monkeypatch.setattr(spatial, "_CELL_ORDER_SIMS", True)
+    cell = spatial._moran_sims(z, g.indptr, g.indices, perms, 2**62 + 12345)
+    assert np.array_equal(cell, old)
+
+
+def test_pair_permutations_same_p_sim_as_cell_order(monkeypatch):
+    """Moran and correlogram through the pair kernel: the same tables as the cell-order
+    kernel (p_sim counts identical; every other column untouched by the kernel), on a
+    tissue with smooth values, with noise, and with ties (binary values)."""
+    _, ct, vals = _tissue(n=600, seed=12)
+    rng = np.random.default_rng(5)
+    cases = [vals, pd.Series(rng.normal(size=len(vals)), index=vals.index),
+             pd.Series((vals > vals.median()).astype(float).to_numpy(), index=vals.index)]
+    for v in cases:
+        new_m = moran(v, ct, permutations=999, seed=3)
+        new_c = correlogram(v, ct, max_order=5, permutations=199, seed=3)
+        monkeypatch.setattr(spatial, "_CELL_ORDER_SIMS", True)
+        old_m = moran(v, ct, permutations=999, seed=3)
+        old_c = correlogram(v, ct, max_order=5, permutations=199, seed=3)
+        monkeypatch.setattr(spatial, "_CELL_ORDER_SIMS", False)
+        pd.testing.assert_frame_equal(new_m, old_m, check_exact=True)
+        pd.testing.assert_frame_equal(new_c, old_c, check_exact=True)
 
 
 def _old_paths(monkeypatch):
