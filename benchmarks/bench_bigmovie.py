@@ -286,13 +286,14 @@ def _load() -> str:
 
 
 def run(quick: bool = False, out: Path | None = None, frames=None, cells_series=None,
-        serial: bool | None = None) -> dict:
+        serial: bool | None = None, workers: int | None = None) -> dict:
     cfg = dict(QUICK if quick else FULL)
+    nw = WORKERS if workers is None else int(workers)   # 0: the serial engine (numba threads)
     if frames:
         cfg["frames"] = list(frames)
     if cells_series is not None:
         cfg["cells_series"] = list(cells_series)
-    serial = True if serial is None else serial
+    serial = (True if serial is None else serial) and nw > 0
     shape, n_main = cfg["shape"], cfg["cells"]
     results: dict = {"config": {**cfg, "shape": list(shape)}, "load_start": _load()}
     runs: dict = {}
@@ -306,12 +307,12 @@ def run(quick: bool = False, out: Path | None = None, frames=None, cells_series=
         jobs = {}      # name -> job; the same movie and settings are run once
         for nf in cfg["frames"]:
             p = main_path if nf == longest else write_movie(tmp / f"frames_{nf}.tif", shape, n_main, nf, seed=0)
-            jobs[f"frames={nf}"] = {"labels": str(p), "out": str(tmp / f"out_f{nf}"), "workers": WORKERS}
+            jobs[f"frames={nf}"] = {"labels": str(p), "out": str(tmp / f"out_f{nf}"), "workers": nw}
         for n in cfg["cells_series"]:
             if n == n_main and cfg["cells_frames"] in cfg["frames"]:
                 continue
             p = write_movie(tmp / f"cells_{n}.tif", shape, n, cfg["cells_frames"], seed=3)
-            jobs[f"cells={n}"] = {"labels": str(p), "out": str(tmp / f"out_c{n}"), "workers": WORKERS}
+            jobs[f"cells={n}"] = {"labels": str(p), "out": str(tmp / f"out_c{n}"), "workers": nw}
         if serial:
             jobs["serial"] = {"labels": str(main_path), "out": str(tmp / "out_serial"), "workers": 0}
         if quick:   # one child, one cluster, one warm-up: seconds, memory figures upper bounds
@@ -347,7 +348,7 @@ def run(quick: bool = False, out: Path | None = None, frames=None, cells_series=
     if serial:
         tot.insert(2, runs["serial"]["total"])
     rows.append(tot)
-    cols = ["stage", Column(f"seconds, {WORKERS} workers", "s"), Column("seconds per frame", "s"),
+    cols = ["stage", Column(f"seconds, {nw} workers" if nw else "seconds, serial engine", "s"), Column("seconds per frame", "s"),
             Column("driver CPU seconds", "s"), Column("CPU seconds, driver + workers", "s"),
             Column("peak allocations (all processes)", "MB"), "status"]
     if serial:
@@ -365,7 +366,7 @@ def run(quick: bool = False, out: Path | None = None, frames=None, cells_series=
         notes.append(f"Tables (cells, contacts, LISA, Moran, correlogram) of the frame-parallel run "
                      f"equal the serial run's bit for bit: **{results['equal_to_serial']}**. "
                      f"Speed-up of the whole analyze: {runs['serial']['total'] / main['total']:.2f}x.")
-    tables = [Table(f"`epitool analyze --workers {WORKERS}` of {longest} frames x ~{cells_per_frame:.0f} cells, "
+    tables = [Table(f"`epitool analyze --workers {nw}` of {longest} frames x ~{cells_per_frame:.0f} cells, "
                     f"{shape[0]}x{shape[1]} px", cols, rows, level=2,
                     intro=machine_md() + f"\nAt the start: {results['load_start']}; at the end: "
                     f"{results['load_end']}. Making the movie took {results['movie_seconds']:.1f} s (not counted)."
@@ -422,7 +423,7 @@ def run(quick: bool = False, out: Path | None = None, frames=None, cells_series=
             c_lin = linear([runs[n]["stages"][st].get("cpu_all", np.nan) for n in names])
             # on 2 idle cores: the frame-parallel stages' CPU shared by the 2 workers, the
             # driver's stages (tracking, dynamics, oscillations) on one process
-            idle = c_lin / (WORKERS if st in ("measure", "lisa") else 1)
+            idle = c_lin / ((nw or (os.cpu_count() or 1)) if st in ("measure", "lisa") else 1)
             erows.append([st, b, t_pow, t_lin, c_lin, idle])
             tot += np.array([t_pow, t_lin, c_lin, idle])
         bm = expo["frames"]["memory"]
@@ -458,5 +459,8 @@ if __name__ == "__main__":
     ap.add_argument("--frames", type=_ints, default=None, help="frame counts, e.g. 8,16,24")
     ap.add_argument("--cells-series", type=_ints, default=None, help="cells per frame, e.g. 2000,4000,8000 or none")
     ap.add_argument("--no-serial", action="store_true", help="leave out the serial run of the longest movie")
+    ap.add_argument("--workers", type=int, default=None,
+                    help=f"Dask workers of the runs (default {WORKERS}; 0: the serial engine, numba threads)")
     a = ap.parse_args()
-    run(a.quick, a.out, frames=a.frames, cells_series=a.cells_series, serial=not a.no_serial)
+    run(a.quick, a.out, frames=a.frames, cells_series=a.cells_series, serial=not a.no_serial,
+        workers=a.workers)
