@@ -203,9 +203,10 @@ def _geometry(m, w):
     return lmin
 
 
-@njit(**_WALK)
-def _vm_forces(m, w, p):
-    """F = -grad E (overwrites ``w.F``; ``w.ka``, ``w.gp`` are work arrays)."""
+@njit(inline="always")
+def _vmf_core(m, w, p, pushf):
+    """:func:`_vm_forces` plus a per-cell effect force ``pushf(w, c)`` added once to each
+    vertex of cell c (at the half-edges that leave it; ``_no_push_read``: none)."""
     he_origin, he_next, he_cell = m.he_origin, m.he_next, m.he_cell
     dvec, elen, area, perim, ka, gp, F = w.dvec, w.elen, w.area, w.perim, w.ka, w.gp, w.F
     K, A0, G, P0 = p.K, p.A0, p.G, p.P0
@@ -224,10 +225,34 @@ def _vm_forces(m, w, p):
         b = he_origin[he_next[h]]
         ax = k * dy
         ay = -k * dx
-        F[a, 0] -= ax - g * dx
-        F[a, 1] -= ay - g * dy
+        px, py = pushf(w, c)
+        F[a, 0] -= (ax - g * dx) - px
+        F[a, 1] -= (ay - g * dy) - py
         F[b, 0] -= ax + g * dx
         F[b, 1] -= ay + g * dy
+
+
+@njit(inline="always")
+def _no_push_read(w, c):
+    return 0.0, 0.0
+
+
+@njit(inline="always")
+def _push_read(w, c):
+    return w.push[0, c], w.push[1, c]
+
+
+@njit(**_WALK)
+def _vm_forces(m, w, p):
+    """F = -grad E (overwrites ``w.F``; ``w.ka``, ``w.gp`` are work arrays)."""
+    _vmf_core(m, w, p, _no_push_read)
+
+
+@njit(**_WALK)
+def _vm_forces_push(m, w, p):
+    """:func:`_vm_forces` plus the per-cell effect forces ``w.push`` (2, C) (computed by
+    :func:`_geometry_short_push` or :func:`_pushes`)."""
+    _vmf_core(m, w, p, _push_read)
 
 
 @njit(**_WALK)
@@ -247,12 +272,56 @@ def _geometry_short(m, w, threshold):
     return lmin
 
 
+@njit(inline="always")
+def _geometry_short_push(m, w, threshold, cellf, ce):
+    """:func:`_geometry_short` that also stores each cell's effect force
+    ``cellf(c, A, P, ce)`` in ``w.push`` (2, C) in the same walk, for
+    :func:`_vm_forces_push` (the classic kernels of a serial stepper with per-cell effect
+    forces: one walk and one half-edge pass per step, as without them)."""
+    lmin = np.inf
+    w.nshort[0] = 0
+    out = (w, threshold)
+    push = w.push
+    for c in range(m.cell_he.shape[0]):
+        A, P, n, lm = _walk_cell(m, c, _keep_edges_short, out)
+        _store_cell(w, c, A, P, n)
+        px, py = cellf(c, A, P, ce)
+        push[0, c] = px
+        push[1, c] = py
+        if lm < lmin:
+            lmin = lm
+    return lmin
+
+
+@njit(inline="always")
+def _pushes(m, w, cellf, ce):
+    """``w.push`` (2, C): every cell's effect force ``cellf(c, area[c], perim[c], ce)`` of
+    the current geometry (after a T1 pass or the upkeep)."""
+    area, perim, push = w.area, w.perim, w.push
+    for c in range(area.shape[0]):
+        px, py = cellf(c, area[c], perim[c], ce)
+        push[0, c] = px
+        push[1, c] = py
+
+
+@njit(**_WALK)
+def _add_pushes(m, w):
+    """F += the per-cell effect forces ``w.push`` of each vertex's cells (serial; the
+    classic threaded stepper)."""
+    he_origin, he_cell, F, push = m.he_origin, m.he_cell, w.F, w.push
+    for h in range(he_origin.shape[0]):
+        a = he_origin[h]
+        c = he_cell[h]
+        F[a, 0] += push[0, c]
+        F[a, 1] += push[1, c]
+
+
 # --- per-cell effect forces ----------------------------------------------------------
 # An effect whose vertex force is a sum over the vertex's three cells of one vector per cell
 # (motility: v0 p_c / 3) declares it as a per-cell function (``cell_force``, see
 # :mod:`epimodel.stepper`); the fused kernels add it in their own cell or vertex walk
 # instead of a separate walk of the effect. Its sine and cosine come from :func:`_sincos`
-# (libm's were ~40 % of a motile step at N = 1,000: ~20 ns per cell against ~5).
+# (libm's were ~40 % of a motile step at N = 1,000).
 
 # pi/2 in three parts (33, 33 and 53 significant bits: k * part is exact for |k| < 2^20),
 # computed from Machin's formula in integers (tests/test_model_mesh.py checks them)
@@ -264,28 +333,28 @@ _TWO_OVER_PI = 2.0 / math.pi
 # omitted terms are < 1e-19, far below an ulp
 _S3, _S5, _S7, _S9, _S11, _S13, _S15, _S17 = [(-1) ** i / math.factorial(2 * i + 1) for i in range(1, 9)]
 _C4, _C6, _C8, _C10, _C12, _C14, _C16, _C18 = [(-1) ** i / math.factorial(2 * i) for i in range(2, 10)]
-#: beyond this |x| the reduction by three parts of pi/2 loses accuracy: libm is used instead
-_SINCOS_MAX = 1e5
-
-
 @njit(inline="always")
 def _sincos(x):
-    """(sin x, cos x) within 1 ulp of libm for |x| <= 10 (2 ulp up to 1e5; libm beyond):
-    x reduced to r in [-pi/4, pi/4] by a multiple k of pi/2 in three parts (Cody-Waite),
-    Taylor polynomials of degree 17/18 in r, the quadrant k mod 4 chosen by selects. No
-    call and no branch (but the range check), so a loop over cells vectorises; ~4x faster
-    than ``math.sin`` + ``math.cos`` here."""
-    if not (abs(x) <= _SINCOS_MAX):
+    """(sin x, cos x) within 1 ulp of libm for |x| <= 10 (2 ulp up to |x| = 1e6): x reduced
+    to r in [-pi/4, pi/4] by a multiple k of pi/2 in three parts (Cody-Waite; exact while
+    |k| < 2^20), Taylor polynomials of degree 17/18 in r (Estrin's scheme: a short
+    dependency chain), the quadrant k mod 4 chosen by selects; libm beyond |x| = 1e6 (a
+    polarity angle that large needs D_r t ~ 1e12) and for NaN/inf. Measured in the scalar
+    cell walks that call it ~2x faster than ``math.sin`` + ``math.cos`` (without the range
+    branch a loop over cells vectorises: 2.7x; the walks are scalar anyway)."""
+    if not (abs(x) <= 1e6):
         return math.sin(x), math.cos(x)
     kf = math.floor(x * _TWO_OVER_PI + 0.5)
     r = ((x - kf * _PIO2_1) - kf * _PIO2_2) - kf * _PIO2_3
     z = r * r
-    ps = _S3 + z * (_S5 + z * (_S7 + z * (_S9 + z * (_S11 + z * (_S13 + z * (_S15 + z * _S17))))))
+    z2 = z * z
+    z4 = z2 * z2
+    ps = (_S3 + z * _S5) + z2 * (_S7 + z * _S9) + z4 * ((_S11 + z * _S13) + z2 * (_S15 + z * _S17))
     sr = r + r * z * ps
-    pc = _C4 + z * (_C6 + z * (_C8 + z * (_C10 + z * (_C12 + z * (_C14 + z * (_C16 + z * _C18))))))
+    pc = (_C4 + z * _C6) + z2 * (_C8 + z * _C10) + z4 * ((_C12 + z * _C14) + z2 * (_C16 + z * _C18))
     hz = 0.5 * z
     w = 1.0 - hz
-    cr = w + (((1.0 - w) - hz) + z * z * pc)  # the rounding error of 1 - z/2 put back
+    cr = w + (((1.0 - w) - hz) + z2 * pc)  # the rounding error of 1 - z/2 put back
     q = np.int64(kf)
     odd = (q & 1) == 1
     s = cr if odd else sr
@@ -367,24 +436,6 @@ def _geometry_forces(m, w, p):
     arrays through memory twice. The stepper of a scene with per-cell effect forces calls
     :func:`_gf_core` with them instead."""
     return _gf_core(m, w, p, _no_push, 0)
-
-
-@njit(inline="always")
-def _push_walk(m, w, cellf, ce):
-    """Add the per-cell effect force ``cellf(c, area[c], perim[c], ce)`` to every vertex
-    of each cell (geometry current): the classic kernels' counterpart of :func:`_gf_core`."""
-    F, area, perim = w.F, w.area, w.perim
-    for c in range(m.cell_he.shape[0]):
-        px, py = cellf(c, area[c], perim[c], ce)
-        h0 = m.cell_he[c]
-        h = h0
-        while True:
-            a = m.he_origin[h]
-            F[a, 0] += px
-            F[a, 1] += py
-            h = m.he_next[h]
-            if h == h0:
-                break
 
 
 @njit(**_WALK)

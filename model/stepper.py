@@ -449,8 +449,18 @@ def stepper_source(method: str, effects, threads: int = 1) -> str:
         # that name imported above, so the hot loop reads the same with and without them)
         push_src += ("\n\n@njit(cache=True, _nrt=False)\ndef _geometry_forces(m, w, p, eff):\n"
                      "    return _gf_core(m, w, p, _cell_push, eff)\n")
-        vmforces += "\n    _push_walk(m, w, _cell_push, eff)"
         gf_call = "_geometry_forces(m, w, p, eff)"
+        if threads > 1:
+            vmforces += "\n    _pushes(m, w, _cell_push, eff)\n    _add_pushes(m, w)"
+        else:
+            # the classic kernels: the pushes stored by the geometry walk of a T1 burst
+            # (_geometry_short_e) and added in the half-edge pass; recomputed from the
+            # areas when the step starts at the forces (after a T1 pass or the upkeep)
+            vmforces = "_pushes(m, w, _cell_push, eff)\n    _vm_forces_push(m, w, p)"
+            push_src += ("\n\n@njit(cache=True, _nrt=False)\ndef _geometry_short_e(m, w, threshold, eff):\n"
+                         "    return _geometry_short_push(m, w, threshold, _cell_push, eff)\n"
+                         "\n\n@njit(cache=True, _nrt=False)\ndef _forces_burst(m, w, p, eff):\n"
+                         "    _vm_forces_push(m, w, p)\n    __ECALL__\n")
     else:
         push_src = ""
         gf_call = "_geometry_forces(m, w, p)"
@@ -460,14 +470,18 @@ def stepper_source(method: str, effects, threads: int = 1) -> str:
     ecall = "_eforces(m, w, eff)" if eforce else "pass"
     classic_f = "_forces(m, w, p, eff)"
     t1_due = "lmin < t1_threshold and t1_every > 0 and (step0 + s) % t1_every == 0"
+    burst_f = classic_f
     if threads > 1:
         burst_geometry = geometry
+    elif push:  # the T1 candidates and the effect forces listed in the same pass
+        burst_geometry = "_geometry_short_e(m, w, t1_threshold, eff)"
+        burst_f = "_forces_burst(m, w, p, eff)"
     else:  # the T1 candidates listed in the same pass
         burst_geometry = "_geometry_short(m, w, t1_threshold)"
     classic_block = f"""            lmin = {burst_geometry}
             if {t1_due}:
                 return NEED_T1, s
-            {classic_f}"""
+            {burst_f}"""
     if fused:
         hot_gf = gf_call
         hot_f = ecall
@@ -548,7 +562,8 @@ import math
 import numpy as np
 from numba import njit, prange
 from epimodel.kernels import (_geometry, _geometry_short, _geometry_forces, _collect_short, _vm_forces, _geometry_par,
-                              _vm_forces_par, _euler_move_par, _t1_pass, _rewrap, _centroids, _gf_core, _push_walk,
+                              _vm_forces_par, _euler_move_par, _t1_pass, _rewrap, _centroids, _gf_core, _pushes,
+                              _vm_forces_push, _geometry_short_push, _add_pushes,
                               _track, _cheap_invariants, _repair, _centroids_folds, OK, GUARD, INVARIANT,
                               EVENTS_FULL, T2_NEEDED)
 {chr(10).join(imports)}

@@ -39,3 +39,67 @@ def test_a_mirrored_tissue_has_negated_areas_and_fails_the_check():
     np.testing.assert_allclose(_walk_areas(m, sides), -a, rtol=0, atol=1e-12)
     with pytest.raises(em.InvariantError, match="non-positive area"):
         em.check_invariants(m)
+
+
+# ---- behaviour of every stepper kind (issue 21.3) ------------------------------------------
+# The generated stepper differs by integration method, thread count (two-region threaded
+# Euler loop, classic threaded kernels for Heun and for effects without per-cell hooks) and
+# effect set (per-cell effect forces added in the fused walks, or whole-array kernels).
+# Every kind keeps the invariants and the area sum, passive relaxation never raises the
+# energy, and two threads give the one-thread trajectory to rounding (the documented
+# tolerance: the force sums differ in order only) and the same result on every repeat.
+
+from epimodel.simulate import State, advance  # noqa: E402
+
+EFFECT_SETS = {
+    "none": {},
+    "motility": {"motility": {"v0": 0.3, "Dr": 0.5}},
+    "mcfl1+motility_mcfl1": {"mcfl1": {"Ahat": 1.5}, "motility_mcfl1": {"v0": 0.3}},
+}
+KINDS = [("euler", "none"), ("heun", "none"), ("euler", "motility"), ("heun", "motility"),
+         ("euler", "mcfl1+motility_mcfl1")]
+
+
+def _kind_scene(method, effects, threads, t1=True):
+    d = {"tissue": {"cells": 100, "lloyd": 2}, "mechanics": {"p0": 3.8},
+         "topology": {"check_every": 25} | ({} if t1 else {"t1_every": 0}),
+         "run": {"dt": 0.01, "seed": 7, "method": method, "threads": threads}}
+    if EFFECT_SETS[effects]:
+        d["effects"] = EFFECT_SETS[effects]
+    return em.Scene.from_dict(d)
+
+
+def _run(sc, steps=200, blocks=4):
+    st = State(sc)
+    for _ in range(blocks):
+        advance(st, sc, steps // blocks)
+        info = em.check_invariants(st.mesh)
+        assert info["min_area"] > 0
+        assert info["area_sum"] == pytest.approx(st.mesh.box.prod(), rel=1e-9)
+    return st
+
+
+@pytest.mark.parametrize("method,effects", KINDS)
+def test_every_stepper_kind_keeps_invariants_and_threads_agree(method, effects):
+    one = _run(_kind_scene(method, effects, 1))
+    two = _run(_kind_scene(method, effects, 2))
+    again = _run(_kind_scene(method, effects, 2))
+    np.testing.assert_array_equal(two.mesh.pos, again.mesh.pos)     # reproducible
+    np.testing.assert_array_equal(two.counters, again.counters)
+    # same topology history, positions equal to rounding (vertices wrapped alike)
+    np.testing.assert_array_equal(one.counters[:2], two.counters[:2])
+    assert one.counters[0] > 0
+    np.testing.assert_allclose(two.mesh.pos, one.mesh.pos, rtol=0, atol=1e-9)
+    for k in one.fields:
+        np.testing.assert_allclose(two.fields[k], one.fields[k], rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("method,threads", [("euler", 1), ("euler", 2), ("heun", 1), ("heun", 2)])
+def test_passive_relaxation_never_raises_the_energy(method, threads):
+    sc = _kind_scene(method, "none", threads, t1=False)
+    st = State(sc)
+    e = [em.energy(st.mesh, st.K, st.A0, st.G, st.P0)]
+    for _ in range(10):
+        advance(st, sc, 20)
+        e.append(em.energy(st.mesh, st.K, st.A0, st.G, st.P0))
+    assert (np.diff(e) <= 1e-12 * e[0]).all() and e[-1] < e[0]

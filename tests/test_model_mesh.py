@@ -484,3 +484,202 @@ def test_threaded_kernels_match_serial():
     np.testing.assert_array_equal(ws2.dvec, ws.dvec)
     K_._vm_forces_par(mesh_arrays(m), ws2.arrays(), K_.CellParams(*p))
     np.testing.assert_allclose(ws2.F, F, rtol=0, atol=1e-13 * np.abs(F).max())
+
+
+# ---- issue 21.3: per-cell effect forces, _sincos, the two-region threaded stepper ----------
+
+def _pio2_exact():
+    """pi/2 as a Fraction from Machin's formula in integers (240 bits)."""
+    from fractions import Fraction
+
+    def arctan_inv(n, bits):
+        one = 1 << bits
+        s = t = one // n
+        k, sign = 1, -1
+        while t:
+            t //= n * n
+            s += sign * (t // (2 * k + 1))
+            sign, k = -sign, k + 1
+        return s
+
+    bits = 240
+    return Fraction(4 * (4 * arctan_inv(5, bits) - arctan_inv(239, bits)), 2 << bits)
+
+
+def test_sincos_split_of_pi_over_2_and_accuracy():
+    from fractions import Fraction
+
+    p1, p2, p3 = K_._PIO2_1, K_._PIO2_2, K_._PIO2_3
+    # the first two parts have 33 significant bits (k * part exact for |k| < 2^20)
+    import math
+
+    for part in (p1, p2):
+        mant = Fraction(part) / Fraction(2) ** math.frexp(part)[1]
+        assert (mant * 2 ** 33).denominator == 1
+    err = abs(Fraction(p1) + Fraction(p2) + Fraction(p3) - _pio2_exact())
+    assert err < Fraction(1, 2 ** 120)
+
+    from numba import njit
+
+    @njit
+    def many(x, o):
+        for i in range(x.shape[0]):
+            s, c = K_._sincos(x[i])
+            o[0, i] = s
+            o[1, i] = c
+
+    rng = np.random.default_rng(0)
+    for lim, ulps in ((1.0, 1), (10.0, 1), (1e3, 1), (1e6, 2)):
+        x = rng.uniform(-lim, lim, 200_000)
+        o = np.empty((2, x.size))
+        many(x, o)
+        for got, ref in ((o[0], np.sin(x)), (o[1], np.cos(x))):
+            assert (np.abs(got - ref) <= ulps * np.spacing(np.abs(ref))).all()
+            assert np.mean(got == ref) > 0.75       # mostly the correctly rounded value
+    # libm beyond 1e6 and for non-finite input
+    x = np.array([2e6, -3.5e9, np.inf, -np.inf, np.nan])
+    o = np.empty((2, x.size))
+    many(x, o)
+    # (libm's, as Python's math calls it; numpy's own SIMD sin may differ in the last bit)
+    np.testing.assert_array_equal(o[0, :2], [math.sin(v) for v in x[:2]])
+    np.testing.assert_array_equal(o[1, :2], [math.cos(v) for v in x[:2]])
+    assert np.isnan(o[:, 2:]).all()
+
+
+def _motility_case(cls, **kw):
+    m = em.voronoi_mesh(90, seed=21, lloyd=1)
+    rng = np.random.default_rng(4)
+    theta = rng.uniform(-40.0, 40.0, m.n_cells)
+    eff = cls(**kw)
+    return m, theta, eff
+
+
+@pytest.mark.parametrize("name", ["motility", "motility_mcfl1"])
+def test_per_cell_motility_hooks_equal_the_whole_array_kernels(name):
+    """The per-cell force summed over each vertex's cells equals the effect's whole-array
+    force kernel (the same function: bit for bit) and the libm formula to rounding; the
+    per-cell update applied to every cell equals the update kernel bit for bit."""
+    import importlib
+
+    from numba import njit
+
+    from epimodel.registry import EFFECTS
+
+    cls = EFFECTS[name]
+    kw = {"v0": 0.3, "Dr": 0.7} | ({"Ahat": 1.3} if name == "motility_mcfl1" else {})
+    m, theta, eff = _motility_case(cls, **kw)
+    mod = importlib.import_module(cls.module)
+    force, cforce = getattr(mod, cls.force), getattr(mod, cls.cell_force)
+    update, cupdate = getattr(mod, cls.update), getattr(mod, cls.cell_update)
+    ws = Workspace(m)
+    K_._geometry(mesh_arrays(m), ws.arrays())
+    params = eff.params()
+    F = np.zeros_like(m.pos)
+    force(F, m.pos, m.he_origin, m.he_next, m.he_cell, m.cell_he, ws.dvec, ws.elen, ws.area, ws.perim,
+          theta, *params)
+
+    # inlined hooks cannot be called with *args (numba 0.68): spell the parameters out
+    if len(params) == 2:
+        @njit
+        def by_cells(area, perim, he_origin, he_cell, theta, params, out):
+            for h in range(he_origin.shape[0]):
+                c = he_cell[h]
+                fx, fy = cforce(c, area[c], perim[c], theta, params[0], params[1])
+                out[he_origin[h], 0] += fx
+                out[he_origin[h], 1] += fy
+
+        @njit
+        def upd_cells(dt, noise, area, perim, A0, P0, theta, params):
+            for c in range(theta.shape[0]):
+                cupdate(c, dt, noise, 0, area, perim, A0, P0, theta, params[0], params[1])
+    else:
+        @njit
+        def by_cells(area, perim, he_origin, he_cell, theta, params, out):
+            for h in range(he_origin.shape[0]):
+                c = he_cell[h]
+                fx, fy = cforce(c, area[c], perim[c], theta, params[0], params[1], params[2])
+                out[he_origin[h], 0] += fx
+                out[he_origin[h], 1] += fy
+
+        @njit
+        def upd_cells(dt, noise, area, perim, A0, P0, theta, params):
+            for c in range(theta.shape[0]):
+                cupdate(c, dt, noise, 0, area, perim, A0, P0, theta, params[0], params[1], params[2])
+
+    F2 = np.zeros_like(F)
+    by_cells(ws.area, ws.perim, m.he_origin, m.he_cell, theta, params, F2)
+    np.testing.assert_allclose(F2, F, rtol=0, atol=1e-15)
+    speed = kw["v0"] * np.ones(m.n_cells)
+    if name == "motility_mcfl1":
+        x2 = (ws.area / kw["Ahat"]) ** 2
+        speed = 2 * kw["v0"] * x2 / (1 + x2)
+    ref = np.zeros_like(F)
+    np.add.at(ref, m.he_origin, (speed / 3 * np.array([np.cos(theta), np.sin(theta)]))[:, m.he_cell].T)
+    np.testing.assert_allclose(F, ref, rtol=0, atol=4e-16)
+
+    noise = np.random.default_rng(1).standard_normal((m.n_cells, 1))
+    A0, P0 = np.ones(m.n_cells), np.full(m.n_cells, 3.9)
+    t1, t2 = theta.copy(), theta.copy()
+    update(0.01, noise, 0, ws.area, ws.perim, A0, P0, t1, *params)
+    upd_cells(0.01, noise, ws.area, ws.perim, A0, P0, t2, params)
+    np.testing.assert_array_equal(t1, t2)
+
+
+@pytest.mark.parametrize("with_motility", [False, True])
+def test_two_region_threaded_kernels_match_the_classic_ones(with_motility):
+    """_cells_par + _verts_par of the generated threaded stepper: bit for bit the classic
+    threaded kernels (_geometry_par, _vm_forces_par, the move) for the mechanics; with
+    motility, the serial kernels plus the effect's force kernel to rounding. A deferred
+    update applied in the cell pass equals the update kernel bit for bit."""
+    from epimodel.effects import _motility_force, _motility_update
+    from epimodel.stepper import get_stepper
+
+    m = em.voronoi_mesh(120, seed=14, lloyd=1)
+    p = K_.CellParams(*_random_params(m, 5))
+    effects = [em.Motility(v0=0.4, Dr=0.5)] if with_motility else []
+    mod = get_stepper("euler", effects, 2)
+    theta = np.random.default_rng(2).uniform(0, 2 * np.pi, m.n_cells)
+    eff = ((theta.copy(), 0.4, 0.5),) if with_motility else ()
+    c = 0.01
+    ws = Workspace(m)
+    m1 = m.copy()
+    lmin = K_._geometry_par(mesh_arrays(m1), ws.arrays())
+    K_._vm_forces_par(mesh_arrays(m1), ws.arrays(), p)
+    if with_motility:
+        _motility_force(ws.F, m1.pos, m1.he_origin, m1.he_next, m1.he_cell, m1.cell_he, ws.dvec,
+                        ws.elen, ws.area, ws.perim, theta, 0.4, 0.5)
+    F_ref = ws.F.copy()
+    m2 = m.copy()
+    ws2 = Workspace(m2)
+    noise = np.zeros((m.n_cells, 1 if with_motility else 0))
+    lmin2 = mod._cells_par(mesh_arrays(m2), ws2.arrays(), p, eff, 0.01, noise, False)
+    assert lmin2 == lmin
+    for f in ("area", "perim", "nsides", "dvec", "elen", "ka", "gp"):
+        np.testing.assert_array_equal(getattr(ws2, f), getattr(ws, f), err_msg=f)
+    nbad = mod._verts_par(mesh_arrays(m2), ws2.arrays(), c, np.inf)
+    assert nbad == 0
+    np.testing.assert_array_equal(ws2.pos0, m.pos)
+    if with_motility:
+        np.testing.assert_allclose(ws2.F, F_ref, rtol=0, atol=1e-15 * np.abs(F_ref).max())
+        np.testing.assert_allclose(m2.pos, m.pos + c * F_ref, rtol=0, atol=1e-15)
+        # a deferred update in the cell pass: the update kernel, bit for bit
+        noise = np.random.default_rng(3).standard_normal((m.n_cells, 1))
+        t_ref = theta.copy()
+        _motility_update(0.01, noise, 0, ws.area, ws.perim, p.A0, p.P0, t_ref, 0.4, 0.5)
+        mod._cells_par(mesh_arrays(m2), ws2.arrays(), p, eff, 0.01, noise, True)
+        np.testing.assert_array_equal(eff[0][0], t_ref)
+    else:
+        np.testing.assert_array_equal(ws2.F, F_ref)
+        np.testing.assert_array_equal(m2.pos, m.pos + c * F_ref)
+    # the guard: a vertex over the limit is not moved and counted; pos0 restores exactly
+    m3 = m.copy()
+    ws3 = Workspace(m3)
+    mod._cells_par(mesh_arrays(m3), ws3.arrays(), p, eff, 0.01, np.zeros_like(noise), False)
+    lim2 = float(np.median((F_ref ** 2).sum(1)))
+    nbad = mod._verts_par(mesh_arrays(m3), ws3.arrays(), c, lim2)
+    f2 = ws3.F[:, 0] * ws3.F[:, 0] + ws3.F[:, 1] * ws3.F[:, 1]
+    still = ~(f2 <= lim2)
+    assert nbad == still.sum() and 0 < nbad < m.n_vertices
+    np.testing.assert_array_equal(m3.pos[still], m.pos[still])
+    np.testing.assert_array_equal(m3.pos[~still], m.pos[~still] + c * ws3.F[~still])
+    np.testing.assert_array_equal(ws3.pos0, m.pos)
