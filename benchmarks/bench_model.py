@@ -20,6 +20,10 @@ Tables
    position error and relative energy error.
 5. T1 threshold versus T1 rate in a motile tissue.
 6. Long motile run (N = 400, 10^5 steps; 10^4 with --quick): invariants and NaN check.
+7. One thread vs two at N = 1,000 and 10^4 (mechanics + T1): the two-region threaded loop
+   and the previous threaded stepper, in turns, wall and CPU time per step, load average.
+8. The motile and mechanics sample scenes from the CLI at N = 1,000: cell-steps/s of the
+   whole stage and of the stepping alone, load average.
 """
 
 from __future__ import annotations
@@ -108,7 +112,7 @@ def _time_tyssue(mesh, steps):
     return steps * mesh.n_cells / dt, dt / steps, n_t1
 
 
-from numba import njit  # noqa: E402
+from numba import njit, prange  # noqa: E402
 
 
 # not cached: this file is imported under several module names (script, epitool.benchmarks,
@@ -209,7 +213,7 @@ def overhead_table(quick):
     """Table 2: the mechanics-only scene (Euler, T1 every step, the upkeep every
     ``check_every`` steps, the step-size guard) against the bare loop, N = 1,000, timed in
     turns (:func:`_interleaved_best`); the upkeep interval is the knob, so it is a column.
-    Also motility's cost and the threads."""
+    Also motility's cost (the threads: table 7)."""
     n = 1000
     k, rounds = (200, 4) if quick else (1000, 12)
     runners = {"bare": _bare_runner(n), "bare fused": _bare_fused_runner(n)}
@@ -241,16 +245,135 @@ def overhead_table(quick):
            "overhead vs fused bare loop %": 100 * (best[f"check {default}"] / best["bare fused"] - 1),
            "with motility": rate["motility"],
            "motility cost %": 100 * (best["motility"] / best[f"check {default}"] - 1)}
-    if not quick:  # threads: slow to compile, and meaningless on an oversubscribed machine
-        steps = 4000
-        scene_rate, _, _ = _time_epimodel(n, steps)
-        thr_rate, _, _ = _time_epimodel(n, steps, run={"threads": 2})
-        row.update({"2 threads": thr_rate, "2 threads / 1": thr_rate / scene_rate})
-        n2, s2 = 10000, steps // 10
-        ser2, _, _ = _time_epimodel(n2, s2)
-        thr2, _, _ = _time_epimodel(n2, s2, run={"threads": 2})
-        row["2 threads / 1 at N=10^4"] = thr2 / ser2
     return row, rows
+
+
+def _load():
+    """The 1-minute load average (the machine is shared: a two-thread speed-up measured
+    while other jobs hold the cores says little about the code)."""
+    import os
+
+    return os.getloadavg()[0]
+
+
+def threads_table(quick):
+    """Table 7: one thread against two (the two-region threaded Euler loop) and against the
+    previous threaded stepper (the classic kernels, ~5 OpenMP regions per step; same
+    trajectories for the mechanics, bit for bit) at N = 1,000 and 10^4, mechanics + T1 (the
+    scene of table 1). Runners in turns (:func:`_interleaved_best`-style), best of several
+    rounds, wall time and process CPU time (all threads) per step, and the 1-minute load
+    average before and after each size."""
+    import numba
+
+    from epimodel.stepper import get_stepper
+
+    rows = []
+    plan = {1000: (200, 6 if quick else 25), 10000: (20, 4 if quick else 15)}
+    for n, (k, rounds) in plan.items():
+        runners = {}
+        for name, threads, two in (("1 thread", 1, True), ("2 threads", 2, True),
+                                   ("2 threads, previous", 2, False)):
+            sc = _scene(n, run={"threads": threads})
+            st = State(sc)
+            stp = get_stepper(sc.run.method, [], threads, two)
+            advance(st, sc, 20, stepper=stp)
+            runners[name] = (st, sc, stp)
+        load0 = _load()
+        wall = {name: np.inf for name in runners}
+        cpu = {name: np.inf for name in runners}
+        for _ in range(rounds):
+            for name, (st, sc, stp) in runners.items():
+                numba.set_num_threads(min(sc.run.threads, numba.config.NUMBA_NUM_THREADS))
+                t0, c0 = time.perf_counter(), time.process_time()
+                advance(st, sc, k, stepper=stp)
+                wall[name] = min(wall[name], time.perf_counter() - t0)
+                cpu[name] = min(cpu[name], time.process_time() - c0)
+        load1 = _load()
+        region = _region_cost()
+        for name in runners:
+            rows.append({"N": n, "stepper": name, "cell-steps/s": k * n / wall[name],
+                         "us per step": 1e6 * wall[name] / k, "CPU us per step": 1e6 * cpu[name] / k,
+                         "speed-up vs 1 thread": wall["1 thread"] / wall[name],
+                         "empty 2-thread region us": 1e6 * region,
+                         "load before": load0, "load after": load1})
+    return rows
+
+
+@njit(parallel=True)
+def _touch(x):
+    for i in prange(x.shape[0]):
+        x[i] += 1.0
+
+
+def _region_cost(repeats=2000):
+    """Best wall time of one OpenMP parallel region with two threads and no work (fork,
+    two iterations, join): the price of each region of a threaded step."""
+    import numba
+
+    numba.set_num_threads(min(2, numba.config.NUMBA_NUM_THREADS))
+    x = np.zeros(2)
+    _touch(x)
+    best = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        _touch(x)
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def cli_table(quick):
+    """Table 8: the sample scenes from the CLI (``epitool simulate``, in this process, the
+    stepper loaded from the cache by a first run): the motile scene
+    (sample_data/scenes/motile.toml, v0 = 0.125, D_r = 0.5, p0 = 3.9) and the mechanics
+    scene at N = 1,000, 10^4 steps, recording as in the scene files. Cell-steps per second
+    of the whole stage (initial Lloyd mesh, stepping, recording, checkpoints) and of the
+    stepping alone (``advance`` on the same scene), best of a few runs in turns, with the
+    load average."""
+    import tempfile
+
+    from epitool.cli import main
+
+    rows = []
+    steps = 2000 if quick else 10000
+    rounds = 2 if quick else 3
+    scenes = {"motile": "motile.toml", "mechanics": "mechanics.toml"}
+    with tempfile.TemporaryDirectory() as tmp:
+        args = {name: ["simulate", str(_scenes() / f), "--out", f"{tmp}/{name}", "--overwrite", "--quiet",
+                       "--set", "tissue.cells=1000", "--set", f"run.steps={steps}"]
+                for name, f in scenes.items()}
+        steppers = {}
+        for name, a in args.items():
+            main(a)  # compile / cache load
+            sc = em.Scene.from_toml(_scenes() / scenes[name], overrides=["tissue.cells=1000"])
+            st = State(sc)
+            advance(st, sc, 20)
+            steppers[name] = (st, sc)
+        load0 = _load()
+        best = {name: [np.inf, np.inf, np.inf] for name in args}
+        for _ in range(rounds):
+            for name, a in args.items():
+                t0, c0 = time.perf_counter(), time.process_time()
+                main(a)
+                best[name][0] = min(best[name][0], time.perf_counter() - t0)
+                best[name][1] = min(best[name][1], time.process_time() - c0)
+                st, sc = steppers[name]
+                t0 = time.perf_counter()
+                advance(st, sc, steps)
+                best[name][2] = min(best[name][2], time.perf_counter() - t0)
+        load1 = _load()
+    for name, (w, c, a) in best.items():
+        rows.append({"scene (N = 1000)": name, "CLI cell-steps/s": steps * 1000 / w,
+                     "CLI cell-steps per CPU s": steps * 1000 / c, "stepping alone cell-steps/s": steps * 1000 / a,
+                     "load before": load0, "load after": load1})
+    return rows
+
+
+def _scenes():
+    try:
+        from .common import scenes_dir
+    except ImportError:
+        from common import scenes_dir
+    return Path(scenes_dir())
 
 
 def accuracy_table(quick):
@@ -333,56 +456,81 @@ def _table(title, rows, level=2, **kw) -> Table:
                  [[r.get(k) for k in keys] for r in rows], level=level, **kw)
 
 
-def run(quick: bool = False, out: Path | None = None) -> dict:
+def run(quick: bool = False, out: Path | None = None, only=None) -> dict:
+    """Run the tables (``only``: a set of names among speed, overhead, accuracy, t1,
+    threads, cli, long; None: all)."""
     res, tables = {}, []
     t0 = time.perf_counter()
 
     def lap(name):
         print(f"[{name}: {time.perf_counter() - t0:.1f} s]", file=sys.stderr)
 
-    rows, slope = speed_table(quick)
-    lap("speed")
-    res["speed"], res["cost_exponent"] = rows, slope
-    tables.append(_table("Speed: mechanics + T1, Euler dt=0.01 (single thread)", rows,
-                         kind="ratio", ratio=["ratio epimodel/tyssue"], labels=["N"],
-                         notes=f"fitted exponent of cost per step vs N (N >= 1000): **{slope:.3f}**"))
-    oh, knob = overhead_table(quick)
-    lap("overhead")
-    res["overhead"], res["overhead_check_every"] = oh, knob
-    tables.append(_table("Scene overhead and motility cost (N = 1000)", oh))
-    tables.append(_table("Upkeep interval `topology.check_every` (node-switch repair of folds, cheap "
-                         "invariants, re-wrap, centroid tracking), same runs", knob, level=3,
-                         notes="The upkeep is what `check_every` trades: a fold not made by a T1 (those "
-                               "are repaired at once) persists at most `check_every` steps, an invariant "
-                               "violation is reported at most that late, and cells must move less than "
-                               "half a box in that time. Node switches counted over the whole timing run."))
-    acc, meta = accuracy_table(quick)
-    lap("accuracy")
-    res["accuracy"], res["accuracy_meta"] = acc, meta
-    tables.append(_table(f"Accuracy vs dt after t = {meta['T']} (N = 100 disordered honeycomb, p0 = 3.6; "
-                         f"reference {meta['reference']}, T1 off)", acc,
-                         kind="accuracy_vs_time", time=["seconds to t=T"],
-                         accuracy=["max abs dr", "rel. energy error"], labels=["method", "dt"],
-                         notes="Recommended default: **Euler, dt = 0.01** (the scene default): position "
-                               "error ~2e-4 of a cell size after t = 2, far below the T1 threshold 0.04; "
-                               "Heun costs two force evaluations per step and reaches 1e-6 at the same "
-                               "dt: use it (or halve dt) when trajectories, not statistics, are compared. "
-                               "The guard refuses a dt at which a vertex would jump more than guard x "
-                               "t1_threshold."))
-    t1 = t1_rate_table(quick)
-    lap("t1 rate")
-    res["t1_rate"] = t1
-    tables.append(_table("T1 threshold vs T1 rate (N = 400, v0 = 0.3, p0 = 3.8, dt = 0.005)", t1,
-                         notes="The T1 rate is a physical output, so the threshold is a modelling choice "
-                               "rather than an accuracy knob: it must stay well below the mean edge length "
-                               "(~0.6) and above the distance a vertex moves in one step. Recommended "
-                               "default: **0.04** (the scene default, as in the paper); at 0.01-0.02 more "
-                               "rearrangements pass through four-fold vertices (node switches) instead of "
-                               "T1s, at 0.08 the T1 rate nearly doubles; the time hardly depends on it."))
-    lr = long_run(quick)
-    lap("long run")
-    res["long_run"] = lr
-    tables.append(_table("Long motile run (N = 400, v0 = 0.125, p0 = 3.9)", lr))
+    if only is None or "speed" in only:
+        rows, slope = speed_table(quick)
+        lap("speed")
+        res["speed"], res["cost_exponent"] = rows, slope
+        tables.append(_table("Speed: mechanics + T1, Euler dt=0.01 (single thread)", rows,
+                             kind="ratio", ratio=["ratio epimodel/tyssue"], labels=["N"],
+                             notes=f"fitted exponent of cost per step vs N (N >= 1000): **{slope:.3f}**"))
+    if only is None or "overhead" in only:
+        oh, knob = overhead_table(quick)
+        lap("overhead")
+        res["overhead"], res["overhead_check_every"] = oh, knob
+        tables.append(_table("Scene overhead and motility cost (N = 1000)", oh))
+        tables.append(_table("Upkeep interval `topology.check_every` (node-switch repair of folds, cheap "
+                             "invariants, re-wrap, centroid tracking), same runs", knob, level=3,
+                             notes="The upkeep is what `check_every` trades: a fold not made by a T1 (those "
+                                   "are repaired at once) persists at most `check_every` steps, an invariant "
+                                   "violation is reported at most that late, and cells must move less than "
+                                   "half a box in that time. Node switches counted over the whole timing run."))
+    if only is None or "accuracy" in only:
+        acc, meta = accuracy_table(quick)
+        lap("accuracy")
+        res["accuracy"], res["accuracy_meta"] = acc, meta
+        tables.append(_table(f"Accuracy vs dt after t = {meta['T']} (N = 100 disordered honeycomb, p0 = 3.6; "
+                             f"reference {meta['reference']}, T1 off)", acc,
+                             kind="accuracy_vs_time", time=["seconds to t=T"],
+                             accuracy=["max abs dr", "rel. energy error"], labels=["method", "dt"],
+                             notes="Recommended default: **Euler, dt = 0.01** (the scene default): position "
+                                   "error ~2e-4 of a cell size after t = 2, far below the T1 threshold 0.04; "
+                                   "Heun costs two force evaluations per step and reaches 1e-6 at the same "
+                                   "dt: use it (or halve dt) when trajectories, not statistics, are compared. "
+                                   "The guard refuses a dt at which a vertex would jump more than guard x "
+                                   "t1_threshold."))
+    if only is None or "t1" in only:
+        t1 = t1_rate_table(quick)
+        lap("t1 rate")
+        res["t1_rate"] = t1
+        tables.append(_table("T1 threshold vs T1 rate (N = 400, v0 = 0.3, p0 = 3.8, dt = 0.005)", t1,
+                             notes="The T1 rate is a physical output, so the threshold is a modelling choice "
+                                   "rather than an accuracy knob: it must stay well below the mean edge length "
+                                   "(~0.6) and above the distance a vertex moves in one step. Recommended "
+                                   "default: **0.04** (the scene default, as in the paper); at 0.01-0.02 more "
+                                   "rearrangements pass through four-fold vertices (node switches) instead of "
+                                   "T1s, at 0.08 the T1 rate nearly doubles; the time hardly depends on it."))
+    if only is None or "threads" in only:
+        th = threads_table(quick)
+        lap("threads")
+        res["threads"] = th
+        tables.append(_table("One thread vs two: mechanics + T1 at N = 1,000 and 10^4 (Euler dt = 0.01), "
+                             "the two-region threaded loop and the previous threaded stepper", th,
+                             notes="Runners in turns, best of several rounds; CPU time is the process's (both "
+                                   "threads). The machine is shared: with a load average above the core count "
+                                   "a two-thread speed-up measures the other jobs, not the code (see the load "
+                                   "columns)."))
+    if only is None or "cli" in only:
+        cl = cli_table(quick)
+        lap("cli")
+        res["cli"] = cl
+        tables.append(_table("Sample scenes from the CLI (`epitool simulate`, N = 1,000, one thread)", cl,
+                             notes="The CLI figure includes the initial Lloyd-relaxed Voronoi mesh, the "
+                                   "recording and the checkpoints; 'stepping alone' is `advance` on the same "
+                                   "scene."))
+    if only is None or "long" in only:
+        lr = long_run(quick)
+        lap("long run")
+        res["long_run"] = lr
+        tables.append(_table("Long motile run (N = 400, v0 = 0.125, p0 = 3.9)", lr))
     if out is not None:
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
@@ -394,5 +542,7 @@ if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--only", default=None,
+                    help="comma-separated tables: speed, overhead, accuracy, t1, threads, cli, long")
     a = ap.parse_args()
-    run(a.quick, a.out)
+    run(a.quick, a.out, set(a.only.split(",")) if a.only else None)

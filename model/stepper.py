@@ -33,6 +33,21 @@ early, geometry current, at a step that needs a T1 pass or trips the guard, and
 ``run_block`` handles those, the periodic upkeep (``_steps`` is never asked to run past the
 next check step) and the event-buffer room, then resumes it.
 
+Threads. With ``threads`` > 1 and Euler, when every effect force and update has a per-cell
+form (see "Per-cell effect hooks"), the hot loop is two OpenMP regions per step (a cell pass
+and a vertex pass; see ``_CELLS_PAR``) instead of the classic threaded kernels (~5 regions
+and serial effect kernels), which remain for Heun and for other effects. Forces are summed
+in gather form, so results do not depend on the thread count; they differ from one thread
+by summation order (and, where two short edges share a cell, by the order in which T1
+candidates are listed: half-edge order against cell order).
+
+Per-cell effect hooks. An effect may name, besides its whole-array ``force`` and ``update``
+kernels, ``cell_force`` and ``cell_update`` (class attributes; ``@njit(inline="always")``
+functions in its module, see :func:`_cell_hooks`): the stepper then adds the force in its
+own cell walks (the fused serial walk, the burst geometry walk, the threaded cell pass)
+instead of a separate walk of the effect, and the threaded loop runs the update in its
+cell pass. The shipped motility effects have them.
+
 Arguments. ``run_block(m, w, p, trk, rp, noise, eff)`` (:data:`RUN_BLOCK_ARGS`): the
 bundles of :mod:`epimodel.kernels` -- ``m`` :class:`~epimodel.kernels.MeshArrays`, ``w``
 :class:`~epimodel.kernels.WorkArrays`, ``p`` :class:`~epimodel.kernels.CellParams`, ``trk``
@@ -403,9 +418,11 @@ def _cell_hooks(effects):
             [getattr(e, "cell_update", None) for e in effects])
 
 
-def stepper_source(method: str, effects, threads: int = 1) -> str:
+def stepper_source(method: str, effects, threads: int = 1, two_region: bool = True) -> str:
     """Source of the stepper module for ``method`` ("euler" or "heun"), the effect
-    instances (or classes) in scene order, and ``threads`` (1 or more)."""
+    instances (or classes) in scene order, and ``threads`` (1 or more). ``two_region=False``
+    keeps the classic threaded kernels even where the two-region loop applies (the
+    benchmark's previous implementation; same trajectories for the mechanics, bit for bit)."""
     cforce, cupdate = _cell_hooks(effects)
     imports, eforce, eupdate, push, cupd, ppush, pidx = [], [], [], [], [], [], []
     k0 = 0
@@ -431,7 +448,7 @@ def stepper_source(method: str, effects, threads: int = 1) -> str:
     update_body = "\n".join(eupdate) or "    pass"
     # the threaded Euler loop of two regions per step, when every effect force and update
     # has its per-cell form (else the classic threaded kernels, effects serial)
-    par_fused = (threads > 1 and method == "euler"
+    par_fused = (two_region and threads > 1 and method == "euler"
                  and all(cforce[i] for i, e in enumerate(effects) if e.force)
                  and all(cupdate[i] for i, e in enumerate(effects) if e.update))
     if threads > 1:
@@ -667,9 +684,10 @@ def run_block({args}):
 '''
 
 
-def get_stepper(method: str, effects, threads: int = 1):
-    """The compiled ``run_block`` for (method, effect classes, threads > 1 or not)."""
-    src = stepper_source(method, effects, threads)
+def get_stepper(method: str, effects, threads: int = 1, two_region: bool = True):
+    """The compiled ``run_block`` for (method, effect classes, threads > 1 or not);
+    ``two_region``: see :func:`stepper_source`."""
+    src = stepper_source(method, effects, threads, two_region)
     key = hashlib.sha1(src.encode()).hexdigest()[:16]
     if key in _CACHE:
         return _CACHE[key]
