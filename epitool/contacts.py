@@ -184,13 +184,15 @@ def _row_add(sb, sc, ns, i, j, run):
 @njit(cache=True, nogil=True, inline="always")
 def _hit(st, ia, ib, sb, sc, ns):
     """One pixel pair of cells ``ia``-``ib``: extends the current run ``st`` or adds the
-    finished run to both cells' rows; False when a row is full."""
+    finished run to the row of its lower cell; False when the row is full."""
+    if ia > ib:   # each unordered pair once, in the row of its lower cell
+        ia, ib = ib, ia
     if ia == st[0] and ib == st[1]:
         st[2] += 1
         return True
     ok = True
     if st[2]:
-        ok = _row_add(sb, sc, ns, st[0], st[1], st[2]) and _row_add(sb, sc, ns, st[1], st[0], st[2])
+        ok = _row_add(sb, sc, ns, st[0], st[1], st[2])
     st[0] = ia
     st[1] = ib
     st[2] = 1
@@ -291,33 +293,50 @@ def _contact_rows(lab, gap, periodic, top, slots):  # pragma: no cover - compile
                         ok &= _hit(st, cid[a], cid[b], sb, sc, ns)
     if st[2]:
         ok &= _row_add(sb, sc, ns, st[0], st[1], st[2])
-        ok &= _row_add(sb, sc, ns, st[1], st[0], st[2])
     e = np.empty(0, dtype=np.int64)
     if not ok:
         return False, e, e, e
-    total = 0
+    # each row's (higher) partners sorted, then mirrored: cell i's row is its lower
+    # partners (written, in increasing order, while the cells below i are visited) and then
+    # its own higher ones
+    deg = np.zeros(nl + 1, dtype=np.int64)
     for i in range(nl):
-        total += ns[i]
+        m = ns[i]
+        for q in range(1, m):   # insertion sort of the row by partner (label order)
+            j = sb[i, q]
+            c = sc[i, q]
+            t = q
+            while t > 0 and sb[i, t - 1] > j:
+                sb[i, t] = sb[i, t - 1]
+                sc[i, t] = sc[i, t - 1]
+                t -= 1
+            sb[i, t] = j
+            sc[i, t] = c
+        deg[i + 1] += m
+        for q in range(m):
+            deg[sb[i, q] + 1] += 1
+    for i in range(nl):
+        deg[i + 1] += deg[i]
+    total = deg[nl]
     foc = np.empty(total, dtype=np.int64)
     nei = np.empty(total, dtype=np.int64)
     cnt = np.empty(total, dtype=np.int64)
-    o = 0
+    fill = deg[:nl].copy()
     for i in range(nl):
-        m = ns[i]
-        for q in range(m):   # insertion sort of the row by partner (label order)
+        li = ids[i]
+        for q in range(ns[i]):
             j = sb[i, q]
             c = sc[i, q]
-            t = o + q
-            while t > o and nei[t - 1] > j:
-                nei[t] = nei[t - 1]
-                cnt[t] = cnt[t - 1]
-                t -= 1
-            nei[t] = j
-            cnt[t] = c
-        for q in range(o, o + m):
-            foc[q] = ids[i]
-            nei[q] = ids[nei[q]]
-        o += m
+            o = fill[i]
+            foc[o] = li
+            nei[o] = ids[j]
+            cnt[o] = c
+            fill[i] = o + 1
+            o = fill[j]
+            foc[o] = ids[j]
+            nei[o] = li
+            cnt[o] = c
+            fill[j] = o + 1
     return True, foc, nei, cnt
 
 

@@ -433,7 +433,7 @@ def _moran_sims_pairs_into(z, indptr, indices, perms, seed, lanes, out):  # prag
     data's ``p_sim`` are identical, and no such case is known.
     """
     n = z.shape[0]
-    pos, inv, ptr, nbr = _renumber(indptr, indices)
+    _, inv, ptr, nbr = _renumber(indptr, indices)
     # the upper half of the graph over ranks, each edge's weight 1/k_r + 1/k_v
     uptr = np.zeros(n + 1, dtype=np.int64)
     for r in range(n):
@@ -600,17 +600,33 @@ def _edges_kernel(labels, foc, nei):  # pragma: no cover - compiled
     pj = np.empty(m, dtype=np.int64)
     kept = 0
     cnt = np.zeros(n + 1, dtype=np.int64)
+    # label -> position through a table when the labels are small (they are, for label
+    # images: a few times the cell count), else by binary search
+    top = labels[n - 1]
+    use_lut = labels[0] >= 0 and top <= 4 * n + (1 << 20)
+    lut = np.full(top + 1 if use_lut else 1, -1, dtype=np.int64)
+    if use_lut:
+        for r in range(n):
+            lut[labels[r]] = r
     for e in range(m):
         f = foc[e]
         g = nei[e]
         if f == g:
             continue
-        i = np.searchsorted(labels, f)
-        if i >= n or labels[i] != f:
-            continue
-        j = np.searchsorted(labels, g)
-        if j >= n or labels[j] != g:
-            continue
+        if use_lut:
+            if f < 0 or f > top or g < 0 or g > top:
+                continue
+            i = lut[f]
+            j = lut[g]
+            if i < 0 or j < 0:
+                continue
+        else:
+            i = np.searchsorted(labels, f)
+            if i >= n or labels[i] != f:
+                continue
+            j = np.searchsorted(labels, g)
+            if j >= n or labels[j] != g:
+                continue
         pi[kept] = i
         pj[kept] = j
         kept += 1
@@ -653,15 +669,40 @@ def _edges_kernel(labels, foc, nei):  # pragma: no cover - compiled
     return a[:out].copy(), col[:out].copy()
 
 
+_MEMO = threading.local()
+
+
+@contextlib.contextmanager
+def reuse_edges():
+    """Within this block (this thread), :func:`_edges` of inputs equal to those of an
+    earlier call returns that call's arrays instead of computing them again (LISA, Moran
+    and the correlogram of one frame each map the same contacts). The inputs are compared
+    by value (O(m), ~1 % of the computation), so a changed input is never served stale."""
+    prev = getattr(_MEMO, "edges", None)
+    _MEMO.edges = []
+    try:
+        yield
+    finally:
+        _MEMO.edges = prev
+
+
 def _edges(labels: np.ndarray, foc: np.ndarray, nei: np.ndarray):
     """Map contact labels to positions in sorted ``labels``; symmetric unique edges
     ``a -> b`` sorted by (a, b) (compiled; equal to :func:`_edges_unique`)."""
     if len(labels) == 0 or len(foc) == 0:
         e = np.empty(0, dtype=np.int64)
         return e, e
-    return _edges_kernel(np.ascontiguousarray(labels, dtype=np.int64),
-                         np.ascontiguousarray(foc, dtype=np.int64),
-                         np.ascontiguousarray(nei, dtype=np.int64))
+    args = (np.ascontiguousarray(labels, dtype=np.int64), np.ascontiguousarray(foc, dtype=np.int64),
+            np.ascontiguousarray(nei, dtype=np.int64))
+    memo = getattr(_MEMO, "edges", None)
+    if memo is not None:
+        for key, out in memo:
+            if all(k.shape == v.shape and np.array_equal(k, v) for k, v in zip(key, args)):
+                return out
+    out = _edges_kernel(*args)
+    if memo is not None:
+        memo[:] = [(tuple(a.copy() for a in args), out)]   # one frame at a time: one entry
+    return out
 
 
 def _edges_unique(labels: np.ndarray, foc: np.ndarray, nei: np.ndarray):
@@ -1359,6 +1400,95 @@ def _order_rings_csr(n: int, a: np.ndarray, b: np.ndarray, max_order: int, count
     return counts, col, base
 
 
+@njit(cache=True, nogil=True)
+def _reach_kernel(indptr, indices, max_order):  # pragma: no cover - compiled
+    """``min(eccentricity, max_order)`` of every cell of a CSR graph: a cell has partners
+    at exact distance k (k <= max_order) iff this is >= k, since the distances along a
+    shortest path to its farthest cell take every value up to its eccentricity.
+
+    Per component: breadth-first distances from a root and from the cell farthest from it;
+    a cell at distance >= ``max_order`` from either has reach ``max_order``. Only the
+    others (none in a component of diameter >= 2 ``max_order``) get a breadth-first search
+    of their own, to depth ``max_order``.
+    """
+    n = indptr.shape[0] - 1
+    reach = np.zeros(n, dtype=np.int64)
+    d1 = np.full(n, -1, dtype=np.int64)
+    d2 = np.full(n, -1, dtype=np.int64)
+    queue = np.empty(n, dtype=np.int64)
+    q2 = np.empty(n, dtype=np.int64)
+    mark = np.full(n, -1, dtype=np.int64)
+    for root in range(n):
+        if d1[root] >= 0:
+            continue
+        lo = 0
+        d1[root] = 0
+        queue[0] = root
+        tail = 1
+        head = 0
+        while head < tail:
+            u = queue[head]
+            head += 1
+            for e in range(indptr[u], indptr[u + 1]):
+                v = indices[e]
+                if d1[v] < 0:
+                    d1[v] = d1[u] + 1
+                    queue[tail] = v
+                    tail += 1
+        far = queue[tail - 1]
+        d2[far] = 0
+        q2[0] = far
+        t2 = 1
+        h2 = 0
+        while h2 < t2:
+            u = q2[h2]
+            h2 += 1
+            for e in range(indptr[u], indptr[u + 1]):
+                v = indices[e]
+                if d2[v] < 0:
+                    d2[v] = d2[u] + 1
+                    q2[t2] = v
+                    t2 += 1
+        for q in range(lo, tail):
+            i = queue[q]
+            lb = max(d1[i], d2[i])
+            if lb >= max_order:
+                reach[i] = max_order
+                continue
+            # a search of its own, to depth max_order (q2 is free again)
+            mark[i] = i
+            q2[0] = i
+            h = 0
+            t = 1
+            depth = 0
+            while depth < max_order:
+                level_end = t
+                for qq in range(h, level_end):
+                    u = q2[qq]
+                    for e in range(indptr[u], indptr[u + 1]):
+                        v = indices[e]
+                        if mark[v] != i:
+                            mark[v] = i
+                            q2[t] = v
+                            t += 1
+                h = level_end
+                if t == level_end:
+                    break
+                depth += 1
+            reach[i] = depth
+    return reach
+
+
+def _ring_reach(n: int, a: np.ndarray, b: np.ndarray, max_order: int) -> np.ndarray:
+    """``min(eccentricity, max_order)`` per cell of the graph of edges ``a -> b``
+    (symmetric, sorted by a): ``reach > k`` iff ``_order_rings(..., counts_only=True)[:, k]
+    > 0``, without the breadth-first search from every cell."""
+    a = np.asarray(a, dtype=np.int64)
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(np.bincount(a, minlength=n), out=indptr[1:])
+    return _reach_kernel(indptr, np.asarray(b, dtype=np.int64), int(max_order))
+
+
 def _order_graphs(n_cells: int, a: np.ndarray, b: np.ndarray, finite: np.ndarray, max_order: int):
     """``[(graph, directed pairs), ...]`` of orders 1..max_order: the :class:`_Graph` that
     ``_graph(n_cells, row, col, finite)`` makes of each order's ring pairs (the correlogram
@@ -1470,11 +1600,12 @@ def frame_draw_plan(lab, x, foc, nei, *, frame, permutations: int, correlogram_p
         plan["moran"] = [_SEED_CALL]
     if correlogram_permutations:
         ok = finite[a] & finite[b]
-        counts = _order_rings(len(lab), a[ok], b[ok], int(max_order), counts_only=True)
+        # the farthest ring each cell has (not the rings: the correlogram lists them)
+        reach = _ring_reach(len(lab), a[ok], b[ok], int(max_order))
         for k in range(int(max_order)):
             # ring cells all have finite values: the order-k graph's valid cells are those
             # with a partner at distance k (as _graph finds them in correlogram)
-            valid = np.flatnonzero(counts[:, k] > 0)
+            valid = np.flatnonzero(reach > k)
             if len(valid) >= 3 and not _is_constant(x[valid]):
                 plan["correlogram"].append(_SEED_CALL)
     return plan

@@ -708,21 +708,22 @@ def _lisa_frame_stats(t, lab, x, foc, nei, draws, s):
     warnings of each statistic (raised again by the caller in the serial order)."""
     import numba
 
-    from .spatial import Replay, collect_warnings, correlogram, lisa, moran
+    from .spatial import Replay, collect_warnings, correlogram, lisa, moran, reuse_edges
 
     numba.set_num_threads(1)
     values = pd.Series(x, index=pd.MultiIndex.from_arrays([np.full(len(lab), t, np.int64), lab],
                                                           names=[C.FRAME, C.LABEL]))
     con = pd.DataFrame({C.FRAME: np.full(len(foc), t, np.int64), C.FOCAL: foc, C.NEIGHBOR: nei})
     rl, rm, rc = (Replay(draws[k]) for k in ("lisa", "moran", "correlogram"))
-    with collect_warnings() as wl:
-        lt = lisa(values, con, permutations=s.permutations, seed=rl, alpha=s.alpha, rule=s.rule,
-                  fdr=s.fdr)
-    with collect_warnings() as wm:
-        mt = moran(values, con, permutations=s.permutations, seed=rm, rule=s.rule)
-    with collect_warnings() as wc:
-        ct = correlogram(values, con, max_order=s.max_order, permutations=s.correlogram_permutations,
-                         seed=rc, rule=s.rule)
+    with reuse_edges():   # the three statistics map the same contacts: once
+        with collect_warnings() as wl:
+            lt = lisa(values, con, permutations=s.permutations, seed=rl, alpha=s.alpha, rule=s.rule,
+                      fdr=s.fdr)
+        with collect_warnings() as wm:
+            mt = moran(values, con, permutations=s.permutations, seed=rm, rule=s.rule)
+        with collect_warnings() as wc:
+            ct = correlogram(values, con, max_order=s.max_order,
+                             permutations=s.correlogram_permutations, seed=rc, rule=s.rule)
     if not (rl.exhausted and rm.exhausted and rc.exhausted):
         raise RuntimeError(f"frame {t}: frame-parallel draw plan not used up")
     return lt, mt, ct, (wl, wm, wc)

@@ -625,12 +625,15 @@ def test_moran_and_correlogram_bit_identical_to_old_paths(monkeypatch):
     assert runs["old"][3].p_sim.notna().all()
 
 
-def test_compiled_edges_equal_numpy_unique():
-    """Asymmetric, repeated, self and unknown contacts: the same arrays as np.unique."""
+@pytest.mark.parametrize("shift,scale", [(0, 1), (-7, 1), (0, 10**12), (-10**12, 10**9)])
+def test_compiled_edges_equal_numpy_unique(shift, scale):
+    """Asymmetric, repeated, self and unknown contacts: the same arrays as np.unique; small
+    labels (position table), negative and huge ones (binary search)."""
     rng = np.random.default_rng(4)
     for n, m in ((1, 3), (5, 40), (60, 500), (300, 100), (40, 5000)):
-        labels = np.sort(rng.choice(10 * n + 5, n, replace=False)).astype(np.int64)
-        pool = np.r_[labels, rng.integers(0, 10 * n + 5, 5)]      # some labels not in the frame
+        labels = np.sort(rng.choice(10 * n + 5, n, replace=False)).astype(np.int64) * scale + shift
+        pool = np.r_[labels, rng.integers(0, 10 * n + 5, 5) * scale + shift,   # not in the frame
+                     labels[-1] + 1, labels[0] - 1]
         foc = rng.choice(pool, m)
         nei = np.where(rng.random(m) < 0.05, foc, rng.choice(pool, m))   # some self contacts
         got = spatial._edges(labels, foc, nei)
@@ -786,3 +789,38 @@ def test_stage_frames_on_threads_equal_serial_stage(tmp_path):
     for t in range(4):
         name = f"maps/cluster_map_t{t:04d}.png"
         assert (o1 / name).read_bytes() == (o2 / name).read_bytes()
+
+
+@pytest.mark.parametrize("max_order", [1, 3, 6, 9])
+def test_ring_reach_equals_ring_counts(max_order):
+    """The farthest ring of every cell (two sweeps per component, own searches for the
+    rest) says which cells have order-k partners exactly as the ring counts do: a tissue,
+    and one cut into small pieces and islands by removed cells."""
+    for seed, cut in ((1, False), (2, True), (3, True)):
+        lab = voronoi_tissue((160, 160), 120, seed=seed)
+        if cut:
+            lab[(lab % 3) == 0] = 0
+        ct = contacts(lab, gap=0)
+        labels = np.unique(lab[lab > 0])
+        a, b = spatial._edges(labels, ct.focal.to_numpy(), ct.neighbor.to_numpy())
+        reach = spatial._ring_reach(len(labels), a, b, max_order)
+        counts = spatial._order_rings(len(labels), a, b, max_order, counts_only=True)
+        assert np.array_equal(counts > 0, reach[:, None] > np.arange(max_order))
+        if cut:
+            assert (reach < max_order).any() or max_order == 1
+
+
+def test_reuse_edges_serves_equal_inputs_only():
+    """Inside reuse_edges the same inputs give the first call's arrays; changed contacts
+    are computed afresh; outside, nothing is kept."""
+    _, ct, vals = _tissue(n=120, seed=4)
+    lab, foc, nei = vals.index.to_numpy(), ct.focal.to_numpy(), ct.neighbor.to_numpy()
+    with spatial.reuse_edges():
+        first = spatial._edges(lab, foc, nei)
+        again = spatial._edges(lab.copy(), foc.copy(), nei.copy())
+        assert again is first
+        cut = spatial._edges(lab, foc[2:], nei[2:])
+        assert cut is not first
+        want = spatial._edges_unique(lab, foc[2:], nei[2:])
+        assert all(np.array_equal(g, w) for g, w in zip(cut, want))
+    assert spatial._edges(lab, foc, nei) is not first
