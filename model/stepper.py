@@ -538,7 +538,10 @@ def stepper_source(method: str, effects, threads: int = 1, two_region: bool = Tr
     if par_fused:
         src = src.replace("__PAR_LOOP__", _STEPS_PAR_LOOP.replace(
             "__ANY_UPDATE__", "True" if eupdate else "False"))
-    return (src.replace("__HOT_BLOCK__", hot_block).replace("__BURST_GEOMETRY__", burst_geometry)
+    # after the fused walk a T1 step needs the edge arrays again; the effect forces are
+    # recomputed after the T1 pass anyway (_forces), so the plain burst walk does
+    stale_geometry = "_geometry_short(m, w, t1_threshold)" if threads == 1 else burst_geometry
+    return (src.replace("__HOT_BLOCK__", hot_block).replace("__BURST_GEOMETRY__", stale_geometry)
             .replace("__COLLECT__", "_collect_short(w, t1_threshold)"
                      if threads > 1 else "pass  # listed by _geometry_short")
             .replace("__HOT_GF__", hot_gf).replace("__HOT_F__", hot_f)
