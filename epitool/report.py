@@ -107,6 +107,33 @@ def _read(p: Path):
     return pd.read_parquet(p) if p.suffix == ".parquet" else pd.read_csv(p)
 
 
+def _n_rows(p: Path) -> int:
+    """Rows of a written table without reading it (parquet metadata; a CSV's lines): the
+    report lists every table of a stage, and reading a 300-frame movie's tables back only to
+    count them cost more memory than the analysis itself."""
+    if p.suffix == ".parquet":
+        import pyarrow.parquet as pq
+
+        return int(pq.ParquetFile(p).metadata.num_rows)
+    with open(p, "rb") as fh:
+        return max(sum(1 for _ in fh) - 1, 0)
+
+
+def _head(p: Path, n: int = 8):
+    """The first ``n`` rows of a written table, reading only its first row group."""
+    import pandas as pd
+
+    if p.suffix == ".parquet":
+        import pyarrow.parquet as pq
+
+        f = pq.ParquetFile(p)
+        batch = next(f.iter_batches(batch_size=n), None)
+        if batch is None:
+            return f.schema_arrow.empty_table().to_pandas()
+        return batch.to_pandas()
+    return pd.read_csv(p, nrows=n)
+
+
 def _duration(seconds: float) -> str:
     """A wall time a reader can use: milliseconds below 0.1 s (never a bare "0.0 s")."""
     if seconds < 0.0995:
@@ -201,17 +228,16 @@ def write_report(out: Path, summary: dict) -> Path:
         if tables:
             items = []
             for p in tables:
-                df = _read(p)
                 note = TABLE_NOTES.get(p.stem, "")
                 items.append(f"<li><a href='{folder}/{p.name}'>{p.name}</a>: {html.escape(note)} "
-                             f"({len(df)} rows)</li>")
+                             f"({_n_rows(p)} rows)</li>")
             parts.append("<ul class='tables'>" + "".join(items) + "</ul>")
             main = {"measure": "cells", "lisa": "lisa", "dynamics": "lag_statistics",
                     "oscillations": "tiles", "segment": None}.get(folder)
             first = next((p for p in tables if p.stem == main), None)
             if first is not None and folder != "summary":
                 parts.append(f"<details><summary>first rows of {first.name}</summary>"
-                             + _table_html(_read(first), units) + "</details>")
+                             + _table_html(_head(first), units) + "</details>")
         others = [p for p in sorted(f.rglob("*"), key=_natural)
                   if p.is_file() and p.suffix in (".tif",)]
         if others:

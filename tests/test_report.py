@@ -70,6 +70,16 @@ def test_report_shows_every_figure_and_every_link_resolves(movie_path, tmp_path)
     moran = pd.read_parquet(out / "lisa" / "moran.parquet")
     assert summ.set_index("quantity").loc["Moran's I", "value"].startswith(f"{moran['I'].mean():.3f}")
     assert "Summary" in text and "tau_alpha" in text and "speed by lisa class" in text.lower()
+    # row counts from the parquet metadata (tables are not read back): those of the tables
+    for table in out.rglob("*.parquet"):
+        rel = table.relative_to(out).as_posix()
+        if f"href='{rel}'" in text:
+            assert f"{table.name}</a>" in text
+            n = len(pd.read_parquet(table))
+            assert re.search(re.escape(f"href='{rel}'>{table.name}</a>") + r"[^<]*\(" + str(n) + r" rows\)", text), rel
+    # the first rows shown are the table's first rows
+    first = pd.read_parquet(out / "measure" / "cells.parquet").head(8)
+    assert f"{first['area'].iloc[0]:.4g}" in text
 
 
 def test_stale_and_partial_runs_are_labelled(movie_path, tmp_path, monkeypatch):
