@@ -414,28 +414,58 @@ def _before_paths():
             t.row["p_sim"] = float(S._p_from_counts(np.array([ge]), np.array([le]), permutations, rule)[0])
         tasks.clear()
 
-    import functools
+    import importlib
 
     from epitool import plots
+
+    C = importlib.import_module("epitool.contacts")   # the module (epitool.contacts is the function)
 
     @contextlib.contextmanager
     def ctx():
         saved = (S._order_rings, S._run_sims, S._edges, S._LIST_RINGS, S._NUMPY_MORAN_TERMS,
-                 S._SCAN_POOL_ROWS, stages.LISA_FRAME_THREADS, plots.write_cluster_png,
+                 S._SCAN_POOL_ROWS, C._SORT_PAIRS, stages.LISA_FRAME_THREADS, plots.write_cluster_png,
                  plots.cluster_legend, plots.moran_scatter)
         S._order_rings, S._run_sims, S._edges = R.order_rings_sparse, run_old, S._edges_unique
-        S._LIST_RINGS = S._NUMPY_MORAN_TERMS = S._SCAN_POOL_ROWS = True
+        S._LIST_RINGS = S._NUMPY_MORAN_TERMS = S._SCAN_POOL_ROWS = C._SORT_PAIRS = True
         stages.LISA_FRAME_THREADS = 1
         plots.write_cluster_png, plots.cluster_legend = _matplotlib_map, _matplotlib_legend
-        plots.moran_scatter = functools.partial(saved[-1], max_points=None)
+        plots.moran_scatter = _scatter_before
         try:
             yield
         finally:
             (S._order_rings, S._run_sims, S._edges, S._LIST_RINGS, S._NUMPY_MORAN_TERMS,
-             S._SCAN_POOL_ROWS, stages.LISA_FRAME_THREADS, plots.write_cluster_png,
+             S._SCAN_POOL_ROWS, C._SORT_PAIRS, stages.LISA_FRAME_THREADS, plots.write_cluster_png,
              plots.cluster_legend, plots.moran_scatter) = saved
 
     return ctx()
+
+
+def _scatter_before(lisa_table, ax=None, title=None, max_points=None):
+    """Stand-in of ``plots.moran_scatter`` as when issue 21 was filed: one scatter of every
+    point with a colour string per point (its drawing; the slope as the plot's)."""
+    from epitool import columns as Cn
+    from epitool import plots
+
+    ok = (lisa_table[Cn.STATUS] == "ok").to_numpy() & np.isfinite(lisa_table[Cn.Z].to_numpy())
+    df = lisa_table[ok]
+    ax = plots._axes(ax, (5.5, 5.0))
+    z, lag = df[Cn.Z].to_numpy(), df[Cn.LAG].to_numpy()
+    sd = df.groupby(Cn.FRAME)[Cn.Z].transform(lambda s: np.sqrt(np.mean(s ** 2))).to_numpy()
+    sd = np.where(sd > 0, sd, 1.0)
+    zs, ls = z / sd, lag / sd
+    ax.scatter(zs, ls, c=np.array(plots.CLUSTER_COLORS)[plots.cell_codes(df)], s=9, edgecolors="none")
+    ax.axhline(0, color="0.5", lw=0.8)
+    ax.axvline(0, color="0.5", lw=0.8)
+    if len(zs) and np.sum(zs ** 2) > 0:
+        slope = float(np.sum(zs * ls) / np.sum(zs ** 2))
+        xx = np.array([zs.min(), zs.max()])
+        ax.plot(xx, slope * xx, color="k", lw=1.2, label=f"slope (Moran's I) = {slope:.3f}")
+        ax.legend(loc="upper left", frameon=False, fontsize=8)
+    ax.set_xlabel("standardised value z")
+    ax.set_ylabel("spatial lag of z (mean of neighbours)")
+    if title:
+        ax.set_title(title, fontsize=10)
+    return ax
 
 
 def _matplotlib_map(path, labels, codes, *, scale=1.0, unit="px", title=""):
@@ -539,7 +569,7 @@ def bench_stage(quick: bool) -> tuple[Table, dict]:
         plots.save(plots.cluster_map(lab, lt, title="t", scale=0.5, unit="µm"), tmp / "old.png")
 
     parts = {
-        "contacts (gap 2)": (lambda: contacts(lab, gap=2), None),
+        "contacts (gap 2)": (lambda: contacts(lab, gap=2), "swap"),
         "LISA, 999 perm.": (lambda: lisa(vals, ct, permutations=999, seed=1), "swap"),
         "global Moran, 999 perm.": (lambda: moran(vals, ct, permutations=999, seed=1), "swap"),
         "correlogram, order 6, 199 perm.": (lambda: correlogram(vals, ct, max_order=6, permutations=199,
@@ -558,6 +588,27 @@ def bench_stage(quick: bool) -> tuple[Table, dict]:
         __import__("shutil").rmtree(out)
         return res, codes
 
+    res_all = run_lisa(movie, cells, settings)   # the stage's tables, for the write-out parts
+
+    def scatter(fn):
+        def go():
+            ax = fn(res_all.lisa, title="t")
+            plots.save(ax, tmp / "scatter.png")
+            __import__("matplotlib.pyplot").pyplot.close(ax.figure)
+        return go
+
+    def tables():
+        from epitool.output import write_table
+
+        out = tmp / f"tables{time.perf_counter_ns()}"
+        out.mkdir()
+        for name in ("cells", "contacts", "lisa", "moran", "correlogram"):
+            write_table(getattr(res_all, name), out / name, "parquet")
+        __import__("shutil").rmtree(out)
+
+    parts[f"Moran scatter, {frames} frames pooled, per frame"] = (scatter(plots.moran_scatter),
+                                                                 scatter(_scatter_before))
+    parts[f"tables to parquet, {frames} frames, per frame"] = (tables, None)
     parts[f"whole stage, {frames} frames, per frame"] = (stage, "swap")
     best = {k: [[np.inf, np.inf], [np.inf, np.inf]] for k in parts}   # [side][wall, cpu]
     outs = {}
@@ -576,12 +627,13 @@ def bench_stage(quick: bool) -> tuple[Table, dict]:
                     else:
                         fn = old
                     wall, cpu, res = _timed(fn)
-                    per = frames if k.startswith("whole") else 1
+                    per = frames if "per frame" in k else 1
                     best[k][side][0] = min(best[k][side][0], wall / per)
                     best[k][side][1] = min(best[k][side][1], cpu / per)
                     outs.setdefault((k, side), res)
     load1 = os.getloadavg()[0]
-    for k in ("LISA, 999 perm.", "global Moran, 999 perm.", "correlogram, order 6, 199 perm."):
+    for k in ("contacts (gap 2)", "LISA, 999 perm.", "global Moran, 999 perm.",
+              "correlogram, order 6, 199 perm."):
         pd.testing.assert_frame_equal(outs[(k, 0)], outs[(k, 1)], check_exact=True)
     whole = f"whole stage, {frames} frames, per frame"
     (r0, c0), (r1, c1) = outs[(whole, 0)], outs[(whole, 1)]
@@ -596,29 +648,32 @@ def bench_stage(quick: bool) -> tuple[Table, dict]:
         rows.append([k, w_old, w_new, w_old / w_new, c_old, c_new, c_old / c_new])
         raw[k] = {"before_wall_s": w_old, "after_wall_s": w_new, "before_cpu_s": c_old,
                   "after_cpu_s": c_new}
-    pk = [k for k in parts if not k.startswith("whole")]
+    pk = [k for k in parts if not k.startswith("whole")]   # the write-out parts counted per frame
     sw_old = sum(raw[k]["before_wall_s"] for k in pk)
     sw_new = sum(raw[k]["after_wall_s"] for k in pk)
     sc_old = sum(raw[k]["before_cpu_s"] for k in pk)
     sc_new = sum(raw[k]["after_cpu_s"] for k in pk)
-    rows.insert(len(pk), ["sum of the parts, one frame", sw_old, sw_new, sw_old / sw_new,
+    rows.insert(len(pk), ["sum of the parts, per frame", sw_old, sw_new, sw_old / sw_new,
                           sc_old, sc_new, sc_old / sc_new])
+    idle = raw[whole]["after_cpu_s"] / S._n_threads()
     raw.update(parts_before_wall_s=sw_old, parts_after_wall_s=sw_new, load_avg=(load0, load1),
-               threads=S._n_threads(), frames=frames, cells=n)
+               threads=S._n_threads(), frames=frames, cells=n, idle_estimate_s_per_frame=idle)
     table = Table(f"LISA stage at {shape[0]}x{shape[1]}, {n} cells: when issue 21 was filed vs now "
                   "(bar: <= 0.3 s per frame, all parts)",
                   ["part", _sec("before wall (s)"), _sec("after wall (s)"), Column("wall ratio", "x", "{:.1f}x"),
                    _sec("before CPU (s)"), _sec("after CPU (s)"), Column("CPU ratio", "x", "{:.1f}x")],
                   rows, kind="ratio", ratio=["wall ratio"], labels=["part"],
-                  notes=f"Before = the code when issue 21 was filed (matplotlib map per frame, np.unique "
+                  notes=f"Before = the code when issue 21 was filed (matplotlib map per frame, Moran "
+                        f"scatter of every point with a colour per point, np.unique contacts and "
                         f"edges, sparse-product rings, NumPy Moran terms, one-permutation Moran loop, "
                         f"row-scanning LISA kernel, frames one after another; twins in "
-                        f"epitool._reference.spatial and private switches), in alternating turns in the "
-                        f"same process, best of {reps}; tables equal bit for bit, class codes equal. "
-                        f"CPU = process CPU time (all threads). Whole stage: run_lisa (cell table given) "
-                        f"+ write_lisa with every frame's map, divided by {frames} frames. "
+                        f"epitool._reference.spatial, private switches, stand-ins here), in alternating "
+                        f"turns in the same process, best of {reps}; tables equal bit for bit, class "
+                        f"codes equal. CPU = process CPU time (all threads). Whole stage: run_lisa (cell "
+                        f"table given) + write_lisa with every frame's map, divided by {frames} frames. "
                         f"{S._n_threads()} threads; load average {load0:.1f} -> {load1:.1f} on "
-                        f"{os.cpu_count()} cores during the run.")
+                        f"{os.cpu_count()} cores during the run. Idle-machine estimate of the whole "
+                        f"stage (CPU per frame / {S._n_threads()} threads): {idle:.3f} s per frame.")
     return table, raw
 
 

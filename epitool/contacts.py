@@ -431,8 +431,10 @@ def contacts(labels, gap: int = DEFAULT_GAP, periodic: bool | None = None, *, fr
 
     Notes
     -----
-    Compiled kernels (cached on disk): ``gap // 2`` closing passes and one counting
-    pass over the pixels per frame; about 0.1 s for a 2048 x 2048 frame with 10,000 cells.
+    Compiled kernels (cached on disk): ``gap // 2`` closing passes and one pass over the
+    pixels per frame that adds each boundary pixel pair to its cells' row of partner slots
+    (a frame where a cell touches more than 16 cells lists and sorts the pixel pairs
+    instead; the same table); about 0.05 s for a 2048 x 2048 frame with 8,000 cells.
     """
     if isinstance(gap, bool) or not isinstance(gap, (int, np.integer)) or gap < 0:
         raise InputError(f"gap must be an integer number of pixels >= 0; got {gap!r}")

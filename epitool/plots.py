@@ -213,11 +213,19 @@ def moran_scatter(lisa_table: pd.DataFrame, ax=None, title: str | None = None,
     (row-standardised weights); with several frames the points are pooled (each frame's
     values centred and scaled by its own standard deviation). The slope uses every point;
     at most ``max_points`` of them (a fixed random subset, ``None``: all) are drawn, so a
-    long movie's plot costs what one of ~5 frames costs.
+    long movie's plot costs what one of ~5 frames costs. The points are drawn class by
+    class (non-significant cells and rims first, the clusters on top).
     """
     ok = (lisa_table[C.STATUS] == "ok").to_numpy() & np.isfinite(lisa_table[C.Z].to_numpy())
     df = lisa_table[ok]
-    ax = _axes(ax, (5.5, 5.0))
+    if ax is None:   # fixed margins: no constrained-layout solve (a third of the plot's time)
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+
+        fig = Figure(figsize=(5.5, 5.0), dpi=100)
+        FigureCanvasAgg(fig)
+        ax = fig.subplots()
+        fig.subplots_adjust(left=0.12, right=0.97, bottom=0.1, top=0.93)
     z = df[C.Z].to_numpy()
     lag = df[C.LAG].to_numpy()
     sd = df.groupby(C.FRAME)[C.Z].transform(lambda s: np.sqrt(np.mean(s ** 2))).to_numpy()

@@ -553,6 +553,71 @@ def _ring_pass(ptr, nbr, inv, max_order, src_lo, src_hi, mark, queue, counts, of
                 break
 
 
+@njit(cache=True, nogil=True)
+def _ring_single(ptr, nbr, inv, max_order):  # pragma: no cover - compiled
+    """:func:`_ring_pass`'s counting and filling in one search per source (one thread):
+    each level, sorted by cell number as there, goes to a growing buffer in visiting order
+    and is copied to its place once all sizes are known. Returns ``(counts, col, base)``
+    of :func:`_order_rings_csr`, the same arrays."""
+    n = inv.shape[0]
+    counts = np.zeros((n, max_order), dtype=np.int64)
+    start = np.zeros((n, max_order), dtype=np.int64)
+    buf = np.empty(max(16, 32 * n), dtype=np.int64)
+    mark = np.full(n, -1, dtype=np.int64)
+    queue = np.empty(n + 1, dtype=np.int64)
+    t = 0
+    for r in range(n):
+        i = inv[r]
+        mark[r] = r
+        queue[0] = r
+        head = 0
+        tail = 1
+        for k in range(max_order):
+            level_start = tail
+            for q in range(head, level_start):
+                u = queue[q]
+                for e in range(ptr[u], ptr[u + 1]):
+                    v = nbr[e]
+                    new = mark[v] != r
+                    queue[tail] = v
+                    mark[v] = r
+                    tail += new
+            head = level_start
+            m = tail - level_start
+            if m == 0:
+                break
+            counts[i, k] = m
+            start[i, k] = t
+            if t + m > buf.shape[0]:
+                grown = np.empty(2 * buf.shape[0] + m, dtype=np.int64)
+                grown[:t] = buf[:t]
+                buf = grown
+            for q in range(m):   # insertion sort of the level by cell number
+                v = inv[queue[level_start + q]]
+                w = t + q
+                while w > t and buf[w - 1] > v:
+                    buf[w] = buf[w - 1]
+                    w -= 1
+                buf[w] = v
+            t += m
+    base = np.zeros(max_order + 1, dtype=np.int64)
+    for k in range(max_order):
+        acc = 0
+        for i in range(n):
+            acc += counts[i, k]
+        base[k + 1] = base[k] + acc
+    col = np.empty(base[max_order], dtype=np.int64)
+    for k in range(max_order):
+        o = base[k]
+        for i in range(n):
+            m = counts[i, k]
+            s0 = start[i, k]
+            for q in range(m):
+                col[o + q] = buf[s0 + q]
+            o += m
+    return counts, col, base
+
+
 # --------------------------------------------------------------------------------------
 # graph preparation
 # --------------------------------------------------------------------------------------
@@ -1383,6 +1448,8 @@ def _order_rings_csr(n: int, a: np.ndarray, b: np.ndarray, max_order: int, count
             with ThreadPoolExecutor(threads) as pool:
                 list(pool.map(part, range(threads)))
 
+    if threads == 1 and not counts_only and not _TWO_PASS_RINGS:
+        return _ring_single(ptr, nbr, inv, k)
     dummy = np.empty((1, 1), dtype=np.int64)
     run(dummy, np.empty(0, dtype=np.int64), False)
     if counts_only:
@@ -1487,6 +1554,11 @@ def _ring_reach(n: int, a: np.ndarray, b: np.ndarray, max_order: int) -> np.ndar
     indptr = np.zeros(n + 1, dtype=np.int64)
     np.cumsum(np.bincount(a, minlength=n), out=indptr[1:])
     return _reach_kernel(indptr, np.asarray(b, dtype=np.int64), int(max_order))
+
+
+#: list the rings by a counting and a filling search from every cell (sources split over
+#: threads) even on one thread, instead of :func:`_ring_single` (tests)
+_TWO_PASS_RINGS = False
 
 
 def _order_graphs(n_cells: int, a: np.ndarray, b: np.ndarray, finite: np.ndarray, max_order: int):

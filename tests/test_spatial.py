@@ -824,3 +824,29 @@ def test_reuse_edges_serves_equal_inputs_only():
         want = spatial._edges_unique(lab, foc[2:], nei[2:])
         assert all(np.array_equal(g, w) for g, w in zip(cut, want))
     assert spatial._edges(lab, foc, nei) is not first
+
+
+@pytest.mark.parametrize("max_order", [1, 4, 9])
+def test_single_search_rings_equal_two_pass(max_order, monkeypatch):
+    """Rings from one search per cell on one thread (levels buffered, copied into place) =
+    the counting + filling searches: a tissue with islands, and a small dense one whose
+    rings outgrow the first buffer."""
+    import numba
+
+    threads = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        for shape, n, cut in (((200, 200), 150, True), ((60, 60), 40, False)):
+            lab = voronoi_tissue(shape, n, seed=n)
+            if cut:
+                lab[(lab % 5) == 0] = 0
+            ct = contacts(lab, gap=0)
+            labels = np.unique(lab[lab > 0])
+            a, b = spatial._edges(labels, ct.focal.to_numpy(), ct.neighbor.to_numpy())
+            one = spatial._order_rings_csr(len(labels), a, b, max_order)
+            monkeypatch.setattr(spatial, "_TWO_PASS_RINGS", True)
+            two = spatial._order_rings_csr(len(labels), a, b, max_order)
+            monkeypatch.setattr(spatial, "_TWO_PASS_RINGS", False)
+            assert all(np.array_equal(u, v) and u.dtype == v.dtype for u, v in zip(one, two))
+    finally:
+        numba.set_num_threads(threads)
