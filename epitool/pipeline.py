@@ -274,6 +274,26 @@ def _input_key(input_path, read: S.ReadSettings) -> dict:
     return {"files": inputs, "read": {k: v for k, v in to_dict(read).items() if k != "max_memory"}}
 
 
+def release_freed_memory() -> None:
+    """Hand the heap memory freed by a finished stage back to the operating system
+    (glibc's ``malloc_trim``; nothing elsewhere). A stage's frame-sized temporaries, freed
+    from several threads' malloc arenas, otherwise stay mapped: ~170 MB after measuring 64
+    frames of 2048² whose live tables held 53 MB. Does not change any result."""
+    global _TRIM
+    if _TRIM is None:
+        try:
+            import ctypes
+
+            _TRIM = ctypes.CDLL("libc.so.6").malloc_trim
+        except (OSError, AttributeError):
+            _TRIM = False
+    if _TRIM:
+        _TRIM(0)
+
+
+_TRIM = None
+
+
 class _Runner:
     """Runs or reads back one stage at a time and keeps the state file up to date."""
 
@@ -346,6 +366,7 @@ class _Runner:
         except InputError as exc:
             raise exc.in_stage(stage) from None   # keeps option references: --set stage.option on the CLI
         dt, cpu = time.perf_counter() - t0, time.process_time() - c0
+        release_freed_memory()
         self.state[stage] = {"key": key, "settings": to_dict(settings), "seconds": round(dt, 3),
                              "finished": time.strftime("%Y-%m-%d %H:%M:%S")}
         write_json(self.state, self.state_path)
@@ -503,6 +524,8 @@ def _run_stages(r, input_path, out: Path, movie, cfg: AnalysisConfig, engine=Non
                                                             progress=r.progress("lisa: writing"),
                                                             engine=engine),
                                 lambda f: S.read_lisa(f, movie, s), movie)
+        # written; no later stage reads them (the summary needs lisa and moran)
+        S.release_tables(results["lisa"], out / "lisa", ("contacts", "cells"))
 
     if not skip_for_frames("dynamics"):
         s = cfg.dynamics
@@ -517,6 +540,7 @@ def _run_stages(r, input_path, out: Path, movie, cfg: AnalysisConfig, engine=Non
         results["dynamics"] = r.run("dynamics", s, key, lambda: S.run_dynamics(movie, s, cells=cells),
                                     lambda res, f: S.write_dynamics(res, f, movie=movie),
                                     lambda f: S.read_dynamics(f, s), movie)
+        S.release_tables(results["dynamics"], out / "dynamics", ("tracks",))
 
     if not skip_for_frames("oscillations"):
         s = cfg.oscillations

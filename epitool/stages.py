@@ -452,6 +452,19 @@ def _frames_of_table(df) -> int:
 
 
 # =========================================================================== segment
+class _Releasable:
+    """A stage result whose written tables can leave memory (:func:`release_tables`): a
+    released attribute is read back from its parquet file on each access, so it stays a
+    DataFrame for the caller while the analysis of a long movie does not hold tables no
+    later stage needs (the contacts of 300 frames of 8,000 cells are ~440 MB)."""
+
+    def __getattr__(self, name):         # only called for attributes not in the instance
+        stored = self.__dict__.get("_stored_tables")
+        if stored and name in stored:
+            return pd.read_parquet(stored[name])
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
+
 @dataclass(frozen=True)
 class SegmentResult:
     """Label masks made by :func:`run_segment`: ``movie`` is the input with ``labels``."""
@@ -579,7 +592,7 @@ def value_series(cells: pd.DataFrame, value: str, option_name: str = "value"):
 
 
 @dataclass(frozen=True)
-class LisaResult:
+class LisaResult(_Releasable):
     """Contact graph, LISA per cell, global Moran per frame and the correlogram."""
 
     cells: pd.DataFrame
@@ -962,7 +975,7 @@ def write_track(result: TrackResult, folder, movie=None, fmt: str = "parquet") -
 
 # =========================================================================== dynamics
 @dataclass(frozen=True)
-class DynamicsResult:
+class DynamicsResult(_Releasable):
     """Glassy-dynamics tables and the parameters they were computed with.
 
     ``a`` (overlap length) and ``k`` (wavenumber, ``None`` when S(k) has no peak) are in the
@@ -1302,6 +1315,23 @@ def _table_path(folder, name, must: bool = True):
 def _read_table(folder, name) -> pd.DataFrame:
     p = _table_path(folder, name)
     return pd.read_parquet(p) if p.suffix == ".parquet" else pd.read_csv(p)
+
+
+def release_tables(result, folder, names) -> list:
+    """Drop the tables ``names`` of ``result`` (a stage result) from memory where they were
+    written to ``folder`` as parquet (an exact round trip); later reads load the file.
+    Returns the names released."""
+    done = []
+    if not isinstance(result, _Releasable):
+        return done
+    for name in names:
+        p = Path(folder) / f"{name}.parquet"
+        if name in result.__dict__ and isinstance(result.__dict__[name], pd.DataFrame) and p.is_file():
+            # frozen dataclass: the instance dict is changed directly (no field is reassigned)
+            result.__dict__.setdefault("_stored_tables", {})[name] = p
+            del result.__dict__[name]
+            done.append(name)
+    return done
 
 
 def cells_record(movie) -> dict:

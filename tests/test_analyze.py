@@ -190,3 +190,29 @@ def test_warnings_are_recorded_per_stage_shown_in_the_report_and_printed_once(tm
     assert rec["stages"]["oscillations"]["status"] == "cached"
     assert sum("too short" in w for w in rec["stages"]["oscillations"]["warnings"]) == 1
     assert "(of the run that computed this stage)" in (out / "index.html").read_text()
+
+
+def test_written_tables_no_later_stage_needs_leave_memory_and_read_back_equal(tmp_path):
+    """After the lisa and dynamics stages are written, their contacts / cells / tracks tables
+    are dropped from memory and read back from the parquet files on access: the same
+    DataFrames, not held through the rest of a long movie's analysis."""
+    import dataclasses
+
+    import pandas as pd
+
+    from epitool.io import write_tiff
+    from epitool.synthetic import voronoi_tissue
+
+    labs = np.stack([np.roll(voronoi_tissue((96, 96), 40, seed=1), t, axis=1) for t in range(10)])
+    p = write_tiff(tmp_path / "l.tif", labs.astype(np.int32), kind="labels", pixel_size=0.5,
+                   frame_interval=5.0)
+    a = analyze(p, tmp_path / "out")
+    for res, name, folder in ((a.lisa, "contacts", "lisa"), (a.lisa, "cells", "lisa"),
+                              (a.dynamics, "tracks", "dynamics")):
+        assert name not in res.__dict__
+        pd.testing.assert_frame_equal(getattr(res, name),
+                                      pd.read_parquet(tmp_path / "out" / folder / f"{name}.parquet"))
+    assert dataclasses.replace(a.lisa).contacts.shape == a.lisa.contacts.shape
+    assert "lisa" in a.lisa.__dict__ and "velocities" in a.dynamics.__dict__   # the summary's
+    with pytest.raises(AttributeError):
+        a.lisa.no_such_table
