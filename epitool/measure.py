@@ -319,7 +319,7 @@ def _periodic_geometry(compact, n):
     return g
 
 
-def _frame_table(lab, t, where, movie, channels, min_area_px, gap, periodic, contacts_fn):
+def _frame_table(lab, t, where, movie, channels, min_area_px, gap, periodic, contacts_fn, images=None):
     lab = check_label_frame(lab, where)
     compact, ids = compact_labels(lab)
     n = len(ids) - 1
@@ -378,7 +378,8 @@ def _frame_table(lab, t, where, movie, channels, min_area_px, gap, periodic, con
     data[C.TOUCHES_BORDER] = np.zeros(n, bool) if periodic else _border_cells(compact, n)[sl]
     flat = compact.ravel()
     for ch in channels:
-        img = movie.frame_image(ch, t).astype(np.float64, copy=False).ravel()
+        img = (movie.frame_image(ch, t) if images is None else images[ch])
+        img = img.astype(np.float64, copy=False).ravel()
         tot = np.bincount(flat, weights=img, minlength=n + 1)
         data[C.mean_column(ch)] = tot[sl] / area[sl]
     return pd.DataFrame(data)
@@ -448,13 +449,17 @@ def _frames_on_threads(movie, frame_iter, threads: int, kw) -> list:
     GIL). Each frame is independent, so the tables are those of the serial loop; the frames'
     warnings are raised here in frame order and the first frame that fails raises its error,
     as the serial loop would (the frames after it are dropped). At most ``2 threads`` frames
-    are in flight, so memory stays that of a few frames."""
+    are in flight, so memory stays that of a few frames. Reading a frame holds one lock (the
+    movie's files are shared; decoding a compressed page is not thread-safe), measuring it
+    does not."""
     from concurrent.futures import ThreadPoolExecutor
+
+    lock = threading.Lock()
 
     def one(t):
         _SINK.messages = msgs = []
         try:
-            return measure_frame(movie, t, **kw), msgs, None
+            return measure_frame(movie, t, read_lock=lock, **kw), msgs, None
         except Exception as exc:          # re-raised in frame order below
             return None, msgs, exc
         finally:
@@ -499,19 +504,28 @@ def _check_measure(movie, channels, min_area) -> list:
 
 
 def measure_frame(movie, t: int, *, channels, min_area=None, gap: int = DEFAULT_GAP,
-                  neighbors: bool = True):
+                  neighbors: bool = True, read_lock=None):
     """The rows of frame ``t`` of :func:`measure_cells` (``None`` for a frame without cells):
-    one frame read, measured and forgotten (a frame-parallel run measures one per task)."""
+    one frame read, measured and forgotten (a frame-parallel run measures one per task).
+    ``read_lock``: held while the frame's label and image arrays are read (threads measuring
+    frames side by side share the movie's file handles; a compressed TIFF page must not be
+    decoded by two threads at once)."""
     if not 0 <= t < movie.n_frames:
         raise InputError(f"frame {t} out of range: the movie has {movie.n_frames} frames")
+    if read_lock is not None:
+        with read_lock:
+            lab = np.asarray(movie.labels[t])
+            images = {ch: np.asarray(movie.frame_image(ch, t)) for ch in channels}
+    else:
+        lab, images = movie.labels[t], None
     min_area_px = None if min_area is None else float(min_area) / movie.scale ** 2
     contacts_fn = None
     if neighbors:
         from .contacts import contacts as contacts_fn
     names = getattr(movie.labels, "names", None)
     where = names[t] if names is not None else f"frame {t}"
-    return _frame_table(movie.labels[t], t, where, movie, channels, min_area_px, gap,
-                        movie.periodic, contacts_fn)
+    return _frame_table(lab, t, where, movie, channels, min_area_px, gap,
+                        movie.periodic, contacts_fn, images)
 
 
 def cell_table(tables, empty, movie, channels) -> pd.DataFrame:

@@ -327,3 +327,31 @@ def test_frames_on_threads_give_the_serial_table_warnings_and_first_error():
         assert errs[1] == errs[2] and "frame 2" in errs[2]
     finally:
         numba.set_num_threads(old)
+
+
+def test_frames_on_threads_read_compressed_tiffs_safely(tmp_path):
+    """Frames measured side by side from zlib-compressed TIFFs (labels and an image channel):
+    the threads share the files' handles, so reading a frame holds a lock; the tables of
+    repeated threaded runs equal the serial one (a run of the suite once failed with 'Error -3
+    while decompressing data' in a compressed channel before the lock; the race is rare and
+    this test does not force it)."""
+    import numba
+    import tifffile
+
+    from epitool import read_movie
+
+    labs = np.stack([voronoi_tissue((160, 160), 60, seed=t) for t in range(16)]).astype(np.uint16)
+    img = (labs.astype(np.float32) * 7 % 255).astype(np.uint16)
+    tifffile.imwrite(tmp_path / "labels.tif", labs, compression="zlib", imagej=False)
+    tifffile.imwrite(tmp_path / "images.tif", img, compression="zlib", imagej=False)
+    old = numba.get_num_threads()
+    try:
+        tables = []
+        for n in (1, 2, 2, 2):
+            numba.set_num_threads(n)
+            movie = read_movie(tmp_path / "labels.tif", images=tmp_path / "images.tif")
+            tables.append(measure_cells(movie))
+        for t in tables[1:]:
+            pd.testing.assert_frame_equal(tables[0], t, check_exact=True)
+    finally:
+        numba.set_num_threads(old)
