@@ -82,8 +82,10 @@ class Run:
     reproducible) and the run stops only if even that is not enough. ``threads`` > 1 runs geometry, forces and the
     Euler move threaded (forces in gather form: results are identical for any thread
     count > 1, and differ from the serial scatter only by summation order, ~1e-16 per
-    step); T1s, checks and effects stay serial. Measured slower than serial on the shared
-    2-core test machine (see benchmarks/bench_model.py)."""
+    step; when two edges of one cell are below the T1 threshold at once, that rounding can
+    change which T1 is done first, and the runs then part by a T1 -- tests compare 1 and 2
+    threads over runs without such ties); T1s and checks stay serial, and effects without a
+    per-cell form (see docs/model.md) too. Speed: benchmarks/bench_model.py table 7."""
 
     steps: int = 1000
     dt: float = 0.01
