@@ -65,6 +65,43 @@ def _timed(fn):
     return res, time.perf_counter() - t0
 
 
+def bench_many(quick: bool = False) -> Table:
+    """``epitool analyze IN1 IN2 IN3 IN4`` (:func:`epitool.pipeline.analyze_many`) serially
+    against a local cluster of 2 worker processes, in the same run: four moving-tissue label
+    movies (:func:`epitool.synthetic_motion.moving_tissue`), one report each; the two
+    ``movies.parquet`` tables are compared on every column that is not a timing."""
+    from epitool.io import write_tiff
+    from epitool.pipeline import analyze_many
+    from epitool.synthetic_motion import moving_tissue
+
+    side, cells, frames = (128, 40, 8) if quick else (512, 400, 30)
+    load0 = os.getloadavg()[0]
+    tmp = Path(tempfile.mkdtemp(prefix="bench_many-"))
+    try:
+        paths = []
+        for k in range(4):
+            mt = moving_tissue((side, side), cells, frames, seed=k, noise=0.04, flow=0.05)
+            paths.append(write_tiff(tmp / f"movie{k}.tif", mt.labels.astype("uint16"), kind="labels",
+                                    pixel_size=0.5, frame_interval=5.0))
+        analyze_many(paths[:1], tmp / "warm", workers=0)        # compile / load kernels here first
+        ser, t_ser = _timed(lambda: analyze_many(paths, tmp / "serial", workers=0))
+        par, t_par = _timed(lambda: analyze_many(paths, tmp / "parallel", workers=2))
+        skip = ("second", "time", "wall", "cpu", "worker", "path", "out", "engine")
+        cols = [c for c in ser.columns if not any(w in str(c).lower() for w in skip)]
+        same = bool(ser[cols].reset_index(drop=True).equals(par[cols].reset_index(drop=True)))
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    rows = [["serial (workers=0)", 4, t_ser, t_ser / 4, 1.0],
+            ["LocalCluster 2 x 1 thread (start and stop included)", 4, t_par, t_par / 4, t_ser / t_par]]
+    return Table(f"`analyze` of four movies ({side}² px, ~{cells} cells, {frames} frames), serial vs 2 workers",
+                 ["engine", "movies", Column("wall (s)", "s"), Column("wall per movie (s)", "s"),
+                  Column("speed-up vs serial", "x", "{:.2f}")], rows,
+                 kind="ratio", ratio=["speed-up vs serial"], labels=["engine"],
+                 notes=f"Summary tables (movies.parquet, every non-timing column) equal: {same}. "
+                       f"1-minute load average {load0:.1f} before, {os.getloadavg()[0]:.1f} after; "
+                       "the serial engine already runs a movie's per-frame stages on numba's threads.")
+
+
 def run(quick: bool = False, out: Path | None = None) -> dict:
     import epimodel as em
     from distributed import Client, LocalCluster
@@ -141,7 +178,7 @@ def run(quick: bool = False, out: Path | None = None) -> dict:
                   "task round trip, the table rewrite after each point and the load imbalance of the "
                   "last points.")
         result = {"title": "Parameter sweeps on Dask (epimodel.sweep)", "intro": machine_md(),
-                  "tables": [speed, sched],
+                  "tables": [speed, sched, bench_many(quick)],
                   "outro": "Reproduce: `python benchmarks/bench_sweep.py` (`--quick`: 200 cells, 3000 steps).",
                   "points": n, "cells": cells, "steps": steps, "serial_s": t_serial, "cold_s": t_cold,
                   "warm_s": t_warm, "end_to_end_s": t_e2e, "cluster_start_s": t_start,
@@ -158,5 +195,11 @@ if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--only-many", action="store_true", help="only the four-movie analyze table")
     a = ap.parse_args()
-    run(a.quick, a.out)
+    if a.only_many:
+        from epitool.bench import render_markdown
+
+        print(render_markdown({"title": "analyze of four movies", "tables": [bench_many(a.quick)]}))
+    else:
+        run(a.quick, a.out)
