@@ -265,6 +265,20 @@ def _pair_counts_lut(a, b, top_a, top_b):
     return la, lb, cnt
 
 
+def _two_largest(p, ia, ib, c):
+    """Per source with at least two candidate targets: the two that got the most of its
+    pixels (ties: lower target label). Returns ``(source, target1, target2, count1,
+    count2)``, counts as floats."""
+    o = np.lexsort((p.ub[ib], -c, ia))
+    ia, ib, c = ia[o], ib[o], c[o]
+    first = np.ones(len(ia), bool)
+    first[1:] = ia[1:] != ia[:-1]
+    start = np.flatnonzero(first)
+    count = np.diff(np.append(start, len(ia)))
+    two = start[count >= 2]
+    return ia[two], ib[two], ib[two + 1], c[two].astype(float), c[two + 1].astype(float)
+
+
 class _Pairs:
     """Candidate links between the kept labels of two frames (index space)."""
 
@@ -411,15 +425,7 @@ def _rounded_divisions(p: _Pairs, src, shrunk, taken_a, taken_b, at_edge):
     ia, ib, c = p.ia[sel], p.ib[sel], p.cnt[sel]
     if len(ia) < 2:
         return e, e, e
-    o = np.lexsort((p.ub[ib], -c, ia))
-    ia, ib, c = ia[o], ib[o], c[o]
-    first = np.ones(len(ia), bool)
-    first[1:] = ia[1:] != ia[:-1]
-    start = np.flatnonzero(first)
-    count = np.diff(np.append(start, len(ia)))
-    two = start[count >= 2]
-    m, b1, b2 = ia[two], ib[two], ib[two + 1]
-    c1, c2 = c[two].astype(float), c[two + 1].astype(float)
+    m, b1, b2, c1, c2 = _two_largest(p, ia, ib, c)
     ok = ((c1 > DAUGHTER_SHARE * p.area_b[b1]) & (c2 > ROUND_SHARE * p.area_b[b2])
           & (c1 + c2 >= MOTHER_COVER * p.area_a[m]) & (c2 >= ROUND_BALANCE * (c1 + c2))
           # the small daughter is nobody else's continuation (else it is a neighbour)
@@ -456,15 +462,7 @@ def _grown_divisions(p: _Pairs, src, taken_a, taken_b, at_edge):
     first = np.ones(len(o), bool)
     first[1:] = ib[o][1:] != ib[o][:-1]
     ia, ib, c = ia[o][first], ib[o][first], c[o][first]
-    o = np.lexsort((p.ub[ib], -c, ia))
-    ia, ib, c = ia[o], ib[o], c[o]
-    first = np.ones(len(ia), bool)
-    first[1:] = ia[1:] != ia[:-1]
-    start = np.flatnonzero(first)
-    count = np.diff(np.append(start, len(ia)))
-    two = start[count >= 2]
-    m, b1, b2 = ia[two], ib[two], ib[two + 1]
-    c1, c2 = c[two].astype(float), c[two + 1].astype(float)
+    m, b1, b2, c1, c2 = _two_largest(p, ia, ib, c)
     ok = ((c1 + c2 >= GROWN_COVER * p.area_a[m]) & (c2 >= GROWN_BALANCE * (c1 + c2))
           & ((src[b2] < 0) | (src[b2] == m)) & ((src[b1] < 0) | (src[b1] == m)))
     return m[ok], b1[ok], b2[ok]
@@ -487,15 +485,7 @@ def _share_divisions(p: _Pairs, edge_a=None, newborn=None, rounded=None, src=Non
     e = np.zeros(0, np.int64)
     if len(ia) < 2:
         return e, e, e
-    o = np.lexsort((p.ub[ib], -c, ia))
-    ia, ib, c = ia[o], ib[o], c[o]
-    first = np.ones(len(ia), bool)
-    first[1:] = ia[1:] != ia[:-1]
-    start = np.flatnonzero(first)
-    count = np.diff(np.append(start, len(ia)))
-    two = start[count >= 2]
-    m, c1, c2 = ia[two], c[two].astype(float), c[two + 1].astype(float)
-    b1, b2 = ib[two], ib[two + 1]
+    m, b1, b2, c1, c2 = _two_largest(p, ia, ib, c)
     cover = (c1 + c2) / p.area_a[m]
     ok = (cover >= MOTHER_COVER) & (c2 >= MIN_BALANCE * (c1 + c2))
     if newborn is not None:
