@@ -108,10 +108,10 @@ PROTOCOL = {
                    "every": 100, "ppu": 8.0, "T_c": 30.0, "periods": "3:30:120", "grid": 6,
                    "band": [4.0, 20.0], "seed": 3},
         "density": {"cells": 64, "density": [0.8, 1.0, 1.6], "seeds": [1], "settle": 60.0,
-                    "window": 240.0, "every": 150, "ppu": 5.0, "grid": 8},
+                    "window": 240.0, "every": 150, "ppu": 5.0, "grid": 8, "heun_from": 2.0},
         "division": {"cells": 64, "n0": 0.8, "seeds": [1], "settle": 30.0, "window": 240.0,
                      "every": 150, "ppu": 5.0, "grid": 8, "time_window": 20,
-                     "r": 5e-5, "c_th": 25.0, "A_th": 0.3},
+                     "r": 5e-5, "c_th": 25.0, "A_th": 0.3, "heun": True},
         "death": {"areas": [1.0, 0.85], "t_end": 600.0},
     },
     False: {
@@ -120,10 +120,10 @@ PROTOCOL = {
                    "grid": 10, "band": [4.0, 20.0], "seed": 3},
         "density": {"cells": 400, "density": [0.8, 0.9, 1.0, 1.1, 1.2, 1.35, 1.5, 1.75, 2.0],
                     "seeds": [1], "settle": 300.0, "window": 900.0, "every": 150, "ppu": 5.0,
-                    "grid": 20},
+                    "grid": 20, "heun_from": 2.0},
         "division": {"cells": 400, "n0": 0.8, "seeds": [1], "settle": 30.0, "window": 900.0,
                      "every": 150, "ppu": 5.0, "grid": 20, "time_window": 20,
-                     "r": 5e-5, "c_th": 25.0, "A_th": 0.3},
+                     "r": 5e-5, "c_th": 25.0, "A_th": 0.3, "heun": True},
         "death": {"areas": [1.1, 1.0, 0.95, 0.92, 0.9, 0.85, 0.8, 0.7], "t_end": 1500.0},
     },
 }
@@ -157,7 +157,8 @@ Dr = 0.5
 {division}
 [run]
 steps = {steps}
-dt = 0.01
+dt = {dt!r}
+method = "{method}"
 seed = {seed}
 
 [record]
@@ -171,10 +172,24 @@ DIVISION = """
 r = {r!r}
 c_th = {c_th!r}
 A_th = {A_th!r}
-every = 100
+every = {every}
 """
 
+#: the explicit Euler step of the runs that are stable with it (every run of the first full run)
 DT = 0.01
+#: Heun's step for the compressed runs (``heun_from`` densities, the division run): Euler at
+#: DT diverged there in the first full run (docs/figure6.md)
+HEUN_DT = 0.005
+
+
+def integration(p: dict, density: float | None = None) -> tuple[str, float]:
+    """``(method, dt)`` of a run of protocol part ``p`` at ``density``: Heun at
+    :data:`HEUN_DT` when the part says ``heun`` or ``density >= p["heun_from"]``, else
+    Euler at :data:`DT`."""
+    heun = bool(p.get("heun", False))
+    if density is not None and p.get("heun_from") is not None:
+        heun |= float(density) >= float(p["heun_from"]) - 1e-12
+    return ("heun", HEUN_DT) if heun else ("euler", DT)
 
 
 # ---------------------------------------------------------------- independent references
@@ -268,20 +283,25 @@ def hopf_area() -> float:
 
 # ---------------------------------------------------------------- simulation + analysis
 
-def _scene(path: Path, cells, density, seed, steps, every, division=None):
-    div = DIVISION.format(**division) if division else ""
+def _scene(path: Path, cells, density, seed, steps, every, division=None, method="euler", dt=DT):
+    # division checked every 1 model time unit at any dt (100 Euler steps of DT)
+    div = DIVISION.format(**division, every=int(round(100 * DT / dt))) if division else ""
     path.write_text(SCENE.format(cells=cells, density=float(density), seed=int(seed),
-                                 steps=int(steps), every=int(every), division=div))
+                                 steps=int(steps), every=int(every), division=div,
+                                 method=method, dt=float(dt)))
     return path
 
 
 def _sweep(out: Path, name: str, p: dict, grid: dict, scheduler, workers, division=None,
-           density=1.0, seed=1):
+           density=1.0, seed=1, method="euler", dt=DT):
+    """One sweep folder ``out/sweep_<name>``; ``p["every"]`` counts Euler steps of
+    :data:`DT`, so a run at another ``dt`` records at the same model times."""
     import epimodel as em
 
-    steps = int(round((p["settle"] + p["window"]) / DT))
-    scene = _scene(out / f"{name}_scene.toml", p["cells"], density, seed, steps, p["every"],
-                   division)
+    steps = int(round((p["settle"] + p["window"]) / dt))
+    every = int(round(p["every"] * DT / dt))
+    scene = _scene(out / f"{name}_scene.toml", p["cells"], density, seed, steps, every,
+                   division, method, dt)
     return em.sweep(scene, grid, out=out / f"sweep_{name}", scheduler=scheduler, workers=workers,
                     summaries=["final_n_cells", "mean_shape_index"], progress=False)
 
@@ -501,15 +521,26 @@ def _death(p: dict) -> tuple[pd.DataFrame, dict]:
 def _density(out: Path, p: dict, scheduler, workers):
     import epimodel as em
 
-    table = _sweep(out, "density", p, {"tissue.density": p["density"], "run.seed": p["seeds"]},
-                   scheduler, workers)
+    # one sweep per integrator (a sweep has one base scene): Euler in sweep_density, Heun for
+    # the compressed densities in sweep_density_heun
+    records = []
+    for method in ("euler", "heun"):
+        ns = [n for n in p["density"] if integration(p, n)[0] == method]
+        if not ns:
+            continue
+        name = "density" if method == "euler" else "density_heun"
+        table = _sweep(out, name, p, {"tissue.density": ns, "run.seed": p["seeds"]},
+                       scheduler, workers, method=method, dt=integration(p, ns[0])[1])
+        records += [(name, d) for d in table.to_dict("records")]
+    records.sort(key=lambda r: (float(r[1]["tissue.density"]), int(r[1]["run.seed"])))
     rows, tiles_all = [], []
-    for d in table.to_dict("records"):
+    for name, d in records:
         n, seed = float(d["tissue.density"]), int(d["run.seed"])
+        method, dt = integration(p, n)
         row = {"density": n, "seed": seed, "status": d["status"], "error": d["error"],
-               "wall_seconds": d["wall_seconds"]}
+               "wall_seconds": d["wall_seconds"], "method": method, "sim_dt": dt}
         if d["status"] == "done":
-            traj = em.Trajectory(out / "sweep_density" / d["path"])
+            traj = em.Trajectory(out / f"sweep_{name}" / d["path"])
             movie, truth, idx = _movie(traj, p)
             o = _tile_analysis(movie, p["grid"])
             tiles, coh = _tile_measures(o)
@@ -551,8 +582,9 @@ def _division(out: Path, p: dict, scheduler, workers):
     import epimodel as em
 
     div = {"r": p["r"], "c_th": p["c_th"], "A_th": p["A_th"]}
+    method, dt = integration(p)
     table = _sweep(out, "division", p, {"run.seed": p["seeds"]}, scheduler, workers,
-                   division=div, density=p["n0"], seed=p["seeds"][0])
+                   division=div, density=p["n0"], seed=p["seeds"][0], method=method, dt=dt)
     parts, summ = [], {}
     for d in table.to_dict("records"):
         seed = int(d["run.seed"])
