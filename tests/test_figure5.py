@@ -58,7 +58,7 @@ def test_runs_quickly_and_writes_every_panel(fig5):
     # shared 2-core machine. CPU is the load-independent bound.
     assert fig5["cpu"] <= 60.0, fig5["cpu"]
     rec = fig5["record"]
-    for key in ("5ab", "SI10", "T10", "5gh", "5de", "5f", "3cd"):
+    for key in ("5ab", "SI10", "T10", "5gh", "5de", "5f", "3cd", "5i"):
         assert (fig5["out"] / rec["files"][key]).stat().st_size > 10_000
     assert "epitool figure 5: n_G:" in fig5["printed"]
     p = F5.PROTOCOL[True]["division"]
@@ -291,3 +291,79 @@ def test_line_tension_contractility_and_heterogeneity(fig5):
     assert ((f.xi_cells[ok] >= 0) & (f.xi_cells[ok] <= f.n_cells[ok])).all()
     v = fig5["velocity_snapshots"]
     assert v.frame.nunique() >= 2 and np.isfinite(v.speed).all()
+
+
+def test_line_tension_colour_maps(fig5):
+    out, rec = fig5["out"], fig5["record"]
+    assert (out / rec["files"]["5i"]).stat().st_size > 20_000
+    maps = pd.read_parquet(out / "line_tension_maps.parquet")
+    p = F5.PROTOCOL[True]["division"]
+    traj = _traj(fig5, 1.5, p["map_r"])
+    dens = traj.frames.n_cells.to_numpy() / float(np.prod(traj.box))
+    frames = F5.line_tension_frames(dens, p["n0"])
+    assert sorted(maps.frame.unique()) == frames and len(frames) == 3
+    # low / intermediate / high density
+    d = maps.groupby("frame").density.first()
+    assert d.iloc[0] < d.iloc[1] < d.iloc[2] and d.iloc[0] >= 1.5 * p["n0"] - 1e-12
+    c = traj.cells
+    for f in frames:
+        # the values read back from the drawn polygons are the model's per-cell line tension
+        # -Gamma P0 / (K A0^{3/2}) (the scene's K = 1.2, Gamma = 0.38), every cell once
+        m = maps[maps.frame == f].set_index("cell_id")
+        cf = c[c.frame == traj.frames.frame.iloc[f]].set_index("cell_id")
+        assert sorted(m.index) == sorted(cf.index)
+        ref = -0.38 * cf.P0 / (1.2 * cf.A0 ** 1.5)
+        np.testing.assert_allclose(m.plotted.loc[ref.index], ref.to_numpy(), rtol=1e-12)
+        assert m.copies_equal.all()
+    # the map's mean is the frames table's line tension
+    fr = fig5["frames"]
+    f = fr[(fr.Ahat == 1.5) & np.isclose(fr.r, p["map_r"]) & (fr.seed == 1)].reset_index(drop=True)
+    for k in frames:
+        assert maps[maps.frame == k].plotted.mean() == pytest.approx(f.line_tension[k], rel=1e-12)
+
+
+def test_xi_on_the_larger_box(fig5):
+    out = fig5["out"]
+    xf = pd.read_parquet(out / "xi_box_frames.parquet")
+    xb = F5.PROTOCOL[True]["xi_box"]
+    assert xf.seed.nunique() == len(xb["seeds"]) and set(xf.r.round(8)) == set(xb["r"])
+    # the box holds xi_box cells at n0 (and is larger than the main runs')
+    area = (xf.box_x * xf.box_y).iloc[0]
+    assert xf.n_cells.iloc[0] == xb["cells"]
+    assert area == pytest.approx(xb["cells"] / F5.PROTOCOL[True]["division"]["n0"], rel=1e-9)
+    np.testing.assert_allclose(xf.density, xf.n_cells / area, rtol=1e-12)
+    ok = xf.xi_cells.notna()
+    assert ok.sum() >= len(xf) - 2
+    assert ((xf.xi_cells[ok] >= 1) & (xf.xi_cells[ok] <= xf.n_cells[ok])).all()
+    np.testing.assert_allclose(xf.xi_area[ok], xf.xi_cells[ok] / xf.density[ok], rtol=1e-12)
+    assert (xf.grid == max(4, round(np.sqrt(area) / 0.8))).all()
+    assert len(pd.read_parquet(out / "xi_box_bins.parquet")) >= 3
+
+
+def test_slow_division_and_box_compression(fig5):
+    out = fig5["out"]
+    sf = pd.read_parquet(out / "slow_division_frames.parquet")
+    sl = F5.PROTOCOL[True]["slow"]
+    assert set(sf.r.round(10)) == set(sl["r"])
+    # the slow rate is below every rate of the division sweep, and the run crowds
+    assert max(sl["r"]) < min(F5.PROTOCOL[True]["division"]["r"])
+    assert sf.density.iloc[-1] >= 2 * sf.density.iloc[0]
+    # its pressure fluctuation is the simulator's own per-frame value
+    runs = pd.read_parquet(out / "sweep_slow_division_Ahat_1.5" / "sweep.parquet")
+    traj = em.Trajectory(out / "sweep_slow_division_Ahat_1.5" / runs.path.iloc[0])
+    np.testing.assert_allclose(sf.pressure_fluctuation[sf.seed == runs["run.seed"].iloc[0]],
+                               traj.frames.pressure_std.to_numpy(), rtol=1e-9)
+    b = pd.read_parquet(out / "slow_division_bins.parquet")
+    assert np.isfinite(b.asphericity_image).all() and (b.asphericity_model > 0).all()
+    # box compression: one tissue compressed through the quasistatic densities, each
+    # landed on exactly (N / box area) and measured
+    comp = pd.read_parquet(out / "compression.parquet")
+    q = F5.PROTOCOL[True]["quasistatic"]
+    np.testing.assert_allclose(comp.density, q["density"], rtol=1e-12)
+    np.testing.assert_allclose(comp.density_box, comp.density, rtol=1e-9)
+    assert (np.diff(comp.step) > 0).all()
+    # the relaxed low-density start is a regular hexagonal crystal and an affine
+    # compression keeps it one: fluctuations at rounding level, hexagon shape index
+    # (measured: pressure std <= 1e-11, asphericity <= 1e-8)
+    assert (comp.pressure_std_cells < 1e-9).all() and (comp.asphericity < 1e-6).all()
+    np.testing.assert_allclose(comp.shape_index, HEXAGON_Q, atol=1e-6)

@@ -103,7 +103,10 @@ PROTOCOL = {
         "division": {"cells": 36, "n0": 0.8, "Ahat": 1.5, "r": [2e-4, 1e-3], "seeds": [1],
                      "t_end": 200.0, "every": 200, "ppu": 12.0, "other_Ahat": [2.0],
                      "other_r": 1e-3, "max_lag": 50, "bin": 0.5, "moran_frames": 5,
-                     "dh_box": 0.8},
+                     "dh_box": 0.8, "map_r": 2e-4},
+        "xi_box": {"cells": 100, "r": [1e-3], "seeds": [1]},
+        "compression": {"Ahat": [1.5], "dn": 0.1, "relax": 600, "measure": 3000, "every": 500},
+        "slow": {"r": [5e-5], "t_end": 500.0, "every": 500},
         "quasistatic": {"cells": 36, "steps": 6000, "Ahat": [1.5], "ppu": 12.0,
                         "density": [1.0, 2.0, 3.0, 4.0]},
     },
@@ -112,7 +115,10 @@ PROTOCOL = {
                      "r": [5e-5, 1e-4, 2e-4, 5e-4, 1e-3], "seeds": [1, 2],
                      "t_end": 700.0, "every": 200, "ppu": 12.0, "other_Ahat": [1.0, 2.0],
                      "other_r": 2e-4, "max_lag": 150, "bin": 0.25, "moran_frames": 14,
-                     "dh_box": 0.8},
+                     "dh_box": 0.8, "map_r": 2e-4},
+        "xi_box": {"cells": 400, "r": [2e-4], "seeds": [1, 2]},
+        "compression": {"Ahat": [1.5], "dn": 0.05, "relax": 2000, "measure": 10000, "every": 1000},
+        "slow": {"r": [1e-5], "t_end": 2500.0, "every": 1000},
         "quasistatic": {"cells": 100, "steps": 20000, "Ahat": [1.0, 1.5, 2.0], "ppu": 12.0,
                         "density": [round(0.75 + 0.25 * i, 2) for i in range(18)]},
     },
@@ -245,10 +251,10 @@ def polygon_fractions(n_sides, lo: int = 3, hi: int = 10) -> dict:
 
 # ---------------------------------------------------------------- simulation
 
-def _division_sweep(out: Path, p: dict, Ahat: float, rates, scheduler, workers):
+def _division_sweep(out: Path, p: dict, Ahat: float, rates, scheduler, workers, name=None):
     import epimodel as em
 
-    name = f"division_Ahat_{Ahat:g}"
+    name = name or f"division_Ahat_{Ahat:g}"
     scene = out / f"{name}_scene.toml"
     scene.write_text(SCENE.format(cells=p["cells"], n0=float(p["n0"]), Ahat=float(Ahat),
                                   steps=int(round(p["t_end"] / DT)), every=int(p["every"])))
@@ -293,6 +299,62 @@ def _quasistatic(out: Path, q: dict, scheduler, workers) -> pd.DataFrame:
                 row["shape_index_image"] = float(mc.shape_index.mean())
             parts.append(row)
     return pd.DataFrame(parts)
+
+
+def _compression(out: Path, q: dict, c: dict) -> pd.DataFrame:
+    """Quasistatic box compression (:data:`PROTOCOL` ``compression``): the Figure 4b scene
+    (hexagonal IC, no motility, no division, MCFL-I with tau = 1) relaxed ``q["steps"]``
+    steps at the first density, then the box and every vertex are rescaled about the origin
+    by ``sqrt(n / n')`` (an affine map: the periodic image offsets, topology and shapes are
+    unchanged, areas scale by ``n / n'``) in density steps of ``c["dn"]``, each followed by
+    ``c["relax"]`` steps; at each density of ``q["density"]`` a further ``c["measure"]``
+    steps are recorded every ``c["every"]`` and averaged (pressure fluctuation = std over
+    cells of the simulator's cell pressure, the vertex-tensor asphericity S57, as
+    :func:`fig4.window_stats`). One tissue carries its history (A0, P0, T1s) through the
+    whole compression; the model's own stepper (:func:`epimodel.simulate.advance`) does
+    every step, nothing in the model is changed. No render: the 5a/5b quantities are the
+    model's."""
+    import epimodel as em
+    from epimodel.simulate import State, _record, advance
+
+    rows = []
+    grid = [float(x) for x in q["density"]]
+    for h in c["Ahat"]:
+        path = out / f"compression_Ahat_{h:g}_scene.toml"
+        path.write_text(F4._scene_text(q["cells"], q["steps"], max(1, q["steps"] // 10), h)
+                        .replace("density = 1.0", f"density = {grid[0]!r}"))
+        scene = em.Scene.from_toml(path)
+        st = State(scene)
+        t0 = time.perf_counter()
+        advance(st, scene, int(q["steps"]))
+        n_cur = grid[0]
+        # the fine path: grid[0] -> grid[-1] in steps of dn, landing on every grid density
+        path_n = []
+        for a, b in zip(grid[:-1], grid[1:]):
+            k = max(1, int(round((b - a) / c["dn"])))
+            path_n += [a + (b - a) * (i + 1) / k for i in range(k)]
+        for n_new in [grid[0]] + path_n:
+            if n_new != n_cur:
+                f = np.sqrt(n_cur / n_new)
+                st.mesh.pos *= f
+                st.mesh.box = st.mesh.box * f
+                n_cur = n_new
+                advance(st, scene, int(c["relax"]))
+            if not any(np.isclose(n_new, g, atol=1e-9) for g in grid):
+                continue
+            ps, ka, qi = [], [], []
+            for _ in range(int(c["measure"]) // int(c["every"])):
+                advance(st, scene, int(c["every"]))
+                fr = _record(st, scene)
+                ps.append(float(np.std(fr["cell:pressure"])))
+                ka.append(float(np.mean(fr["cell:asphericity"])))
+                qi.append(float(np.mean(fr["cell:shape_index"])))
+            rows.append({"Ahat": float(h), "density": float(n_new),
+                         "density_box": float(st.mesh.n_cells / np.prod(st.mesh.box)),
+                         "pressure_std_cells": float(np.mean(ps)), "asphericity": float(np.mean(ka)),
+                         "shape_index": float(np.mean(qi)), "n_t1": int(st.counters[0]),
+                         "step": int(st.step), "seconds": round(time.perf_counter() - t0, 2)})
+    return pd.DataFrame(rows)
 
 
 # ---------------------------------------------------------------- analysis of one run
@@ -409,6 +471,60 @@ def analyse_run(traj, p: dict) -> dict:
             "k": dyn.k, "box": [float(b) for b in box], "grid": grid, "dt": dt}
 
 
+def analyse_xi(traj, p: dict) -> pd.DataFrame:
+    """Panel h on the larger box (:data:`PROTOCOL` ``xi_box``): render, measure, track and
+    the dynamic-heterogeneity size per frame, exactly as :func:`analyse_run` (boxes of
+    ~``dh_box`` units, top 20 %), without the rest of its analysis."""
+    import epimodel as em
+    from epitool import stages
+    from .fig6 import _ppu
+
+    fr = traj.frames
+    box = traj.box
+    area_box = float(box[0] * box[1])
+    movie, _, _ = em.render(traj, pixels_per_unit=_ppu(box, p["ppu"]), channels=("inv_area",))
+    T = movie.n_frames
+    mc = stages.run_measure(movie).cells
+    grid = max(4, int(round(np.sqrt(area_box) / p["dh_box"])))
+    # heterogeneity needs only frame-to-frame velocities: short lags keep the MSD part cheap
+    ds = stages.DynamicsSettings(a=OVERLAP_A, max_lag=5, ageing_windows=0, grid=grid, plots=False)
+    dyn = stages.run_dynamics(movie, ds, cells=mc)
+    het = dyn.heterogeneity.set_index("frame").reindex(range(T))
+    density = fr.n_cells.to_numpy() / area_box
+    return pd.DataFrame({"frame": np.arange(T), "time": fr.time.to_numpy(),
+                         "n_cells": fr.n_cells.to_numpy(), "density": density,
+                         "xi_cells": het.n_cells.to_numpy(),
+                         "xi_area": het.n_cells.to_numpy() / density, "grid": grid,
+                         "box_x": float(box[0]), "box_y": float(box[1])})
+
+
+def analyse_slow(traj, p: dict) -> pd.DataFrame:
+    """The slow-division runs (:data:`PROTOCOL` ``slow``) for panels 5a/5b: per frame the
+    model's pressure fluctuation and vertex-tensor asphericity, and the ellipse asphericity
+    and shape index measured on the render, as in :func:`analyse_run`."""
+    import epimodel as em
+    from epitool import stages
+    from .fig6 import _ppu
+
+    fr = traj.frames
+    box = traj.box
+    movie, _, _ = em.render(traj, pixels_per_unit=_ppu(box, p["ppu"]), channels=("inv_area",))
+    T = movie.n_frames
+    g_img = stages.run_measure(movie).cells.groupby("frame")
+    sim = traj.cells
+    g_sim = sim.groupby("frame")
+    return pd.DataFrame({
+        "frame": np.arange(T), "time": fr.time.to_numpy(), "n_cells": fr.n_cells.to_numpy(),
+        "density": fr.n_cells.to_numpy() / float(box[0] * box[1]),
+        "pressure_fluctuation": g_sim.pressure.std(ddof=0).to_numpy(),
+        "asphericity_model": g_sim.asphericity.mean().to_numpy(),
+        "shape_index_model": g_sim.shape_index.mean().to_numpy(),
+        "asphericity_image": g_img.asphericity.mean().reindex(range(T)).to_numpy(),
+        "shape_index_image": g_img.shape_index.mean().reindex(range(T)).to_numpy(),
+        "line_tension": (-GAMMA * sim.P0 / (K_AREA * sim.A0 ** 1.5)).groupby(sim.frame).mean().to_numpy(),
+        "contractility": (GAMMA / (K_AREA * sim.A0)).groupby(sim.frame).mean().to_numpy()})
+
+
 # ---------------------------------------------------------------- binning, summary
 
 BIN_COLUMNS = ("pressure_fluctuation", "asphericity_model", "asphericity_image",
@@ -453,7 +569,7 @@ def _colors(n):
     return [cmap(x) for x in np.linspace(0.0, 0.85, max(n, 1))]
 
 
-def _plot_ab(bins, qs, ng, Ahat, path):
+def _plot_ab(bins, qs, ng, Ahat, path, slow=None, comp=None):
     from epitool import plots
 
     fig, ax = plots.figure((13.0, 3.5), 1, 4)
@@ -474,6 +590,20 @@ def _plot_ab(bins, qs, ng, Ahat, path):
         for a, c in zip(ax, ("pressure_std_cells", "asphericity", "asphericity_image",
                              "shape_index_image")):
             a.plot(q.density, q[c], "ks--", ms=4, label="constant density (r = 0)")
+    if slow is not None and len(slow):
+        for r, g in slow[slow.Ahat == Ahat].groupby("r"):
+            g = g.sort_values("bin")
+            for a, c in zip(ax, ("pressure_fluctuation", "asphericity_model", "asphericity_image",
+                                 "shape_index_image")):
+                a.errorbar(g.density, g[c], yerr=g[f"{c}_std"], fmt="D-", ms=3, color="tab:red",
+                           label=f"slow division r = {r:g}")
+    if comp is not None and len(comp):
+        g = comp[comp.Ahat == Ahat].sort_values("density")
+        # a compressed crystal has fluctuations at rounding level: drawn at the floor
+        floor = 1e-4
+        ax[0].plot(g.density, np.maximum(g.pressure_std_cells, floor), "v:", color="tab:blue", ms=4,
+                   label=f"box compression (values < {floor:g} drawn at {floor:g})")
+        ax[1].plot(g.density, g.asphericity, "v:", color="tab:blue", ms=4, label="box compression")
     ax[0].set_yscale("log")
     for a, t in zip(ax, ("Fig. 5a: pressure fluctuation (model)", "Fig. 5b: <kappa> vertex tensor (model, S57)",
                          "<kappa> ellipse, measured on the render (S58)", "shape index, measured")):
@@ -558,10 +688,10 @@ def _plot_ageing(ag, sk, k, path):
     return plots.save(ax, path)
 
 
-def _plot_gh(vel, bins, Ahat, path):
+def _plot_gh(vel, bins, Ahat, path, xi_bins=None):
     from epitool import plots
 
-    fig, ax = plots.figure((11.0, 3.5), 1, 3)
+    fig, ax = plots.figure((14.5, 3.5), 1, 4)
     for a, (f, g) in zip(ax[:2], vel.groupby("frame")):
         a.quiver(g.x, g.y, g.vx, g.vy, g.speed, cmap="viridis")
         a.set_aspect("equal")
@@ -574,6 +704,17 @@ def _plot_gh(vel, bins, Ahat, path):
     ax[2].set_xlabel("density n")
     ax[2].set_title("Fig. 5h: xi_cells (-) and xi_area = xi_cells / n (--)", fontsize=8)
     ax[2].legend(fontsize=6)
+    if xi_bins is not None and len(xi_bins):
+        for col, (r, g) in zip(_colors(xi_bins.r.nunique()), xi_bins.groupby("r")):
+            g = g.sort_values("bin")
+            ax[3].errorbar(g.density, g.xi_cells, yerr=g.xi_cells_std, fmt="o-", ms=3, color=col,
+                           label=f"xi_cells r = {r:g}")
+            ax[3].errorbar(g.density, g.xi_area, yerr=g.xi_area_std, fmt="s--", ms=3, color=col,
+                           label="xi_area")
+        ax[3].set_xlabel("density n")
+        ax[3].set_title(f"Fig. 5h, larger box ({int(xi_bins.n_seeds.max())} seed(s), bars: spread)",
+                        fontsize=8)
+        ax[3].legend(fontsize=6)
     return plots.save(ax, path)
 
 
@@ -615,6 +756,77 @@ def _plot_polygons(bins, Ahat, path):
         a.set_xlabel("density n")
     ax[0][0].legend(fontsize=6)
     return plots.save(ax, path)
+
+
+def line_tension_frames(density: np.ndarray, n0: float) -> list[int]:
+    """Frames of the Fig. 5i colour maps (fixed before the maps were looked at): the first
+    frame at or above 1.5 ``n0`` (low n: past the hexagonal start, when A0 and P0 have
+    begun to follow the areas), the frame nearest the middle of that density and the last
+    one (intermediate), and the last frame (high n)."""
+    d = np.asarray(density, float)
+    lo = int(np.argmax(d >= 1.5 * n0)) if (d >= 1.5 * n0).any() else 0
+    hi = len(d) - 1
+    mid = int(np.argmin(np.abs(d - 0.5 * (d[lo] + d[hi]))))
+    return sorted({lo, mid, hi})
+
+
+def _plot_5i(traj, frames, path, r):
+    """Fig. 5i: each cell painted with its line tension ``Lambda = -Gamma P0 / (K A0^{3/2})``
+    (model, per cell: the SI's normalised line tension) at the ``frames`` listed, periodic
+    copies drawn and clipped to the box; one colour bar per panel (the spatial contrast
+    within a frame is ~10x smaller than the change between frames). Returns ``(path,
+    table)``: the table holds, per frame and cell, the value read back from the drawn
+    :class:`~matplotlib.collections.PolyCollection` (``plotted``), so a test can compare
+    what is on the image with the model's cell table."""
+    from matplotlib.collections import PolyCollection
+
+    from epitool import plots
+
+    box = np.asarray(traj.box, float)
+    c = traj.cells
+    area_box = float(box[0] * box[1])
+    fig, ax = plots.figure((4.2 * len(frames), 3.9), 1, len(frames), squeeze=False)
+    rows = []
+    for a, f in zip(ax[0], frames):
+        fnum = int(traj.frames.frame.iloc[f])
+        ids, polys = traj.polygons(fnum)
+        cf = c[c.frame == fnum].set_index("cell_id").loc[np.asarray(ids)]
+        lam = (-GAMMA * cf.P0 / (K_AREA * cf.A0 ** 1.5)).to_numpy()
+        verts, owner = [], []
+        for i, poly in enumerate(polys):
+            q = np.asarray(poly, float)
+            # every periodic copy that can reach the box (outlines leave it by < a cell)
+            for sx in (-1, 0, 1):
+                for sy in (-1, 0, 1):
+                    v = q + np.array([sx * box[0], sy * box[1]])
+                    if (v[:, 0].max() > 0 and v[:, 0].min() < box[0]
+                            and v[:, 1].max() > 0 and v[:, 1].min() < box[1]):
+                        verts.append(v)
+                        owner.append(i)
+        owner = np.array(owner)
+        pc = PolyCollection(verts, array=lam[owner], cmap="magma", edgecolors="k",
+                            linewidths=0.2)
+        a.add_collection(pc)
+        a.set_xlim(0, box[0])
+        a.set_ylim(0, box[1])
+        a.set_aspect("equal")
+        cb = a.figure.colorbar(pc, ax=a, shrink=0.85)
+        cb.set_label(r"line tension $\bar\Lambda = -\Gamma P_0 / (K A_0^{3/2})$ (dimensionless)",
+                     fontsize=7)
+        n = len(ids) / area_box
+        a.set_title(f"Fig. 5i: r = {r:g}, t = {float(traj.frames.time.iloc[f]):g}, n = {n:.2f}",
+                    fontsize=8)
+        a.set_xlabel("x (model length)")
+        a.set_ylabel("y (model length)")
+        drawn = np.asarray(pc.get_array(), float)
+        first = np.unique(owner, return_index=True)[1]
+        rows.append(pd.DataFrame({"frame": f, "time": float(traj.frames.time.iloc[f]),
+                                  "density": n, "cell_id": np.asarray(ids),
+                                  "plotted": drawn[first],
+                                  "copies_equal": [bool(np.all(drawn[owner == i] == drawn[first[i]]))
+                                                   for i in range(len(ids))]}))
+    plots.save(ax, path)
+    return path, pd.concat(rows, ignore_index=True)
 
 
 # ---------------------------------------------------------------- run
@@ -662,6 +874,24 @@ def run(out, *, quick: bool = False, scheduler=None, workers=None) -> dict:
     runs = pd.concat(tables, ignore_index=True)
     seconds["division_simulations"] = round(time.perf_counter() - t, 2)
 
+    # panel h on the larger box (the paper's 20 x 20 against its 10 x 10)
+    t = time.perf_counter()
+    xb = P["xi_box"]
+    xi_runs = _division_sweep(out, {**p, "cells": xb["cells"], "seeds": xb["seeds"]}, p["Ahat"],
+                              xb["r"], scheduler, workers, name=f"xi_box_Ahat_{p['Ahat']:g}")
+    seconds["xi_box_simulations"] = round(time.perf_counter() - t, 2)
+
+    # the second quasistatic protocol: slow division (and the box-compression check)
+    t = time.perf_counter()
+    sl = P["slow"]
+    slow_runs = _division_sweep(out, {**p, "t_end": sl["t_end"], "every": sl["every"]}, p["Ahat"],
+                                sl["r"], scheduler, workers, name=f"slow_division_Ahat_{p['Ahat']:g}")
+    seconds["slow_division_simulations"] = round(time.perf_counter() - t, 2)
+    t = time.perf_counter()
+    comp = _compression(out, P["quasistatic"], P["compression"])
+    comp.to_parquet(out / "compression.parquet")
+    seconds["compression"] = round(time.perf_counter() - t, 2)
+
     t = time.perf_counter()
     qs = _quasistatic(out, P["quasistatic"], scheduler, workers)
     qs.to_parquet(out / "quasistatic.parquet")
@@ -700,6 +930,34 @@ def run(out, *, quick: bool = False, scheduler=None, workers=None) -> dict:
             "late_density": float(late.density_mean.iloc[0]) if len(late) else float("nan")}
     seconds["analysis"] = round(time.perf_counter() - t, 2)
 
+    t = time.perf_counter()
+    xi_parts = []
+    for d in xi_runs.to_dict("records"):
+        if d["status"] != "done":
+            continue
+        xt = em.Trajectory(out / d["folder"])
+        xi_parts.append(analyse_xi(xt, p).assign(Ahat=float(d["Ahat"]), r=float(d["effects.division.r"]),
+                                                 seed=int(d["run.seed"]), t2=int((xt.events.kind == "t2").sum())))
+    xi_frames = pd.concat(xi_parts, ignore_index=True) if xi_parts else pd.DataFrame()
+    xi_bins = bin_frames(xi_frames, p["bin"]) if len(xi_frames) else pd.DataFrame()
+    xi_frames.to_parquet(out / "xi_box_frames.parquet")
+    xi_bins.to_parquet(out / "xi_box_bins.parquet")
+    seconds["xi_box_analysis"] = round(time.perf_counter() - t, 2)
+
+    t = time.perf_counter()
+    sl_parts = []
+    for d in slow_runs.to_dict("records"):
+        if d["status"] != "done":
+            continue
+        st_ = em.Trajectory(out / d["folder"])
+        sl_parts.append(analyse_slow(st_, p).assign(Ahat=float(d["Ahat"]), r=float(d["effects.division.r"]),
+                                                    seed=int(d["run.seed"]), t2=int((st_.events.kind == "t2").sum())))
+    slow_frames = pd.concat(sl_parts, ignore_index=True) if sl_parts else pd.DataFrame()
+    slow_bins = bin_frames(slow_frames, p["bin"]) if len(slow_frames) else pd.DataFrame()
+    slow_frames.to_parquet(out / "slow_division_frames.parquet")
+    slow_bins.to_parquet(out / "slow_division_bins.parquet")
+    seconds["slow_division_analysis"] = round(time.perf_counter() - t, 2)
+
     cat = {k: (pd.concat(v, ignore_index=True) if v else pd.DataFrame()) for k, v in acc.items()}
     runs_t = pd.DataFrame(run_rows)
     runs_t = runs_t.merge(pd.DataFrame([{"Ahat": a, "r": r, "seed": s, **v} for (a, r, s), v in extra.items()])
@@ -718,13 +976,14 @@ def run(out, *, quick: bool = False, scheduler=None, workers=None) -> dict:
     files = {}
     h = float(p["Ahat"])
     if len(bins):
-        files["5ab"] = _plot_ab(bins, qs, ng[ng.tracks == "render"], h, out / "fig5ab_pressure_asphericity.png")
+        files["5ab"] = _plot_ab(bins, qs, ng[ng.tracks == "render"], h, out / "fig5ab_pressure_asphericity.png",
+                                slow_bins, comp)
         files["SI10"] = _plot_si10(bins, qs, p, out / "SI10_Ahat_tension.png")
         files["T10"] = _plot_polygons(bins, h, out / "T10_polygons.png")
         files["5gh"] = _plot_gh(cat["velocity"][(cat["velocity"].Ahat == h) &
                                                 (cat["velocity"].r == max(p["r"]))
                                                 & (cat["velocity"].seed == p["seeds"][0])], bins, h,
-                                out / "fig5gh_heterogeneity.png")
+                                out / "fig5gh_heterogeneity.png", xi_bins)
     if len(cat["late"]):
         files["5de"] = _plot_de(cat["late"], cat["windows"], h, out / "fig5de_msd_q.png")
         ag = cat["ageing"]
@@ -736,6 +995,14 @@ def run(out, *, quick: bool = False, scheduler=None, workers=None) -> dict:
                                    out / "fig5f_ageing.png")
     if len(cat["moran"]):
         files["3cd"] = _plot_moran(cat["moran"], h, out / "fig3cd_moran_model.png")
+    ref = runs[np.isclose(runs.Ahat, h) & np.isclose(runs["effects.division.r"], p["map_r"])
+               & (runs["run.seed"] == p["seeds"][0]) & (runs.status == "done")]
+    if len(ref):
+        traj = em.Trajectory(out / ref.folder.iloc[0])
+        dens = traj.frames.n_cells.to_numpy() / float(np.prod(traj.box))
+        files["5i"], maps = _plot_5i(traj, line_tension_frames(dens, p["n0"]),
+                                     out / "fig5i_line_tension.png", p["map_r"])
+        maps.assign(Ahat=h, r=p["map_r"], seed=p["seeds"][0]).to_parquet(out / "line_tension_maps.parquet")
 
     # summary
     main = ng[(ng.Ahat == h) & (ng.tracks == "render")].groupby("r").n_G.mean()
