@@ -367,3 +367,58 @@ def test_slow_division_and_box_compression(fig5):
     # (measured: pressure std <= 1e-11, asphericity <= 1e-8)
     assert (comp.pressure_std_cells < 1e-9).all() and (comp.asphericity < 1e-6).all()
     np.testing.assert_allclose(comp.shape_index, HEXAGON_Q, atol=1e-6)
+
+
+def test_robust_exponent_on_synthetic_tracks():
+    # diffusion (alpha = 1) seen through white localisation noise of variance sigma^2 per
+    # coordinate: the pre-registered lags 2-10 exponent of the noisy tracks is biased low
+    # (0.866 expected here), the ADDITIONAL robust one much less (0.946 expected: the 10 x
+    # floor rule leaves ~5 % bias)
+    rng = np.random.default_rng(3)
+    n, T, dt, s, sig = 400, 120, 2.0, 0.005, 0.002
+    steps = rng.normal(0, s, (T, n, 2))
+    pos = np.cumsum(steps, axis=0)
+    fr = np.repeat(np.arange(T), n)
+    tid = np.tile(np.arange(n), T)
+    exact = pd.DataFrame({"frame": fr, "track_id": tid, "y": pos[:, :, 0].ravel(), "x": pos[:, :, 1].ravel()})
+    noisy = exact.assign(y=exact.y + rng.normal(0, sig, len(exact)), x=exact.x + rng.normal(0, sig, len(exact)))
+    dens = np.full(T, 2.0)
+    rob, F = F5.robust_exponents(noisy, exact, dt, dens)
+    # the floor is the white noise's 4 sigma^2 (render minus exact at every lag)
+    assert F == pytest.approx(4 * sig ** 2, rel=0.15)
+    assert len(rob) >= 3 and rob.alpha_robust.notna().all()
+    assert (rob.lag_lo >= 2).all() and np.allclose(rob.lag_hi, F5.ROBUST["span"] * rob.lag_lo)
+    # expected: the least-squares slope of log(2 s^2 lag / dt + 4 sig^2) over the lags used
+    lag = np.arange(dt, 101, dt)
+
+    def expected(lo, hi):
+        k = (lag >= lo) & (lag <= hi)
+        return np.polyfit(np.log(lag[k]), np.log(2 * s ** 2 * lag[k] / dt + 4 * sig ** 2), 1)[0]
+
+    want = np.array([expected(lo, hi) for lo, hi in zip(rob.lag_lo, rob.lag_hi)])
+    assert 0.93 < want.min() and want.max() < 0.96   # the rule's residual bias at 10 x floor
+    assert abs((rob.alpha_robust - want).mean()) < 0.03, (rob.alpha_robust.mean(), want.mean())
+    assert abs(rob.alpha_robust_exact.mean() - 1.0) < 0.04
+    pre = F5.sliding_exponents(noisy, dt, dens)
+    assert abs(pre.alpha.mean() - expected(2, 10)) < 0.03 and expected(2, 10) < 0.88
+    assert pre.alpha.mean() < rob.alpha_robust.mean() - 0.05    # the bias it removes
+    # the stored lag-2 / lag-10 MSDs are the noisy and the clean ones
+    np.testing.assert_allclose(rob.msd2 - rob.msd2_exact, 4 * sig ** 2, rtol=0.3)
+
+
+def test_robust_n_G_recomputed_from_its_windows(fig5):
+    out = fig5["out"]
+    rb = pd.read_parquet(out / "windows_robust.parquet")
+    ng = fig5["n_G"]
+    for (h, r, seed), g in rb.groupby(["Ahat", "r", "seed"]):
+        assert g.floor.nunique() == 1 and g.floor.iloc[0] > 0
+        for src, col in (("render_robust", "alpha_robust"), ("exact_robust", "alpha_robust_exact")):
+            z = ng[(ng.Ahat == h) & np.isclose(ng.r, r) & (ng.seed == seed) & (ng.tracks == src)].iloc[0]
+            again = F5.glass_density(g.density.to_numpy(), g[col].to_numpy())
+            assert again[1] == z.status
+            assert (np.isnan(z.n_G) and np.isnan(again[0])) or again[0] == pytest.approx(z.n_G, abs=1e-12)
+        ok = g.alpha_robust.notna()
+        # at lags where the render's MSD is >= 10x its floor the render and exact exponents
+        # agree (measured <= 0.07 in the full run's prototype)
+        assert (g.alpha_robust[ok] - g.alpha_robust_exact[ok]).abs().max() <= 0.15
+    assert set(fig5["record"]["n_G_robust_additional"]) == {f"{r:g}" for r in F5.PROTOCOL[True]["division"]["r"]}

@@ -104,7 +104,7 @@ PROTOCOL = {
                      "t_end": 200.0, "every": 200, "ppu": 12.0, "other_Ahat": [2.0],
                      "other_r": 1e-3, "max_lag": 50, "bin": 0.5, "moran_frames": 5,
                      "dh_box": 0.8, "map_r": 2e-4},
-        "xi_box": {"cells": 100, "r": [1e-3], "seeds": [1]},
+        "xi_box": {"cells": 64, "r": [1e-3], "seeds": [1]},
         "compression": {"Ahat": [1.5], "dn": 0.1, "relax": 600, "measure": 3000, "every": 500},
         "slow": {"r": [5e-5], "t_end": 500.0, "every": 500},
         "quasistatic": {"cells": 36, "steps": 6000, "Ahat": [1.5], "ppu": 12.0,
@@ -118,7 +118,7 @@ PROTOCOL = {
                      "dh_box": 0.8, "map_r": 2e-4},
         "xi_box": {"cells": 400, "r": [2e-4], "seeds": [1, 2]},
         "compression": {"Ahat": [1.5], "dn": 0.05, "relax": 2000, "measure": 10000, "every": 1000},
-        "slow": {"r": [1e-5], "t_end": 2500.0, "every": 1000},
+        "slow": {"r": [1e-5], "t_end": 5000.0, "every": 1000},
         "quasistatic": {"cells": 100, "steps": 20000, "Ahat": [1.0, 1.5, 2.0], "ppu": 12.0,
                         "density": [round(0.75 + 0.25 * i, 2) for i in range(18)]},
     },
@@ -221,6 +221,65 @@ def sliding_exponents(tracks, dt: float, density: np.ndarray, box=None, frame0: 
                      "density": float(np.mean(density[lo:lo + w + lmax])),
                      "alpha": fit_exponent(st.lag_time, st.msd)})
     return pd.DataFrame(rows)
+
+
+#: ADDITIONAL, post hoc (chosen after the full run had been analysed; it does not replace
+#: the definition above): the noise-floor-robust MSD exponent (:func:`robust_exponents`)
+ROBUST = {"floor_lags": (20.0, 40.0), "factor": 10.0, "span": 4.0, "max_lag": 100.0}
+
+
+def robust_exponents(tracks, exact, dt: float, density: np.ndarray, box=None) -> tuple[pd.DataFrame, float]:
+    """ADDITIONAL (post hoc) noise-floor-robust MSD exponents, same windows of origins as
+    :func:`sliding_exponents` (:data:`WINDOW` advanced by :data:`WINDOW_STEP`), lags up to
+    ``ROBUST["max_lag"]``.
+
+    The render's centroids differ from the model's by a pixelisation error that is
+    correlated in time while a cell moves less than a pixel: the excess ``MSD_render -
+    MSD_exact`` grows with lag and saturates (measured 1e-5 ... 1.5e-4 at lag 2, ~2e-4 from
+    lag ~20 on). The floor ``F`` of a run is the median of that excess over every window
+    and the lags ``ROBUST["floor_lags"]`` (its saturated value; a calibration against the
+    model's exact centroids). Per window, the exponent is the slope of log MSD over lags
+    ``[l0, span * l0]``, ``l0`` = the first lag >= 2 at which the render's MSD is at least
+    ``factor * F``; NaN when ``span * l0`` exceeds ``max_lag`` (the render cannot resolve
+    the exponent there). The same lags are fitted on the exact tracks (the check). Also
+    stored: the MSDs at lags 2 and 10 (the pre-registered window's ends), render and exact.
+
+    Returns ``(table, F)``."""
+    from epitool.dynamics import lag_statistics
+
+    T = len(density)
+    w, s = int(round(WINDOW / dt)), int(round(WINDOW_STEP / dt))
+    lm = int(round(ROBUST["max_lag"] / dt))
+    lags = np.arange(1, lm + 1)
+    t = lags * dt
+    fr, fe = tracks["frame"].to_numpy(), exact["frame"].to_numpy()
+    wins = []
+    for lo in range(0, T - w - lm + 1, s):
+        sr = lag_statistics(tracks[(fr >= lo) & (fr < lo + w + lm)], lags=lags, frame_interval=dt,
+                            box=box, origins=(lo, lo + w))
+        se = lag_statistics(exact[(fe >= lo) & (fe < lo + w + lm)], lags=lags, frame_interval=dt,
+                            origins=(lo, lo + w))
+        wins.append((lo, sr.set_index("lag").msd.reindex(lags).to_numpy(),
+                     se.set_index("lag").msd.reindex(lags).to_numpy()))
+    if not wins:
+        return pd.DataFrame(), float("nan")
+    fl = (t >= ROBUST["floor_lags"][0] - 1e-9) & (t <= ROBUST["floor_lags"][1] + 1e-9)
+    F = float(np.nanmedian(np.array([a[fl] - b[fl] for _, a, b in wins])))
+    rows = []
+    i2, i10 = int(np.argmin(np.abs(t - ALPHA_LAGS[0]))), int(np.argmin(np.abs(t - ALPHA_LAGS[1])))
+    for lo, a, b in wins:
+        ok = np.flatnonzero(a >= ROBUST["factor"] * F)
+        l0 = max(float(t[ok[0]]), ALPHA_LAGS[0]) if len(ok) else float("nan")
+        hi = ROBUST["span"] * l0
+        fit = np.isfinite(l0) and hi <= ROBUST["max_lag"] + 1e-9
+        rows.append({"start": lo, "t_mid": (lo + 0.5 * (w + lm)) * dt,
+                     "density": float(np.mean(density[lo:lo + w + lm])), "lag_lo": l0,
+                     "lag_hi": hi if fit else float("nan"),
+                     "alpha_robust": fit_exponent(t, a, l0, hi) if fit else float("nan"),
+                     "alpha_robust_exact": fit_exponent(t, b, l0, hi) if fit else float("nan"),
+                     "msd2": a[i2], "msd2_exact": b[i2], "msd10": a[i10], "msd10_exact": b[i10],
+                     "floor": F})
+    return pd.DataFrame(rows), F
 
 
 def component_sizes(labels_in, focal, neighbor) -> np.ndarray:
@@ -422,6 +481,7 @@ def analyse_run(traj, p: dict) -> dict:
     w_img = sliding_exponents(dyn.tracks, dt, density, box=bx)
     w_ex = sliding_exponents(ex, dt, density)
     windows = w_img.assign(alpha_exact=w_ex.alpha.to_numpy())
+    robust, _ = robust_exponents(dyn.tracks, ex, dt, density, box=bx)
 
     # velocity snapshots at the lowest- and highest-density frames with velocities
     vf = dyn.velocity_field
@@ -466,7 +526,7 @@ def analyse_run(traj, p: dict) -> dict:
             row[f"max_cluster_{cl}"] = int(sizes.max()) if sizes.size else 0
         row["frac_NS"] = float((lf.cluster == "NS").mean())
         mrows.append(row)
-    return {"frames": frames, "windows": windows, "late": late, "ageing": dyn.ageing,
+    return {"frames": frames, "windows": windows, "robust": robust, "late": late, "ageing": dyn.ageing,
             "sk": dyn.structure_factor, "moran": pd.DataFrame(mrows), "velocity": velocity,
             "k": dyn.k, "box": [float(b) for b in box], "grid": grid, "dt": dt}
 
@@ -667,6 +727,44 @@ def _plot_de(late, windows, Ahat, path):
         a.set_title(t, fontsize=8)
         a.set_xlabel(xl)
     _plain_log_ticks(ax)
+    return plots.save(ax, path)
+
+
+def _plot_noise_floor(late, robust, ng, Ahat, path):
+    """The render's localisation excess against its MSD (late window and per window) and
+    the ADDITIONAL noise-floor-robust exponents (:func:`robust_exponents`)."""
+    from epitool import plots
+
+    fig, ax = plots.figure((13.0, 3.5), 1, 4)
+    L = late[late.Ahat == Ahat]
+    R = robust[robust.Ahat == Ahat]
+    rs = sorted(L.r.unique())
+    for col, r in zip(_colors(len(rs)), rs):
+        g = L[(L.r == r) & (L.seed == L[L.r == r].seed.min())]
+        g = g[g.lag_time <= 40]
+        ax[0].loglog(g.lag_time, g.msd, "-", color=col, label=f"render r = {r:g}")
+        ax[0].loglog(g.lag_time, g.msd_exact, ":", color=col)
+        ax[0].loglog(g.lag_time, g.msd - g.msd_exact, "--", color=col)
+        w = R[R.r == r]
+        ax[1].plot(w.density, (w.msd2 - w.msd2_exact) / w.msd2, "o", ms=3, color=col)
+        ax[1].plot(w.density, (w.msd10 - w.msd10_exact) / w.msd10, "s", ms=3, mfc="none", color=col)
+        for _, ws in w.groupby("seed"):
+            ax[2].plot(ws.density, ws.alpha_robust, "o-", ms=3, color=col)
+            ax[3].plot(ws.density, ws.alpha_robust - ws.alpha_robust_exact, "o", ms=3, color=col)
+        for _, z in ng[(ng.Ahat == Ahat) & (ng.r == r) & (ng.tracks == "render_robust")].iterrows():
+            if np.isfinite(z.n_G):
+                ax[2].axvline(z.n_G, color=col, ls=":", lw=1)
+    ax[0].axvspan(ALPHA_LAGS[0], ALPHA_LAGS[1], color="0.9")
+    ax[2].axhline(ALPHA_G, color="k", lw=0.8)
+    ax[0].legend(fontsize=6)
+    for a, t, xl in zip(ax, ("late MSD: render -, exact :, excess render - exact -- (grey: lags 2-10)",
+                             "excess / render MSD at lag 2 (o) and 10 (s)",
+                             "ADDITIONAL post hoc: noise-floor-robust exponent (dotted: its n_G)",
+                             "robust exponent: render - exact"),
+                        ("lag", "density n", "density n", "density n")):
+        a.set_title(t, fontsize=7)
+        a.set_xlabel(xl)
+    _plain_log_ticks(ax[:1])
     return plots.save(ax, path)
 
 
@@ -898,7 +996,7 @@ def run(out, *, quick: bool = False, scheduler=None, workers=None) -> dict:
     seconds["quasistatic"] = round(time.perf_counter() - t, 2)
 
     t = time.perf_counter()
-    acc = {k: [] for k in ("frames", "windows", "late", "ageing", "sk", "moran", "velocity")}
+    acc = {k: [] for k in ("frames", "windows", "robust", "late", "ageing", "sk", "moran", "velocity")}
     run_rows, ng_rows, extra = [], [], {}
     for d in runs.to_dict("records"):
         key = {"Ahat": float(d["Ahat"]), "r": float(d["effects.division.r"]), "seed": int(d["run.seed"])}
@@ -922,6 +1020,10 @@ def run(out, *, quick: bool = False, scheduler=None, workers=None) -> dict:
         w = res["windows"]
         for src, col in (("render", "alpha"), ("exact", "alpha_exact")):
             n_g, status = glass_density(w.density.to_numpy(), w[col].to_numpy())
+            ng_rows.append({**key, "tracks": src, "n_G": n_g, "status": status})
+        rb = res["robust"]
+        for src, col in (("render_robust", "alpha_robust"), ("exact_robust", "alpha_robust_exact")):
+            n_g, status = glass_density(rb.density.to_numpy(), rb[col].to_numpy()) if len(rb) else (float("nan"), "not_reached")
             ng_rows.append({**key, "tracks": src, "n_G": n_g, "status": status})
         late = res["late"]
         extra[(key["Ahat"], key["r"], key["seed"])] = {
@@ -967,7 +1069,7 @@ def run(out, *, quick: bool = False, scheduler=None, workers=None) -> dict:
     runs_t.to_parquet(out / "runs.parquet")
     ng.to_parquet(out / "n_G.parquet")
     bins.to_parquet(out / "bins.parquet")
-    names = {"frames": "frames", "windows": "windows", "late": "late_dynamics", "ageing": "ageing",
+    names = {"frames": "frames", "windows": "windows", "robust": "windows_robust", "late": "late_dynamics", "ageing": "ageing",
              "sk": "structure_factor", "moran": "moran", "velocity": "velocity_snapshots"}
     for k, v in cat.items():
         v.to_parquet(out / f"{names[k]}.parquet")
@@ -993,6 +1095,8 @@ def run(out, *, quick: bool = False, scheduler=None, workers=None) -> dict:
         kk = runs_t[(runs_t.Ahat == h) & (runs_t.r == max(p["r"])) & (runs_t.seed == p["seeds"][0])].k_peak
         files["5f"] = _plot_ageing(ag[sel], sks, float(kk.iloc[0]) if len(kk) else None,
                                    out / "fig5f_ageing.png")
+    if len(cat["robust"]):
+        files["noise_floor"] = _plot_noise_floor(cat["late"], cat["robust"], ng, h, out / "fig5_noise_floor.png")
     if len(cat["moran"]):
         files["3cd"] = _plot_moran(cat["moran"], h, out / "fig3cd_moran_model.png")
     ref = runs[np.isclose(runs.Ahat, h) & np.isclose(runs["effects.division.r"], p["map_r"])
@@ -1012,6 +1116,21 @@ def run(out, *, quick: bool = False, scheduler=None, workers=None) -> dict:
     summary = {
         "n_G": {f"{r:g}": float(v) for r, v in main.items()},
         "n_G_exact_tracks": {f"{r:g}": float(v) for r, v in main_ex.items()},
+        # ADDITIONAL, post hoc (ROBUST; does not replace n_G above)
+        "n_G_robust_additional": {f"{r:g}": float(v) for r, v in
+                                  ng[(ng.Ahat == h) & (ng.tracks == "render_robust")].groupby("r").n_G.mean().items()},
+        "n_G_robust_exact_tracks": {f"{r:g}": float(v) for r, v in
+                                    ng[(ng.Ahat == h) & (ng.tracks == "exact_robust")].groupby("r").n_G.mean().items()},
+        "xi_box": {"cells": int(xb["cells"]), "box": [float(xi_frames.box_x.iloc[0]), float(xi_frames.box_y.iloc[0])]
+                   if len(xi_frames) else None, "runs": int(len(xi_runs)),
+                   "failed": int((xi_runs.status != "done").sum()),
+                   "t2": int(xi_frames.groupby("seed").t2.first().sum()) if len(xi_frames) else 0,
+                   "xi_cells_max_bin": float(xi_bins.xi_cells.max()) if len(xi_bins) else float("nan")},
+        "slow_division": {"r": [float(x) for x in sl["r"]], "failed": int((slow_runs.status != "done").sum()),
+                          "density_end": float(slow_frames.groupby("seed").density.last().mean())
+                          if len(slow_frames) else float("nan"),
+                          "t2": int(slow_frames.groupby("seed").t2.first().sum()) if len(slow_frames) else 0},
+        "compression_pressure_std_max": float(comp.pressure_std_cells.max()) if len(comp) else float("nan"),
         "n_G_status": {f"{a:g}/{r:g}/{s}/{t}": st for a, r, s, t, st in
                        ng[["Ahat", "r", "seed", "tracks", "status"]].itertuples(index=False)},
         "n_G_decreases_with_r": _monotonic(main.index.to_numpy(), main.to_numpy(), -1),
