@@ -58,10 +58,11 @@ def _limit_cycle_period(D):
 @pytest.fixture(scope="module")
 def fig6(tmp_path_factory):
     out = tmp_path_factory.mktemp("fig6")
-    # compile (or load) the steppers first: the time limit is for the figure's work
-    for extra in ({}, {"division": {"every": 100}}):
+    # compile (or load) the steppers first: the time limit is for the figure's work (Euler
+    # without division: single, density; Heun with division: the crowding run)
+    for method, extra in (("euler", {}), ("heun", {"division": {"every": 100}})):
         em.simulate(em.Scene.from_dict({
-            "tissue": {"cells": 16, "initial": "hexagonal"}, "run": {"steps": 2},
+            "tissue": {"cells": 16, "initial": "hexagonal"}, "run": {"steps": 2, "method": method},
             "record": {"every": 2},
             "effects": {"mcfl1": {}, "mcfl2": {}, "motility_mcfl1": {}, **extra}}))
     buf = io.StringIO()
@@ -169,3 +170,58 @@ def test_density_sweep_and_time_course_tables(fig6):
     div = fig6["record"]["division"]["1"]
     assert div["status"] == "done" and div["n_cells_end"] > div["n_cells_start"]
     assert div["divisions"] > 0
+
+
+def test_integrator_rule():
+    """Heun at dt = 0.005 for the division run and densities >= heun_from (where Euler at
+    0.01 diverged in the first full run), Euler at 0.01 elsewhere."""
+    for quick in (True, False):
+        P = F6.PROTOCOL[quick]
+        assert F6.integration(P["division"]) == ("heun", 0.005)
+        assert F6.integration(P["density"], 2.0) == ("heun", 0.005)
+        assert F6.integration(P["density"], 1.75) == ("euler", 0.01)
+        assert F6.integration(P["single"], 1.5) == ("euler", 0.01)
+    assert F6.integration(F6.PROTOCOL[False]["density"], 2.5)[0] == "heun"
+
+
+def test_erk_periods_of_known_signals():
+    t = np.arange(0.0, 200.0, 0.25)
+    E = np.column_stack([np.sin(2 * np.pi * t / 9.0) + 2.0, 1.0 + 0.5 * np.cos(2 * np.pi * t / 7.3),
+                         np.full(t.size, 3.0)])
+    p = F6.erk_periods(t, E)
+    assert p[0] == pytest.approx(9.0, rel=1e-3)
+    assert p[1] == pytest.approx(7.3, rel=1e-3)
+    assert np.isnan(p[2])  # flat: no oscillation
+
+
+def test_quick_division_run_is_heun_and_gives_the_jkl_tables(fig6):
+    """The crowding run with division (Fig. 6j-l) runs with Heun at dt = 0.005 (frames and
+    division checks at the same model times as the Euler runs), does not diverge, and gives
+    the amplitude, period and period-spread time courses over the whole window."""
+    import tomllib
+
+    out = fig6["out"]
+    sc = tomllib.loads((out / "division_scene.toml").read_text())
+    p = F6.PROTOCOL[True]["division"]
+    assert sc["run"]["method"] == "heun" and sc["run"]["dt"] == 0.005
+    assert sc["run"]["steps"] * sc["run"]["dt"] == pytest.approx(p["settle"] + p["window"])
+    assert sc["record"]["every"] * sc["run"]["dt"] == pytest.approx(p["every"] * F6.DT)  # 1.5 units
+    assert sc["effects"]["division"]["every"] * sc["run"]["dt"] == pytest.approx(1.0)
+    sw = pd.read_parquet(out / "sweep_division" / "sweep.parquet")
+    assert (sw.status == "done").all(), sw.error.tolist()
+    div = fig6["record"]["division"]["1"]
+    assert div["status"] == "done"
+    # crowding: the density at least doubles from n0 = 0.8 within the 8-h window
+    assert div["density_start"] == pytest.approx(0.8, abs=0.05)
+    assert div["density_end"] > 1.6
+    t = fig6["time"]
+    cols = ["amplitude_median", "amplitude_q1", "amplitude_q3", "period_median", "period_q1",
+            "period_q3", "power_median", "density", "time_since_start"]
+    assert np.isfinite(t[cols].to_numpy()).all()
+    assert (t.period_q1 <= t.period_median).all() and (t.period_median <= t.period_q3).all()
+    # the windows cover the analysed window (frames every 1.5 units, windows of 20 frames)
+    span = t.time_since_start.max() - t.time_since_start.min()
+    assert span > 0.8 * p["window"] - p["time_window"] * 1.5
+    for k in ("amplitude_early", "amplitude_late", "period_early", "period_late",
+              "period_iqr_early", "period_iqr_late"):
+        assert np.isfinite(div[k]) and div[k] > 0, k

@@ -52,14 +52,26 @@ MINUTES_PER_UNIT = 2.0
 #: the single-cell period the Brusselator constants are calibrated to (18 min)
 TARGET_PERIOD = 9.0
 
-#: Protocol, fixed before any result was looked at.
+#: Protocol, fixed before any result was looked at -- except the integrator, changed once
+#: after the first full run (2026-12-17; docs/figure6.md): explicit Euler at dt = 0.01
+#: diverged in the two most compressed runs (density n = 2.0 at step 118,084 of 120,000,
+#: the division run at step 92,171 of 93,000). Those runs (``heun_from``: densities >= 2.0;
+#: ``heun``: the division run, which crowds to n > 2) now use Heun at dt = 0.005
+#: (:func:`integration`, as the Figure 1 scenes); every other run keeps Euler at 0.01, which
+#: is stable there and accurate: :func:`dt_check` gives the ERK period at n = 1 (no
+#: motility, deterministic) as 8.942027 / 8.941972 / 8.941973 units for Euler 0.01 / Heun
+#: 0.005 / Heun 0.0025 (relative 6e-6 and 1e-7), and at n = 2 the median degrader level
+#: 0.3121 / 0.3120 / 0.3122. Not all-Heun: 4x the cost of every simulation on a shared
+#: 2-core machine, for runs where Euler is already converged. ``every`` counts Euler steps
+#: of 0.01 (a Heun run records every 2 x ``every`` steps: the same model times), and the
+#: division check stays once per model time unit.
 #:
 #: Scene (all runs): hexagonal initial condition (noise 0.15), K = 1.2, Gamma = 0.38 (the
 #: defaults), MCFL-I with Ahat = 1.5 (the paper's Fig. 6 value) and tau_A = tau_P = 120,
 #: MCFL-II with the paper's alpha = 2.25, beta = 2.88, tau_D = 120 and the calibrated
 #: Brusselator (a, b, c, D0 of epimodel.feedback.Mcfl2; init_spread 0.2: random phases),
 #: self-propulsion coupled to MCFL-I (motility_mcfl1, v0 = 0.125, Dr = 0.5: the paper's
-#: model), Euler dt = 0.01. The first ``settle`` time units are not analysed (A0, P0 and D
+#: model), the integrator above. The first ``settle`` time units are not analysed (A0, P0 and D
 #: relax with tau = 120 from the uniform initial state); the analysed window is the
 #: ``window`` time units after it, rendered at ``ppu`` pixels per length unit (or the
 #: next multiple of 0.25 above it at which the box has square pixels).
@@ -279,6 +291,74 @@ def hopf_area() -> float:
         return float(np.trace(brusselator_jacobian(p.a, p.b, p.c, p.D0 / (1 + p.beta * (A - 1)))))
 
     return float(brentq(tr, 1.0 - 0.99 / p.beta, 1.2))
+
+
+def erk_periods(t: np.ndarray, E: np.ndarray) -> np.ndarray:
+    """Period of each column of ``E(t)`` (frames x cells): mean interval between upward
+    crossings of the column's mean, linearly interpolated; NaN with fewer than 3
+    crossings or an amplitude below 1e-3."""
+    out = np.full(E.shape[1], np.nan)
+    for j in range(E.shape[1]):
+        e = E[:, j]
+        if e.max() - e.min() < 1e-3:
+            continue
+        m = e.mean()
+        up = np.flatnonzero((e[:-1] < m) & (e[1:] >= m))
+        if up.size >= 3:
+            tc = t[up] + (m - e[up]) / (e[up + 1] - e[up]) * (t[up + 1] - t[up])
+            out[j] = float(np.diff(tc).mean())
+    return out
+
+
+def dt_check(runs=(("euler", 0.01), ("heun", 0.01), ("heun", 0.005), ("heun", 0.0025)),
+             densities=(1.0, 2.0), cells: int = 36, t_end: float = 150.0, v0: float = 0.125,
+             seed: int = 1) -> pd.DataFrame:
+    """Step-size convergence of the figure's scene (no division): one short run per
+    integrator x density, read from the simulation's own cell table over the last two
+    thirds: median per-cell ERK period (:func:`erk_periods`), median time-mean D, median
+    E amplitude (max - min), mean area CV over cells. With ``v0 = 0`` the runs are
+    deterministic and comparable point by point; with motility the noise realisation
+    depends on the number of steps, so differences include sampling noise.
+
+    Returns
+    -------
+    DataFrame
+        One row per (density, method, dt), with ``seconds`` of wall time.
+    """
+    import tempfile
+
+    import epimodel as em
+
+    rows = []
+    for n in densities:
+        for method, dt in runs:
+            every = max(1, int(round(0.25 / dt)))  # frames every 0.25 units: E is resolved
+            with tempfile.TemporaryDirectory() as tmp:
+                path = _scene(Path(tmp) / "scene.toml", cells, n, seed, int(round(t_end / dt)),
+                              every, None, method, dt)
+                text = path.read_text().replace("v0 = 0.125", f"v0 = {float(v0)!r}")
+                text = text.replace("polygons = true", "polygons = false")
+                path.write_text(text)
+                t0 = time.perf_counter()
+                row = {"density": float(n), "method": method, "dt": float(dt), "v0": float(v0)}
+                try:
+                    traj = em.simulate(em.Scene.from_toml(path), out=Path(tmp) / "run")
+                except Exception as exc:  # a diverging run is a result here
+                    rows.append({**row, "status": f"{type(exc).__name__}: {exc}"[:200]})
+                    continue
+                c = traj.cells.merge(traj.frames[["frame", "time"]], on="frame")
+                c = c[c.time >= t_end / 3 - 1e-9]
+                E = c.pivot(index="time", columns="cell_id", values="E")
+                per = erk_periods(E.index.to_numpy(), E.to_numpy())
+                g = c.groupby("cell_id")
+                rows.append({**row, "status": "done",
+                             "erk_period_median": float(np.nanmedian(per)) if np.isfinite(per).any() else float("nan"),
+                             "oscillating_cells": int(np.isfinite(per).sum()),
+                             "D_median": float(g.D.mean().median()),
+                             "E_amplitude_median": float((g.E.max() - g.E.min()).median()),
+                             "area_cv": float((c.groupby("time").area.std() / c.groupby("time").area.mean()).mean()),
+                             "seconds": round(time.perf_counter() - t0, 1)})
+    return pd.DataFrame(rows)
 
 
 # ---------------------------------------------------------------- simulation + analysis
