@@ -51,6 +51,7 @@ import pandas as pd
 from . import columns as C
 from .errors import EpitoolWarning, InputError
 from .contacts import DEFAULT_GAP
+from .movie import LabelsChecksum, known_labels_checksum
 from .io import check_label_frame, label_stack
 from .movie import Movie
 
@@ -424,10 +425,21 @@ def measure_cells(movie, *, channels=None, min_area: float | None = None, gap: i
     frame_iter = range(movie.n_frames) if frames is None else [int(f) for f in frames]
     kw = dict(channels=channels, min_area=min_area, gap=gap, neighbors=neighbors)
     threads = min(nb.get_num_threads(), len(frame_iter))
+    # every frame in order: the labels' checksum (the cell table's record) is made on the way
+    hasher = None
+    if frames is None and known_labels_checksum(movie) is None:
+        hasher = LabelsChecksum(movie.labels)
     if threads > 1:
-        tables = _frames_on_threads(movie, frame_iter, threads, kw)
+        tables = _frames_on_threads(movie, frame_iter, threads, kw, hasher)
     else:
-        tables = [measure_frame(movie, t, **kw) for t in frame_iter]
+        tables = []
+        for t in frame_iter:
+            df, lab = measure_frame(movie, t, return_labels=True, **kw)
+            tables.append(df)
+            if hasher is not None:
+                hasher.add(lab)
+    if hasher is not None:
+        hasher.finish()
     return cell_table(tables, [t for t, df in zip(frame_iter, tables) if df is None], movie, channels)
 
 
@@ -444,14 +456,15 @@ def _warn(message: str) -> None:
         sink.append(message)
 
 
-def _frames_on_threads(movie, frame_iter, threads: int, kw) -> list:
+def _frames_on_threads(movie, frame_iter, threads: int, kw, hasher=None) -> list:
     """Frames measured ``threads`` at a time (numba's thread count: the kernels release the
     GIL). Each frame is independent, so the tables are those of the serial loop; the frames'
     warnings are raised here in frame order and the first frame that fails raises its error,
     as the serial loop would (the frames after it are dropped). At most ``2 threads`` frames
     are in flight, so memory stays that of a few frames. Reading a frame holds one lock (the
     movie's files are shared; decoding a compressed page is not thread-safe), measuring it
-    does not."""
+    does not. ``hasher`` (a :class:`~epitool.movie.LabelsChecksum`) is given each frame's
+    labels in frame order, by this thread while the others measure."""
     from concurrent.futures import ThreadPoolExecutor
 
     lock = threading.Lock()
@@ -459,9 +472,9 @@ def _frames_on_threads(movie, frame_iter, threads: int, kw) -> list:
     def one(t):
         _SINK.messages = msgs = []
         try:
-            return measure_frame(movie, t, read_lock=lock, **kw), msgs, None
+            return (*measure_frame(movie, t, read_lock=lock, return_labels=True, **kw), msgs, None)
         except Exception as exc:          # re-raised in frame order below
-            return None, msgs, exc
+            return None, None, msgs, exc
         finally:
             _SINK.messages = None
 
@@ -475,7 +488,7 @@ def _frames_on_threads(movie, frame_iter, threads: int, kw) -> list:
             if len(pending) >= 2 * threads:
                 break
         while pending:
-            df, msgs, exc = pending.pop(0).result()
+            df, lab, msgs, exc = pending.pop(0).result()
             for m in msgs:
                 warnings.warn(m, EpitoolWarning, stacklevel=3)
             if exc is not None:
@@ -483,6 +496,9 @@ def _frames_on_threads(movie, frame_iter, threads: int, kw) -> list:
                     f.cancel()
                 raise exc
             out.append(df)
+            if hasher is not None:
+                hasher.add(lab)
+            del lab
             nxt = next(it, None)
             if nxt is not None:
                 pending.append(pool.submit(one, nxt))
@@ -504,12 +520,12 @@ def _check_measure(movie, channels, min_area) -> list:
 
 
 def measure_frame(movie, t: int, *, channels, min_area=None, gap: int = DEFAULT_GAP,
-                  neighbors: bool = True, read_lock=None):
+                  neighbors: bool = True, read_lock=None, return_labels: bool = False):
     """The rows of frame ``t`` of :func:`measure_cells` (``None`` for a frame without cells):
     one frame read, measured and forgotten (a frame-parallel run measures one per task).
     ``read_lock``: held while the frame's label and image arrays are read (threads measuring
     frames side by side share the movie's file handles; a compressed TIFF page must not be
-    decoded by two threads at once)."""
+    decoded by two threads at once). ``return_labels``: return ``(rows, label frame)``."""
     if not 0 <= t < movie.n_frames:
         raise InputError(f"frame {t} out of range: the movie has {movie.n_frames} frames")
     if read_lock is not None:
@@ -524,8 +540,9 @@ def measure_frame(movie, t: int, *, channels, min_area=None, gap: int = DEFAULT_
         from .contacts import contacts as contacts_fn
     names = getattr(movie.labels, "names", None)
     where = names[t] if names is not None else f"frame {t}"
-    return _frame_table(lab, t, where, movie, channels, min_area_px, gap,
-                        movie.periodic, contacts_fn, images)
+    table = _frame_table(lab, t, where, movie, channels, min_area_px, gap,
+                         movie.periodic, contacts_fn, images)
+    return (table, lab) if return_labels else table
 
 
 def cell_table(tables, empty, movie, channels) -> pd.DataFrame:

@@ -207,31 +207,53 @@ class Movie:
 _CHECKSUMS: dict = {}   # id(labels) -> (weak reference, checksum): computed once per stack
 
 
+class LabelsChecksum:
+    """The running SHA-256 of :func:`labels_checksum`: :meth:`add` the frames in order,
+    then :meth:`finish` (which also remembers the digest for this label stack). A stage
+    that reads every frame anyway (measure) feeds it as it goes, instead of a second pass
+    over the movie."""
+
+    def __init__(self, labels):
+        import hashlib
+
+        self.labels = labels
+        self.h = hashlib.sha256(repr(tuple(labels.shape)).encode())
+        self.frames = 0
+
+    def add(self, frame) -> None:
+        # hashed from the converted array's buffer: no bytes copy (hashlib releases the GIL)
+        self.h.update(np.ascontiguousarray(frame, dtype="<i8"))
+        self.frames += 1
+
+    def finish(self) -> str:
+        if self.frames != self.labels.shape[0]:
+            raise ValueError(f"labels checksum: {self.frames} of {self.labels.shape[0]} frames added")
+        digest = f"sha256:{self.h.hexdigest()}"
+        try:
+            key = id(self.labels)
+            _CHECKSUMS[key] = (weakref.ref(self.labels, lambda _r, k=key: _CHECKSUMS.pop(k, None)), digest)
+        except TypeError:   # an object without weak references: not remembered
+            pass
+        return digest
+
+
 def labels_checksum(movie) -> str | None:
     """SHA-256 of a movie's labels, ``"sha256:..."`` (``None`` without labels).
 
     The labels, not the file: every frame as little-endian int64 with its shape, so the
     same masks give the same checksum from a TIFF, a folder or memory. One pass over the
-    frames, remembered for the same label stack.
+    frames (:class:`LabelsChecksum`), remembered for the same label stack.
     """
-    import hashlib
-
     labels = movie.labels
     if labels is None:
         return None
-    known = _CHECKSUMS.get(id(labels))
-    if known is not None and known[0]() is labels:
-        return known[1]
-    h = hashlib.sha256(repr(tuple(labels.shape)).encode())
+    known = known_labels_checksum(movie)
+    if known is not None:
+        return known
+    h = LabelsChecksum(labels)
     for t in range(labels.shape[0]):
-        h.update(np.ascontiguousarray(labels[t], dtype="<i8").tobytes())
-    digest = f"sha256:{h.hexdigest()}"
-    try:
-        key = id(labels)
-        _CHECKSUMS[key] = (weakref.ref(labels, lambda _r, k=key: _CHECKSUMS.pop(k, None)), digest)
-    except TypeError:   # an object without weak references: not remembered
-        pass
-    return digest
+        h.add(labels[t])
+    return h.finish()
 
 
 def known_labels_checksum(movie) -> str | None:

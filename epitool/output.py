@@ -101,7 +101,12 @@ def write_table(df: pd.DataFrame, path, fmt: str | None = None) -> Path:
     df.attrs = {k: v for k, v in df.attrs.items() if isinstance(v, (str, int, float, bool, type(None)))}
     with atomic_write(path) as fh:
         if fmt == "parquet":
-            df.to_parquet(fh, index=False)
+            # dictionary encoding only where it can pay (integers, flags, texts): pyarrow
+            # tries it on every column by default and, on float columns of distinct values,
+            # gives up after building the dictionary -- 4x the write time for a larger file.
+            # The encoding is invisible to readers (the same values and dtypes come back).
+            dict_cols = [str(c) for c in df.columns if df[c].dtype.kind != "f"]
+            df.to_parquet(fh, index=False, use_dictionary=dict_cols)
         else:
             df.to_csv(fh, index=False, lineterminator="\n")
     return path

@@ -29,20 +29,41 @@ CLUSTER_NAMES = ["background", "NS", "HH", "LL", "LH", "HL", "excluded",
                  "HH rim", "LL rim", "HH+LL rim"]
 
 
-def figure(figsize=(6.0, 4.0), nrows: int = 1, ncols: int = 1, **kw):
-    """A new pyplot-free figure with its Agg canvas; returns ``(fig, axes)``."""
+def figure(figsize=(6.0, 4.0), nrows: int = 1, ncols: int = 1, margins=None, **kw):
+    """A new pyplot-free figure with its Agg canvas; returns ``(fig, axes)``.
+
+    ``margins`` = ``(left, right, bottom, top)`` in inches fixes the space around the axes
+    instead of matplotlib's constrained layout, which lays the figure out by drawing its
+    ticks and labels once more: 35-40 % of a small plot's time (a log-log MSD plot
+    0.52 -> 0.32 CPU s, measured). The figures the analysis stages save use fixed margins;
+    figures composed in notebooks (``margins=None``) keep the constrained layout.
+    """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=figsize, dpi=100, layout="constrained")
+    fig = Figure(figsize=figsize, dpi=100, layout=None if margins else "constrained")
     FigureCanvasAgg(fig)
-    return fig, fig.subplots(nrows, ncols, **kw)
+    axes = fig.subplots(nrows, ncols, **kw)
+    if margins:
+        w, h = figsize
+        left, right, bottom, top = margins
+        fig.subplots_adjust(left=left / w, right=1 - right / w, bottom=bottom / h, top=1 - top / h,
+                            hspace=0.12 if nrows > 1 else None)
+    return fig, axes
 
 
-def _axes(ax, figsize, nrows=1, ncols=1, **kw):
+#: fixed margins (inches: left, right, bottom, top) of the stage figures: tick labels and an
+#: axis label on the left and bottom; room for a title, a colour bar with its label
+_PLAIN = (0.85, 0.15, 0.55, 0.12)
+_TITLED = (0.85, 0.15, 0.55, 0.35)
+_COLORBAR = (0.7, 0.8, 0.55, 0.12)
+_COLORBAR_TITLED = (0.7, 0.8, 0.55, 0.35)
+
+
+def _axes(ax, figsize, nrows=1, ncols=1, margins=None, **kw):
     if ax is not None:
         return ax
-    return figure(figsize, nrows, ncols, **kw)[1]
+    return figure(figsize, nrows, ncols, margins=margins, **kw)[1]
 
 
 def save(ax, path, dpi: int = 120):
@@ -275,7 +296,7 @@ def msd(stats: pd.DataFrame, ax=None, space_unit: str = "", time_unit: str = "")
     (diffusive) and 2 (ballistic). Returns the Axes."""
 
     s = stats[(stats[C.MSD] > 0) & (stats[C.LAG_TIME] > 0)]
-    ax = _axes(ax, (4.5, 3.6))
+    ax = _axes(ax, (4.5, 3.6), margins=_PLAIN)
     if len(s):
         t, m = s[C.LAG_TIME].to_numpy(), s[C.MSD].to_numpy()
         ax.fill_between(t, np.maximum(m - s[C.MSD_STD], m * 1e-3), m + s[C.MSD_STD], alpha=0.25, lw=0)
@@ -302,7 +323,7 @@ def overlap(stats: pd.DataFrame, ageing_table: pd.DataFrame | None = None, ax=No
     """Log-log overlap function Q(Δt) (and one curve per ageing window), with the 1/e
     level and a slope -1 reference. Returns the Axes."""
 
-    ax = _axes(ax, (4.5, 3.6))
+    ax = _axes(ax, (4.5, 3.6), margins=_PLAIN)
     s = stats[(stats[C.Q] > 0) & (stats[C.LAG_TIME] > 0)]
     if len(s):
         t, q = s[C.LAG_TIME].to_numpy(), s[C.Q].to_numpy()
@@ -333,7 +354,7 @@ def wavelet(result, i: int, ax=None, interpolate: bool = False, title=None,
     labelled in ``time_unit`` when given."""
     if result.modulus is None:
         raise InputError("plots.wavelet needs the modulus; use wavelet(..., keep_modulus=True)")
-    ax = _axes(ax, (6, 3.2))
+    ax = _axes(ax, (6, 3.2), margins=_COLORBAR_TITLED if title else _COLORBAR)
     t = result.time
     im = ax.pcolormesh(t, result.periods, result.modulus[i], shading="auto", cmap="viridis")
     ax.figure.colorbar(im, ax=ax, label="power")
@@ -351,7 +372,7 @@ def wavelet(result, i: int, ax=None, interpolate: bool = False, title=None,
 def period_map(tiles: pd.DataFrame, grid_shape, column: str = C.DOMINANT_PERIOD, ax=None,
                unit: str = ""):
     """Map of a per-tile column (e.g. dominant period) on the tile grid."""
-    ax = _axes(ax, (4.5, 4))
+    ax = _axes(ax, (4.5, 4), margins=_COLORBAR)
     img = np.full(grid_shape, np.nan)
     img[tiles[C.TILE_ROW].to_numpy(), tiles[C.TILE_COL].to_numpy()] = tiles[column].to_numpy()
     im = ax.imshow(img, cmap="magma", origin="upper")
@@ -363,7 +384,7 @@ def period_map(tiles: pd.DataFrame, grid_shape, column: str = C.DOMINANT_PERIOD,
 
 def oscillation_dynamics(dynamics: pd.DataFrame, ax=None, time_unit: str = ""):
     """Median and quartiles of ridge power and period over time (two stacked panels)."""
-    ax = _axes(ax, (6, 4.5), 2, 1, sharex=True)
+    ax = _axes(ax, (6, 4.5), 2, 1, margins=_PLAIN, sharex=True)
     for a, key in zip(ax, (C.POWER, C.PERIOD)):
         t = dynamics[C.TIME]
         a.plot(t, dynamics[f"{key}_median"], color="k")
@@ -425,7 +446,7 @@ def velocity_arrows(field: pd.DataFrame, frame: int | None = None, ax=None, spac
                     time_unit: str = ""):
     """Box-mean velocity field of one frame (default: the middle one) as arrows coloured by
     speed, with a colour bar in ``space_unit/time_unit``. Returns the Axes."""
-    ax = _axes(ax, (5.5, 4.6))
+    ax = _axes(ax, (5.5, 4.6), margins=_COLORBAR_TITLED)
     frames = np.unique(field[C.FRAME].to_numpy())
     if frame is None and len(frames):
         frame = int(frames[len(frames) // 2])
@@ -450,7 +471,7 @@ def velocity_arrows(field: pd.DataFrame, frame: int | None = None, ax=None, spac
 def tracks_overlay(tracks: pd.DataFrame, ax=None, space_unit: str = "", max_tracks: int = 2000):
     """Trajectories (centroid paths) of up to ``max_tracks`` tracks, daughters in the colour
     of their own track, divisions marked where a daughter starts. Returns the Axes."""
-    ax = _axes(ax, (5.5, 5.0))
+    ax = _axes(ax, (5.5, 5.0), margins=_TITLED)
     ids = np.unique(tracks[C.TRACK_ID].to_numpy())[:max_tracks]
     sub = tracks[tracks[C.TRACK_ID].isin(ids)].sort_values([C.TRACK_ID, C.FRAME])
     from matplotlib.collections import LineCollection
@@ -486,7 +507,7 @@ def tracks_overlay(tracks: pd.DataFrame, ax=None, space_unit: str = "", max_trac
 def by_class(values, classes, ax=None, label: str = "", order=("HH", "LL", "HL", "LH", "NS")):
     """Box plot of a per-cell or per-tile value by LISA class (classes in ``order``, each
     box labelled with its count). Returns the Axes."""
-    ax = _axes(ax, (4.5, 3.4))
+    ax = _axes(ax, (4.5, 3.4), margins=(0.75, 0.15, 0.7, 0.12))
     v = np.asarray(values, float)
     cl = np.asarray(classes, dtype=object).astype(str)
     data, names = [], []

@@ -613,188 +613,207 @@ def track(labels, min_iou: float = 0.3, mode: str = "greedy", max_gap: int = 0,
     area_t2 = np.zeros(0)
     # sister pairs (track ids) born by a division in frame t
     sis_prev = np.zeros((0, 2), np.int64)
-    for t in range(n_frames - 1):
-        a, b = frame(t), frame(t + 1)
-        if a.shape != b.shape:
-            raise InputError(f"frames {t} and {t + 1} differ in shape: {a.shape} vs {b.shape}")
-        p = _Pairs(a, b, min_px)
-        lab_a = p.ua
-        if t == 0:
-            kept = np.flatnonzero(p.keep_a)
-            prev_ids = np.full(len(lab_a), -1, np.int64)
-            prev_ids[kept] = new_tracks(len(kept))
-            out_frame.append(np.zeros(len(kept), np.int64)); out_label.append(lab_a[kept])
-            out_track.append(prev_ids[kept]); out_iou.append(np.full(len(kept), np.nan))
-        elif not np.array_equal(prev_lab, lab_a):  # pragma: no cover - same frame, same labels
-            raise AssertionError("internal: frame labels changed between frame pairs")
-        src, val = linker(p, min_iou)
-        nb = len(p.ub)
-        ids_b = np.full(nb, -1, np.int64)
-        iou_b = np.full(nb, np.nan)
-        tg = np.flatnonzero(p.keep_b)
-        if divisions == "overlap":
-            # rule N: a daughter born in frame t whose sister has no IoU successor does not
-            # divide (the sister slid over it)
-            newborn = np.zeros(len(lab_a), bool)
-            if len(sis_prev):
-                has_succ = np.zeros(len(lab_a), bool)
-                has_succ[src[src >= 0]] = True
-                succ_of_track = dict(zip(prev_ids[p.keep_a].tolist(), has_succ[p.keep_a].tolist()))
-                both = np.concatenate([sis_prev, sis_prev[:, ::-1]])
-                lonely = np.array([succ_of_track.get(int(b), False) is False
-                                   for b in both[:, 1]], bool)
-                newborn[np.isin(prev_ids, both[lonely, 0])] = True
-            edge_a = None if periodic else _edge_labels(a)
-            # a rounded mother: its area fell to ROUND_SHRINK of its track's largest over
-            # the two frames before
-            known = prev_ids >= 0
-            before = np.full(len(lab_a), np.nan)
-            hk = prev_ids[known]
-            if len(area_t1):
-                before[known] = np.fmax(area_t1[hk], area_t2[hk])
-            with np.errstate(invalid="ignore"):
-                shrunk = p.keep_a & (p.area_a <= ROUND_SHRINK * before)
-            dm, d1, d2 = _share_divisions(p, edge_a, newborn, shrunk, src)
-            # rule R: a rounded mother whose small daughter moved off its footprint
-            at_edge = (np.zeros(len(lab_a), bool) if edge_a is None
-                       else np.isin(lab_a, edge_a))
-            for rule in (_rounded_divisions, _grown_divisions):
-                taken_a = newborn.copy()
-                taken_a[dm] = True
-                taken_b = np.zeros(nb, bool)
-                taken_b[d1] = taken_b[d2] = True
-                if rule is _rounded_divisions:
-                    if not shrunk.any():
+    # the overlaps of the next frame pair are counted on a second thread while this one
+    # links the current pair (the counting kernel releases the GIL; frames are read here,
+    # in frame order); the pairs are the same arrays as counted in turn
+    pool = None
+    if n_frames > 2 and numba.get_num_threads() > 1:
+        from concurrent.futures import ThreadPoolExecutor
+
+        pool = ThreadPoolExecutor(1)
+    ahead = None
+    try:
+        for t in range(n_frames - 1):
+            a, b = frame(t), frame(t + 1)
+            if a.shape != b.shape:
+                raise InputError(f"frames {t} and {t + 1} differ in shape: {a.shape} vs {b.shape}")
+            p = ahead.result() if ahead is not None else _Pairs(a, b, min_px)
+            ahead = None
+            if pool is not None and t + 2 < n_frames:
+                c = frame(t + 2)
+                if c.shape == b.shape:
+                    ahead = pool.submit(_Pairs, b, c, min_px)
+            lab_a = p.ua
+            if t == 0:
+                kept = np.flatnonzero(p.keep_a)
+                prev_ids = np.full(len(lab_a), -1, np.int64)
+                prev_ids[kept] = new_tracks(len(kept))
+                out_frame.append(np.zeros(len(kept), np.int64)); out_label.append(lab_a[kept])
+                out_track.append(prev_ids[kept]); out_iou.append(np.full(len(kept), np.nan))
+            elif not np.array_equal(prev_lab, lab_a):  # pragma: no cover - same frame, same labels
+                raise AssertionError("internal: frame labels changed between frame pairs")
+            src, val = linker(p, min_iou)
+            nb = len(p.ub)
+            ids_b = np.full(nb, -1, np.int64)
+            iou_b = np.full(nb, np.nan)
+            tg = np.flatnonzero(p.keep_b)
+            if divisions == "overlap":
+                # rule N: a daughter born in frame t whose sister has no IoU successor does not
+                # divide (the sister slid over it)
+                newborn = np.zeros(len(lab_a), bool)
+                if len(sis_prev):
+                    has_succ = np.zeros(len(lab_a), bool)
+                    has_succ[src[src >= 0]] = True
+                    succ_of_track = dict(zip(prev_ids[p.keep_a].tolist(), has_succ[p.keep_a].tolist()))
+                    both = np.concatenate([sis_prev, sis_prev[:, ::-1]])
+                    lonely = np.array([succ_of_track.get(int(b), False) is False
+                                       for b in both[:, 1]], bool)
+                    newborn[np.isin(prev_ids, both[lonely, 0])] = True
+                edge_a = None if periodic else _edge_labels(a)
+                # a rounded mother: its area fell to ROUND_SHRINK of its track's largest over
+                # the two frames before
+                known = prev_ids >= 0
+                before = np.full(len(lab_a), np.nan)
+                hk = prev_ids[known]
+                if len(area_t1):
+                    before[known] = np.fmax(area_t1[hk], area_t2[hk])
+                with np.errstate(invalid="ignore"):
+                    shrunk = p.keep_a & (p.area_a <= ROUND_SHRINK * before)
+                dm, d1, d2 = _share_divisions(p, edge_a, newborn, shrunk, src)
+                # rule R: a rounded mother whose small daughter moved off its footprint
+                at_edge = (np.zeros(len(lab_a), bool) if edge_a is None
+                           else np.isin(lab_a, edge_a))
+                for rule in (_rounded_divisions, _grown_divisions):
+                    taken_a = newborn.copy()
+                    taken_a[dm] = True
+                    taken_b = np.zeros(nb, bool)
+                    taken_b[d1] = taken_b[d2] = True
+                    if rule is _rounded_divisions:
+                        if not shrunk.any():
+                            continue
+                        rm, r1, r2 = rule(p, src, shrunk, taken_a, taken_b, at_edge)
+                    else:
+                        rm, r1, r2 = rule(p, src, taken_a, taken_b, at_edge)
+                    if len(rm):
+                        dm, d1, d2 = (np.concatenate([dm, rm]), np.concatenate([d1, r1]),
+                                      np.concatenate([d2, r2]))
+                # daughters leave whatever the IoU linker gave them; a division source keeps
+                # no continuation
+                src = src.copy()
+                src[d1] = src[d2] = -1
+                src[np.isin(src, dm)] = -1
+            has = tg[src[tg] >= 0]
+            n_child = np.bincount(src[has], minlength=len(lab_a))
+            # continuations: the only target of a source, or (rule "overlap") the best of several
+            if divisions == "overlap":
+                o = has[np.lexsort((p.ub[has], -val[has], src[has]))]
+                best = np.ones(len(o), bool)
+                best[1:] = src[o][1:] != src[o][:-1]
+                cont = o[best]
+            else:
+                cont = has[n_child[src[has]] == 1]
+            ids_b[cont] = prev_ids[src[cont]]
+            iou_b[cont] = val[cont]
+            ended_by_division = np.zeros(len(lab_a), bool)
+            sis_now = np.zeros((0, 2), np.int64)
+            if divisions == "overlap":
+                if len(dm):
+                    dau = np.concatenate([d1, d2])
+                    mom = np.concatenate([dm, dm])
+                    o = np.argsort(dau, kind="stable")   # new track ids in target order
+                    dau, mom = dau[o], mom[o]
+                    ids_b[dau] = new_tracks(len(dau), prev_ids[mom])
+                    sis_now = np.column_stack([ids_b[d1], ids_b[d2]])
+                    iou_b[dau] = _pair_iou(p, mom, dau)
+                    ended_by_division[dm] = True
+            else:
+                # TrackMate: the two best targets of a multiply-chosen source are its daughters
+                multi = has[n_child[src[has]] >= 2]
+                if len(multi):
+                    o = multi[np.lexsort((p.ub[multi], -val[multi], src[multi]))]
+                    rank = np.zeros(len(o), np.int64)
+                    s = src[o]
+                    for j in range(1, len(o)):
+                        rank[j] = rank[j - 1] + 1 if s[j] == s[j - 1] else 0
+                    dau = o[rank < 2]
+                    ids_b[dau] = new_tracks(len(dau), prev_ids[src[dau]])
+                    iou_b[dau] = val[dau]
+                ended_by_division = n_child >= 2
+            continued = np.zeros(len(lab_a), bool)
+            continued[src[cont]] = True
+            if divisions == "overlap":
+                # rule C2: an unlinked cell whose majority source has no successor continues it
+                # (a small, fast cell whose IoU fell below min_iou)
+                share = p.cnt / p.area_b[p.ib]
+                cand = (share > DAUGHTER_SHARE) & p.keep_b[p.ib] & (ids_b[p.ib] < 0)
+                cand &= ~continued[p.ia] & ~ended_by_division[p.ia]
+                ca, cb, cc = p.ia[cand], p.ib[cand], p.cnt[cand]
+                o = np.lexsort((p.ub[cb], -cc, ca))
+                one = np.ones(len(o), bool)
+                one[1:] = ca[o][1:] != ca[o][:-1]
+                ca, cb = ca[o][one], cb[o][one]
+                ids_b[cb] = prev_ids[ca]
+                iou_b[cb] = p.iou[cand][o][one]
+                continued[ca] = True
+                # rule C3: a cell still unlinked continues the successor-less source that gave
+                # it the largest share, if over ROUND_SHARE (a small daughter that slid over
+                # its sister, whose own IoU link fell below min_iou)
+                cand = (share > ROUND_SHARE) & p.keep_b[p.ib] & (ids_b[p.ib] < 0)
+                cand &= ~continued[p.ia] & ~ended_by_division[p.ia] & p.keep_a[p.ia]
+                ca, cb, cc = p.ia[cand], p.ib[cand], p.cnt[cand]
+                o = np.lexsort((p.ua[ca], -cc, cb))          # per target: its largest source
+                one = np.ones(len(o), bool)
+                one[1:] = cb[o][1:] != cb[o][:-1]
+                ca, cb, cc, ci = ca[o][one], cb[o][one], cc[o][one], p.iou[cand][o][one]
+                o = np.lexsort((p.ub[cb], -cc, ca))          # per source: its largest target
+                one = np.ones(len(o), bool)
+                one[1:] = ca[o][1:] != ca[o][:-1]
+                ca, cb, ci = ca[o][one], cb[o][one], ci[o][one]
+                ids_b[cb] = prev_ids[ca]
+                iou_b[cb] = ci
+                continued[ca] = True
+            # tracks ending at t (not by division) may be gap-closed later
+            ended = np.flatnonzero(p.keep_a & ~continued & ~ended_by_division)
+            if max_gap > 0 and len(ended):
+                lost[t] = (lab_a[ended], prev_ids[ended])
+            starts = tg[ids_b[tg] < 0]
+            if max_gap > 0 and len(starts) and lost:
+                for s_frame in sorted(lost, reverse=True):
+                    if s_frame == t or s_frame < t + 1 - (max_gap + 1):
                         continue
-                    rm, r1, r2 = rule(p, src, shrunk, taken_a, taken_b, at_edge)
-                else:
-                    rm, r1, r2 = rule(p, src, taken_a, taken_b, at_edge)
-                if len(rm):
-                    dm, d1, d2 = (np.concatenate([dm, rm]), np.concatenate([d1, r1]),
-                                  np.concatenate([d2, r2]))
-            # daughters leave whatever the IoU linker gave them; a division source keeps
-            # no continuation
-            src = src.copy()
-            src[d1] = src[d2] = -1
-            src[np.isin(src, dm)] = -1
-        has = tg[src[tg] >= 0]
-        n_child = np.bincount(src[has], minlength=len(lab_a))
-        # continuations: the only target of a source, or (rule "overlap") the best of several
-        if divisions == "overlap":
-            o = has[np.lexsort((p.ub[has], -val[has], src[has]))]
-            best = np.ones(len(o), bool)
-            best[1:] = src[o][1:] != src[o][:-1]
-            cont = o[best]
-        else:
-            cont = has[n_child[src[has]] == 1]
-        ids_b[cont] = prev_ids[src[cont]]
-        iou_b[cont] = val[cont]
-        ended_by_division = np.zeros(len(lab_a), bool)
-        sis_now = np.zeros((0, 2), np.int64)
-        if divisions == "overlap":
-            if len(dm):
-                dau = np.concatenate([d1, d2])
-                mom = np.concatenate([dm, dm])
-                o = np.argsort(dau, kind="stable")   # new track ids in target order
-                dau, mom = dau[o], mom[o]
-                ids_b[dau] = new_tracks(len(dau), prev_ids[mom])
-                sis_now = np.column_stack([ids_b[d1], ids_b[d2]])
-                iou_b[dau] = _pair_iou(p, mom, dau)
-                ended_by_division[dm] = True
-        else:
-            # TrackMate: the two best targets of a multiply-chosen source are its daughters
-            multi = has[n_child[src[has]] >= 2]
-            if len(multi):
-                o = multi[np.lexsort((p.ub[multi], -val[multi], src[multi]))]
-                rank = np.zeros(len(o), np.int64)
-                s = src[o]
-                for j in range(1, len(o)):
-                    rank[j] = rank[j - 1] + 1 if s[j] == s[j - 1] else 0
-                dau = o[rank < 2]
-                ids_b[dau] = new_tracks(len(dau), prev_ids[src[dau]])
-                iou_b[dau] = val[dau]
-            ended_by_division = n_child >= 2
-        continued = np.zeros(len(lab_a), bool)
-        continued[src[cont]] = True
-        if divisions == "overlap":
-            # rule C2: an unlinked cell whose majority source has no successor continues it
-            # (a small, fast cell whose IoU fell below min_iou)
-            share = p.cnt / p.area_b[p.ib]
-            cand = (share > DAUGHTER_SHARE) & p.keep_b[p.ib] & (ids_b[p.ib] < 0)
-            cand &= ~continued[p.ia] & ~ended_by_division[p.ia]
-            ca, cb, cc = p.ia[cand], p.ib[cand], p.cnt[cand]
-            o = np.lexsort((p.ub[cb], -cc, ca))
-            one = np.ones(len(o), bool)
-            one[1:] = ca[o][1:] != ca[o][:-1]
-            ca, cb = ca[o][one], cb[o][one]
-            ids_b[cb] = prev_ids[ca]
-            iou_b[cb] = p.iou[cand][o][one]
-            continued[ca] = True
-            # rule C3: a cell still unlinked continues the successor-less source that gave
-            # it the largest share, if over ROUND_SHARE (a small daughter that slid over
-            # its sister, whose own IoU link fell below min_iou)
-            cand = (share > ROUND_SHARE) & p.keep_b[p.ib] & (ids_b[p.ib] < 0)
-            cand &= ~continued[p.ia] & ~ended_by_division[p.ia] & p.keep_a[p.ia]
-            ca, cb, cc = p.ia[cand], p.ib[cand], p.cnt[cand]
-            o = np.lexsort((p.ua[ca], -cc, cb))          # per target: its largest source
-            one = np.ones(len(o), bool)
-            one[1:] = cb[o][1:] != cb[o][:-1]
-            ca, cb, cc, ci = ca[o][one], cb[o][one], cc[o][one], p.iou[cand][o][one]
-            o = np.lexsort((p.ub[cb], -cc, ca))          # per source: its largest target
-            one = np.ones(len(o), bool)
-            one[1:] = ca[o][1:] != ca[o][:-1]
-            ca, cb, ci = ca[o][one], cb[o][one], ci[o][one]
-            ids_b[cb] = prev_ids[ca]
-            iou_b[cb] = ci
-            continued[ca] = True
-        # tracks ending at t (not by division) may be gap-closed later
-        ended = np.flatnonzero(p.keep_a & ~continued & ~ended_by_division)
-        if max_gap > 0 and len(ended):
-            lost[t] = (lab_a[ended], prev_ids[ended])
-        starts = tg[ids_b[tg] < 0]
-        if max_gap > 0 and len(starts) and lost:
-            for s_frame in sorted(lost, reverse=True):
-                if s_frame == t or s_frame < t + 1 - (max_gap + 1):
-                    continue
-                if not len(starts):
-                    break
-                l_lab, l_ids = lost[s_frame]
-                q = _Pairs(frame(s_frame), b, min_px, want_a=l_lab, want_b=p.ub[starts])
-                qs, qv = linker(q, min_iou)
-                # one-to-one: no divisions across a gap
-                okq = np.flatnonzero(qs >= 0)
-                okq = okq[np.lexsort((q.ub[okq], -qv[okq], qs[okq]))]
-                firstq = np.ones(len(okq), bool)
-                firstq[1:] = qs[okq][1:] != qs[okq][:-1]
-                okq = okq[firstq]
-                if not len(okq):
-                    continue
-                src_lab = q.ua[qs[okq]]
-                li = np.searchsorted(l_lab, src_lab)  # l_lab is sorted (np.unique order)
-                tgt = np.searchsorted(p.ub, q.ub[okq])
-                ids_b[tgt] = l_ids[li]
-                iou_b[tgt] = qv[okq]
-                keep_l = np.ones(len(l_lab), bool)
-                keep_l[li] = False
-                lost[s_frame] = (l_lab[keep_l], l_ids[keep_l])
-                starts = tg[ids_b[tg] < 0]
-        ids_b[starts] = new_tracks(len(starts))
-        out_frame.append(np.full(len(tg), t + 1, np.int64)); out_label.append(p.ub[tg])
-        out_track.append(ids_b[tg]); out_iou.append(iou_b[tg])
-        if divisions == "overlap":
-            n_tr = len(parent)
-            area_t2 = np.full(n_tr, np.nan)
-            area_t2[:len(area_t1)] = area_t1
-            area_t1 = np.full(n_tr, np.nan)
-            ka = np.flatnonzero(p.keep_a & (prev_ids >= 0))
-            area_t1[prev_ids[ka]] = p.area_a[ka]
-        prev_lab, prev_ids, sis_prev = p.ub, ids_b, sis_now
-        # forget frames and lost tracks the next pair can no longer reach
-        oldest = t + 2 - (max_gap + 1)
-        for k in [k for k in lost if k < oldest or not len(lost[k][0])]:
-            lost.pop(k)
-        for k in [k for k in cache if k < t + 1 and k not in lost]:
-            cache.pop(k)
+                    if not len(starts):
+                        break
+                    l_lab, l_ids = lost[s_frame]
+                    q = _Pairs(frame(s_frame), b, min_px, want_a=l_lab, want_b=p.ub[starts])
+                    qs, qv = linker(q, min_iou)
+                    # one-to-one: no divisions across a gap
+                    okq = np.flatnonzero(qs >= 0)
+                    okq = okq[np.lexsort((q.ub[okq], -qv[okq], qs[okq]))]
+                    firstq = np.ones(len(okq), bool)
+                    firstq[1:] = qs[okq][1:] != qs[okq][:-1]
+                    okq = okq[firstq]
+                    if not len(okq):
+                        continue
+                    src_lab = q.ua[qs[okq]]
+                    li = np.searchsorted(l_lab, src_lab)  # l_lab is sorted (np.unique order)
+                    tgt = np.searchsorted(p.ub, q.ub[okq])
+                    ids_b[tgt] = l_ids[li]
+                    iou_b[tgt] = qv[okq]
+                    keep_l = np.ones(len(l_lab), bool)
+                    keep_l[li] = False
+                    lost[s_frame] = (l_lab[keep_l], l_ids[keep_l])
+                    starts = tg[ids_b[tg] < 0]
+            ids_b[starts] = new_tracks(len(starts))
+            out_frame.append(np.full(len(tg), t + 1, np.int64)); out_label.append(p.ub[tg])
+            out_track.append(ids_b[tg]); out_iou.append(iou_b[tg])
+            if divisions == "overlap":
+                n_tr = len(parent)
+                area_t2 = np.full(n_tr, np.nan)
+                area_t2[:len(area_t1)] = area_t1
+                area_t1 = np.full(n_tr, np.nan)
+                ka = np.flatnonzero(p.keep_a & (prev_ids >= 0))
+                area_t1[prev_ids[ka]] = p.area_a[ka]
+            prev_lab, prev_ids, sis_prev = p.ub, ids_b, sis_now
+            # forget frames and lost tracks the next pair can no longer reach
+            oldest = t + 2 - (max_gap + 1)
+            for k in [k for k in lost if k < oldest or not len(lost[k][0])]:
+                lost.pop(k)
+            for k in [k for k in cache if k < t + 1 and k not in lost]:
+                cache.pop(k)
+
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
 
     tid = np.concatenate(out_track)
     par = np.asarray(parent, np.int64)

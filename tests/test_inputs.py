@@ -285,6 +285,35 @@ def two_movies(tmp_path):
     return pa, pb, pc
 
 
+def test_measure_makes_the_labels_checksum_on_the_way(two_movies):
+    # measure_cells hashes the frames it reads (in frame order, on one or two threads); the
+    # digest equals an independent SHA-256 of the int64 frames, and a subset of frames
+    # leaves nothing remembered
+    import hashlib
+
+    import numba
+
+    from epitool.measure import measure_cells
+    from epitool.movie import known_labels_checksum
+
+    pa = two_movies[0]
+    labels = np.asarray(read_movie(pa).labels)
+    h = hashlib.sha256(repr(labels.shape).encode())
+    for f in labels:
+        h.update(f.astype("<i8").tobytes())
+    old = numba.get_num_threads()
+    try:
+        for threads in (1, min(2, numba.config.NUMBA_NUM_THREADS)):
+            numba.set_num_threads(threads)
+            mv = read_movie(pa)
+            measure_cells(mv, frames=[0, 1])
+            assert known_labels_checksum(mv) is None
+            measure_cells(mv)
+            assert known_labels_checksum(mv) == f"sha256:{h.hexdigest()}"
+    finally:
+        numba.set_num_threads(old)
+
+
 def test_a_cell_table_records_its_movie_and_another_movies_table_is_refused(tmp_path, two_movies, capsys):
     pa, pb, pc = two_movies
     assert cli("measure", pa, "--out", tmp_path / "ma") == 0
