@@ -225,3 +225,23 @@ def test_quick_division_run_is_heun_and_gives_the_jkl_tables(fig6):
     for k in ("amplitude_early", "amplitude_late", "period_early", "period_late",
               "period_iqr_early", "period_iqr_late"):
         assert np.isfinite(div[k]) and div[k] > 0, k
+
+
+def test_late_erk_reference_and_stability_margin(fig6):
+    """The density table's end-of-run ERK numbers against a pivot of the simulation's own
+    cell table, and D dt well below the explicit steppers' limit 2 in every quick run."""
+    d = fig6["density"].set_index("density")
+    sw = pd.read_parquet(fig6["out"] / "sweep_density" / "sweep.parquet")
+    for n in (1.0, 1.6):
+        path = sw[sw["tissue.density"] == n].path.iloc[0]
+        traj = em.Trajectory(fig6["out"] / "sweep_density" / path)
+        t = traj.frames.set_index("frame").time
+        E = traj.cells.pivot(index="frame", columns="cell_id", values="E")
+        E = E[t.loc[E.index].to_numpy() >= t.max() - 100.0 - 1e-9]
+        assert d.loc[n, "sim_E_late_amplitude_median"] == pytest.approx(
+            float(np.median(E.max() - E.min())), rel=1e-12)
+    # ERK keeps its limit cycle at n = 1 and is damped past the Hopf density (1.097)
+    assert d.loc[1.0, "sim_E_late_amplitude_median"] > 1.0
+    assert d.loc[1.6, "sim_E_late_amplitude_median"] < 0.3 * d.loc[1.0, "sim_E_late_amplitude_median"]
+    assert (d.sim_D_max_end_x_dt < 0.5).all()
+    assert fig6["record"]["division"]["1"]["sim_D_max_end_x_dt"] < 0.5

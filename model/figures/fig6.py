@@ -310,6 +310,22 @@ def erk_periods(t: np.ndarray, E: np.ndarray) -> np.ndarray:
     return out
 
 
+def late_erk(traj, last: float = 100.0) -> dict:
+    """The simulation's own ERK at the end of a run (the reference for oscillation death):
+    over the last ``last`` time units, the median over cells of E's range (max - min) and
+    of its mean, and the largest degrader level D in the last frame with D x run.dt (the
+    explicit steppers are unstable for D dt > 2: the -D E term of dE/dt; D has no fixed
+    point, and grows, in a cell held below A = 1 - 1/beta)."""
+    fr = traj.frames
+    c = traj.cells.merge(fr[["frame", "time"]], on="frame")
+    late = c[c.time >= float(fr.time.max()) - last - 1e-9]
+    g = late.groupby("cell_id").E
+    dmax = float(c[c.frame == c.frame.max()].D.max())
+    return {"sim_E_late_amplitude_median": float((g.max() - g.min()).median()),
+            "sim_E_late_mean_median": float(g.mean().median()),
+            "sim_D_max_end": dmax, "sim_D_max_end_x_dt": dmax * float(traj.scene.run.dt)}
+
+
 def dt_check(runs=(("euler", 0.01), ("heun", 0.01), ("heun", 0.005), ("heun", 0.0025)),
              densities=(1.0, 2.0), cells: int = 36, t_end: float = 150.0, v0: float = 0.125,
              seed: int = 1) -> pd.DataFrame:
@@ -644,6 +660,7 @@ def _density(out: Path, p: dict, scheduler, workers):
                 "n_frames": int(movie.n_frames), "dt": float(movie.dt),
                 "sim_E_amplitude_median": float((g.E.max() - g.E.min()).median()),
                 "sim_D_median": float(g.D.mean().median()),
+                **late_erk(traj),
                 "sim_area_cv": float(w.groupby("frame").area.std().mean() / w.area.mean()),
                 "n_HH": int((tiles["class"] == "HH").sum()), "n_LL": int((tiles["class"] == "LL").sum()),
                 "HH_median_period": float(tiles.dominant_period[tiles["class"] == "HH"].median()),
@@ -695,8 +712,51 @@ def _division(out: Path, p: dict, scheduler, workers):
             "period_iqr_early": float((early.period_q3 - early.period_q1).mean()),
             "period_iqr_late": float((late.period_q3 - late.period_q1).mean()),
             "power_early": float(early.power_median.mean()), "power_late": float(late.power_median.mean()),
+            **late_erk(traj),
         }
     return (pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()), summ
+
+
+def division_detrending_check(out, T_c: float, periods: str, quick: bool = False) -> dict:
+    """Post-hoc sensitivity analysis of the division run in ``out`` (not the protocol, chosen
+    after seeing the full run): the same movie and tiles analysed with the sinc cut-off
+    ``T_c`` and period grid ``periods`` instead of the protocol's (T_c = imaging duration,
+    periods up to half of it), whose ridge in the crowding run sits at the top of the
+    period grid (the crowding trend of 1/A). Early vs late third as :func:`run`; the time
+    course with the cone of influence included (as the stage's ensemble dynamics) and
+    excluded.
+
+    Returns
+    -------
+    dict
+        ``{"coi_included": {...}, "coi_excluded": {...}, "T_c", "periods"}``.
+    """
+    import epimodel as em
+    from epitool.oscillations import ensemble_dynamics
+
+    p = PROTOCOL[bool(quick)]["division"]
+    table = pd.read_parquet(Path(out) / "sweep_division" / "sweep.parquet")
+    d = table[table.status == "done"].iloc[0]
+    traj = em.Trajectory(Path(out) / "sweep_division" / d["path"])
+    movie, _, _ = _movie(traj, p)
+    o = _tile_analysis(movie, p["grid"], periods=periods, T_c=T_c, window=p["time_window"])
+    res = {"T_c": float(T_c), "periods": periods}
+    for key, excl in (("coi_included", False), ("coi_excluded", True)):
+        dyn = ensemble_dynamics(o.wavelet, window=p["time_window"], interpolate=True, exclude_coi=excl)
+        dyn = dyn[dyn.n > 0]
+        k = max(1, len(dyn) // 3)
+        early, late = dyn.iloc[:k], dyn.iloc[-k:]
+        res[key] = {"windows": int(len(dyn)),
+                    "amplitude_early": float(early.amplitude_median.mean()),
+                    "amplitude_late": float(late.amplitude_median.mean()),
+                    "period_early": float(early.period_median.mean()),
+                    "period_late": float(late.period_median.mean()),
+                    "period_iqr_early": float((early.period_q3 - early.period_q1).mean()),
+                    "period_iqr_late": float((late.period_q3 - late.period_q1).mean()),
+                    "period_max_grid": float(o.wavelet.periods[-1]),
+                    "table": dyn[["time", "n", "period_median", "period_q1", "period_q3",
+                                  "amplitude_median"]].round(4).to_dict("list")}
+    return res
 
 
 # ---------------------------------------------------------------- figures
@@ -776,8 +836,10 @@ def _plot_density(dens, tiles, hopf, path):
     ax[2].plot(d.density, d.random_pair_phase_coherence, "x--", label="random pairs")
     ax[2].set_ylabel("phase coherence |<exp(i dphi)>|")
     ax[2].legend(fontsize=7)
-    ax[3].semilogy(d.density, d.sim_E_amplitude_median, "o-")
-    ax[3].set_ylabel("simulated ERK amplitude (median cell)")
+    ax[3].semilogy(d.density, d.sim_E_amplitude_median, "o-", label="whole window")
+    ax[3].semilogy(d.density, d.sim_E_late_amplitude_median, "s--", label="last 100 units")
+    ax[3].set_ylabel("simulated ERK range max - min (median cell)")
+    ax[3].legend(fontsize=7)
     for a in ax:
         a.axvline(1 / hopf, color="k", ls=":", lw=0.8)
         a.set_xlabel("density n")
@@ -900,7 +962,8 @@ def run(out, *, quick: bool = False, scheduler=None, workers=None) -> dict:
     files["6e"] = _plot_power(dens, dtiles, out / "fig6e_power.png")
     keep = ["oscillating_fraction", "hour_scale_fraction", "median_dominant_period",
             "median_dominant_period_oscillating", "median_mean_power", "neighbour_phase_coherence",
-            "random_pair_phase_coherence", "sim_E_amplitude_median", "sim_area_cv",
+            "random_pair_phase_coherence", "sim_E_amplitude_median", "sim_E_late_amplitude_median",
+            "sim_D_max_end_x_dt", "sim_area_cv",
             "HH_median_period", "LL_median_period", "n_HH", "n_LL"]
     summary["density"] = {f"{r['density']:g}/{r['seed']}": ({k: r.get(k) for k in keep}
                                                             if r["status"] == "done" else
