@@ -91,12 +91,19 @@ def cell_codes(lisa_frame: pd.DataFrame) -> np.ndarray:
 
 def cluster_code_image(labels: np.ndarray, lisa_frame: pd.DataFrame) -> np.ndarray:
     """Label frame ``(Y, X)`` -> uint8 image of class codes (0 where no cell / not in the table)."""
+    return code_image(labels, lisa_frame[C.LABEL].to_numpy(), cell_codes(lisa_frame))
+
+
+def code_image(labels: np.ndarray, ids: np.ndarray, codes: np.ndarray) -> np.ndarray:
+    """:func:`cluster_code_image` from the frame's label ids and their class codes (a stage
+    makes the codes of the whole table at once: per frame, the text comparisons of
+    :func:`cell_codes` cost more than painting the frame)."""
     lab = np.asarray(labels)
     top = int(lab.max(initial=0))
     lut = np.zeros(top + 1, dtype=np.uint8)
-    ids = lisa_frame[C.LABEL].to_numpy()
+    ids = np.asarray(ids)
     ok = (ids >= 0) & (ids <= top)
-    lut[ids[ok]] = cell_codes(lisa_frame)[ok]
+    lut[ids[ok]] = np.asarray(codes)[ok]
     return lut[lab]
 
 
@@ -249,7 +256,10 @@ def moran_scatter(lisa_table: pd.DataFrame, ax=None, title: str | None = None,
         fig.subplots_adjust(left=0.12, right=0.97, bottom=0.1, top=0.93)
     z = df[C.Z].to_numpy()
     lag = df[C.LAG].to_numpy()
-    sd = df.groupby(C.FRAME)[C.Z].transform(lambda s: np.sqrt(np.mean(s ** 2))).to_numpy()
+    # each frame's root mean square of z (one pass; a groupby-transform called a Python
+    # function per frame)
+    _, inv, cnt = np.unique(df[C.FRAME].to_numpy(), return_inverse=True, return_counts=True)
+    sd = np.sqrt(np.bincount(inv, weights=z * z) / cnt)[inv] if len(z) else z
     sd = np.where(sd > 0, sd, 1.0)
     zs, ls = z / sd, lag / sd
     codes = cell_codes(df)

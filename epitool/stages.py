@@ -854,8 +854,8 @@ def write_lisa(result: LisaResult, folder, movie=None, fmt: str = "parquet", pro
                 return
             # a few frames at a time (threads: numpy indexing and PNG compression release
             # the GIL): the class-code stack never sits in memory whole
-            def one(t, lab, part, name):
-                codes = plots.cluster_code_image(lab, part)
+            def one(t, lab, span, name):
+                codes = plots.code_image(lab, ids_all[span[0]:span[1]], codes_all[span[0]:span[1]])
                 if name is not None:   # straight from the codes through the palette, no matplotlib
                     plots.write_cluster_png(folder / "maps" / f"cluster_map_t{t:04d}.png", lab, codes,
                                             scale=movie.scale, unit=movie.length_unit, title=name)
@@ -866,8 +866,9 @@ def write_lisa(result: LisaResult, folder, movie=None, fmt: str = "parquet", pro
                     if t not in bounds:
                         yield None
                         continue
-                    st, en = bounds[t]
-                    yield (t, movie.frame_labels(t), lt.iloc[st:en], title(t) if t in drawn else None)
+                    yield (t, movie.frame_labels(t), bounds[t], title(t) if t in drawn else None)
+
+            ids_all, codes_all = lt[C.LABEL].to_numpy(), plots.cell_codes(lt)
 
             threads = _lisa_threads_for(movie.n_frames)
             if threads == 1:
