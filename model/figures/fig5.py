@@ -25,12 +25,23 @@ frames every ``every`` steps. A0 and P0 start at the mechanics defaults (1, 3.9)
 with tau = 120 while the tissue divides (the paper does not say otherwise). The density of
 a frame is n = N / box area.
 
-*Quasistatic reference* (the paper's "constant-density simulation data", r = 0): the Figure
-4b protocol (:mod:`epimodel.figures.fig4`: hexagonal IC, no motility, no division, MCFL-I
-with tau_A = tau_P = 1, relaxed ``steps`` steps) at each density of ``densities``: the
-density is raised infinitely slowly (each point is its own relaxed state), not by box
-compression or slow division. Measured over t >= t_end / 2 (:func:`fig4.window_stats`);
-the image asphericity on the render of the last frame.
+*Quasistatic protocols* (the issue: "density raised slowly: box compression or slow
+division -- state which"). (1) The paper's "constant-density simulation data", r = 0: the
+Figure 4b protocol (:mod:`epimodel.figures.fig4`: hexagonal IC, no motility, no division,
+MCFL-I with tau_A = tau_P = 1, relaxed ``steps`` steps) at each density of ``densities``
+(each point its own relaxed state), measured over t >= t_end / 2
+(:func:`fig4.window_stats`), the image asphericity on the render of the last frame.
+(2) The second protocol, *slow division* (``slow``): the division scene at a rate below
+every rate of the sweep, run longer; chosen because it needs no code (one scene value
+through the same sweep, render and measurement) and keeps everything else of the division
+runs. (3) A *box compression* check of branch (1) (``compression``,
+:func:`_compression`): one tissue of the Figure 4b scene compressed affinely in small
+density steps, each followed by relaxation (the simulator has no box-rescale step, so
+this drives :func:`epimodel.simulate.advance` directly; no model file changed).
+
+*Panel h on a larger box* (``xi_box``, :func:`analyse_xi`): the division scene with 4x the
+cells (the paper's 20 x 20 box against its 10 x 10), only the heterogeneity size measured.
+*Fig. 5i* (:func:`_plot_5i`): per-cell line tension colour maps at three densities.
 
 Measurements
 ------------
@@ -69,7 +80,10 @@ Measurements
 Tables: ``frames.parquet`` (one row per frame and run), ``bins.parquet`` (density bins),
 ``windows.parquet`` (sliding MSD exponents), ``n_G.parquet``, ``late_dynamics.parquet``,
 ``ageing.parquet``, ``structure_factor.parquet``, ``moran.parquet``,
-``velocity_snapshots.parquet``, ``quasistatic.parquet``; ``figure.json`` records the run,
+``velocity_snapshots.parquet``, ``quasistatic.parquet``, ``windows_robust.parquet`` (ADDITIONAL
+robust exponents, :data:`ROBUST`), ``xi_box_frames/bins.parquet``,
+``slow_division_frames/bins.parquet``, ``compression.parquet``,
+``line_tension_maps.parquet``; ``figure.json`` records the run,
 the protocol and the summary.
 """
 
