@@ -371,9 +371,12 @@ def _frame_table(lab, t, where, movie, channels, min_area_px, gap, periodic, con
         C.ASPHERICITY: (ar[sl] - 1.0) / (ar[sl] + 1.0),
     }
     if contacts_fn is not None:
-        con = contacts_fn(lab, gap=gap, periodic=periodic)
-        nn = con.groupby(C.FOCAL).size() if len(con) else pd.Series(dtype=np.int64)
-        data[C.N_NEIGHBORS] = nn.reindex(ids[sl], fill_value=0).to_numpy(np.int64)
+        # the frame's contact rows (sorted by focal label): a cell's neighbours are its rows
+        foc = contacts_fn(lab, gap, periodic, where)[0]
+        u, cnt = np.unique(foc, return_counts=True)
+        pos = np.minimum(np.searchsorted(u, ids[sl]), max(len(u) - 1, 0))
+        hit = (u[pos] == ids[sl]) if len(u) else np.zeros(n, bool)
+        data[C.N_NEIGHBORS] = np.where(hit, cnt[pos] if len(u) else 0, 0).astype(np.int64)
     else:
         data[C.N_NEIGHBORS] = np.full(n, -1, np.int64)
     data[C.TOUCHES_BORDER] = np.zeros(n, bool) if periodic else _border_cells(compact, n)[sl]
@@ -421,7 +424,7 @@ def measure_cells(movie, *, channels=None, min_area: float | None = None, gap: i
         frame contributes no rows and an :class:`~epitool.EpitoolWarning`.
     """
     movie = _as_movie(movie, pixel_size)
-    channels = _check_measure(movie, channels, min_area)
+    channels = _check_measure(movie, channels, min_area, gap)
     frame_iter = range(movie.n_frames) if frames is None else [int(f) for f in frames]
     kw = dict(channels=channels, min_area=min_area, gap=gap, neighbors=neighbors)
     threads = min(nb.get_num_threads(), len(frame_iter))
@@ -505,7 +508,7 @@ def _frames_on_threads(movie, frame_iter, threads: int, kw, hasher=None) -> list
     return out
 
 
-def _check_measure(movie, channels, min_area) -> list:
+def _check_measure(movie, channels, min_area, gap=DEFAULT_GAP) -> list:
     if movie.labels is None:
         raise InputError("the movie has no label masks (a TIFF not named *mask*/*label*/*seg* is "
                          "read as images): pass --kind labels (kind='labels') if it holds masks, "
@@ -516,6 +519,8 @@ def _check_measure(movie, channels, min_area) -> list:
             raise InputError(f"no image channel {ch!r}; available: {sorted(movie.images)}")
     if min_area is not None and not (min_area >= 0):
         raise InputError(f"min_area must be >= 0; got {min_area!r}")
+    if isinstance(gap, bool) or not isinstance(gap, (int, np.integer)) or gap < 0:
+        raise InputError(f"gap must be an integer number of pixels >= 0; got {gap!r}")
     return channels
 
 
@@ -537,7 +542,7 @@ def measure_frame(movie, t: int, *, channels, min_area=None, gap: int = DEFAULT_
     min_area_px = None if min_area is None else float(min_area) / movie.scale ** 2
     contacts_fn = None
     if neighbors:
-        from .contacts import contacts as contacts_fn
+        from .contacts import frame_contacts as contacts_fn
     names = getattr(movie.labels, "names", None)
     where = names[t] if names is not None else f"frame {t}"
     table = _frame_table(lab, t, where, movie, channels, min_area_px, gap,

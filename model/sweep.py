@@ -423,6 +423,18 @@ def _points(base, grid) -> list[dict]:
     return points
 
 
+def _same_toml(a, b) -> bool:
+    """Two parsed scenes are the same, NaN equal to NaN (a scene may hold ``nan``, e.g. an
+    unset ERK start value; ``==`` on the dicts would call every such point changed)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_same_toml(a[k], b[k]) for k in a)
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(_same_toml(x, y) for x, y in zip(a, b))
+    if isinstance(a, float) and isinstance(b, float) and a != a and b != b:
+        return True
+    return a == b
+
+
 def _check_out(out: Path, points) -> None:
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {out}: is a file")
@@ -432,8 +444,9 @@ def _check_out(out: Path, points) -> None:
     for p in points:
         f = out / "points" / p["id"] / "scene.toml"
         if f.exists():
+            text = f.read_text()
             try:
-                same = tomllib.loads(f.read_text()) == tomllib.loads(p["scene"])
+                same = text == p["scene"] or _same_toml(tomllib.loads(text), tomllib.loads(p["scene"]))
             except tomllib.TOMLDecodeError:
                 same = False
             if not same:

@@ -345,3 +345,26 @@ def test_scene_names_its_summaries_and_out_must_be_a_sweep_folder(tmp_path, caps
                    "--workers", "0"])
     assert rc == 2 and "different scene" in capsys.readouterr().err
     pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "named" / "sweep.parquet"), t)
+
+
+def test_a_point_whose_scene_holds_nan_is_the_same_point(tmp_path):
+    # a scene with nan (e.g. an unset ERK start value) was "run with a different scene" on
+    # every re-run, since nan != nan: compared NaN-aware (and as text first), it is reused;
+    # a changed value is still refused
+    import tomllib
+
+    from epimodel.sweep import _check_out, _same_toml
+    from epitool.errors import InputError
+
+    text = "[effects.mcfl2]\nE0 = nan\nalpha = 2.25\n[run]\nsteps = [1, 2.5]\n"
+    assert tomllib.loads(text) != tomllib.loads(text)          # why the old check failed
+    assert _same_toml(tomllib.loads(text), tomllib.loads(text.replace("2.25", "2.250")))
+    assert not _same_toml(tomllib.loads(text), tomllib.loads(text.replace("2.25", "2.3")))
+    assert not _same_toml(tomllib.loads(text), tomllib.loads(text.replace("E0 = nan", "E0 = 1.0")))
+    point = tmp_path / "points" / "p1"
+    point.mkdir(parents=True)
+    (point / "scene.toml").write_text(text)
+    (tmp_path / "sweep.json").write_text("{}")
+    _check_out(tmp_path, [{"id": "p1", "scene": text.replace("alpha = 2.25", "alpha = 2.250")}])
+    with pytest.raises(InputError, match="different scene"):
+        _check_out(tmp_path, [{"id": "p1", "scene": text.replace("2.25", "2.5")}])
