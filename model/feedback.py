@@ -299,12 +299,27 @@ def _mcfl2_update(dt, noise, k0, area, perim, A0, P0, M, E, D, alpha, beta, tau_
             d = _d_half(D[i], A, h, tau_D, beta, D0)
         m = M[i]
         e = E[i]
-        k1m, k1e = _bruss_rhs(m, e, d, a, b, c)
-        k2m, k2e = _bruss_rhs(m + h * k1m, e + h * k1e, d, a, b, c)
-        k3m, k3e = _bruss_rhs(m + h * k2m, e + h * k2e, d, a, b, c)
-        k4m, k4e = _bruss_rhs(m + dt * k3m, e + dt * k3e, d, a, b, c)
-        m1 = m + dt / 6.0 * (k1m + 2.0 * k2m + 2.0 * k3m + k4m)
-        e1 = e + dt / 6.0 * (k1e + 2.0 * k2e + 2.0 * k3e + k4e)
+        # RK4 is stable for |lambda dt| < 2.78 on the negative real axis; a compressed cell
+        # (A < 1 - 1/beta) has no fixed point of D, whose growth makes the -D E decay stiff.
+        # Where the Jacobian's infinity norm times dt exceeds 1 the step is split into that
+        # many RK4 substeps (one substep otherwise: the very operations of a single step)
+        cme = 2.0 * c * m * e
+        cmm = c * m * m
+        rho = max(abs(cme - (b + 1.0)) + cmm, abs(b - cme) + cmm + d)
+        nsub = 1
+        if rho * dt > 1.0:
+            nsub = int(math.ceil(rho * dt))
+        hs = dt / nsub
+        hh = 0.5 * hs
+        m1 = m
+        e1 = e
+        for _s in range(nsub):
+            k1m, k1e = _bruss_rhs(m1, e1, d, a, b, c)
+            k2m, k2e = _bruss_rhs(m1 + hh * k1m, e1 + hh * k1e, d, a, b, c)
+            k3m, k3e = _bruss_rhs(m1 + hh * k2m, e1 + hh * k2e, d, a, b, c)
+            k4m, k4e = _bruss_rhs(m1 + hs * k3m, e1 + hs * k3e, d, a, b, c)
+            m1 = m1 + hs / 6.0 * (k1m + 2.0 * k2m + 2.0 * k3m + k4m)
+            e1 = e1 + hs / 6.0 * (k1e + 2.0 * k2e + 2.0 * k3e + k4e)
         M[i] = m1
         E[i] = e1
         D[i] = ds + (d - ds) * q if (tau_D > 0.0 and not lin) else _d_half(d, A, h, tau_D, beta, D0)

@@ -105,6 +105,35 @@ def test_mcfl2_kernel_matches_twin(rng, dt):
         np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-14)
 
 
+def test_mcfl2_stays_stable_in_a_compressed_cell():
+    """A cell held at A = 0.5 < 1 - 1/beta has no fixed point of D: D grows as exp(0.044 t)
+    (tau_D = 10) and the -D E decay of ERK becomes stiff. A single RK4 step per time step
+    diverged once D dt > 2.78 (the Figure 6 division run came within 2.44 of it); the
+    substeps keep M, E bounded and on a stiff (Radau) solution: M to 1e-10, E within the
+    splitting's lag of D over half a step (lambda_D dt / 2 = 2.2e-4 at dt = 0.01), halving
+    with dt."""
+    from scipy.integrate import solve_ivp
+
+    p = dict(M2P, tau_D=10.0)
+    A, t_end = 0.5, 200.0
+    m0, e0 = M2.fixed_point()
+
+    def f(t, y):
+        M, E, D = y
+        return [p["a"] - (p["b"] + 1) * M + p["c"] * M * M * E, p["b"] * M - p["c"] * M * M * E - D * E,
+                (-(D - p["D0"]) - p["beta"] * D * (A - 1)) / p["tau_D"]]
+
+    ref = solve_ivp(f, (0, t_end), [m0 * 1.1, e0, M2.D0], method="Radau", rtol=1e-13, atol=1e-16).y[:, -1]
+    errs = []
+    for dt in (0.02, 0.01):
+        hist, (_, _, M, E, D) = _run_cell([A], int(round(t_end / dt)), dt=dt, record=100, tau_D=10.0)
+        assert np.isfinite(hist).all() and hist.min() > 0 and hist.max() < 4
+        assert D[0] * dt > 20        # far past the single step's stability limit
+        assert M[0] == pytest.approx(ref[0], rel=1e-9)
+        errs.append(abs(E[0] / ref[1] - 1))
+    assert errs[1] < 2.5e-4 and 1.8 < errs[0] / errs[1] < 2.3
+
+
 @pytest.mark.parametrize("tau,tol", [(120.0, 1e-5), (0.5, 1e-2), (0.01, 2e-2)])
 def test_mcfl1_mcfl2_against_solve_ivp(tau, tol):
     """Fixed area 0.9: the coupled M, E, D, A0, P0 against DOP853; error falls with dt.

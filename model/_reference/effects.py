@@ -43,12 +43,20 @@ def _rhs(M, E, D, a, b, c):
 
 def mcfl2_step(dt, area, A0, P0, M, E, D, alpha, beta, tau_D, a, b, c, D0, E0, tau_A, tau_P):
     d = _d_exact(D, area, dt / 2, tau_D, beta, D0)
-    k1 = _rhs(M, E, d, a, b, c)
-    k2 = _rhs(M + dt / 2 * k1[0], E + dt / 2 * k1[1], d, a, b, c)
-    k3 = _rhs(M + dt / 2 * k2[0], E + dt / 2 * k2[1], d, a, b, c)
-    k4 = _rhs(M + dt * k3[0], E + dt * k3[1], d, a, b, c)
-    M1 = M + dt / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
-    E1 = E + dt / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
+    # stiff cells (growing D): as many RK4 substeps as dt times the Jacobian's infinity
+    # norm at the step's start, when that exceeds 1
+    rho = np.maximum(np.abs(2 * c * M * E - (b + 1)) + c * M * M, np.abs(b - 2 * c * M * E) + c * M * M + d)
+    nsub = np.where(rho * dt > 1.0, np.ceil(rho * dt), 1.0)
+    h = dt / nsub
+    M1, E1 = M.copy(), E.copy()
+    for s in range(int(nsub.max(initial=1))):
+        on = s < nsub
+        k1 = _rhs(M1, E1, d, a, b, c)
+        k2 = _rhs(M1 + h / 2 * k1[0], E1 + h / 2 * k1[1], d, a, b, c)
+        k3 = _rhs(M1 + h / 2 * k2[0], E1 + h / 2 * k2[1], d, a, b, c)
+        k4 = _rhs(M1 + h * k3[0], E1 + h * k3[1], d, a, b, c)
+        M1 = np.where(on, M1 + h / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0]), M1)
+        E1 = np.where(on, E1 + h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1]), E1)
     D1 = _d_exact(d, area, dt / 2, tau_D, beta, D0)
     de = alpha * ((E + E1) / 2 - E0)
     fA = 1 - np.exp(-dt / tau_A)
