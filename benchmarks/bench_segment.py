@@ -43,11 +43,14 @@ CONDITIONS = {
 D_TRUE = 22.0
 
 
-def _cases(names, seeds, size):
+def calibration_cases(names=None, seeds=(1, 2), size=320):
+    """The calibration tissues: ``(name, labels, image, true median diameter)`` for each
+    tissue of :data:`CONDITIONS` named (all by default) and each seed (tissue seed
+    ``100 + s``, image seed ``200 + s``)."""
     from epitool.synthetic import equivalent_diameters, membrane_image, varied_tissue
 
     out = []
-    for name in names:
+    for name in (list(CONDITIONS) if names is None else names):
         kw = dict(CONDITIONS[name])
         spread = kw.pop("size_spread")
         for s in seeds:
@@ -93,7 +96,7 @@ def run(quick: bool = False, out: Path | None = None) -> dict:
     seeds = [1] if quick else [1, 2]
     names = ["size spread", "noisy", "all of these"] if quick else list(CONDITIONS)
     ratios = [0.5, 1.0, 1.5] if quick else [0.5, 0.75, 0.9, 1.0, 1.15, 1.33, 1.5]
-    cases = _cases(names, seeds, size)
+    cases = calibration_cases(names, seeds, size)
     sg.watershed_frame(cases[0][2][:64, :64], 20.0)  # compile the numba helper first
     res = {"ratio": {}, "conditions": {}, "noise": {}, "settings": {}}
     methods = {"epitool watershed": sg.watershed_frame, "plain watershed (peer)": plain_watershed}

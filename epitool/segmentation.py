@@ -29,6 +29,14 @@ F1 against ``d / d_true`` on varied synthetic tissues). ``cell_diameter="auto"``
   spots and gaps in a junction count little;
 * regions smaller than ``min_area`` (default 10 % of the area of a disk of diameter d)
   are merged first, into the neighbour across their weakest boundary;
+* the lines between the merged regions are redrawn on a finer image (smoothed at 0.6 x
+  ``sigma``, flattened by the same local levels): a watershed from each region's core
+  (the pixels at least 2 px inside it), so the regions keep their labels and places and
+  only the lines move onto the finer image's ridges; then the regions are merged once
+  more on that image, while the cost is below 0.38 (its noise lifts every cost a little).
+  On the calibration tissues this removes a fifth of the false regions (49 -> 39 over 18
+  images) and finds a few more cells; it does not place the lines closer to the truth on
+  average (0.48 -> 0.50 px);
 * foreground: ``foreground="all"`` for confluent monolayers (default); ``"otsu"`` keeps
   pixels brighter than Otsu's threshold of the smoothed image (for ``boundary="dark"``
   images of sparse cells).
@@ -72,6 +80,12 @@ _NBINS = 64
 #: enclosed regions of a skeleton smaller than this (px) are pockets of the lines, not cells
 _SKELETON_POCKET = 5
 _LO, _HI = -0.5, 2.0
+#: the lines between regions are redrawn on the image smoothed at this fraction of the
+#: smoothing sigma (0 = off), from region cores of ``_CORE_PX`` px (:func:`_redraw_boundaries`),
+#: and merged once more on that image while the cost is below ``_MERGE_COST_FINE`` (0 = off)
+_REFINE = 0.6
+_CORE_PX = 2.0
+_MERGE_COST_FINE = 0.38
 
 
 def _params(d_px: float, min_area_px):
@@ -243,9 +257,55 @@ def watershed_frame(img: np.ndarray, d_px: float, boundary: str = "bright", fore
     if mask is not None:
         seeds &= mask
     markers = ndimage.label(seeds)[0]
+    del seeds
     basins = watershed(f, markers, mask=mask)
-    lab = _merge_basins(basins, f, _MERGE_COST, min_area_px)
-    return relabel_sequential(lab.astype(np.int32))[0].astype(np.int32)
+    del markers
+    lab = relabel_sequential(_merge_basins(basins, f, _MERGE_COST, min_area_px).astype(np.int32))[0]
+    del basins, f
+    if _REFINE > 0:
+        # the finer image, flattened by the local levels of the merging scale so that dim
+        # and bright parts of the field weigh alike
+        fine = ndimage.gaussian_filter(a, _REFINE * sigma)
+        fine -= low
+        fine /= np.maximum(high - low, 1e-3)
+        del low, high, smooth
+        lab = _redraw_boundaries(lab, fine, mask)
+        if _MERGE_COST_FINE > 0:
+            lab = relabel_sequential(_merge_basins(lab, fine, _MERGE_COST_FINE, min_area_px))[0]
+    return lab.astype(np.int32)
+
+
+def _redraw_boundaries(lab: np.ndarray, fine: np.ndarray, mask) -> np.ndarray:
+    """Redraw the lines between the merged regions ``lab`` on the finer image ``fine``.
+
+    The regions were drawn as watershed lines of the image smoothed at the merging scale,
+    which can move a line by a pixel or two off a blurred membrane -- enough to put a
+    cell's overlap with its region just under IoU 0.5 next to a small neighbour. Each
+    region keeps its core (the pixels at least ``_CORE_PX`` from its boundary, or its
+    deepest pixels where it is thinner) as the marker of a watershed of ``fine``: every
+    region keeps its label and its place, only the lines between regions move onto the
+    membrane ridges of the finer scale.
+    """
+    from scipy import ndimage
+    from skimage.segmentation import watershed
+
+    edge = np.zeros(lab.shape, bool)
+    dx = lab[:, :-1] != lab[:, 1:]
+    dy = lab[:-1, :] != lab[1:, :]
+    edge[:, :-1] |= dx
+    edge[:, 1:] |= dx
+    edge[:-1, :] |= dy
+    edge[1:, :] |= dy
+    del dx, dy
+    dist = ndimage.distance_transform_edt(~edge).astype(np.float32)
+    del edge
+    deepest = np.zeros(int(lab.max()) + 1, np.float32)
+    np.maximum.at(deepest, lab.ravel(), dist.ravel())
+    core = dist >= np.minimum(np.float32(_CORE_PX), deepest[lab])
+    del dist
+    markers = np.where(core & (lab > 0), lab, 0).astype(np.int32)
+    del core
+    return watershed(fine, markers, mask=mask).astype(np.int32)
 
 
 def is_skeleton(img: np.ndarray) -> bool:

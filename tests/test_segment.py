@@ -124,6 +124,62 @@ def test_f1_over_the_diameter_range(name, ratio):
     assert match_scores(seg, lab)["f1"] >= 0.95
 
 
+#: the diameters tried, over the true median: the range in which any D must do (issue 15)
+D_GRID = (0.75, 0.9, 1.0, 1.15, 1.33)
+
+
+@pytest.mark.parametrize("name", ["size spread", "all of these", "noisy", "debris", "blurred",
+                                  "uneven light", "plain"])
+def test_f1_over_the_diameter_grid_on_the_calibration_tissues(name):
+    """Issue 15, point 1: on every tissue of the benchmark's calibration set (7 kinds x
+    seeds 1, 2, 320 x 320 px, D_true = 22 px) any D in 0.75-1.33 x the true median diameter
+    gives F1 >= 0.95 (IoU 0.5). The widest size spread and all effects at once were the
+    last under the bar (0.946, 0.948) before the lines were redrawn on the finer image."""
+    from epitool.benchmarks.bench_segment import calibration_cases
+
+    worst = min(match_scores(watershed_frame(img, r * d_true), lab)["f1"]
+                for _, lab, img, d_true in calibration_cases([name]) for r in D_GRID)
+    assert worst >= 0.95
+
+
+def test_redrawn_lines_keep_the_regions():
+    """The redraw moves only the lines between the merged regions: the same labels in the
+    same places (each region's IoU with itself before the redraw > 0.8), each in one
+    piece, and the lines no farther from the true ones (mean distance within 0.05 px)."""
+    import epitool.segmentation as sg
+    from scipy import ndimage
+
+    from epitool.tracking import pair_counts
+
+    lab, img, d_true = varied_case("spread", seed=2)
+    saved = sg._REFINE, sg._MERGE_COST_FINE
+    try:
+        sg._REFINE = 0.0
+        coarse = watershed_frame(img, d_true)
+        sg._REFINE, sg._MERGE_COST_FINE = saved[0], 0.0
+        redrawn = watershed_frame(img, d_true)
+    finally:
+        sg._REFINE, sg._MERGE_COST_FINE = saved
+    assert redrawn.max() == coarse.max()
+    assert all(ndimage.label(redrawn[sl] == i)[1] == 1
+               for i, sl in enumerate(ndimage.find_objects(redrawn), 1))
+    lp, lc, n = pair_counts(redrawn, coarse)
+    same = lp == lc
+    area_r, area_c = np.bincount(redrawn.ravel()), np.bincount(coarse.ravel())
+    iou = n[same] / (area_r[lp[same]] + area_c[lc[same]] - n[same])
+    assert len(iou) == coarse.max() and iou.min() > 0.8
+
+    def line_distance(pred):
+        def edges(x):
+            e = np.zeros(x.shape, bool)
+            e[:, :-1] |= x[:, :-1] != x[:, 1:]
+            e[:-1, :] |= x[:-1, :] != x[1:, :]
+            return e
+        return ndimage.distance_transform_edt(~edges(lab))[edges(pred)].mean()
+
+    assert line_distance(redrawn) < line_distance(coarse) + 0.05
+
+
 def test_auto_diameter_estimate_and_record():
     lab, img, d_true = varied_case("spread", seed=2)
     assert estimate_diameter(img) == pytest.approx(d_true, rel=0.1)
