@@ -6,11 +6,15 @@
 Varied synthetic tissues (:func:`epitool.synthetic.varied_tissue`: power-diagram cells of
 unequal size, 4-8 sides; :func:`epitool.synthetic.membrane_image` with junctions and
 cytoplasm of unequal brightness, uneven illumination, bright debris spots, blur, noise)
-are segmented by the built-in watershed and, in the same run, by the peer: scikit-image's
-plain marker watershed with seeds from the diameter (the minima of the image smoothed at
-d/5, at least 0.3 d apart; smoothing d/10 -- epitool's watershed before issue 15). F1
-against the true labels at IoU 0.5 (epitool.match_scores); ``D / D_true`` is the diameter
-given over the true median equivalent-circle diameter (22 px).
+are segmented by the built-in watershed, in the same run by the same watershed without the
+last step (lines redrawn on the finer image and merged once more there, added when issue 15
+point 1 was closed: "before redraw"), and by the peer: scikit-image's plain marker
+watershed with seeds from the diameter (the minima of the image smoothed at d/5, at least
+0.3 d apart; smoothing d/10 -- epitool's watershed before issue 15). F1 against the true
+labels at IoU 0.5 (epitool.match_scores); ``D / D_true`` is the diameter given over the
+true median equivalent-circle diameter (22 px). The calibration set is seeds 1 and 2 of
+each tissue (:func:`calibration_cases`, also used by ``tests/test_segment.py``); seeds 3-6
+are held out (never used to choose a setting) and reported apart.
 """
 
 from __future__ import annotations
@@ -77,6 +81,46 @@ def plain_watershed(img, d):
     return watershed(ndimage.gaussian_filter(a, max(1.0, d / 10)), markers)
 
 
+def before_redraw(img, d):
+    """epitool's watershed without the redraw and second merge on the finer image."""
+    import epitool.segmentation as sg
+
+    saved = sg._REFINE
+    sg._REFINE = 0.0
+    try:
+        return sg.watershed_frame(img, d)
+    finally:
+        sg._REFINE = saved
+
+
+def low_contrast_share(names, seeds, size):
+    """Per tissue: the true cells, the share of cells below half contrast in the noise-free
+    image (darkest pixel more than half the brightest: the membrane and PSF cover the
+    interior), the share below 0.45 x the median diameter, and the F1 ceiling if exactly the
+    low-contrast cells were missed (2 (n - k) / (2 n - k))."""
+    from scipy import ndimage
+
+    from epitool.synthetic import equivalent_diameters, membrane_image
+
+    rows = []
+    for name in names:
+        kw = dict(CONDITIONS[name])
+        kw.pop("size_spread")
+        kw["noise"] = 0.0
+        n = k = small = 0
+        for s_ in seeds:
+            (_, lab, _, d_true), = calibration_cases([name], (s_,), size)
+            clean = membrane_image(lab, seed=200 + s_, **kw)
+            idx = np.arange(1, lab.max() + 1)
+            lo = ndimage.minimum(clean, lab, idx)
+            hi = ndimage.maximum(clean, lab, idx)
+            k += int(np.sum(lo > 0.5 * hi))
+            small += int(np.sum(equivalent_diameters(lab) < 0.45 * d_true))
+            n += len(idx)
+        rows.append([name, n, 100.0 * k / n, 100.0 * small / n, 2 * (n - k) / (2 * n - k)])
+    return rows
+
+
 def _score(fn, cases, ratio):
     from epitool.segmentation import match_scores
 
@@ -89,6 +133,25 @@ def _score(fn, cases, ratio):
     return f1, t / len(cases)
 
 
+def _score_together(methods, cases, ratio):
+    """F1 per case and mean time per image of each method, the methods taking turns image
+    by image (a busy machine slows them alike)."""
+    from epitool.segmentation import match_scores
+
+    f1 = {k: [] for k in methods}
+    t = dict.fromkeys(methods, 0.0)
+    for _, lab, img, d_true in cases:
+        for label, fn in methods.items():
+            t0 = time.perf_counter()
+            seg = fn(img, ratio * d_true)
+            t[label] += time.perf_counter() - t0
+            f1[label].append(match_scores(seg, lab)["f1"])
+    return f1, {k: v / len(cases) for k, v in t.items()}
+
+
+BAR = (0.75, 1.33)
+
+
 def run(quick: bool = False, out: Path | None = None) -> dict:
     import epitool.segmentation as sg
 
@@ -98,15 +161,19 @@ def run(quick: bool = False, out: Path | None = None) -> dict:
     ratios = [0.5, 1.0, 1.5] if quick else [0.5, 0.75, 0.9, 1.0, 1.15, 1.33, 1.5]
     cases = calibration_cases(names, seeds, size)
     sg.watershed_frame(cases[0][2][:64, :64], 20.0)  # compile the numba helper first
-    res = {"ratio": {}, "conditions": {}, "noise": {}, "settings": {}}
-    methods = {"epitool watershed": sg.watershed_frame, "plain watershed (peer)": plain_watershed}
+    res = {"ratio": {}, "conditions": {}, "noise": {}, "settings": {}, "held_out": {}, "contrast": {}}
+    methods = {"epitool watershed": sg.watershed_frame, "before redraw": before_redraw,
+               "plain watershed (peer)": plain_watershed}
 
     rows = []
+    per_case = {}  # (method, ratio) -> F1 per case
     for r in ratios:
-        for label, fn in methods.items():
-            f1, t = _score(fn, cases, r)
-            rows.append([r, label, float(np.mean(f1)), float(np.min(f1)), t])
+        f1, t = _score_together(methods, cases, r)
+        for label in methods:
+            per_case[label, r] = f1[label]
+            rows.append([r, label, float(np.mean(f1[label])), float(np.min(f1[label])), t[label]])
             res["ratio"][f"{label}@{r}"] = rows[-1][2:]
+    in_bar = [r for r in ratios if BAR[0] <= r <= BAR[1]]
     tables = [Table(
         f"F1 (IoU 0.5) versus the diameter given, D / D_true, {size}x{size} px, "
         f"{len(names)} tissues x {len(seeds)} seeds", ["D / D_true", "method", "F1 mean", "F1 min",
@@ -114,19 +181,52 @@ def run(quick: bool = False, out: Path | None = None) -> dict:
         kind="accuracy_vs_time", time=["s/frame"], accuracy=["F1 mean", "F1 min"],
         labels=["D / D_true", "method"],
         intro=("D_true = the true median equivalent-circle diameter; the bar is F1 >= 0.95 "
-               "for D within 0.75-1.33 x D_true. Tissues: " + ", ".join(names) + "."))]
+               "for D within 0.75-1.33 x D_true on every tissue. Tissues: " + ", ".join(names)
+               + ". The three methods take turns image by image, so their times compare "
+                 "within the run."))]
 
     crow = []
     for name in names:
-        sub = [c for c in cases if c[0] == name]
-        for label, fn in methods.items():
-            f1, t = _score(fn, sub, 1.0)
-            crow.append([name, label, float(np.min(f1)), t])
+        idx = [i for i, c in enumerate(cases) if c[0] == name]
+        for label in methods:
+            at1 = min(per_case[label, 1.0][i] for i in idx)
+            worst = min(per_case[label, r][i] for r in in_bar for i in idx) if in_bar else float("nan")
+            crow.append([name, label, at1, worst])
             res["conditions"][f"{label}@{name}"] = crow[-1][2:]
-    tables.append(Table("F1 per tissue at D = D_true (minimum over seeds)",
-                        ["tissue", "method", "F1 min", Column("s/frame", "s")], crow,
-                        kind="accuracy_vs_time", time=["s/frame"], accuracy=["F1 min"],
+    tables.append(Table("F1 per tissue (minimum over seeds) at D = D_true and over D = 0.75-1.33 x D_true",
+                        ["tissue", "method", "F1 min at D_true", "F1 min over the D range"], crow,
                         labels=["tissue", "method"]))
+
+    # seeds never used to choose a setting: the spread of one tissue kind from seed to seed
+    held_seeds = [3] if quick else [3, 4, 5, 6]
+    held = calibration_cases(names, held_seeds, size)
+    f1, t = _score_together({k: methods[k] for k in ("epitool watershed", "before redraw")}, held, 1.0)
+    hrow = []
+    for name in names:
+        idx = [i for i, c in enumerate(held) if c[0] == name]
+        for label in f1:
+            v = [f1[label][i] for i in idx]
+            hrow.append([name, label, float(np.min(v)), float(np.mean(v)), int(np.sum(np.array(v) < 0.95))])
+            res["held_out"][f"{label}@{name}"] = hrow[-1][2:]
+    for label in f1:
+        hrow.append(["all", label, float(np.min(f1[label])), float(np.mean(f1[label])),
+                     int(np.sum(np.array(f1[label]) < 0.95))])
+        res["held_out"][f"{label}@all"] = hrow[-1][2:]
+    tables.append(Table(f"Held-out seeds {held_seeds[0]}-{held_seeds[-1]} (not used for any "
+                        "setting), D = D_true",
+                        ["tissue", "method", "F1 min", "F1 mean", "images under 0.95"], hrow,
+                        labels=["tissue", "method"]))
+
+    crows = low_contrast_share(names, seeds, size)
+    for r_ in crows:
+        res["contrast"][r_[0]] = r_[1:]
+    tables.append(Table("Cells the noise-free image hardly shows (calibration seeds)",
+                        ["tissue", "true cells", Column("below half contrast", "%"),
+                         Column("under 0.45 x median diameter", "%"), "F1 if just those are missed"],
+                        crows, labels=["tissue"],
+                        intro=("Below half contrast: the cell's darkest pixel in the noise-free "
+                               "image is more than half its brightest (membrane and PSF cover its "
+                               "interior).")))
 
     # noise beyond the tissues above (the limit of the method), D = D_true
     from epitool.synthetic import equivalent_diameters, membrane_image, varied_tissue
@@ -139,9 +239,9 @@ def run(quick: bool = False, out: Path | None = None) -> dict:
             lab = varied_tissue((size, size), n, size_spread=0.25, seed=300 + s)
             img = membrane_image(lab, width=2, blur=1.5, noise=noise, junction_spread=0.3, seed=400 + s)
             ncases.append(("noise", lab, img, float(np.median(equivalent_diameters(lab)))))
-        for label, fn in methods.items():
-            f1, t = _score(fn, ncases, 1.0)
-            nrows.append([noise, label, float(np.min(f1)), t])
+        f1, t = _score_together(methods, ncases, 1.0)
+        for label in methods:
+            nrows.append([noise, label, float(np.min(f1[label])), t[label]])
             res["noise"][f"{label}@{noise}"] = nrows[-1][2:]
     tables.append(Table("F1 versus noise (sd relative to the membrane brightness 1; junctions "
                         "0.7-1.3, PSF sigma 1.5 px), D = D_true",
@@ -149,32 +249,38 @@ def run(quick: bool = False, out: Path | None = None) -> dict:
                         kind="accuracy_vs_time", time=["s/frame"], accuracy=["F1 min"],
                         labels=["noise sd", "method"]))
 
-    # the knobs: merging threshold and the h of the over-segmentation's minima
-    grid = [(0.30, 0.05), (0.25, 0.05), (0.35, 0.05), (0.40, 0.05), (0.30, 0.02), (0.30, 0.10)]
+    # the knobs: merging threshold, the h of the over-segmentation's minima, the finer
+    # scale of the redraw (x sigma; 0 = no redraw) and the second merge's threshold
+    default = (0.30, 0.05, sg._REFINE, sg._MERGE_COST_FINE)
+    grid = [default, (0.25, 0.05, 0.6, 0.38), (0.35, 0.05, 0.6, 0.38), (0.30, 0.02, 0.6, 0.38),
+            (0.30, 0.10, 0.6, 0.38), (0.30, 0.05, 0.0, 0.38), (0.30, 0.05, 0.5, 0.38),
+            (0.30, 0.05, 0.7, 0.38), (0.30, 0.05, 0.6, 0.0), (0.30, 0.05, 0.6, 0.32),
+            (0.30, 0.05, 0.6, 0.42), (0.30, 0.05, 0.6, 0.45)]
     if quick:
         grid = grid[:3]
     sub = [c for c in cases if c[0] in ("size spread", "noisy", "all of these")]
     srows = []
-    saved = sg._MERGE_COST, sg._H_MIN
+    saved = sg._MERGE_COST, sg._H_MIN, sg._REFINE, sg._MERGE_COST_FINE
     try:
-        for cost, h in grid:
-            sg._MERGE_COST, sg._H_MIN = cost, h
+        for knobs in grid:
+            sg._MERGE_COST, sg._H_MIN, sg._REFINE, sg._MERGE_COST_FINE = knobs
             f1 = []
             t = 0.0
-            for r in (0.75, 1.33):
+            for r in BAR:
                 f, tt = _score(sg.watershed_frame, sub, r)
                 f1 += f
-                t += tt / 2
-            default = (cost, h) == (0.30, 0.05)
-            srows.append([cost, h, float(np.min(f1)), float(np.mean(f1)), t, "default" if default else ""])
-            res["settings"][f"{cost},{h}"] = srows[-1][2:5]
+                t += tt / len(BAR)
+            srows.append([*knobs, float(np.min(f1)), float(np.mean(f1)), t,
+                          "default" if knobs == default else ""])
+            res["settings"][",".join(map(str, knobs))] = srows[-1][4:7]
     finally:
-        sg._MERGE_COST, sg._H_MIN = saved
+        sg._MERGE_COST, sg._H_MIN, sg._REFINE, sg._MERGE_COST_FINE = saved
     tables.append(Table("Watershed settings versus F1 (D = 0.75 and 1.33 x D_true; size spread, "
-                        "noisy, all of these) and time",
-                        ["merge cost", "h-minima h", "F1 min", "F1 mean", Column("s/frame", "s"), ""],
+                        "noisy, all of these; calibration seeds) and time",
+                        ["merge cost", "h-minima h", "redraw scale (x sigma)", "second merge cost",
+                         "F1 min", "F1 mean", Column("s/frame", "s"), ""],
                         srows, kind="accuracy_vs_time", time=["s/frame"], accuracy=["F1 min", "F1 mean"],
-                        labels=["merge cost", "h-minima h"]))
+                        labels=["merge cost", "h-minima h", "redraw scale (x sigma)", "second merge cost"]))
     res.update(title="Segmentation", intro=machine_md(), tables=tables)
     return report(res, out, "bench_segment")
 

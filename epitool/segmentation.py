@@ -30,13 +30,15 @@ F1 against ``d / d_true`` on varied synthetic tissues). ``cell_diameter="auto"``
 * regions smaller than ``min_area`` (default 10 % of the area of a disk of diameter d)
   are merged first, into the neighbour across their weakest boundary;
 * the lines between the merged regions are redrawn on a finer image (smoothed at 0.6 x
-  ``sigma``, flattened by the same local levels): a watershed from each region's core
-  (the pixels at least 2 px inside it), so the regions keep their labels and places and
-  only the lines move onto the finer image's ridges; then the regions are merged once
-  more on that image, while the cost is below 0.38 (its noise lifts every cost a little).
-  On the calibration tissues this removes a fifth of the false regions (49 -> 39 over 18
-  images) and finds a few more cells; it does not place the lines closer to the truth on
-  average (0.48 -> 0.50 px);
+  ``sigma``, or coarser, up to ``sigma``, when the image's noise would leave more than 0.21
+  of the membrane contrast at that scale; flattened by the same local levels): a
+  watershed from each region's core (the pixels at least 2 px inside it), so the regions
+  keep their labels and places and only the lines move onto the finer image's ridges;
+  then the regions are merged once more on that image while the cost is below 0.38 (its
+  noise lifts every cost a little). On the 18 calibration images this removes a fifth of
+  the false regions (49 -> 39 at D = D_true) and finds a few more cells; it does not
+  place the lines closer to the truth on average (0.48 -> 0.50 px). ``docs/segmentation.md``
+  has the figures;
 * foreground: ``foreground="all"`` for confluent monolayers (default); ``"otsu"`` keeps
   pixels brighter than Otsu's threshold of the smoothed image (for ``boundary="dark"``
   images of sparse cells).
@@ -86,6 +88,8 @@ _LO, _HI = -0.5, 2.0
 _REFINE = 0.6
 _CORE_PX = 2.0
 _MERGE_COST_FINE = 0.38
+#: the most noise (sd over the membrane contrast) the redraw's finer image may keep
+_FINE_NOISE = 0.21
 
 
 def _params(d_px: float, min_area_px):
@@ -265,7 +269,7 @@ def watershed_frame(img: np.ndarray, d_px: float, boundary: str = "bright", fore
     if _REFINE > 0:
         # the finer image, flattened by the local levels of the merging scale so that dim
         # and bright parts of the field weigh alike
-        fine = ndimage.gaussian_filter(a, _REFINE * sigma)
+        fine = ndimage.gaussian_filter(a, _fine_sigma(a, low, high, sigma))
         fine -= low
         fine /= np.maximum(high - low, 1e-3)
         del low, high, smooth
@@ -273,6 +277,21 @@ def watershed_frame(img: np.ndarray, d_px: float, boundary: str = "bright", fore
         if _MERGE_COST_FINE > 0:
             lab = relabel_sequential(_merge_basins(lab, fine, _MERGE_COST_FINE, min_area_px))[0]
     return lab.astype(np.int32)
+
+
+def _fine_sigma(a: np.ndarray, low: np.ndarray, high: np.ndarray, sigma: float) -> float:
+    """The scale of the redraw: ``_REFINE`` x ``sigma``, or coarser (up to ``sigma``) where
+    the noise would leave more than ``_FINE_NOISE`` of the membrane contrast in the finer
+    image (the noisiest calibration tissue, noise sd 0.2, has 0.21 at 0.6 sigma).
+
+    The noise sd of ``a`` is read from neighbouring-pixel differences (their MAD / sqrt 2;
+    the blurred membranes add little to it), over the median local contrast
+    ``high - low``; smoothing white noise at ``s`` px divides its sd by ``2 sqrt(pi) s``.
+    """
+    d = np.concatenate([np.diff(a[::2], axis=1).ravel(), np.diff(a[:, ::2], axis=0).ravel()])
+    noise = 1.4826 * np.median(np.abs(d - np.median(d))) / np.sqrt(2.0)
+    rel = noise / max(float(np.median(high - low)), 1e-3)
+    return float(min(sigma, max(_REFINE * sigma, rel / (2.0 * np.sqrt(np.pi) * _FINE_NOISE))))
 
 
 def _redraw_boundaries(lab: np.ndarray, fine: np.ndarray, mask) -> np.ndarray:
