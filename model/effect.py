@@ -86,6 +86,19 @@ class Effect:
         positions at the start of the step; Heun: the predictor's). The kernel may change
         ``A0``/``P0`` (the feedback loops do). Called once per step, after the move.
         ``None``: no update.
+    cell_force : str or None
+        Optional per-cell form of ``force``: an ``@njit(inline="always")`` function in
+        ``module``, ``cell_force(c, A, P, *fields, *params) -> (fx, fy)``, the vector the
+        effect adds to every vertex of cell ``c`` (``A``, ``P`` its current area and
+        perimeter). With it the stepper adds the force inside its own cell walks instead of
+        calling ``force`` (one walk less per evaluation); ``force`` must give the same
+        numbers (it is used where the per-cell form does not apply). ``None``: only ``force``.
+    cell_update : str or None
+        Optional per-cell form of ``update``: ``cell_update(c, dt, noise, k0, area, perim,
+        A0, P0, *fields, *params)`` does the update of cell ``c`` alone with the same
+        operations (results bit-identical), so the threaded stepper can run it in its cell
+        pass. The threaded two-region loop applies only when every effect that has a
+        ``force``/``update`` also has these forms (:mod:`epimodel.stepper`).
     changes_topology : bool
         ``True`` for an effect that adds or removes cells (division). Such an effect has an
         integer parameter ``every`` and implements :meth:`topology_hook`, which
@@ -100,6 +113,8 @@ class Effect:
     force: ClassVar[str | None] = None
     uses_edges: ClassVar[bool] = False
     update: ClassVar[str | None] = None
+    cell_force: ClassVar[str | None] = None
+    cell_update: ClassVar[str | None] = None
     changes_topology: ClassVar[bool] = False
 
     def inherit(self, name: str, value: float) -> None:
