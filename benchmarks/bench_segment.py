@@ -217,6 +217,54 @@ def run(quick: bool = False, out: Path | None = None) -> dict:
                         ["tissue", "method", "F1 min", "F1 mean", "images under 0.95"], hrow,
                         labels=["tissue", "method"]))
 
+    # what step 6 changes at D = D_true: errors, overlap of the matches, line placement
+    from scipy import ndimage
+
+    from epitool.segmentation import match_scores
+
+    def lines(x):
+        e = np.zeros(x.shape, bool)
+        e[:, :-1] |= x[:, :-1] != x[:, 1:]
+        e[:-1, :] |= x[:-1, :] != x[1:, :]
+        return e
+
+    erows = []
+    for label in ("epitool watershed", "before redraw"):
+        tp = fp = fn = 0
+        iou, dist = [], []
+        for _, lab, img, d_true in cases:
+            seg = methods[label](img, d_true)
+            m = match_scores(seg, lab)
+            tp, fp, fn = tp + m["tp"], fp + m["fp"], fn + m["fn"]
+            iou.append(m["mean_iou"])
+            dist.append(float(ndimage.distance_transform_edt(~lines(lab))[lines(seg)].mean()))
+        erows.append([label, tp, fp, fn, float(np.mean(iou)), float(np.mean(dist))])
+        res["errors"] = res.get("errors", {}) | {label: erows[-1][1:]}
+    tables.append(Table(f"Errors and line placement at D = D_true ({len(cases)} calibration images)",
+                        ["method", "matched", "false regions", "missed cells", "mean IoU of matches",
+                         Column("line distance to the truth", "px")], erows, labels=["method"],
+                        intro=("Line distance: mean distance of a found line pixel to the nearest "
+                               "true line pixel.")))
+
+    # peak memory of one 1024 x 1024 float32 frame (limits.SEGMENT_BYTES_PER_PIXEL budgets it)
+    import tracemalloc
+
+    from epitool.synthetic import membrane_image as _mi, varied_tissue as _vt
+
+    big_lab = _vt((1024, 1024), 2700, size_spread=0.3, seed=5)
+    big = _mi(big_lab, width=2, blur=1.5, noise=0.15, junction_spread=0.3, seed=6).astype(np.float32)
+    mrows = []
+    for label in ("epitool watershed", "before redraw"):
+        tracemalloc.start()
+        methods[label](big, 22.0)
+        peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+        mrows.append([label, peak / big.size])
+        res["memory"] = res.get("memory", {}) | {label: peak / big.size}
+    tables.append(Table("Peak traced memory of one 1024 x 1024 float32 frame (tracemalloc)",
+                        ["method", Column("bytes per pixel", "B/px")], mrows, labels=["method"],
+                        intro="The budget `epitool.limits.SEGMENT_BYTES_PER_PIXEL` is 180 B/px."))
+
     crows = low_contrast_share(names, seeds, size)
     for r_ in crows:
         res["contrast"][r_[0]] = r_[1:]
