@@ -35,10 +35,10 @@ F1 against ``d / d_true`` on varied synthetic tissues). ``cell_diameter="auto"``
   watershed from each region's core (the pixels at least 2 px inside it), so the regions
   keep their labels and places and only the lines move onto the finer image's ridges;
   then the regions are merged once more on that image while the cost is below 0.38 (its
-  noise lifts every cost a little). On the 18 calibration images this removes a fifth of
-  the false regions (49 -> 39 at D = D_true) and finds a few more cells; it does not
-  place the lines closer to the truth on average (0.48 -> 0.50 px). ``docs/segmentation.md``
-  has the figures;
+  noise lifts every cost a little). On the 14 calibration images of
+  ``benchmarks/bench_segment.py`` this removes a fifth of the false regions (44 -> 34 at
+  D = D_true) and finds a few more cells; it does not place the lines closer to the truth
+  on average (0.48 -> 0.50 px). ``docs/segmentation.md`` has the figures;
 * foreground: ``foreground="all"`` for confluent monolayers (default); ``"otsu"`` keeps
   pixels brighter than Otsu's threshold of the smoothed image (for ``boundary="dark"``
   images of sparse cells).
