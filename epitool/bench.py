@@ -53,9 +53,9 @@ import numpy as np
 PEERS = ("esda", "libpysal", "pyboat", "tyssue", "laptrack", "dask", "distributed")
 
 MODULES = ("measure", "segment", "render", "spatial", "tracking", "dynamics", "oscillations",
-           "model", "effects", "e2e", "bigmovie", "sweep", "theory", "fuzz")
+           "model", "effects", "e2e", "bigmovie", "sweep", "theory", "fuzz", "figures")
 SPEED = ("measure", "spatial", "tracking", "dynamics", "oscillations", "model", "e2e", "bigmovie",
-         "sweep")
+         "sweep", "figures")
 ACCURACY = ("measure", "render", "segment", "spatial", "tracking", "oscillations", "model", "effects",
             "theory")
 SUITES = {"speed": SPEED, "accuracy": ACCURACY, "all": MODULES}

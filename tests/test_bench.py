@@ -36,7 +36,7 @@ def quick_run(tmp_path_factory):
     return out, proc
 
 
-QUICK_MODULES = [m for m in bench.MODULES if m not in ("sweep", "theory", "fuzz", "bigmovie")]
+QUICK_MODULES = [m for m in bench.MODULES if m not in ("sweep", "theory", "fuzz", "bigmovie", "figures")]
 
 
 def test_quick_suite_finishes_with_every_module(quick_run):
@@ -277,3 +277,14 @@ def test_merge_keeps_a_module_of_an_earlier_run_without_records(tmp_path, monkey
     assert summary["failed"] == [] and list(summary["modules"]) == ["old", "new"]
     assert "## old module\n\n| a | b |" in report and "### new\n\n| knob |" in report
     assert report.index("## old module") < report.index("### new") and "`old command`" in report
+
+
+def test_figures_benchmark_times_a_child_and_reports_failures(tmp_path):
+    # the quick figures' times are the benchmark's (the tests do not time them): a child
+    # per figure, its CPU from RUSAGE_CHILDREN; a figure that fails is reported as such
+    bf = bench.import_benchmark("figures")
+    r = bf.time_figure(99, tmp_path / "no_such_figure")
+    assert r["rc"] == 2 and "99" in r["error"] and r["wall"] > 0 and r["cpu"] >= 0
+    t = bf.figures_table([r, {"figure": 4, "wall": 50.0, "cpu": 30.0, "rc": 0, "load": 1.0, "error": ""},
+                          {"figure": 6, "wall": 130.0, "cpu": 60.0, "rc": 0, "load": 1.0, "error": ""}])
+    assert [row[-1] for row in t.rows] == ["error", "meets", "MISSES"]
