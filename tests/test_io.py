@@ -1,6 +1,7 @@
 
 import cv2
 import numpy as np
+import pandas as pd
 import pytest
 import tifffile
 
@@ -247,3 +248,26 @@ def test_large_labels_round_trip_as_float32(tmp_path):
     back = read_movie(p).labels
     assert back.dtype == np.int64
     np.testing.assert_array_equal(back[1], a[1])
+
+
+def test_parquet_tables_round_trip_with_dictionary_encoding_only_where_it_pays(tmp_path):
+    # write_table dictionary-encodes only non-float columns (pyarrow's default tries every
+    # column and gives up on float columns of distinct values at 4x the write time): the
+    # values, dtypes and attrs come back exactly, and the float columns are stored plain
+    import pyarrow.parquet as pq
+
+    from epitool.output import write_table
+
+    rng = np.random.default_rng(3)
+    df = pd.DataFrame({"frame": np.repeat(np.arange(50), 40), "x": rng.normal(size=2000),
+                       "area": rng.uniform(1, 2, 2000).astype(np.float32), "ok": rng.random(2000) > 0.5,
+                       "cluster": rng.choice(["HH", "LL", "NS"], 2000), "nan": np.full(2000, np.nan)})
+    df.attrs = {"space_unit": "µm", "labels_checksum": "sha256:00", "n": 3}
+    p = write_table(df, tmp_path / "t")
+    back = pd.read_parquet(p)
+    pd.testing.assert_frame_equal(back, df, check_exact=True)
+    assert back.attrs == df.attrs
+    meta = pq.ParquetFile(p).metadata.row_group(0)
+    enc = {meta.column(i).path_in_schema: meta.column(i).encodings for i in range(meta.num_columns)}
+    assert not any("DICTIONARY" in e for e in enc["x"]) and not any("DICTIONARY" in e for e in enc["area"])
+    assert any("DICTIONARY" in e for e in enc["cluster"]) and any("DICTIONARY" in e for e in enc["frame"])
