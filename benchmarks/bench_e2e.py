@@ -182,16 +182,18 @@ def _scaling_plan(quick):
 
 #: what a py-spy profile of the full run showed (``py-spy record`` on the analyze child)
 PROFILE_NOTE = (
-    "Profile (py-spy on the analyze process): in lisa, the correlogram builds the exact "
-    "order-k rings of the contact graph by sparse matrix products (scipy) for k = 2..6 in "
-    "every frame and runs 199 permutations per order — a global Moran per order, seven per "
-    "frame with the Moran of order 1 — so it costs several times LISA and Moran together; "
-    "the PNG cluster maps (12 frames drawn by matplotlib at 1024²) come next. measure is the "
-    "per-pixel moments kernel, once per frame: lisa and dynamics read the measure stage's cell "
-    "table instead of measuring again (before that change, lisa re-measured every frame and "
-    "dynamics measured once more inside tracking: about a fifth of the total). dynamics is mostly "
-    "the frame-to-frame overlap tracking; oscillations is mostly the tile means of the "
-    "images (reading every frame).")
+    "Profile (py-spy on the analyze process, 2026-12-17, after the issue-21 work): in lisa "
+    "the permutations of the global Moran and of the six correlogram orders (a compiled Fis"
+    "her-Yates per permutation, 16 permutations side by side) are ~40 % of the stage, the o"
+    "rder-k rings (one breadth-first pass per frame) ~14 %, LISA's conditional-permutation "
+    "tail counts ~13 % and the contact graph ~11 %; the cluster maps are painted from the c"
+    "lass codes through a LUT (no matplotlib). measure is the per-pixel moments kernel and "
+    "the contact scan for n_neighbors, frames on both cores, with the labels' checksum made"
+    " on the way; lisa and dynamics read its cell table. dynamics is mostly the overlap tra"
+    "cking (the next frame pair's overlaps counted on a second thread) and S(k); oscillatio"
+    "ns is mostly the tile means of the images. Tables are written with dictionary encoding"
+    " only on non-float columns (2.9x faster writes) and the stage figures with fixed margi"
+    "ns.")
 
 #: --quick leaves the PNG figures out (the full run draws them, as a user's analyze does)
 QUICK_CONFIG = {"lisa": {"maps": False}, "dynamics": {"plots": False},
