@@ -7,7 +7,6 @@ from __future__ import annotations
 import contextlib
 import io
 import json
-import time
 
 import numpy as np
 import pandas as pd
@@ -28,24 +27,22 @@ except ImportError:  # pragma: no cover
 @pytest.fixture(scope="module")
 def fig4(tmp_path_factory):
     out = tmp_path_factory.mktemp("fig4")
-    # compile (or load) the MCFL-I stepper first: the time limit is for the figure's work
-    # (the MCFL-I stepper, and those with MCFL-II and with the coupled motility of 4e, T9)
+    # compile (or load) the steppers the figure uses first (the MCFL-I stepper, and those
+    # with MCFL-II and with the coupled motility of 4e, T9)
     for extra in ({}, {"mcfl2": {}}, {"motility_mcfl1": {}}):
         em.simulate(em.Scene.from_dict({"tissue": {"cells": 16, "initial": "hexagonal"},
                                         "run": {"steps": 2}, "record": {"every": 2},
                                         "effects": {"mcfl1": {"tau_A": 1.0, "tau_P": 1.0},
                                                     **extra}}))
     buf = io.StringIO()
-    t0, c0 = time.perf_counter(), time.process_time()
     with contextlib.redirect_stdout(buf):
         rc = main(["figure", "4", "--out", str(out), "--quick", "--workers", "0"])
-    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     printed = {}
     for line in buf.getvalue().splitlines():
         assert line.startswith("epitool figure 4: ")
         k, v = line[len("epitool figure 4: "):].split(": ", 1)
         printed[k] = v
-    return {"rc": rc, "out": out, "wall": wall, "cpu": cpu, "printed": printed,
+    return {"rc": rc, "out": out, "printed": printed,
             "record": json.loads((out / "figure.json").read_text()),
             "states": pd.read_parquet(out / "ground_states.parquet"),
             "e": pd.read_parquet(out / "fig4e_mcfl2.parquet"),

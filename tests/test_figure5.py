@@ -9,7 +9,6 @@ from __future__ import annotations
 import contextlib
 import io
 import json
-import time
 
 import numpy as np
 import pandas as pd
@@ -26,21 +25,19 @@ HEXAGON_Q = float(np.sqrt(8 * np.sqrt(3)))   # shape index of a regular hexagon,
 @pytest.fixture(scope="module")
 def fig5(tmp_path_factory):
     out = tmp_path_factory.mktemp("fig5")
-    # compile (or load) the steppers first: the time limit is for the figure's work
+    # compile (or load) the steppers the figure uses first
     for eff in ({"mcfl1": {}, "motility_mcfl1": {}, "division": {"every": 100}},
                 {"mcfl1": {"tau_A": 1.0, "tau_P": 1.0}}):
         em.simulate(em.Scene.from_dict({"tissue": {"cells": 16, "initial": "hexagonal"},
                                         "run": {"steps": 2}, "record": {"every": 2},
                                         "effects": eff}))
     buf = io.StringIO()
-    t0, c0 = time.perf_counter(), time.process_time()
     with contextlib.redirect_stdout(buf):
         rc = main(["figure", "5", "--out", str(out), "--quick", "--workers", "0"])
-    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     read = {name: pd.read_parquet(out / f"{name}.parquet") for name in (
         "runs", "frames", "bins", "windows", "n_G", "late_dynamics", "ageing",
         "structure_factor", "moran", "velocity_snapshots", "quasistatic")}
-    return {"rc": rc, "out": out, "wall": wall, "cpu": cpu, "printed": buf.getvalue(),
+    return {"rc": rc, "out": out, "printed": buf.getvalue(),
             "record": json.loads((out / "figure.json").read_text()), **read}
 
 

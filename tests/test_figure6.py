@@ -8,7 +8,6 @@ from __future__ import annotations
 import contextlib
 import io
 import json
-import time
 
 import numpy as np
 import pandas as pd
@@ -58,7 +57,7 @@ def _limit_cycle_period(D):
 @pytest.fixture(scope="module")
 def fig6(tmp_path_factory):
     out = tmp_path_factory.mktemp("fig6")
-    # compile (or load) the steppers first: the time limit is for the figure's work (Euler
+    # compile (or load) the steppers first: those the figure uses (Euler
     # without division: single, density; Heun with division: the crowding run)
     for method, extra in (("euler", {}), ("heun", {"division": {"every": 100}})):
         em.simulate(em.Scene.from_dict({
@@ -66,11 +65,9 @@ def fig6(tmp_path_factory):
             "record": {"every": 2},
             "effects": {"mcfl1": {}, "mcfl2": {}, "motility_mcfl1": {}, **extra}}))
     buf = io.StringIO()
-    t0, c0 = time.perf_counter(), time.process_time()
     with contextlib.redirect_stdout(buf):
         rc = main(["figure", "6", "--out", str(out), "--quick", "--workers", "0"])
-    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-    return {"rc": rc, "out": out, "wall": wall, "cpu": cpu, "printed": buf.getvalue(),
+    return {"rc": rc, "out": out, "printed": buf.getvalue(),
             "record": json.loads((out / "figure.json").read_text()),
             "cells": pd.read_parquet(out / "single_cells.parquet"),
             "density": pd.read_parquet(out / "density.parquet"),
