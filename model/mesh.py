@@ -573,6 +573,12 @@ def polygon_areas(m: Mesh) -> np.ndarray:
 T2_EVENT = 5
 
 
+#: at most this many cells go in one cascade (:meth:`_T2Work.extrude_cascade`): a crushed
+#: cell whose T2 alone would crush a neighbour is extruded together with the neighbours its
+#: collapse crushes
+CASCADE_LIMIT = 6
+
+
 class _T2Work:
     """Mutable int64/float64 copies of a mesh's arrays, with alive masks, for T2s."""
 
@@ -598,8 +604,9 @@ class _T2Work:
         return {k: getattr(self, k).copy() for k in self._FIELDS}
 
     def restore(self, snap: dict) -> None:
+        """Back to ``snap`` (copied: one snapshot may be restored more than once)."""
         for k, v in snap.items():
-            setattr(self, k, v)
+            setattr(self, k, v.copy())
 
     def prev(self, h: int) -> int:
         ht, hn = self.ht, self.hn
@@ -697,9 +704,11 @@ class _T2Work:
         self.alive_h[g + tw] = False
         return nb
 
-    def extrude(self, c: int, shortest_first: bool):
+    def extrude(self, c: int, shortest_first: bool, check: bool = True):
         """Reduce ``c`` to a triangle by flips, then collapse it. Returns the three cells of
-        the new vertex, or None (the arrays may be half-changed: restore a snapshot)."""
+        the new vertex, or None (the arrays may be half-changed: restore a snapshot). With
+        ``check`` False a neighbour left with a non-positive area is accepted (the cascade
+        below extrudes it in turn)."""
         ht, hc = self.ht, self.hc
         nbs = [int(hc[ht[h]]) for h in self.cell_edges(c)]
         if len(set(nbs)) != len(nbs) or c in nbs:
@@ -714,12 +723,50 @@ class _T2Work:
                 h = min(cand, key=lambda e: (-int(self.sides[hc[ht[e]]]), e))
             self.flip_out(h)
         nb = self.collapse_triangle(c)
-        if nb is None or not all(self.area(n) > 0.0 for n in nbs):
+        if nb is None or (check and not all(self.area(n) > 0.0 for n in nbs)):
             return None
         return nb
 
+    def extrude_cascade(self, c: int, below: float, limit: int):
+        """Extrude ``c`` when no T2 of it alone keeps its neighbours valid (the fallback of
+        :func:`extrude_cells`): every neighbour the T2 leaves at or below the area
+        ``below`` (or inside out) is extruded next, and so on until none is left. Such
+        cells are found where the tissue is crushed and tangled (Figure 1a at n ~ 5: a
+        9-sided cell turned inside out whose collapse inverts a small neighbour). Returns
+        ``[(cell, the three cells of its new vertex), ...]`` in extrusion order, or None
+        when more than ``limit`` cells would go or a member cannot be reduced to a triangle
+        with three distinct neighbours of four or more sides (two adjacent triangles, a
+        neighbour across two edges): the arrays may then be half-changed (restore a
+        snapshot)."""
+        ht, hc = self.ht, self.hc
+        out, stack = [], [c]
+        while stack:
+            x = stack[-1]
+            if not self.alive_c[x]:
+                stack.pop()
+                continue
+            if len(out) >= limit:
+                return None
+            nbs = [int(hc[ht[h]]) for h in self.cell_edges(x)]
+            snap = self.snapshot()
+            nb = None
+            for shortest_first in (True, False):
+                nb = self.extrude(x, shortest_first, check=False)
+                if nb is not None:
+                    break
+                self.restore(snap)
+            if nb is None:
+                return None
+            stack.pop()
+            out.append((x, nb))
+            for n in dict.fromkeys(nbs):
+                if self.alive_c[n] and n not in stack and not (self.area(n) > below):
+                    stack.append(n)
+        return out
 
-def extrude_cells(mesh: Mesh, cells, step: int = 0, below: float | None = None):
+
+def extrude_cells(mesh: Mesh, cells, step: int = 0, below: float | None = None,
+                  cascade: int = CASCADE_LIMIT):
     """T2 transitions: remove the cells with indices ``cells`` from ``mesh``.
 
     Each cell is first reduced to a triangle by T1s on its own edges (shortest first; the
@@ -730,11 +777,19 @@ def extrude_cells(mesh: Mesh, cells, step: int = 0, below: float | None = None):
     extruded cell's vertices move, so the cells that are not its neighbours keep their
     areas exactly and its area goes to its neighbours (the tiling still covers the box).
     The cell may have any area, a non-positive one included (a cell turned inside out by
-    a repair). A T2 is refused (that cell left unchanged) when it would leave a neighbour
-    with fewer than three sides or a non-positive area (then the flips are tried again
-    taking first the edge whose neighbour has the most sides), or when the cell touches
-    one neighbour across two edges. The new vertex is not relaxed here; the stepper's
-    next upkeep repairs any fold it leaves.
+    a repair). When the T2 would leave a neighbour with fewer than three sides or a
+    non-positive area, the flips are tried again taking first the edge whose neighbour has
+    the most sides; when that fails too, the cell goes in a cascade: every neighbour its
+    collapse leaves at or below ``below`` (0 if not given) is extruded after it, and so on,
+    up to ``cascade`` cells (each cascade member is its own T2 event, at the same step).
+    This is the tyssue/Farhadifar rule (a cell below the threshold area goes) applied to
+    the cells the first T2 crushes: it happens only where the tissue is crushed and
+    tangled, and a run without it would stop there (Figure 1a, seeds 1 and 2, at t ~ 2000).
+    A T2 is refused (the mesh left as it was for that cell) when a neighbour would be left
+    with fewer than three sides, the cascade needs more than ``cascade`` cells, or a cell
+    touches one neighbour across two edges.
+    The new vertex is not relaxed here; the stepper's next upkeep repairs any fold it
+    leaves.
 
     Parameters
     ----------
@@ -746,7 +801,11 @@ def extrude_cells(mesh: Mesh, cells, step: int = 0, below: float | None = None):
         Step number written into the events.
     below : float, optional
         Extrude a listed cell only if its area, recomputed just before its T2 (an earlier
-        T2 in the same call may have given it area), is still below this value.
+        T2 in the same call may have given it area), is still below this value; also
+        the area at or below which a neighbour joins a cascade.
+    cascade : int
+        The most cells one cascade may extrude (0: no cascade, a T2 that crushes a
+        neighbour is refused).
 
     Returns
     -------
@@ -768,17 +827,22 @@ def extrude_cells(mesh: Mesh, cells, step: int = 0, below: float | None = None):
             continue
         if below is not None and w.area(c) >= below:
             continue
-        nb = None
+        nb, snap = None, w.snapshot()
         for shortest_first in (True, False):
-            snap = w.snapshot()
             nb = w.extrude(c, shortest_first)
             if nb is not None:
                 break
             w.restore(snap)
-        if nb is None:
+        if nb is not None:
+            events.append((step, T2_EVENT, int(mesh.cell_id[c]), *(int(mesh.cell_id[n]) for n in nb)))
+            continue
+        done = w.extrude_cascade(c, 0.0 if below is None else below, cascade)
+        if done is None:
+            w.restore(snap)
             refused.append(c)
             continue
-        events.append((step, T2_EVENT, int(mesh.cell_id[c]), *(int(mesh.cell_id[n]) for n in nb)))
+        for x, nb in done:
+            events.append((step, T2_EVENT, int(mesh.cell_id[x]), *(int(mesh.cell_id[n]) for n in nb)))
     keep = np.flatnonzero(w.alive_c)
     ev = np.array(events, dtype=np.int64).reshape(-1, 6)
     if len(keep) == mesh.n_cells:

@@ -94,6 +94,51 @@ def test_t2_refused_leaves_the_mesh_unchanged():
     assert len(ev) == 0 and len(refused) == 0 and new.n_cells == 30
 
 
+def _jittered(seed=12, amp=0.25):
+    """A 60-cell Voronoi tissue with every vertex moved by N(0, amp^2): irregular, small
+    and sliver cells next to each other, all areas positive (as in a crushed tissue)."""
+    m = em.voronoi_mesh(60, seed=seed, lloyd=0)
+    m.pos += amp * np.random.default_rng(seed).standard_normal(m.pos.shape)
+    assert (em.geometry(m)[0] > 0).all()
+    return m
+
+
+def test_a_t2_that_crushes_a_neighbour_extrudes_it_in_a_cascade():
+    # cell 1's collapse to the mean of its corners turns its small neighbour 13 inside out
+    # (the Figure 1a failure at t ~ 2000): alone it is refused, in a cascade both go
+    m = _jittered()
+    A0 = em.geometry(m)[0].copy()
+    _, _, ev, refused = extrude_cells(m, [1], cascade=0)
+    assert list(refused) == [1] and len(ev) == 0
+    new, keep, ev, refused = extrude_cells(m, [1], step=9)
+    assert len(refused) == 0
+    np.testing.assert_array_equal(ev[:, 2], m.cell_id[[1, 13]])  # the cell, then the crushed one
+    assert (ev[:, 0] == 9).all() and (ev[:, 1] == T2_EVENT).all()
+    em.check_invariants(new)
+    np.testing.assert_array_equal(keep, np.delete(np.arange(60), [1, 13]))
+    assert new.n_vertices == m.n_vertices - 4 and new.n_half_edges == m.n_half_edges - 12
+    A = em.geometry(new)[0]
+    assert (A > 0).all()
+    # bookkeeping over both: cells touching neither keep their areas bit for bit, the
+    # neighbours gain the two extruded areas, and the tiling still covers the box
+    touched = _neighbours(m, 1) | _neighbours(m, 13)
+    nb = np.array([k in touched for k in keep])
+    np.testing.assert_array_equal(A[~nb], A0[keep][~nb])
+    assert abs((A[nb] - A0[keep][nb]).sum() - A0[[1, 13]].sum()) < 1e-12
+    assert abs(A.sum() - m.box.prod()) < 1e-9 * m.box.prod()
+    # a T2 that needs no cascade is the same with or without it
+    for c in (0, 2, 3):
+        r1, r0 = extrude_cells(m, [c]), extrude_cells(m, [c], cascade=0)
+        np.testing.assert_array_equal(r1[2], r0[2])
+        for k in m.ARRAYS:
+            np.testing.assert_array_equal(getattr(r1[0], k), getattr(r0[0], k))
+    # limit: a cascade of two is refused with cascade=1 and leaves the mesh unchanged
+    new, keep, ev, refused = extrude_cells(m, [1], cascade=1)
+    assert list(refused) == [1] and len(ev) == 0
+    for k in m.ARRAYS:
+        np.testing.assert_array_equal(getattr(new, k), getattr(m, k))
+
+
 def test_t2_area_default_and_validation():
     assert t2_area(em.Scene.from_dict({})) == 0.0
     assert t2_area(em.Scene.from_dict({"effects": {"division": {}}})) == 0.05
