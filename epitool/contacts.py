@@ -105,58 +105,38 @@ def _scan_pairs(lab, gap, periodic, out_a, out_b, fill):
     ny, nx = lab.shape
     n = 0
     lim = gap + 1
-    # along rows
-    for y in range(ny):
-        for x in range(nx):
-            a = lab[y, x]
-            if a == 0:
-                continue
-            for j in range(1, lim + 1):
-                xx = x + j
-                if xx >= nx:
-                    if not periodic:
+    # d = 0: along rows (to the right), d = 1: along columns (down); both with the
+    # row-major inner loop over x, which keeps memory access contiguous
+    for d in range(2):
+        for y in range(ny):
+            for x in range(nx):
+                a = lab[y, x]
+                if a == 0:
+                    continue
+                for j in range(1, lim + 1):
+                    yy = y + j * d
+                    xx = x + j * (1 - d)
+                    if yy >= ny or xx >= nx:
+                        if not periodic:
+                            break
+                        if yy >= ny:
+                            yy -= ny
+                        if xx >= nx:
+                            xx -= nx
+                        if yy >= ny or xx >= nx:  # image narrower than the gap
+                            break
+                    b = lab[yy, xx]
+                    if b != 0:
+                        if b != a:
+                            if fill:
+                                if a < b:
+                                    out_a[n] = a
+                                    out_b[n] = b
+                                else:
+                                    out_a[n] = b
+                                    out_b[n] = a
+                            n += 1
                         break
-                    xx -= nx
-                    if xx >= nx:  # image narrower than the gap
-                        break
-                b = lab[y, xx]
-                if b != 0:
-                    if b != a:
-                        if fill:
-                            if a < b:
-                                out_a[n] = a
-                                out_b[n] = b
-                            else:
-                                out_a[n] = b
-                                out_b[n] = a
-                        n += 1
-                    break
-    # along columns (row-major inner loop over x keeps memory access contiguous)
-    for y in range(ny):
-        for x in range(nx):
-            a = lab[y, x]
-            if a == 0:
-                continue
-            for j in range(1, lim + 1):
-                yy = y + j
-                if yy >= ny:
-                    if not periodic:
-                        break
-                    yy -= ny
-                    if yy >= ny:
-                        break
-                b = lab[yy, x]
-                if b != 0:
-                    if b != a:
-                        if fill:
-                            if a < b:
-                                out_a[n] = a
-                                out_b[n] = b
-                            else:
-                                out_a[n] = b
-                                out_b[n] = a
-                        n += 1
-                    break
     return n
 
 
