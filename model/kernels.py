@@ -61,11 +61,12 @@ MeshArrays = namedtuple("MeshArrays", ("pos", "box", "he_origin", "he_twin", "he
 #: ``F``, ``F2``, ``pos0`` (V, 2), ``convex``; the event buffer ``events`` (M, 6) with fill
 #: count ``nev[0]``; ``wbuf`` (S, 3) and ``wv`` (S,) hold one cell's edges in the fused
 #: kernel; ``hot[0]`` counts the classic steps left after a T1 (stepper only); ``push`` (2, C)
-#: the per-cell effect force of each cell (threaded stepper).
+#: the per-cell effect force of each cell (threaded stepper); ``sv``, ``so``, ``sh`` (C * SLOT)
+#: and ``scnt`` (C,) the slot table of the serial hot loop (see :data:`SLOT`).
 WorkArrays = namedtuple("WorkArrays", ("area", "perim", "nsides", "dvec", "elen", "ka", "gp",
                                        "F", "F2", "pos0", "stamp", "events", "nev", "cen",
                                        "cell_lmin", "short", "nshort", "wbuf", "wv", "convex",
-                                       "hot", "push"))
+                                       "hot", "push", "sv", "so", "sh", "scnt"))
 
 #: the per-cell energy parameters (C,) float64 of ``E_c = K/2 (A - A0)^2 + G/2 (P - P0)^2``
 #: (effects may change ``A0``/``P0`` in place).
@@ -436,6 +437,218 @@ def _geometry_forces(m, w, p):
     arrays through memory twice. The stepper of a scene with per-cell effect forces calls
     :func:`_gf_core` with them instead."""
     return _gf_core(m, w, p, _no_push, 0)
+
+
+# --- the slot layout of the serial hot loop ----------------------------------------------
+# The fused walk above follows he_next from half-edge to half-edge: each edge's loads wait
+# on the previous edge's next pointer (a dependency chain through memory). Between topology
+# changes the cells' vertex cycles are fixed, so the serial stepper keeps them in a flat
+# "slot" table instead: cell c's k-th vertex (counter-clockwise from cell_he[c]) in
+# sv[c * SLOT + k], its outgoing half-edge's image offset in so and the half-edge itself in
+# sh, and its side count in scnt[c] (0 for a cell with more than SLOT sides, which takes the
+# half-edge walk). The walk then reads consecutive slots with no chain, and each vertex of
+# the cell gets its two terms of the cell in one read-modify-write of F (the same
+# subtractions in the same order, so the result is bit-identical to _gf_core). Measured at
+# N = 1,000 / 10^4 on a relaxed tissue: 25 / 29 % faster than _gf_core; with the edge arrays
+# also written (_gf_slots_edges, for T1 bursts) 15 / 13 %. The table is rebuilt by the
+# stepper at the start of each block and after each upkeep (_build_slots, ~40 us at N =
+# 1,000) and, after a T1 pass, only for the cells the pass changed (_slots_stamped).
+
+#: slots per cell (cells with more sides take the half-edge walk)
+SLOT = 12
+
+
+@njit(inline="always")
+def _slot_cell(m, w, c):
+    """Rebuild cell c's slots from the half-edge arrays."""
+    sv, so, sh = w.sv, w.so, w.sh
+    h0 = m.cell_he[c]
+    h = h0
+    k = c * SLOT
+    n = 0
+    while True:
+        if n < SLOT:
+            sv[k + n] = m.he_origin[h]
+            so[k + n, 0] = m.he_off[h, 0]
+            so[k + n, 1] = m.he_off[h, 1]
+            sh[k + n] = h
+        n += 1
+        h = m.he_next[h]
+        if h == h0:
+            break
+    w.scnt[c] = n if n <= SLOT else 0
+
+
+@njit(**_WALK)
+def _build_slots(m, w):
+    """The slot table of every cell (after any topology or offset change)."""
+    for c in range(m.cell_he.shape[0]):
+        _slot_cell(m, w, c)
+
+
+@njit(**_WALK)
+def _slots_stamped(m, w, pass_id):
+    """Rebuild the slots of the cells a T1 pass changed (``stamp == pass_id``: a T1 or a
+    node switch changes connectivity and offsets only in its four cells, which it stamps;
+    a refused T1 is undone exactly)."""
+    stamp = w.stamp
+    for c in range(stamp.shape[0]):
+        if stamp[c] == pass_id:
+            _slot_cell(m, w, c)
+
+
+@njit(inline="always")
+def _keep_all(out, k, h, a, dx, dy, ln):
+    """Sink: the cell's edges in ``wbuf``/``wv``, the half-edge arrays and the T1
+    candidates (``out = (w, threshold)``)."""
+    _keep_cell_edges(out[0], k, h, a, dx, dy, ln)
+    _keep_edges_short(out, k, h, a, dx, dy, ln)
+
+
+@njit(inline="always")
+def _slot_forces(w, p, c, k0, n, A, P, px, py, sv):
+    """The vertex-model force of cell c plus its effect force (px, py) added to its n
+    vertices ``sv[k0 + i]`` from the edges in ``w.wbuf``; same operations as _gf_core's
+    inner loop, each vertex written once (its term as a target, then as an origin)."""
+    K, A0, G, P0 = p.K, p.A0, p.G, p.P0
+    F, wbuf = w.F, w.wbuf
+    k = 0.5 * K[c] * (A - A0[c])
+    gp = G[c] * (P - P0[c])
+    tbx = 0.0
+    tby = 0.0
+    a0 = sv[k0]
+    for i in range(n):
+        dx = wbuf[i, 0]
+        dy = wbuf[i, 1]
+        ln = wbuf[i, 2]
+        g = gp / ln if ln > 0.0 else 0.0
+        ax = k * dy
+        ay = -k * dx
+        tax = (ax - g * dx) - px
+        tay = (ay - g * dy) - py
+        if i == 0:
+            F[a0, 0] -= tax
+            F[a0, 1] -= tay
+        else:
+            a = sv[k0 + i]
+            F[a, 0] = (F[a, 0] - tbx) - tax
+            F[a, 1] = (F[a, 1] - tby) - tay
+        tbx = ax + g * dx
+        tby = ay + g * dy
+    F[a0, 0] -= tbx
+    F[a0, 1] -= tby
+
+
+@njit(inline="always")
+def _gf_slots_core(m, w, p, cellf, ce, edges, threshold):
+    """:func:`_gf_core` on the slot table (bit-identical results). With ``edges`` also the
+    half-edge arrays ``dvec``/``elen`` and the T1 candidates below ``threshold`` (in cell
+    order, as :func:`_geometry_short`), so that a T1 step needs no extra geometry pass."""
+    pos, sv, so, sh, scnt = m.pos, w.sv, w.so, w.sh, w.scnt
+    Lx = m.box[0]
+    Ly = m.box[1]
+    F, wbuf, dvec, elen, short, nshort = w.F, w.wbuf, w.dvec, w.elen, w.short, w.nshort
+    cap = wbuf.shape[0]
+    lmin = np.inf
+    if edges:
+        nshort[0] = 0
+    F[:, :] = 0.0
+    for c in range(scnt.shape[0]):
+        n = scnt[c]
+        if n == 0:  # more than SLOT sides: the half-edge walk (as _gf_core)
+            if edges:
+                A, P, n, lm = _walk_cell(m, c, _keep_all, (w, threshold))
+            else:
+                A, P, n, lm = _walk_cell(m, c, _keep_cell_edges, w)
+            _store_cell(w, c, A, P, n)
+            px, py = cellf(c, A, P, ce)
+            if n <= cap:
+                _slot_forces(w, p, c, 0, n, A, P, px, py, w.wv)
+            else:
+                _gf_cell_long(m, w, p, c, A, P, px, py)
+        else:
+            k0 = c * SLOT
+            a0 = sv[k0]
+            xa = pos[a0, 0]
+            ya = pos[a0, 1]
+            qx = 0.0
+            qy = 0.0
+            A2 = 0.0
+            P = 0.0
+            lm = np.inf
+            for i in range(n):
+                kk = k0 + i
+                b = sv[kk + 1] if i + 1 < n else a0
+                xb = pos[b, 0]
+                yb = pos[b, 1]
+                dx = xb + so[kk, 0] * Lx - xa
+                dy = yb + so[kk, 1] * Ly - ya
+                A2 += qx * dy - qy * dx
+                qx += dx
+                qy += dy
+                ln = math.sqrt(dx * dx + dy * dy)
+                wbuf[i, 0] = dx
+                wbuf[i, 1] = dy
+                wbuf[i, 2] = ln
+                if edges:
+                    h = sh[kk]
+                    dvec[h, 0] = dx
+                    dvec[h, 1] = dy
+                    elen[h] = ln
+                    if ln < threshold:
+                        short[nshort[0]] = h
+                        nshort[0] += 1
+                if ln < lm:
+                    lm = ln
+                P += ln
+                xa = xb
+                ya = yb
+            A = 0.5 * A2
+            _store_cell(w, c, A, P, n)
+            px, py = cellf(c, A, P, ce)
+            _slot_forces(w, p, c, k0, n, A, P, px, py, sv)
+        if lm < lmin:
+            lmin = lm
+    return lmin
+
+
+@njit(inline="always")
+def _gf_cell_long(m, w, p, c, A, P, px, py):
+    """Cell c's forces when it has more sides than ``wbuf`` holds (edges recomputed, as
+    _gf_core)."""
+    K, A0, G, P0, F = p.K, p.A0, p.G, p.P0, w.F
+    k = 0.5 * K[c] * (A - A0[c])
+    gp = G[c] * (P - P0[c])
+    h0 = m.cell_he[c]
+    h = h0
+    while True:
+        a, nh, dx, dy = _edge(m, m.box[0], m.box[1], h)
+        b = m.he_origin[nh]
+        ln = math.sqrt(dx * dx + dy * dy)
+        g = gp / ln if ln > 0.0 else 0.0
+        ax = k * dy
+        ay = -k * dx
+        F[a, 0] -= (ax - g * dx) - px
+        F[a, 1] -= (ay - g * dy) - py
+        F[b, 0] -= ax + g * dx
+        F[b, 1] -= ay + g * dy
+        h = nh
+        if h == h0:
+            break
+
+
+@njit(**_WALK)
+def _gf_slots(m, w, p):
+    """:func:`_geometry_forces` on the slot table (same results bit for bit; the slots
+    must be current, see :func:`_build_slots`)."""
+    return _gf_slots_core(m, w, p, _no_push, 0, False, 0.0)
+
+
+@njit(**_WALK)
+def _gf_slots_edges(m, w, p, threshold):
+    """:func:`_gf_slots` that also writes the half-edge arrays and lists the T1 candidates
+    below ``threshold`` (as :func:`_geometry_short`)."""
+    return _gf_slots_core(m, w, p, _no_push, 0, True, threshold)
 
 
 @njit(**_WALK)

@@ -52,6 +52,11 @@ class Workspace:
         self.convex = np.zeros(V, dtype=np.int64)    # convex corners per vertex (upkeep)
         self.hot = np.zeros(1, dtype=np.int64)       # classic steps left after a T1
         self.push = np.zeros((2, C))                 # per-cell effect force (threaded stepper)
+        S = _k.SLOT                                  # the serial hot loop's slot table
+        self.sv = np.zeros(C * S, dtype=np.int32)    # vertex k of cell c at c * S + k
+        self.so = np.zeros((C * S, 2), dtype=np.int8)  # its outgoing half-edge's offset
+        self.sh = np.zeros(C * S, dtype=np.int32)    # and that half-edge
+        self.scnt = np.zeros(C, dtype=np.int64)      # sides (0: more than S, walk instead)
 
     def arrays(self) -> _k.WorkArrays:
         """The kernels' bundle of these arrays (the same arrays, not copies)."""

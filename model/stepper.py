@@ -418,11 +418,15 @@ def _cell_hooks(effects):
             [getattr(e, "cell_update", None) for e in effects])
 
 
-def stepper_source(method: str, effects, threads: int = 1, two_region: bool = True) -> str:
+def stepper_source(method: str, effects, threads: int = 1, two_region: bool = True,
+                   slots: bool = True) -> str:
     """Source of the stepper module for ``method`` ("euler" or "heun"), the effect
     instances (or classes) in scene order, and ``threads`` (1 or more). ``two_region=False``
     keeps the classic threaded kernels even where the two-region loop applies (the
-    benchmark's previous implementation; same trajectories for the mechanics, bit for bit)."""
+    benchmark's previous implementation; same trajectories for the mechanics, bit for bit).
+    ``slots=False`` keeps the serial hot loop on the half-edge walk (``_gf_core``) and the
+    classic kernels during T1 bursts (the previous serial stepper, for the benchmark and
+    the tests; the same trajectory to rounding, see "Slots" in the module docstring)."""
     cforce, cupdate = _cell_hooks(effects)
     imports, eforce, eupdate, push, cupd, ppush, pidx = [], [], [], [], [], [], []
     k0 = 0
@@ -484,6 +488,7 @@ def stepper_source(method: str, effects, threads: int = 1, two_region: bool = Tr
     # the hot loop's geometry + forces: one fused walk per cell (no per-half-edge arrays
     # written) when serial and no effect reads the edge arrays in its force
     fused = threads == 1 and not any(e.uses_edges for e in effects)
+    use_slots = slots and fused
     ecall = "_eforces(m, w, eff)" if eforce else "pass"
     classic_f = "_forces(m, w, p, eff)"
     t1_due = "lmin < t1_threshold and t1_every > 0 and (step0 + s) % t1_every == 0"
@@ -499,6 +504,21 @@ def stepper_source(method: str, effects, threads: int = 1, two_region: bool = Tr
             if {t1_due}:
                 return NEED_T1, s
             {burst_f}"""
+    if use_slots:
+        # the slot-table walk (see "Slots"): in a T1 burst the variant that also writes
+        # the edge arrays and lists the T1 candidates, so a T1 step needs no extra walk
+        if push:
+            push_src += ("\n\n@njit(cache=True, _nrt=False)\ndef _hot_gf(m, w, p, eff):\n"
+                         "    return _gf_slots_core(m, w, p, _cell_push, eff, False, 0.0)\n"
+                         "\n\n@njit(cache=True, _nrt=False)\ndef _burst_gf(m, w, p, eff, threshold):\n"
+                         "    return _gf_slots_core(m, w, p, _cell_push, eff, True, threshold)\n")
+            gf_call, burst_call = "_hot_gf(m, w, p, eff)", "_burst_gf(m, w, p, eff, t1_threshold)"
+        else:
+            gf_call, burst_call = "_gf_slots(m, w, p)", "_gf_slots_edges(m, w, p, t1_threshold)"
+        classic_block = f"""            lmin = {burst_call}
+            if {t1_due}:
+                return NEED_T1, s
+            {ecall}"""
     if fused:
         hot_gf = gf_call
         hot_f = ecall
@@ -534,7 +554,7 @@ def stepper_source(method: str, effects, threads: int = 1, two_region: bool = Tr
                    .replace("__UNPACK_EFF__\n", (_unpack_eff(effects, sorted(set(pidx))) + "\n") if pidx else "")
                    .replace("__CELL_PUSH__", cell_push).replace("__VERT_PUSH__\n", vert_push + "\n" if push else ""))
     src = _template(imports, force_body, move, guarded, update_body, threads, effects,
-                    push_src + par_src, par_fused)
+                    push_src + par_src, par_fused, use_slots)
     if par_fused:
         src = src.replace("__PAR_LOOP__", _STEPS_PAR_LOOP.replace(
             "__ANY_UPDATE__", "True" if eupdate else "False"))
@@ -557,8 +577,19 @@ def _t1_call(indent: int, collect: bool = True) -> str:
             "_t1_pass(m, w, t1_threshold, t1_len, step, step, counters)")
 
 
-def _template(imports, force_body, move, guarded, update_body, threads, effects, extra="", par_fused=False):
+def _template(imports, force_body, move, guarded, update_body, threads, effects, extra="", par_fused=False,
+              slots=False):
     args = ", ".join(RUN_BLOCK_ARGS)
+    # the slot table (serial fused stepper): built at the start of a block (the driver may
+    # have changed the mesh) unless the upkeep, which rebuilds it, runs first; after a T1
+    # pass only the cells it changed
+    if slots:
+        sl_start = ("    if not (check_every > 0 and step0 % check_every == 0):\n"
+                    "        _build_slots(m, w)\n")
+        sl_upkeep = "\n            _build_slots(m, w)"
+        sl_t1 = "\n            _slots_stamped(m, w, step)"
+    else:
+        sl_start = sl_upkeep = sl_t1 = ""
     # serial: the hot-loop functions allocate nothing and are compiled without reference
     # counting (with it each call increfs and decrefs every array of the bundles it gets);
     # threaded: they call parallel kernels, which need the runtime
@@ -585,6 +616,7 @@ from epimodel.kernels import (_geometry, _geometry_short, _geometry_forces, _col
                               _vm_forces_par, _euler_move_par, _t1_pass, _rewrap, _centroids, _gf_core, _pushes,
                               _vm_forces_push, _geometry_short_push, _add_pushes,
                               _track, _cheap_invariants, _repair, _centroids_folds, OK, GUARD, INVARIANT,
+                              _gf_slots, _gf_slots_edges, _gf_slots_core, _build_slots, _slots_stamped,
                               EVENTS_FULL, T2_NEEDED)
 {chr(10).join(imports)}
 
@@ -637,7 +669,7 @@ def run_block({args}):
     c = dt * mob
     s = 0
     geometry_first = True
-    while s < nsteps:
+{sl_start}    while s < nsteps:
         step = step0 + s
         if check_every > 0 and step % check_every == 0 and geometry_first:
             # periodic upkeep at the start of the step: node-switch repair of folded
@@ -662,7 +694,7 @@ def run_block({args}):
                 counters[2] = step
                 counters[3] = bad
                 return INVARIANT, s
-            _track(cen, cen_prev, disp, box)
+            _track(cen, cen_prev, disp, box){sl_upkeep}
             geometry_first = False
         s_end = nsteps
         if check_every > 0:
@@ -680,17 +712,17 @@ def run_block({args}):
             else:
                 __COLLECT__
             hot[0] = CLASSIC_AFTER_T1
-            {_t1_call(12, collect=False)}
+            {_t1_call(12, collect=False)}{sl_t1}
             geometry_first = False
         elif status == NEED_GUARD:{guarded}
     return OK, nsteps
 '''
 
 
-def get_stepper(method: str, effects, threads: int = 1, two_region: bool = True):
+def get_stepper(method: str, effects, threads: int = 1, two_region: bool = True, slots: bool = True):
     """The compiled ``run_block`` for (method, effect classes, threads > 1 or not);
-    ``two_region``: see :func:`stepper_source`."""
-    src = stepper_source(method, effects, threads, two_region)
+    ``two_region``, ``slots``: see :func:`stepper_source`."""
+    src = stepper_source(method, effects, threads, two_region, slots)
     key = hashlib.sha1(src.encode()).hexdigest()[:16]
     if key in _CACHE:
         return _CACHE[key]
