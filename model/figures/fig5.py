@@ -951,6 +951,30 @@ def _json(v):
     return str(v)
 
 
+
+def _analyse_done(out: Path, runs: pd.DataFrame, fn, p: dict, name: str, seconds: dict):
+    """``fn(trajectory, p)`` of every finished run of the sweep table ``runs``, labelled
+    with its Â, r, seed and T2 count, written as ``{name}_frames.parquet`` with its density
+    bins ``{name}_bins.parquet``; the time goes into ``seconds[f"{name}_analysis"]``.
+    Returns the two tables."""
+    import epimodel as em
+
+    t = time.perf_counter()
+    parts = []
+    for d in runs.to_dict("records"):
+        if d["status"] != "done":
+            continue
+        tr = em.Trajectory(out / d["folder"])
+        parts.append(fn(tr, p).assign(Ahat=float(d["Ahat"]), r=float(d["effects.division.r"]),
+                                      seed=int(d["run.seed"]), t2=int((tr.events.kind == "t2").sum())))
+    frames = pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
+    bins = bin_frames(frames, p["bin"]) if len(frames) else pd.DataFrame()
+    frames.to_parquet(out / f"{name}_frames.parquet")
+    bins.to_parquet(out / f"{name}_bins.parquet")
+    seconds[f"{name}_analysis"] = round(time.perf_counter() - t, 2)
+    return frames, bins
+
+
 def run(out, *, quick: bool = False, scheduler=None, workers=None) -> dict:
     """Regenerate Figure 5 (a-b, d-h), SI Fig. 10 and SI T10-T13 into ``out`` (module
     docstring).
@@ -1046,33 +1070,8 @@ def run(out, *, quick: bool = False, scheduler=None, workers=None) -> dict:
             "late_density": float(late.density_mean.iloc[0]) if len(late) else float("nan")}
     seconds["analysis"] = round(time.perf_counter() - t, 2)
 
-    t = time.perf_counter()
-    xi_parts = []
-    for d in xi_runs.to_dict("records"):
-        if d["status"] != "done":
-            continue
-        xt = em.Trajectory(out / d["folder"])
-        xi_parts.append(analyse_xi(xt, p).assign(Ahat=float(d["Ahat"]), r=float(d["effects.division.r"]),
-                                                 seed=int(d["run.seed"]), t2=int((xt.events.kind == "t2").sum())))
-    xi_frames = pd.concat(xi_parts, ignore_index=True) if xi_parts else pd.DataFrame()
-    xi_bins = bin_frames(xi_frames, p["bin"]) if len(xi_frames) else pd.DataFrame()
-    xi_frames.to_parquet(out / "xi_box_frames.parquet")
-    xi_bins.to_parquet(out / "xi_box_bins.parquet")
-    seconds["xi_box_analysis"] = round(time.perf_counter() - t, 2)
-
-    t = time.perf_counter()
-    sl_parts = []
-    for d in slow_runs.to_dict("records"):
-        if d["status"] != "done":
-            continue
-        st_ = em.Trajectory(out / d["folder"])
-        sl_parts.append(analyse_slow(st_, p).assign(Ahat=float(d["Ahat"]), r=float(d["effects.division.r"]),
-                                                    seed=int(d["run.seed"]), t2=int((st_.events.kind == "t2").sum())))
-    slow_frames = pd.concat(sl_parts, ignore_index=True) if sl_parts else pd.DataFrame()
-    slow_bins = bin_frames(slow_frames, p["bin"]) if len(slow_frames) else pd.DataFrame()
-    slow_frames.to_parquet(out / "slow_division_frames.parquet")
-    slow_bins.to_parquet(out / "slow_division_bins.parquet")
-    seconds["slow_division_analysis"] = round(time.perf_counter() - t, 2)
+    xi_frames, xi_bins = _analyse_done(out, xi_runs, analyse_xi, p, "xi_box", seconds)
+    slow_frames, slow_bins = _analyse_done(out, slow_runs, analyse_slow, p, "slow_division", seconds)
 
     cat = {k: (pd.concat(v, ignore_index=True) if v else pd.DataFrame()) for k, v in acc.items()}
     runs_t = pd.DataFrame(run_rows)
