@@ -63,6 +63,18 @@ Clusters
 Constant values
     If the valid values of a frame are all equal (to rounding), local I is undefined:
     every statistic is NaN, every valid cell is NS, and an :class:`EpitoolWarning` says so.
+Global permutations (``moran``, every ``correlogram`` order)
+    ``p_sim`` counts ``P`` free permutations of the valid values (the randomisation null),
+    each uniform on all ``n!`` rearrangements and independent of the others, with the
+    folded / two-sided rule and the tie tolerance above. They are Fisher-Yates shuffles
+    with exactly uniform indices (Lemire's nearly divisionless bounded integers, two
+    indices from each 32 random bits below 65,536 cells), 16 permutations at a time in
+    lockstep (the permuted values of a block sit side by side, one vector per row), and
+    each chunk of 128 permutations has its own splitmix64 stream (so a task's chunks can
+    run on any thread). Before issue 21 point 1 the permutations were one cumulative
+    Fisher-Yates stream per statistic (53-bit float indices): the same null with other
+    draws, so a ``p_sim`` differs from the earlier releases' by Monte Carlo error only
+    (tested against that kernel, against esda and against exact enumeration).
 Randomness
     ``seed`` (int or Generator) fixes every permutation: the same seed gives
     bit-identical results, whatever the number of threads.
@@ -78,7 +90,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
-from numba import njit, prange
+from numba import njit, prange, types
+from numba.core.extending import intrinsic
 from scipy.special import ndtr
 
 from . import columns as C
@@ -485,10 +498,313 @@ def _moran_sims_pairs_into(z, indptr, indices, perms, seed, lanes, out):  # prag
             out[p0 + c] = num[c]
 
 
+# --------------------------------------------------------------------------------------
+# global Moran permutations in lanes (issue 21 point 1: well below the LISA's cost)
+# --------------------------------------------------------------------------------------
+#: doubles per vector register (AVX2) and vectors per block: a block holds the permuted
+#: values of _LANES permutations, sub-block s (an (n, _LANE_W) array) lanes s*_LANE_W..
+_LANE_W = 4
+_LANE_SUBS = 4
+_LANES = _LANE_W * _LANE_SUBS
+#: permutations per random stream: the unit of work a thread takes (results do not
+#: depend on the number of threads)
+_CHUNK_PERMS = 8 * _LANES
+#: largest bound for which two indices come from 32 random bits (s * s < 2**32)
+_PAIR_MAX = 65535
+_M32 = np.uint64(0xFFFFFFFF)
+_S32 = np.uint64(32)
+_TWO32 = np.uint64(1 << 32)
+
+
+@njit(cache=True, inline="always")
+def _pair_below(state, w, s):
+    """Two independent uniform integers in [0, s) from 32 random bits ``w`` (s <= 65535).
+
+    Lemire's nearly divisionless bounded integer for the bound ``s*s``, its value read as two
+    digits base ``s``: ``w s^2 = (i s + j) 2^32 + l`` with ``i = (w s) >> 32`` and
+    ``j = ((w s mod 2^32) s) >> 32``. It is exactly uniform on [0, s^2) when ``l`` is at
+    least ``2^32 mod s^2`` (the modulo is computed only when ``l < s^2``, rarely); otherwise
+    the low 32 bits of the stream's next number replace ``w``."""
+    ss = s * s
+    while True:
+        m = w * s
+        i = m >> _S32
+        m = (m & _M32) * s
+        lo = m & _M32
+        if lo >= ss or lo >= (_TWO32 - ss) % ss:
+            return state, np.int64(i), np.int64(m >> _S32)
+        state, x = _next(state)
+        w = x & _M32
+
+
+@njit(cache=True, inline="always")
+def _one_below(state, w, s):
+    """One uniform integer in [0, s) from 32 random bits (Lemire; s < 2^32), as
+    :func:`_pair_below` for one digit."""
+    while True:
+        m = w * s
+        lo = m & _M32
+        if lo >= s or lo >= (_TWO32 - s) % s:
+            return state, np.int64(m >> _S32)
+        state, x = _next(state)
+        w = x & _M32
+
+
+@njit(cache=True, inline="always")
+def _draw4(state, s):
+    """Four independent uniform integers in [0, s) (one per lane of a vector): one 64-bit
+    number of the stream for s <= 65535 (a pair from each 32-bit half), two above."""
+    state, x = _next(state)
+    if s <= _PAIR_MAX:
+        state, i0, i1 = _pair_below(state, x & _M32, s)
+        state, i2, i3 = _pair_below(state, x >> _S32, s)
+    else:
+        state, i0 = _one_below(state, x & _M32, s)
+        state, i1 = _one_below(state, x >> _S32, s)
+        state, x = _next(state)
+        state, i2 = _one_below(state, x & _M32, s)
+        state, i3 = _one_below(state, x >> _S32, s)
+    return state, i0, i1, i2, i3
+
+
+@njit(cache=True, nogil=True)
+def _draw4_seq(seed, bounds):  # pragma: no cover - compiled
+    """The indices :func:`_draw4` gives for ``bounds`` in turn from ``seed`` (tests)."""
+    out = np.empty((bounds.shape[0], 4), dtype=np.int64)
+    state = np.uint64(seed)
+    for k in range(bounds.shape[0]):
+        state, i0, i1, i2, i3 = _draw4(state, np.uint64(bounds[k]))
+        out[k, 0] = i0
+        out[k, 1] = i1
+        out[k, 2] = i2
+        out[k, 3] = i3
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _lane_shuffle(blk, state):  # pragma: no cover - compiled
+    """One Fisher-Yates shuffle of each of the 4 columns of ``blk`` (n, 4), in lockstep: at
+    step ``a = n-1 .. 1`` row ``a`` of column ``c`` swaps with row ``i_c`` (:func:`_draw4`,
+    bound ``a + 1``). The columns stay in one array, so the numerators read each row as one
+    vector and no copy is made."""
+    n = blk.shape[0]
+    for a in range(n - 1, 0, -1):
+        state, i0, i1, i2, i3 = _draw4(state, np.uint64(a + 1))
+        t = blk[a, 0]
+        blk[a, 0] = blk[i0, 0]
+        blk[i0, 0] = t
+        t = blk[a, 1]
+        blk[a, 1] = blk[i1, 1]
+        blk[i1, 1] = t
+        t = blk[a, 2]
+        blk[a, 2] = blk[i2, 2]
+        blk[i2, 2] = t
+        t = blk[a, 3]
+        blk[a, 3] = blk[i3, 3]
+        blk[i3, 3] = t
+    return state
+
+
+@intrinsic
+def _lane_numerators(typingctx, block, uptr, unbr, uw):
+    """``Σ_r b_r (Σ_e uw[e] b_{unbr[e]})`` over rows ``r`` and their edges ``uptr[r]:uptr[r+1]``
+    for every lane of ``block`` (``(_LANE_SUBS, n, _LANE_W)`` float64, C order), as a tuple of
+    ``_LANES`` floats.
+
+    The loop is written in LLVM IR with one ``<_LANE_W x double>`` accumulator per
+    sub-block, so the sums stay in vector registers (numba's loop vectoriser keeps such
+    accumulators in memory, and its SLP vectoriser is off by default). Each lane's
+    arithmetic is the scalar loop's, in its order: ``acc = 0; acc += w * b_v`` over a row's
+    edges, then ``num += b_r * acc`` (separate multiply and add, no fused or reassociated
+    operation), so every lane is bit for bit ``_lane_numerators_loop`` of that column.
+    """
+    f64, i64, i32 = types.float64, types.int64, types.int32
+    if not (isinstance(block, types.Array) and block.dtype == f64 and block.ndim == 3
+            and block.layout == "C" and isinstance(uptr, types.Array) and uptr.dtype == i64
+            and isinstance(unbr, types.Array) and unbr.dtype == i32
+            and isinstance(uw, types.Array) and uw.dtype == f64):
+        return None
+    sig = types.UniTuple(f64, _LANES)(block, uptr, unbr, uw)
+
+    def codegen(context, builder, signature, args):
+        from llvmlite import ir
+
+        bty, pty, nty, wty = signature.args
+        blk = context.make_array(bty)(context, builder, value=args[0])
+        ptr = context.make_array(pty)(context, builder, value=args[1]).data
+        nbr = context.make_array(nty)(context, builder, value=args[2]).data
+        wts = context.make_array(wty)(context, builder, value=args[3]).data
+        data = blk.data
+        I64 = ir.IntType(64)
+        I32 = ir.IntType(32)
+        vty = ir.VectorType(ir.DoubleType(), _LANE_W)
+        zero = ir.Constant(vty, [0.0] * _LANE_W)
+        one = ir.Constant(I64, 1)
+        width = ir.Constant(I64, _LANE_W)
+        n = builder.extract_value(blk.shape, 1)
+        sub = builder.mul(n, width)                       # doubles per sub-block
+
+        def vload(row, s):
+            off = builder.add(builder.mul(ir.Constant(I64, s), sub), builder.mul(row, width))
+            return builder.load(builder.bitcast(builder.gep(data, [off]), vty.as_pointer()), align=8)
+
+        fn = builder.function
+        entry = builder.block
+        row_head, row_body, edge_head, edge_body, row_end, done = (
+            fn.append_basic_block(f"lane_{k}") for k in
+            ("row_head", "row_body", "edge_head", "edge_body", "row_end", "done"))
+        builder.branch(row_head)
+
+        builder.position_at_end(row_head)
+        r = builder.phi(I64)
+        r.add_incoming(ir.Constant(I64, 0), entry)
+        num = []
+        for _ in range(_LANE_SUBS):
+            p = builder.phi(vty)
+            p.add_incoming(zero, entry)
+            num.append(p)
+        builder.cbranch(builder.icmp_signed("<", r, n), row_body, done)
+
+        builder.position_at_end(row_body)
+        e0 = builder.load(builder.gep(ptr, [r]))
+        e1 = builder.load(builder.gep(ptr, [builder.add(r, one)]))
+        builder.branch(edge_head)
+
+        builder.position_at_end(edge_head)
+        e = builder.phi(I64)
+        e.add_incoming(e0, row_body)
+        acc = []
+        for _ in range(_LANE_SUBS):
+            p = builder.phi(vty)
+            p.add_incoming(zero, row_body)
+            acc.append(p)
+        builder.cbranch(builder.icmp_signed("<", e, e1), edge_body, row_end)
+
+        builder.position_at_end(edge_body)
+        v = builder.sext(builder.load(builder.gep(nbr, [e])), I64)
+        w = builder.load(builder.gep(wts, [e]))
+        wv = builder.insert_element(ir.Constant(vty, ir.Undefined), w, ir.Constant(I32, 0))
+        wv = builder.shuffle_vector(wv, ir.Constant(vty, ir.Undefined),
+                                    ir.Constant(ir.VectorType(I32, _LANE_W), [0] * _LANE_W))
+        for s in range(_LANE_SUBS):
+            acc[s].add_incoming(builder.fadd(acc[s], builder.fmul(wv, vload(v, s))), edge_body)
+        e.add_incoming(builder.add(e, one), edge_body)
+        builder.branch(edge_head)
+
+        builder.position_at_end(row_end)
+        for s in range(_LANE_SUBS):
+            num[s].add_incoming(builder.fadd(num[s], builder.fmul(vload(r, s), acc[s])), row_end)
+        r.add_incoming(builder.add(r, one), row_end)
+        builder.branch(row_head)
+
+        builder.position_at_end(done)
+        vals = [builder.extract_element(num[s], ir.Constant(I32, c))
+                for s in range(_LANE_SUBS) for c in range(_LANE_W)]
+        return context.make_tuple(builder, signature.return_type, vals)
+
+    return sig, codegen
+
+
+@njit(cache=True, nogil=True)
+def _lane_numerators_loop(y, uptr, unbr, uw):  # pragma: no cover - compiled
+    """One lane of :func:`_lane_numerators` as a plain loop (its definition; tests)."""
+    num = 0.0
+    for r in range(y.shape[0]):
+        acc = 0.0
+        for e in range(uptr[r], uptr[r + 1]):
+            acc += uw[e] * y[unbr[e]]
+        num += y[r] * acc
+    return num
+
+
+@njit(cache=True, nogil=True)
+def _lane_graph(indptr, indices):  # pragma: no cover - compiled
+    """The graph of :func:`_lane_sims_into`: cells renumbered by breadth-first rank
+    (``inv``: rank -> cell, as :func:`_renumber`), each unordered edge once, in the row of
+    its lower rank (``uptr``, ``unbr`` as int32), with weight ``1/k_r + 1/k_v``."""
+    n = indptr.shape[0] - 1
+    _, inv, ptr, nbr = _renumber(indptr, indices)
+    uptr = np.zeros(n + 1, dtype=np.int64)
+    for r in range(n):
+        c = 0
+        for e in range(ptr[r], ptr[r + 1]):
+            c += nbr[e] > r
+        uptr[r + 1] = uptr[r] + c
+    unbr = np.empty(uptr[n], dtype=np.int32)
+    uw = np.empty(uptr[n], dtype=np.float64)
+    for r in range(n):
+        o = uptr[r]
+        wr = 1.0 / (ptr[r + 1] - ptr[r])
+        for e in range(ptr[r], ptr[r + 1]):
+            v = nbr[e]
+            if v > r:
+                unbr[o] = v
+                uw[o] = wr + 1.0 / (ptr[v + 1] - ptr[v])
+                o += 1
+    return inv, uptr, unbr, uw
+
+
+@njit(cache=True, inline="always")
+def _chunk_state(seed, chunk):
+    """The first state of chunk ``chunk``'s stream: number ``chunk + 1`` of the splitmix64
+    stream of ``seed`` (so each chunk starts at an unrelated point of the generator's
+    sequence; two chunks' draws overlap with probability ~1e-13)."""
+    _, x = _next(np.uint64(seed) + np.uint64(chunk) * _GOLDEN)
+    return x
+
+
+@njit(cache=True, nogil=True)
+def _lane_sims_into(z, inv, uptr, unbr, uw, perms, seed, chunk_lo, chunk_hi, out):  # pragma: no cover - compiled
+    """Global Moran numerators ``Σ_i zp_i lag_i`` of permutations ``[chunk_lo * _CHUNK_PERMS,
+    min(perms, chunk_hi * _CHUNK_PERMS))`` of z into ``out`` (the graph of :func:`_lane_graph`).
+
+    Chunk ``c`` (``_CHUNK_PERMS`` permutations) has its own splitmix64 stream
+    (:func:`_chunk_state`) and starts from z in rank order in every lane; each block of
+    ``_LANES`` permutations shuffles sub-block 0, 1, ... in turn (:func:`_lane_shuffle`, the
+    lanes' previous arrangements onwards), then sums every lane's numerator
+    (:func:`_lane_numerators`; lane ``s * _LANE_W + c`` is permutation ``p0 + s*_LANE_W + c``).
+    Past ``perms`` a block's last lanes are computed and dropped. Every permutation is a
+    Fisher-Yates shuffle with exactly uniform indices, so each is uniform on all
+    permutations and independent of the others (module notes).
+    """
+    n = z.shape[0]
+    block = np.empty((_LANE_SUBS, n, _LANE_W), dtype=np.float64)
+    for chunk in range(chunk_lo, chunk_hi):
+        state = _chunk_state(seed, chunk)
+        for r in range(n):
+            zr = z[inv[r]]
+            for s in range(_LANE_SUBS):
+                for c in range(_LANE_W):
+                    block[s, r, c] = zr
+        p_lo = chunk * _CHUNK_PERMS
+        p_hi = min(perms, p_lo + _CHUNK_PERMS)
+        for p0 in range(p_lo, p_hi, _LANES):
+            for s in range(_LANE_SUBS):
+                state = _lane_shuffle(block[s], state)
+            t = _lane_numerators(block, uptr, unbr, uw)
+            for c in range(min(_LANES, p_hi - p0)):
+                out[p0 + c] = t[c]
+
+
+def _lane_chunks(perms: int) -> int:
+    return -(-int(perms) // _CHUNK_PERMS)
+
+
 #: the global Moran permutations through :func:`_moran_sims_into` (every directed edge,
 #: the numerators bit for bit the cell-order loop's; the path before this kernel) instead
 #: of :func:`_moran_sims_pairs_into` (tests and benchmark)
 _CELL_ORDER_SIMS = False
+
+
+#: the global Moran permutations as they were before the lanes (issue 21 point 1): one
+#: cumulative Fisher-Yates stream per task through :func:`_moran_sims_pairs_into` (or
+#: :func:`_moran_sims_into` with ``_CELL_ORDER_SIMS``) -- other draws of the same null
+#: (tests and benchmark)
+_FISHER_YATES_SIMS = False
+
+
+def _lanes_on() -> bool:
+    return not (_FISHER_YATES_SIMS or _CELL_ORDER_SIMS)
 
 
 def _sims_kernel():
@@ -497,10 +813,16 @@ def _sims_kernel():
 
 def _moran_sims(z, indptr, indices, perms, seed):
     """Global Moran numerators of ``perms`` total permutations of z (one task, see
-    :func:`_moran_sims_pairs_into`; :func:`_moran_sims_into` with ``_CELL_ORDER_SIMS``)."""
+    :func:`_lane_sims_into`; with ``_FISHER_YATES_SIMS`` :func:`_moran_sims_pairs_into`,
+    with ``_CELL_ORDER_SIMS`` :func:`_moran_sims_into`)."""
     out = np.empty(int(perms), dtype=np.float64)
-    _sims_kernel()(np.ascontiguousarray(z, dtype=np.float64), np.asarray(indptr, np.int64),
-                   np.asarray(indices, np.int64), int(perms), int(seed), _SIM_LANES, out)
+    z = np.ascontiguousarray(z, dtype=np.float64)
+    indptr, indices = np.asarray(indptr, np.int64), np.asarray(indices, np.int64)
+    if _lanes_on():
+        inv, uptr, unbr, uw = _lane_graph(indptr, indices)
+        _lane_sims_into(z, inv, uptr, unbr, uw, int(perms), int(seed), 0, _lane_chunks(perms), out)
+    else:
+        _sims_kernel()(z, indptr, indices, int(perms), int(seed), _SIM_LANES, out)
     return out
 
 
@@ -1091,6 +1413,8 @@ class _SimTask:
     seed: int
     num: float
     tol: float
+    sims: np.ndarray | None = None     # the permuted numerators, filled by _run_sims
+    graph: tuple | None = None         # _lane_graph of (indptr, indices)
 
 
 #: queue permutation tasks up to about this many edge visits before running them
@@ -1107,33 +1431,57 @@ def _n_threads() -> int:
 def _run_sims(tasks: list, permutations: int, rule: str) -> None:
     """Run queued global Moran permutations and write each task's ``p_sim`` into its row.
 
-    Each task is one compiled, GIL-free call (its own seed, so the result does not depend
-    on which thread runs it or when); independent tasks (frames, correlogram orders) run
-    on up to ``numba.get_num_threads()`` threads, largest first. The list is emptied.
+    Each task's permutations are chunks with their own random streams
+    (:func:`_lane_sims_into`), so its numerators do not depend on which thread runs which
+    chunk or when. On ``numba.get_num_threads()`` threads each task is split into up to
+    that many runs of consecutive chunks (one frame's Moran uses every thread), and the
+    runs of all tasks (frames, correlogram orders) go to the threads largest first; each
+    run is one compiled, GIL-free call. The list is emptied.
     """
     if not tasks:
         return
     perms = int(permutations)
+    threads = _n_threads()
+    lanes = _lanes_on()
     kernel = _sims_kernel()
+    n_chunks = _lane_chunks(perms) if lanes else 1
+    for t in tasks:
+        t.z = np.ascontiguousarray(t.z, dtype=np.float64)
+        t.sims = np.empty(perms, dtype=np.float64)
 
-    def one(t):
-        sims = np.empty(perms, dtype=np.float64)
-        kernel(np.ascontiguousarray(t.z, dtype=np.float64), t.indptr, t.indices,
-               perms, t.seed, _SIM_LANES, sims)
-        ge = int(np.sum(sims >= t.num - t.tol))
-        le = int(np.sum(sims <= t.num + t.tol))
-        t.row[C.P_SIM] = float(_p_from_counts(np.array([ge]), np.array([le]), perms, rule)[0])
+    def prep(t):
+        t.graph = _lane_graph(t.indptr, t.indices)
 
-    threads = min(_n_threads(), len(tasks))
-    if threads == 1:
+    def run(job):
+        t, lo, hi = job
+        if lanes:
+            _lane_sims_into(t.z, *t.graph, perms, t.seed, lo, hi, t.sims)
+        else:
+            kernel(t.z, t.indptr, t.indices, perms, t.seed, _SIM_LANES, t.sims)
+
+    splits = min(threads, n_chunks)
+    jobs = []
+    for t in sorted(tasks, key=lambda t: -(len(t.indices) + len(t.z))):
+        cuts = np.linspace(0, n_chunks, splits + 1).round().astype(int)
+        jobs += [(t, int(lo), int(hi)) for lo, hi in zip(cuts[:-1], cuts[1:]) if hi > lo]
+    if threads == 1 or len(jobs) == 1:
         for t in tasks:
-            one(t)
+            if lanes:
+                prep(t)
+        for j in jobs:
+            run(j)
     else:
         from concurrent.futures import ThreadPoolExecutor
 
-        order = sorted(tasks, key=lambda t: -(len(t.indices) + len(t.z)))
-        with ThreadPoolExecutor(threads) as pool:
-            list(pool.map(one, order))
+        with ThreadPoolExecutor(min(threads, len(jobs))) as pool:
+            if lanes:
+                list(pool.map(prep, tasks))
+            list(pool.map(run, jobs))
+    for t in tasks:
+        ge = int(np.sum(t.sims >= t.num - t.tol))
+        le = int(np.sum(t.sims <= t.num + t.tol))
+        t.row[C.P_SIM] = float(_p_from_counts(np.array([ge]), np.array([le]), perms, rule)[0])
+        t.sims = t.graph = None
     tasks.clear()
 
 

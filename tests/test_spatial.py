@@ -538,6 +538,7 @@ def test_batched_moran_permutations_bit_identical_to_loop(perms, monkeypatch):
     a, b = spatial._edges(vals.index.to_numpy(), ct.focal.to_numpy(), ct.neighbor.to_numpy())
     g = spatial._graph(len(vals), a, b, np.ones(len(vals), bool))
     z = vals.to_numpy() - vals.mean()
+    monkeypatch.setattr(spatial, "_FISHER_YATES_SIMS", True)   # the kernels before the lanes
     old = naive.moran_sims_loop(z, g.indptr, g.indices, perms, 2**62 + 12345)
     pairs = spatial._moran_sims(z, g.indptr, g.indices, perms, 2**62 + 12345)
     np.testing.assert_allclose(pairs, old, rtol=0, atol=1e-12 * np.abs(old).max())
@@ -555,6 +556,7 @@ def test_pair_permutations_same_p_sim_as_cell_order(monkeypatch):
     rng = np.random.default_rng(5)
     cases = [vals, pd.Series(rng.normal(size=len(vals)), index=vals.index),
              pd.Series((vals > vals.median()).astype(float).to_numpy(), index=vals.index)]
+    monkeypatch.setattr(spatial, "_FISHER_YATES_SIMS", True)   # the kernels before the lanes
     for v in cases:
         new_m = moran(v, ct, permutations=999, seed=3)
         new_c = correlogram(v, ct, max_order=5, permutations=199, seed=3)
@@ -601,12 +603,14 @@ def test_moran_and_correlogram_bit_identical_to_old_paths(monkeypatch):
     cells = pd.concat(frames, ignore_index=True)
     ct = pd.concat(cts, ignore_index=True)
     runs = {}
-    for name in ("new", "new 1 thread", "old"):
+    for name in ("new", "new 1 thread", "old", "lanes", "lanes 1 thread"):
         with monkeypatch.context() as m:
             if name == "old":
                 _old_paths(m)
+            if not name.startswith("lanes"):   # the permutations before the lanes
+                m.setattr(spatial, "_FISHER_YATES_SIMS", True)
             threads = numba.get_num_threads()
-            if name == "new 1 thread":
+            if name.endswith("1 thread"):
                 numba.set_num_threads(1)
             try:
                 rng = np.random.default_rng(5)
@@ -623,6 +627,22 @@ def test_moran_and_correlogram_bit_identical_to_old_paths(monkeypatch):
         for got, want in zip(runs[name], runs["old"]):
             pd.testing.assert_frame_equal(got, want, check_exact=True)
     assert runs["old"][3].p_sim.notna().all()
+    # the lanes: other draws of the same null -- LISA and every column but Moran's and the
+    # correlogram's p_sim unchanged, those within Monte Carlo error, and one thread or two
+    # give the same bits
+    for got, want in zip(runs["lanes 1 thread"], runs["lanes"]):
+        pd.testing.assert_frame_equal(got, want, check_exact=True)
+    for k, (got, want) in enumerate(zip(runs["lanes"], runs["old"])):
+        if k < 2:
+            pd.testing.assert_frame_equal(got, want, check_exact=True)
+            continue
+        pd.testing.assert_frame_equal(got.drop(columns="p_sim"), want.drop(columns="p_sim"),
+                                      check_exact=True)
+        perms, f = ((333, 1), (77, 1), (40, 2))[k - 2]     # f: two-sided p is 2x the folded
+        q = want.p_sim.to_numpy() / f
+        sd = np.sqrt(2 * q * (1 - q) / perms)               # difference of two estimates
+        assert np.all(np.abs(got.p_sim.to_numpy() - want.p_sim.to_numpy())
+                      <= f * (4.5 * sd + 2.0 / (perms + 1))), k
 
 
 @pytest.mark.parametrize("shift,scale", [(0, 1), (-7, 1), (0, 10**12), (-10**12, 10**9)])
@@ -850,3 +870,223 @@ def test_single_search_rings_equal_two_pass(max_order, monkeypatch):
             assert all(np.array_equal(u, v) and u.dtype == v.dtype for u, v in zip(one, two))
     finally:
         numba.set_num_threads(threads)
+
+
+# ------------------------------ global Moran permutations in lanes (issue 21 point 1)
+_M64 = 2**64 - 1
+
+
+def _py_next(state):
+    """splitmix64 in Python integers (the generator of epitool.spatial)."""
+    state = (state + 0x9E3779B97F4A7C15) & _M64
+    x = state
+    x = ((x ^ (x >> 30)) * 0xBF58476D1CE4E5B9) & _M64
+    x = ((x ^ (x >> 27)) * 0x94D049BB133111EB) & _M64
+    return state, x ^ (x >> 31)
+
+
+def _py_bounded(state, w, s, digits):
+    """``digits`` (1 or 2) uniform integers in [0, s) from the 32 bits ``w``: the value
+    ``floor(w N / 2^32)`` (N = s**digits) written base s, rejected when
+    ``w N mod 2^32 < 2^32 mod N`` (then the low half of the stream's next number)."""
+    big = s ** digits
+    while True:
+        m = w * big
+        if m % 2**32 >= 2**32 % big:
+            v = m >> 32
+            return state, (list(divmod(v, s)) if digits == 2 else [v])
+        state, x = _py_next(state)
+        w = x & 0xFFFFFFFF
+
+
+def _py_draw4(state, s):
+    state, x = _py_next(state)
+    if s * s < 2**32:
+        state, a = _py_bounded(state, x & 0xFFFFFFFF, s, 2)
+        state, b = _py_bounded(state, x >> 32, s, 2)
+        return state, a + b
+    out = []
+    for half in range(4):   # two numbers, low half first
+        if half == 2:
+            state, x = _py_next(state)
+        state, v = _py_bounded(state, (x >> 32) if half % 2 else (x & 0xFFFFFFFF), s, 1)
+        out += v
+    return state, out
+
+
+def _py_lane_sims(z, indptr, indices, perms, seed):
+    """The lane kernel in plain Python: ``(numerators, permuted z per permutation, in
+    cell order)``. Chunks of 128 permutations, each from its own stream (number c+1 of the
+    seed's), blocks of 4 x 4 lanes shuffled in lockstep, rank-order pair sums."""
+    n = len(z)
+    pos, inv, _, _ = spatial._renumber(np.asarray(indptr, np.int64), np.asarray(indices, np.int64))
+    k = np.diff(indptr)
+    rows = []
+    for r in range(n):
+        i = inv[r]
+        rows.append([(int(pos[j]), 1.0 / k[i] + 1.0 / k[j])
+                     for j in indices[indptr[i]:indptr[i + 1]] if pos[j] > r])
+    nums, arrangements = [], []
+    for chunk in range(-(-perms // 128)):
+        _, state = _py_next((seed + chunk * 0x9E3779B97F4A7C15) & _M64)
+        lanes = [[[float(z[inv[r]]) for r in range(n)] for _ in range(4)] for _ in range(4)]
+        for p0 in range(chunk * 128, min(perms, chunk * 128 + 128), 16):
+            for sub in lanes:
+                for a in range(n - 1, 0, -1):
+                    state, idx = _py_draw4(state, a + 1)
+                    for c, b in enumerate(idx):
+                        sub[c][a], sub[c][b] = sub[c][b], sub[c][a]
+            for sub in lanes:
+                for y in sub:
+                    num = 0.0
+                    for r in range(n):
+                        acc = 0.0
+                        for v, w in rows[r]:
+                            acc += w * y[v]
+                        num += y[r] * acc
+                    nums.append(num)
+                    zp = np.empty(n)
+                    zp[inv] = y
+                    arrangements.append(zp)
+            del nums[perms:], arrangements[perms:]
+    return np.array(nums), arrangements
+
+
+def test_lane_indices_equal_python_twin_and_are_uniform():
+    """Bounded indices: the kernel's digit-by-digit products give the twin's divmod of
+    ``floor(w s^2 / 2^32)`` (and one digit past 65,535), rejections included (bounds 46,341
+    and 2^31 + 1 reject about half the words); small bounds are uniform (chi-square)."""
+    bounds = np.array([2, 3, 7, 1000, 46341, 65535, 65536, 70001, 2**31 + 1, 2**32 - 1] * 300,
+                      dtype=np.int64)
+    got = spatial._draw4_seq(2**62 + 99, bounds)
+    state, want = 2**62 + 99, []
+    for s in bounds.tolist():
+        state, v = _py_draw4(state, s)
+        want.append(v)
+    np.testing.assert_array_equal(got, np.array(want))
+    assert np.all((got >= 0) & (got < bounds[:, None]))
+    # the rejection-heavy bounds: about half their words are redrawn, the indices stay
+    # uniform (mean within 4.5 sd)
+    for s in (46341, 2**31 + 1):
+        v = spatial._draw4_seq(5, np.full(20_000, s, np.int64)).ravel()
+        assert abs(v.mean() - (s - 1) / 2) < 4.5 * s / np.sqrt(12 * v.size)
+    for s in (2, 5, 6):
+        v = spatial._draw4_seq(11, np.full(30_000, s, np.int64))
+        pairs = np.r_[v[:, 0] * s + v[:, 1], v[:, 2] * s + v[:, 3]]   # one 32-bit word each
+        counts = np.bincount(pairs, minlength=s * s)
+        assert stats.chisquare(counts).pvalue > 1e-3, s
+
+
+@pytest.mark.parametrize("perms", [1, 16, 150])
+def test_lane_kernel_equals_python_twin(perms):
+    """The compiled lanes (LLVM vectors, lockstep shuffles, chunked streams) give the plain
+    Python twin's numerators bit for bit; every permutation is a rearrangement of z and its
+    numerator is the definition ``Σ_i zp_i lag_i`` (cell order) to 1e-12."""
+    _, ct, vals = _tissue(n=40, seed=13)
+    a, b = spatial._edges(vals.index.to_numpy(), ct.focal.to_numpy(), ct.neighbor.to_numpy())
+    g = spatial._graph(len(vals), a, b, np.ones(len(vals), bool))
+    z = vals.to_numpy() - vals.mean()
+    seed = 2**62 + 7
+    got = spatial._moran_sims(z, g.indptr, g.indices, perms, seed)
+    want, arrangements = _py_lane_sims(z, g.indptr, g.indices, perms, seed)
+    assert np.array_equal(got, want)
+    k = np.diff(g.indptr)
+    for zp, num in zip(arrangements, got):
+        assert np.array_equal(np.sort(zp), np.sort(z))
+        lag = np.array([zp[g.indices[g.indptr[i]:g.indptr[i + 1]]].sum() / k[i] for i in range(len(z))])
+        assert abs(num - float(zp @ lag)) <= 1e-12 * float(np.abs(zp) @ np.abs(lag))
+    if perms == 150:   # two chunks: each its own stream, the arrangements all differ
+        assert len({tuple(zp) for zp in arrangements}) == perms
+
+
+def test_lane_chunks_independent_of_split():
+    """A task's numerators are the same computed in one call, chunk by chunk, or in any
+    runs of chunks (what the threads of _run_sims take)."""
+    _, ct, vals = _tissue(n=300, seed=14)
+    a, b = spatial._edges(vals.index.to_numpy(), ct.focal.to_numpy(), ct.neighbor.to_numpy())
+    g = spatial._graph(len(vals), a, b, np.ones(len(vals), bool))
+    z = vals.to_numpy() - vals.mean()
+    perms = 999
+    graph = spatial._lane_graph(g.indptr, g.indices)
+    whole = np.empty(perms)
+    spatial._lane_sims_into(z, *graph, perms, 77, 0, spatial._lane_chunks(perms), whole)
+    parts = np.full(perms, np.nan)
+    for lo, hi in ((5, 8), (0, 1), (1, 5)):
+        spatial._lane_sims_into(z, *graph, perms, 77, lo, hi, parts)
+    assert spatial._lane_chunks(perms) == 8 and np.array_equal(parts, whole)
+    assert np.array_equal(spatial._moran_sims(z, g.indptr, g.indices, perms, 77), whole)
+
+
+def test_lane_permutations_have_the_exact_permutation_distribution():
+    """A 7-cell graph: the numerators of 100,800 lane permutations against all 5,040
+    permutations (chi-square over the distinct values), and consecutive permutations --
+    lanes of one vector, of one block, across blocks and chunks -- independent (chi-square of
+    the quartile pairs)."""
+    import itertools
+
+    edges = [(0, 1), (0, 2), (1, 2), (2, 3), (3, 4), (3, 5), (4, 5), (1, 4), (5, 6), (2, 6)]
+    n = 7
+    adj = [[] for _ in range(n)]
+    for i, j in edges:
+        adj[i].append(j)
+        adj[j].append(i)
+    indptr = np.r_[0, np.cumsum([len(r) for r in adj])].astype(np.int64)
+    indices = np.concatenate([sorted(r) for r in adj]).astype(np.int64)
+    z = np.array([0.3, -1.2, 2.0, 0.7, -0.4, -1.4, 0.55])
+    z = z - z.mean()
+    k = np.diff(indptr)
+    exact = []
+    for p in itertools.permutations(range(n)):
+        zp = z[list(p)]
+        exact.append(sum(zp[i] * zp[indices[indptr[i]:indptr[i + 1]]].sum() / k[i] for i in range(n)))
+    exact = np.round(np.array(exact), 9)
+    values, expected = np.unique(exact, return_counts=True)
+    P = 100_800
+    sims = np.round(spatial._moran_sims(z, indptr, indices, P, 2024), 9)
+    assert np.isin(sims, values).all()
+    counts = np.array([np.sum(sims == v) for v in values])
+    expected = expected * P / len(exact)
+    assert len(values) > 100 and stats.chisquare(counts, expected).pvalue > 1e-3
+    q = np.searchsorted(np.quantile(exact, [0.25, 0.5, 0.75]), sims, side="right")
+    for lag in (1, 4, 16, 128):   # next lane, next vector, next block, next chunk
+        for start in range(min(lag, 2)):
+            a_, b_ = q[start:P - lag:2 * lag], q[start + lag::2 * lag][:len(q[start:P - lag:2 * lag])]
+            table = np.zeros((4, 4))
+            np.add.at(table, (a_, b_), 1)
+            assert stats.chi2_contingency(table).pvalue > 1e-3, lag
+
+
+@pytest.mark.filterwarnings("ignore::scipy.sparse.SparseEfficiencyWarning")
+def test_lane_p_sim_agrees_with_previous_permutations_and_esda(monkeypatch):
+    """Noise on a 300-cell tissue (p_sim across its range): the lanes' p_sim equals the
+    previous cumulative Fisher-Yates kernel's and esda.Moran's within Monte Carlo error
+    (9,999 permutations each), and the permuted I have one distribution (two-sample KS
+    against both)."""
+    _, ct, vals = _tissue(n=300, seed=15)
+    w = to_weights(ct, ids=vals.index, transform="r")
+    rng = np.random.default_rng(16)
+    P = 9999
+    ps = []
+    a, b = spatial._edges(vals.index.to_numpy(), ct.focal.to_numpy(), ct.neighbor.to_numpy())
+    g = spatial._graph(len(vals), a, b, np.ones(len(vals), bool))
+    for case in range(4):
+        v = pd.Series(rng.normal(size=len(vals)) + 0.15 * case * vals.to_numpy(), index=vals.index)
+        new = moran(v, ct, permutations=P, seed=case).p_sim[0]
+        with monkeypatch.context() as m:
+            m.setattr(spatial, "_FISHER_YATES_SIMS", True)
+            old = moran(v, ct, permutations=P, seed=case).p_sim[0]
+        np.random.seed(case)
+        ref = esda.Moran(v.to_numpy(), w, permutations=P)
+        for other in (old, ref.p_sim):
+            sd = np.sqrt(2 * other * (1 - other) / P)
+            assert abs(new - other) <= 4.5 * sd + 2 / (P + 1), (case, new, other)
+        ps.append(new)
+        if case == 0:
+            z = v.to_numpy() - v.mean()
+            sims = spatial._moran_sims(z, g.indptr, g.indices, P, 3) / (z @ z)
+            with monkeypatch.context() as m:
+                m.setattr(spatial, "_FISHER_YATES_SIMS", True)
+                prev = spatial._moran_sims(z, g.indptr, g.indices, P, 3) / (z @ z)
+            assert stats.ks_2samp(sims, prev).pvalue > 1e-3
+            assert stats.ks_2samp(sims, ref.sim).pvalue > 1e-3
+    assert min(ps) < 0.2 and max(ps) > 0.2   # the cases span the range that matters
