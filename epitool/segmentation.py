@@ -123,16 +123,23 @@ def _local_levels(img: np.ndarray, block: int, lo_q: float = 5.0, hi_q: float = 
 
 @njit(cache=True, nogil=True)
 def _hist_quantile(h, q, lo, hi):
-    """The ``q`` quantile of a histogram ``h`` of equal bins over ``[lo, hi)`` (bin centre)."""
+    """The ``q`` quantile of a histogram ``h`` of equal bins over ``[lo, hi)``, the values
+    taken as spread evenly within their bin (linear interpolation of the cumulative count).
+
+    Interpolated rather than the bin centre: with centres, every cost moved in steps of a
+    bin (0.039), so one step of a threshold flipped many merges at once -- the narrow
+    plateau of the settings (issue 15).
+    """
     tot = 0
     for i in range(h.shape[0]):
         tot += h[i]
     thr = q * tot
     c = 0
+    w = (hi - lo) / h.shape[0]
     for i in range(h.shape[0]):
+        if h[i] > 0 and c + h[i] >= thr:
+            return lo + (i + (thr - c) / h[i]) * w
         c += h[i]
-        if c >= thr:
-            return lo + (i + 0.5) * (hi - lo) / h.shape[0]
     return hi
 
 

@@ -142,6 +142,30 @@ def test_f1_over_the_diameter_grid_on_the_calibration_tissues(name):
     assert worst >= 0.95
 
 
+def test_histogram_quantiles_are_continuous():
+    """The merge costs are quantiles of 64-bin histograms (0.039 wide). Interpolated within
+    the bin they follow np.quantile of the raw values (to 0.005 for values spread evenly in
+    their bins; within a bin otherwise) and move smoothly with the data: with bin centres a
+    cost jumped by a whole bin, and a threshold step flipped many merges at once."""
+    from epitool.segmentation import _HI, _LO, _NBINS, _hist_quantile
+
+    rng = np.random.default_rng(0)
+    w = (_HI - _LO) / _NBINS
+    for v in (rng.uniform(_LO, _HI, 100_000), rng.normal(0.4, 0.2, 5_000)):
+        b = np.clip(((v - _LO) / w).astype(np.int64), 0, _NBINS - 1)
+        h = np.bincount(b, minlength=_NBINS)
+        for q in (0.2, 0.5, 0.8):
+            ref = np.quantile(v, q)
+            tol = 0.005 if len(v) == 100_000 else w
+            assert _hist_quantile(h, q, _LO, _HI) == pytest.approx(ref, abs=tol)
+    # one more value in a bin moves the median by a fraction of the bin, not a bin
+    h = np.zeros(_NBINS, np.int64)
+    h[10], h[11] = 50, 50
+    m0 = _hist_quantile(h, 0.5, _LO, _HI)
+    h[11] += 1
+    assert 0 < _hist_quantile(h, 0.5, _LO, _HI) - m0 < 0.05 * w
+
+
 def test_redrawn_lines_keep_the_regions():
     """The redraw moves only the lines between the merged regions: the same labels in the
     same places (each region's IoU with itself before the redraw > 0.8), each in one
