@@ -142,6 +142,26 @@ def test_f1_over_the_diameter_grid_on_the_calibration_tissues(name):
     assert worst >= 0.95
 
 
+#: floors measured on held-out seed 7 (never used for a setting or a diagnosis) over D_GRID:
+#: the bar 0.95 where it holds; "all of these" does not reach it (0.9396, issue 15 stays open)
+HELD_OUT_FLOOR = {"size spread": 0.954, "noisy": 0.968, "all of these": 0.939}
+
+
+@pytest.mark.parametrize("name", sorted(HELD_OUT_FLOOR))
+def test_f1_over_the_diameter_grid_on_a_held_out_seed(name):
+    """Held-out seed 7 of the benchmark's tissues (``bench_segment``: seeds 7-12 are the
+    held-out set): the minimum F1 over D in 0.75-1.33 x D_true as measured when the code
+    was fixed -- >= 0.95 on the widest size spread and the noisiest tissue; 0.94 with all
+    effects at once, under the bar (docs/segmentation.md: invisible cells and merges)."""
+    from epitool.benchmarks.bench_segment import calibration_cases
+
+    (_, lab, img, d_true), = calibration_cases([name], (7,))
+    worst = min(match_scores(watershed_frame(img, r * d_true), lab)["f1"] for r in D_GRID)
+    assert worst >= HELD_OUT_FLOOR[name]
+    if name != "all of these":
+        assert worst >= 0.95
+
+
 def test_histogram_quantiles_are_continuous():
     """The merge costs are quantiles of 64-bin histograms (0.039 wide). Interpolated within
     the bin they follow np.quantile of the raw values (to 0.005 for values spread evenly in
