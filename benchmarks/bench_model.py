@@ -20,10 +20,12 @@ Tables
    position error and relative energy error.
 5. T1 threshold versus T1 rate in a motile tissue.
 6. Long motile run (N = 400, 10^5 steps; 10^4 with --quick): invariants and NaN check.
-7. One thread vs two at N = 1,000 and 10^4 (mechanics + T1): the two-region threaded loop
-   and the previous threaded stepper, in turns, wall and CPU time per step, load average.
+7. One thread vs two at N = 1,000 and 10^4 (mechanics + T1): the serial slot-table stepper
+   and the previous serial stepper, the two-region threaded loop and the previous threaded
+   stepper, in turns, wall and CPU time per step, load average.
 8. The motile and mechanics sample scenes from the CLI at N = 1,000: cell-steps/s of the
-   whole stage and of the stepping alone, load average.
+   whole stage and of the stepping alone from the same initial state (current and previous
+   serial stepper), load average.
 """
 
 from __future__ import annotations
@@ -271,11 +273,11 @@ def threads_table(quick):
     plan = {1000: (200, 6 if quick else 25), 10000: (20, 4 if quick else 15)}
     for n, (k, rounds) in plan.items():
         runners = {}
-        for name, threads, two in (("1 thread", 1, True), ("2 threads", 2, True),
-                                   ("2 threads, previous", 2, False)):
+        for name, threads, two, slots in (("1 thread", 1, True, True), ("1 thread, previous", 1, True, False),
+                                          ("2 threads", 2, True, True), ("2 threads, previous", 2, False, True)):
             sc = _scene(n, run={"threads": threads})
             st = State(sc)
-            stp = get_stepper(sc.run.method, [], threads, two)
+            stp = get_stepper(sc.run.method, [], threads, two, slots)
             advance(st, sc, 20, stepper=stp)
             runners[name] = (st, sc, stp)
         load0 = _load()
@@ -284,6 +286,12 @@ def threads_table(quick):
         for _ in range(rounds):
             for name, (st, sc, stp) in runners.items():
                 numba.set_num_threads(min(sc.run.threads, numba.config.NUMBA_NUM_THREADS))
+                # libgomp's idle workers spin for a few ms after a parallel region
+                # (GOMP_SPINCOUNT): without the pause that spinning is charged to the
+                # one-thread runner that follows a two-thread one (measured: CPU 153 us
+                # per step against 108 us of wall for the serial stepper, which opens no
+                # region)
+                time.sleep(0.02)
                 t0, c0 = time.perf_counter(), time.process_time()
                 advance(st, sc, k, stepper=stp)
                 wall[name] = min(wall[name], time.perf_counter() - t0)
@@ -294,6 +302,7 @@ def threads_table(quick):
             rows.append({"N": n, "stepper": name, "cell-steps/s": k * n / wall[name],
                          "us per step": 1e6 * wall[name] / k, "CPU us per step": 1e6 * cpu[name] / k,
                          "speed-up vs 1 thread": wall["1 thread"] / wall[name],
+                         "speed-up vs previous 1 thread": wall["1 thread, previous"] / wall[name],
                          "empty 2-thread region us": 1e6 * region,
                          "load before": load0, "load after": load1})
     return rows
@@ -341,29 +350,42 @@ def cli_table(quick):
         args = {name: ["simulate", str(_scenes() / f), "--out", f"{tmp}/{name}", "--overwrite", "--quiet",
                        "--set", "tissue.cells=1000", "--set", f"run.steps={steps}"]
                 for name, f in scenes.items()}
+        from epimodel.stepper import get_stepper
+
         steppers = {}
         for name, a in args.items():
             main(a)  # compile / cache load
             sc = em.Scene.from_toml(_scenes() / scenes[name], overrides=["tissue.cells=1000"])
-            st = State(sc)
-            advance(st, sc, 20)
-            steppers[name] = (st, sc)
+            effs = list(sc.effects.values())
+            prev = get_stepper(sc.run.method, effs, 1, slots=False)
+            advance(State(sc), sc, 20, stepper=prev)
+            steppers[name] = (sc, get_stepper(sc.run.method, effs, 1), prev)
         load0 = _load()
-        best = {name: [np.inf, np.inf, np.inf] for name in args}
+        best = {name: [np.inf] * 5 for name in args}
         for _ in range(rounds):
             for name, a in args.items():
                 t0, c0 = time.perf_counter(), time.process_time()
                 main(a)
                 best[name][0] = min(best[name][0], time.perf_counter() - t0)
                 best[name][1] = min(best[name][1], time.process_time() - c0)
-                st, sc = steppers[name]
-                t0 = time.perf_counter()
-                advance(st, sc, steps)
-                best[name][2] = min(best[name][2], time.perf_counter() - t0)
+                # the stepping alone from the scene's initial state, as the CLI runs it
+                # (a relaxed tissue has fewer T1s: stepping it is faster), in one block
+                # per record.every steps as the CLI
+                sc, new, prev = steppers[name]
+                for j, stp in ((2, new), (3, prev)):
+                    st = State(sc)
+                    t0, c0 = time.perf_counter(), time.process_time()
+                    while st.step < steps:
+                        advance(st, sc, min(sc.record.every, steps - st.step), stepper=stp)
+                    best[name][j] = min(best[name][j], time.perf_counter() - t0)
+                    if j == 2:
+                        best[name][4] = min(best[name][4], time.process_time() - c0)
         load1 = _load()
-    for name, (w, c, a) in best.items():
+    for name, (w, c, a, ap, ac) in best.items():
         rows.append({"scene (N = 1000)": name, "CLI cell-steps/s": steps * 1000 / w,
                      "CLI cell-steps per CPU s": steps * 1000 / c, "stepping alone cell-steps/s": steps * 1000 / a,
+                     "stepping alone per CPU s": steps * 1000 / ac,
+                     "stepping alone, previous stepper cell-steps/s": steps * 1000 / ap,
                      "load before": load0, "load after": load1})
     return rows
 
@@ -525,7 +547,8 @@ def run(quick: bool = False, out: Path | None = None, only=None) -> dict:
         tables.append(_table("Sample scenes from the CLI (`epitool simulate`, N = 1,000, one thread)", cl,
                              notes="The CLI figure includes the initial Lloyd-relaxed Voronoi mesh, the "
                                    "recording and the checkpoints; 'stepping alone' is `advance` on the same "
-                                   "scene."))
+                                   "scene from its initial state, in blocks of `record.every` steps (the "
+                                   "previous stepper: the serial half-edge walk, `slots=False`)."))
     if only is None or "long" in only:
         lr = long_run(quick)
         lap("long run")

@@ -33,6 +33,16 @@ early, geometry current, at a step that needs a T1 pass or trips the guard, and
 ``run_block`` handles those, the periodic upkeep (``_steps`` is never asked to run past the
 next check step) and the event-buffer room, then resumes it.
 
+Slots. The serial fused stepper walks the cells through the slot table of
+:mod:`epimodel.kernels` (``SLOT`` vertex entries per cell: no ``he_next`` chain, each
+vertex's force written once per cell; bit-identical to the half-edge walk): rebuilt at a
+block's start and after each upkeep, and after a T1 pass for the cells it changed. In a
+T1 burst (the ``CLASSIC_AFTER_T1`` steps after a T1) the walk also writes the edge arrays
+and lists the T1 candidates, where the previous stepper (``slots=False``) ran the classic
+geometry and force kernels; the forces are then summed in cell order instead of half-edge
+order, so trajectories with T1s equal the previous stepper's to rounding (without T1s,
+bit for bit).
+
 Threads. With ``threads`` > 1 and Euler, when every effect force and update has a per-cell
 form (see "Per-cell effect hooks"), the hot loop is two OpenMP regions per step (a cell pass
 and a vertex pass; see ``_CELLS_PAR``) instead of the classic threaded kernels (~5 regions
@@ -583,6 +593,10 @@ def _template(imports, force_body, move, guarded, update_body, threads, effects,
     # the slot table (serial fused stepper): built at the start of a block (the driver may
     # have changed the mesh) unless the upkeep, which rebuilds it, runs first; after a T1
     # pass only the cells it changed
+    # burst length: the previous stepper's classic kernels cost ~20 % more than its fused
+    # walk, the slot walk with the edge arrays ~12 % more than without them; measured on the
+    # motile scene at N = 1,000 (a T1 every ~7 steps) 16 / 4 / 2 / 0 burst steps cost 155 /
+    # 151 / 151 / 147 us per step; 4 keeps a tissue with a T1 on every step in the burst
     if slots:
         sl_start = ("    if not (check_every > 0 and step0 % check_every == 0):\n"
                     "        _build_slots(m, w)\n")
@@ -623,7 +637,7 @@ from epimodel.kernels import (_geometry, _geometry_short, _geometry_forces, _col
 NEED_T1 = 101     # _steps stopped at a step whose geometry has an edge below the T1 threshold
 NEED_GUARD = 102  # _steps stopped at a step that would move a vertex more than the guard
 NEED_T1_STALE = 103  # NEED_T1 after the fused kernel: the edge arrays must be recomputed
-CLASSIC_AFTER_T1 = 16  # steps on the two classic kernels after a T1 (see stepper_source)
+CLASSIC_AFTER_T1 = {16 if not slots else 4}  # burst steps after a T1 (see stepper_source)
 {extra}
 
 @njit(cache=True{hot_opts})

@@ -103,3 +103,78 @@ def test_passive_relaxation_never_raises_the_energy(method, threads):
         advance(st, sc, 20)
         e.append(em.energy(st.mesh, st.K, st.A0, st.G, st.P0))
     assert (np.diff(e) <= 1e-12 * e[0]).all() and e[-1] < e[0]
+
+
+# ---- the serial stepper's slot table (issue 21.3) -----------------------------------------
+# The serial hot loop walks a flat table of each cell's vertex cycle instead of following
+# he_next; its forces, areas and perimeters must equal the half-edge walk's bit for bit,
+# also for cells that take the fallback walk (more than SLOT sides: forced here by a zero
+# count), and its burst variant must write the same edge arrays and T1 candidates as
+# _geometry_short.
+
+from epimodel import kernels as _k  # noqa: E402
+from epimodel.mechanics import mesh_arrays  # noqa: E402
+from epimodel.stepper import get_stepper  # noqa: E402
+
+
+def _relaxed(effects="none", n=200, steps=150):
+    sc = _kind_scene("euler", effects, 1)
+    sc = sc.with_overrides(f"tissue.cells={n}")
+    st = State(sc)
+    advance(st, sc, steps)
+    return st, sc
+
+
+@pytest.mark.parametrize("fallback", [False, True])
+def test_slot_walk_equals_the_half_edge_walk_bit_for_bit(fallback):
+    st, _ = _relaxed()
+    m, w = mesh_arrays(st.mesh), st.ws.arrays()
+    p = _k.CellParams(st.K, st.A0, st.G, st.P0)
+    lmin0 = _k._geometry_forces(m, w, p)
+    F0, A0, P0, n0 = w.F.copy(), w.area.copy(), w.perim.copy(), w.nsides.copy()
+    _k._build_slots(m, w)
+    assert (w.scnt == n0).all()
+    if fallback:
+        w.scnt[::3] = 0
+    w.F[:] = np.nan
+    lmin1 = _k._gf_slots(m, w, p)
+    assert lmin1 == lmin0
+    np.testing.assert_array_equal(w.F, F0)
+    np.testing.assert_array_equal(w.area, A0)
+    np.testing.assert_array_equal(w.perim, P0)
+    # the burst variant: edge arrays and T1 candidates as _geometry_short
+    thr = float(np.sort(w.perim / w.nsides)[5]) * 0.5   # a threshold some edges are below
+    _k._geometry_short(m, w, thr)
+    d0, e0, short0 = w.dvec.copy(), w.elen.copy(), w.short[: w.nshort[0]].copy()
+    assert len(short0) > 0
+    w.dvec[:] = np.nan
+    w.elen[:] = np.nan
+    _k._gf_slots_edges(m, w, p, thr)
+    np.testing.assert_array_equal(w.dvec, d0)
+    np.testing.assert_array_equal(w.elen, e0)
+    np.testing.assert_array_equal(w.short[: w.nshort[0]], short0)
+    np.testing.assert_array_equal(w.F, F0)
+
+
+@pytest.mark.parametrize("effects", ["none", "motility"])
+def test_slot_stepper_equals_the_previous_serial_stepper(effects):
+    """Without T1s bit for bit; with T1s (bursts sum forces in cell order where the
+    previous stepper used half-edge order) the same topology history and positions to
+    rounding, over several blocks (slots rebuilt at each block, upkeep and T1 pass)."""
+    sc = _kind_scene("euler", effects, 1)
+    effs = list(sc.effects.values())
+    new, old = get_stepper("euler", effs, 1), get_stepper("euler", effs, 1, slots=False)
+    a, b = State(sc), State(sc)
+    for _ in range(4):
+        advance(a, sc, 60, new)
+        advance(b, sc, 60, old)
+    assert a.counters[0] > 0
+    np.testing.assert_array_equal(a.counters, b.counters)
+    np.testing.assert_allclose(a.mesh.pos, b.mesh.pos, rtol=0, atol=1e-9)
+    sc0 = sc.with_overrides("topology.t1_every=0")
+    a, b = State(sc0), State(sc0)
+    advance(a, sc0, 150, new)
+    advance(b, sc0, 150, old)
+    np.testing.assert_array_equal(a.mesh.pos, b.mesh.pos)
+    for k in a.fields:
+        np.testing.assert_array_equal(a.fields[k], b.fields[k])
