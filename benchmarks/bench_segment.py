@@ -14,7 +14,9 @@ watershed with seeds from the diameter (the minima of the image smoothed at d/5,
 labels at IoU 0.5 (epitool.match_scores); ``D / D_true`` is the diameter given over the
 true median equivalent-circle diameter (22 px). The calibration set is seeds 1 and 2 of
 each tissue (:func:`calibration_cases`, also used by ``tests/test_segment.py``); seeds 3-6
-are held out (never used to choose a setting) and reported apart.
+were held out until session 7, which used them to diagnose the failures
+(:func:`error_breakdown`); seeds 7-12 are the held-out set proper, never used to choose a
+setting or to diagnose (seed 7 is also in ``tests/test_segment.py``).
 """
 
 from __future__ import annotations
@@ -91,6 +93,81 @@ def before_redraw(img, d):
         return sg.watershed_frame(img, d)
     finally:
         sg._REFINE = saved
+
+
+def error_breakdown(img, lab, d_true, condition, image_seed):
+    """F1, the F1 of the oracle merge, the false regions and the missed cells of the
+    watershed at D = D_true by cause (invisible, no basin, merged, split / other); see the
+    table's introduction in :func:`run`."""
+    from scipy import ndimage
+    from skimage.morphology import h_minima
+    from skimage.segmentation import watershed
+
+    import epitool.segmentation as sg
+    from epitool.segmentation import match_scores
+    from epitool.synthetic import membrane_image
+    from epitool.tracking import pair_counts
+
+    # the over-segmentation as watershed_frame makes it (checked: merged, it is the output
+    # without the redraw)
+    sigma, block, min_area = sg._params(d_true, None)
+    a = np.asarray(img, float)
+    lo, hi = np.percentile(a, [0.5, 99.5])
+    a = (a - lo) / (hi - lo)
+    sp = sg._spectral_diameter(a)
+    if sp is not None:
+        sigma, block, _ = sg._params(float(np.clip(sp, 0.5 * d_true, 2.0 * d_true)), None)
+    smooth = ndimage.gaussian_filter(a, sigma)
+    low, high = sg._local_levels(smooth, block)
+    f = (smooth - low) / np.maximum(high - low, 1e-3)
+    basins = watershed(f, ndimage.label(h_minima(f, sg._H_MIN).astype(bool))[0])
+    merged = sg._merge_basins(basins, f, sg._MERGE_COST, min_area)
+    from skimage.segmentation import relabel_sequential
+
+    assert np.array_equal(relabel_sequential(merged.astype(np.int32))[0], before_redraw(img, d_true))
+    seg = sg.watershed_frame(img, d_true)
+    m = match_scores(seg, lab)
+    at = np.bincount(lab.ravel())
+    nb = int(basins.max())
+    bp, bt, bc = pair_counts(basins, lab)
+    owner = np.zeros(nb + 1, np.int64)
+    best = np.zeros(nb + 1)
+    for p_, t_, c_ in zip(bp, bt, bc):
+        if t_ > 0 and c_ > best[p_]:
+            best[p_], owner[p_] = c_, t_
+    oracle = match_scores(owner[basins], lab)["f1"]
+    has_basin = np.zeros(len(at), bool)
+    ab = np.bincount(basins.ravel())
+    has_basin[owner[np.flatnonzero(best > 0.5 * ab[: nb + 1])]] = True
+    # invisible: tiny, or below half contrast without noise
+    kw = {k: v for k, v in condition.items() if k != "size_spread"}
+    clean = membrane_image(lab, seed=image_seed, **(kw | {"noise": 0.0}))
+    idx = np.arange(1, lab.max() + 1)
+    faint = ndimage.minimum(clean, lab, idx) > 0.5 * ndimage.maximum(clean, lab, idx)
+    tiny = at[1:] < 0.1 * np.median(at[1:])
+    sp_, st_, sc_ = pair_counts(seg, lab)
+    aseg = np.bincount(seg.ravel())
+    iou = sc_ / (aseg[sp_] + at[st_] - sc_)
+    found = np.zeros(len(at), bool)
+    found[st_[(iou > 0.5) & (st_ > 0) & (sp_ > 0)]] = True
+    # merged: most of the cell lies in one region that is mostly other cells
+    cover = np.zeros(len(at))
+    share = np.zeros(len(at))
+    for p_, t_, c_ in zip(sp_, st_, sc_):
+        if t_ > 0 and p_ > 0 and c_ > cover[t_]:
+            cover[t_], share[t_] = c_, c_ / aseg[p_]
+    counts = dict(invisible=0, nobasin=0, merged=0, other=0)
+    for t_ in idx[~found[1:]]:
+        if faint[t_ - 1] or tiny[t_ - 1]:
+            counts["invisible"] += 1
+        elif not has_basin[t_]:
+            counts["nobasin"] += 1
+        elif cover[t_] > 0.5 * at[t_] and share[t_] <= 0.5:
+            counts["merged"] += 1
+        else:
+            counts["other"] += 1
+    return [m["f1"], oracle, m["fp"], m["fn"], counts["invisible"], counts["nobasin"],
+            counts["merged"], counts["other"]]
 
 
 def low_contrast_share(names, seeds, size):
@@ -197,25 +274,55 @@ def run(quick: bool = False, out: Path | None = None) -> dict:
                         ["tissue", "method", "F1 min at D_true", "F1 min over the D range"], crow,
                         labels=["tissue", "method"]))
 
-    # seeds never used to choose a setting: the spread of one tissue kind from seed to seed
-    held_seeds = [3] if quick else [3, 4, 5, 6]
-    held = calibration_cases(names, held_seeds, size)
-    f1, t = _score_together({k: methods[k] for k in ("epitool watershed", "before redraw")}, held, 1.0)
-    hrow = []
-    for name in names:
-        idx = [i for i, c in enumerate(held) if c[0] == name]
-        for label in f1:
-            v = [f1[label][i] for i in idx]
-            hrow.append([name, label, float(np.min(v)), float(np.mean(v)), int(np.sum(np.array(v) < 0.95))])
-            res["held_out"][f"{label}@{name}"] = hrow[-1][2:]
-    for label in f1:
-        hrow.append(["all", label, float(np.min(f1[label])), float(np.mean(f1[label])),
-                     int(np.sum(np.array(f1[label]) < 0.95))])
-        res["held_out"][f"{label}@all"] = hrow[-1][2:]
-    tables.append(Table(f"Held-out seeds {held_seeds[0]}-{held_seeds[-1]} (not used for any "
-                        "setting), D = D_true",
-                        ["tissue", "method", "F1 min", "F1 mean", "images under 0.95"], hrow,
-                        labels=["tissue", "method"]))
+    # seeds beyond the calibration set: 3-6 were held out until session 7, then used to
+    # diagnose the failures (error_breakdown); 7-12 were never looked at before the code of
+    # this version was fixed -- the held-out set proper
+    for kind, held_seeds in (("diagnosis", [3] if quick else [3, 4, 5, 6]),
+                             ("held out", [7] if quick else [7, 8, 9, 10, 11, 12])):
+        held = calibration_cases(names, held_seeds, size)
+        hr = [r for r in ratios if BAR[0] <= r <= BAR[1]] or [1.0]
+        f1 = {k: [] for k in ("epitool watershed", "before redraw")}
+        for r in hr:
+            fr, _ = _score_together({k: methods[k] for k in f1}, held, r)
+            for k in f1:
+                f1[k].append(fr[k])
+        hrow = []
+        for name in names + ["all"]:
+            idx = [i for i, c in enumerate(held) if name in ("all", c[0])]
+            for label in f1:
+                v = np.array([[f1[label][j][i] for i in idx] for j in range(len(hr))])  # D x image
+                worst = v.min(axis=0)  # per image, the minimum over the D range
+                hrow.append([name, label, float(v.min()), float(v.mean()), int(np.sum(worst < 0.95))])
+                res["held_out"][f"{kind}:{label}@{name}"] = hrow[-1][2:]
+        which = (f"seeds {held_seeds[0]}-{held_seeds[-1]}" if len(held_seeds) > 1
+                 else f"seed {held_seeds[0]}")
+        tables.append(Table(f"{kind.capitalize()} {which}, "
+                            f"D = {hr[0]}-{hr[-1]} x D_true",
+                            ["tissue", "method", "F1 min", "F1 mean", "images under 0.95 (at some D)"],
+                            hrow, labels=["tissue", "method"],
+                            intro=("Seeds 3-6: held out until session 7, then used to diagnose the "
+                                   "failures (next table); seeds 7-12: never used for any setting "
+                                   "or diagnosis." if kind == "diagnosis" else
+                                   "Never used for any setting or diagnosis.")))
+
+    brow = []
+    for name in ("all of these", "size spread"):
+        if name not in names:
+            continue
+        for s_ in ([3] if quick else [3, 4, 5, 6]):
+            (_, lab, img, d_true), = calibration_cases([name], (s_,), size)
+            brow.append([f"{name} #{s_}", *error_breakdown(img, lab, d_true, CONDITIONS[name], 200 + s_)])
+    res["breakdown"] = {r_[0]: r_[1:] for r_ in brow}
+    tables.append(Table(
+        "Where the errors come from (diagnosis seeds, D = D_true)",
+        ["image", "F1", "F1 oracle merge", "false regions", "missed", "missed: invisible",
+         "missed: no basin", "missed: merged", "missed: split / other"], brow, labels=["image"],
+        intro=("Missed cells by cause. Invisible: under 0.1 x the median area or below half "
+               "contrast in the noise-free image. No basin: no basin of the over-segmentation "
+               "lies mostly in the cell (no minimum in it at the merging scale). Merged: the cell "
+               "had its own basin and was merged across its boundary. F1 oracle merge: the "
+               "over-segmentation's basins given to the true cell holding most of each -- the "
+               "best any merging could do.")))
 
     # what step 6 changes at D = D_true: errors, overlap of the matches, line placement
     from scipy import ndimage
