@@ -67,6 +67,8 @@ def test_stepper_contains_exactly_the_listed_effects():
     assert "_motility_force" in mot and "_motility_update" in mot
     # Heun re-evaluates the geometry for its corrector inside the hot loop
     hot = stepper_source("heun", []).split("def _steps")[1].split("def run_block")[0]
+    assert hot.count("_gf_slots(m, w") == 2  # the slot-table walk (the serial default)
+    hot = stepper_source("heun", [], slots=False).split("def _steps")[1].split("def run_block")[0]
     assert hot.count("_geometry_forces(m, w") == 2
     hot = stepper_source("heun", [], threads=2).split("def _steps")[1].split("def run_block")[0]
     assert hot.count("_geometry_par(m, w") == 2
@@ -77,7 +79,10 @@ def test_an_effect_reading_edge_arrays_gets_the_unfused_kernels():
         uses_edges = True
     fused = stepper_source("euler", [em.Motility()]).split("def _steps")[1].split("def run_block")[0]
     plain = stepper_source("euler", [EdgeReader()]).split("def _steps")[1].split("def run_block")[0]
-    assert "_geometry_forces(" in fused and "_geometry_forces(" not in plain
+    assert "_hot_gf(" in fused and "_burst_gf(" in fused
+    assert "_hot_gf(" not in plain and "_geometry_forces(" not in plain and "_gf_slots" not in plain
+    fused = stepper_source("euler", [em.Motility()], slots=False).split("def _steps")[1].split("def run_block")[0]
+    assert "_geometry_forces(" in fused
 
 
 # ---- runs and storage ---------------------------------------------------------------
