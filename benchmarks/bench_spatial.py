@@ -18,9 +18,13 @@ DIR/bench_spatial.json):
    two-sided rules, with and without FDR, and of esda's p_sim;
 6. LISA analytic moments (conditional and total) against esda: agreement and cost;
 0. (first) the LISA stage per part and whole at 2048 x 2048 / 8,000 cells, as it was when
-   issue 21 was filed and now (twins in epitool._reference.spatial, private switches in
-   epitool.spatial / epitool.stages, matplotlib maps), alternating turns, wall and CPU time,
-   outputs checked equal bit for bit.
+   issue 21 was filed, before the last step of its point 1, and now (twins in
+   epitool._reference.spatial, private switches in epitool.spatial / epitool.stages,
+   matplotlib maps), alternating turns, wall and CPU time, outputs checked equal (bit for
+   bit, but the global Moran / correlogram p_sim of now: other draws of the same null,
+   within Monte Carlo error);
+0b. the permutations alone on one such frame: global Moran (now and previous) against
+   LISA's conditional permutations, on numba's threads and on one.
 
 Timings on a shared machine are noisy: each is the best of a few repeats, and speed is
 always stated as a ratio to the peer measured in the same run. ``--quick`` (< 30 s) uses
@@ -440,6 +444,28 @@ def _before_paths():
     return ctx()
 
 
+def _previous_paths():
+    """Context manager: the LISA stage as it was before issue 21 point 1's last step
+    (session 7): global Moran / correlogram permutations as one cumulative Fisher-Yates
+    stream per task (``spatial._FISHER_YATES_SIMS``: other draws of the same null) and the
+    single-thread rings with sources in rank order, levels sorted by insertion
+    (``spatial._INSERTION_RINGS``: the same arrays)."""
+    import contextlib
+
+    from epitool import spatial as S
+
+    @contextlib.contextmanager
+    def ctx():
+        saved = (S._FISHER_YATES_SIMS, S._INSERTION_RINGS)
+        S._FISHER_YATES_SIMS = S._INSERTION_RINGS = True
+        try:
+            yield
+        finally:
+            S._FISHER_YATES_SIMS, S._INSERTION_RINGS = saved
+
+    return ctx()
+
+
 def _scatter_before(lisa_table, ax=None, title=None, max_points=None):
     """Stand-in of ``plots.moran_scatter`` as when issue 21 was filed: one scatter of every
     point with a colour string per point (its drawing; the slope as the plot's)."""
@@ -534,14 +560,30 @@ def _stage_movie(shape, n, frames):
     return Movie(labels=stack, pixel_size=0.5, frame_interval=5.0, periodic=True)
 
 
+def _same_null(new: pd.DataFrame, old: pd.DataFrame, perms: int, rule: str = "folded") -> None:
+    """Permutation tables of the same null with other draws: every column but ``p_sim``
+    equal bit for bit, ``p_sim`` within Monte Carlo error (|difference| <= 4.5 sd of the
+    difference of two independent estimates + 2/(P+1))."""
+    pd.testing.assert_frame_equal(new.drop(columns="p_sim"), old.drop(columns="p_sim"),
+                                  check_exact=True)
+    f = 2.0 if rule == "two-sided" else 1.0
+    q = old["p_sim"].to_numpy() / f
+    sd = np.sqrt(2 * q * (1 - q) / perms)
+    diff = np.abs(new["p_sim"].to_numpy() - old["p_sim"].to_numpy())
+    assert np.all(diff <= f * (4.5 * sd + 2.0 / (perms + 1))), (new["p_sim"], old["p_sim"])
+
+
 def bench_stage(quick: bool) -> tuple[Table, dict]:
     """The LISA stage at the paper's scale (2048 x 2048, ~8,000 cells), per part and whole,
-    as it was when issue 21 was filed (:func:`_before_paths`, matplotlib maps) and now, in
-    alternating turns in the same run (best of N). Parts on one frame: contacts (gap 2),
-    LISA (999), global Moran (999), correlogram (order 6, 199 per order), a cluster map
-    (class-code image + PNG). Whole stage: ``run_lisa`` + ``write_lisa`` of a movie (cell
-    table given, as in ``analyze``; every frame's map drawn), per frame. Outputs of both
-    paths are checked equal (tables bit for bit, class codes equal)."""
+    as it was when issue 21 was filed (:func:`_before_paths`, matplotlib maps), before the
+    last step of its point 1 (:func:`_previous_paths`) and now, in alternating turns in the
+    same run (best of N). Parts on one frame: contacts (gap 2), LISA (999), global Moran
+    (999), correlogram (order 6, 199 per order), a cluster map (class-code image + PNG).
+    Whole stage: ``run_lisa`` + ``write_lisa`` of a movie (cell table given, as in
+    ``analyze``; every frame's map drawn), per frame. Outputs are checked: before and
+    previous equal bit for bit, now equal to them bit for bit but for the global Moran /
+    correlogram ``p_sim`` (other permutations of the same null: within Monte Carlo error),
+    class codes equal."""
     from scipy import ndimage
 
     from epitool import contacts, correlogram, lisa, moran, plots
@@ -568,13 +610,14 @@ def bench_stage(quick: bool) -> tuple[Table, dict]:
     def old_map():   # as when issue 21 was filed: matplotlib per frame
         plots.save(plots.cluster_map(lab, lt, title="t", scale=0.5, unit="µm"), tmp / "old.png")
 
+    # part: (now, before, previous differs) -- before "swap" = now's code under _before_paths
     parts = {
-        "contacts (gap 2)": (lambda: contacts(lab, gap=2), "swap"),
-        "LISA, 999 perm.": (lambda: lisa(vals, ct, permutations=999, seed=1), "swap"),
-        "global Moran, 999 perm.": (lambda: moran(vals, ct, permutations=999, seed=1), "swap"),
+        "contacts (gap 2)": (lambda: contacts(lab, gap=2), "swap", False),
+        "LISA, 999 perm.": (lambda: lisa(vals, ct, permutations=999, seed=1), "swap", False),
+        "global Moran, 999 perm.": (lambda: moran(vals, ct, permutations=999, seed=1), "swap", True),
         "correlogram, order 6, 199 perm.": (lambda: correlogram(vals, ct, max_order=6, permutations=199,
-                                                                seed=1), "swap"),
-        "cluster map (codes + PNG)": (new_map, old_map),
+                                                                seed=1), "swap", True),
+        "cluster map (codes + PNG)": (new_map, old_map, False),
     }
     cells = measure_cells(movie)
     settings = LisaSettings(map_frames=0)
@@ -607,19 +650,25 @@ def bench_stage(quick: bool) -> tuple[Table, dict]:
         __import__("shutil").rmtree(out)
 
     parts[f"Moran scatter, {frames} frames pooled, per frame"] = (scatter(plots.moran_scatter),
-                                                                 scatter(_scatter_before))
-    parts[f"tables to parquet, {frames} frames, per frame"] = (tables, None)
-    parts[f"whole stage, {frames} frames, per frame"] = (stage, "swap")
-    best = {k: [[np.inf, np.inf], [np.inf, np.inf]] for k in parts}   # [side][wall, cpu]
+                                                                 scatter(_scatter_before), False)
+    parts[f"tables to parquet, {frames} frames, per frame"] = (tables, None, False)
+    parts[f"whole stage, {frames} frames, per frame"] = (stage, "swap", True)
+    # sides: 0 now, 1 before (issue filed), 2 previous (before the last step)
+    best = {k: [[np.inf, np.inf] for _ in range(3)] for k in parts}
     outs = {}
     load0 = os.getloadavg()[0]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         for _ in range(reps):
-            for k, (new, old) in parts.items():
-                for side in ((0, 1) if old is not None else (0,)):
+            for k, (new, old, prev) in parts.items():
+                sides = (0,) + ((1,) if old is not None else ()) + ((2,) if prev else ())
+                for side in sides:
                     if side == 0:
                         fn = new
+                    elif side == 2:
+                        def fn(new=new):
+                            with _previous_paths():
+                                return new()
                     elif old == "swap":
                         def fn(new=new):
                             with _before_paths():
@@ -632,54 +681,154 @@ def bench_stage(quick: bool) -> tuple[Table, dict]:
                     best[k][side][1] = min(best[k][side][1], cpu / per)
                     outs.setdefault((k, side), res)
     load1 = os.getloadavg()[0]
-    for k in ("contacts (gap 2)", "LISA, 999 perm.", "global Moran, 999 perm.",
-              "correlogram, order 6, 199 perm."):
+    for k in ("contacts (gap 2)", "LISA, 999 perm."):
         pd.testing.assert_frame_equal(outs[(k, 0)], outs[(k, 1)], check_exact=True)
+    for k, perms in (("global Moran, 999 perm.", 999), ("correlogram, order 6, 199 perm.", 199)):
+        pd.testing.assert_frame_equal(outs[(k, 2)], outs[(k, 1)], check_exact=True)
+        _same_null(outs[(k, 0)], outs[(k, 1)], perms)
     whole = f"whole stage, {frames} frames, per frame"
-    (r0, c0), (r1, c1) = outs[(whole, 0)], outs[(whole, 1)]
+    (r0, c0), (r1, c1), (r2, c2) = outs[(whole, 0)], outs[(whole, 1)], outs[(whole, 2)]
     for name in ("contacts", "lisa", "moran", "correlogram"):
-        pd.testing.assert_frame_equal(getattr(r0, name), getattr(r1, name), check_exact=True)
+        pd.testing.assert_frame_equal(getattr(r2, name), getattr(r1, name), check_exact=True)
+        if name in ("contacts", "lisa"):
+            pd.testing.assert_frame_equal(getattr(r0, name), getattr(r1, name), check_exact=True)
+        else:
+            perms = settings.permutations if name == "moran" else settings.correlogram_permutations
+            _same_null(getattr(r0, name), getattr(r1, name), perms, settings.rule)
+    np.testing.assert_array_equal(c2, c1)
+    # the class codes depend on LISA only (its p_sim, not Moran's): equal
     np.testing.assert_array_equal(c0, c1)
     __import__("shutil").rmtree(tmp, ignore_errors=True)
     rows, raw = [], {}
-    for k, ((w_new, c_new), (w_old, c_old)) in best.items():
-        if not np.isfinite(w_old):        # unchanged part: the same code in both columns
+    for k, sides in best.items():
+        (w_new, c_new), (w_old, c_old), (w_prev, c_prev) = sides
+        if not np.isfinite(w_old):        # unchanged part: the same code in every column
             w_old, c_old = w_new, c_new
-        rows.append([k, w_old, w_new, w_old / w_new, c_old, c_new, c_old / c_new])
-        raw[k] = {"before_wall_s": w_old, "after_wall_s": w_new, "before_cpu_s": c_old,
-                  "after_cpu_s": c_new}
+        if not np.isfinite(w_prev):       # unchanged since the previous step
+            w_prev, c_prev = w_new, c_new
+        rows.append([k, w_old, w_prev, w_new, w_prev / w_new, c_old, c_prev, c_new, c_prev / c_new,
+                     c_old / c_new])
+        raw[k] = {"before_wall_s": w_old, "previous_wall_s": w_prev, "after_wall_s": w_new,
+                  "before_cpu_s": c_old, "previous_cpu_s": c_prev, "after_cpu_s": c_new}
     pk = [k for k in parts if not k.startswith("whole")]   # the write-out parts counted per frame
-    sw_old = sum(raw[k]["before_wall_s"] for k in pk)
-    sw_new = sum(raw[k]["after_wall_s"] for k in pk)
-    sc_old = sum(raw[k]["before_cpu_s"] for k in pk)
-    sc_new = sum(raw[k]["after_cpu_s"] for k in pk)
-    rows.insert(len(pk), ["sum of the parts, per frame", sw_old, sw_new, sw_old / sw_new,
-                          sc_old, sc_new, sc_old / sc_new])
+    sums = {f"{side}_{m}": sum(raw[k][f"{side}_{m}_s"] for k in pk)
+            for side in ("before", "previous", "after") for m in ("wall", "cpu")}
+    rows.insert(len(pk), ["sum of the parts, per frame", sums["before_wall"], sums["previous_wall"],
+                          sums["after_wall"], sums["previous_wall"] / sums["after_wall"],
+                          sums["before_cpu"], sums["previous_cpu"], sums["after_cpu"],
+                          sums["previous_cpu"] / sums["after_cpu"], sums["before_cpu"] / sums["after_cpu"]])
     idle = raw[whole]["after_cpu_s"] / S._n_threads()
-    raw.update(parts_before_wall_s=sw_old, parts_after_wall_s=sw_new, load_avg=(load0, load1),
-               threads=S._n_threads(), frames=frames, cells=n, idle_estimate_s_per_frame=idle)
-    table = Table(f"LISA stage at {shape[0]}x{shape[1]}, {n} cells: when issue 21 was filed vs now "
-                  "(bar: <= 0.3 s per frame, all parts)",
-                  ["part", _sec("before wall (s)"), _sec("after wall (s)"), Column("wall ratio", "x", "{:.1f}x"),
-                   _sec("before CPU (s)"), _sec("after CPU (s)"), Column("CPU ratio", "x", "{:.1f}x")],
-                  rows, kind="ratio", ratio=["wall ratio"], labels=["part"],
+    idle_prev = raw[whole]["previous_cpu_s"] / S._n_threads()
+    raw.update(parts_before_wall_s=sums["before_wall"], parts_after_wall_s=sums["after_wall"],
+               parts_previous_wall_s=sums["previous_wall"], load_avg=(load0, load1),
+               threads=S._n_threads(), frames=frames, cells=n, idle_estimate_s_per_frame=idle,
+               idle_estimate_previous_s_per_frame=idle_prev)
+    table = Table(f"LISA stage at {shape[0]}x{shape[1]}, {n} cells: when issue 21 was filed, before "
+                  "its last step, now (bar: <= 0.3 s per frame, all parts)",
+                  ["part", _sec("before wall (s)"), _sec("previous wall (s)"), _sec("now wall (s)"),
+                   Column("wall ratio prev./now", "x", "{:.2f}x"), _sec("before CPU (s)"),
+                   _sec("previous CPU (s)"), _sec("now CPU (s)"), Column("CPU ratio prev./now", "x", "{:.2f}x"),
+                   Column("CPU ratio before/now", "x", "{:.1f}x")],
+                  rows, kind="ratio", ratio=["wall ratio prev./now"], labels=["part"],
                   notes=f"Before = the code when issue 21 was filed (matplotlib map per frame, Moran "
                         f"scatter of every point with a colour per point, np.unique contacts and "
                         f"edges, sparse-product rings, NumPy Moran terms, one-permutation Moran loop, "
                         f"row-scanning LISA kernel, frames one after another; twins in "
-                        f"epitool._reference.spatial, private switches, stand-ins here), in alternating "
-                        f"turns in the same process, best of {reps}; tables equal bit for bit, class "
-                        f"codes equal. CPU = process CPU time (all threads). Whole stage: run_lisa (cell "
+                        f"epitool._reference.spatial, private switches, stand-ins here). Previous = "
+                        f"before the last step (global Moran / correlogram permutations as one "
+                        f"cumulative Fisher-Yates stream per task, rings sorted by insertion: "
+                        f"spatial._FISHER_YATES_SIMS, spatial._INSERTION_RINGS). Alternating turns in "
+                        f"the same process, best of {reps}; before and previous tables equal bit for "
+                        f"bit; now equal to them bit for bit except the global Moran and correlogram "
+                        f"p_sim (other draws of the same null), within Monte Carlo error; class codes "
+                        f"equal. CPU = process CPU time (all threads). Whole stage: run_lisa (cell "
                         f"table given) + write_lisa with every frame's map, divided by {frames} frames. "
                         f"{S._n_threads()} threads; load average {load0:.1f} -> {load1:.1f} on "
                         f"{os.cpu_count()} cores during the run. Idle-machine estimate of the whole "
-                        f"stage (CPU per frame / {S._n_threads()} threads): {idle:.3f} s per frame.")
+                        f"stage (CPU per frame / {S._n_threads()} threads): {idle:.3f} s per frame "
+                        f"(previous {idle_prev:.3f}).")
+    return table, raw
+
+
+def bench_permutations(quick: bool) -> tuple[Table, dict]:
+    """Permutations alone, one frame of the stage movie (2048 x 2048, ~8,000 cells; 999
+    each): LISA's conditional permutations (:func:`epitool.spatial._lisa_tail_counts`: pool
+    draws, prefix sums, counts) against the global Moran's (``_run_sims`` of one task, as
+    ``moran`` runs it: graph preparation and chunks), now (lanes) and previous (one
+    cumulative Fisher-Yates stream, ``_FISHER_YATES_SIMS``), on numba's threads and on one,
+    in alternating turns, best of N. Issue 21: Moran's well below LISA's."""
+    import numba
+    from scipy import ndimage
+
+    from epitool import contacts
+    from epitool import spatial as S
+
+    shape, n = ((1024, 1024), 2000) if quick else ((2048, 2048), 8000)
+    reps = 3 if quick else 5
+    lab = np.asarray(_stage_movie(shape, n, 1).frame_labels(0))
+    labels = np.unique(lab[lab > 0])
+    x = 1.0 / ndimage.sum(np.ones(lab.shape), lab, labels)
+    ct = contacts(lab, gap=2)
+    a, b = S._edges(labels, ct.focal.to_numpy(), ct.neighbor.to_numpy())
+    g = S._graph(len(labels), a, b, np.isfinite(x))
+    z = x[g.valid] - x[g.valid].mean()
+    lagsum = np.bincount(np.repeat(np.arange(len(z)), g.deg), weights=z[g.indices], minlength=len(z))
+    P = 999
+
+    def lisa_perms():
+        return S._lisa_tail_counts(z, lagsum, g.deg, P, np.random.default_rng(1))
+
+    def moran_perms():
+        tasks = []
+        row = S._global_moran(x, g, P, np.random.default_rng(1), "folded", 0, tasks)
+        S._run_sims(tasks, P, "folded")
+        return row["p_sim"]
+
+    def previous():
+        with _previous_paths():
+            return moran_perms()
+
+    cases = {"LISA conditional permutations": lisa_perms, "global Moran permutations, now (lanes)":
+             moran_perms, "global Moran permutations, previous (one Fisher-Yates stream)": previous}
+    for fn in cases.values():
+        fn()
+    threads = numba.get_num_threads()
+    best = {k: [np.inf] * 4 for k in cases}    # wall, CPU on all threads; wall, CPU on one
+    for _ in range(reps):
+        for k, fn in cases.items():
+            for t, (iw, ic) in ((threads, (0, 1)), (1, (2, 3))):
+                numba.set_num_threads(t)
+                try:
+                    wall, cpu, _ = _timed(fn)
+                finally:
+                    numba.set_num_threads(threads)
+                best[k][iw] = min(best[k][iw], wall)
+                best[k][ic] = min(best[k][ic], cpu)
+    ref = best["LISA conditional permutations"]
+    rows, raw = [], {}
+    for k, (w, c, w1, c1) in best.items():
+        rows.append([k, w, c, w1, c1, w / ref[0], c1 / ref[3]])
+        raw[k] = {"wall_s": w, "cpu_s": c, "one_thread_wall_s": w1, "one_thread_cpu_s": c1}
+    raw.update(cells=len(z), threads=threads, permutations=P)
+    table = Table(f"Permutations of one frame ({len(z)} cells, {P} each): global Moran against LISA "
+                  "(issue 21: Moran's well below LISA's)",
+                  ["permutations", _sec(f"wall, {threads} threads (s)", 4), _sec(f"CPU, {threads} threads (s)", 4),
+                   _sec("wall, 1 thread (s)", 4), _sec("CPU, 1 thread (s)", 4),
+                   Column("wall / LISA's", "x", "{:.2f}"), Column("1-thread CPU / LISA's", "x", "{:.2f}")],
+                  rows, labels=["permutations"],
+                  notes=f"Same frame, alternating turns, best of {reps}. LISA: the pool's draws, "
+                        f"prefix sums and the counting kernel (prange over cells); global Moran: "
+                        f"one task through _run_sims as moran() runs it (graph in breadth-first "
+                        f"order, chunks of 128 permutations split over the threads). The p_sim of "
+                        f"now and previous differ by Monte Carlo error only (other draws of the "
+                        f"same null; tests/test_spatial.py).")
     return table, raw
 
 
 def run(quick: bool = False, out: Path | None = None) -> dict:
     """Run every section; print and (with ``out``) write the Markdown and JSON results."""
-    sections = [("stage", bench_stage), ("contacts", bench_contacts), ("rag", bench_rag), ("lisa", bench_lisa),
+    sections = [("stage", bench_stage), ("permutations", bench_permutations),
+                ("contacts", bench_contacts), ("rag", bench_rag), ("lisa", bench_lisa),
                 ("cold_start", bench_cold),
                 ("accuracy", bench_accuracy), ("null", bench_null), ("moments", bench_moments)]
     results, tables = {}, []

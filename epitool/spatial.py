@@ -619,10 +619,9 @@ def _lane_numerators(typingctx, block, uptr, unbr, uw):
     operation), so every lane is bit for bit ``_lane_numerators_loop`` of that column.
     """
     f64, i64, i32 = types.float64, types.int64, types.int32
-    if not (isinstance(block, types.Array) and block.dtype == f64 and block.ndim == 3
-            and block.layout == "C" and isinstance(uptr, types.Array) and uptr.dtype == i64
-            and isinstance(unbr, types.Array) and unbr.dtype == i32
-            and isinstance(uw, types.Array) and uw.dtype == f64):
+    want = ((block, f64, 3), (uptr, i64, 1), (unbr, i32, 1), (uw, f64, 1))
+    if not all(isinstance(a, types.Array) and a.dtype == d and a.ndim == k and a.layout == "C"
+               for a, d, k in want):
         return None
     sig = types.UniTuple(f64, _LANES)(block, uptr, unbr, uw)
 
@@ -721,27 +720,33 @@ def _lane_numerators_loop(y, uptr, unbr, uw):  # pragma: no cover - compiled
 def _lane_graph(indptr, indices):  # pragma: no cover - compiled
     """The graph of :func:`_lane_sims_into`: cells renumbered by breadth-first rank
     (``inv``: rank -> cell, as :func:`_renumber`), each unordered edge once, in the row of
-    its lower rank (``uptr``, ``unbr`` as int32), with weight ``1/k_r + 1/k_v``."""
+    its lower rank, in the row's CSR order (``uptr``, ``unbr`` as int32), with weight
+    ``1/k_r + 1/k_v``. One branch-free pass over the edges (every edge is written, the
+    write position advances for the upper ones: the test would be mispredicted half the
+    time)."""
     n = indptr.shape[0] - 1
-    _, inv, ptr, nbr = _renumber(indptr, indices)
+    pos = _bfs_order(indptr, indices)
+    inv = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        inv[pos[i]] = i
+    invk = np.empty(n, dtype=np.float64)
+    for i in range(n):
+        invk[i] = 1.0 / (indptr[i + 1] - indptr[i])
     uptr = np.zeros(n + 1, dtype=np.int64)
+    unbr = np.empty(indices.shape[0] + 1, dtype=np.int32)
+    uw = np.empty(indices.shape[0] + 1, dtype=np.float64)
+    o = 0
     for r in range(n):
-        c = 0
-        for e in range(ptr[r], ptr[r + 1]):
-            c += nbr[e] > r
-        uptr[r + 1] = uptr[r] + c
-    unbr = np.empty(uptr[n], dtype=np.int32)
-    uw = np.empty(uptr[n], dtype=np.float64)
-    for r in range(n):
-        o = uptr[r]
-        wr = 1.0 / (ptr[r + 1] - ptr[r])
-        for e in range(ptr[r], ptr[r + 1]):
-            v = nbr[e]
-            if v > r:
-                unbr[o] = v
-                uw[o] = wr + 1.0 / (ptr[v + 1] - ptr[v])
-                o += 1
-    return inv, uptr, unbr, uw
+        i = inv[r]
+        wr = invk[i]
+        for e in range(indptr[i], indptr[i + 1]):
+            j = indices[e]
+            v = pos[j]
+            unbr[o] = v
+            uw[o] = wr + invk[j]
+            o += v > r
+        uptr[r + 1] = o
+    return inv, uptr, unbr[:o], uw[:o]
 
 
 @njit(cache=True, inline="always")
@@ -937,6 +942,77 @@ def _ring_single(ptr, nbr, inv, max_order):  # pragma: no cover - compiled
             for q in range(m):
                 col[o + q] = buf[s0 + q]
             o += m
+    return counts, col, base
+
+
+@njit(cache=True, nogil=True)
+def _ring_cells(ptr, nbr, inv, max_order):  # pragma: no cover - compiled
+    """:func:`_ring_single`'s arrays from one search per source with the sources taken in
+    cell order: each level, sorted by cell number, is appended to its order's buffer, which
+    then already is that order's column array (rows in cell order), so nothing is copied
+    into place. A level is sorted by counting, for each member, the members below it
+    (branch-free comparisons over a short array, which the compiler vectorises) instead of
+    by insertion (a mispredicted branch per move). ``ptr``, ``nbr``, ``inv`` as
+    :func:`_ring_pass`; the searches run over ranks (neighbouring rows stay cached)."""
+    n = inv.shape[0]
+    pos = np.empty(n, dtype=np.int64)
+    for r in range(n):
+        pos[inv[r]] = r
+    counts = np.zeros((n, max_order), dtype=np.int64)
+    cap = np.empty(max_order, dtype=np.int64)
+    lens = np.zeros(max_order, dtype=np.int64)
+    bufs = []
+    for k in range(max_order):
+        cap[k] = 6 * (k + 1) * n + 16   # about a Voronoi tissue's ring size; grown if short
+        bufs.append(np.empty(cap[k], dtype=np.int64))
+    mark = np.full(n, -1, dtype=np.int32)
+    queue = np.empty(n + 1, dtype=np.int32)
+    level = np.empty(n + 1, dtype=np.int32)
+    for i in range(n):
+        stamp = np.int32(i)
+        r = pos[i]
+        mark[r] = stamp
+        queue[0] = r
+        head = 0
+        tail = 1
+        for k in range(max_order):
+            level_start = tail
+            for q in range(head, level_start):
+                u = queue[q]
+                for e in range(ptr[u], ptr[u + 1]):
+                    # branch-free, as in _ring_pass; queue has room for one more
+                    v = nbr[e]
+                    new = mark[v] != stamp
+                    queue[tail] = v
+                    mark[v] = stamp
+                    tail += new
+            head = level_start
+            m = tail - level_start
+            if m == 0:
+                break
+            counts[i, k] = m
+            o = lens[k]
+            if o + m > cap[k]:
+                grown = np.empty(2 * cap[k] + m, dtype=np.int64)
+                grown[:o] = bufs[k][:o]
+                bufs[k] = grown
+                cap[k] = grown.shape[0]
+            out = bufs[k]
+            for q in range(m):
+                level[q] = inv[queue[level_start + q]]
+            for q in range(m):   # the members are distinct: their ranks are a permutation
+                v = level[q]
+                below = 0
+                for t in range(m):
+                    below += level[t] < v
+                out[o + below] = v
+            lens[k] = o + m
+    base = np.zeros(max_order + 1, dtype=np.int64)
+    for k in range(max_order):
+        base[k + 1] = base[k] + lens[k]
+    col = np.empty(base[max_order], dtype=np.int64)
+    for k in range(max_order):
+        col[base[k]:base[k + 1]] = bufs[k][:lens[k]]
     return counts, col, base
 
 
@@ -1797,7 +1873,7 @@ def _order_rings_csr(n: int, a: np.ndarray, b: np.ndarray, max_order: int, count
                 list(pool.map(part, range(threads)))
 
     if threads == 1 and not counts_only and not _TWO_PASS_RINGS:
-        return _ring_single(ptr, nbr, inv, k)
+        return (_ring_single if _INSERTION_RINGS else _ring_cells)(ptr, nbr, inv, k)
     dummy = np.empty((1, 1), dtype=np.int64)
     run(dummy, np.empty(0, dtype=np.int64), False)
     if counts_only:
@@ -1905,8 +1981,13 @@ def _ring_reach(n: int, a: np.ndarray, b: np.ndarray, max_order: int) -> np.ndar
 
 
 #: list the rings by a counting and a filling search from every cell (sources split over
-#: threads) even on one thread, instead of :func:`_ring_single` (tests)
+#: threads) even on one thread, instead of :func:`_ring_cells` (tests)
 _TWO_PASS_RINGS = False
+
+#: on one thread, the rings through :func:`_ring_single` (sources in rank order, levels
+#: sorted by insertion, copied into place; the path before :func:`_ring_cells`; tests and
+#: benchmark)
+_INSERTION_RINGS = False
 
 
 def _order_graphs(n_cells: int, a: np.ndarray, b: np.ndarray, finite: np.ndarray, max_order: int):

@@ -848,14 +848,16 @@ def test_reuse_edges_serves_equal_inputs_only():
 
 @pytest.mark.parametrize("max_order", [1, 4, 9])
 def test_single_search_rings_equal_two_pass(max_order, monkeypatch):
-    """Rings from one search per cell on one thread (levels buffered, copied into place) =
-    the counting + filling searches: a tissue with islands, and a small dense one whose
-    rings outgrow the first buffer."""
+    """Rings from one search per cell on one thread (sources in cell order, levels sorted by
+    counting, appended to each order's buffer; and the path before it, levels sorted by
+    insertion and copied into place) = the counting + filling searches: a tissue with
+    islands, a small one, and a dense random graph whose rings outgrow the buffers."""
     import numba
 
     threads = numba.get_num_threads()
     try:
         numba.set_num_threads(1)
+        cases = []
         for shape, n, cut in (((200, 200), 150, True), ((60, 60), 40, False)):
             lab = voronoi_tissue(shape, n, seed=n)
             if cut:
@@ -863,11 +865,22 @@ def test_single_search_rings_equal_two_pass(max_order, monkeypatch):
             ct = contacts(lab, gap=0)
             labels = np.unique(lab[lab > 0])
             a, b = spatial._edges(labels, ct.focal.to_numpy(), ct.neighbor.to_numpy())
-            one = spatial._order_rings_csr(len(labels), a, b, max_order)
+            cases.append((len(labels), a, b))
+        # dense random graph: rings far above a tissue's size (the buffers grow)
+        rng = np.random.default_rng(max_order)
+        m = 60
+        a, b = rng.integers(0, m, 900), rng.integers(0, m, 900)
+        cases.append((m,) + spatial._edges(np.arange(m), a, b))
+        for n_cells, a, b in cases:
+            one = spatial._order_rings_csr(n_cells, a, b, max_order)
             monkeypatch.setattr(spatial, "_TWO_PASS_RINGS", True)
-            two = spatial._order_rings_csr(len(labels), a, b, max_order)
+            two = spatial._order_rings_csr(n_cells, a, b, max_order)
             monkeypatch.setattr(spatial, "_TWO_PASS_RINGS", False)
-            assert all(np.array_equal(u, v) and u.dtype == v.dtype for u, v in zip(one, two))
+            monkeypatch.setattr(spatial, "_INSERTION_RINGS", True)   # before _ring_cells
+            ins = spatial._order_rings_csr(n_cells, a, b, max_order)
+            monkeypatch.setattr(spatial, "_INSERTION_RINGS", False)
+            for other in (two, ins):
+                assert all(np.array_equal(u, v) and u.dtype == v.dtype for u, v in zip(one, other))
     finally:
         numba.set_num_threads(threads)
 
