@@ -26,7 +26,8 @@ F1 against ``d / d_true`` on varied synthetic tissues). ``cell_diameter="auto"``
   minus the mean of the two regions' interior levels (their 20th percentiles); basins are
   merged while the cost is below 0.3 (a real membrane scores ~0.5-1, a boundary drawn
   through one cell's noise or around a bright spot ~0.1-0.3). Using medians makes debris
-  spots and gaps in a junction count little;
+  spots and gaps in a junction count little (the quantiles are read from 64-bin
+  histograms, interpolated within the bin);
 * regions smaller than ``min_area`` (default 10 % of the area of a disk of diameter d)
   are merged first, into the neighbour across their weakest boundary;
 * the lines between the merged regions are redrawn on a finer image (smoothed at 0.6 x
@@ -36,9 +37,9 @@ F1 against ``d / d_true`` on varied synthetic tissues). ``cell_diameter="auto"``
   keep their labels and places and only the lines move onto the finer image's ridges;
   then the regions are merged once more on that image while the cost is below 0.38 (its
   noise lifts every cost a little). On the 14 calibration images of
-  ``benchmarks/bench_segment.py`` this removes a fifth of the false regions (44 -> 34 at
+  ``benchmarks/bench_segment.py`` this removes a fifth of the false regions (47 -> 37 at
   D = D_true) and finds a few more cells; it does not place the lines closer to the truth
-  on average (0.48 -> 0.50 px). ``docs/segmentation.md`` has the figures;
+  on average (0.49 -> 0.50 px). ``docs/segmentation.md`` has the figures;
 * foreground: ``foreground="all"`` for confluent monolayers (default); ``"otsu"`` keeps
   pixels brighter than Otsu's threshold of the smoothed image (for ``boundary="dark"``
   images of sparse cells).
