@@ -704,12 +704,21 @@ class _T2Work:
         self.alive_h[g + tw] = False
         return nb
 
-    def extrude(self, c: int, shortest_first: bool, check: bool = True):
-        """Reduce ``c`` to a triangle by flips, then collapse it. Returns the three cells of
-        the new vertex, or None (the arrays may be half-changed: restore a snapshot). With
-        ``check`` False a neighbour left with a non-positive area is accepted (the cascade
-        below extrudes it in turn)."""
-        ht, hc = self.ht, self.hc
+    #: the orders in which :meth:`extrude` picks the edges to flip, tried in turn:
+    #: "shortest" (the least change of geometry), "most_sides" (the neighbour with the most
+    #: sides loses one: others may need theirs) and "grow_few" (the edge whose two end
+    #: cells -- they gain a side -- have the fewest sides first: a three-sided neighbour
+    #: left next to the final triangle would block its collapse; Figure 1a seed 3 at
+    #: t = 809, a crushed 5-gon beside a healthy triangle of area 0.31)
+    ORDERS = ("shortest", "most_sides", "grow_few")
+
+    def extrude(self, c: int, order: str = "shortest", check: bool = True):
+        """Reduce ``c`` to a triangle by flips (edges picked by ``order``, see
+        :attr:`ORDERS`), then collapse it. Returns the three cells of the new vertex, or
+        None (the arrays may be half-changed: restore a snapshot). With ``check`` False a
+        neighbour left with a non-positive area is accepted (the cascade below extrudes it
+        in turn)."""
+        ht, hc, hn = self.ht, self.hc, self.hn
         nbs = [int(hc[ht[h]]) for h in self.cell_edges(c)]
         if len(set(nbs)) != len(nbs) or c in nbs:
             return None  # a neighbour across two edges (tiny tissues only)
@@ -717,10 +726,14 @@ class _T2Work:
             cand = [h for h in self.cell_edges(c) if self.sides[hc[ht[h]]] >= 4]
             if not cand:
                 return None
-            if shortest_first:
+            if order == "shortest":
                 h = min(cand, key=lambda e: (float(np.hypot(*self.vec(e))), e))
-            else:  # the neighbour with the most sides loses one (others may need theirs)
+            elif order == "most_sides":
                 h = min(cand, key=lambda e: (-int(self.sides[hc[ht[e]]]), e))
+            else:  # grow_few: the cells across the edges before and after e gain a side
+                h = min(cand, key=lambda e: (min(int(self.sides[hc[ht[self.prev(e)]]]),
+                                                 int(self.sides[hc[ht[hn[e]]]])),
+                                             float(np.hypot(*self.vec(e))), e))
             self.flip_out(h)
         nb = self.collapse_triangle(c)
         if nb is None or (check and not all(self.area(n) > 0.0 for n in nbs)):
@@ -750,8 +763,8 @@ class _T2Work:
             nbs = [int(hc[ht[h]]) for h in self.cell_edges(x)]
             snap = self.snapshot()
             nb = None
-            for shortest_first in (True, False):
-                nb = self.extrude(x, shortest_first, check=False)
+            for order in self.ORDERS:
+                nb = self.extrude(x, order, check=False)
                 if nb is not None:
                     break
                 self.restore(snap)
@@ -778,8 +791,10 @@ def extrude_cells(mesh: Mesh, cells, step: int = 0, below: float | None = None,
     areas exactly and its area goes to its neighbours (the tiling still covers the box).
     The cell may have any area, a non-positive one included (a cell turned inside out by
     a repair). When the T2 would leave a neighbour with fewer than three sides or a
-    non-positive area, the flips are tried again taking first the edge whose neighbour has
-    the most sides; when that fails too, the cell goes in a cascade: every neighbour its
+    non-positive area, the flips are tried again in two other orders (first the edge whose
+    neighbour has the most sides, then the edge whose end cells have the fewest: they gain
+    a side, so a three-sided neighbour stops blocking the collapse; ``_T2Work.ORDERS``);
+    when all fail, the cell goes in a cascade: every neighbour its
     collapse leaves at or below ``below`` (0 if not given) is extruded after it, and so on,
     up to ``cascade`` cells (each cascade member is its own T2 event, at the same step).
     This is the tyssue/Farhadifar rule (a cell below the threshold area goes) applied to
@@ -828,8 +843,8 @@ def extrude_cells(mesh: Mesh, cells, step: int = 0, below: float | None = None,
         if below is not None and w.area(c) >= below:
             continue
         nb, snap = None, w.snapshot()
-        for shortest_first in (True, False):
-            nb = w.extrude(c, shortest_first)
+        for order in _T2Work.ORDERS:
+            nb = w.extrude(c, order)
             if nb is not None:
                 break
             w.restore(snap)

@@ -139,6 +139,23 @@ def test_a_t2_that_crushes_a_neighbour_extrudes_it_in_a_cascade():
         np.testing.assert_array_equal(getattr(new, k), getattr(m, k))
 
 
+def test_the_third_flip_order_extrudes_a_cell_the_first_two_cannot():
+    # a 4-gon of a jittered tissue: flipping its shortest edge, or the edge of its neighbour
+    # with the most sides, leaves a three-sided cell beside the final triangle (the
+    # Figure 1a seed 3 failure at t = 809); "grow_few" flips first the edge whose end cells
+    # have the fewest sides, and the T2 goes through alone (no cascade)
+    from epimodel.mesh import _T2Work
+
+    m = _jittered(seed=39, amp=0.15)
+    assert em.geometry(m)[2][21] == 4
+    assert _T2Work.ORDERS == ("shortest", "most_sides", "grow_few")
+    for order, ok in (("shortest", False), ("most_sides", False), ("grow_few", True)):
+        assert (_T2Work(m).extrude(21, order) is not None) == ok, order
+    _check_t2(m, 21)  # one event, invariants, area bookkeeping
+    new, keep, ev, refused = extrude_cells(m, [21], cascade=0)
+    assert len(ev) == 1 and len(refused) == 0
+
+
 def test_t2_area_default_and_validation():
     assert t2_area(em.Scene.from_dict({})) == 0.0
     assert t2_area(em.Scene.from_dict({"effects": {"division": {}}})) == 0.05
