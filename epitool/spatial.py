@@ -538,6 +538,19 @@ def _pair_below(state, w, s):
 
 
 @njit(cache=True, inline="always")
+def _pair_fast(state, w, s, ss):
+    """:func:`_pair_below` (the same numbers) with its usual case inline: the product's low
+    word is at least ``s*s`` (so at least ``2^32 mod s^2``: accepted) all but a fraction
+    ``s^2 / 2^32`` of the time; the rest goes through the loop."""
+    m = w * s
+    i = m >> _S32
+    m = (m & _M32) * s
+    if (m & _M32) >= ss:
+        return state, np.int64(i), np.int64(m >> _S32)
+    return _pair_below(state, w, s)
+
+
+@njit(cache=True, inline="always")
 def _one_below(state, w, s):
     """One uniform integer in [0, s) from 32 random bits (Lemire; s < 2^32), as
     :func:`_pair_below` for one digit."""
@@ -556,8 +569,9 @@ def _draw4(state, s):
     number of the stream for s <= 65535 (a pair from each 32-bit half), two above."""
     state, x = _next(state)
     if s <= _PAIR_MAX:
-        state, i0, i1 = _pair_below(state, x & _M32, s)
-        state, i2, i3 = _pair_below(state, x >> _S32, s)
+        ss = s * s
+        state, i0, i1 = _pair_fast(state, x & _M32, s, ss)
+        state, i2, i3 = _pair_fast(state, x >> _S32, s, ss)
     else:
         state, i0 = _one_below(state, x & _M32, s)
         state, i1 = _one_below(state, x >> _S32, s)
