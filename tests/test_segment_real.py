@@ -41,12 +41,18 @@ RECORDED = {
     1.0: (855, 45, 47, 0.9489),
     1.33: (856, 44, 46, 0.9501),
 }
+#: measured range of the per-frame F1, per D / D_ref
+RECORDED_FRAMES = {0.75: (0.921, 0.988), 1.0: (0.917, 0.988), 1.33: (0.917, 0.988)}
 #: measured error breakdown at D = D_ref (see :func:`breakdown`)
 RECORDED_BREAKDOWN = {"merged": 34, "split": 8, "other": 5,
                       "fp_merge": 12, "fp_fragment": 31, "fp_other": 2}
+#: of the merged cells, those inside a false region (the rest went into a matched one)
+RECORDED_MERGED_INTO_FALSE = 26
 #: at D = D_ref against the reference with its 1-px lines given to the nearest cell
 #: (:func:`share_lines`; the watershed's regions tile the image, lines included)
 RECORDED_SHARED = (860, 40, 42, 0.9545)
+#: mean over the frames of the mean IoU of the matches at D = D_ref: as drawn, lines shared
+RECORDED_MEAN_IOU = (0.880, 0.898)
 F1_TOL = 0.0025
 COUNT_TOL = 2
 
@@ -117,10 +123,12 @@ def breakdown(pred: np.ndarray, ref2d: np.ndarray) -> dict:
     n_held = np.bincount(lp[holds], minlength=ap.size)
     n_frag = np.bincount(lt[inside], minlength=at.size)
     out = dict.fromkeys(RECORDED_BREAKDOWN, 0)
+    out["merged_into_false"] = 0  # of the merged: those whose region matches no cell
     for t in set(np.unique(ref2d[ref2d > 0]).tolist()) - matched_t:
         holder = lp[holds & (lt == t)]
         if holder.size and n_held[holder[0]] >= 2:
             out["merged"] += 1
+            out["merged_into_false"] += int(holder[0] not in matched_p)
         elif n_frag[t] >= 2:
             out["split"] += 1
         else:
@@ -154,7 +162,9 @@ def test_reference_data(data):
     assert movie.images["intensity"].shape == ref.shape == (11, 160, 257)
     n_cells = sum(int(np.count_nonzero(np.bincount(r.ravel())[1:])) for r in ref)
     assert n_cells == 902
+    assert np.unique(ref[ref > 0]).size == 90  # tracked: the same cells over the frames
     assert reference_diameter(ref) == pytest.approx(20.217, abs=1e-3)
+    assert reference_diameter(np.stack([share_lines(r) for r in ref])) == pytest.approx(21.110, abs=1e-3)
     # the reference cells never touch: 1-px lines of 0 between them
     for r in ref:
         for a, b in ((r[:, 1:], r[:, :-1]), (r[1:], r[:-1])):
@@ -185,6 +195,10 @@ def test_f1_on_the_real_movie(results, ratio):
     rtp, rfp, rfn, rf1 = RECORDED[ratio]
     assert abs(f1 - rf1) <= F1_TOL, (ratio, f1, tp, fp, fn)
     assert abs(tp - rtp) <= COUNT_TOL and abs(fp - rfp) <= COUNT_TOL and abs(fn - rfn) <= COUNT_TOL
+    per_frame = [s["f1"] for s in scores]
+    # one cell decision in a frame of ~82 cells moves its F1 by ~0.012
+    assert min(per_frame) == pytest.approx(RECORDED_FRAMES[ratio][0], abs=0.013)
+    assert max(per_frame) == pytest.approx(RECORDED_FRAMES[ratio][1], abs=0.013)
 
 
 def test_f1_hardly_depends_on_the_diameter(results):
@@ -199,10 +213,12 @@ def test_f1_hardly_depends_on_the_diameter(results):
 def test_error_breakdown_at_the_reference_diameter(data, results):
     _, ref = data
     preds, scores = results[1.0]
-    total = dict.fromkeys(RECORDED_BREAKDOWN, 0)
+    total = dict.fromkeys(RECORDED_BREAKDOWN, 0) | {"merged_into_false": 0}
     for p, r in zip(preds, ref):
         for k, v in breakdown(p, r).items():
             total[k] += v
+    assert abs(total["merged_into_false"] - RECORDED_MERGED_INTO_FALSE) <= COUNT_TOL
+    assert np.mean([s["mean_iou"] for s in scores]) == pytest.approx(RECORDED_MEAN_IOU[0], abs=0.002)
     # the causes add up to the misses and false regions
     assert total["merged"] + total["split"] + total["other"] == sum(s["fn"] for s in scores)
     assert total["fp_merge"] + total["fp_fragment"] + total["fp_other"] == sum(s["fp"] for s in scores)
@@ -221,4 +237,5 @@ def test_f1_with_the_lines_shared(data, results):
     tp, fp, fn = (sum(s[k] for s in scores) for k in ("tp", "fp", "fn"))
     rtp, rfp, rfn, rf1 = RECORDED_SHARED
     assert abs(2 * tp / (2 * tp + fp + fn) - rf1) <= F1_TOL
+    assert np.mean([s["mean_iou"] for s in scores]) == pytest.approx(RECORDED_MEAN_IOU[1], abs=0.002)
     assert abs(tp - rtp) <= COUNT_TOL and abs(fp - rfp) <= COUNT_TOL and abs(fn - rfn) <= COUNT_TOL
