@@ -204,7 +204,9 @@ def _tiff_calibration(tf) -> tuple[float | None, float | None, dict]:
     try:
         if ij:
             page = tf.pages[0]
-            raw_unit = str(ij.get("unit", "")).strip().replace("\\u00b5", "µ")
+            # Fiji writes the micro sign as the escape "\u00B5" (upper-case hex) in the
+            # ImageJ description; other writers use lower case
+            raw_unit = re.sub(r"\\u00b5", "µ", str(ij.get("unit", "")).strip(), flags=re.IGNORECASE)
             unit = raw_unit.lower()
             xres = page.tags.get("XResolution")
             if xres is not None and pixel_size is None:

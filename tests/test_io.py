@@ -41,6 +41,25 @@ def test_imagej_seconds_and_hyperstack_channels(tmp_path):
     assert m2.source["pixel_size_from"] == "argument"
 
 
+@pytest.mark.parametrize("unit", ["\\u00B5m", "\\u00b5m", "micron"])  # tifffile writes ASCII only
+def test_imagej_micro_sign_escape_in_either_case(tmp_path, unit):
+    # Fiji writes "\u00B5m" (upper-case hex) into the ImageJ description (EpiCure's movie
+    # in tests/data/real_epithelium has it); the pixel size must not be lost to the case
+    a = np.zeros((2, 8, 8), np.uint16)
+    p = tmp_path / "fiji.tif"
+    tifffile.imwrite(p, a, imagej=True, resolution=(5.0, 5.0), metadata={"axes": "TYX", "unit": unit})
+    m = read_movie(p)
+    assert m.pixel_size == pytest.approx(0.2, rel=1e-6)
+    assert m.source["pixel_size_from"] == "metadata"
+
+
+def test_the_real_epicure_movie_is_calibrated():
+    from pathlib import Path
+
+    m = read_movie(Path(__file__).parent / "data" / "real_epithelium" / "013_crop.tif")
+    assert m.pixel_size == pytest.approx(0.2, rel=1e-6) and m.length_unit == "µm"
+
+
 def test_ome_metadata(tmp_path):
     a = np.zeros((2, 12, 12), np.uint8)
     p = tmp_path / "x.ome.tif"
