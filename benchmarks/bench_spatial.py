@@ -592,7 +592,7 @@ def bench_stage(quick: bool) -> tuple[Table, dict]:
     from epitool.stages import LisaSettings, run_lisa, write_lisa
 
     shape, n, frames = ((1024, 1024), 2000, 4) if quick else ((2048, 2048), 8000, 6)
-    reps = 2 if quick else 3
+    reps = 1 if quick else 3      # quick: one turn (the "before" stage alone is ~10 s)
     movie = _stage_movie(shape, n, frames)
     lab = np.asarray(movie.frame_labels(0))
     labels = np.unique(lab[lab > 0])

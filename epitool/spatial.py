@@ -630,7 +630,8 @@ def _lane_numerators(typingctx, block, uptr, unbr, uw):
     accumulators in memory, and its SLP vectoriser is off by default). Each lane's
     arithmetic is the scalar loop's, in its order: ``acc = 0; acc += w * b_v`` over a row's
     edges, then ``num += b_r * acc`` (separate multiply and add, no fused or reassociated
-    operation), so every lane is bit for bit ``_lane_numerators_loop`` of that column.
+    operation), so every lane is bit for bit that loop on its column (tested against a plain
+    Python twin).
     """
     f64, i64, i32 = types.float64, types.int64, types.int32
     want = ((block, f64, 3), (uptr, i64, 1), (unbr, i32, 1), (uw, f64, 1))
@@ -716,18 +717,6 @@ def _lane_numerators(typingctx, block, uptr, unbr, uw):
         return context.make_tuple(builder, signature.return_type, vals)
 
     return sig, codegen
-
-
-@njit(cache=True, nogil=True)
-def _lane_numerators_loop(y, uptr, unbr, uw):  # pragma: no cover - compiled
-    """One lane of :func:`_lane_numerators` as a plain loop (its definition; tests)."""
-    num = 0.0
-    for r in range(y.shape[0]):
-        acc = 0.0
-        for e in range(uptr[r], uptr[r + 1]):
-            acc += uw[e] * y[unbr[e]]
-        num += y[r] * acc
-    return num
 
 
 @njit(cache=True, nogil=True)
