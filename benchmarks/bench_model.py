@@ -298,12 +298,14 @@ def threads_table(quick):
                 cpu[name] = min(cpu[name], time.process_time() - c0)
         load1 = _load()
         region = _region_cost()
+        ceiling = _machine_two_thread_ceiling(4_000_000 if quick else 20_000_000)
         for name in runners:
             rows.append({"N": n, "stepper": name, "cell-steps/s": k * n / wall[name],
                          "us per step": 1e6 * wall[name] / k, "CPU us per step": 1e6 * cpu[name] / k,
                          "speed-up vs 1 thread": wall["1 thread"] / wall[name],
                          "speed-up vs previous 1 thread": wall["1 thread, previous"] / wall[name],
                          "empty 2-thread region us": 1e6 * region,
+                         "machine's 2-thread ceiling": ceiling,
                          "load before": load0, "load after": load1})
     return rows
 
@@ -328,6 +330,49 @@ def _region_cost(repeats=2000):
         _touch(x)
         best = min(best, time.perf_counter() - t0)
     return best
+
+
+@njit(parallel=True)
+def _spin_two(n):
+    s = np.zeros(2)
+    for t in prange(2):
+        x = 0.0
+        for i in range(n):
+            x += np.sin(i * 1e-9 + t)
+        s[t] = x
+    return s
+
+
+@njit
+def _spin_one(n):
+    x = 0.0
+    for i in range(n):
+        x += np.sin(i * 1e-9)
+    return x
+
+
+def _machine_two_thread_ceiling(n=20_000_000, rounds=3):
+    """Speed-up of two threads on an embarrassingly parallel loop (each thread the same
+    compute-bound work as the one-thread loop, no memory traffic, one region): what this
+    machine's two vCPUs give compute-bound work at the moment. Measured on the 2-core VM on
+    2026-12-17 at load ~1 (nothing else running): 1.05-1.18x, while in the same minutes the
+    previous threaded stepper reached 1.44x at N = 10^4 (its steps wait on memory more than on
+    arithmetic): the probe is not a bound on the stepper, but it shows that this host's
+    second vCPU does not double compute, which the issue's 1.3x / 1.7x bars assume."""
+    import numba
+
+    numba.set_num_threads(min(2, numba.config.NUMBA_NUM_THREADS))
+    _spin_two(10)
+    _spin_one(10)
+    best1 = best2 = np.inf
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        _spin_one(n)
+        best1 = min(best1, time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        _spin_two(n)
+        best2 = min(best2, time.perf_counter() - t0)
+    return 2 * best1 / best2
 
 
 def cli_table(quick):
@@ -539,7 +584,10 @@ def run(quick: bool = False, out: Path | None = None, only=None) -> dict:
                              notes="Runners in turns, best of several rounds; CPU time is the process's (both "
                                    "threads). The machine is shared: with a load average above the core count "
                                    "a two-thread speed-up measures the other jobs, not the code (see the load "
-                                   "columns)."))
+                                   "columns). The machine's 2-thread ceiling: two threads on an embarrassingly "
+                                   "parallel, compute-bound loop against one (_machine_two_thread_ceiling), "
+                                   "measured after each size: what the two vCPUs give compute-bound work at "
+                                   "that moment."))
     if only is None or "cli" in only:
         cl = cli_table(quick)
         lap("cli")
